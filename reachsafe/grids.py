@@ -1,0 +1,105 @@
+"""State grids for the level-set solver: definition files in ``grids/`` and coverage checks."""
+
+import dataclasses
+import tomllib
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import hj_reachability as hj
+
+from reachsafe.errors import ReachsafeError, check_finite
+
+MIN_MARGIN_CELLS = 3
+"""Cells of padding required between the region of interest and a non-periodic domain edge: hj_reachability
+pads the domain by extrapolation, so values within a WENO5 stencil (3 cells) of the edge are unreliable."""
+
+
+@dataclasses.dataclass(frozen=True)
+class GridSpec:
+    """A uniform Cartesian grid: box ``[lo, hi]`` with ``shape`` nodes, endpoints included.
+
+    Attributes:
+        lo, hi: domain corners, one float per state dimension.
+        shape: number of nodes per dimension (at least 5, for the WENO5 stencil).
+        periodic: indices of periodic dimensions.
+        names: state names, for plots and messages.
+    """
+
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+    shape: tuple[int, ...]
+    periodic: tuple[int, ...] = ()
+    names: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        n = len(self.shape)
+        if n == 0 or len(self.lo) != n or len(self.hi) != n:
+            raise ReachsafeError(f"grid lo {self.lo}, hi {self.hi} and shape {self.shape} must have one entry "
+                                 "per state dimension")
+        for i, (lo, hi, size) in enumerate(zip(self.lo, self.hi, self.shape)):
+            check_finite(f"grid lo[{i}]", lo)
+            check_finite(f"grid hi[{i}]", hi)
+            if not lo < hi:
+                raise ReachsafeError(f"grid dimension {i} has lo {lo} >= hi {hi}")
+            if isinstance(size, bool) or not isinstance(size, int) or size < 5:
+                raise ReachsafeError(f"grid shape[{i}] must be an integer >= 5, got {size!r}")
+        if any(not 0 <= p < n for p in self.periodic):
+            raise ReachsafeError(f"grid periodic dimensions {self.periodic} must lie in 0..{n - 1}")
+        if self.names and len(self.names) != n:
+            raise ReachsafeError(f"grid names {self.names} must have {n} entries")
+
+    @property
+    def ndim(self) -> int:
+        return len(self.shape)
+
+    @property
+    def spacings(self) -> np.ndarray:
+        """Node spacing per dimension (periodic dimensions exclude the endpoint, as hj does)."""
+        return np.array([(h - l) / (n if i in self.periodic else n - 1)
+                         for i, (l, h, n) in enumerate(zip(self.lo, self.hi, self.shape))])
+
+    def to_hj(self) -> hj.Grid:
+        """The ``hj_reachability.Grid`` of this definition."""
+        box = hj.sets.Box(jnp.array(self.lo, dtype=float), jnp.array(self.hi, dtype=float))
+        return hj.Grid.from_lattice_parameters_and_boundary_conditions(
+            box, self.shape, periodic_dims=self.periodic if self.periodic else None)
+
+    def check_covers(self, lo, hi, what: str = "X0") -> None:
+        """Raise unless the box ``[lo, hi]`` lies inside the domain with ``MIN_MARGIN_CELLS`` cells to spare
+        in every non-periodic dimension."""
+        lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+        if lo.shape != (self.ndim,) or hi.shape != (self.ndim,):
+            raise ReachsafeError(f"{what} has {lo.size} dimensions, the grid has {self.ndim}")
+        need = MIN_MARGIN_CELLS * self.spacings
+        for i in range(self.ndim):
+            if i in self.periodic:
+                continue
+            name = self.names[i] if self.names else f"dimension {i}"
+            if lo[i] - self.lo[i] < need[i] or self.hi[i] - hi[i] < need[i]:
+                raise ReachsafeError(
+                    f"grid does not cover {what} with margin in {name}: {what} spans [{lo[i]:g}, {hi[i]:g}], "
+                    f"the grid [{self.lo[i]:g}, {self.hi[i]:g}], and at least {need[i]:.3g} "
+                    f"({MIN_MARGIN_CELLS} cells) are needed on each side")
+
+
+def load_grid(path) -> GridSpec:
+    """Read a grid definition file (TOML with keys ``lo``, ``hi``, ``shape``, optional ``periodic``, ``names``)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as err:
+        raise ReachsafeError(f"cannot read grid file {str(path)!r}: {err.strerror}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise ReachsafeError(f"grid file {str(path)!r} is not valid TOML: {err}") from None
+    unknown = set(data) - {"lo", "hi", "shape", "periodic", "names"}
+    if unknown:
+        raise ReachsafeError(f"grid file {str(path)!r} has unknown keys {sorted(unknown)}")
+    missing = {"lo", "hi", "shape"} - set(data)
+    if missing:
+        raise ReachsafeError(f"grid file {str(path)!r} lacks keys {sorted(missing)}")
+    try:
+        return GridSpec(lo=tuple(data["lo"]), hi=tuple(data["hi"]), shape=tuple(data["shape"]),
+                        periodic=tuple(data.get("periodic", ())), names=tuple(data.get("names", ())))
+    except TypeError:
+        raise ReachsafeError(f"grid file {str(path)!r}: lo, hi, shape, periodic and names must be lists") from None

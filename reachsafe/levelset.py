@@ -1,0 +1,121 @@
+"""Backward reachable tubes of a failure set on hj_reachability, kept one slice per control step.
+
+For a time-invariant spec phi with margin l(x) = min(h(Cx, A), -h(Cx, R)) (see ``reachsafe.spec``),
+the value with j steps to go is V_j(x) = max_u min_{s in [0, jT]} l(x(s)), computed by hj_reachability
+with the backward-reachable-tube Hamiltonian min(H, 0) and the controller maximising. The set of initial
+states from which the abstraction can satisfy phi over H steps is {x0 : V_H(x0) >= 0} (paper, Section 7.1,
+where the Level Set Toolbox plays this role).
+
+Interpolation: ``hj.Grid.interpolate`` returns NaN off the domain; here a value off the domain is -inf
+(unsafe, so no NaN reaches a decision) and gradients are taken at the state clipped onto the domain.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import hj_reachability as hj
+from flax import struct
+from scipy import ndimage
+
+from reachsafe.errors import ReachsafeError
+from reachsafe.grids import GridSpec
+from reachsafe.spec import Spec
+from reachsafe.systems import System
+
+ACCURACY = "very_high"
+"""hj_reachability preset: WENO5 in space, third-order TVD Runge-Kutta in time."""
+
+
+@struct.dataclass
+class ValueTube:
+    """Value slices V[j] (j steps to go, j = 0..H) on a grid, with their spatial gradients.
+
+    Attributes:
+        grid: the ``hj.Grid``.
+        values: array (H+1, *grid.shape).
+        gradients: array (H+1, *grid.shape, n_x).
+        dt: sample period T of the control steps.
+    """
+
+    grid: hj.Grid
+    values: jax.Array
+    gradients: jax.Array
+    dt: float = struct.field(pytree_node=False)
+
+    @property
+    def horizon(self) -> int:
+        return self.values.shape[0] - 1
+
+    def value(self, j, x):
+        """V_j(x) by multilinear interpolation; -inf off the domain."""
+        lo, hi = self.grid.domain.lo, self.grid.domain.hi
+        inside = jnp.all((x >= lo) & (x <= hi))
+        v = self.grid.interpolate(self.values[j], jnp.clip(x, lo, hi))
+        return jnp.where(inside, v, -jnp.inf)
+
+    def gradient(self, j, x):
+        """grad V_j at ``x`` clipped onto the domain (n_x,)."""
+        lo, hi = self.grid.domain.lo, self.grid.domain.hi
+        return self.grid.interpolate(self.gradients[j], jnp.clip(x, lo, hi))
+
+    def shifted(self, d) -> "ValueTube":
+        """The tube of phi(e; d) when phi's sets are inflated/contracted by ``d``: V - d.
+
+        Exact: inflating every set by d lowers the margin l by d everywhere, and both the min over time and the
+        max over controls commute with a constant shift (the tests check this against a re-solve)."""
+        return self.replace(values=self.values - d)
+
+
+def margin_on_grid(spec: Spec, system: System, grid: hj.Grid):
+    """The spec margin l(x) = min(h(Cx, A), -h(Cx, R)) at every grid node (time-invariant specs only)."""
+    if not (bool(jnp.all(spec.avoid_active)) and bool(jnp.all(spec.reach_active))):
+        raise ReachsafeError("level sets need a time-invariant spec (avoid and reach sets active at every time)")
+    flat = grid.states.reshape(-1, grid.ndim)
+    ys = jax.vmap(system.output)(flat)
+    margins = jax.vmap(lambda y: spec.margin(y, 0))(ys)
+    return margins.reshape(grid.shape)
+
+
+def solve_tube(system: System, grid: hj.Grid, target, horizon: int, progress: bool = False) -> ValueTube:
+    """Backward reachable tube of ``{target < 0}`` for ``system.dynamics`` over ``horizon`` steps of
+    ``system.dt``; ``target`` is l on the grid (array of ``grid.shape``), typically ``margin_on_grid``.
+
+    The hj solver is jitted with the dynamics as a static argument hashed by identity: calls with the same
+    system and grid but a new ``target`` reuse the compiled solver."""
+    settings = hj.SolverSettings.with_accuracy(
+        ACCURACY, hamiltonian_postprocessor=hj.solver.backwards_reachable_tube)
+    times = -system.dt * jnp.arange(horizon + 1, dtype=float)
+    values = hj.solve(settings, system.dynamics, grid, times, jnp.asarray(target, dtype=float),
+                      progress_bar=progress)
+    if not bool(jnp.all(jnp.isfinite(values))):
+        raise ReachsafeError("the level-set solve produced non-finite values; check the target and the grid")
+    return ValueTube(grid=grid, values=values, gradients=_gradients(grid, values), dt=system.dt)
+
+
+@jax.jit
+def _gradients(grid, values):
+    return jax.vmap(grid.grad_values)(values)
+
+
+def box_mask(grid_spec: GridSpec, lo, hi) -> np.ndarray:
+    """Boolean mask of the grid nodes inside the box [lo, hi] (e.g. X0)."""
+    axes = [np.linspace(l, h, n) for l, h, n in zip(grid_spec.lo, grid_spec.hi, grid_spec.shape)]
+    mesh = np.stack(np.meshgrid(*axes, indexing="ij"), -1)
+    tol = 1e-9 * np.maximum(1.0, np.abs(mesh))
+    return np.all((mesh >= np.asarray(lo) - tol) & (mesh <= np.asarray(hi) + tol), axis=-1)
+
+
+def safe_mask(tube: ValueTube, region: np.ndarray) -> np.ndarray:
+    """E = {x0 in region : V_H(x0) >= 0} as a grid mask."""
+    return np.asarray(tube.values[-1] >= 0) & region
+
+
+def area_fraction(mask: np.ndarray, region: np.ndarray) -> float:
+    """Fraction of the region's grid nodes that lie in ``mask``."""
+    return float(np.count_nonzero(mask & region) / np.count_nonzero(region))
+
+
+def contained(inner: np.ndarray, outer: np.ndarray, cells: int = 1) -> bool:
+    """True iff every node of ``inner`` lies within ``cells`` grid cells (Chebyshev) of a node of ``outer``."""
+    structure = np.ones((2 * cells + 1,) * inner.ndim, dtype=bool)
+    return bool(np.all(~inner | ndimage.binary_dilation(outer, structure=structure)))

@@ -1,0 +1,231 @@
+"""Estimators of the simulation metrics by scenario optimisation (paper, Sections 5 and 6).
+
+- ``estimate_ssm``: the standard simulation metric d^a (eq. ``sim_metric:naive``), the max over sampled
+  (e, u) of the sup-norm output distance, u drawn from Pi; with ``feasible_only`` it is d^a2 (u from U_phi(e)).
+- ``estimate_spec``: SPEC d^b by Algorithm 1 (eq. ``sim_metric:proposed`` with ``dist_fn:proposed``).
+- ``estimate_spec_informative``: the running-max variant described after Algorithm 1.
+
+With N >= (2/eps)(ln(1/beta) + 1) samples (eq. ``num_samples``) Proposition 3 holds: with confidence
+1 - beta, the probability of an (e, u) pair whose distance exceeds the estimate is at most eps. It is not a
+worst-case bound: the estimate can sit below the true supremum.
+"""
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from reachsafe.controllers import Replay
+from reachsafe.errors import ReachsafeError, check_positive_int, check_probability
+from reachsafe.oracles import as_oracle
+from reachsafe.sampling import Problem, draw
+from reachsafe.spec import output_distance, spec_distance
+
+INFORMATIVE_BLOCK = 256
+"""Samples drawn at once by the running-max variant; the result does not depend on it."""
+
+
+def sample_count(eps, beta) -> int:
+    """N(eps, beta) = ceil((2/eps)(ln(1/beta) + 1)) (paper, eq. ``num_samples``); 2964 for (0.01, 1e-6)."""
+    eps, beta = check_probability("eps", eps), check_probability("beta", beta)
+    return math.ceil((2.0 / eps) * (math.log(1.0 / beta) + 1.0))
+
+
+def eps_for(n: int, beta) -> float:
+    """The violation level eps that N samples support at confidence 1 - beta (inverse of ``sample_count``)."""
+    beta = check_probability("beta", beta)
+    return 2.0 * (math.log(1.0 / beta) + 1.0) / check_positive_int("number of samples", n)
+
+
+@dataclasses.dataclass(frozen=True)
+class Witness:
+    """A sample that contributes to an estimate: where to look to see why the system fails.
+
+    ``index`` with the estimate's ``seed`` reproduces the sample (``reachsafe.sampling.draw``)."""
+
+    index: int
+    x0: tuple
+    distance: float
+    violation_time: int
+    model_robustness: float
+    oracle_failure: str | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Estimate:
+    """A metric estimate with its provenance.
+
+    Attributes:
+        metric: "ssm" (d^a), "ssm_feasible" (d^a2), "spec" (d^b) or "spec_informative".
+        value: the estimate, max_i d_i (inf if an oracle failure leaves a sup-norm distance unknown).
+        n_samples, eps, beta, seed: scenario size, its guarantee and the seed.
+        distances: (N,) the d_i.
+        null_controllers: samples that got the null controller (d_i = 0).
+        rejections: controllers rejected on the model, in total; max_tries: most tries for one environment.
+        system_violations: accepted samples whose system trajectory violates phi(e).
+        oracle_failures: executions that failed (counted as violations); failure_messages: their reasons.
+        witnesses: the samples behind the estimate, largest distance first.
+    """
+
+    metric: str
+    value: float
+    n_samples: int
+    eps: float
+    beta: float
+    seed: int
+    distances: np.ndarray
+    null_controllers: int
+    rejections: int
+    max_tries: int
+    system_violations: int
+    oracle_failures: int
+    failure_messages: tuple
+    witnesses: tuple
+
+    def summary(self, max_witnesses: int = 50) -> dict:
+        """JSON-ready description (witnesses truncated to ``max_witnesses``)."""
+        return {
+            "metric": self.metric, "value": self.value, "n_samples": self.n_samples, "eps": self.eps,
+            "beta": self.beta, "seed": self.seed, "null_controllers": self.null_controllers,
+            "rejections": self.rejections, "max_tries": self.max_tries,
+            "system_violations": self.system_violations, "oracle_failures": self.oracle_failures,
+            "failure_messages": list(self.failure_messages[:10]), "n_witnesses": len(self.witnesses),
+            "witnesses": [dataclasses.asdict(w) for w in self.witnesses[:max_witnesses]],
+        }
+
+
+def scenario_size(n=None, eps=None, beta=None) -> tuple[int, float, float]:
+    """(N, eps, beta) from either N alone (eps follows at beta, default 1e-6) or (eps, beta)."""
+    if n is not None and eps is not None:
+        raise ReachsafeError("give either the number of samples or eps (with beta), not both")
+    beta = 1e-6 if beta is None else beta
+    if n is not None:
+        return check_positive_int("number of samples", n), eps_for(n, beta), beta
+    eps = 0.01 if eps is None else eps
+    return sample_count(eps, beta), float(eps), float(beta)
+
+
+@jax.jit
+def _scores(envs, y_model, y_system):
+    def one(env, ym, ys):
+        return (spec_distance(env.spec, ym, ys), output_distance(ym, ys), env.spec.satisfied(ys),
+                env.spec.first_violation(ys), env.spec.robustness(ym))
+    return jax.vmap(one)(envs, y_model, y_system)
+
+
+def _execute(problem: Problem, oracle, seed, indices, d, feasible):
+    """Draw samples ``indices``, run them on the system, and score them."""
+    draws = draw(problem, seed, indices, d, feasible=feasible)
+    if problem.feedback or not feasible:
+        scheme, params = (problem.candidates if feasible else problem.scheme), draws.params
+    else:
+        scheme, params = Replay(), draws.model_controls
+    run = oracle.run(scheme, params, draws.envs.x0, problem.horizon, draws.model_outputs.shape[-1])
+    scores = [np.asarray(s) for s in _scores(draws.envs, draws.model_outputs, jnp.asarray(run.outputs))]
+    return draws, run, scores
+
+
+def _estimate(metric, problem, system, seed, n, eps, beta, d_schedule=None) -> Estimate:
+    oracle = as_oracle(system)
+    feasible = metric != "ssm"
+    if d_schedule is None:
+        draws, run, scores = _execute(problem, oracle, seed, np.arange(n), 0.0, feasible)
+        parts = [(np.arange(n), draws, run, scores)]
+    else:
+        parts = d_schedule(lambda idx, d: _execute(problem, oracle, seed, idx, d, True))
+    indices = np.concatenate([p[0] for p in parts])
+    accepted = np.concatenate([np.asarray(p[1].accepted) for p in parts])
+    tries = np.concatenate([np.asarray(p[1].tries) for p in parts])
+    x0s = np.concatenate([np.asarray(p[1].envs.x0) for p in parts])
+    failures = sum((p[2].failures for p in parts), ())
+    spec_d, sup_d, sys_ok, t_viol, robust = (np.concatenate([p[3][k] for p in parts]) for k in range(5))
+
+    failed = np.array([f is not None for f in failures]) & accepted
+    if metric.startswith("ssm"):
+        distances = np.where(accepted, np.where(failed, np.inf, sup_d), 0.0)
+    else:
+        distances = np.where(accepted, spec_d, 0.0)
+    violations = accepted & ~sys_ok
+    if metric.startswith("spec"):
+        order = [i for i in np.argsort(-distances, kind="stable") if violations[i]]
+    else:
+        order = list(np.argsort(-distances, kind="stable")[:10])
+    witnesses = tuple(Witness(index=int(indices[i]), x0=tuple(float(v) for v in x0s[i]),
+                              distance=float(distances[i]), violation_time=int(t_viol[i]),
+                              model_robustness=float(robust[i]), oracle_failure=failures[i])
+                      for i in order)
+    return Estimate(
+        metric=metric, value=float(distances.max(initial=0.0)), n_samples=int(n), eps=eps, beta=beta,
+        seed=int(seed), distances=distances, null_controllers=int(np.count_nonzero(~accepted)),
+        rejections=int(np.sum(np.maximum(tries - accepted, 0))), max_tries=int(tries.max(initial=0)),
+        system_violations=int(np.count_nonzero(violations)), oracle_failures=int(np.count_nonzero(failed)),
+        failure_messages=tuple(f for f, a in zip(failures, accepted) if f is not None and a),
+        witnesses=witnesses)
+
+
+def estimate_ssm(problem: Problem, system, *, n=None, eps=None, beta=None, seed: int = 0,
+                 feasible_only: bool = False) -> Estimate:
+    """Standard simulation metric: d^a with controllers from Pi, or d^a2 with ``feasible_only`` (controllers
+    from U_phi(e), null controllers giving 0). Distances are sup-norm output distances; a failed execution
+    makes its distance (and so the estimate) inf: it is unknown, not small."""
+    n, eps, beta = scenario_size(n, eps, beta)
+    return _estimate("ssm_feasible" if feasible_only else "ssm", problem, system, seed, n, eps, beta)
+
+
+def estimate_spec(problem: Problem, system, *, n=None, eps=None, beta=None, seed: int = 0) -> Estimate:
+    """SPEC d^b by Algorithm 1: N environments, one controller from U_phi(e_i) each (or the null controller),
+    d_i from eq. ``dist_fn:proposed``, estimate max_i d_i. A failed execution counts as a violation, which
+    gives it the largest distance it could have (the model trajectory's robustness)."""
+    n, eps, beta = scenario_size(n, eps, beta)
+    return _estimate("spec", problem, system, seed, n, eps, beta)
+
+
+def estimate_spec_informative(problem: Problem, system, *, n=None, eps=None, beta=None,
+                              seed: int = 0) -> Estimate:
+    """The running-max variant of Algorithm 1: sample i+1 draws its controller from U_phi(e; d_(i)), where
+    d_(i) is the largest distance so far, so every violation it finds raises the estimate.
+
+    Samples are drawn in blocks; a block is cut after the first sample that raises the running max and the
+    rest is redrawn with the new max, so the result equals a one-by-one loop."""
+    n, eps, beta = scenario_size(n, eps, beta)
+
+    def schedule(execute):
+        parts, start, running = [], 0, 0.0
+        while start < n:
+            idx = np.arange(start, start + INFORMATIVE_BLOCK)
+            draws, run, scores = execute(idx, running)
+            d_block = np.where(np.asarray(draws.accepted), scores[0], 0.0)
+            keep = min(n - start, INFORMATIVE_BLOCK)
+            raised = np.flatnonzero(d_block[:keep] > running)
+            if raised.size:
+                keep = int(raised[0]) + 1
+                running = float(d_block[raised[0]])
+            parts.append(_take((idx, draws, run, scores), keep))
+            start += keep
+        return parts
+
+    return _estimate("spec_informative", problem, system, seed, n, eps, beta, d_schedule=schedule)
+
+
+def _take(part, k):
+    idx, draws, run, scores = part
+    draws = jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[:k], draws)
+    run = dataclasses.replace(run, outputs=run.outputs[:k], failures=run.failures[:k])
+    return idx[:k], draws, run, [s[:k] for s in scores]
+
+
+def exceedance(problem: Problem, system, threshold: float, *, n: int, seed: int) -> float:
+    """Empirical check of Proposition 3: the fraction of n fresh, independent (e, u) samples from D whose
+    SPEC distance exceeds ``threshold`` (compare with eps)."""
+    fresh = estimate_spec(problem, system, n=n, seed=seed)
+    return float(np.mean(fresh.distances > threshold))
+
+
+def replay(problem: Problem, system, estimate: Estimate, index: int, d: float = 0.0):
+    """Re-run sample ``index`` of ``estimate``: returns (model outputs, system outputs, accepted), each for one
+    sample, (H+1, n_y). ``d`` is the tightening it was drawn under (0 except for the running-max variant)."""
+    draws, run, _ = _execute(problem, as_oracle(system), estimate.seed, np.array([index]), d,
+                             estimate.metric != "ssm")
+    return np.asarray(draws.model_outputs[0]), run.outputs[0], bool(draws.accepted[0])

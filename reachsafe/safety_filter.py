@@ -1,0 +1,43 @@
+"""Least-restrictive safety controller of the abstraction (paper, Section 7.1).
+
+Any nominal control is applied while it keeps the abstraction safe; otherwise the value-gradient optimal
+control u*(x) = argmax_u grad V_j(x) . (f(x) + G(x) u) takes over. In discrete time a plain
+``V_j(x) > margin`` switch leaks (one sampled step under the wrong control costs about T k |dV/dv_z|), so
+the switch looks one step ahead: keep u_nom iff V_{j-1}(x+(u_nom)) > margin, with x+ the model's exact
+zero-order-hold step. Off the grid V is -inf, so the optimal control is used there.
+"""
+
+import jax.numpy as jnp
+from flax import struct
+
+from reachsafe.levelset import ValueTube
+from reachsafe.systems import System
+
+
+@struct.dataclass
+class SafetyFilter:
+    """One-step look-ahead least-restrictive filter on the model's value tube.
+
+    Attributes:
+        tube: value tube of the model for the spec, H+1 slices.
+        model: the abstraction M whose ``step`` predicts x+ and whose ``dynamics`` gives u*.
+        margin: look-ahead threshold on V (same units as the spec's signed distances).
+    """
+
+    tube: ValueTube
+    model: System = struct.field(pytree_node=False)
+    margin: float = struct.field(pytree_node=False, default=0.01)
+
+    def __call__(self, x, t, u_nominal, d=0.0):
+        """Filtered control at state ``x`` and step ``t`` (H - t steps to go) for the spec tightened by ``d``
+        (whose tube is V - d, see ``ValueTube.shifted``)."""
+        steps_to_go = self.tube.horizon - t
+        x_next = self.model.step(x, u_nominal, t)
+        keep = self.tube.value(steps_to_go - 1, x_next) - d > self.margin
+        gradient = self.tube.gradient(steps_to_go, x)
+        u_star = self.model.dynamics.optimal_control(x, -steps_to_go * self.tube.dt, gradient)
+        return jnp.where(keep, u_nominal, u_star)
+
+    def safe_at_start(self, x0, d=0.0):
+        """True iff x0 lies in the model's safe set of phi(e; d), V_H(x0) - d >= 0."""
+        return self.tube.value(self.tube.horizon, x0) - d >= 0

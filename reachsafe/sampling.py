@@ -1,0 +1,163 @@
+"""Sampling of (environment, controller) pairs from the joint space D (paper, eq. ``domain``).
+
+Environments e ~ p(e); a controller u ~ p(u | e) over U_phi(e) (or U_phi(e; d)) by rejection sampling on the
+model with a limit on the number of tries; the null controller when the scheme knows U_phi(e) is empty or
+the limit is reached. Every sample i has its own key ``fold_in(PRNGKey(seed), i)``, so a sample does not
+depend on N, on the batch it is drawn in, or on the execution path.
+"""
+
+import abc
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from reachsafe.controllers import ControlScheme
+from reachsafe.errors import ReachsafeError, check_positive_int
+from reachsafe.spec import Spec
+from reachsafe.systems import System, rollout
+
+
+@struct.dataclass
+class Environment:
+    """A reach-avoid scenario e = (x0, A(.), R(.)) (paper, Section 2): an initial state and its spec."""
+
+    x0: jax.Array
+    spec: Spec
+
+
+class EnvironmentDistribution(abc.ABC):
+    """p(e), the distribution of environments."""
+
+    @abc.abstractmethod
+    def sample(self, key) -> Environment:
+        """One environment (JAX-traceable)."""
+
+
+@struct.dataclass
+class UniformInitialStates(EnvironmentDistribution):
+    """x0 ~ Uniform([lo, hi]) with one fixed spec (the quadrotor case study)."""
+
+    lo: jax.Array
+    hi: jax.Array
+    spec: Spec
+
+    def sample(self, key):
+        return Environment(x0=jax.random.uniform(key, self.lo.shape, minval=self.lo, maxval=self.hi),
+                           spec=self.spec)
+
+
+@dataclasses.dataclass(frozen=True)
+class Problem:
+    """What Algorithm 1 needs besides the system: the abstraction and the distributions.
+
+    Attributes:
+        model: the abstraction M (a JAX ``System``).
+        environments: p(e).
+        scheme: the control scheme Pi with p(u | e); the standard metric d^a samples it unconditionally.
+        feasible_scheme: how candidates for U_phi(e) are drawn before the model check (default ``scheme``);
+            e.g. a safety-filtered random signal when Pi is the whole control space.
+        horizon: H, the number of control steps.
+        feedback: run a feedback controller on the system's own state (default); False replays the model's
+            control sequence open loop (the paper leaves the choice open).
+        max_tries: rejection-sampling limit per environment.
+    """
+
+    model: System
+    environments: EnvironmentDistribution
+    scheme: ControlScheme
+    horizon: int
+    feasible_scheme: ControlScheme | None = None
+    feedback: bool = True
+    max_tries: int = 20
+
+    def __post_init__(self):
+        check_positive_int("horizon", self.horizon)
+        check_positive_int("max_tries", self.max_tries)
+        if not isinstance(self.model, System):
+            raise ReachsafeError(f"the model must be a reachsafe System, got {type(self.model).__name__}")
+
+    @property
+    def candidates(self) -> ControlScheme:
+        return self.scheme if self.feasible_scheme is None else self.feasible_scheme
+
+
+@struct.dataclass
+class Draws:
+    """A batch of N sampled (e, u) pairs with the model's trajectories (leading axis N).
+
+    Attributes:
+        envs: the environments.
+        params: controller parameters (meaningless where ``accepted`` is False: the null controller).
+        model_outputs: (N, H+1, n_y) outputs of the model under each controller.
+        model_controls: (N, H, n_u) controls the model received (for open-loop replay).
+        accepted: (N,) a controller in U_phi(e; d) was found.
+        tries: (N,) rejection-sampling attempts made (0 where the scheme knew U_phi(e; d) is empty).
+    """
+
+    envs: Environment
+    params: object
+    model_outputs: jax.Array
+    model_controls: jax.Array
+    accepted: jax.Array
+    tries: jax.Array
+
+
+def sample_keys(seed: int, indices):
+    """Per-sample keys: (environment key, controller key) for each sample index."""
+    return _sample_keys(jnp.asarray(seed), jnp.asarray(indices))
+
+
+@jax.jit
+def _sample_keys(seed, indices):
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(indices)
+    return jax.vmap(lambda k: jax.random.fold_in(k, 0))(keys), jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys)
+
+
+def draw(problem: Problem, seed: int, indices, d=0.0, *, feasible: bool = True) -> Draws:
+    """Draw the (e, u) pairs of the given sample indices.
+
+    With ``feasible`` the controller is drawn from U_phi(e; d) by rejection on the model (paper, Section 6);
+    otherwise it is one unconditional draw from Pi (``problem.scheme``)."""
+    env_keys, ctrl_keys = sample_keys(seed, indices)
+    envs = _environments(problem.environments, env_keys)
+    scheme = problem.candidates if feasible else problem.scheme
+    return _draw(problem.model, problem.horizon, problem.max_tries if feasible else 0,
+                 scheme, ctrl_keys, envs, jnp.asarray(d, dtype=float))
+
+
+@jax.jit
+def _environments(environments, keys):
+    return jax.vmap(environments.sample)(keys)
+
+
+@functools.partial(jax.jit, static_argnames=("model", "horizon", "max_tries"))
+def _draw(model, horizon, max_tries, scheme, keys, envs, d):
+    def one(key, env):
+        def attempt(i):
+            params = scheme.draw(jax.random.fold_in(key, i), env, d)
+            xs, us = rollout(model, functools.partial(scheme.control, params), env.x0, horizon)
+            ys = jax.vmap(model.output)(xs)
+            return params, ys, us, env.spec.satisfied(ys, d)
+
+        if max_tries == 0:  # unconditional draw from Pi
+            params, ys, us, _ = attempt(0)
+            return params, ys, us, jnp.asarray(True), jnp.asarray(1)
+
+        available = scheme.available(env, d)
+
+        def again(carry):
+            tries, (_, _, _, ok) = carry
+            return available & ~ok & (tries < max_tries)
+
+        def next_try(carry):
+            tries, _ = carry
+            return tries + 1, attempt(tries)
+
+        tries, (params, ys, us, ok) = jax.lax.while_loop(again, next_try, (jnp.asarray(1), attempt(0)))
+        return params, ys, us, ok & available, jnp.where(available, tries, 0)
+
+    params, ys, us, accepted, tries = jax.vmap(one)(keys, envs)
+    return Draws(envs=envs, params=params, model_outputs=ys, model_controls=us, accepted=accepted, tries=tries)

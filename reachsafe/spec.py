@@ -1,0 +1,215 @@
+"""Reach-avoid specifications on outputs y = C x (paper, Section 2) and the distances of Section 5.
+
+Sets are represented by signed-distance functions h (paper, Section 5): positive outside the set,
+negative inside. A specification phi(e) asks that y(t) avoids A(t) and stays in R(t) for every
+t in {0, ..., H}. Where A(t) is empty or R(t) is the whole space the corresponding term is +inf,
+as the paper states.
+
+The *margin* of an output y at time t is ``min(h(y, A(t)), -h(y, R(t)))`` and the *robustness* of a
+trajectory is its minimum over t. A trajectory satisfies the tightened specification phi(e; d)
+(avoid sets inflated, reach sets contracted by d, eq. ``spec:modified``) exactly when its robustness
+exceeds d: for any closed set K and point y outside K + B(d), dist(y, K + B(d)) = dist(y, K) - d, and
+y lies in R - B(d) iff dist(y, R^c) exceeds d. Satisfaction is strict (``> d``), so a NaN output never
+satisfies anything.
+"""
+
+import abc
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from reachsafe.errors import ReachsafeError, check_finite
+
+
+class Set(abc.ABC):
+    """A subset of the output space, given by its signed distance function."""
+
+    @abc.abstractmethod
+    def signed_distance(self, y):
+        """h(y, K) for one output ``y`` of shape (n_y,): positive outside K, negative inside."""
+
+
+@struct.dataclass
+class Box(Set):
+    """The axis-aligned box ``lo <= y <= hi`` (exact Euclidean signed distance)."""
+
+    lo: jax.Array
+    hi: jax.Array
+
+    def signed_distance(self, y):
+        excess = jnp.maximum(self.lo - y, y - self.hi)
+        outside = jnp.sqrt(jnp.sum(jnp.maximum(excess, 0.0) ** 2))
+        return jnp.where(jnp.any(excess > 0), outside, jnp.max(excess))
+
+
+@struct.dataclass
+class Ball(Set):
+    """The Euclidean ball ``||y - center|| < radius``."""
+
+    center: jax.Array
+    radius: jax.Array
+
+    def signed_distance(self, y):
+        return jnp.linalg.norm(y - self.center) - self.radius
+
+
+@struct.dataclass
+class Complement(Set):
+    """The complement of ``inner``: h(y, K^c) = -h(y, K) (exact)."""
+
+    inner: Set
+
+    def signed_distance(self, y):
+        return -self.inner.signed_distance(y)
+
+
+@struct.dataclass
+class Union(Set):
+    """The union of ``members``: min of their signed distances, exact outside the union and an upper bound
+    inside it (which only makes the inside look shallower)."""
+
+    members: tuple
+
+    def signed_distance(self, y):
+        return jnp.min(jnp.stack([m.signed_distance(y) for m in self.members]))
+
+
+@struct.dataclass
+class Empty(Set):
+    """The empty set: h = +inf everywhere."""
+
+    def signed_distance(self, y):
+        return jnp.asarray(jnp.inf)
+
+
+@struct.dataclass
+class Whole(Set):
+    """The whole output space: h = -inf everywhere."""
+
+    def signed_distance(self, y):
+        return jnp.asarray(-jnp.inf)
+
+
+@struct.dataclass
+class Inflated(Set):
+    """Minkowski sum K + B(d): h - d, exact outside K + B(d) (where satisfaction is decided)."""
+
+    inner: Set
+    d: jax.Array
+
+    def signed_distance(self, y):
+        return self.inner.signed_distance(y) - self.d
+
+
+@struct.dataclass
+class Contracted(Set):
+    """Minkowski difference K - B(d) = {y : y + B(d) in K}: h + d, exact inside K - B(d)."""
+
+    inner: Set
+    d: jax.Array
+
+    def signed_distance(self, y):
+        return self.inner.signed_distance(y) + self.d
+
+
+def inflate(avoid: Set, d) -> Set:
+    """A ⊕ d, the avoid set inflated by the distance ``d >= 0`` (paper, Section 5.1)."""
+    return Inflated(avoid, jnp.asarray(_check_distance(d)))
+
+
+def contract(reach: Set, d) -> Set:
+    """R ⊖ d, the reach set contracted by the distance ``d >= 0`` (paper, Section 5.1)."""
+    return Contracted(reach, jnp.asarray(_check_distance(d)))
+
+
+def _check_distance(d) -> float:
+    d = check_finite("distance d", float(d) if isinstance(d, (np.floating, np.integer)) else d)
+    if d < 0:
+        raise ReachsafeError(f"distance d must be >= 0, got {d!r}")
+    return d
+
+
+@struct.dataclass
+class Spec:
+    """A reach-avoid specification phi(e) over t = 0..H (paper, eq. ``spec:unmodified``).
+
+    Attributes:
+        avoid: the avoid set A (``Empty()`` for none).
+        reach: the reach set R (``Whole()`` for none).
+        avoid_active: bool array (H+1,): times at which A applies (A(t) is empty elsewhere).
+        reach_active: bool array (H+1,): times at which R applies (R(t) is the whole space elsewhere).
+    """
+
+    avoid: Set
+    reach: Set
+    avoid_active: jax.Array
+    reach_active: jax.Array
+
+    @classmethod
+    def make(cls, horizon: int, avoid: Set | None = None, reach: Set | None = None,
+             avoid_times=None, reach_times=None) -> "Spec":
+        """Build a spec; ``avoid_times`` / ``reach_times`` list the times at which each set applies
+        (default: all of 0..H)."""
+        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+            raise ReachsafeError(f"horizon must be a positive integer, got {horizon!r}")
+
+        def active(times, name):
+            if times is None:
+                return jnp.ones(horizon + 1, dtype=bool)
+            times = np.asarray(times, dtype=int).ravel()
+            if np.any((times < 0) | (times > horizon)):
+                raise ReachsafeError(f"{name} {times.tolist()} must lie in 0..{horizon}")
+            return jnp.zeros(horizon + 1, dtype=bool).at[times].set(True)
+
+        return cls(avoid=Empty() if avoid is None else avoid, reach=Whole() if reach is None else reach,
+                   avoid_active=active(avoid_times, "avoid_times"),
+                   reach_active=active(reach_times, "reach_times"))
+
+    @property
+    def horizon(self) -> int:
+        return self.avoid_active.shape[-1] - 1
+
+    def tighten(self, d) -> "Spec":
+        """phi(e; d): avoid set inflated and reach set contracted by ``d`` (eq. ``spec:modified``)."""
+        return self.replace(avoid=inflate(self.avoid, d), reach=contract(self.reach, d))
+
+    def margin(self, y, t):
+        """Margin ``min(h(y, A(t)), -h(y, R(t)))`` of one output ``y`` (n_y,) at time index ``t``."""
+        return jnp.minimum(jnp.where(self.avoid_active[t], self.avoid.signed_distance(y), jnp.inf),
+                           jnp.where(self.reach_active[t], -self.reach.signed_distance(y), jnp.inf))
+
+    def margins(self, ys):
+        """Per-time margins, shape (H+1,), of the outputs ``ys`` (H+1, n_y)."""
+        return jax.vmap(self.margin)(ys, jnp.arange(ys.shape[0]))
+
+    def robustness(self, ys):
+        """min over t of the margins; NaN if any output is NaN."""
+        margins = self.margins(ys)
+        return jnp.where(jnp.any(jnp.isnan(ys)), jnp.nan, jnp.min(margins))
+
+    def satisfied(self, ys, d=0.0):
+        """True iff the trajectory satisfies phi(e; d), i.e. robustness > d (False for NaN outputs)."""
+        return self.robustness(ys) > d
+
+    def first_violation(self, ys):
+        """First time index with margin <= 0 (or a NaN output), or -1 if the trajectory satisfies phi(e)."""
+        bad = (self.margins(ys) <= 0) | jnp.any(jnp.isnan(ys), axis=-1)
+        return jnp.where(jnp.any(bad), jnp.argmax(bad), -1)
+
+
+def spec_distance(spec: Spec, y_model, y_system):
+    """The paper's distance function (eq. ``dist_fn:proposed``) between one model and one system trajectory:
+    the robustness of the model trajectory if the system trajectory violates phi(e), else 0.
+
+    A system trajectory with NaN outputs counts as violating, so an unknown outcome can only raise the distance.
+    Both trajectories have shape (H+1, n_y).
+    """
+    return jnp.where(spec.satisfied(y_system), 0.0, spec.robustness(y_model))
+
+
+def output_distance(y_model, y_system):
+    """Sup-norm output distance max_t ||y_S(t) - y_M(t)||_2 of the standard simulation metric
+    (eq. ``sim_metric:naive``); NaN if either trajectory has NaN outputs."""
+    return jnp.max(jnp.linalg.norm(y_system - y_model, axis=-1))

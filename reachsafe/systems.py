@@ -1,0 +1,165 @@
+"""Discrete-time systems (models M and JAX-traceable systems S) and closed-loop rollouts.
+
+A ``System`` steps a state under a control held for one sample period (zero-order hold) and maps states to
+the outputs y = C x on which specifications live. Systems are small hashable objects (their parameters are
+static), so jitted functions that close over them recompile only for a new parameter value.
+A ``System`` that also exposes ``dynamics`` (a control-affine ``hj_reachability`` Dynamics of its
+continuous-time vector field) can be used by the level-set module.
+"""
+
+import abc
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import hj_reachability as hj
+
+from reachsafe.errors import ReachsafeError, check_finite
+
+
+class System(abc.ABC):
+    """A discrete-time system x(t+1) = step(x(t), u(t), t), y(t) = output(x(t))."""
+
+    dt: float
+
+    @abc.abstractmethod
+    def step(self, x, u, t):
+        """Next state from state ``x`` (n_x,) under control ``u`` (n_u,) at step index ``t``."""
+
+    @abc.abstractmethod
+    def output(self, x):
+        """Output y = C x (n_y,) on which the specification is evaluated."""
+
+    @property
+    def dynamics(self) -> hj.ControlAndDisturbanceAffineDynamics:
+        """The continuous-time control-affine dynamics for Hamilton-Jacobi solves."""
+        raise ReachsafeError(f"{type(self).__name__} has no continuous-time dynamics for level-set solves")
+
+
+def rollout(system: System, policy, x0, horizon: int):
+    """Closed-loop trajectory of ``system`` from ``x0`` under ``policy(x, t) -> u`` (JAX-traceable).
+
+    Returns ``(states, controls)`` of shapes (H+1, n_x) and (H, n_u).
+    """
+    def advance(x, t):
+        u = policy(x, t)
+        return system.step(x, u, t), (x, u)
+
+    x_final, (xs, us) = jax.lax.scan(advance, jnp.asarray(x0, dtype=float), jnp.arange(horizon))
+    return jnp.concatenate([xs, x_final[None]]), us
+
+
+class _QuadrotorDynamics(hj.ControlAndDisturbanceAffineDynamics):
+    """z' = v_z, v_z' = k u + g with u in [0, 1]; the controller maximises the value (stays safe)."""
+
+    def __init__(self, k: float, g: float):
+        self.k, self.g = k, g
+        super().__init__("max", "min", hj.sets.Box(jnp.zeros(1), jnp.ones(1)),
+                         hj.sets.Box(jnp.zeros(1), jnp.zeros(1)))
+
+    def open_loop_dynamics(self, state, time):
+        return jnp.array([state[1], self.g])
+
+    def control_jacobian(self, state, time):
+        return jnp.array([[0.0], [self.k]])
+
+    def disturbance_jacobian(self, state, time):
+        return jnp.zeros((2, 1))
+
+
+@functools.lru_cache(maxsize=None)
+def _quadrotor_dynamics(k: float, g: float) -> _QuadrotorDynamics:
+    # hj_reachability hashes dynamics by identity: one instance per parameter value avoids recompiles.
+    return _QuadrotorDynamics(k, g)
+
+
+@dataclasses.dataclass(frozen=True)
+class VerticalQuadrotor(System):
+    """Vertical quadrotor (paper, eq. ``quad:model``): state (z, v_z), thrust command u in [0, 1],
+    output y = z.
+
+    The step is the exact zero-order-hold discretisation of z' = v_z, v_z' = k u + g:
+    z+ = z + T v_z + T^2 (k u + g) / 2, v_z+ = v_z + T (k u + g). (The paper writes the Euler step; the
+    exact one is what the continuous-time level sets describe, and Euler leaks about 2 cm through a filter.)
+    """
+
+    k: float = 12.0
+    g: float = -9.8
+    dt: float = 0.01
+
+    def __post_init__(self):
+        for name in ("k", "g", "dt"):
+            check_finite(f"quadrotor {name}", getattr(self, name))
+        if self.k <= 0 or self.dt <= 0:
+            raise ReachsafeError(f"quadrotor k and dt must be positive, got k={self.k!r}, dt={self.dt!r}")
+
+    def step(self, x, u, t):
+        a = self.k * u[0] + self.g
+        return jnp.stack([x[0] + self.dt * x[1] + 0.5 * self.dt ** 2 * a, x[1] + self.dt * a])
+
+    def output(self, x):
+        return x[:1]
+
+    @property
+    def dynamics(self):
+        return _quadrotor_dynamics(float(self.k), float(self.g))
+
+
+@dataclasses.dataclass(frozen=True)
+class DiscretizedSystem(System):
+    """Any continuous-time hj ``Dynamics`` under zero-order hold, integrated with ``substeps`` RK4 steps per
+    sample period; output y = x[output_dims]. This is how a user's own control-affine dynamics enter."""
+
+    vector_field: hj.Dynamics
+    dt: float
+    output_dims: tuple[int, ...]
+    substeps: int = 10
+
+    def step(self, x, u, t):
+        h = self.dt / self.substeps
+        disturbance = jnp.zeros(self.vector_field.disturbance_space.lo.shape)
+
+        def f(state, time):
+            return self.vector_field(state, u, disturbance, time)
+
+        def rk4(i, state):
+            time = (t + i / self.substeps) * self.dt
+            k1 = f(state, time)
+            k2 = f(state + 0.5 * h * k1, time + 0.5 * h)
+            k3 = f(state + 0.5 * h * k2, time + 0.5 * h)
+            k4 = f(state + h * k3, time + h)
+            return state + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+        return jax.lax.fori_loop(0, self.substeps, rk4, x)
+
+    def output(self, x):
+        return x[jnp.array(self.output_dims)]
+
+    @property
+    def dynamics(self):
+        return self.vector_field
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class LinearSystem(System):
+    """x(t+1) = A x(t) + B u(t), y = x (the paper's running example, Section 4). Hashed by identity."""
+
+    A: jax.Array
+    B: jax.Array
+    dt: float = 1.0
+
+    def __post_init__(self):
+        A, B = jnp.asarray(self.A, dtype=float), jnp.asarray(self.B, dtype=float)
+        if A.ndim != 2 or A.shape[0] != A.shape[1] or B.ndim != 2 or B.shape[0] != A.shape[0]:
+            raise ReachsafeError(f"linear system needs A (n, n) and B (n, m), got {A.shape} and {B.shape}")
+        if not (jnp.all(jnp.isfinite(A)) and jnp.all(jnp.isfinite(B))):
+            raise ReachsafeError("linear system matrices A and B must be finite")
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "B", B)
+
+    def step(self, x, u, t):
+        return self.A @ x + self.B @ u
+
+    def output(self, x):
+        return x
