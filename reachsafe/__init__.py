@@ -1,27 +1,23 @@
 """reachsafe: safe environments and controllers for systems with unknown dynamics, by the
 specification-centric simulation metric SPEC (Ghosh, Bansal et al.) on Hamilton-Jacobi reachability.
 
-reachsafe enables JAX's 64-bit mode on import: threshold decisions (safe or not) must not depend on float32
-rounding, and a float64 Python simulator must see the same numbers as the vectorised path.
+Importing reachsafe enables JAX's 64-bit mode (see ``reachsafe._x64``).
 """
 
-import jax
-
-jax.config.update("jax_enable_x64", True)
-
-from reachsafe.controllers import ControlScheme, FilteredNominal, OpenLoopUniform, Replay  # noqa: E402
-from reachsafe.errors import ReachsafeError  # noqa: E402
-from reachsafe.grids import GridSpec, load_grid  # noqa: E402
-from reachsafe.levelset import ValueTube, area_fraction, box_mask, contained, safe_mask, solve_tube  # noqa: E402
-from reachsafe.metric import (Estimate, Witness, eps_for, estimate_spec, estimate_spec_informative,  # noqa: E402
-                              estimate_ssm, exceedance, sample_count)
-from reachsafe.oracles import CallableOracle, JaxOracle, Oracle, as_oracle  # noqa: E402
-from reachsafe.resolve import Resolver, solver_compilations  # noqa: E402
-from reachsafe.safety_filter import SafetyFilter  # noqa: E402
-from reachsafe.sampling import Environment, EnvironmentDistribution, Problem, UniformInitialStates, draw  # noqa: E402
-from reachsafe.spec import (Ball, Box, Complement, Empty, Set, Spec, Union, Whole, contract, inflate,  # noqa: E402
+from reachsafe import _x64  # noqa: F401  (must come first)
+from reachsafe.controllers import ControlScheme, FilteredNominal, OpenLoopUniform, Replay
+from reachsafe.errors import ReachsafeError
+from reachsafe.grids import GridSpec, load_grid
+from reachsafe.levelset import ValueTube, area_fraction, box_mask, contained, safe_mask, solve_tube
+from reachsafe.metric import (Estimate, Witness, eps_for, estimate_spec, estimate_spec_informative, estimate_ssm,
+                              exceedance, sample_count)
+from reachsafe.oracles import CallableOracle, JaxOracle, Oracle, as_oracle
+from reachsafe.resolve import Resolver, solver_compilations
+from reachsafe.safety_filter import SafetyFilter
+from reachsafe.sampling import Environment, EnvironmentDistribution, Problem, UniformInitialStates, draw
+from reachsafe.spec import (Ball, Box, Complement, Empty, Set, Spec, Union, Whole, contract, inflate,
                             output_distance, spec_distance)
-from reachsafe.systems import DiscretizedSystem, LinearSystem, System, VerticalQuadrotor, rollout  # noqa: E402
+from reachsafe.systems import DiscretizedSystem, LinearSystem, System, VerticalQuadrotor, rollout
 
 __all__ = [
     "Ball", "Box", "CallableOracle", "Complement", "ControlScheme", "DiscretizedSystem", "Empty", "Environment",

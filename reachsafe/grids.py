@@ -4,9 +4,9 @@ import dataclasses
 import tomllib
 from pathlib import Path
 
+import hj_reachability as hj
 import jax.numpy as jnp
 import numpy as np
-import hj_reachability as hj
 
 from reachsafe.errors import ReachsafeError, check_finite
 
@@ -56,8 +56,12 @@ class GridSpec:
     @property
     def spacings(self) -> np.ndarray:
         """Node spacing per dimension (periodic dimensions exclude the endpoint, as hj does)."""
-        return np.array([(h - l) / (n if i in self.periodic else n - 1)
-                         for i, (l, h, n) in enumerate(zip(self.lo, self.hi, self.shape))])
+        return np.array([axis[1] - axis[0] for axis in self.axes()])
+
+    def axes(self) -> list[np.ndarray]:
+        """Node coordinates per dimension, as ``hj.Grid.coordinate_vectors`` has them."""
+        return [np.linspace(lo, hi, n, endpoint=i not in self.periodic)
+                for i, (lo, hi, n) in enumerate(zip(self.lo, self.hi, self.shape))]
 
     def to_hj(self) -> hj.Grid:
         """The ``hj_reachability.Grid`` of this definition."""

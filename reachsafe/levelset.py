@@ -10,10 +10,10 @@ Interpolation: ``hj.Grid.interpolate`` returns NaN off the domain; here a value 
 (unsafe, so no NaN reaches a decision) and gradients are taken at the state clipped onto the domain.
 """
 
+import hj_reachability as hj
 import jax
 import jax.numpy as jnp
 import numpy as np
-import hj_reachability as hj
 from flax import struct
 from scipy import ndimage
 
@@ -61,8 +61,10 @@ class ValueTube:
     def shifted(self, d) -> "ValueTube":
         """The tube of phi(e; d) when phi's sets are inflated/contracted by ``d``: V - d.
 
-        Exact: inflating every set by d lowers the margin l by d everywhere, and both the min over time and the
-        max over controls commute with a constant shift (the tests check this against a re-solve)."""
+        Exact for the PDE: inflating every set by d lowers the margin l by d, and both the min over time and
+        the max over controls commute with a constant shift. Numerically, hj's extrapolate-away-from-zero
+        boundary condition depends on the sign of the values at the domain edge, so a re-solve differs from
+        V - d near the edges; over X0 the two agree to about 1e-6 (see the tests)."""
         return self.replace(values=self.values - d)
 
 
@@ -99,8 +101,7 @@ def _gradients(grid, values):
 
 def box_mask(grid_spec: GridSpec, lo, hi) -> np.ndarray:
     """Boolean mask of the grid nodes inside the box [lo, hi] (e.g. X0)."""
-    axes = [np.linspace(l, h, n) for l, h, n in zip(grid_spec.lo, grid_spec.hi, grid_spec.shape)]
-    mesh = np.stack(np.meshgrid(*axes, indexing="ij"), -1)
+    mesh = np.stack(np.meshgrid(*grid_spec.axes(), indexing="ij"), -1)
     tol = 1e-9 * np.maximum(1.0, np.abs(mesh))
     return np.all((mesh >= np.asarray(lo) - tol) & (mesh <= np.asarray(hi) + tol), axis=-1)
 

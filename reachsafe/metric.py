@@ -118,7 +118,7 @@ def _scores(envs, y_model, y_system):
 def _execute(problem: Problem, oracle, seed, indices, d, feasible):
     """Draw samples ``indices``, run them on the system, and score them."""
     draws = draw(problem, seed, indices, d, feasible=feasible)
-    if problem.feedback or not feasible:
+    if problem.feedback:
         scheme, params = (problem.candidates if feasible else problem.scheme), draws.params
     else:
         scheme, params = Replay(), draws.model_controls

@@ -13,7 +13,7 @@ import abc
 import concurrent.futures
 import dataclasses
 import functools
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp

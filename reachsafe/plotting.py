@@ -4,9 +4,9 @@ example's E_spec fractions."""
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.lines import Line2D
 
 QUADROTOR_SETS = [  # (key, label, colour, line style)
     ("E_S", r"$E_S$ (system, ground truth)", "red", "-"),
@@ -22,7 +22,7 @@ def quadrotor_figure(out: dict, witness_trajectory=None):
     and the initial states of the SPEC witnesses (system violations); optionally the model and system
     altitude of the largest witness. ``out`` is what ``reachsafe.cases.quadrotor.run_case`` returns."""
     r, grid = out["results"], out["grid"]
-    z, v = (np.linspace(lo, hi, n) for lo, hi, n in zip(grid.lo, grid.hi, grid.shape))
+    z, v = grid.axes()
     ncols = 2 if witness_trajectory is not None else 1
     fig, axes = plt.subplots(1, ncols, figsize=(6.2 * ncols, 5.2), squeeze=False)
     ax = axes[0, 0]
@@ -33,7 +33,8 @@ def quadrotor_figure(out: dict, witness_trajectory=None):
     ax.plot([0.5, 2.5, 2.5, 0.5, 0.5], [-3, -3, 4, 4, -3], color="0.4", ls="--", lw=0.8)
     handles = []
     for key, label, colour, style in QUADROTOR_SETS:
-        ax.contour(z, v, np.asarray(out["values"][key]).T, levels=[0.0], colors=colour, linestyles=style, linewidths=1.8)
+        ax.contour(z, v, np.asarray(out["values"][key]).T, levels=[0.0], colors=colour, linestyles=style,
+                   linewidths=1.8)
         area = r["area"][key]
         handles.append(Line2D([], [], color=colour, ls=style, lw=1.8, label=f"{label}: {100 * area:.1f}% of X0"))
     x0 = np.array([w["x0"] for w in r["witnesses"]]).reshape(-1, 2)

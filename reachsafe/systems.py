@@ -11,9 +11,9 @@ import abc
 import dataclasses
 import functools
 
+import hj_reachability as hj
 import jax
 import jax.numpy as jnp
-import hj_reachability as hj
 
 from reachsafe.errors import ReachsafeError, check_finite
 
@@ -68,7 +68,7 @@ class _QuadrotorDynamics(hj.ControlAndDisturbanceAffineDynamics):
         return jnp.zeros((2, 1))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _quadrotor_dynamics(k: float, g: float) -> _QuadrotorDynamics:
     # hj_reachability hashes dynamics by identity: one instance per parameter value avoids recompiles.
     return _QuadrotorDynamics(k, g)

@@ -19,8 +19,7 @@ from reachsafe.controllers import FilteredNominal, OpenLoopUniform
 from reachsafe.errors import ReachsafeError
 from reachsafe.grids import GridSpec
 from reachsafe.levelset import area_fraction, contained
-from reachsafe.metric import (estimate_spec, estimate_spec_informative, estimate_ssm, exceedance,
-                              scenario_size)
+from reachsafe.metric import estimate_spec, estimate_spec_informative, estimate_ssm, exceedance, scenario_size
 from reachsafe.resolve import Resolver, solve_concurrently
 from reachsafe.safety_filter import SafetyFilter
 from reachsafe.sampling import Problem, UniformInitialStates
@@ -60,8 +59,7 @@ def closed_form_safe_mask(grid_spec: GridSpec, k: float, g: float = -9.8, durati
     extreme altitude stays in [0.5, 2.5]. Returns a mask over the grid nodes."""
     if not g < 0 < k + g:
         raise ReachsafeError(f"the closed form needs g < 0 < k + g, got k={k}, g={g}")
-    z, v = np.meshgrid(*(np.linspace(lo, hi, n) for lo, hi, n in zip(grid_spec.lo, grid_spec.hi, grid_spec.shape)),
-                       indexing="ij")
+    z, v = np.meshgrid(*grid_spec.axes(), indexing="ij")
 
     def extreme(a):  # extreme altitude while decelerating with a (opposite sign to v) for at most `duration`
         t_stop = np.minimum(-v / a, duration)
@@ -147,3 +145,17 @@ def run_case(case: str, grid_spec: GridSpec = DEFAULT_GRID, *, n=None, eps=None,
                        **{name: np.asarray(model_sets.tube(d).values[-1]) for name, d in distances.items()}},
             "estimates": {"d_a": d_a, "d_a2": d_a2, "d_b": d_b, "d_b_informative": d_b_inf},
             "problem": problem, "system": system}
+
+
+def python_simulator(k: float = K_SYSTEM, g: float = -9.8, dt: float = 0.01):
+    """The vertical quadrotor as a plain Python/NumPy oracle ``fn(x0, policy, horizon) -> z (H+1, 1)``, the way
+    a third-party simulator enters reachsafe (``CallableOracle``); same exact zero-order-hold step."""
+    def simulate(x0, policy, horizon):
+        z, v = float(x0[0]), float(x0[1])
+        out = [z]
+        for t in range(horizon):
+            a = k * float(policy(np.array([z, v]), t)[0]) + g
+            z, v = z + dt * v + 0.5 * dt ** 2 * a, v + dt * a
+            out.append(z)
+        return np.array(out)[:, None]
+    return simulate

@@ -1,0 +1,87 @@
+"""Benchmarks, measured side by side in one run on this machine.
+
+    python experiments/benchmark.py [--sizes 101 201 401]
+
+1. HJ solve time per grid size, compile time separated (first call minus a second, warm call).
+2. A re-solve at a new d: its time, and that it compiles nothing.
+3. SPEC estimation (optimistic quadrotor, N = 2964, H = 100): vectorised (vmap + lax.scan) against a
+   straightforward per-sample Python loop (one draw, one NumPy simulation calling the filter each step, one
+   distance per sample); both must give the same d^b.
+"""
+
+import argparse
+import platform
+import time
+
+import numpy as np
+
+import reachsafe as rs
+from reachsafe import oracles
+from reachsafe.cases import quadrotor as q
+
+
+def spec_loop(problem, simulate, n, seed):
+    """Algorithm 1 one sample at a time, the way one would write it without vectorisation."""
+    d_max = 0.0
+    for i in range(n):
+        draws = rs.draw(problem, seed, np.array([i]))
+        if not bool(draws.accepted[0]):
+            continue
+        params = jax_tree_first(draws.params)
+        y_system = simulate(np.asarray(draws.envs.x0[0]),
+                            lambda x, t: np.asarray(oracles._control(problem.candidates, params, x, t)),
+                            problem.horizon)
+        spec = jax_tree_first(draws.envs.spec)
+        d_max = max(d_max, float(rs.spec_distance(spec, draws.model_outputs[0], y_system)))
+    return d_max
+
+
+def jax_tree_first(tree):
+    import jax
+    return jax.tree_util.tree_map(lambda leaf: leaf[0], tree)
+
+
+def timed(fn):
+    start = time.perf_counter()
+    value = fn()
+    return value, time.perf_counter() - start
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[101, 201, 401])
+    parser.add_argument("--samples", type=int, default=2964)
+    args = parser.parse_args(argv)
+    print(f"machine: {platform.processor() or platform.machine()}, {platform.system()}, "
+          f"python {platform.python_version()}")
+
+    system, model = rs.VerticalQuadrotor(k=12.0), rs.VerticalQuadrotor(k=13.2)
+    print("\n1. HJ solve of the optimistic model, H = 100 slices")
+    print(f"   {'grid':>9} {'first call [s]':>15} {'warm [s]':>9} {'compile [s]':>12}")
+    resolvers = {}
+    for size in sorted(set(args.sizes) | {201}):
+        grid = rs.GridSpec(lo=(0.0, -5.0), hi=(3.0, 6.0), shape=(size, size))
+        resolvers[size] = rs.Resolver(model, grid, q.quadrotor_spec(), q.HORIZON, (q.X0_LO, q.X0_HI))
+        _, first = timed(lambda: resolvers[size].tube(0.0))
+        _, second = timed(lambda: resolvers[size].tube(0.05))
+        print(f"   {size:>4}x{size:<4} {first:>15.2f} {second:>9.2f} {first - second:>12.2f}")
+
+    sets = resolvers[201]
+    before = rs.solver_compilations()
+    _, resolve = timed(lambda: sets.tube(0.123))
+    print(f"\n2. re-solve at a new d on 201x201: {resolve:.2f} s, "
+          f"new compilations: {rs.solver_compilations() - before}")
+
+    problem = q.quadrotor_problem(model, sets)
+    n, seed = args.samples, q.DEFAULT_SEED
+    _, cold = timed(lambda: rs.estimate_spec(problem, system, n=n, seed=seed))
+    vectorised, warm = timed(lambda: rs.estimate_spec(problem, system, n=n, seed=seed))
+    looped, loop_time = timed(lambda: spec_loop(problem, q.python_simulator(12.0), n, seed))
+    assert looped == vectorised.value, (looped, vectorised.value)
+    print(f"\n3. SPEC, N = {n}, H = {q.HORIZON}, 201x201 tube: d_b = {vectorised.value:.4f} on both paths")
+    print(f"   vectorised: {warm:.3f} s warm ({cold:.2f} s first call, with compile)")
+    print(f"   per-sample Python loop: {loop_time:.1f} s  ->  {loop_time / warm:.0f}x faster vectorised")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,5 @@
+import sys
+
+from reachsafe.cli import main
+
+sys.exit(main())

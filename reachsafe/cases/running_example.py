@@ -1,0 +1,166 @@
+"""The paper's running example (Sections 4 and 6): a linear system with an LQR control scheme.
+
+S: x(t+1) = [[2, 0], [0, 0.1]] x(t) + [1, 0]^T u(t); the abstraction M has B = [1, 0.1]^T. From x0 = 0, reach
+the ball ||x(H) - x*|| < gamma = 0.5 at H = 20, with x* = [x1*, 0], x1* ~ Uniform[-4, 4] (R(t) is the whole
+plane before H; no avoid set). Pi(e) = {LQR(q, x*) : 0.1 <= q <= 100}, designed on M with Q = q I, R = 1.
+
+Design choices (the paper leaves them open):
+- Finite-horizon LQR over H with terminal weight Q: x* is not an equilibrium of M (holding x1* needs
+  u = -x1*, which drives x2 to -x1*/9), so the regulator needs an affine term; the finite-horizon tracking
+  Riccati recursion gives the exact optimum u(t) = -K(t) x - k(t) of the quadratic cost, no equilibrium
+  needed, and honours the horizon the spec is written on.
+- q ~ Uniform[0.1, 100]. For the extreme targets |x1*| near 4 only q >~ 10 brings M within gamma (holding
+  x1* drives x2 to about -x1*/9, which a soft regulator does not fight), so a uniform q finds a feasible
+  controller within a few draws, as the paper reports (within 3); a log-uniform q would spend two thirds of
+  its draws below 10 and needs many more tries at the extremes.
+- The controller u is the control sequence LQR(q) produces on M, replayed open loop on S (the paper applies
+  one sequence u to both). Run as feedback on S's own state (x2 = 0 on S) it would be a different input.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from reachsafe.controllers import ControlScheme
+from reachsafe.metric import estimate_spec, estimate_ssm, scenario_size
+from reachsafe.sampling import Environment, EnvironmentDistribution, Problem
+from reachsafe.spec import Ball, Spec
+from reachsafe.systems import LinearSystem, rollout
+
+A = np.array([[2.0, 0.0], [0.0, 0.1]])
+B_SYSTEM = np.array([[1.0], [0.0]])
+B_MODEL = np.array([[1.0], [0.1]])
+HORIZON = 20
+GAMMA = 0.5
+Q_RANGE = (0.1, 100.0)
+TARGET_RANGE = (-4.0, 4.0)
+
+
+@struct.dataclass
+class TargetEnvironments(EnvironmentDistribution):
+    """e = x* = [x1*, 0] with x1* ~ Uniform[lo, hi]; x0 = 0; reach ||x(H) - x*|| < gamma at t = H only."""
+
+    lo: float
+    hi: float
+    gamma: float
+    horizon: int = struct.field(pytree_node=False)
+
+    def sample(self, key):
+        return target_environment(jax.random.uniform(key, minval=self.lo, maxval=self.hi), self.gamma,
+                                  self.horizon)
+
+
+def target_environment(x1_target, gamma=GAMMA, horizon=HORIZON) -> Environment:
+    center = jnp.stack([x1_target, jnp.zeros_like(x1_target)])
+    return Environment(x0=jnp.zeros(2), spec=Spec.make(horizon, reach=Ball(center, jnp.asarray(gamma)),
+                                                       reach_times=[horizon]))
+
+
+def tracking_lqr(A, B, q, target, horizon):
+    """Finite-horizon LQR to a target that need not be an equilibrium: minimises
+    sum_{t<H} (x-x*)' qI (x-x*) + u' u + (x_H-x*)' qI (x_H-x*) for x+ = A x + B u.
+
+    Backward recursion on V_t(x) = x' P x + 2 s' x + c: K = (R + B'PB)^-1 B'PA, k = (R + B'PB)^-1 B's,
+    P <- Q + A'P(A - BK), s <- -Q x* + (A - BK)' s. Returns gains K (H, n_u, n_x), k (H, n_u) with
+    u(t) = -(K(t) x + k(t))."""
+    n_x, n_u = B.shape
+    Q, R = q * jnp.eye(n_x), jnp.eye(n_u)
+
+    def back(carry, _):
+        P, s = carry
+        S = R + B.T @ P @ B
+        K = jnp.linalg.solve(S, B.T @ P @ A)
+        k = jnp.linalg.solve(S, B.T @ s)
+        closed = A - B @ K
+        return (Q + A.T @ P @ closed, -Q @ target + closed.T @ s), (K, k)
+
+    _, (K, k) = jax.lax.scan(back, (Q, -Q @ target), None, length=horizon)
+    return K[::-1], k[::-1]
+
+
+@struct.dataclass
+class LQRScheme(ControlScheme):
+    """Pi(e) = {LQR(q, x*)}: q ~ Uniform[q_lo, q_hi], gains designed on the model (A, B) for the
+    environment's target x* (the center of its reach ball). Parameters: (K, k, q)."""
+
+    A: jax.Array
+    B: jax.Array
+    q_lo: float
+    q_hi: float
+    horizon: int = struct.field(pytree_node=False)
+
+    def draw(self, key, env, d):
+        q = jax.random.uniform(key, minval=self.q_lo, maxval=self.q_hi)
+        return self.gains(q, env.spec.reach.center) + (q,)
+
+    def gains(self, q, target):
+        return tracking_lqr(self.A, self.B, q, target, self.horizon)
+
+    def control(self, params, x, t):
+        K, k, _ = params
+        return -(K[t] @ x + k[t])
+
+
+def running_example_problem(B_model=B_MODEL, feedback: bool = False, max_tries: int = 50) -> Problem:
+    model = LinearSystem(A, B_model)
+    scheme = LQRScheme(jnp.asarray(A), jnp.asarray(B_model, dtype=float), *Q_RANGE, horizon=HORIZON)
+    return Problem(model=model, environments=TargetEnvironments(*TARGET_RANGE, GAMMA, horizon=HORIZON),
+                   scheme=scheme, horizon=HORIZON, feedback=feedback, max_tries=max_tries)
+
+
+def terminal_errors(problem: Problem, system: LinearSystem, targets, qs):
+    """||x(H) - x*|| for model and system, for every target x1* (T,) and every q (Q,): two (T, Q) arrays.
+    The system gets the model's control sequence (or, with ``problem.feedback``, the same feedback law)."""
+    model, scheme, horizon = problem.model, problem.scheme, problem.horizon
+
+    def one(x1, q):
+        env = target_environment(x1, GAMMA, horizon)
+        center = env.spec.reach.center
+        params = scheme.gains(q, center) + (q,)
+        xs_m, us = rollout(model, lambda x, t: scheme.control(params, x, t), env.x0, horizon)
+        law = (lambda x, t: scheme.control(params, x, t)) if problem.feedback else (lambda x, t: us[t])
+        xs_s, _ = rollout(system, law, env.x0, horizon)
+        return jnp.linalg.norm(xs_m[-1] - center), jnp.linalg.norm(xs_s[-1] - center)
+
+    grid = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, 0)), in_axes=(0, None)))
+    err_m, err_s = grid(jnp.asarray(targets), jnp.asarray(qs))
+    return np.asarray(err_m), np.asarray(err_s)
+
+
+def safe_fraction(errors, d: float, gamma: float = GAMMA) -> float:
+    """Fraction of targets for which some q satisfies phi(e; d): ||x(H) - x*|| < gamma - d."""
+    return float(np.mean(np.any(errors < gamma - d, axis=1)))
+
+
+def run(*, n=None, eps=None, beta=None, seed: int = 0, B_system=B_SYSTEM, n_targets: int = 801,
+        n_q: int = 400) -> dict:
+    """d^a and d^b of the running example, E_spec(d) fractions, and the closed-loop variant for comparison."""
+    n, eps, beta = scenario_size(n, eps, beta)
+    system = LinearSystem(A, B_system)
+    problem = running_example_problem()
+    d_a = estimate_ssm(problem, system, n=n, seed=seed)
+    d_b = estimate_spec(problem, system, n=n, seed=seed)
+    feedback = running_example_problem(feedback=True)
+    closed_loop = {"d_a": estimate_ssm(feedback, system, n=n, seed=seed).value,
+                   "d_b": estimate_spec(feedback, system, n=n, seed=seed).value}
+
+    targets = np.linspace(*TARGET_RANGE, n_targets)
+    qs = np.geomspace(*Q_RANGE, n_q)
+    err_m, err_s = terminal_errors(problem, system, targets, qs)
+    ds = np.linspace(0.0, GAMMA, 101)
+    results = {
+        "eps": eps, "beta": beta, "n_samples": n, "seed": seed, "horizon": HORIZON, "gamma": GAMMA,
+        "q_distribution": "uniform on [0.1, 100]", "controller_on_system": "open-loop replay",
+        "d_a": d_a.value, "d_b": d_b.value,
+        "max_rejections": d_b.max_tries - 1, "rejections": d_b.rejections,
+        "null_controllers": d_b.null_controllers, "system_violations": d_b.system_violations,
+        "E_spec_fraction": {"d_a": safe_fraction(err_m, d_a.value), "d_b": safe_fraction(err_m, d_b.value),
+                            "system": safe_fraction(err_s, 0.0)},
+        "reach_radius_for_model": {"d_a": GAMMA - d_a.value, "d_b": GAMMA - d_b.value},
+        "closed_loop_on_system": closed_loop,
+        "counts": {e.metric: e.summary(max_witnesses=10) for e in (d_a, d_b)},
+        "fraction_grid": {"targets": n_targets, "q_values": n_q},
+    }
+    curve = {"d": ds, "fraction": np.array([safe_fraction(err_m, d) for d in ds])}
+    return {"results": results, "curve": curve, "estimates": {"d_a": d_a, "d_b": d_b}, "problem": problem}

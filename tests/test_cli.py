@@ -1,0 +1,63 @@
+import json
+import subprocess
+import sys
+
+import pytest
+from conftest import ROOT
+
+from reachsafe import cli
+
+REQUIRED = {"case", "k_system", "k_model", "eps", "beta", "n_samples", "d_a", "d_a2", "d_b", "area",
+            "contained", "witnesses", "timings", "leak", "guarantee", "d_b_informative"}
+
+
+def test_quadrotor_command_writes_results_and_figure(tmp_path, coarse_grid_file):
+    out = tmp_path / "opt"
+    code = cli.main(["quadrotor", "--case", "optimistic", "--grid", str(coarse_grid_file), "--samples", "400",
+                     "--out", str(out), "--quiet"])
+    assert code == 0
+    r = json.loads((out / "results.json").read_text())
+    assert REQUIRED <= set(r)
+    assert set(r["area"]) >= {"E_S", "E_spec_0", "E_spec_d_a2", "E_spec_d_b"}
+    assert set(r["contained"]) >= {"E_spec_0_in_E_S", "E_spec_d_b_in_E_S", "E_spec_d_a2_in_E_S"}
+    assert set(r["leak"]) >= {"E_spec_0", "E_spec_d_b"} and set(r["guarantee"]) >= {"fresh_samples",
+                                                                                     "exceed_fraction"}
+    assert r["n_samples"] == 400 and r["k_model"] == pytest.approx(13.2)
+    assert r["d_b"] > 0 and r["d_a2"] > r["d_b"] and not r["contained"]["E_spec_0_in_E_S"]
+    assert r["area"]["E_spec_d_b"] > r["area"]["E_spec_d_a2"]
+    assert r["leak"]["E_spec_d_b"] < r["leak"]["E_spec_0"]
+    assert r["witnesses"] and all(w["distance"] > 0 for w in r["witnesses"])
+    assert (out / "figure.png").stat().st_size > 10_000
+
+
+def test_experiment_script_runs_both_cases(tmp_path, coarse_grid_file):
+    result = subprocess.run([sys.executable, str(ROOT / "experiments" / "quadrotor_figures.py"), "--grid",
+                             str(coarse_grid_file), "--samples", "200", "--out", str(tmp_path)],
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    conservative = json.loads((tmp_path / "conservative" / "results.json").read_text())
+    assert conservative["d_b"] == 0.0 and conservative["contained"]["E_spec_0_in_E_S"]
+    assert "optimistic" in result.stdout and "d_a2" in result.stdout
+
+
+@pytest.mark.parametrize("args, message", [
+    (["quadrotor", "--case", "reckless"], "invalid choice: 'reckless'"),
+    (["quadrotor", "--case", "optimistic", "--eps", "1.5"], "eps must lie in the open interval (0, 1), got 1.5"),
+    (["quadrotor", "--case", "optimistic", "--beta", "0"], "beta must lie in the open interval (0, 1), got 0.0"),
+    (["quadrotor", "--case", "optimistic", "--eps", "nan"], "eps must be a finite number"),
+    (["quadrotor", "--case", "optimistic", "--samples", "0"], "number of samples must be a positive integer"),
+    (["quadrotor", "--case", "optimistic", "--grid", "/nonexistent/grid.toml"], "cannot read grid file"),
+])
+def test_bad_input_gives_one_line_and_exit_2(args, message, tmp_path):
+    result = subprocess.run([sys.executable, "-m", "reachsafe.cli", *args, "--out", str(tmp_path)],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in result.stderr
+
+
+def test_grid_that_does_not_cover_x0_is_rejected(tmp_path, capsys):
+    grid = tmp_path / "small.toml"
+    grid.write_text('lo = [0.4, -3.5]\nhi = [2.6, 4.5]\nshape = [41, 41]\nnames = ["z", "v_z"]\n')
+    assert cli.main(["quadrotor", "--case", "conservative", "--grid", str(grid), "--out", str(tmp_path)]) == 2
+    assert "does not cover X0 with margin in z" in capsys.readouterr().err

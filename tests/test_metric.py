@@ -1,0 +1,138 @@
+import numpy as np
+import pytest
+from conftest import problem
+
+import reachsafe as rs
+from reachsafe import metric
+from reachsafe.cases import quadrotor as q
+
+SYSTEM = rs.VerticalQuadrotor(k=12.0)
+
+
+def test_sample_count_matches_the_paper():
+    assert rs.sample_count(0.01, 1e-6) == 2964
+    assert rs.sample_count(0.1, 0.5) == 34
+    assert rs.eps_for(2964, 1e-6) == pytest.approx(0.01, rel=1e-3)
+
+
+@pytest.mark.parametrize("eps, beta, bad", [(0.0, 1e-6, "eps"), (1.0, 1e-6, "eps"), (0.01, 1.5, "beta"),
+                                            (float("nan"), 1e-6, "eps"), (0.01, float("inf"), "beta")])
+def test_bad_eps_beta(eps, beta, bad):
+    with pytest.raises(rs.ReachsafeError, match=f"{bad} must"):
+        rs.sample_count(eps, beta)
+
+
+def test_samples_and_eps_are_exclusive():
+    with pytest.raises(rs.ReachsafeError, match="either"):
+        rs.estimate_spec(problem(12.0), SYSTEM, n=10, eps=0.1)
+
+
+def test_all_metrics_vanish_when_system_equals_model():
+    p = problem(12.0)
+    for est in (rs.estimate_ssm(p, SYSTEM, n=300), rs.estimate_ssm(p, SYSTEM, n=300, feasible_only=True),
+                rs.estimate_spec(p, SYSTEM, n=300), rs.estimate_spec_informative(p, SYSTEM, n=300)):
+        assert est.value == 0.0, est.metric
+    assert rs.estimate_spec(p, SYSTEM, n=300).system_violations == 0
+
+
+def test_conservative_abstraction_has_zero_spec_distance():
+    est = rs.estimate_spec(problem(10.8), SYSTEM, n=1000, seed=1)
+    assert est.value == 0.0 and est.system_violations == 0 and est.witnesses == ()
+    assert est.null_controllers > 0  # x0 outside the model's safe set
+
+
+def test_optimistic_abstraction_has_positive_spec_distance_below_ssm():
+    p = problem(13.2)
+    d_b = rs.estimate_spec(p, SYSTEM, n=1000, seed=1)
+    d_a2 = rs.estimate_ssm(p, SYSTEM, n=1000, seed=1, feasible_only=True)
+    assert 0.1 < d_b.value < d_a2.value
+    assert d_b.system_violations == len(d_b.witnesses) > 0
+    top = d_b.witnesses[0]
+    assert top.distance == d_b.value and top.violation_time >= 0 and top.model_robustness == top.distance
+    # every witness is a violation with 0 < d_i = robustness of the model trajectory
+    assert all(0 < w.distance == w.model_robustness for w in d_b.witnesses)
+
+
+def test_ssm_matches_the_paper_order_of_magnitude():
+    """i.i.d. uniform controls: |dz| grows like dk E[u] t^2 / 2 = 1.2 * 0.5 / 2 = 0.3 m after 1 s."""
+    est = rs.estimate_ssm(problem(13.2), SYSTEM, n=500)
+    assert 0.28 < est.value < 0.4
+
+
+def test_python_oracle_gives_the_same_estimate_as_the_vectorised_system():
+    p = problem(13.2)
+    vectorised = rs.estimate_spec(p, SYSTEM, n=60, seed=4)
+    looped = rs.estimate_spec(p, q.python_simulator(12.0), n=60, seed=4)
+    threaded = rs.estimate_spec(p, rs.CallableOracle(q.python_simulator(12.0), workers=2), n=60, seed=4)
+    assert vectorised.system_violations > 0
+    for other in (looped, threaded):
+        assert other.value == vectorised.value
+        np.testing.assert_array_equal(other.distances, vectorised.distances)
+        assert [w.index for w in other.witnesses] == [w.index for w in vectorised.witnesses]
+    ssm_vectorised = rs.estimate_ssm(p, SYSTEM, n=60, seed=4)
+    ssm_looped = rs.estimate_ssm(p, q.python_simulator(12.0), n=60, seed=4)
+    np.testing.assert_allclose(ssm_looped.distances, ssm_vectorised.distances, rtol=0, atol=1e-12)
+
+
+def test_samples_do_not_depend_on_n():
+    p = problem(13.2)
+    small, large = rs.estimate_spec(p, SYSTEM, n=100, seed=9), rs.estimate_spec(p, SYSTEM, n=300, seed=9)
+    np.testing.assert_array_equal(small.distances, large.distances[:100])
+
+
+def test_failed_oracle_calls_are_counted_and_never_safe():
+    simulate = q.python_simulator(12.0)
+    calls = {"n": 0}
+
+    def flaky(x0, policy, horizon):
+        calls["n"] += 1
+        if calls["n"] % 3 == 0:
+            raise RuntimeError("simulator crashed")
+        if calls["n"] % 3 == 1:
+            return np.full((horizon + 1, 1), np.nan)
+        return simulate(x0, policy, horizon)
+
+    p = problem(12.0)
+    est = rs.estimate_spec(p, flaky, n=30, seed=2)
+    accepted = 30 - est.null_controllers
+    assert est.oracle_failures == est.system_violations > 0
+    assert est.oracle_failures >= accepted * 2 // 3 - 1
+    assert est.value > 0  # unknown outcomes count as violations: the model's robustness becomes the distance
+    assert any("RuntimeError: simulator crashed" in m for m in est.failure_messages)
+    assert all(w.oracle_failure is not None for w in est.witnesses)
+    ssm = rs.estimate_ssm(p, flaky, n=30, seed=2)
+    assert ssm.value == np.inf
+
+
+def test_wrong_oracle_output_shape_is_a_failure():
+    est = rs.estimate_spec(problem(12.0), lambda x0, policy, horizon: np.zeros(3), n=5, seed=0)
+    assert est.oracle_failures == 5 - est.null_controllers
+    assert "shape" in est.failure_messages[0]
+
+
+def test_informative_variant_is_independent_of_block_size(monkeypatch):
+    p = problem(13.2)
+    reference = rs.estimate_spec_informative(p, SYSTEM, n=400, seed=3)
+    monkeypatch.setattr(metric, "INFORMATIVE_BLOCK", 7)
+    small_blocks = rs.estimate_spec_informative(p, SYSTEM, n=400, seed=3)
+    np.testing.assert_array_equal(reference.distances, small_blocks.distances)
+    # each violation raises the running max, so violating distances increase with the sample index
+    violating = [w for w in sorted(reference.witnesses, key=lambda w: w.index)]
+    assert len(violating) > 1
+    assert all(a.distance < b.distance for a, b in zip(violating, violating[1:]))
+    assert reference.value >= rs.estimate_spec(p, SYSTEM, n=400, seed=3).value
+
+
+def test_exceedance_of_fresh_samples_is_within_eps():
+    p = problem(13.2)
+    est = rs.estimate_spec(p, SYSTEM, n=600, seed=0)
+    assert rs.exceedance(p, SYSTEM, est.value, n=600, seed=1) <= est.eps
+    assert rs.exceedance(p, SYSTEM, 0.0, n=600, seed=1) > 0.1
+
+
+def test_replay_reproduces_a_witness():
+    p = problem(13.2)
+    est = rs.estimate_spec(p, SYSTEM, n=200, seed=0)
+    w = est.witnesses[0]
+    y_model, y_system, accepted = metric.replay(p, SYSTEM, est, w.index)
+    assert accepted and np.min(y_system) <= 0.5 and np.min(y_model) - 0.5 == pytest.approx(w.distance)

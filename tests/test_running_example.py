@@ -1,0 +1,92 @@
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import reachsafe as rs
+from reachsafe.cases import running_example as rex
+
+SYSTEM = rs.LinearSystem(rex.A, rex.B_SYSTEM)
+
+
+def brute_force_lqr_controls(A, B, q, target, horizon):
+    """The optimal open-loop sequence of the same quadratic cost, by linear least squares over u."""
+    n_x, n_u = B.shape
+    # x_t = sum_{s<t} A^{t-1-s} B u_s (x0 = 0): stack the maps u -> x_t, t = 1..H
+    rows = []
+    for t in range(1, horizon + 1):
+        rows.append(np.hstack([np.linalg.matrix_power(A, t - 1 - s) @ B if s < t else np.zeros((n_x, n_u))
+                               for s in range(horizon)]))
+    G = np.vstack(rows)
+    sq = np.sqrt(q)
+    lhs = np.vstack([sq * G, np.eye(horizon * n_u)])
+    rhs = np.concatenate([sq * np.tile(target, horizon), np.zeros(horizon * n_u)])
+    return np.linalg.lstsq(lhs, rhs, rcond=None)[0]
+
+
+@pytest.mark.parametrize("q, x1", [(0.1, 3.7), (2.0, -1.5), (100.0, 4.0)])
+def test_tracking_lqr_is_the_optimum_of_its_cost(q, x1):
+    target = np.array([x1, 0.0])
+    K, k = rex.tracking_lqr(jnp.asarray(rex.A), jnp.asarray(rex.B_MODEL), q, jnp.asarray(target), rex.HORIZON)
+    model = rs.LinearSystem(rex.A, rex.B_MODEL)
+    _, us = rs.rollout(model, lambda x, t: -(K[t] @ x + k[t]), jnp.zeros(2), rex.HORIZON)
+    expected = brute_force_lqr_controls(rex.A, rex.B_MODEL, q, target, rex.HORIZON)
+    np.testing.assert_allclose(np.asarray(us)[:, 0], expected, atol=1e-6 * max(1.0, np.abs(expected).max()))
+
+
+def test_paper_setting_gives_zero_spec_distance_and_ssm_near_0_43():
+    """d^b = 0 exactly: x1 evolves identically on S and M under the same input, and S's x2 stays 0, so
+    ||x_S(H) - x*|| = |x1(H) - x1*| <= ||x_M(H) - x*||. d^a is the largest |x2| that M's input drives, about
+    0.1 * 4 / 0.9 = 0.44 for the extreme targets x1* = +-4 and stiff q; 2964 random (x1*, q) pairs land within
+    0.02 of it (the paper reports 0.43)."""
+    p = rex.running_example_problem()
+    d_b = rs.estimate_spec(p, SYSTEM, n=2964, seed=0)
+    d_a = rs.estimate_ssm(p, SYSTEM, n=2964, seed=0)
+    assert d_b.value == 0.0 and d_b.system_violations == 0
+    assert d_a.value == pytest.approx(0.43, abs=0.025)
+    assert d_b.max_tries <= 6 and d_b.null_controllers == 0
+
+
+def test_metrics_vanish_when_system_equals_model():
+    p = rex.running_example_problem()
+    model = rs.LinearSystem(rex.A, rex.B_MODEL)
+    assert rs.estimate_spec(p, model, n=500).value == 0.0
+    assert rs.estimate_ssm(p, model, n=500).value == 0.0
+
+
+def test_mismatch_in_x1_gives_positive_spec_distance_that_protects_the_system():
+    """With S's B = [0.8, 0]^T the x1 dynamics differ (x1_S(H) = 0.8 x1_M(H), so far targets fail; with 0.9
+    the 10 % shortfall stays below gamma = 0.5 for every target): d^b > 0.
+
+    Proposition 2 is deterministic for the true d^b, here found by brute force on a dense (x1*, q) grid: every
+    controller accepted for the reach ball shrunk by it keeps S in the original ball. The sampled estimate
+    sits (slightly) below the supremum, so with it Proposition 3 only bounds the violating fraction by eps."""
+    mismatched = rs.LinearSystem(rex.A, np.array([[0.8], [0.0]]))
+    p = rex.running_example_problem()
+    estimate = rs.estimate_spec(p, mismatched, n=2964, seed=0)
+    assert estimate.value > 0 and estimate.system_violations > 0
+    err_m, err_s = rex.terminal_errors(p, mismatched, np.linspace(-4, 4, 801), np.linspace(0.1, 100, 400))
+    robustness = rex.GAMMA - err_m
+    supremum = np.max(np.where((err_s >= rex.GAMMA) & (robustness > 0), robustness, 0.0))
+    assert estimate.value <= supremum + 1e-9 and estimate.value > 0.95 * supremum
+
+    def violating_fraction(d):
+        fresh = rs.draw(p, seed=1, indices=np.arange(1000), d=d)
+        accepted = np.asarray(fresh.accepted)
+        run = rs.JaxOracle(mismatched).run(rs.Replay(), fresh.model_controls, fresh.envs.x0, rex.HORIZON, 2)
+        centers = np.asarray(fresh.envs.spec.reach.center)
+        violated = np.linalg.norm(run.outputs[:, -1] - centers, axis=1) >= rex.GAMMA
+        assert accepted.sum() > 500
+        return np.count_nonzero(violated & accepted) / accepted.sum()
+
+    assert violating_fraction(supremum) == 0.0
+    assert violating_fraction(estimate.value) <= estimate.eps
+
+
+def test_run_reports_fractions():
+    out = rex.run(n=400, n_targets=161, n_q=60)
+    r = out["results"]
+    f = r["E_spec_fraction"]
+    assert r["d_b"] == 0.0 and f["d_b"] > f["d_a"]
+    assert f["d_b"] <= f["system"] + 1e-12  # E_spec(0) is inside E_S here
+    assert np.all(np.diff(out["curve"]["fraction"]) <= 0)  # E_spec(d) shrinks with d
+    assert r["max_rejections"] >= 0 and set(f) == {"d_a", "d_b", "system"}
