@@ -1,0 +1,289 @@
+"""From measured data to a better model: what the model gets wrong, which named effect causes it, the
+extended model, and the gain (issue: identify).
+
+Method (output error). Each flight is simulated from its own initial state (a fitted parameter) under the
+*recorded* commands, and the coefficients of the candidate effects are fitted by nonlinear least squares on
+the simulated-versus-measured z and v_z, each weighted by its noise level (estimated from second
+differences of the data). Because the simulated states are driven only by the recorded commands, the
+regressors carry no measurement noise, so closed-loop logs (commands computed from noisy measurements) do not
+bias the fit the way equation-error regression on differentiated data does. Effects are selected by
+stepwise BIC (forward additions with backward checks, a BIC drop of at least ``BIC_THRESHOLD`` each);
+coefficient uncertainty by a bootstrap over flights. Remaining structure is reported as ``unexplained`` when
+the lag-1 autocorrelation of the normalised z residuals exceeds ``WHITENESS_LIMIT`` (white measurement noise
+gives about 0; a smooth unmodelled drift gives nearly 1).
+"""
+
+import dataclasses
+import functools
+import itertools
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from reachsafe.effects import CATALOG, Effect
+from reachsafe.errors import ReachsafeError
+from reachsafe.flightdata import FlightLog
+
+BIC_THRESHOLD = 10.0
+"""Minimum BIC drop to name an effect ("very strong" evidence on the Kass-Raftery scale)."""
+WHITENESS_LIMIT = 0.3
+SUBSTEPS = 4
+MAX_ITERATIONS = 30
+WINDOW = 100
+"""Multi-step prediction window (samples): the quadrotor spec's horizon H."""
+
+
+@dataclasses.dataclass(frozen=True)
+class _Data:
+    """A flight log as padded arrays: x (N, T, 2), u (N, T), t (N, T) time since the flight began, mask (N, T)."""
+
+    x: np.ndarray
+    u: np.ndarray
+    t: np.ndarray
+    mask: np.ndarray
+    dt: float
+
+    @classmethod
+    def of(cls, log: FlightLog) -> "_Data":
+        n, T = len(log), max(len(t) for t in log.t)
+        x, u, t, mask = np.zeros((n, T, 2)), np.zeros((n, T)), np.zeros((n, T)), np.zeros((n, T), bool)
+        for i in range(n):
+            m = len(log.t[i])
+            x[i, :m], u[i, :m], t[i, :m], mask[i, :m] = log.x[i], log.u[i][:, 0], log.t[i] - log.t[i][0], True
+            x[i, m:], u[i, m:], t[i, m:] = log.x[i][-1], log.u[i][-1, 0], t[i, m - 1]
+        return cls(x, u, t, mask, log.dt)
+
+
+def noise_levels(log: FlightLog) -> np.ndarray:
+    """Measurement-noise std per state from second differences (robust: MAD), shape (n_x,)."""
+    second = np.concatenate([np.diff(x, 2, axis=0) for x in log.x])
+    return 1.4826 * np.median(np.abs(second - np.median(second, 0)), 0) / math.sqrt(6.0)
+
+
+@functools.cache
+def _simulator(effects: tuple):
+    """Jitted simulation of z' = v, v' = k thrust + g + sum of active effect terms, w' = (u - w) / tau (lag),
+    RK4 with SUBSTEPS per sample under zero-order hold. Returns states (N, T, 3) at the sample times."""
+    slices, start = [], 0
+    for e in effects:
+        slices.append(slice(start, start + len(e.params)))
+        start += len(e.params)
+    lag = [i for i, e in enumerate(effects) if e.lag]
+
+    def deriv(s, u, t, theta, active, k, g):
+        z, v, w = s
+        lag_on = active[lag[0]] > 0 if lag else False
+        tau = theta[slices[lag[0]]][0] if lag else 1.0
+        thrust = jnp.where(lag_on, w, u)
+        a = k * thrust + g
+        for e, sl, on in zip(effects, slices, active):
+            if not e.lag:
+                a = a + on * e.term(theta[sl], z, v, thrust, t, k)
+        return jnp.stack([v, a, jnp.where(lag_on, (u - w) / tau, 0.0)])
+
+    @jax.jit
+    def simulate(theta, active, x0, w0, u, t, dt, k, g):
+        def one(x0_i, w0_i, u_i, t_i):
+            def advance(s, inputs):
+                u_t, t_t = inputs
+                h = dt / SUBSTEPS
+                new = s
+                for j in range(SUBSTEPS):
+                    tj = t_t + j * h
+                    k1 = deriv(new, u_t, tj, theta, active, k, g)
+                    k2 = deriv(new + 0.5 * h * k1, u_t, tj + 0.5 * h, theta, active, k, g)
+                    k3 = deriv(new + 0.5 * h * k2, u_t, tj + 0.5 * h, theta, active, k, g)
+                    k4 = deriv(new + h * k3, u_t, tj + h, theta, active, k, g)
+                    new = new + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                return new, s
+            _, states = jax.lax.scan(advance, jnp.array([x0_i[0], x0_i[1], w0_i]), (u_i, t_i))
+            return states
+        return jax.vmap(one)(x0, w0, u, t)
+
+    def residual_one(theta, active, x0_i, w0_i, u_i, t_i, xm_i, wt_i, dt, k, g):
+        states = simulate(theta, active, x0_i[None], w0_i[None], u_i[None], t_i[None], dt, k, g)[0]
+        return (states[:, :2].reshape(-1) - xm_i) * wt_i
+
+    def linearised_one(theta, active, x0_i, *rest):
+        r = residual_one(theta, active, x0_i, *rest)
+        jq, jx = jax.jacfwd(residual_one, (0, 2))(theta, active, x0_i, *rest)
+        return r, jq, jx
+
+    axes = (None, None, 0, 0, 0, 0, 0, 0, None, None, None)
+    residuals = jax.jit(jax.vmap(residual_one, in_axes=axes))
+    linearised = jax.jit(jax.vmap(linearised_one, in_axes=axes))
+    return simulate, tuple(slices), (residuals, linearised)
+
+
+@dataclasses.dataclass(frozen=True)
+class Fit:
+    """A fitted model: active effect names, the full parameter vector, per-flight initial states, weighted
+    residual sum of squares ``rss`` over ``n`` residuals, and its BIC."""
+
+    active: tuple
+    theta: np.ndarray
+    x0: np.ndarray
+    rss: float
+    n: int
+    n_params: int
+
+    @property
+    def bic(self) -> float:
+        return self.n * math.log(self.rss / self.n) + self.n_params * math.log(self.n)
+
+
+class Identifier:
+    """Fits and selects effects for the vertical-quadrotor base model z' = v_z, v_z' = k u + g.
+
+    Args:
+        k: the thrust gain the user's model assumes; g: gravity.
+        effects: names of candidate effects (default: the whole catalog, user-registered ones included).
+    """
+
+    def __init__(self, k: float = 12.0, g: float = -9.8, effects=None):
+        names = tuple(CATALOG) if effects is None else tuple(effects)
+        unknown = [n for n in names if n not in CATALOG]
+        if unknown:
+            raise ReachsafeError(f"unknown effect(s) {unknown}; the catalog has {sorted(CATALOG)}")
+        if sum(CATALOG[n].lag for n in names) > 1:
+            raise ReachsafeError("at most one lag effect can be a candidate")
+        self.k, self.g = float(k), float(g)
+        self.effects: tuple[Effect, ...] = tuple(CATALOG[n] for n in names)
+        self.simulate, self.slices, self._residuals = _simulator(self.effects)
+
+    # -- simulation -------------------------------------------------------------------------------------
+    def _index(self, name):
+        return [e.name for e in self.effects].index(name)
+
+    def _active_mask(self, active):
+        return jnp.array([1.0 if e.name in active else 0.0 for e in self.effects])
+
+    def _theta(self, values: dict):
+        theta = np.concatenate([np.asarray(e.initial[0], float) for e in self.effects])
+        for name, params in values.items():
+            theta[self.slices[self._index(name)]] = params
+        return theta
+
+    def simulate_states(self, fit: Fit, data: _Data, x0=None):
+        """Simulated (N, T, 3) states of ``data``'s flights under ``fit`` from ``x0`` (default: the fit's)."""
+        return np.asarray(self.simulate(jnp.asarray(fit.theta), self._active_mask(fit.active),
+                                        jnp.asarray(fit.x0 if x0 is None else x0), jnp.asarray(data.u[:, 0]),
+                                        jnp.asarray(data.u), jnp.asarray(data.t), data.dt, self.k, self.g))
+
+    # -- fitting ----------------------------------------------------------------------------------------
+    def fit(self, data: _Data, sigma, active=(), start: Fit | None = None) -> Fit:
+        """Least-squares fit of the ``active`` effects' parameters and every flight's initial state; several
+        starts for effects with nonlinear parameters (a profile over them), the best kept."""
+        active = tuple(active)
+        free = np.concatenate([np.arange(self.slices[self._index(a)].start, self.slices[self._index(a)].stop)
+                               for a in active]).astype(int) if active else np.zeros(0, int)
+        lo = np.concatenate([[b[0] for b in CATALOG[a].bounds] for a in active]) if active else np.zeros(0)
+        hi = np.concatenate([[b[1] for b in CATALOG[a].bounds] for a in active]) if active else np.zeros(0)
+        mask = self._active_mask(active)
+        n, T = data.u.shape
+        weights = (data.mask[..., None] / np.asarray(sigma)).reshape(n, T * 2)
+        u, t, x_meas = jnp.asarray(data.u), jnp.asarray(data.t), jnp.asarray(data.x.reshape(n, T * 2))
+        w0, wts = jnp.asarray(data.u[:, 0]), jnp.asarray(weights)
+        base = self._theta({}) if start is None else start.theta.copy()
+
+        residuals, linearised = self._residuals
+        nq = len(free)
+        fixed = (mask,)
+
+        def full(q):
+            return jnp.asarray(base).at[free].set(q)
+        tail = (w0, u, t, x_meas, wts, data.dt, self.k, self.g)
+
+        def cost(q, x0):
+            return float(np.sum(np.asarray(residuals(full(q), *fixed, jnp.asarray(x0), *tail)) ** 2))
+
+        def levenberg_marquardt(q, x0):
+            """Projected Levenberg-Marquardt on (q, x0), eliminating each flight's x0 by its Schur complement."""
+            value, damping = cost(q, x0), 1e-3
+            for _ in range(MAX_ITERATIONS):
+                r, jq, jx = (np.asarray(a) for a in linearised(full(q), *fixed, jnp.asarray(x0), *tail))
+                jq = jq[:, :, free]
+                A, B = np.einsum("nmi,nmj->ij", jq, jq), np.einsum("nmi,nmj->nij", jq, jx)
+                D, gq, gx = np.einsum("nmi,nmj->nij", jx, jx), np.einsum("nmi,nm->i", jq, r), np.einsum("nmi,nm->ni", jx, r)
+                while True:
+                    Dd = D + damping * np.eye(2) * np.einsum("nii->ni", D)[:, :, None]
+                    Dinv = np.linalg.inv(Dd)
+                    if nq:
+                        S = A + damping * np.diag(np.diag(A)) - np.einsum("nij,njk,nlk->il", B, Dinv, B)
+                        rhs = gq - np.einsum("nij,njk,nk->i", B, Dinv, gx)
+                        dq = -np.linalg.solve(S + 1e-12 * np.eye(nq), rhs)
+                    else:
+                        dq = np.zeros(0)
+                    q_new = np.clip(q + dq, lo, hi)
+                    x_new = x0 - np.einsum("nij,nj->ni", Dinv, gx + np.einsum("nji,j->ni", B, q_new - q))
+                    new = cost(q_new, x_new)
+                    if new <= value:
+                        break
+                    damping *= 10
+                    if damping > 1e8:
+                        return q, x0, value
+                converged = value - new < 1e-10 * value
+                q, x0, value, damping = q_new, x_new, new, max(damping / 10, 1e-9)
+                if converged:
+                    break
+            return q, x0, value
+
+        x0_start = data.x[:, 0] if start is None else start.x0
+        starts = [base[free]] if start is not None else [
+            np.concatenate([np.asarray(row, float) for row in combo]) for combo in
+            itertools.product(*[CATALOG[a].initial for a in active])] if active else [np.zeros(0)]
+        best = None
+        for q0 in starts:
+            q, x0, rss = levenberg_marquardt(np.clip(q0, lo, hi), x0_start.copy())
+            if best is None or rss < best[2]:
+                best = (q, x0, rss)
+        q, x0, rss = best
+        theta = base.copy()
+        theta[free] = q
+        return Fit(active, theta, x0, rss, int(2 * data.mask.sum()), nq)
+    def coefficients(self, fit: Fit, name: str) -> dict:
+        e = CATALOG[name]
+        return dict(zip(e.params, (float(v) for v in fit.theta[self.slices[self._index(name)]])))
+
+    def select(self, data: _Data, sigma, log=None):
+        """Stepwise BIC selection. Returns (final fit, evidence per named effect, fits tried)."""
+        current = self.fit(data, sigma)
+        tried = 1
+        while True:
+            options = [e.name for e in self.effects if e.name not in current.active]
+            if not options:
+                break
+            fits = [self.fit(data, sigma, current.active + (name,)) for name in options]
+            tried += len(fits)
+            best = min(fits, key=lambda f: f.bic)
+            if current.bic - best.bic < BIC_THRESHOLD:
+                break
+            current = best
+            for name in current.active[:-1]:
+                without = self.fit(data, sigma, tuple(a for a in current.active if a != name))
+                tried += 1
+                if without.bic - current.bic < BIC_THRESHOLD:
+                    current = without
+        evidence = {}
+        for name in current.active:
+            without = self.fit(data, sigma, tuple(a for a in current.active if a != name))
+            tried += 1
+            evidence[name] = without.bic - current.bic
+        return current, evidence, tried
+
+    def bootstrap(self, data: _Data, sigma, fit: Fit, n_boot: int, seed: int) -> dict:
+        """95 % intervals of the named coefficients by resampling flights (percentile bootstrap)."""
+        rng = np.random.default_rng(seed)
+        draws = {name: [] for name in fit.active}
+        for _ in range(n_boot):
+            pick = rng.integers(0, len(data.u), len(data.u))
+            sample = _Data(data.x[pick], data.u[pick], data.t[pick], data.mask[pick], data.dt)
+            start = dataclasses.replace(fit, x0=fit.x0[pick])
+            refit = self.fit(sample, sigma, fit.active, start=start)
+            for name in fit.active:
+                draws[name].append(list(self.coefficients(refit, name).values()))
+        return {name: {p: [float(np.percentile(np.array(v)[:, j], 2.5)), float(np.percentile(np.array(v)[:, j], 97.5))]
+                       for j, p in enumerate(CATALOG[name].params)} for name, v in draws.items()}
