@@ -7,7 +7,7 @@ thrust follows w. Users can add their own with ``register_effect``.
 """
 
 import dataclasses
-from typing import Callable
+from collections.abc import Callable
 
 import jax.numpy as jnp
 

@@ -113,13 +113,13 @@ def from_columns(columns: dict, state_names=("z", "vz"), control_names=("u",), c
             raise ReachsafeError(f"{source}: column {name!r} has {len(values)} rows, 't' has {n}")
         bad = np.flatnonzero(~np.isfinite(values))
         if bad.size:
-            raise ReachsafeError(f"{source}, row {bad[0] + 2}, column {name!r}: non-finite value {values[bad[0]]!r} "
-                                 f"({bad.size} such rows; nothing is dropped silently)")
+            raise ReachsafeError(f"{source}, row {bad[0] + 2}, column {name!r}: non-finite value "
+                                 f"{float(values[bad[0]])!r} ({bad.size} such rows; nothing is dropped silently)")
     for name, (lo, hi) in zip(control_names, control_bounds):
         bad = np.flatnonzero((columns[name] < lo) | (columns[name] > hi))
         if bad.size:
-            raise ReachsafeError(f"{source}, row {bad[0] + 2}, column {name!r}: control {columns[name][bad[0]]!r} "
-                                 f"outside [{lo}, {hi}] ({bad.size} such rows)")
+            raise ReachsafeError(f"{source}, row {bad[0] + 2}, column {name!r}: control "
+                                 f"{float(columns[name][bad[0]])!r} outside [{lo}, {hi}] ({bad.size} such rows)")
     traj = columns["trajectory"]
     ids, t_list, x_list, u_list, steps = [], [], [], [], []
     for tid in dict.fromkeys(traj.tolist()):

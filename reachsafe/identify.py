@@ -22,6 +22,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy import signal
 
 from reachsafe.effects import CATALOG, Effect
 from reachsafe.errors import ReachsafeError
@@ -207,7 +208,8 @@ class Identifier:
                 r, jq, jx = (np.asarray(a) for a in linearised(full(q), *fixed, jnp.asarray(x0), *tail))
                 jq = jq[:, :, free]
                 A, B = np.einsum("nmi,nmj->ij", jq, jq), np.einsum("nmi,nmj->nij", jq, jx)
-                D, gq, gx = np.einsum("nmi,nmj->nij", jx, jx), np.einsum("nmi,nm->i", jq, r), np.einsum("nmi,nm->ni", jx, r)
+                D = np.einsum("nmi,nmj->nij", jx, jx)
+                gq, gx = np.einsum("nmi,nm->i", jq, r), np.einsum("nmi,nm->ni", jx, r)
                 while True:
                     Dd = D + damping * np.eye(2) * np.einsum("nii->ni", D)[:, :, None]
                     Dinv = np.linalg.inv(Dd)
@@ -248,7 +250,7 @@ class Identifier:
         e = CATALOG[name]
         return dict(zip(e.params, (float(v) for v in fit.theta[self.slices[self._index(name)]])))
 
-    def select(self, data: _Data, sigma, log=None):
+    def select(self, data: _Data, sigma):
         """Stepwise BIC selection. Returns (final fit, evidence per named effect, fits tried)."""
         current = self.fit(data, sigma)
         tried = 1
@@ -287,3 +289,95 @@ class Identifier:
                 draws[name].append(list(self.coefficients(refit, name).values()))
         return {name: {p: [float(np.percentile(np.array(v)[:, j], 2.5)), float(np.percentile(np.array(v)[:, j], 97.5))]
                        for j, p in enumerate(CATALOG[name].params)} for name, v in draws.items()}
+
+
+def _windows(data: _Data, states: np.ndarray, length: int, stride: int):
+    """Cut flights into windows: initial measured state, lag state, commands, times and measurements."""
+    pieces = []
+    for i in range(len(data.u)):
+        valid = int(data.mask[i].sum())
+        for s in range(0, valid - length + 1, stride):
+            pieces.append((data.x[i, s], states[i, s, 2], data.u[i, s:s + length], data.t[i, s:s + length],
+                           data.x[i, s:s + length]))
+    x0, w0, u, t, x = (np.array(p) for p in zip(*pieces))
+    return x0, w0, u, t, x
+
+
+def prediction_errors(identifier: Identifier, fit: Fit, log: FlightLog, window: int = WINDOW) -> dict:
+    """Held-out prediction errors of ``fit`` on ``log``, from measured states only (nothing refitted):
+    one-step RMSE per state (from the raw measured state), and the sup over each ``window``-sample
+    open-loop rollout of |z error|
+    (mean over windows, and the max: the data-driven SSM distance in the spec's output z)."""
+    data = _Data.of(log)
+    full = identifier.simulate_states(fit, data, x0=data.x[:, 0])  # lag state along each flight
+    theta, active = jnp.asarray(fit.theta), identifier._active_mask(fit.active)
+
+    def run(x0, w0, u, t):
+        return np.asarray(identifier.simulate(theta, active, jnp.asarray(x0), jnp.asarray(w0), jnp.asarray(u),
+                                              jnp.asarray(t), data.dt, identifier.k, identifier.g))
+
+    x0, w0, u, t, x = _windows(data, full, 2, 1)
+    one_step = run(x0, w0, u, t)[:, 1, :2] - x[:, 1]
+    # open-loop rollouts start from a model-free estimate of the state (local quadratic fit over +-10
+    # samples): from a raw noisy v_z, 2 cm/s of noise alone would put 2 cm of error into a 1-s rollout
+    smooth = dataclasses.replace(data, x=signal.savgol_filter(data.x, 21, 2, axis=1))
+    x0, w0, u, t, _ = _windows(smooth, full, window, window // 2)
+    _, _, _, _, x = _windows(data, full, window, window // 2)
+    sup = np.max(np.abs(run(x0, w0, u, t)[:, :, 0] - x[:, :, 0]), axis=1)
+    return {"one_step_rmse": dict(zip(log.state_names, np.sqrt(np.mean(one_step ** 2, 0)).tolist())),
+            "multi_step_sup_error": float(np.mean(sup)), "ssm_distance": float(np.max(sup)),
+            "windows": int(len(sup)), "window_s": window * data.dt}
+
+
+def whiteness(identifier: Identifier, fit: Fit, data: _Data, sigma) -> dict:
+    """Lag-1 autocorrelation of the normalised z residuals of the fit, pooled over flights, and the residual
+    to noise power ratio."""
+    states = identifier.simulate_states(fit, data)
+    r = (states[:, :, 0] - data.x[:, :, 0]) / sigma[0]
+    m = data.mask
+    pairs = m[:, 1:] & m[:, :-1]
+    lag1 = float(np.sum((r[:, 1:] * r[:, :-1])[pairs]) / np.sum((r ** 2)[m]))
+    return {"lag1_autocorrelation": lag1, "residual_to_noise": float(np.mean((r ** 2)[m]))}
+
+
+def identify_log(log: FlightLog, k: float = 12.0, *, held_out: float = 0.25, n_boot: int = 20,
+                 seed: int = 0) -> dict:
+    """What is wrong, why, the extended model and the gain: fit and select on flights, test on held-out ones.
+
+    Returns a JSON-ready report with ``effects`` (most important first: name, coefficients, ci95, evidence =
+    BIC rise when the effect is removed), ``unexplained``, ``baseline`` and ``extended`` held-out errors and
+    their relative ``gain``."""
+    if not 0 < held_out < 1:
+        raise ReachsafeError(f"held_out must lie in (0, 1), got {held_out!r}")
+    start = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(log))
+    n_test = max(1, int(round(held_out * len(log))))
+    train, test = log.subset(order[n_test:]), log.subset(order[:n_test])
+    data, sigma = _Data.of(train), noise_levels(train)
+    identifier = Identifier(k)
+    fit, evidence, tried = identifier.select(data, sigma)
+    base = identifier.fit(data, sigma)
+    intervals = identifier.bootstrap(data, sigma, fit, n_boot, seed) if fit.active else {}
+    effects = sorted(({"name": name, "coefficients": identifier.coefficients(fit, name), "ci95": intervals[name],
+                       "evidence": {"bic_rise_without": evidence[name]}, "units": dict(zip(CATALOG[name].params,
+                                                                                           CATALOG[name].units)),
+                       "description": CATALOG[name].description} for name in fit.active),
+                     key=lambda e: -e["evidence"]["bic_rise_without"])
+    white = whiteness(identifier, fit, data, sigma)
+    baseline, extended = prediction_errors(identifier, base, test), prediction_errors(identifier, fit, test)
+
+    def reduction(before, after):
+        return 1.0 - after / before if before > 0 else 0.0
+
+    return {
+        "model": "quadrotor-vertical", "k": k, "dt": log.dt, "flights": {"fit": len(train), "held_out": len(test)},
+        "noise_std": dict(zip(log.state_names, sigma.tolist())),
+        "effects": effects, "unexplained": white["lag1_autocorrelation"] > WHITENESS_LIMIT, "whiteness": white,
+        "baseline": baseline, "extended": extended,
+        "gain": {"one_step_rmse": {s: reduction(baseline["one_step_rmse"][s], extended["one_step_rmse"][s])
+                                   for s in log.state_names},
+                 "multi_step_sup_error": reduction(baseline["multi_step_sup_error"], extended["multi_step_sup_error"]),
+                 "ssm_distance": reduction(baseline["ssm_distance"], extended["ssm_distance"])},
+        "fits_tried": tried, "bic_threshold": BIC_THRESHOLD, "seconds": round(time.perf_counter() - start, 2),
+    }

@@ -21,7 +21,7 @@ def brute_force_box_sd(lo, hi, y, n=401):
     return -dist if inside else dist
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(coords, coords, st.floats(0.1, 3), st.floats(0.1, 3), coords, coords)
 def test_box_signed_distance_matches_brute_force(x, y, w, h, px, py):
     lo, hi = np.array([x, y]), np.array([x + w, y + h])
@@ -30,7 +30,7 @@ def test_box_signed_distance_matches_brute_force(x, y, w, h, px, py):
     assert exact == pytest.approx(brute_force_box_sd(lo, hi, point), abs=0.02)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(coords, coords, st.floats(0.1, 3), st.floats(0.0, 2), coords, coords)
 def test_inflation_is_exact_outside_the_minkowski_sum(x, y, w, d, px, py):
     """dist(y, K + B(d)) from the union of balls of radius d around dense points of K equals h - d outside."""
@@ -40,12 +40,13 @@ def test_inflation_is_exact_outside_the_minkowski_sum(x, y, w, d, px, py):
     dense = np.stack(np.meshgrid(x + s * w, y + s * w), -1).reshape(-1, 2)
     brute = np.min(np.linalg.norm(dense - np.asarray(point), axis=1)) - d
     inflated = float(rs.inflate(box, d).signed_distance(point))
-    if brute > 0:
-        assert inflated == pytest.approx(brute, abs=0.02)
-    assert (inflated > 0) == (brute > 0) or abs(brute) < 0.02
+    spacing = w / 100  # the dense sampling resolves distances to within one spacing
+    if brute > spacing:
+        assert inflated == pytest.approx(brute, abs=spacing)
+    assert (inflated > 0) == (brute > 0) or abs(brute) <= spacing
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40, deadline=None, derandomize=True)
 @given(st.floats(0.0, 1.0), st.lists(st.floats(-1, 4, allow_nan=False), min_size=6, max_size=6))
 def test_tightened_spec_is_robustness_above_d(d, zs):
     spec = rs.Spec.make(5, avoid=rs.Complement(rs.Box(jnp.array([0.5]), jnp.array([2.5]))))

@@ -1,0 +1,98 @@
+"""Learning from flight logs (issue 4, in progress): data validation and the output-error effect selection."""
+
+import numpy as np
+import pytest
+
+import reachsafe as rs
+from reachsafe.flightdata import FlightLog, from_columns, read_log, synthesize_flights
+from reachsafe.identify import Identifier, _Data, noise_levels
+
+
+def identify(log):
+    data, sigma = _Data.of(log), noise_levels(log)
+    identifier = Identifier(12.0)
+    fit, evidence, _ = identifier.select(data, sigma)
+    return identifier, fit, evidence
+
+
+def test_noise_levels_are_recovered_from_second_differences():
+    log = synthesize_flights(n_flights=20, seed=3, noise=(0.004, 0.03))
+    np.testing.assert_allclose(noise_levels(log), [0.004, 0.03], rtol=0.1)
+
+
+def test_no_hidden_effect_names_nothing():
+    """Closed-loop logs of the model itself plus noise: the regressors are correlated with the measurement
+    noise, and output-error fitting still names no effect."""
+    _, fit, _ = identify(synthesize_flights(n_flights=30, seed=4))
+    assert fit.active == ()
+    assert fit.rss / fit.n == pytest.approx(1.0, abs=0.1)  # residuals at the noise floor
+
+
+def test_hidden_quadratic_drag_is_named_with_its_coefficient():
+    c = 0.06
+    log = synthesize_flights(n_flights=30, seed=5, extra_acceleration=lambda z, v, t: -c * v * np.abs(v))
+    identifier, fit, evidence = identify(log)
+    assert fit.active == ("quadratic_drag",)
+    assert evidence["quadratic_drag"] > 100
+    # tolerance: the bootstrap spread of c on 30 flights is a few percent
+    assert identifier.coefficients(fit, "quadratic_drag")["c"] == pytest.approx(c, rel=0.1)
+
+
+def _columns(n=3, T=30):
+    t = np.tile(np.arange(T) * 0.02, n)
+    return {"trajectory": np.repeat(np.arange(n), T).astype(float), "t": t, "z": np.ones(n * T),
+            "vz": np.zeros(n * T), "u": np.full(n * T, 0.8)}
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda c: c["t"].__setitem__(5, c["t"][3]), "row 7, column 't': time does not increase"),
+    (lambda c: c["t"].__setitem__(5, c["t"][5] + 0.005), "row 7, column 't': non-uniform time step"),
+    (lambda c: c["z"].__setitem__(8, np.nan), "row 10, column 'z': non-finite"),
+    (lambda c: c["u"].__setitem__(12, 1.2), "row 14, column 'u': control 1.2 outside [0.0, 1.0]"),
+])
+def test_bad_rows_are_named(edit, message):
+    columns = _columns()
+    edit(columns)
+    with pytest.raises(rs.ReachsafeError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        from_columns(columns)
+
+
+def test_bad_logs_are_rejected(tmp_path):
+    columns = _columns(n=1)
+    with pytest.raises(rs.ReachsafeError, match="single trajectory"):
+        from_columns(columns)
+    short = _columns(n=2, T=10)
+    with pytest.raises(rs.ReachsafeError, match="10 samples"):
+        from_columns(short)
+    path = tmp_path / "log.csv"
+    path.write_text("trajectory,t,z,u\n0,0.0,1.0,0.5\n")
+    with pytest.raises(rs.ReachsafeError, match=r"lacks column\(s\) \['vz'\]"):
+        read_log(path)
+
+
+def test_csv_and_npz_round_trip_with_the_step_read_from_the_data(tmp_path):
+    log = synthesize_flights(n_flights=3, duration=0.5, dt=0.02, seed=0)
+    log.write_csv(tmp_path / "log.csv")
+    np.savez(tmp_path / "log.npz", **log.to_columns())
+    for name in ("log.csv", "log.npz"):
+        back = read_log(tmp_path / name)
+        assert isinstance(back, FlightLog) and back.dt == pytest.approx(0.02) and len(back) == 3
+        np.testing.assert_allclose(back.x[2], log.x[2])
+    renamed = {"trajectory": "flight", "t": "time", "z": "alt", "vz": "climb", "u": "thrust"}
+    columns = log.to_columns()
+    np.savez(tmp_path / "mapped.npz", **{renamed[k]: v for k, v in columns.items()})
+    assert len(read_log(tmp_path / "mapped.npz", column_map=renamed)) == 3
+
+
+def test_report_on_held_out_flights():
+    """identify_log: selection on fit flights, bootstrap intervals, whiteness, held-out errors of both models."""
+    from reachsafe.identify import identify_log
+    log = synthesize_flights(n_flights=32, seed=8, extra_acceleration=lambda z, v, t: -0.08 * v * np.abs(v))
+    report = identify_log(log, n_boot=3, seed=1)
+    (effect,) = report["effects"]
+    assert effect["name"] == "quadratic_drag" and not report["unexplained"]
+    lo, hi = effect["ci95"]["c"]
+    assert lo <= effect["coefficients"]["c"] <= hi
+    assert report["whiteness"]["residual_to_noise"] == pytest.approx(1.0, abs=0.1)
+    assert report["extended"]["multi_step_sup_error"] < report["baseline"]["multi_step_sup_error"]
+    assert report["gain"]["ssm_distance"] > 0 and report["flights"] == {"fit": 24, "held_out": 8}
