@@ -162,11 +162,9 @@ class Identifier:
     def _active_mask(self, active):
         return jnp.array([1.0 if e.name in active else 0.0 for e in self.effects])
 
-    def _theta(self, values: dict):
-        theta = np.concatenate([np.asarray(e.initial[0], float) for e in self.effects])
-        for name, params in values.items():
-            theta[self.slices[self._index(name)]] = params
-        return theta
+    def _initial_theta(self):
+        """The full parameter vector at every effect's first starting values."""
+        return np.concatenate([np.asarray(e.initial[0], float) for e in self.effects])
 
     def simulate_states(self, fit: Fit, data: _Data, x0=None):
         """Simulated (N, T, 3) states of ``data``'s flights under ``fit`` from ``x0`` (default: the fit's)."""
@@ -188,7 +186,7 @@ class Identifier:
         weights = (data.mask[..., None] / np.asarray(sigma)).reshape(n, T * 2)
         u, t, x_meas = jnp.asarray(data.u), jnp.asarray(data.t), jnp.asarray(data.x.reshape(n, T * 2))
         w0, wts = jnp.asarray(data.u[:, 0]), jnp.asarray(weights)
-        base = self._theta({}) if start is None else start.theta.copy()
+        base = self._initial_theta() if start is None else start.theta.copy()
 
         residuals, linearised = self._residuals
         nq = len(free)
