@@ -13,6 +13,7 @@ import argparse
 import platform
 import time
 
+import jax
 import numpy as np
 
 import reachsafe as rs
@@ -37,7 +38,6 @@ def spec_loop(problem, simulate, n, seed):
 
 
 def jax_tree_first(tree):
-    import jax
     return jax.tree_util.tree_map(lambda leaf: leaf[0], tree)
 
 

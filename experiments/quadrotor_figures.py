@@ -7,6 +7,7 @@ Writes DIR/{conservative,optimistic}/{results.json,figure.png} through the same 
 """
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -22,7 +23,6 @@ def main(argv=None) -> int:
     parser.add_argument("--samples", type=int)
     parser.add_argument("--out", type=Path, default=Path("results"))
     args = parser.parse_args(argv)
-    import json
     rows = []
     for case in ("conservative", "optimistic"):
         out = args.out / case

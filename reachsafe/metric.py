@@ -122,7 +122,8 @@ def _execute(problem: Problem, oracle, seed, indices, d, feasible):
         scheme, params = (problem.candidates if feasible else problem.scheme), draws.params
     else:
         scheme, params = Replay(), draws.model_controls
-    run = oracle.run(scheme, params, draws.envs.x0, problem.horizon, draws.model_outputs.shape[-1])
+    run = oracle.run(scheme, params, draws.envs.x0, problem.horizon, draws.model_outputs.shape[-1],
+                     active=np.asarray(draws.accepted))
     scores = [np.asarray(s) for s in _scores(draws.envs, draws.model_outputs, jnp.asarray(run.outputs))]
     return draws, run, scores
 

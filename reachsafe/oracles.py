@@ -39,15 +39,17 @@ class OracleRun:
 
 class Oracle(abc.ABC):
     @abc.abstractmethod
-    def run(self, scheme: ControlScheme, params, x0s, horizon: int, n_outputs: int) -> OracleRun:
-        """Execute controller ``i`` (``scheme`` with the i-th entry of ``params``) from ``x0s[i]``."""
+    def run(self, scheme: ControlScheme, params, x0s, horizon: int, n_outputs: int, active=None) -> OracleRun:
+        """Execute controller ``i`` (``scheme`` with the i-th entry of ``params``) from ``x0s[i]``, for every i
+        where ``active`` (default: all) is True; the others (null controllers) need no execution."""
 
 
 @dataclasses.dataclass(frozen=True)
 class JaxOracle(Oracle):
     system: System
 
-    def run(self, scheme, params, x0s, horizon, n_outputs):
+    def run(self, scheme, params, x0s, horizon, n_outputs, active=None):
+        # the whole batch in one vectorised call: cheaper than skipping the inactive samples
         outputs = np.asarray(_run_batch(self.system, horizon, scheme, params, jnp.asarray(x0s)))
         finite = np.all(np.isfinite(outputs), axis=(1, 2))
         failures = tuple(None if ok else "the system returned non-finite outputs" for ok in finite)
@@ -75,8 +77,9 @@ class CallableOracle(Oracle):
     fn: Callable
     workers: int = 1
 
-    def run(self, scheme, params, x0s, horizon, n_outputs):
+    def run(self, scheme, params, x0s, horizon, n_outputs, active=None):
         x0s = np.asarray(x0s)
+        todo = [i for i in range(len(x0s)) if active is None or active[i]]
 
         def one(i):
             p = jax.tree_util.tree_map(lambda leaf: leaf[i], params)
@@ -96,14 +99,14 @@ class CallableOracle(Oracle):
 
         if self.workers > 1:
             with concurrent.futures.ThreadPoolExecutor(self.workers) as pool:
-                results = list(pool.map(one, range(len(x0s))))
+                results = dict(zip(todo, pool.map(one, todo)))
         else:
-            results = [one(i) for i in range(len(x0s))]
+            results = {i: one(i) for i in todo}
         outputs = np.full((len(x0s), horizon + 1, n_outputs), np.nan)
-        for i, (y, _) in enumerate(results):
+        for i, (y, _) in results.items():
             if y is not None:
                 outputs[i] = y
-        return OracleRun(outputs, tuple(message for _, message in results))
+        return OracleRun(outputs, tuple(results[i][1] if i in results else None for i in range(len(x0s))))
 
 
 def as_oracle(system) -> Oracle:
