@@ -7,6 +7,8 @@
 3. SPEC estimation (optimistic quadrotor, N = 2964, H = 100): vectorised (vmap + lax.scan) against a
    straightforward per-sample Python loop (one draw, one NumPy simulation calling the filter each step, one
    distance per sample); both must give the same d^b.
+4. Identification from flight logs: 100 flights x 300 samples (closed loop, hidden quadratic drag and lag),
+   selection + 20 bootstrap refits + held-out evaluation, without the safe sets.
 """
 
 import argparse
@@ -41,6 +43,17 @@ def jax_tree_first(tree):
     return jax.tree_util.tree_map(lambda leaf: leaf[0], tree)
 
 
+def identification():
+    from reachsafe.flightdata import synthesize_flights
+    from reachsafe.identify import identify_log
+    log = synthesize_flights(n_flights=100, duration=3.0, seed=0, lag_tau=0.05,
+                             extra_acceleration=lambda z, v, t: -0.1 * v * np.abs(v))
+    (report, _), seconds = timed(lambda: identify_log(log, n_boot=20))
+    names = [e["name"] for e in report["effects"]]
+    print(f"\n4. identification, 100 flights x 300 samples: {seconds:.1f} s "
+          f"({report['fits_tried']} model fits + 20 bootstrap refits; named {names})")
+
+
 def timed(fn):
     start = time.perf_counter()
     value = fn()
@@ -51,10 +64,15 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[101, 201, 401])
     parser.add_argument("--samples", type=int, default=2964)
+    parser.add_argument("--sections", type=int, nargs="+", default=[1, 2, 3, 4])
     args = parser.parse_args(argv)
     print(f"machine: {platform.processor() or platform.machine()}, {platform.system()}, "
           f"python {platform.python_version()}")
 
+    if 4 in args.sections:
+        identification()
+    if args.sections == [4]:
+        return
     system, model = rs.VerticalQuadrotor(k=12.0), rs.VerticalQuadrotor(k=13.2)
     print("\n1. HJ solve of the optimistic model, H = 100 slices")
     print(f"   {'grid':>9} {'first call [s]':>15} {'warm [s]':>9} {'compile [s]':>12}")

@@ -1,4 +1,4 @@
-"""Command line: ``reachsafe quadrotor``, ``reachsafe running-example``.
+"""Command line: ``reachsafe quadrotor``, ``reachsafe running-example``, ``reachsafe identify``.
 
 Bad input ends with one line ``reachsafe: error: ...`` on stderr and exit status 2, never a traceback.
 """
@@ -88,6 +88,57 @@ def _running_example(args) -> None:
               f"E_spec(d_b) {f['d_b']:.3f}, system {f['system']:.3f}")
 
 
+def summary_line(report: dict) -> str:
+    """One human sentence: what is wrong, the cause, the gain."""
+    if not report["effects"]:
+        cause = "no catalog effect needed"
+    else:
+        parts = []
+        for e in report["effects"]:
+            coefficients = ", ".join(f"{p} = {v:.4g} [{e['ci95'][p][0]:.4g}, {e['ci95'][p][1]:.4g}] {e['units'][p]}"
+                                     for p, v in e["coefficients"].items())
+            parts.append(f"{e['name']} ({coefficients})")
+        cause = "cause: " + "; ".join(parts)
+    g = report["gain"]
+    text = (f"{cause}; held-out 1-s prediction RMSE {report['baseline']['multi_step_rmse'] * 100:.2f} -> "
+            f"{report['extended']['multi_step_rmse'] * 100:.2f} cm ({-100 * g['multi_step_rmse']:+.0f} %), "
+            f"one-step v_z RMSE {-100 * g['one_step_rmse']['vz']:+.1f} %")
+    if report["unexplained"]:
+        text += "; residual structure remains that no catalog effect explains (unexplained)"
+    if "safe_set_area" in report:
+        s = report["safe_set_area"]
+        text += (f"; safe-set area E_spec(d) {s['base']['E_spec_d']:.3f} (d = {s['base']['d']:.3f}) -> "
+                 f"{s['extended']['E_spec_d']:.3f} (d = {s['extended']['d']:.3f})")
+    return text
+
+
+def _identify(args) -> None:
+    from reachsafe.flightdata import read_log
+    from reachsafe.identify import identify_log
+    from reachsafe.plotting import identification_figure
+
+    if args.model != "quadrotor-vertical":
+        raise ReachsafeError(f"unknown model {args.model!r}; available: quadrotor-vertical")
+    mapping = {}
+    for item in args.column or []:
+        ours, sep, theirs = item.partition("=")
+        if not (sep and ours and theirs):
+            raise ReachsafeError(f"--column expects OURS=THEIRS, e.g. vz=climb_rate, got {item!r}")
+        mapping[ours] = theirs
+    log = read_log(args.data, column_map=mapping or None)
+    report, details = identify_log(log, k=args.k, n_boot=args.boot, seed=args.seed,
+                                   safe_sets=not args.no_safe_sets, grid_points=args.grid_points)
+    out = args.out or Path("results") / "identify"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "report.json").write_text(json.dumps(_jsonable(report), indent=2, allow_nan=False) + "\n")
+        identification_figure(report, details).savefig(out / "figure.png", dpi=120)
+    except OSError as err:
+        raise ReachsafeError(f"cannot write results to {str(out)!r}: {err.strerror}") from None
+    if not args.quiet:
+        print(summary_line(report))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="reachsafe", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -101,6 +152,19 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("running-example", help="the paper's LQR running example (Sections 4 and 6)")
     _add_sampling(r, seed=0)
     r.set_defaults(run=_running_example)
+    i = sub.add_parser("identify", help="from flight logs: what the model gets wrong, why, and the gain")
+    i.add_argument("data", type=Path, help="CSV or NPZ, long format: trajectory, t, z, vz, u")
+    i.add_argument("--model", default="quadrotor-vertical")
+    i.add_argument("--k", type=float, default=12.0, help="thrust gain the model assumes (default 12)")
+    i.add_argument("--column", action="append", metavar="OURS=THEIRS",
+                   help="map a column name, e.g. --column vz=climb_rate (repeatable)")
+    i.add_argument("--boot", type=int, default=20, help="bootstrap resamples over flights (default 20)")
+    i.add_argument("--grid-points", type=int, default=81, help="grid nodes per axis for the safe sets")
+    i.add_argument("--no-safe-sets", action="store_true", help="skip the safe-set areas")
+    i.add_argument("--seed", type=int, default=0)
+    i.add_argument("--out", type=Path, help="output folder (default results/identify)")
+    i.add_argument("--quiet", action="store_true")
+    i.set_defaults(run=_identify)
     return parser
 
 

@@ -22,19 +22,26 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy import signal
 
 from reachsafe.effects import CATALOG, Effect
-from reachsafe.errors import ReachsafeError
+from reachsafe.errors import ReachsafeError, check_finite, check_positive_int
+from reachsafe.extended_model import safe_set_gain
 from reachsafe.flightdata import FlightLog
 
 BIC_THRESHOLD = 10.0
 """Minimum BIC drop to name an effect ("very strong" evidence on the Kass-Raftery scale)."""
+MIN_REDUCTION = 0.02
+"""Minimum relative drop of the residual sum of squares to name an effect. With tens of thousands of residuals
+BIC alone names effects of negligible size that absorb the shape mismatch of an effect already named (a
+catalog form never matches the true physics exactly); this floor keeps the report to effects that matter."""
 WHITENESS_LIMIT = 0.3
-SUBSTEPS = 4
+SUBSTEPS = 2
+FREE_COLUMNS = 4
 MAX_ITERATIONS = 30
 WINDOW = 100
 """Multi-step prediction window (samples): the quadrotor spec's horizon H."""
+PREFIX = 20
+"""Samples at the start of each held-out window on which its initial state is fitted."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,6 +53,12 @@ class _Data:
     t: np.ndarray
     mask: np.ndarray
     dt: float
+    w0: np.ndarray | None = None
+    """Thrust (lag) state at the first sample; default: settled on the first command."""
+
+    @property
+    def lag_start(self) -> np.ndarray:
+        return self.u[:, 0] if self.w0 is None else self.w0
 
     @classmethod
     def of(cls, log: FlightLog) -> "_Data":
@@ -108,14 +121,17 @@ def _simulator(effects: tuple):
         states = simulate(theta, active, x0_i[None], w0_i[None], u_i[None], t_i[None], dt, k, g)[0]
         return (states[:, :2].reshape(-1) - xm_i) * wt_i
 
-    def linearised_one(theta, active, x0_i, *rest):
-        r = residual_one(theta, active, x0_i, *rest)
-        jq, jx = jax.jacfwd(residual_one, (0, 2))(theta, active, x0_i, *rest)
-        return r, jq, jx
+    def linearised_one(theta, directions, active, x0_i, *rest):
+        """Residuals and their Jacobians along the columns of ``directions`` (the free parameters) and x0."""
+        def along(c, x0):
+            return residual_one(theta + directions @ c, active, x0, *rest)
+        c0 = jnp.zeros(directions.shape[1])
+        jq, jx = jax.jacfwd(along, (0, 1))(c0, x0_i)
+        return along(c0, x0_i), jq, jx
 
     axes = (None, None, 0, 0, 0, 0, 0, 0, None, None, None)
     residuals = jax.jit(jax.vmap(residual_one, in_axes=axes))
-    linearised = jax.jit(jax.vmap(linearised_one, in_axes=axes))
+    linearised = jax.jit(jax.vmap(linearised_one, in_axes=(None,) + axes))
     return simulate, tuple(slices), (residuals, linearised)
 
 
@@ -136,6 +152,11 @@ class Fit:
         return self.n * math.log(self.rss / self.n) + self.n_params * math.log(self.n)
 
 
+def _needed(richer: Fit, poorer: Fit) -> bool:
+    """True iff the richer model is worth its extra effect: BIC and effect-size criteria both met."""
+    return (poorer.bic - richer.bic >= BIC_THRESHOLD) and (1.0 - richer.rss / poorer.rss >= MIN_REDUCTION)
+
+
 class Identifier:
     """Fits and selects effects for the vertical-quadrotor base model z' = v_z, v_z' = k u + g.
 
@@ -151,7 +172,9 @@ class Identifier:
             raise ReachsafeError(f"unknown effect(s) {unknown}; the catalog has {sorted(CATALOG)}")
         if sum(CATALOG[n].lag for n in names) > 1:
             raise ReachsafeError("at most one lag effect can be a candidate")
-        self.k, self.g = float(k), float(g)
+        self.k, self.g = check_finite("k", k), check_finite("g", g)
+        if self.k <= 0:
+            raise ReachsafeError(f"the model's thrust gain k must be positive, got {k!r}")
         self.effects: tuple[Effect, ...] = tuple(CATALOG[n] for n in names)
         self.simulate, self.slices, self._residuals = _simulator(self.effects)
 
@@ -169,28 +192,38 @@ class Identifier:
     def simulate_states(self, fit: Fit, data: _Data, x0=None):
         """Simulated (N, T, 3) states of ``data``'s flights under ``fit`` from ``x0`` (default: the fit's)."""
         return np.asarray(self.simulate(jnp.asarray(fit.theta), self._active_mask(fit.active),
-                                        jnp.asarray(fit.x0 if x0 is None else x0), jnp.asarray(data.u[:, 0]),
+                                        jnp.asarray(fit.x0 if x0 is None else x0), jnp.asarray(data.lag_start),
                                         jnp.asarray(data.u), jnp.asarray(data.t), data.dt, self.k, self.g))
 
     # -- fitting ----------------------------------------------------------------------------------------
-    def fit(self, data: _Data, sigma, active=(), start: Fit | None = None) -> Fit:
-        """Least-squares fit of the ``active`` effects' parameters and every flight's initial state; several
-        starts for effects with nonlinear parameters (a profile over them), the best kept."""
+    def fit(self, data: _Data, sigma, active=(), warm: Fit | None = None, initial_states_only: bool = False) -> Fit:
+        """Least-squares fit of the ``active`` effects' parameters and every flight's initial state.
+
+        ``warm`` supplies starting values for the effects it has active (and the initial states, if it has one
+        per flight of ``data``); effects new to it start from each of their starting rows (a profile over their
+        nonlinear parameters) and the best fit is kept. ``initial_states_only`` keeps ``warm``'s parameters."""
         active = tuple(active)
+        fitted = () if initial_states_only else active
         free = np.concatenate([np.arange(self.slices[self._index(a)].start, self.slices[self._index(a)].stop)
-                               for a in active]).astype(int) if active else np.zeros(0, int)
-        lo = np.concatenate([[b[0] for b in CATALOG[a].bounds] for a in active]) if active else np.zeros(0)
-        hi = np.concatenate([[b[1] for b in CATALOG[a].bounds] for a in active]) if active else np.zeros(0)
+                               for a in fitted]).astype(int) if fitted else np.zeros(0, int)
+        lo = np.concatenate([[b[0] for b in CATALOG[a].bounds] for a in fitted]) if fitted else np.zeros(0)
+        hi = np.concatenate([[b[1] for b in CATALOG[a].bounds] for a in fitted]) if fitted else np.zeros(0)
         mask = self._active_mask(active)
         n, T = data.u.shape
         weights = (data.mask[..., None] / np.asarray(sigma)).reshape(n, T * 2)
         u, t, x_meas = jnp.asarray(data.u), jnp.asarray(data.t), jnp.asarray(data.x.reshape(n, T * 2))
-        w0, wts = jnp.asarray(data.u[:, 0]), jnp.asarray(weights)
-        base = self._initial_theta() if start is None else start.theta.copy()
+        w0, wts = jnp.asarray(data.lag_start), jnp.asarray(weights)
+        base = self._initial_theta()
+        known = () if warm is None else warm.active
+        for name in known:
+            base[self.slices[self._index(name)]] = warm.theta[self.slices[self._index(name)]]
 
         residuals, linearised = self._residuals
         nq = len(free)
         fixed = (mask,)
+        width = FREE_COLUMNS if nq <= FREE_COLUMNS else len(base)  # a fixed width: one compilation for most fits
+        directions = np.zeros((len(base), width))
+        directions[free, np.arange(nq)] = 1.0
 
         def full(q):
             return jnp.asarray(base).at[free].set(q)
@@ -203,8 +236,9 @@ class Identifier:
             """Projected Levenberg-Marquardt on (q, x0), eliminating each flight's x0 by its Schur complement."""
             value, damping = cost(q, x0), 1e-3
             for _ in range(MAX_ITERATIONS):
-                r, jq, jx = (np.asarray(a) for a in linearised(full(q), *fixed, jnp.asarray(x0), *tail))
-                jq = jq[:, :, free]
+                r, jq, jx = (np.asarray(a) for a in linearised(full(q), jnp.asarray(directions), *fixed,
+                                                               jnp.asarray(x0), *tail))
+                jq = jq[:, :, :nq]
                 A, B = np.einsum("nmi,nmj->ij", jq, jq), np.einsum("nmi,nmj->nij", jq, jx)
                 D = np.einsum("nmi,nmj->nij", jx, jx)
                 gq, gx = np.einsum("nmi,nm->i", jq, r), np.einsum("nmi,nm->ni", jx, r)
@@ -225,16 +259,20 @@ class Identifier:
                     damping *= 10
                     if damping > 1e8:
                         return q, x0, value
-                converged = value - new < 1e-10 * value
+                converged = value - new < 1e-8 * value
                 q, x0, value, damping = q_new, x_new, new, max(damping / 10, 1e-9)
                 if converged:
                     break
             return q, x0, value
 
-        x0_start = data.x[:, 0] if start is None else start.x0
-        starts = [base[free]] if start is not None else [
-            np.concatenate([np.asarray(row, float) for row in combo]) for combo in
-            itertools.product(*[CATALOG[a].initial for a in active])] if active else [np.zeros(0)]
+        x0_start = warm.x0 if warm is not None and len(warm.x0) == n else data.x[:, 0]
+        new = [a for a in fitted if a not in known]
+        starts = []
+        for combo in itertools.product(*[CATALOG[a].initial for a in new]):
+            q0 = base.copy()
+            for name, row in zip(new, combo):
+                q0[self.slices[self._index(name)]] = row
+            starts.append(q0[free])
         best = None
         for q0 in starts:
             q, x0, rss = levenberg_marquardt(np.clip(q0, lo, hi), x0_start.copy())
@@ -256,22 +294,23 @@ class Identifier:
             options = [e.name for e in self.effects if e.name not in current.active]
             if not options:
                 break
-            fits = [self.fit(data, sigma, current.active + (name,)) for name in options]
+            fits = [self.fit(data, sigma, current.active + (name,), warm=current) for name in options]
             tried += len(fits)
             best = min(fits, key=lambda f: f.bic)
-            if current.bic - best.bic < BIC_THRESHOLD:
+            if not _needed(best, current):
                 break
             current = best
             for name in current.active[:-1]:
-                without = self.fit(data, sigma, tuple(a for a in current.active if a != name))
+                without = self.fit(data, sigma, tuple(a for a in current.active if a != name), warm=current)
                 tried += 1
-                if without.bic - current.bic < BIC_THRESHOLD:
+                if not _needed(current, without):
                     current = without
         evidence = {}
         for name in current.active:
-            without = self.fit(data, sigma, tuple(a for a in current.active if a != name))
+            without = self.fit(data, sigma, tuple(a for a in current.active if a != name), warm=current)
             tried += 1
-            evidence[name] = without.bic - current.bic
+            evidence[name] = {"bic_drop": without.bic - current.bic,
+                              "residual_reduction": 1.0 - current.rss / without.rss}
         return current, evidence, tried
 
     def bootstrap(self, data: _Data, sigma, fit: Fit, n_boot: int, seed: int) -> dict:
@@ -281,8 +320,7 @@ class Identifier:
         for _ in range(n_boot):
             pick = rng.integers(0, len(data.u), len(data.u))
             sample = _Data(data.x[pick], data.u[pick], data.t[pick], data.mask[pick], data.dt)
-            start = dataclasses.replace(fit, x0=fit.x0[pick])
-            refit = self.fit(sample, sigma, fit.active, start=start)
+            refit = self.fit(sample, sigma, fit.active, warm=dataclasses.replace(fit, x0=fit.x0[pick]))
             for name in fit.active:
                 draws[name].append(list(self.coefficients(refit, name).values()))
         return {name: {p: [float(np.percentile(np.array(v)[:, j], 2.5)), float(np.percentile(np.array(v)[:, j], 97.5))]
@@ -301,11 +339,12 @@ def _windows(data: _Data, states: np.ndarray, length: int, stride: int):
     return x0, w0, u, t, x
 
 
-def prediction_errors(identifier: Identifier, fit: Fit, log: FlightLog, window: int = WINDOW) -> dict:
-    """Held-out prediction errors of ``fit`` on ``log``, from measured states only (nothing refitted):
-    one-step RMSE per state (from the raw measured state), and the sup over each ``window``-sample
-    open-loop rollout of |z error|
-    (mean over windows, and the max: the data-driven SSM distance in the spec's output z)."""
+def prediction_errors(identifier: Identifier, fit: Fit, log: FlightLog, sigma, window: int = WINDOW) -> dict:
+    """Held-out prediction errors of ``fit`` on ``log`` (no coefficient refitted): the one-step RMSE per state
+    from each measured state, and, for open-loop rollouts of ``window`` samples, the sup of |z error| after a
+    ``PREFIX``-sample prefix on which only the window's initial state is fitted (mean over windows, and the
+    max: the data-driven SSM distance in the spec's output z). Starting a rollout from one raw measurement
+    would put the velocity noise (2 cm/s gives 2 cm in 1 s) into every model's error alike."""
     data = _Data.of(log)
     full = identifier.simulate_states(fit, data, x0=data.x[:, 0])  # lag state along each flight
     theta, active = jnp.asarray(fit.theta), identifier._active_mask(fit.active)
@@ -314,17 +353,24 @@ def prediction_errors(identifier: Identifier, fit: Fit, log: FlightLog, window: 
         return np.asarray(identifier.simulate(theta, active, jnp.asarray(x0), jnp.asarray(w0), jnp.asarray(u),
                                               jnp.asarray(t), data.dt, identifier.k, identifier.g))
 
-    x0, w0, u, t, x = _windows(data, full, 2, 1)
-    one_step = run(x0, w0, u, t)[:, 1, :2] - x[:, 1]
-    # open-loop rollouts start from a model-free estimate of the state (local quadratic fit over +-10
-    # samples): from a raw noisy v_z, 2 cm/s of noise alone would put 2 cm of error into a 1-s rollout
-    smooth = dataclasses.replace(data, x=signal.savgol_filter(data.x, 21, 2, axis=1))
-    x0, w0, u, t, _ = _windows(smooth, full, window, window // 2)
-    _, _, _, _, x = _windows(data, full, window, window // 2)
-    sup = np.max(np.abs(run(x0, w0, u, t)[:, :, 0] - x[:, :, 0]), axis=1)
+    x0_1, w0, u_1, t_1, x_1 = _windows(data, full, 2, 1)
+    one_step = run(x0_1, w0, u_1, t_1)[:, 1, :2] - x_1[:, 1]
+    x0, w0, u, t, x = _windows(data, full, window, window // 2)
+    prefix = np.zeros(u.shape, bool)
+    prefix[:, :PREFIX] = True
+    windows = _Data(x=x, u=u, t=t, mask=prefix, dt=data.dt, w0=w0)
+    x0 = identifier.fit(windows, sigma, fit.active, warm=dataclasses.replace(fit, x0=x0),
+                        initial_states_only=True).x0
+    simulated = run(x0, w0, u, t)
+    error = np.abs(simulated[:, PREFIX:, 0] - x[:, PREFIX:, 0])
+    sup = np.max(error, axis=1)
+    detail = {"one_step_residual": one_step, "one_step_state": x0_1, "one_step_u": u_1[:, 0],
+              "one_step_t": t_1[:, 0], "window_measured": x[:, :, 0], "window_simulated": simulated[:, :, 0],
+              "window_sup_error": sup}
     return {"one_step_rmse": dict(zip(log.state_names, np.sqrt(np.mean(one_step ** 2, 0)).tolist())),
-            "multi_step_sup_error": float(np.mean(sup)), "ssm_distance": float(np.max(sup)),
-            "windows": int(len(sup)), "window_s": window * data.dt}
+            "multi_step_sup_error": float(np.mean(sup)), "multi_step_rmse": float(np.sqrt(np.mean(error ** 2))),
+            "ssm_distance": float(np.max(sup)),
+            "windows": int(len(sup)), "window_s": window * data.dt}, detail
 
 
 def whiteness(identifier: Identifier, fit: Fit, data: _Data, sigma) -> dict:
@@ -339,14 +385,19 @@ def whiteness(identifier: Identifier, fit: Fit, data: _Data, sigma) -> dict:
 
 
 def identify_log(log: FlightLog, k: float = 12.0, *, held_out: float = 0.25, n_boot: int = 20,
-                 seed: int = 0) -> dict:
+                 seed: int = 0, safe_sets: bool = False, grid_points: int = 81) -> dict:
     """What is wrong, why, the extended model and the gain: fit and select on flights, test on held-out ones.
+    Returns ``(report, details)``; ``details`` holds the arrays behind the figures.
 
     Returns a JSON-ready report with ``effects`` (most important first: name, coefficients, ci95, evidence =
     BIC rise when the effect is removed), ``unexplained``, ``baseline`` and ``extended`` held-out errors and
-    their relative ``gain``."""
+    their relative ``gain``; with ``safe_sets``, the E_spec(d) areas of both models over the quadrotor spec's
+    X0, each with d its held-out SSM distance (``safe_set_area``)."""
     if not 0 < held_out < 1:
         raise ReachsafeError(f"held_out must lie in (0, 1), got {held_out!r}")
+    check_positive_int("number of bootstrap resamples", n_boot)
+    if safe_sets and (isinstance(grid_points, bool) or not isinstance(grid_points, int) or grid_points < 11):
+        raise ReachsafeError(f"grid points per axis must be an integer >= 11, got {grid_points!r}")
     start = time.perf_counter()
     rng = np.random.default_rng(seed)
     order = rng.permutation(len(log))
@@ -358,17 +409,18 @@ def identify_log(log: FlightLog, k: float = 12.0, *, held_out: float = 0.25, n_b
     base = identifier.fit(data, sigma)
     intervals = identifier.bootstrap(data, sigma, fit, n_boot, seed) if fit.active else {}
     effects = sorted(({"name": name, "coefficients": identifier.coefficients(fit, name), "ci95": intervals[name],
-                       "evidence": {"bic_rise_without": evidence[name]}, "units": dict(zip(CATALOG[name].params,
+                       "evidence": evidence[name], "units": dict(zip(CATALOG[name].params,
                                                                                            CATALOG[name].units)),
                        "description": CATALOG[name].description} for name in fit.active),
-                     key=lambda e: -e["evidence"]["bic_rise_without"])
+                     key=lambda e: -e["evidence"]["bic_drop"])
     white = whiteness(identifier, fit, data, sigma)
-    baseline, extended = prediction_errors(identifier, base, test), prediction_errors(identifier, fit, test)
+    baseline, base_detail = prediction_errors(identifier, base, test, sigma)
+    extended, extended_detail = prediction_errors(identifier, fit, test, sigma)
 
     def reduction(before, after):
         return 1.0 - after / before if before > 0 else 0.0
 
-    return {
+    report = {
         "model": "quadrotor-vertical", "k": k, "dt": log.dt, "flights": {"fit": len(train), "held_out": len(test)},
         "noise_std": dict(zip(log.state_names, sigma.tolist())),
         "effects": effects, "unexplained": white["lag1_autocorrelation"] > WHITENESS_LIMIT, "whiteness": white,
@@ -376,6 +428,14 @@ def identify_log(log: FlightLog, k: float = 12.0, *, held_out: float = 0.25, n_b
         "gain": {"one_step_rmse": {s: reduction(baseline["one_step_rmse"][s], extended["one_step_rmse"][s])
                                    for s in log.state_names},
                  "multi_step_sup_error": reduction(baseline["multi_step_sup_error"], extended["multi_step_sup_error"]),
+                 "multi_step_rmse": reduction(baseline["multi_step_rmse"], extended["multi_step_rmse"]),
                  "ssm_distance": reduction(baseline["ssm_distance"], extended["ssm_distance"])},
-        "fits_tried": tried, "bic_threshold": BIC_THRESHOLD, "seconds": round(time.perf_counter() - start, 2),
+        "fits_tried": tried, "bic_threshold": BIC_THRESHOLD, "min_reduction": MIN_REDUCTION,
     }
+    if safe_sets:
+        report["safe_set_area"] = safe_set_gain(identifier, fit, baseline["ssm_distance"],
+                                                extended["ssm_distance"], points=grid_points).summary()
+    report["seconds"] = round(time.perf_counter() - start, 2)
+    _, training_detail = prediction_errors(identifier, base, train, sigma)
+    return report, {"baseline": base_detail, "extended": extended_detail, "training_baseline": training_detail,
+                    "dt": log.dt}

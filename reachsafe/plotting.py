@@ -77,3 +77,40 @@ def running_example_figure(results: dict, curve: dict):
     ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
+
+
+def identification_figure(report: dict, details: dict):
+    """What the model gets wrong and what fixes it: (left) the held-out window the base model predicts worst,
+    measured against base and extended rollouts; (right) the base model's mean one-step v_z residual on the
+    fit flights against candidate features (v_z, z, u, time in flight), with 95 % intervals."""
+    base, extended, train = details["baseline"], details["extended"], details["training_baseline"]
+    fig = plt.figure(figsize=(12, 6.4))
+    ax = fig.add_subplot(1, 2, 1)
+    worst = int(np.argmax(base["window_sup_error"]))
+    t = np.arange(base["window_measured"].shape[1]) * details["dt"]
+    ax.plot(t, base["window_measured"][worst], color="k", lw=1, label="measured (held out)")
+    ax.plot(t, base["window_simulated"][worst], color="red", label="base model")
+    ax.plot(t, extended["window_simulated"][worst], color="green", ls="--", label="extended model")
+    names = ", ".join(e["name"] for e in report["effects"]) or "none"
+    ax.set(xlabel="time in window [s]", ylabel="altitude z [m]",
+           title=f"worst held-out window; effects named: {names}")
+    ax.legend(fontsize=8)
+    residual = train["one_step_residual"][:, 1] / details["dt"]
+    features = [("v_z [m/s]", train["one_step_state"][:, 1]), ("z [m]", train["one_step_state"][:, 0]),
+                ("u", train["one_step_u"]), ("time in flight [s]", train["one_step_t"])]
+    for i, (label, x) in enumerate(features):
+        sub = fig.add_subplot(4, 2, 2 * i + 2)
+        edges = np.unique(np.quantile(x, np.linspace(0, 1, 16)))
+        which = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, len(edges) - 2)
+        bins = [b for b in range(len(edges) - 1) if np.count_nonzero(which == b) > 1]
+        centers = [x[which == b].mean() for b in bins]
+        means = [residual[which == b].mean() for b in bins]
+        errors = [1.96 * residual[which == b].std() / np.sqrt(np.count_nonzero(which == b)) for b in bins]
+        sub.errorbar(centers, means, yerr=errors, fmt="o-", ms=3, color="red", lw=1)
+        sub.axhline(0, color="0.5", lw=0.8)
+        sub.set_xlabel(label, fontsize=8)
+        sub.set_ylabel(r"$\Delta\dot v_z$ [m/s²]", fontsize=8)
+        sub.tick_params(labelsize=7)
+    fig.suptitle("base model: mean one-step acceleration error vs features (fit flights)", x=0.73, fontsize=9)
+    fig.tight_layout()
+    return fig

@@ -61,3 +61,32 @@ def test_grid_that_does_not_cover_x0_is_rejected(tmp_path, capsys):
     grid.write_text('lo = [0.4, -3.5]\nhi = [2.6, 4.5]\nshape = [41, 41]\nnames = ["z", "v_z"]\n')
     assert cli.main(["quadrotor", "--case", "conservative", "--grid", str(grid), "--out", str(tmp_path)]) == 2
     assert "does not cover X0 with margin in z" in capsys.readouterr().err
+
+
+def test_identify_example_writes_a_report(tmp_path):
+    """experiments/identify_example.py: logs with hidden quadratic drag and lag, through ``reachsafe identify``."""
+    out = tmp_path / "ident"
+    result = subprocess.run([sys.executable, str(ROOT / "experiments" / "identify_example.py"), "--flights", "24",
+                             "--boot", "3", "--grid-points", "41", "--out", str(out)],
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert sorted(e["name"] for e in report["effects"]) == ["actuator_lag", "quadratic_drag"]
+    assert all(set(e) >= {"name", "coefficients", "ci95", "evidence"} for e in report["effects"])
+    assert set(report) >= {"effects", "unexplained", "baseline", "extended", "gain", "safe_set_area"}
+    assert set(report["baseline"]) >= {"one_step_rmse", "multi_step_sup_error"}
+    assert report["safe_set_area"]["extended"]["E_spec_d"] > report["safe_set_area"]["base"]["E_spec_d"]
+    assert "cause: " in result.stdout and (out / "figure.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("content, message", [
+    ("trajectory,t,z,u\n0,0,1,0.5\n", "lacks column(s) ['vz']"),
+    ("trajectory,t,z,vz,u\n0,0,1,0,abc\n", "row 2, column 'u': not a number"),
+])
+def test_identify_bad_log_gives_one_line_and_exit_2(tmp_path, content, message):
+    data = tmp_path / "bad.csv"
+    data.write_text(content)
+    result = subprocess.run([sys.executable, "-m", "reachsafe.cli", "identify", str(data), "--out", str(tmp_path)],
+                            capture_output=True, text=True, timeout=120)
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and len(lines) == 1 and message in lines[0]

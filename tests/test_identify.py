@@ -33,7 +33,7 @@ def test_hidden_quadratic_drag_is_named_with_its_coefficient():
     log = synthesize_flights(n_flights=30, seed=5, extra_acceleration=lambda z, v, t: -c * v * np.abs(v))
     identifier, fit, evidence = identify(log)
     assert fit.active == ("quadratic_drag",)
-    assert evidence["quadratic_drag"] > 100
+    assert evidence["quadratic_drag"]["bic_drop"] > 100 and evidence["quadratic_drag"]["residual_reduction"] > 0.5
     # tolerance: the bootstrap spread of c on 30 flights is a few percent
     assert identifier.coefficients(fit, "quadratic_drag")["c"] == pytest.approx(c, rel=0.1)
 
@@ -88,7 +88,7 @@ def test_report_on_held_out_flights():
     """identify_log: selection on fit flights, bootstrap intervals, whiteness, held-out errors of both models."""
     from reachsafe.identify import identify_log
     log = synthesize_flights(n_flights=32, seed=8, extra_acceleration=lambda z, v, t: -0.08 * v * np.abs(v))
-    report = identify_log(log, n_boot=3, seed=1)
+    report, _ = identify_log(log, n_boot=3, seed=1)
     (effect,) = report["effects"]
     assert effect["name"] == "quadratic_drag" and not report["unexplained"]
     lo, hi = effect["ci95"]["c"]
