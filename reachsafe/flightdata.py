@@ -161,11 +161,12 @@ def synthesize_flights(*, k: float = 12.0, g: float = -9.8, thrust_factor=None, 
     """Closed-loop flight logs of a vertical quadrotor with hidden effects, for tests and examples.
 
     True dynamics: z' = v_z, v_z' = k w F(z, t) + g + a(z, v_z, t), with w = u or the command lagged by
-    ``lag_tau`` (settled on the first command when the log starts), F = ``thrust_factor`` (default 1) and a = ``extra_acceleration`` (default 0), integrated
-    with RK4 at dt / substeps. Each flight tracks random altitude set points (``setpoints``, a new one every
-    0.4 to 1 s) with a PD law computed from the *noisy measured* state, plus a random piecewise-constant
-    excitation of +-0.12 every 0.1 s (``setpoints`` sets the altitude range, e.g. low for ground-effect tests): a closed-loop log, with regressors correlated with the noise. The
-    command is the recorded u (clipped to [0, 1]); z and v_z carry white noise of std ``noise``.
+    ``lag_tau`` (settled on the first command when the log starts), F = ``thrust_factor`` (default 1) and
+    a = ``extra_acceleration`` (default 0), integrated with RK4 at dt / substeps. Each flight tracks random
+    altitude set points drawn from ``setpoints`` (a new one every 0.4 to 1 s) with a PD law computed from the
+    *noisy measured* state, plus a random piecewise-constant excitation of +-0.12 every 0.1 s: a closed-loop
+    log, with regressors correlated with the noise. The command is the recorded u (clipped to [0, 1]); z and
+    v_z carry white noise of std ``noise``.
     """
     rng = np.random.default_rng(seed)
     steps, n = int(round(duration / dt)), n_flights
