@@ -79,7 +79,7 @@ for _effect in (
            lambda p, z, vz, thrust, t, k: p[0] * k * thrust * (1.0 + jnp.maximum(z, 0.0) / p[1]) ** -p[2],
            "extra thrust near the floor: k u a (1 + z / h)^-p (p = 2: the inverse-square decay of rotor theory, "
            "large p: an exponential decay)"),
-    Effect("actuator_lag", ("tau",), ((0.03,), (0.1,)), ((0.003, 0.5),), ("s",), None,
+    Effect("actuator_lag", ("tau",), ((0.03,), (0.1,)), ((0.005, 0.5),), ("s",), None,
            "the thrust follows the command through a first-order lag of time constant tau", lag=True),
     Effect("thrust_decay", ("rate",), ((0.0,),), ((-1.0, 1.0),), ("1/s",),
            lambda p, z, vz, thrust, t, k: -p[0] * k * thrust * t,

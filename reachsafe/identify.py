@@ -7,8 +7,9 @@ the simulated-versus-measured z and v_z, each weighted by its noise level (estim
 differences of the data). Because the simulated states are driven only by the recorded commands, the
 regressors carry no measurement noise, so closed-loop logs (commands computed from noisy measurements) do not
 bias the fit the way equation-error regression on differentiated data does. Effects are selected by
-stepwise BIC (forward additions with backward checks, a BIC drop of at least ``BIC_THRESHOLD`` each);
-coefficient uncertainty by a bootstrap over flights. Remaining structure is reported as ``unexplained`` when
+stepwise BIC (forward additions with backward checks; each named effect needs a BIC drop of at least
+``BIC_THRESHOLD`` and a residual reduction of at least ``MIN_REDUCTION``); coefficient uncertainty by a
+bootstrap over flights. Remaining structure is reported as ``unexplained`` when
 the lag-1 autocorrelation of the normalised z residuals exceeds ``WHITENESS_LIMIT`` (white measurement noise
 gives about 0; a smooth unmodelled drift gives nearly 1).
 """
@@ -35,7 +36,7 @@ MIN_REDUCTION = 0.02
 BIC alone names effects of negligible size that absorb the shape mismatch of an effect already named (a
 catalog form never matches the true physics exactly); this floor keeps the report to effects that matter."""
 WHITENESS_LIMIT = 0.3
-SUBSTEPS = 2
+SUBSTEPS = 1
 FREE_COLUMNS = 4
 MAX_ITERATIONS = 30
 WINDOW = 100
@@ -339,6 +340,26 @@ def _windows(data: _Data, states: np.ndarray, length: int, stride: int):
     return x0, w0, u, t, x
 
 
+def _rollouts(identifier: Identifier, fit: Fit, data: _Data):
+    """The lag state along each flight (from its first measured state) and a batch simulator under ``fit``."""
+    full = identifier.simulate_states(fit, data, x0=data.x[:, 0])
+    theta, active = jnp.asarray(fit.theta), identifier._active_mask(fit.active)
+
+    def run(x0, w0, u, t):
+        return np.asarray(identifier.simulate(theta, active, jnp.asarray(x0), jnp.asarray(w0), jnp.asarray(u),
+                                              jnp.asarray(t), data.dt, identifier.k, identifier.g))
+    return full, run
+
+
+def one_step_errors(identifier: Identifier, fit: Fit, log: FlightLog) -> dict:
+    """One-step prediction errors (N, n_x) from every measured state, with the features at that sample."""
+    data = _Data.of(log)
+    full, run = _rollouts(identifier, fit, data)
+    x0, w0, u, t, x = _windows(data, full, 2, 1)
+    return {"one_step_residual": run(x0, w0, u, t)[:, 1, :2] - x[:, 1], "one_step_state": x0,
+            "one_step_u": u[:, 0], "one_step_t": t[:, 0]}
+
+
 def prediction_errors(identifier: Identifier, fit: Fit, log: FlightLog, sigma, window: int = WINDOW) -> dict:
     """Held-out prediction errors of ``fit`` on ``log`` (no coefficient refitted): the one-step RMSE per state
     from each measured state, and, for open-loop rollouts of ``window`` samples, the sup of |z error| after a
@@ -346,15 +367,8 @@ def prediction_errors(identifier: Identifier, fit: Fit, log: FlightLog, sigma, w
     max: the data-driven SSM distance in the spec's output z). Starting a rollout from one raw measurement
     would put the velocity noise (2 cm/s gives 2 cm in 1 s) into every model's error alike."""
     data = _Data.of(log)
-    full = identifier.simulate_states(fit, data, x0=data.x[:, 0])  # lag state along each flight
-    theta, active = jnp.asarray(fit.theta), identifier._active_mask(fit.active)
-
-    def run(x0, w0, u, t):
-        return np.asarray(identifier.simulate(theta, active, jnp.asarray(x0), jnp.asarray(w0), jnp.asarray(u),
-                                              jnp.asarray(t), data.dt, identifier.k, identifier.g))
-
-    x0_1, w0, u_1, t_1, x_1 = _windows(data, full, 2, 1)
-    one_step = run(x0_1, w0, u_1, t_1)[:, 1, :2] - x_1[:, 1]
+    full, run = _rollouts(identifier, fit, data)
+    one_step = one_step_errors(identifier, fit, log)
     x0, w0, u, t, x = _windows(data, full, window, window // 2)
     prefix = np.zeros(u.shape, bool)
     prefix[:, :PREFIX] = True
@@ -364,10 +378,10 @@ def prediction_errors(identifier: Identifier, fit: Fit, log: FlightLog, sigma, w
     simulated = run(x0, w0, u, t)
     error = np.abs(simulated[:, PREFIX:, 0] - x[:, PREFIX:, 0])
     sup = np.max(error, axis=1)
-    detail = {"one_step_residual": one_step, "one_step_state": x0_1, "one_step_u": u_1[:, 0],
-              "one_step_t": t_1[:, 0], "window_measured": x[:, :, 0], "window_simulated": simulated[:, :, 0],
+    detail = {**one_step, "window_measured": x[:, :, 0], "window_simulated": simulated[:, :, 0],
               "window_sup_error": sup}
-    return {"one_step_rmse": dict(zip(log.state_names, np.sqrt(np.mean(one_step ** 2, 0)).tolist())),
+    rmse = np.sqrt(np.mean(one_step["one_step_residual"] ** 2, 0))
+    return {"one_step_rmse": dict(zip(log.state_names, rmse.tolist())),
             "multi_step_sup_error": float(np.mean(sup)), "multi_step_rmse": float(np.sqrt(np.mean(error ** 2))),
             "ssm_distance": float(np.max(sup)),
             "windows": int(len(sup)), "window_s": window * data.dt}, detail
@@ -436,6 +450,6 @@ def identify_log(log: FlightLog, k: float = 12.0, *, held_out: float = 0.25, n_b
         report["safe_set_area"] = safe_set_gain(identifier, fit, baseline["ssm_distance"],
                                                 extended["ssm_distance"], points=grid_points).summary()
     report["seconds"] = round(time.perf_counter() - start, 2)
-    _, training_detail = prediction_errors(identifier, base, train, sigma)
-    return report, {"baseline": base_detail, "extended": extended_detail, "training_baseline": training_detail,
+    return report, {"baseline": base_detail, "extended": extended_detail,
+                    "training_baseline": one_step_errors(identifier, base, train),
                     "dt": log.dt}
