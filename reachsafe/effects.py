@@ -1,6 +1,6 @@
 """Named physical effects: hypotheses about what a model of vertical flight is missing (issue: identify).
 
-Each effect adds a term to the vertical acceleration v_z' (the ``affects`` state) of the base model
+Each effect adds a term to the vertical acceleration v_z' of the base model
 z' = v_z, v_z' = k u + g, as a JAX-traceable function of its parameters, the state, the thrust input, the
 time in flight and the model's k. ``actuator_lag`` instead filters the command: w' = (u - w) / tau, and the
 thrust follows w. Users can add their own with ``register_effect``.
@@ -22,8 +22,8 @@ class Effect:
         name: its name in reports.
         params: parameter names; ``initial`` starting values (several rows: starts of a profile over the
             nonlinear ones, the best fit wins); ``bounds`` (lo, hi) per parameter; ``units`` per parameter.
-        term: ``term(p, z, vz, thrust, t, k) -> acceleration`` added to ``affects`` (None for the lag).
-        affects: index of the state whose derivative the term enters (1: v_z).
+        term: ``term(p, z, vz, thrust, t, k) -> acceleration`` added to v_z' (None for the lag); it must be
+            affine in ``thrust`` so that the extended model stays control-affine.
         lag: True for the first-order command lag (parameter ``tau``).
         description: what it means physically.
     """
@@ -35,7 +35,6 @@ class Effect:
     units: tuple
     term: Callable | None
     description: str
-    affects: int = 1
     lag: bool = False
 
     def __post_init__(self):

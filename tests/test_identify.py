@@ -96,3 +96,20 @@ def test_report_on_held_out_flights():
     assert report["whiteness"]["residual_to_noise"] == pytest.approx(1.0, abs=0.1)
     assert report["extended"]["multi_step_sup_error"] < report["baseline"]["multi_step_sup_error"]
     assert report["gain"]["ssm_distance"] > 0 and report["flights"] == {"fit": 24, "held_out": 8}
+
+
+def test_a_user_registered_effect_is_found():
+    """A user's own hypothesis, cubic drag -c v^3, registered next to the catalog, wins over the catalog's."""
+    from reachsafe.effects import Effect, register_effect, unregister_effect
+    register_effect(Effect("cubic_drag", ("c",), ((0.0,),), ((-1.0, 1.0),), ("s^2/m^2",),
+                           lambda p, z, vz, thrust, t, k: -p[0] * vz ** 3, "drag growing with v^3"))
+    try:
+        log = synthesize_flights(n_flights=30, seed=6, extra_acceleration=lambda z, v, t: -0.12 * v ** 3)
+        identifier, fit, _ = identify(log)
+        assert fit.active == ("cubic_drag",)
+        assert identifier.coefficients(fit, "cubic_drag")["c"] == pytest.approx(0.12, rel=0.1)
+        with pytest.raises(rs.ReachsafeError, match="already registered"):
+            register_effect(Effect("cubic_drag", ("c",), ((0.0,),), ((-1.0, 1.0),), ("1",),
+                                   lambda p, z, vz, thrust, t, k: 0 * z, "duplicate"))
+    finally:
+        unregister_effect("cubic_drag")
