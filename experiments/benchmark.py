@@ -73,7 +73,7 @@ def main(argv=None):
         identification()
     if args.sections == [4]:
         return
-    system, model = rs.VerticalQuadrotor(k=12.0), rs.VerticalQuadrotor(k=13.2)
+    system, model = q.VerticalQuadrotor(k=12.0), q.VerticalQuadrotor(k=13.2)
     print("\n1. HJ solve of the optimistic model, H = 100 slices")
     print(f"   {'grid':>9} {'first call [s]':>15} {'warm [s]':>9} {'compile [s]':>12}")
     resolvers = {}
@@ -94,7 +94,7 @@ def main(argv=None):
     n, seed = args.samples, q.DEFAULT_SEED
     _, cold = timed(lambda: rs.estimate_spec(problem, system, n=n, seed=seed))
     vectorised, warm = timed(lambda: rs.estimate_spec(problem, system, n=n, seed=seed))
-    looped, loop_time = timed(lambda: spec_loop(problem, q.python_simulator(12.0), n, seed))
+    looped, loop_time = timed(lambda: spec_loop(problem, q.PythonQuadrotor(12.0), n, seed))
     assert looped == vectorised.value, (looped, vectorised.value)
     print(f"\n3. SPEC, N = {n}, H = {q.HORIZON}, 201x201 tube: d_b = {vectorised.value:.4f} on both paths")
     print(f"   vectorised: {warm:.3f} s warm ({cold:.2f} s first call, with compile)")

@@ -11,20 +11,24 @@ from reachsafe.grids import GridSpec, load_grid
 from reachsafe.levelset import ValueTube, area_fraction, box_mask, contained, safe_mask, solve_tube
 from reachsafe.metric import (Estimate, Witness, eps_for, estimate_spec, estimate_spec_informative, estimate_ssm,
                               exceedance, sample_count)
-from reachsafe.oracles import CallableOracle, JaxOracle, Oracle, as_oracle
+from reachsafe.checkpoint import Checkpoint
+from reachsafe.executors import Workers
+from reachsafe.oracles import CallableOracle, JaxOracle, Oracle, Policy, Simulator, as_oracle
 from reachsafe.resolve import Resolver, solver_compilations
 from reachsafe.safety_filter import SafetyFilter
 from reachsafe.sampling import Environment, EnvironmentDistribution, Problem, UniformInitialStates, draw
 from reachsafe.spec import (Ball, Box, Complement, Empty, Set, Spec, Union, Whole, contract, inflate,
                             output_distance, spec_distance)
-from reachsafe.systems import DiscretizedSystem, LinearSystem, System, VerticalQuadrotor, rollout
+from reachsafe.study import CaseEntry, Study, StudyResult, register_case, run_study
+from reachsafe.systems import DiscretizedSystem, LinearSystem, System, rk4, rollout
 
 __all__ = [
-    "Ball", "Box", "CallableOracle", "Complement", "ControlScheme", "DiscretizedSystem", "Empty", "Environment",
-    "EnvironmentDistribution", "Estimate", "FilteredNominal", "GridSpec", "JaxOracle", "LinearSystem",
-    "OpenLoopUniform", "Oracle", "Problem", "ReachsafeError", "Replay", "Resolver", "SafetyFilter", "Set",
-    "Spec", "System", "UniformInitialStates", "Union", "ValueTube", "VerticalQuadrotor", "Whole", "Witness",
-    "area_fraction", "as_oracle", "box_mask", "contained", "contract", "draw", "eps_for", "estimate_spec",
-    "estimate_spec_informative", "estimate_ssm", "exceedance", "inflate", "load_grid", "output_distance",
-    "rollout", "safe_mask", "sample_count", "solve_tube", "solver_compilations", "spec_distance",
+    "Ball", "Box", "CallableOracle", "CaseEntry", "Checkpoint", "Complement", "ControlScheme", "DiscretizedSystem",
+    "Empty", "Environment", "EnvironmentDistribution", "Estimate", "FilteredNominal", "GridSpec", "JaxOracle",
+    "LinearSystem", "OpenLoopUniform", "Oracle", "Policy", "Problem", "ReachsafeError", "Replay", "Resolver",
+    "SafetyFilter", "Set", "Simulator", "Spec", "Study", "StudyResult", "System", "UniformInitialStates", "Union",
+    "ValueTube", "Whole", "Witness", "Workers", "area_fraction", "as_oracle", "box_mask", "contained", "contract",
+    "draw", "eps_for", "estimate_spec", "estimate_spec_informative", "estimate_ssm", "exceedance", "inflate",
+    "load_grid", "output_distance", "register_case", "rk4", "rollout", "run_study", "safe_mask", "sample_count",
+    "solve_tube", "solver_compilations", "spec_distance",
 ]

@@ -1,15 +1,19 @@
-"""Command line: ``reachsafe quadrotor``, ``reachsafe running-example``, ``reachsafe identify``.
+"""Command line: one subcommand per registered case study (``reachsafe quadrotor``, ``reachsafe
+running-example``, ...) and ``reachsafe identify``.
 
-Bad input ends with one line ``reachsafe: error: ...`` on stderr and exit status 2, never a traceback.
+Bad input ends with one line ``reachsafe: error: ...`` on stderr and exit status 2, never a traceback; Ctrl-C
+during a run leaves a valid checkpoint, says how to resume and exits with status 130.
 """
 
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
 from reachsafe.errors import ReachsafeError
+from reachsafe.levelset import ACCURACIES, ACCURACY
 
 
 class _Parser(argparse.ArgumentParser):
@@ -29,63 +33,92 @@ def _jsonable(value):
     return value
 
 
-def _write(out_dir: Path, results: dict, fig) -> None:
+def _prepare(out_dir: Path) -> Path:
+    """Create the output folder and check that it takes files, before any computation."""
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / "results.json").write_text(json.dumps(_jsonable(results), indent=2, allow_nan=False) + "\n")
-        fig.savefig(out_dir / "figure.png", dpi=130)
+        probe = out_dir / ".reachsafe-write-test"
+        probe.write_text("")
+        probe.unlink()
     except OSError as err:
         raise ReachsafeError(f"cannot write results to {str(out_dir)!r}: {err.strerror}") from None
+    return out_dir
 
 
-def _add_sampling(p, seed):
+def _write_json(path: Path, data: dict) -> None:
+    """Write ``path`` atomically: a reader sees the old file or the complete new one."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n")
+        os.replace(tmp, path)
+    except OSError as err:
+        raise ReachsafeError(f"cannot write {str(path)!r}: {err.strerror}") from None
+
+
+def _save_figure(fig, path: Path, dpi: int = 130) -> None:
+    import matplotlib.pyplot as plt
+    try:
+        fig.savefig(path, dpi=dpi)
+    except OSError as err:
+        raise ReachsafeError(f"cannot write {str(path)!r}: {err.strerror}") from None
+    finally:
+        plt.close(fig)
+
+
+def _add_common(p, seed):
     p.add_argument("--eps", type=float, help="violation parameter of Proposition 3 (default 0.01)")
     p.add_argument("--beta", type=float, help="confidence parameter (default 1e-6)")
     p.add_argument("--samples", type=int, help="number of scenarios N instead of --eps")
     p.add_argument("--seed", type=int, default=seed, help=f"random seed (default {seed})")
     p.add_argument("--out", type=Path, required=False, help="output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    p.add_argument("--workers", type=int, help="run black-box executions on a local Dask cluster of N "
+                   "single-threaded processes (a process pool without reachsafe[dask])")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run black-box executions on an existing Dask cluster")
+    p.add_argument("--sample-timeout", type=float, metavar="S",
+                   help="record a black-box execution that takes longer than S seconds as a failure")
+    p.add_argument("--accuracy", default=ACCURACY, choices=ACCURACIES,
+                   help=f"hj_reachability solver accuracy (default {ACCURACY})")
 
 
-def _quadrotor(args) -> None:
-    from reachsafe.cases import quadrotor
-    from reachsafe.grids import load_grid
-    from reachsafe.metric import replay
-    from reachsafe.plotting import quadrotor_figure
-
-    grid = quadrotor.DEFAULT_GRID if args.grid is None else load_grid(args.grid)
-    out = quadrotor.run_case(args.case, grid, n=args.samples, eps=args.eps, beta=args.beta, seed=args.seed,
-                             feedback=not args.open_loop, progress=not args.quiet)
-    r = out["results"]
-    trajectory = None
-    if r["witnesses"]:
-        w = r["witnesses"][0]
-        y_model, y_system, _ = replay(out["problem"], out["system"], out["estimates"]["d_b"], w["index"])
-        trajectory = (y_model, y_system, w)
-    _write(args.out or Path("results") / f"quadrotor-{args.case}", r, quadrotor_figure(out, trajectory))
-    if not args.quiet:
-        print(f"quadrotor {r['case']} (k_M = {r['k_model']:.1f}, k_S = {r['k_system']:.1f}, N = {r['n_samples']}): "
-              f"d_a = {r['d_a']:.3f}, d_a2 = {r['d_a2']:.3f}, d_b = {r['d_b']:.3f} "
-              f"(running max {r['d_b_informative']:.3f})")
-        a = r["area"]
-        print(f"  area of X0: E_S {a['E_S']:.3f}, E_spec(0) {a['E_spec_0']:.3f}, E_spec(d_a2) {a['E_spec_d_a2']:.3f}, "
-              f"E_spec(d_b) {a['E_spec_d_b']:.3f}; leak of E_spec(d_b) outside E_S {r['leak']['E_spec_d_b']:.4f}")
-        print(f"  fresh samples above d_b: {r['guarantee']['exceed_fraction']:.4f} (eps = {r['eps']:.4f}); "
-              f"total {sum(r['timings'].values()):.1f} s")
+def _done_in(folder: Path) -> int:
+    """Samples recorded in the checkpoints of ``folder``."""
+    return sum(max(0, len(f.read_text().splitlines()) - 1) for f in folder.glob("*.jsonl"))
 
 
-def _running_example(args) -> None:
-    from reachsafe.cases import running_example
-    from reachsafe.plotting import running_example_figure
+class Interrupted(Exception):
+    """Ctrl-C during a run: the checkpoint is valid and the command can be rerun to resume."""
 
-    out = running_example.run(n=args.samples, eps=args.eps, beta=args.beta, seed=args.seed)
-    r = out["results"]
-    _write(args.out or Path("results") / "running-example", r, running_example_figure(r, out["curve"]))
-    if not args.quiet:
-        f = r["E_spec_fraction"]
-        print(f"running example (N = {r['n_samples']}): d_a = {r['d_a']:.3f}, d_b = {r['d_b']:.3f}, "
-              f"max tries {r['max_rejections'] + 1}; targets safe: E_spec(d_a) {f['d_a']:.3f}, "
-              f"E_spec(d_b) {f['d_b']:.3f}, system {f['system']:.3f}")
+
+def _run_case(entry, args) -> None:
+    from reachsafe.executors import Workers
+    from reachsafe.plotting import area_curve_figure
+    from reachsafe.study import run_study
+
+    out = _prepare(args.out or Path("results") / entry.out_name(args))
+    study = entry.build(args)
+    checkpoints = out / "checkpoint"
+    workers = None
+    try:
+        workers = Workers.make(args.workers, args.scheduler)
+        result = run_study(study, n=args.samples, eps=args.eps, beta=args.beta, seed=args.seed, executor=workers,
+                           sample_timeout=args.sample_timeout, checkpoint_dir=checkpoints, progress=not args.quiet)
+    except KeyboardInterrupt:
+        done = _done_in(checkpoints) if checkpoints.exists() else 0
+        raise Interrupted(f"interrupted: {done} finished samples are kept in {str(checkpoints)!r}; "
+                          "run the same command again to resume") from None
+    finally:
+        if workers is not None:
+            workers.close()
+    if study.figure is not None:
+        _save_figure(study.figure(study, result), out / "figure.png")
+    if result.area_curve:
+        _save_figure(area_curve_figure(result), out / "area-curve.png")
+    _write_json(out / "results.json", result.to_json())
+    for warning in result.warnings():
+        sys.stderr.write(f"reachsafe: warning: {warning}\n")
+    if not args.quiet and entry.summary is not None:
+        print(entry.summary(result))
 
 
 def summary_line(report: dict) -> str:
@@ -125,33 +158,28 @@ def _identify(args) -> None:
         if not (sep and ours and theirs):
             raise ReachsafeError(f"--column expects OURS=THEIRS, e.g. vz=climb_rate, got {item!r}")
         mapping[ours] = theirs
+    out = _prepare(args.out or Path("results") / "identify")
     log = read_log(args.data, column_map=mapping or None)
     report, details = identify_log(log, k=args.k, n_boot=args.boot, seed=args.seed,
                                    safe_sets=not args.no_safe_sets, grid_points=args.grid_points)
-    out = args.out or Path("results") / "identify"
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "report.json").write_text(json.dumps(_jsonable(report), indent=2, allow_nan=False) + "\n")
-        identification_figure(report, details).savefig(out / "figure.png", dpi=120)
-    except OSError as err:
-        raise ReachsafeError(f"cannot write results to {str(out)!r}: {err.strerror}") from None
+    _save_figure(identification_figure(report, details), out / "figure.png", dpi=120)
+    _write_json(out / "report.json", report)
     if not args.quiet:
         print(summary_line(report))
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from reachsafe.cases import load_all
+    from reachsafe.study import CASES
+
+    load_all()
     parser = _Parser(prog="reachsafe", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    q = sub.add_parser("quadrotor", help="reproduce the quadrotor Figures 2-3 (paper, Section 7.1)")
-    q.add_argument("--case", required=True, choices=["conservative", "optimistic"])
-    q.add_argument("--grid", type=Path, help="grid definition file (default: grids/quadrotor_vertical.toml)")
-    q.add_argument("--open-loop", action="store_true",
-                   help="replay the model's control sequence on the system instead of running the filter on it")
-    _add_sampling(q, seed=2020)
-    q.set_defaults(run=_quadrotor)
-    r = sub.add_parser("running-example", help="the paper's LQR running example (Sections 4 and 6)")
-    _add_sampling(r, seed=0)
-    r.set_defaults(run=_running_example)
+    for entry in CASES.values():
+        p = sub.add_parser(entry.name, help=entry.help)
+        entry.add_arguments(p)
+        _add_common(p, seed=entry.default_seed)
+        p.set_defaults(run=lambda args, entry=entry: _run_case(entry, args))
     i = sub.add_parser("identify", help="from flight logs: what the model gets wrong, why, and the gain")
     i.add_argument("data", type=Path, help="CSV or NPZ, long format: trajectory, t, z, vz, u")
     i.add_argument("--model", default="quadrotor-vertical")
@@ -175,6 +203,9 @@ def main(argv=None) -> int:
     except ReachsafeError as err:
         sys.stderr.write(f"reachsafe: error: {err}\n")
         return 2
+    except Interrupted as err:
+        sys.stderr.write(f"reachsafe: {err}\n")
+        return 130
     return 0
 
 

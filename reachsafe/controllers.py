@@ -1,7 +1,9 @@
 """Control schemes Pi(e) with their sampling distributions p(u | e) (paper, Sections 2 and 6).
 
 A scheme draws controller parameters from a key and an environment (``draw``) and turns parameters into a
-feedback law (``control``). Everything is JAX-traceable, so controllers are drawn and run vectorised.
+feedback law (``control``). The tightening d of the spec a controller is meant to satisfy is an explicit
+argument of both, never hidden in the parameters. Everything is JAX-traceable, so controllers are drawn and
+run vectorised; ``reachsafe.oracles.Policy`` carries one controller to a black-box system.
 """
 
 import abc
@@ -22,8 +24,9 @@ class ControlScheme(abc.ABC):
         controller is meant to satisfy on the model (schemes that cannot use it ignore it)."""
 
     @abc.abstractmethod
-    def control(self, params, x, t):
-        """Control (n_u,) at state ``x`` and step ``t``."""
+    def control(self, params, x, t, d):
+        """Control (n_u,) at observation ``x`` (the state, for a model or a fully observed system) and step ``t``,
+        for the spec tightened by ``d``."""
 
     def available(self, env, d):
         """False where the scheme knows that no controller satisfies phi(e; d) on the model, so Algorithm 1
@@ -43,7 +46,7 @@ class OpenLoopUniform(ControlScheme):
     def draw(self, key, env, d):
         return jax.random.uniform(key, (self.horizon,) + self.lo.shape, minval=self.lo, maxval=self.hi)
 
-    def control(self, params, x, t):
+    def control(self, params, x, t, d):
         return params[t]
 
 
@@ -54,7 +57,7 @@ class Replay(ControlScheme):
     def draw(self, key, env, d):
         raise NotImplementedError("Replay schemes replay recorded sequences and draw nothing")
 
-    def control(self, params, x, t):
+    def control(self, params, x, t, d):
         return params[t]
 
 
@@ -70,11 +73,10 @@ class FilteredNominal(ControlScheme):
     nominal: OpenLoopUniform
 
     def draw(self, key, env, d):
-        return self.nominal.draw(key, env, d), jnp.asarray(d, dtype=float)
+        return self.nominal.draw(key, env, d)
 
-    def control(self, params, x, t):
-        nominal, d = params
-        return self.safety_filter(x, t, nominal[t], d)
+    def control(self, params, x, t, d):
+        return self.safety_filter(x, t, params[t], d)
 
     def available(self, env, d):
         return self.safety_filter.safe_at_start(env.x0, d)

@@ -14,10 +14,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from reachsafe.cases import quadrotor as q
+from reachsafe.cases.quadrotor import VerticalQuadrotor
 from reachsafe.grids import GridSpec
 from reachsafe.levelset import area_fraction
 from reachsafe.resolve import Resolver, solve_concurrently
-from reachsafe.systems import DiscretizedSystem, VerticalQuadrotor
+from reachsafe.systems import DiscretizedSystem
 
 
 class ExtendedQuadrotorDynamics(hj.ControlAndDisturbanceAffineDynamics):

@@ -23,7 +23,8 @@ from reachsafe.spec import Spec
 from reachsafe.systems import System
 
 ACCURACY = "very_high"
-"""hj_reachability preset: WENO5 in space, third-order TVD Runge-Kutta in time."""
+"""Default hj_reachability preset: WENO5 in space, third-order TVD Runge-Kutta in time."""
+ACCURACIES = ("low", "medium", "high", "very_high")
 
 
 @struct.dataclass
@@ -78,14 +79,21 @@ def margin_on_grid(spec: Spec, system: System, grid: hj.Grid):
     return margins.reshape(grid.shape)
 
 
-def solve_tube(system: System, grid: hj.Grid, target, horizon: int, progress: bool = False) -> ValueTube:
+def check_accuracy(accuracy: str) -> str:
+    if accuracy not in ACCURACIES:
+        raise ReachsafeError(f"accuracy must be one of {', '.join(ACCURACIES)}, got {accuracy!r}")
+    return accuracy
+
+
+def solve_tube(system: System, grid: hj.Grid, target, horizon: int, progress: bool = False,
+               accuracy: str = ACCURACY) -> ValueTube:
     """Backward reachable tube of ``{target < 0}`` for ``system.dynamics`` over ``horizon`` steps of
     ``system.dt``; ``target`` is l on the grid (array of ``grid.shape``), typically ``margin_on_grid``.
 
     The hj solver is jitted with the dynamics as a static argument hashed by identity: calls with the same
-    system and grid but a new ``target`` reuse the compiled solver."""
+    system and grid but a new ``target`` reuse the compiled solver. ``accuracy`` is hj's preset (``ACCURACIES``)."""
     settings = hj.SolverSettings.with_accuracy(
-        ACCURACY, hamiltonian_postprocessor=hj.solver.backwards_reachable_tube)
+        check_accuracy(accuracy), hamiltonian_postprocessor=hj.solver.backwards_reachable_tube)
     times = -system.dt * jnp.arange(horizon + 1, dtype=float)
     values = hj.solve(settings, system.dynamics, grid, times, jnp.asarray(target, dtype=float),
                       progress_bar=progress)

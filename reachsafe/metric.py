@@ -17,10 +17,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from reachsafe.checkpoint import Checkpoint
 from reachsafe.controllers import Replay
 from reachsafe.errors import ReachsafeError, check_positive_int, check_probability
-from reachsafe.oracles import as_oracle
-from reachsafe.sampling import Problem, draw
+from reachsafe.oracles import Batch, OracleRun, as_oracle
+from reachsafe.sampling import Draws, Problem, draw
 from reachsafe.spec import output_distance, spec_distance
 
 INFORMATIVE_BLOCK = 256
@@ -43,7 +44,8 @@ def eps_for(n: int, beta) -> float:
 class Witness:
     """A sample that contributes to an estimate: where to look to see why the system fails.
 
-    ``index`` with the estimate's ``seed`` reproduces the sample (``reachsafe.sampling.draw``)."""
+    ``index`` with the estimate's ``seed`` and ``drawn_for`` (the tightening its controller was drawn for: 0
+    except in the running-max variant) reproduces the sample (``reachsafe.sampling.draw``, ``replay``)."""
 
     index: int
     x0: tuple
@@ -51,6 +53,8 @@ class Witness:
     violation_time: int
     model_robustness: float
     oracle_failure: str | None = None
+    scenario: dict = dataclasses.field(default_factory=dict)
+    drawn_for: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,6 +111,26 @@ def scenario_size(n=None, eps=None, beta=None) -> tuple[int, float, float]:
     return sample_count(eps, beta), float(eps), float(beta)
 
 
+@dataclasses.dataclass(frozen=True)
+class Scores:
+    """Per-sample scores of a batch (arrays of shape (N,)): the SPEC distance (eq. ``dist_fn:proposed``), the
+    sup-norm output distance, whether the system satisfied phi(e), its first violation time and the model
+    trajectory's robustness."""
+
+    spec_distance: np.ndarray
+    sup_distance: np.ndarray
+    system_ok: np.ndarray
+    violation_time: np.ndarray
+    model_robustness: np.ndarray
+
+    def take(self, k: int) -> "Scores":
+        return Scores(*(getattr(self, f.name)[:k] for f in dataclasses.fields(self)))
+
+    @staticmethod
+    def concatenate(parts) -> "Scores":
+        return Scores(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(Scores)))
+
+
 @jax.jit
 def _scores(envs, y_model, y_system):
     def one(env, ym, ys):
@@ -115,47 +139,102 @@ def _scores(envs, y_model, y_system):
     return jax.vmap(one)(envs, y_model, y_system)
 
 
-def _execute(problem: Problem, oracle, seed, indices, d, feasible):
-    """Draw samples ``indices``, run them on the system, and score them."""
+@jax.jit
+def _score_one(spec, y_model, y_system):
+    return spec_distance(spec, y_model, y_system), spec.satisfied(y_system)
+
+
+@dataclasses.dataclass(frozen=True)
+class Part:
+    """One batch of executed samples: their indices, draws, system run and scores."""
+
+    indices: np.ndarray
+    draws: Draws
+    run: OracleRun
+    scores: Scores
+
+    def take(self, k: int) -> "Part":
+        draws = jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[:k] if np.ndim(leaf) else leaf, self.draws)
+        run = dataclasses.replace(self.run, outputs=self.run.outputs[:k], failures=self.run.failures[:k])
+        return Part(self.indices[:k], draws, run, self.scores.take(k))
+
+
+def _execute(problem: Problem, oracle, seed, indices, d, feasible, checkpoint: Checkpoint | None = None) -> Part:
+    """Draw samples ``indices``, run them on the system (skipping those a checkpoint has), and score them."""
     draws = draw(problem, seed, indices, d, feasible=feasible)
     if problem.feedback:
         scheme, params = (problem.candidates if feasible else problem.scheme), draws.params
     else:
         scheme, params = Replay(), draws.model_controls
-    run = oracle.run(scheme, params, draws.envs.x0, problem.horizon, draws.model_outputs.shape[-1],
-                     active=np.asarray(draws.accepted))
-    scores = [np.asarray(s) for s in _scores(draws.envs, draws.model_outputs, jnp.asarray(run.outputs))]
-    return draws, run, scores
+    x0s = np.asarray(draws.envs.x0)
+    scenarios = {k: np.asarray(v) for k, v in draws.envs.params.items()}
+    batch = Batch(scheme, params, float(d), x0s, scenarios, np.asarray(indices))
+    n_outputs = draws.model_outputs.shape[-1]
+    accepted = np.asarray(draws.accepted)
+    todo, resumed = [], {}
+    for i in np.flatnonzero(accepted):
+        done = None if checkpoint is None else checkpoint.get(indices[i], d)
+        if done is None:
+            todo.append(int(i))
+            continue
+        outputs, failure, x0 = done
+        if not np.array_equal(np.asarray(x0, dtype=float), x0s[i]):
+            raise ReachsafeError(f"checkpoint {str(checkpoint.path)!r} holds sample {int(indices[i])} with another "
+                                 "initial state: it was made with other settings; remove it to start again")
+        resumed[int(i)] = (outputs, failure)
+
+    on_result = None
+    if checkpoint is not None:
+        def on_result(i, outputs, failure):
+            y_system = np.full(draws.model_outputs.shape[1:], np.nan) if outputs is None else outputs
+            spec = jax.tree_util.tree_map(lambda leaf: leaf[i], draws.envs.spec)
+            distance, ok = _score_one(spec, draws.model_outputs[i], jnp.asarray(y_system))
+            checkpoint.append(index=indices[i], d=d, x0=x0s[i], scenario=batch.scenario(i), seed=seed,
+                              outputs=outputs, failure=failure, distance=float(distance), violation=not bool(ok))
+
+    run = oracle.run(batch, problem.horizon, n_outputs, todo, on_result)
+    if resumed:
+        outputs, failures = run.outputs.copy(), list(run.failures)
+        for i, (y, failure) in resumed.items():
+            outputs[i] = np.nan if y is None else y
+            failures[i] = failure
+        run = OracleRun(outputs, tuple(failures))
+    scores = Scores(*(np.asarray(s) for s in _scores(draws.envs, draws.model_outputs, jnp.asarray(run.outputs))))
+    return Part(np.asarray(indices), draws, run, scores)
 
 
-def _estimate(metric, problem, system, seed, n, eps, beta, d_schedule=None) -> Estimate:
+def _estimate(metric, problem, system, seed, n, eps, beta, d_schedule=None, checkpoint=None) -> Estimate:
     oracle = as_oracle(system)
     feasible = metric != "ssm"
     if d_schedule is None:
-        draws, run, scores = _execute(problem, oracle, seed, np.arange(n), 0.0, feasible)
-        parts = [(np.arange(n), draws, run, scores)]
+        parts = [_execute(problem, oracle, seed, np.arange(n), 0.0, feasible, checkpoint)]
     else:
-        parts = d_schedule(lambda idx, d: _execute(problem, oracle, seed, idx, d, True))
-    indices = np.concatenate([p[0] for p in parts])
-    accepted = np.concatenate([np.asarray(p[1].accepted) for p in parts])
-    tries = np.concatenate([np.asarray(p[1].tries) for p in parts])
-    x0s = np.concatenate([np.asarray(p[1].envs.x0) for p in parts])
-    failures = sum((p[2].failures for p in parts), ())
-    spec_d, sup_d, sys_ok, t_viol, robust = (np.concatenate([p[3][k] for p in parts]) for k in range(5))
+        parts = d_schedule(lambda idx, d: _execute(problem, oracle, seed, idx, d, True, checkpoint))
+    indices = np.concatenate([p.indices for p in parts])
+    accepted = np.concatenate([np.asarray(p.draws.accepted) for p in parts])
+    tries = np.concatenate([np.asarray(p.draws.tries) for p in parts])
+    x0s = np.concatenate([np.asarray(p.draws.envs.x0) for p in parts])
+    scenario_names = sorted(parts[0].draws.envs.params)
+    scenarios = {k: np.concatenate([np.asarray(p.draws.envs.params[k]) for p in parts]) for k in scenario_names}
+    drawn_for = np.concatenate([np.full(len(p.indices), float(p.draws.d)) for p in parts])
+    failures = sum((p.run.failures for p in parts), ())
+    s = Scores.concatenate([p.scores for p in parts])
 
     failed = np.array([f is not None for f in failures]) & accepted
     if metric.startswith("ssm"):
-        distances = np.where(accepted, np.where(failed, np.inf, sup_d), 0.0)
+        distances = np.where(accepted, np.where(failed, np.inf, s.sup_distance), 0.0)
     else:
-        distances = np.where(accepted, spec_d, 0.0)
-    violations = accepted & ~sys_ok
+        distances = np.where(accepted, s.spec_distance, 0.0)
+    violations = accepted & ~s.system_ok
     if metric.startswith("spec"):
         order = [i for i in np.argsort(-distances, kind="stable") if violations[i]]
     else:
         order = list(np.argsort(-distances, kind="stable")[:10])
     witnesses = tuple(Witness(index=int(indices[i]), x0=tuple(float(v) for v in x0s[i]),
-                              distance=float(distances[i]), violation_time=int(t_viol[i]),
-                              model_robustness=float(robust[i]), oracle_failure=failures[i])
+                              distance=float(distances[i]), violation_time=int(s.violation_time[i]),
+                              model_robustness=float(s.model_robustness[i]), oracle_failure=failures[i],
+                              scenario={k: np.asarray(v[i]).tolist() for k, v in scenarios.items()},
+                              drawn_for=float(drawn_for[i]))
                       for i in order)
     return Estimate(
         metric=metric, value=float(distances.max(initial=0.0)), n_samples=int(n), eps=eps, beta=beta,
@@ -167,24 +246,26 @@ def _estimate(metric, problem, system, seed, n, eps, beta, d_schedule=None) -> E
 
 
 def estimate_ssm(problem: Problem, system, *, n=None, eps=None, beta=None, seed: int = 0,
-                 feasible_only: bool = False) -> Estimate:
+                 feasible_only: bool = False, checkpoint: Checkpoint | None = None) -> Estimate:
     """Standard simulation metric: d^a with controllers from Pi, or d^a2 with ``feasible_only`` (controllers
     from U_phi(e), null controllers giving 0). Distances are sup-norm output distances; a failed execution
     makes its distance (and so the estimate) inf: it is unknown, not small."""
     n, eps, beta = scenario_size(n, eps, beta)
-    return _estimate("ssm_feasible" if feasible_only else "ssm", problem, system, seed, n, eps, beta)
+    return _estimate("ssm_feasible" if feasible_only else "ssm", problem, system, seed, n, eps, beta,
+                     checkpoint=checkpoint)
 
 
-def estimate_spec(problem: Problem, system, *, n=None, eps=None, beta=None, seed: int = 0) -> Estimate:
+def estimate_spec(problem: Problem, system, *, n=None, eps=None, beta=None, seed: int = 0,
+                  checkpoint: Checkpoint | None = None) -> Estimate:
     """SPEC d^b by Algorithm 1: N environments, one controller from U_phi(e_i) each (or the null controller),
     d_i from eq. ``dist_fn:proposed``, estimate max_i d_i. A failed execution counts as a violation, which
     gives it the largest distance it could have (the model trajectory's robustness)."""
     n, eps, beta = scenario_size(n, eps, beta)
-    return _estimate("spec", problem, system, seed, n, eps, beta)
+    return _estimate("spec", problem, system, seed, n, eps, beta, checkpoint=checkpoint)
 
 
 def estimate_spec_informative(problem: Problem, system, *, n=None, eps=None, beta=None,
-                              seed: int = 0) -> Estimate:
+                              seed: int = 0, checkpoint: Checkpoint | None = None) -> Estimate:
     """The running-max variant of Algorithm 1: sample i+1 draws its controller from U_phi(e; d_(i)), where
     d_(i) is the largest distance so far, so every violation it finds raises the estimate.
 
@@ -196,37 +277,31 @@ def estimate_spec_informative(problem: Problem, system, *, n=None, eps=None, bet
         parts, start, running = [], 0, 0.0
         while start < n:
             idx = np.arange(start, start + INFORMATIVE_BLOCK)
-            draws, run, scores = execute(idx, running)
-            d_block = np.where(np.asarray(draws.accepted), scores[0], 0.0)
+            part = execute(idx, running)
+            d_block = np.where(np.asarray(part.draws.accepted), part.scores.spec_distance, 0.0)
             keep = min(n - start, INFORMATIVE_BLOCK)
             raised = np.flatnonzero(d_block[:keep] > running)
             if raised.size:
                 keep = int(raised[0]) + 1
                 running = float(d_block[raised[0]])
-            parts.append(_take((idx, draws, run, scores), keep))
+            parts.append(part.take(keep))
             start += keep
         return parts
 
-    return _estimate("spec_informative", problem, system, seed, n, eps, beta, d_schedule=schedule)
+    return _estimate("spec_informative", problem, system, seed, n, eps, beta, d_schedule=schedule,
+                     checkpoint=checkpoint)
 
 
-def _take(part, k):
-    idx, draws, run, scores = part
-    draws = jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[:k], draws)
-    run = dataclasses.replace(run, outputs=run.outputs[:k], failures=run.failures[:k])
-    return idx[:k], draws, run, [s[:k] for s in scores]
-
-
-def exceedance(problem: Problem, system, threshold: float, *, n: int, seed: int) -> float:
+def exceedance(problem: Problem, system, threshold: float, *, n: int, seed: int,
+               checkpoint: Checkpoint | None = None) -> float:
     """Empirical check of Proposition 3: the fraction of n fresh, independent (e, u) samples from D whose
     SPEC distance exceeds ``threshold`` (compare with eps)."""
-    fresh = estimate_spec(problem, system, n=n, seed=seed)
+    fresh = estimate_spec(problem, system, n=n, seed=seed, checkpoint=checkpoint)
     return float(np.mean(fresh.distances > threshold))
 
 
 def replay(problem: Problem, system, estimate: Estimate, index: int, d: float = 0.0):
     """Re-run sample ``index`` of ``estimate``: returns (model outputs, system outputs, accepted), each for one
     sample, (H+1, n_y). ``d`` is the tightening it was drawn under (0 except for the running-max variant)."""
-    draws, run, _ = _execute(problem, as_oracle(system), estimate.seed, np.array([index]), d,
-                             estimate.metric != "ssm")
-    return np.asarray(draws.model_outputs[0]), run.outputs[0], bool(draws.accepted[0])
+    part = _execute(problem, as_oracle(system), estimate.seed, np.array([index]), d, estimate.metric != "ssm")
+    return np.asarray(part.draws.model_outputs[0]), part.run.outputs[0], bool(part.draws.accepted[0])

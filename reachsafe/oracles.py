@@ -1,33 +1,41 @@
-"""The system S as an oracle (paper, Assumption 1): given an initial state and a control policy, it returns
-the output trajectory.
+"""The system S as an oracle (paper, Assumption 1): given an environment and a controller, it returns the output
+trajectory.
 
 ``JaxOracle`` wraps a JAX-traceable ``System`` and runs a whole batch vectorised (vmap + lax.scan).
-``CallableOracle`` wraps any Python callable (e.g. a third-party simulator)
-``fn(x0, policy, horizon) -> outputs (H+1, n_y)``, where ``policy(x, t) -> u`` is the controller acting on
-the simulator's own state; it runs sample by sample, looped or in a thread pool, with identical results.
-A call that raises, or returns the wrong shape or non-finite numbers, is a failure: its outputs become NaN,
-which the metric counts and treats as a violation (never as safe).
+``CallableOracle`` wraps a black box: a Python callable ``fn(x0, policy, horizon, **scenario) -> outputs
+(H+1, n_y)``, or a ``Simulator`` with per-worker state. ``policy(observation, t) -> u`` is a picklable
+``Policy`` acting on what the simulator observes (its own state, or a perception estimate); ``scenario`` are
+the environment's parameters (none for most cases). Samples run in the calling thread or on ``Workers``
+(threads, processes, a Dask cluster); results are stored by sample index, so they do not depend on the path.
+
+A call that raises, times out, returns the wrong shape or non-finite numbers, or whose worker dies twice, is a
+failure: its outputs become NaN, which the metric counts and treats as a violation (never as safe).
 """
 
 import abc
 import concurrent.futures
 import dataclasses
 import functools
+import hashlib
+import pickle
+import threading
 from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import tqdm
 
 from reachsafe.controllers import ControlScheme
-from reachsafe.errors import ReachsafeError
+from reachsafe.errors import ReachsafeError, check_finite
+from reachsafe.executors import Workers, resolve
 from reachsafe.systems import System, rollout
 
 
 @dataclasses.dataclass(frozen=True)
 class OracleRun:
     """Outputs of a batch of executions: (N, H+1, n_y) with NaN rows for failures, and per-sample failure
-    messages (None where the execution succeeded)."""
+    messages (None where the execution succeeded or was not needed)."""
 
     outputs: np.ndarray
     failures: tuple
@@ -37,84 +45,309 @@ class OracleRun:
         return np.array([f is not None for f in self.failures], dtype=bool)
 
 
+@dataclasses.dataclass(frozen=True)
+class Batch:
+    """What an oracle executes: controller i is ``scheme`` with the i-th entry of ``params`` for the spec
+    tightened by ``d``, from ``x0s[i]`` in scenario ``scenarios`` (dict of arrays with leading axis N)."""
+
+    scheme: ControlScheme
+    params: object
+    d: float
+    x0s: np.ndarray
+    scenarios: dict
+    indices: np.ndarray
+    """Sample indices, for messages and checkpoints."""
+
+    def policy(self, i: int) -> "Policy":
+        return Policy(self.scheme, jax.tree_util.tree_map(lambda leaf: np.asarray(leaf[i]), self.params), self.d)
+
+    def scenario(self, i: int) -> dict:
+        return {k: np.asarray(v[i]) for k, v in self.scenarios.items()}
+
+
 class Oracle(abc.ABC):
     @abc.abstractmethod
-    def run(self, scheme: ControlScheme, params, x0s, horizon: int, n_outputs: int, active=None) -> OracleRun:
-        """Execute controller ``i`` (``scheme`` with the i-th entry of ``params``) from ``x0s[i]``, for every i
-        where ``active`` (default: all) is True; the others (null controllers) need no execution."""
+    def run(self, batch: Batch, horizon: int, n_outputs: int, todo, on_result=None) -> OracleRun:
+        """Execute the samples at the positions ``todo`` of ``batch`` (the others need no execution: null
+        controllers, or samples already in a checkpoint). ``on_result(position, outputs, failure)`` is called in
+        the calling thread as each sample finishes."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Policy:
+    """One controller as plain data: the scheme, one sample's parameters (NumPy arrays) and the tightening d.
+
+    ``policy(observation, t) -> u`` (NumPy, (n_u,)). It holds no closures, so it pickles to process pools and
+    Dask workers; a perception-in-the-loop simulator calls it with its own estimate of the state."""
+
+    scheme: ControlScheme
+    params: object
+    d: float
+
+    def __call__(self, observation, t):
+        return np.asarray(_control(self.scheme, self.params, jnp.asarray(observation, dtype=float), t, self.d))
+
+
+@jax.jit
+def _control(scheme, params, x, t, d):
+    return scheme.control(params, x, t, d)
 
 
 @dataclasses.dataclass(frozen=True)
 class JaxOracle(Oracle):
+    """A JAX-traceable system, run on the whole batch at once (it does not see scenario parameters)."""
+
     system: System
 
-    def run(self, scheme, params, x0s, horizon, n_outputs, active=None):
-        # the whole batch in one vectorised call: cheaper than skipping the inactive samples
-        outputs = np.asarray(_run_batch(self.system, horizon, scheme, params, jnp.asarray(x0s)))
+    def run(self, batch, horizon, n_outputs, todo, on_result=None):
+        # the whole batch in one vectorised call: cheaper than skipping the samples that need no execution
+        outputs = np.asarray(_run_batch(self.system, horizon, batch.scheme, batch.params, jnp.asarray(batch.d),
+                                        jnp.asarray(batch.x0s)))
         finite = np.all(np.isfinite(outputs), axis=(1, 2))
-        failures = tuple(None if ok else "the system returned non-finite outputs" for ok in finite)
-        return OracleRun(np.where(finite[:, None, None], outputs, np.nan), failures)
+        failures = [None] * len(outputs)
+        for i in todo:
+            failures[i] = None if finite[i] else f"sample {batch.indices[i]}: the system returned non-finite outputs"
+            if on_result is not None:
+                on_result(i, outputs[i] if finite[i] else None, failures[i])
+        return OracleRun(np.where(finite[:, None, None], outputs, np.nan), tuple(failures))
 
 
 @functools.partial(jax.jit, static_argnames=("system", "horizon"))
-def _run_batch(system, horizon, scheme, params, x0s):
+def _run_batch(system, horizon, scheme, params, d, x0s):
     def one(p, x0):
-        xs, _ = rollout(system, functools.partial(scheme.control, p), x0, horizon)
+        xs, _ = rollout(system, lambda x, t: scheme.control(p, x, t, d), x0, horizon)
         return jax.vmap(system.output)(xs)
     return jax.vmap(one)(params, x0s)
 
 
-@jax.jit
-def _control(scheme, params, x, t):
-    return scheme.control(params, x, t)
+class Simulator(abc.ABC):
+    """A black-box system whose workers hold state that cannot be pickled (a physics client, a simulator
+    instance). ``open()`` runs once per worker (thread or process) and its result is passed to every ``run``
+    on that worker; the ``Simulator`` itself must pickle."""
+
+    def open(self):
+        """Create this worker's state (default: none)."""
+        return None
+
+    @abc.abstractmethod
+    def run(self, state, x0, policy, horizon: int, **scenario):
+        """Outputs (H+1, n_y) of one execution from ``x0`` under ``policy`` in ``scenario``."""
+
+
+@dataclasses.dataclass(frozen=True)
+class _Function(Simulator):
+    fn: Callable
+
+    def run(self, state, x0, policy, horizon, **scenario):
+        return self.fn(x0, policy, horizon, **scenario)
 
 
 @dataclasses.dataclass(frozen=True)
 class CallableOracle(Oracle):
-    """A Python callable ``fn(x0, policy, horizon) -> outputs`` as the system; ``workers > 1`` runs samples in
-    a thread pool (the results do not depend on it)."""
+    """A black-box system: a callable ``fn(x0, policy, horizon, **scenario)`` or a ``Simulator``.
 
-    fn: Callable
+    Args:
+        fn: the system.
+        executor: None (the calling thread), a ``Workers``, or any ``concurrent.futures.Executor`` (a thread or
+            process pool, ``distributed.Client(...).get_executor()``).
+        workers: shorthand for ``executor=Workers.threads(workers)``.
+        sample_timeout: seconds after which one execution is recorded as a failure (None: no limit).
+        chunk: samples per task (default: about eight tasks per worker, at most 16 samples each).
+        progress: show a progress bar (samples done, rate, time left).
+    """
+
+    fn: Callable | Simulator
+    executor: object = None
     workers: int = 1
+    sample_timeout: float | None = None
+    chunk: int | None = None
+    progress: bool = False
 
-    def run(self, scheme, params, x0s, horizon, n_outputs, active=None):
-        x0s = np.asarray(x0s)
-        todo = [i for i in range(len(x0s)) if active is None or active[i]]
+    def __post_init__(self):
+        if not callable(self.fn) and not isinstance(self.fn, Simulator):
+            raise ReachsafeError(f"the system must be callable or a Simulator, got {type(self.fn).__name__}")
+        if self.sample_timeout is not None and check_finite("sample timeout", self.sample_timeout) <= 0:
+            raise ReachsafeError(f"sample timeout must be positive, got {self.sample_timeout!r}")
 
-        def one(i):
-            p = jax.tree_util.tree_map(lambda leaf: leaf[i], params)
+    @property
+    def simulator(self) -> Simulator:
+        return self.fn if isinstance(self.fn, Simulator) else _Function(self.fn)
 
-            def policy(x, t):
-                return np.asarray(_control(scheme, p, jnp.asarray(x, dtype=float), t))
+    def run(self, batch, horizon, n_outputs, todo, on_result=None):
+        todo = [int(i) for i in todo]
+        outputs = np.full((len(batch.x0s), horizon + 1, n_outputs), np.nan)
+        failures = [None] * len(batch.x0s)
 
-            try:
-                y = np.asarray(self.fn(x0s[i].copy(), policy, horizon), dtype=float)
-            except Exception as err:  # a failed execution is recorded, never taken as safe
-                return None, f"sample {i}: the oracle raised {type(err).__name__}: {err}"
-            if y.shape != (horizon + 1, n_outputs):
-                return None, f"sample {i}: the oracle returned shape {y.shape}, expected {(horizon + 1, n_outputs)}"
-            if not np.all(np.isfinite(y)):
-                return None, f"sample {i}: the oracle returned non-finite outputs"
-            return y, None
-
-        if self.workers > 1:
-            with concurrent.futures.ThreadPoolExecutor(self.workers) as pool:
-                results = dict(zip(todo, pool.map(one, todo)))
-        else:
-            results = {i: one(i) for i in todo}
-        outputs = np.full((len(x0s), horizon + 1, n_outputs), np.nan)
-        for i, (y, _) in results.items():
+        def record(i, y, failure):
             if y is not None:
                 outputs[i] = y
-        return OracleRun(outputs, tuple(results[i][1] if i in results else None for i in range(len(x0s))))
+            failures[i] = failure
+            if on_result is not None:
+                on_result(i, y, failure)
+            bar.update()
+
+        simulator = self.simulator
+        key = _key(simulator)
+        bar = tqdm.tqdm(total=len(todo), desc="system executions", unit="sample", disable=not self.progress,
+                        leave=False, smoothing=0.05)
+        try:
+            if self.executor is None and self.workers == 1:
+                for i in todo:
+                    record(i, *_execute(simulator, key, batch.policy(i), batch.x0s[i], batch.scenario(i), horizon,
+                                        n_outputs, self.sample_timeout, batch.indices[i]))
+            else:
+                own = self.executor is None
+                workers = Workers.threads(self.workers) if own else Workers.wrap(self.executor)
+                try:
+                    _run_on(workers, simulator, key, batch, horizon, n_outputs, todo, self.sample_timeout,
+                            self.chunk, record)
+                finally:
+                    if own:
+                        workers.close()
+        finally:
+            bar.close()
+        return OracleRun(outputs, tuple(failures))
 
 
-def as_oracle(system) -> Oracle:
-    """An ``Oracle`` for a JAX ``System``, a Python callable, or an ``Oracle`` (returned as is)."""
+def _run_on(workers: Workers, simulator, key, batch, horizon, n_outputs, todo, timeout, chunk, record):
+    """Run ``todo`` on the workers in chunks; a chunk whose worker died is retried sample by sample once."""
+    size = chunk or max(1, min(16, len(todo) // (8 * workers.size) or 1))
+    try:
+        shared = workers.share((simulator, batch.scheme))
+    except Exception as err:  # pickling for other processes failed: say so before any sample runs
+        raise ReachsafeError(f"the system or controller cannot be sent to the workers ({type(err).__name__}: "
+                             f"{err}); define the simulator at module level, or use threads") from None
+
+    def items(positions):
+        return [(i, int(batch.indices[i]), jax.tree_util.tree_map(lambda leaf: np.asarray(leaf[i]), batch.params),
+                 np.asarray(batch.x0s[i]), batch.scenario(i)) for i in positions]
+
+    def submit(positions):
+        return workers.executor.submit(_run_chunk, shared, key, float(batch.d), items(positions), horizon,
+                                       n_outputs, timeout)
+
+    pending = {}
+    try:
+        for start in range(0, len(todo), size):
+            positions = todo[start:start + size]
+            pending[submit(positions)] = positions
+        retry = []
+        for future in concurrent.futures.as_completed(list(pending)):
+            positions = pending.pop(future)
+            try:
+                results = future.result()
+            except Exception as err:  # the worker died or the task could not run: retry these samples once
+                retry.extend((i, err) for i in positions)
+                continue
+            for i, y, failure in results:
+                record(i, y, failure)
+        broken = any(isinstance(err, concurrent.futures.BrokenExecutor) for _, err in retry)
+        for i, first in retry:  # one at a time: a sample that kills its worker takes no other sample with it
+            if broken and workers.restart():
+                shared = workers.share((simulator, batch.scheme))
+            try:
+                (_, y, failure), = submit([i]).result()
+                broken = False
+            except Exception as err:
+                broken = isinstance(err, concurrent.futures.BrokenExecutor)
+                y, failure = None, (f"sample {batch.indices[i]}: the worker failed twice "
+                                    f"({type(first).__name__}: {first}; then {type(err).__name__}: {err})")
+            record(i, y, failure)
+    finally:
+        for future in pending:
+            future.cancel()
+
+
+def _key(simulator) -> str:
+    """Identifies a simulator's per-worker state: its pickled content (the same on every worker), or its id for
+    one that does not pickle (threads only)."""
+    try:
+        return hashlib.sha256(pickle.dumps(simulator)).hexdigest()
+    except Exception:
+        return f"id-{id(simulator)}"
+
+
+_LOCAL = threading.local()
+
+
+def _worker_state(simulator: Simulator, key: str):
+    """This worker thread's state for ``simulator`` (opened on first use)."""
+    states = getattr(_LOCAL, "states", None)
+    if states is None:
+        states = _LOCAL.states = {}
+    if key not in states:
+        states[key] = simulator.open()
+    return states[key]
+
+
+def _forget_state(key: str) -> None:
+    getattr(_LOCAL, "states", {}).pop(key, None)
+
+
+def _run_chunk(shared, key, d, items, horizon, n_outputs, timeout):
+    """A task: run the samples ``items`` (position, sample index, params, x0, scenario) on this worker."""
+    simulator, scheme = resolve(shared)
+    return [(i, *_execute(simulator, key, Policy(scheme, params, d), x0, scenario, horizon, n_outputs, timeout,
+                          index)) for i, index, params, x0, scenario in items]
+
+
+def _execute(simulator, key, policy, x0, scenario, horizon, n_outputs, timeout, index):
+    """One execution with its checks: (outputs, None) or (None, failure message)."""
+    state = _worker_state(simulator, key)
+
+    def call():
+        return simulator.run(state, np.array(x0, dtype=float), policy, horizon, **scenario)
+
+    try:
+        if timeout is None:
+            y = call()
+        else:
+            y = _with_timeout(call, timeout)
+        y = np.asarray(y, dtype=float)
+    except _Timeout:
+        _forget_state(key)  # the hung call may still hold this worker's simulator: open a fresh one
+        return None, f"sample {index}: the oracle did not return within {timeout:g} s"
+    except Exception as err:  # a failed execution is recorded, never taken as safe
+        return None, f"sample {index}: the oracle raised {type(err).__name__}: {err}"
+    if y.shape != (horizon + 1, n_outputs):
+        return None, f"sample {index}: the oracle returned shape {y.shape}, expected {(horizon + 1, n_outputs)}"
+    if not np.all(np.isfinite(y)):
+        return None, f"sample {index}: the oracle returned non-finite outputs"
+    return y, None
+
+
+class _Timeout(Exception):
+    pass
+
+
+def _with_timeout(call, seconds):
+    """Run ``call`` in a daemon thread and give up after ``seconds`` (the thread is abandoned, not killed)."""
+    box = {}
+
+    def target():
+        try:
+            box["value"] = call()
+        except BaseException as err:  # re-raised in the caller
+            box["error"] = err
+
+    thread = threading.Thread(target=target, daemon=True)
+    thread.start()
+    thread.join(seconds)
+    if thread.is_alive():
+        raise _Timeout
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
+
+
+def as_oracle(system, **options) -> Oracle:
+    """An ``Oracle`` for a JAX ``System``, a Python callable or ``Simulator`` (``options`` go to
+    ``CallableOracle``), or an ``Oracle`` (returned as is)."""
     if isinstance(system, Oracle):
         return system
     if isinstance(system, System):
         return JaxOracle(system)
-    if callable(system):
-        return CallableOracle(system)
-    raise ReachsafeError(f"the system must be a reachsafe System, an Oracle or a callable, got {type(system).__name__}")
+    if isinstance(system, Simulator) or callable(system):
+        return CallableOracle(system, **options)
+    raise ReachsafeError(f"the system must be a reachsafe System, an Oracle, a Simulator or a callable, "
+                         f"got {type(system).__name__}")

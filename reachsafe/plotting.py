@@ -1,79 +1,32 @@
-"""Figures computed from results: the safe-environment contours of the paper's Figures 2-3 and the running
-example's E_spec fractions."""
+"""Figures computed from results, for any study: the area of E_spec(d) against d, and layout helpers that the
+case packages' own figures use."""
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.lines import Line2D
 
-QUADROTOR_SETS = [  # (key, label, colour, line style)
-    ("E_S", r"$E_S$ (system, ground truth)", "red", "-"),
-    ("E_spec_0", r"$E_{spec}(0)$", "blue", "-"),
-    ("E_spec_d_a2", r"$E_{spec}(d^{a2})$", "magenta", "-"),
-    ("E_spec_d_b", r"$E_{spec}(d^{b})$", "green", "-"),
-    ("E_spec_d_b_informative", r"$E_{spec}(d^{b})$, running max", "green", ":"),
-]
+def figure_grid(ncols: int = 1, width: float = 6.2, height: float = 5.2):
+    """A row of ``ncols`` axes: (figure, list of axes)."""
+    fig, axes = plt.subplots(1, ncols, figsize=(width * ncols, height), squeeze=False)
+    return fig, list(axes[0])
 
 
-def quadrotor_figure(out: dict, witness_trajectory=None):
-    """Figure 2/3: zero level sets of V_H over X0 for the system and the tightened models, avoid boundaries,
-    and the initial states of the SPEC witnesses (system violations); optionally the model and system
-    altitude of the largest witness. ``out`` is what ``reachsafe.cases.quadrotor.run_case`` returns."""
-    r, grid = out["results"], out["grid"]
-    z, v = grid.axes()
-    ncols = 2 if witness_trajectory is not None else 1
-    fig, axes = plt.subplots(1, ncols, figsize=(6.2 * ncols, 5.2), squeeze=False)
-    ax = axes[0, 0]
-    ax.axvspan(z[0], 0.5, color="0.85")
-    ax.axvspan(2.5, z[-1], color="0.85")
-    ax.axvline(0.5, color="k", lw=1.2)
-    ax.axvline(2.5, color="k", lw=1.2)
-    ax.plot([0.5, 2.5, 2.5, 0.5, 0.5], [-3, -3, 4, 4, -3], color="0.4", ls="--", lw=0.8)
-    handles = []
-    for key, label, colour, style in QUADROTOR_SETS:
-        ax.contour(z, v, np.asarray(out["values"][key]).T, levels=[0.0], colors=colour, linestyles=style,
-                   linewidths=1.8)
-        area = r["area"][key]
-        handles.append(Line2D([], [], color=colour, ls=style, lw=1.8, label=f"{label}: {100 * area:.1f}% of X0"))
-    x0 = np.array([w["x0"] for w in r["witnesses"]]).reshape(-1, 2)
-    if len(x0):
-        ax.scatter(x0[:, 0], x0[:, 1], s=9, color="k", zorder=5)
-        handles.append(Line2D([], [], color="k", marker="o", ls="", ms=3,
-                              label=f"SPEC witnesses (first {len(x0)} of {r['counts']['spec']['n_witnesses']})"))
-    ax.set(xlim=(0.3, 2.7), ylim=(-3.3, 4.3), xlabel="altitude z [m]", ylabel=r"vertical velocity $v_z$ [m/s]",
-           title=(f"{r['case']}: $k_M$={r['k_model']:.1f}, $k_S$={r['k_system']:.0f}; "
-                  f"$d^a$={r['d_a']:.2f}, $d^{{a2}}$={r['d_a2']:.2f}, $d^b$={r['d_b']:.2f}"))
-    ax.legend(handles=handles, loc="lower left", fontsize=7.5, framealpha=0.9)
-    if witness_trajectory is not None:
-        y_model, y_system, witness = witness_trajectory
-        t = np.arange(len(y_model)) * 0.01
-        ax2 = axes[0, 1]
-        ax2.axhspan(-1, 0.5, color="0.85")
-        ax2.axhspan(2.5, 4, color="0.85")
-        ax2.plot(t, y_model[:, 0], color="blue", label="model (abstraction)")
-        ax2.plot(t, y_system[:, 0], color="red", label="system")
-        if witness["violation_time"] >= 0:
-            ax2.axvline(witness["violation_time"] * 0.01, color="k", ls=":", lw=1, label="first violation")
-        lo, hi = min(y_model.min(), y_system.min()), max(y_model.max(), y_system.max())
-        ax2.set(ylim=(lo - 0.2, hi + 0.2), xlabel="time [s]", ylabel="altitude z [m]",
-                title=f"largest witness: x0=({witness['x0'][0]:.2f}, {witness['x0'][1]:.2f}), "
-                      f"$d_i$={witness['distance']:.3f}")
-        ax2.legend(fontsize=8)
-    fig.tight_layout()
-    return fig
-
-
-def running_example_figure(results: dict, curve: dict):
-    """E_spec(d) fraction of targets versus d, with the system's ground truth and the two metrics marked."""
-    fig, ax = plt.subplots(figsize=(6, 4.2))
-    ax.plot(curve["d"], curve["fraction"], color="blue", label=r"$E_{spec}(d)$ (model, reach ball shrunk by d)")
-    ax.axhline(results["E_spec_fraction"]["system"], color="red", ls="--", label=r"$E_S$ (system, ground truth)")
-    for key, colour, name in (("d_a", "magenta", r"$d^a$"), ("d_b", "green", r"$d^b$")):
-        ax.axvline(results[key], color=colour, ls=":", label=f"{name} = {results[key]:.3f}")
-    ax.set(xlabel="distance d", ylabel="fraction of targets $x_1^*$ in [-4, 4]", ylim=(0, 1.05),
-           title="Running example: safe targets under each metric")
+def area_curve_figure(result):
+    """Certified area of E_spec(d) against d (fraction of X0), with each estimated metric marked: how much of
+    the environment set each distance leaves. ``result`` is a ``reachsafe.study.StudyResult``."""
+    fig, (ax,) = figure_grid(1, 6.0, 4.2)
+    curve = result.area_curve
+    ax.plot(curve["d"], curve["area"], color="blue", label=r"$E_{spec}(d)$ (model)")
+    if "E_S" in result.areas:
+        ax.axhline(result.areas["E_S"], color="red", ls="--", label=r"$E_S$ (system, ground truth)")
+    colours = {"d_a": "magenta", "d_a2": "purple", "d_b": "green", "d_b_informative": "darkgreen"}
+    for name, value in result.distances.items():
+        if np.isfinite(value):
+            ax.axvline(value, color=colours.get(name, "k"), ls=":", label=f"{name} = {value:.3f}")
+    ax.set(xlabel="distance d", ylabel="area of $E_{spec}(d)$ [fraction of X0]", ylim=(0, 1.05),
+           title=f"{result.name}: safe environments against d")
     ax.legend(fontsize=8)
     fig.tight_layout()
     return fig

@@ -6,19 +6,36 @@ instance and grid stay the same and only the target changes.
 """
 
 import concurrent.futures
+import threading
 
-import hj_reachability as hj
 import numpy as np
+from jax import monitoring
 
 from reachsafe.grids import GridSpec
-from reachsafe.levelset import ValueTube, box_mask, margin_on_grid, safe_mask, solve_tube
+from reachsafe.levelset import (ACCURACY, ValueTube, area_fraction, box_mask, check_accuracy, margin_on_grid,
+                                safe_mask, solve_tube)
 from reachsafe.spec import Spec
 from reachsafe.systems import System
 
 
+_COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
+_compilations = {"count": 0}
+_lock = threading.Lock()
+
+
+def _count(event, duration, **kwargs):
+    if event == _COMPILE_EVENT:
+        with _lock:
+            _compilations["count"] += 1
+
+
+monitoring.register_event_duration_secs_listener(_count)
+
+
 def solver_compilations() -> int:
-    """How many versions of hj_reachability's jitted ``solve`` are compiled so far."""
-    return hj.solver.solve._cache_size()
+    """How many XLA compilations JAX has run in this process so far (from ``jax.monitoring`` events): a
+    re-solve that compiles nothing leaves it unchanged."""
+    return _compilations["count"]
 
 
 class Resolver:
@@ -31,14 +48,16 @@ class Resolver:
         horizon: H control steps of ``system.dt``.
         region: (lo, hi) of X0, where areas are measured.
         progress: show hj_reachability's progress bar.
+        accuracy: hj_reachability's solver preset (``reachsafe.levelset.ACCURACIES``).
     """
 
-    def __init__(self, system: System, grid_spec: GridSpec, spec: Spec, horizon: int, region, progress=False):
+    def __init__(self, system: System, grid_spec: GridSpec, spec: Spec, horizon: int, region, progress=False,
+                 accuracy: str = ACCURACY):
         grid_spec.check_covers(*region)
         self.system, self.grid_spec, self.spec, self.horizon = system, grid_spec, spec, horizon
         self.grid = grid_spec.to_hj()
         self.region = box_mask(grid_spec, *region)
-        self.progress = progress
+        self.progress, self.accuracy = progress, check_accuracy(accuracy)
         self._tubes: dict[float, ValueTube] = {}
 
     def tube(self, d: float = 0.0) -> ValueTube:
@@ -46,12 +65,31 @@ class Resolver:
         d = float(d)
         if d not in self._tubes:
             target = margin_on_grid(self.spec.tighten(d), self.system, self.grid)
-            self._tubes[d] = solve_tube(self.system, self.grid, target, self.horizon, self.progress)
+            self._tubes[d] = solve_tube(self.system, self.grid, target, self.horizon, self.progress, self.accuracy)
         return self._tubes[d]
 
     def safe_set(self, d: float = 0.0) -> np.ndarray:
-        """E_spec(d) as a grid mask over X0."""
+        """E_spec(d) as a grid mask over X0, re-solved."""
         return safe_mask(self.tube(d), self.region)
+
+    def area(self, d: float = 0.0) -> float:
+        """Area of the re-solved E_spec(d) as a fraction of X0."""
+        return area_fraction(self.safe_set(d), self.region)
+
+    def area_curve(self, ds) -> np.ndarray:
+        """Areas of E_spec(d) for many d from the one solve at d = 0, by V^d = V^0 - d (exact for the PDE when
+        every set is inflated or contracted uniformly; re-solve at a reported d to check, ``shift_error``)."""
+        final = np.asarray(self.tube(0.0).values[-1])
+        return np.array([area_fraction((final - d >= 0) & self.region, self.region) for d in np.asarray(ds)])
+
+    def shift_error(self, d: float) -> dict:
+        """How far the shortcut V^0 - d is from the re-solve at d over X0: the largest value difference and the
+        fraction of X0 whose membership differs."""
+        shifted = np.asarray(self.tube(0.0).values[-1]) - d
+        solved = np.asarray(self.tube(d).values[-1])
+        r = self.region
+        return {"d": float(d), "max_value_difference": float(np.max(np.abs(shifted - solved)[r])),
+                "membership_differs": area_fraction((shifted >= 0) != (solved >= 0), r)}
 
 
 def solve_concurrently(requests, workers: int = 2) -> None:

@@ -22,10 +22,13 @@ from reachsafe.systems import System, rollout
 
 @struct.dataclass
 class Environment:
-    """A reach-avoid scenario e = (x0, A(.), R(.)) (paper, Section 2): an initial state and its spec."""
+    """A reach-avoid scenario e = (x0, A(.), R(.)) (paper, Section 2): an initial state, its spec, and scenario
+    parameters ``params`` (a dict of named arrays, e.g. the initial position of another car) that the system
+    oracle receives as keyword arguments; the model does not see them."""
 
     x0: jax.Array
     spec: Spec
+    params: dict = struct.field(default_factory=dict)
 
 
 class EnvironmentDistribution(abc.ABC):
@@ -38,7 +41,7 @@ class EnvironmentDistribution(abc.ABC):
 
 @struct.dataclass
 class UniformInitialStates(EnvironmentDistribution):
-    """x0 ~ Uniform([lo, hi]) with one fixed spec (the quadrotor case study)."""
+    """x0 ~ Uniform([lo, hi]) with one fixed spec and no scenario parameters."""
 
     lo: jax.Array
     hi: jax.Array
@@ -91,6 +94,7 @@ class Draws:
     Attributes:
         envs: the environments.
         params: controller parameters (meaningless where ``accepted`` is False: the null controller).
+        d: the tightening the controllers were drawn for (they satisfy phi(e; d) on the model).
         model_outputs: (N, H+1, n_y) outputs of the model under each controller.
         model_controls: (N, H, n_u) controls the model received (for open-loop replay).
         accepted: (N,) a controller in U_phi(e; d) was found.
@@ -99,6 +103,7 @@ class Draws:
 
     envs: Environment
     params: object
+    d: jax.Array
     model_outputs: jax.Array
     model_controls: jax.Array
     accepted: jax.Array
@@ -138,7 +143,7 @@ def _draw(model, horizon, max_tries, scheme, keys, envs, d):
     def one(key, env):
         def attempt(i):
             params = scheme.draw(jax.random.fold_in(key, i), env, d)
-            xs, us = rollout(model, functools.partial(scheme.control, params), env.x0, horizon)
+            xs, us = rollout(model, lambda x, t: scheme.control(params, x, t, d), env.x0, horizon)
             ys = jax.vmap(model.output)(xs)
             return params, ys, us, env.spec.satisfied(ys, d)
 
@@ -160,4 +165,4 @@ def _draw(model, horizon, max_tries, scheme, keys, envs, d):
         return params, ys, us, ok & available, jnp.where(available, tries, 0)
 
     params, ys, us, accepted, tries = jax.vmap(one)(keys, envs)
-    return Draws(envs=envs, params=params, model_outputs=ys, model_controls=us, accepted=accepted, tries=tries)
+    return Draws(envs=envs, params=params, d=d, model_outputs=ys, model_controls=us, accepted=accepted, tries=tries)

@@ -9,13 +9,12 @@ continuous-time vector field) can be used by the level-set module.
 
 import abc
 import dataclasses
-import functools
 
 import hj_reachability as hj
 import jax
 import jax.numpy as jnp
 
-from reachsafe.errors import ReachsafeError, check_finite
+from reachsafe.errors import ReachsafeError
 
 
 class System(abc.ABC):
@@ -37,6 +36,18 @@ class System(abc.ABC):
         raise ReachsafeError(f"{type(self).__name__} has no continuous-time dynamics for level-set solves")
 
 
+def rk4(f, state, time, h):
+    """One classical Runge-Kutta step of x' = f(x, t) from ``state`` at ``time`` over ``h``.
+
+    Plain arithmetic, so the same function integrates NumPy arrays (synthesisers, batch simulators) and JAX
+    arrays (models, identification); every integrator in reachsafe is this one."""
+    k1 = f(state, time)
+    k2 = f(state + 0.5 * h * k1, time + 0.5 * h)
+    k3 = f(state + 0.5 * h * k2, time + 0.5 * h)
+    k4 = f(state + h * k3, time + h)
+    return state + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
 def rollout(system: System, policy, x0, horizon: int):
     """Closed-loop trajectory of ``system`` from ``x0`` under ``policy(x, t) -> u`` (JAX-traceable).
 
@@ -48,62 +59,6 @@ def rollout(system: System, policy, x0, horizon: int):
 
     x_final, (xs, us) = jax.lax.scan(advance, jnp.asarray(x0, dtype=float), jnp.arange(horizon))
     return jnp.concatenate([xs, x_final[None]]), us
-
-
-class _QuadrotorDynamics(hj.ControlAndDisturbanceAffineDynamics):
-    """z' = v_z, v_z' = k u + g with u in [0, 1]; the controller maximises the value (stays safe)."""
-
-    def __init__(self, k: float, g: float):
-        self.k, self.g = k, g
-        super().__init__("max", "min", hj.sets.Box(jnp.zeros(1), jnp.ones(1)),
-                         hj.sets.Box(jnp.zeros(1), jnp.zeros(1)))
-
-    def open_loop_dynamics(self, state, time):
-        return jnp.array([state[1], self.g])
-
-    def control_jacobian(self, state, time):
-        return jnp.array([[0.0], [self.k]])
-
-    def disturbance_jacobian(self, state, time):
-        return jnp.zeros((2, 1))
-
-
-@functools.cache
-def _quadrotor_dynamics(k: float, g: float) -> _QuadrotorDynamics:
-    # hj_reachability hashes dynamics by identity: one instance per parameter value avoids recompiles.
-    return _QuadrotorDynamics(k, g)
-
-
-@dataclasses.dataclass(frozen=True)
-class VerticalQuadrotor(System):
-    """Vertical quadrotor (paper, eq. ``quad:model``): state (z, v_z), thrust command u in [0, 1],
-    output y = z.
-
-    The step is the exact zero-order-hold discretisation of z' = v_z, v_z' = k u + g:
-    z+ = z + T v_z + T^2 (k u + g) / 2, v_z+ = v_z + T (k u + g). (The paper writes the Euler step; the
-    exact one is what the continuous-time level sets describe, and Euler leaks about 2 cm through a filter.)
-    """
-
-    k: float = 12.0
-    g: float = -9.8
-    dt: float = 0.01
-
-    def __post_init__(self):
-        for name in ("k", "g", "dt"):
-            check_finite(f"quadrotor {name}", getattr(self, name))
-        if self.k <= 0 or self.dt <= 0:
-            raise ReachsafeError(f"quadrotor k and dt must be positive, got k={self.k!r}, dt={self.dt!r}")
-
-    def step(self, x, u, t):
-        a = self.k * u[0] + self.g
-        return jnp.stack([x[0] + self.dt * x[1] + 0.5 * self.dt ** 2 * a, x[1] + self.dt * a])
-
-    def output(self, x):
-        return x[:1]
-
-    @property
-    def dynamics(self):
-        return _quadrotor_dynamics(float(self.k), float(self.g))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,15 +78,10 @@ class DiscretizedSystem(System):
         def f(state, time):
             return self.vector_field(state, u, disturbance, time)
 
-        def rk4(i, state):
-            time = (t + i / self.substeps) * self.dt
-            k1 = f(state, time)
-            k2 = f(state + 0.5 * h * k1, time + 0.5 * h)
-            k3 = f(state + 0.5 * h * k2, time + 0.5 * h)
-            k4 = f(state + h * k3, time + h)
-            return state + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        def substep(i, state):
+            return rk4(f, state, (t + i / self.substeps) * self.dt, h)
 
-        return jax.lax.fori_loop(0, self.substeps, rk4, x)
+        return jax.lax.fori_loop(0, self.substeps, substep, x)
 
     def output(self, x):
         return x[jnp.array(self.output_dims)]

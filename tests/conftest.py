@@ -15,12 +15,12 @@ COARSE_GRID = ROOT / "grids" / "quadrotor_vertical_coarse.toml"
 @functools.cache
 def resolver(k: float, shape: int = 61) -> rs.Resolver:
     grid = rs.GridSpec(lo=(0.0, -5.0), hi=(3.0, 6.0), shape=(shape, shape), names=("z", "v_z"))
-    return rs.Resolver(rs.VerticalQuadrotor(k=k), grid, q.quadrotor_spec(), q.HORIZON, (q.X0_LO, q.X0_HI))
+    return rs.Resolver(q.VerticalQuadrotor(k=k), grid, q.quadrotor_spec(), q.HORIZON, (q.X0_LO, q.X0_HI))
 
 
 @functools.cache
 def problem(k_model: float, feedback: bool = True) -> rs.Problem:
-    return q.quadrotor_problem(rs.VerticalQuadrotor(k=k_model), resolver(k_model), feedback)
+    return q.quadrotor_problem(q.VerticalQuadrotor(k=k_model), resolver(k_model), feedback)
 
 
 @pytest.fixture(scope="session")

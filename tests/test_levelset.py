@@ -63,7 +63,7 @@ def test_interpolation_never_returns_nan():
 def test_grid_must_cover_x0_with_margin(tmp_path):
     narrow = rs.GridSpec(lo=(0.45, -5.0), hi=(3.0, 6.0), shape=(61, 61), names=("z", "v_z"))
     with pytest.raises(rs.ReachsafeError, match="does not cover X0 with margin in z"):
-        rs.Resolver(rs.VerticalQuadrotor(k=12.0), narrow, q.quadrotor_spec(), 100, (q.X0_LO, q.X0_HI))
+        rs.Resolver(q.VerticalQuadrotor(k=12.0), narrow, q.quadrotor_spec(), 100, (q.X0_LO, q.X0_HI))
     with pytest.raises(rs.ReachsafeError, match="cannot read grid file"):
         rs.load_grid(tmp_path / "missing.toml")
     bad = tmp_path / "bad.toml"

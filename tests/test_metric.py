@@ -6,7 +6,7 @@ import reachsafe as rs
 from reachsafe import metric
 from reachsafe.cases import quadrotor as q
 
-SYSTEM = rs.VerticalQuadrotor(k=12.0)
+SYSTEM = q.VerticalQuadrotor(k=12.0)
 
 
 def test_sample_count_matches_the_paper():
@@ -62,15 +62,15 @@ def test_ssm_matches_the_paper_order_of_magnitude():
 def test_python_oracle_gives_the_same_estimate_as_the_vectorised_system():
     p = problem(13.2)
     vectorised = rs.estimate_spec(p, SYSTEM, n=60, seed=4)
-    looped = rs.estimate_spec(p, q.python_simulator(12.0), n=60, seed=4)
-    threaded = rs.estimate_spec(p, rs.CallableOracle(q.python_simulator(12.0), workers=2), n=60, seed=4)
+    looped = rs.estimate_spec(p, q.PythonQuadrotor(12.0), n=60, seed=4)
+    threaded = rs.estimate_spec(p, rs.CallableOracle(q.PythonQuadrotor(12.0), workers=2), n=60, seed=4)
     assert vectorised.system_violations > 0
     for other in (looped, threaded):
         assert other.value == vectorised.value
         np.testing.assert_array_equal(other.distances, vectorised.distances)
         assert [w.index for w in other.witnesses] == [w.index for w in vectorised.witnesses]
     ssm_vectorised = rs.estimate_ssm(p, SYSTEM, n=60, seed=4)
-    ssm_looped = rs.estimate_ssm(p, q.python_simulator(12.0), n=60, seed=4)
+    ssm_looped = rs.estimate_ssm(p, q.PythonQuadrotor(12.0), n=60, seed=4)
     np.testing.assert_allclose(ssm_looped.distances, ssm_vectorised.distances, rtol=0, atol=1e-12)
 
 
@@ -81,7 +81,7 @@ def test_samples_do_not_depend_on_n():
 
 
 def test_failed_oracle_calls_are_counted_and_never_safe():
-    simulate = q.python_simulator(12.0)
+    simulate = q.PythonQuadrotor(12.0)
     calls = {"n": 0}
 
     def flaky(x0, policy, horizon):

@@ -82,11 +82,13 @@ def test_mismatch_in_x1_gives_positive_spec_distance_that_protects_the_system():
     assert violating_fraction(estimate.value) <= estimate.eps
 
 
-def test_run_reports_fractions():
-    out = rex.run(n=400, n_targets=161, n_q=60)
-    r = out["results"]
-    f = r["E_spec_fraction"]
-    assert r["d_b"] == 0.0 and f["d_b"] > f["d_a"]
-    assert f["d_b"] <= f["system"] + 1e-12  # E_spec(0) is inside E_S here
-    assert np.all(np.diff(out["curve"]["fraction"]) <= 0)  # E_spec(d) shrinks with d
-    assert r["max_rejections"] >= 0 and set(f) == {"d_a", "d_b", "system"}
+def test_study_reports_fractions():
+    study = rex.running_example_study(n_targets=161, n_q=60)
+    result = rs.run_study(study, n=400)
+    a = result.areas
+    assert result["d_b"] == 0.0 and a["E_spec_d_b"] > a["E_spec_d_a"]
+    assert a["E_spec_d_b"] <= a["E_S"] + 1e-12  # E_spec(0) is inside E_S here
+    assert np.all(np.diff(result.area_curve["area"]) <= 0)  # E_spec(d) shrinks with d
+    assert result.extras["max_rejections"] >= 0 and set(a) == {"E_spec_0", "E_spec_d_a", "E_spec_d_b", "E_S"}
+    r = result.to_json()
+    assert r["closed_loop_on_system"]["d_b"] == 0.0 and r["leak"]["E_spec_d_b"] == 0.0

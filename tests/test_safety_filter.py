@@ -24,7 +24,7 @@ def test_filter_has_zero_violations_on_the_abstraction():
 def test_filter_is_least_restrictive_far_from_the_boundary():
     p = problem(12.0)
     draws = rs.draw(p, seed=3, indices=np.arange(200))
-    controls, nominal = np.asarray(draws.model_controls), np.asarray(draws.params[0])
+    controls, nominal = np.asarray(draws.model_controls), np.asarray(draws.params)
     kept = np.mean(np.isclose(controls, nominal))
     assert 0.3 < kept < 1.0  # the nominal signal passes most of the time, and is overridden near the walls
     assert set(np.unique(controls[~np.isclose(controls, nominal)])) <= {0.0, 1.0}  # u* is bang-bang

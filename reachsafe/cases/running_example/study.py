@@ -23,9 +23,10 @@ import numpy as np
 from flax import struct
 
 from reachsafe.controllers import ControlScheme
-from reachsafe.metric import estimate_spec, estimate_ssm, scenario_size
+from reachsafe.metric import estimate_spec, estimate_ssm
 from reachsafe.sampling import Environment, EnvironmentDistribution, Problem
 from reachsafe.spec import Ball, Spec
+from reachsafe.study import Study
 from reachsafe.systems import LinearSystem, rollout
 
 A = np.array([[2.0, 0.0], [0.0, 0.1]])
@@ -97,7 +98,7 @@ class LQRScheme(ControlScheme):
     def gains(self, q, target):
         return tracking_lqr(self.A, self.B, q, target, self.horizon)
 
-    def control(self, params, x, t):
+    def control(self, params, x, t, d):
         K, k, _ = params
         return -(K[t] @ x + k[t])
 
@@ -118,8 +119,8 @@ def terminal_errors(problem: Problem, system: LinearSystem, targets, qs):
         env = target_environment(x1, GAMMA, horizon)
         center = env.spec.reach.center
         params = scheme.gains(q, center) + (q,)
-        xs_m, us = rollout(model, lambda x, t: scheme.control(params, x, t), env.x0, horizon)
-        law = (lambda x, t: scheme.control(params, x, t)) if problem.feedback else (lambda x, t: us[t])
+        xs_m, us = rollout(model, lambda x, t: scheme.control(params, x, t, 0.0), env.x0, horizon)
+        law = (lambda x, t: scheme.control(params, x, t, 0.0)) if problem.feedback else (lambda x, t: us[t])
         xs_s, _ = rollout(system, law, env.x0, horizon)
         return jnp.linalg.norm(xs_m[-1] - center), jnp.linalg.norm(xs_s[-1] - center)
 
@@ -128,39 +129,45 @@ def terminal_errors(problem: Problem, system: LinearSystem, targets, qs):
     return np.asarray(err_m), np.asarray(err_s)
 
 
-def safe_fraction(errors, d: float, gamma: float = GAMMA) -> float:
-    """Fraction of targets for which some q satisfies phi(e; d): ||x(H) - x*|| < gamma - d."""
-    return float(np.mean(np.any(errors < gamma - d, axis=1)))
+class TargetSets:
+    """E_spec(d) of the running example over a grid of targets x1*: a target is in it iff some q on a dense
+    grid satisfies phi(e; d) on the model, ||x_M(H) - x*|| < gamma - d (the reach ball contracted by d). With
+    ``errors`` from the system it is E_S (d = 0). Brute force over (x1*, q): the scheme has one parameter."""
+
+    def __init__(self, errors: np.ndarray, gamma: float = GAMMA):
+        self.errors, self.gamma = errors, gamma
+        self.region = np.ones(errors.shape[0], dtype=bool)
+
+    def safe_set(self, d: float = 0.0) -> np.ndarray:
+        return np.any(self.errors < self.gamma - d, axis=1)
+
+    def area_curve(self, ds) -> np.ndarray:
+        return np.array([float(np.mean(self.safe_set(d))) for d in np.asarray(ds)])
 
 
-def run(*, n=None, eps=None, beta=None, seed: int = 0, B_system=B_SYSTEM, n_targets: int = 801,
-        n_q: int = 400) -> dict:
-    """d^a and d^b of the running example, E_spec(d) fractions, and the closed-loop variant for comparison."""
-    n, eps, beta = scenario_size(n, eps, beta)
+def running_example_study(*, B_system=B_SYSTEM, n_targets: int = 801, n_q: int = 400) -> Study:
+    """d^a and d^b of the running example with E_spec(d) over a target grid, and (extras) the same metrics with
+    the LQR run as feedback on S's own state, for comparison."""
     system = LinearSystem(A, B_system)
     problem = running_example_problem()
-    d_a = estimate_ssm(problem, system, n=n, seed=seed)
-    d_b = estimate_spec(problem, system, n=n, seed=seed)
-    feedback = running_example_problem(feedback=True)
-    closed_loop = {"d_a": estimate_ssm(feedback, system, n=n, seed=seed).value,
-                   "d_b": estimate_spec(feedback, system, n=n, seed=seed).value}
-
     targets = np.linspace(*TARGET_RANGE, n_targets)
     qs = np.geomspace(*Q_RANGE, n_q)
     err_m, err_s = terminal_errors(problem, system, targets, qs)
-    ds = np.linspace(0.0, GAMMA, 101)
-    results = {
-        "eps": eps, "beta": beta, "n_samples": n, "seed": seed, "horizon": HORIZON, "gamma": GAMMA,
-        "q_distribution": "uniform on [0.1, 100]", "controller_on_system": "open-loop replay",
-        "d_a": d_a.value, "d_b": d_b.value,
-        "max_rejections": d_b.max_tries - 1, "rejections": d_b.rejections,
-        "null_controllers": d_b.null_controllers, "system_violations": d_b.system_violations,
-        "E_spec_fraction": {"d_a": safe_fraction(err_m, d_a.value), "d_b": safe_fraction(err_m, d_b.value),
-                            "system": safe_fraction(err_s, 0.0)},
-        "reach_radius_for_model": {"d_a": GAMMA - d_a.value, "d_b": GAMMA - d_b.value},
-        "closed_loop_on_system": closed_loop,
-        "counts": {e.metric: e.summary(max_witnesses=10) for e in (d_a, d_b)},
-        "fraction_grid": {"targets": n_targets, "q_values": n_q},
-    }
-    curve = {"d": ds, "fraction": np.array([safe_fraction(err_m, d) for d in ds])}
-    return {"results": results, "curve": curve, "estimates": {"d_a": d_a, "d_b": d_b}, "problem": problem}
+
+    def extras(study, estimates, n, seed):
+        feedback = running_example_problem(feedback=True)
+        d_a, d_b = estimates["d_a"], estimates["d_b"]
+        return {"max_rejections": d_b.max_tries - 1, "rejections": d_b.rejections,
+                "null_controllers": d_b.null_controllers, "system_violations": d_b.system_violations,
+                "reach_radius_for_model": {"d_a": GAMMA - d_a.value, "d_b": GAMMA - d_b.value},
+                "closed_loop_on_system": {"d_a": estimate_ssm(feedback, system, n=n, seed=seed).value,
+                                          "d_b": estimate_spec(feedback, system, n=n, seed=seed).value}}
+
+    from reachsafe.plotting import area_curve_figure
+    return Study(name="running-example", problem=problem, system=system, metrics=("d_a", "d_b"),
+                 model_sets=TargetSets(err_m), system_sets=TargetSets(err_s), safe_sets_at=("d_a", "d_b"),
+                 guarantee_check=False, shift_exact=False,
+                 settings={"horizon": HORIZON, "gamma": GAMMA, "q_distribution": "uniform on [0.1, 100]",
+                           "controller_on_system": "open-loop replay", "B_system": np.asarray(B_system).tolist(),
+                           "fraction_grid": {"targets": n_targets, "q_values": n_q}},
+                 extras=extras, figure=lambda study, result: area_curve_figure(result))

@@ -1,0 +1,97 @@
+"""Checkpoints of long estimates: every finished system execution is appended to a JSON-lines file, so a run
+that is interrupted (Ctrl-C, a lost machine) resumes where it stopped and gives the same result.
+
+The first line holds the settings the estimate was started with; a later run with other settings is refused.
+Each further line is one finished sample: its index, the tightening d it was drawn for, its initial state and
+scenario parameters, the seed that reproduces its controller, the system's outputs (or the failure message),
+its distance d_i and whether the system violated the spec. Lines are flushed as written; a line cut short by
+a crash is ignored on reading (its sample is executed again).
+"""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from reachsafe.errors import ReachsafeError
+
+FORMAT = 1
+
+
+def _plain(value):
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, (np.floating, float)):
+        value = float(value)
+        return value if math.isfinite(value) else str(value)
+    if isinstance(value, (np.integer, np.bool_)):
+        return value.item()
+    return value
+
+
+class Checkpoint:
+    """An append-only record of finished samples at ``path`` for an estimate with ``settings`` (a JSON-ready
+    dict: metric, seed, N and whatever defines the study)."""
+
+    def __init__(self, path, settings: dict):
+        self.path, self.settings = Path(path), _plain(settings)
+        self.records: dict[tuple[int, float], dict] = {}
+        if self.path.exists():
+            self._load()
+        else:
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                with open(self.path, "w") as f:
+                    f.write(json.dumps({"reachsafe_checkpoint": FORMAT, "settings": self.settings}) + "\n")
+            except OSError as err:
+                raise ReachsafeError(f"cannot write checkpoint {str(self.path)!r}: {err.strerror}") from None
+
+    def _load(self) -> None:
+        try:
+            lines = self.path.read_text().splitlines()
+        except (OSError, UnicodeDecodeError) as err:
+            raise ReachsafeError(f"cannot read checkpoint {str(self.path)!r}: {err}") from None
+        try:
+            header = json.loads(lines[0]) if lines else None
+        except json.JSONDecodeError:
+            header = None
+        if not isinstance(header, dict) or header.get("reachsafe_checkpoint") != FORMAT:
+            raise ReachsafeError(f"{str(self.path)!r} is not a reachsafe checkpoint; remove it or choose another "
+                                 "output folder")
+        if header.get("settings") != self.settings:
+            theirs = header.get("settings") or {}
+            changed = sorted(k for k in set(theirs) | set(self.settings) if theirs.get(k) != self.settings.get(k))
+            raise ReachsafeError(f"checkpoint {str(self.path)!r} was made with other settings (differing: "
+                                 f"{', '.join(changed)}); rerun with the same settings to resume, or remove it")
+        for line in lines[1:]:
+            try:
+                record = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a line cut short by a crash: that sample runs again
+            self.records[(int(record["index"]), float(record["d"]))] = record
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def get(self, index: int, d: float):
+        """(outputs (H+1, n_y) or None, failure message or None) of a finished sample, or None."""
+        record = self.records.get((int(index), float(d)))
+        if record is None:
+            return None
+        outputs = None if record["outputs"] is None else np.asarray(record["outputs"], dtype=float)
+        return outputs, record["failure"], record["x0"]
+
+    def append(self, *, index: int, d: float, x0, scenario: dict, seed: int, outputs, failure, distance: float,
+               violation: bool) -> None:
+        record = _plain({"index": int(index), "d": float(d), "x0": np.asarray(x0), "scenario": scenario,
+                         "seed": int(seed), "outputs": None if outputs is None else np.asarray(outputs),
+                         "failure": failure, "distance": float(distance), "violation": bool(violation)})
+        self.records[(int(index), float(d))] = record
+        with open(self.path, "a") as f:
+            f.write(json.dumps(record) + "\n")
+            f.flush()

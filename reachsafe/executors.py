@@ -1,0 +1,188 @@
+"""Where black-box executions run: one thread, a thread or process pool, a local Dask cluster, or a remote
+Dask scheduler, behind one small ``Workers`` object.
+
+``Workers`` wraps a ``concurrent.futures.Executor`` and adds the two things a simulator that costs a second
+per scenario needs: ``share`` (send a large object, such as a safety filter's value tube, to every worker
+once instead of with every task) and ``restart`` (replace a pool whose worker process died). Any executor
+works, a Dask one included (``distributed.Client(...).get_executor()``); the constructors below build the
+common ones.
+"""
+
+import concurrent.futures
+import hashlib
+import multiprocessing
+import os
+import pickle
+import tempfile
+import threading
+
+from reachsafe.errors import ReachsafeError, check_positive_int
+
+
+class Workers:
+    """An executor plus how to share data with its workers and how to restart it.
+
+    Args:
+        executor: any ``concurrent.futures.Executor``.
+        size: how many tasks it runs at once (used to size chunks of work).
+        factory: builds a fresh executor after a worker died (None: the executor cannot be restarted).
+        client: a ``distributed.Client`` when the executor is Dask's (data is then scattered to workers).
+        owned: close the executor (and cluster) on ``close``.
+    """
+
+    def __init__(self, executor, size: int, factory=None, client=None, cluster=None, owned=False,
+                 local_processes=False):
+        self.executor, self.size, self._factory = executor, size, factory
+        self._client, self._cluster, self._owned = client, cluster, owned
+        self._local_processes = local_processes
+        self._shared_files: list[str] = []
+
+    # -- constructors -----------------------------------------------------------------------------------
+    @classmethod
+    def threads(cls, n: int = 1) -> "Workers":
+        check_positive_int("number of workers", n)
+        def factory():
+            return concurrent.futures.ThreadPoolExecutor(n)
+        return cls(factory(), n, factory=factory, owned=True)
+
+    @classmethod
+    def processes(cls, n: int) -> "Workers":
+        """A pool of ``n`` spawned processes (spawn, not fork: JAX's threads do not survive a fork)."""
+        check_positive_int("number of workers", n)
+
+        def factory():
+            return concurrent.futures.ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"))
+        return cls(factory(), n, factory=factory, owned=True, local_processes=True)
+
+    @classmethod
+    def local_cluster(cls, n: int) -> "Workers":
+        """A Dask ``LocalCluster`` of ``n`` single-threaded worker processes (needs ``reachsafe[dask]``)."""
+        check_positive_int("number of workers", n)
+        distributed = _distributed()
+        cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                           dashboard_address=None, silence_logs=40)
+        client = distributed.Client(cluster)
+        return cls(client.get_executor(pure=False), n, client=client, cluster=cluster, owned=True)
+
+    @classmethod
+    def connect(cls, address: str) -> "Workers":
+        """The workers of an existing Dask cluster, through its scheduler at ``address``."""
+        distributed = _distributed()
+        try:
+            client = distributed.Client(address, timeout=20)
+        except (OSError, TimeoutError) as err:
+            raise ReachsafeError(f"cannot connect to the Dask scheduler at {address!r}: {err}") from None
+        size = max(1, sum(w.get("nthreads", 1) for w in client.scheduler_info()["workers"].values()))
+        return cls(client.get_executor(pure=False), size, client=client, owned=True)
+
+    @classmethod
+    def wrap(cls, executor, size: int = 4) -> "Workers":
+        """Any user-supplied executor (not closed by reachsafe)."""
+        if isinstance(executor, Workers):
+            return executor
+        if not isinstance(executor, concurrent.futures.Executor):
+            raise ReachsafeError(f"executor must be a concurrent.futures.Executor, got {type(executor).__name__}")
+        return cls(executor, size)
+
+    @classmethod
+    def make(cls, workers: int | None = None, scheduler: str | None = None) -> "Workers | None":
+        """What ``--workers N`` and ``--scheduler ADDRESS`` ask for: a Dask cluster of N single-threaded processes
+        (a process pool when Dask is not installed), an existing cluster, or None (run in the calling thread)."""
+        if workers is not None and scheduler is not None:
+            raise ReachsafeError("give either --workers or --scheduler, not both")
+        if scheduler is not None:
+            return cls.connect(scheduler)
+        if workers is None:
+            return None
+        check_positive_int("number of workers", workers)
+        try:
+            _distributed()
+        except ReachsafeError:
+            return cls.processes(workers)
+        return cls.local_cluster(workers)
+
+    # -- use --------------------------------------------------------------------------------------------
+    def share(self, obj):
+        """A handle to ``obj`` that every task can ``resolve()``: scattered once to each Dask worker, written once
+        to a file for local processes, passed as is to threads."""
+        if self._client is not None:  # a Dask future: as a task argument, Dask puts the object in its place
+            return self._client.scatter(obj, broadcast=True, hash=True)
+        if self._local_processes:
+            blob = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+            fd, path = tempfile.mkstemp(prefix="reachsafe-shared-", suffix=".pkl")
+            with os.fdopen(fd, "wb") as f:
+                f.write(blob)
+            self._shared_files.append(path)
+            return _FileShared(path, hashlib.sha256(blob).hexdigest())
+        return _Inline(obj)
+
+    def restart(self) -> bool:
+        """Replace a broken executor; False if this one cannot be restarted."""
+        if self._factory is None:
+            return False
+        self.executor.shutdown(wait=False, cancel_futures=True)
+        self.executor = self._factory()
+        return True
+
+    def close(self) -> None:
+        if self._owned:
+            self.executor.shutdown(wait=False, cancel_futures=True)
+            if self._client is not None:
+                self._client.close()
+            if self._cluster is not None:
+                self._cluster.close()
+        for path in self._shared_files:
+            try:
+                os.unlink(path)
+            except OSError:
+                pass
+        self._shared_files.clear()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _distributed():
+    try:
+        import distributed
+    except ImportError:
+        raise ReachsafeError("Dask executors need the optional extra: pip install 'reachsafe[dask]'") from None
+    return distributed
+
+
+def resolve(shared):
+    """The object behind a ``Workers.share`` handle, inside a task."""
+    return shared.resolve() if isinstance(shared, _Handle) else shared
+
+
+class _Handle:
+    def resolve(self):
+        raise NotImplementedError
+
+
+class _Inline(_Handle):
+    def __init__(self, obj):
+        self.obj = obj
+
+    def resolve(self):
+        return self.obj
+
+
+_FILE_CACHE: dict[str, object] = {}
+_FILE_LOCK = threading.Lock()
+
+
+class _FileShared(_Handle):
+    def __init__(self, path: str, digest: str):
+        self.path, self.digest = path, digest
+
+    def resolve(self):
+        with _FILE_LOCK:
+            if self.digest not in _FILE_CACHE:
+                with open(self.path, "rb") as f:
+                    _FILE_CACHE.clear()  # one shared object per worker at a time: the latest study's
+                    _FILE_CACHE[self.digest] = pickle.load(f)
+            return _FILE_CACHE[self.digest]

@@ -1,0 +1,292 @@
+"""A case study, run end to end: level sets, the metrics by Algorithm 1, E_spec(d) at each estimate, leaks
+where the ground truth is known, the guarantee check and timings, in one typed result.
+
+A ``Study`` describes a case (the sampling problem, the system oracle, the safe sets of the model and, when
+the system's dynamics are known, of the system, which metrics to estimate); ``run_study`` runs it and returns
+a frozen ``StudyResult`` with ``to_json()``. Case packages register a ``CaseEntry`` so that the command line
+offers them (``reachsafe <case> ...``) without any change to ``reachsafe.cli``.
+"""
+
+import concurrent.futures
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+import tqdm
+
+from reachsafe.checkpoint import Checkpoint
+from reachsafe.errors import ReachsafeError
+from reachsafe.levelset import area_fraction, contained
+from reachsafe.metric import (Estimate, estimate_spec, estimate_spec_informative, estimate_ssm, exceedance,
+                              scenario_size)
+from reachsafe.oracles import JaxOracle, as_oracle
+from reachsafe.sampling import Problem
+
+METRICS = {
+    "d_a": ("ssm_d_a", lambda p, s, **kw: estimate_ssm(p, s, **kw)),
+    "d_a2": ("ssm_d_a2", lambda p, s, **kw: estimate_ssm(p, s, feasible_only=True, **kw)),
+    "d_b": ("spec_d_b", lambda p, s, **kw: estimate_spec(p, s, **kw)),
+    "d_b_informative": ("spec_d_b_informative", lambda p, s, **kw: estimate_spec_informative(p, s, **kw)),
+}
+"""Metric name -> (timing stage, estimator): d^a and d^a2 (SSM, eq. ``sim_metric:naive``), d^b (SPEC, Algorithm
+1) and its running-max variant."""
+CURVE_POINTS = 101
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    """A case study.
+
+    Attributes:
+        name: for messages and file names.
+        problem: the sampling problem, or a function returning it (called after the level sets are solved,
+            for problems whose safety filter needs the model's tube).
+        system: the system S: a JAX ``System``, a callable, a ``Simulator`` or an ``Oracle``.
+        metrics: which of ``METRICS`` to estimate.
+        model_sets: E_spec(d) of the model: an object with ``safe_set(d)``, ``region``, ``area_curve(ds)``
+            (a ``Resolver`` or a case's own); None when the case has no safe sets.
+        system_sets: the system's own safe set E_S (``safe_set(0)``), where its dynamics are known.
+        safe_sets_at: the metrics at whose value E_spec(d) is computed (besides d = 0).
+        guarantee_check: count fresh samples above d^b (Proposition 3, compare with eps).
+        settings: JSON-ready description of the case (written to results and checkpoints).
+        references: ``fn(study) -> dict`` of numbers from independent references (closed forms).
+        extras: ``fn(study, estimates, n, seed) -> dict`` of further case-specific results.
+        figure: ``fn(study, result) -> matplotlib Figure`` for the case's own figure.
+        shift_exact: V^d = V^0 - d holds for the case's sets, so the area curve comes from one solve.
+    """
+
+    name: str
+    problem: Problem | Callable[[], Problem]
+    system: object
+    metrics: tuple = ("d_a", "d_a2", "d_b", "d_b_informative")
+    model_sets: object = None
+    system_sets: object = None
+    safe_sets_at: tuple = ("d_a2", "d_b", "d_b_informative")
+    guarantee_check: bool = True
+    settings: dict = dataclasses.field(default_factory=dict)
+    references: Callable | None = None
+    extras: Callable | None = None
+    figure: Callable | None = None
+    shift_exact: bool = True
+
+    def __post_init__(self):
+        unknown = [m for m in (*self.metrics, *self.safe_sets_at) if m not in METRICS]
+        if unknown:
+            raise ReachsafeError(f"study {self.name!r}: unknown metric(s) {unknown}; choose from {sorted(METRICS)}")
+        missing = [m for m in self.safe_sets_at if m not in self.metrics]
+        if missing:
+            raise ReachsafeError(f"study {self.name!r}: safe sets at {missing} need those metrics estimated")
+        if self.guarantee_check and "d_b" not in self.metrics:
+            raise ReachsafeError(f"study {self.name!r}: the guarantee check needs d_b")
+
+    def get_problem(self) -> Problem:
+        return self.problem() if callable(self.problem) else self.problem
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyResult:
+    """Everything a study computed, with its provenance.
+
+    Attributes:
+        name, settings: the study.
+        n_samples, eps, beta, seed: the scenario size, its guarantee and the seed.
+        estimates: metric name -> ``Estimate``.
+        distances: metric name -> estimated value; "E_spec_0" and every E_spec(d) use these.
+        areas: set name (``E_S``, ``E_spec_0``, ``E_spec_<metric>``) -> fraction of X0.
+        leaks: fraction of X0 a set calls safe but E_S does not contain (where E_S is known).
+        contained: ``<set>_in_E_S`` -> containment within one grid cell.
+        guarantee: fresh samples above d^b (Proposition 3), or None.
+        area_curve: {"d": (K,), "area": (K,)}: area of E_spec(d) against d (from one solve where exact).
+        shift_check: metric -> disagreement between the one-solve shortcut and the re-solve at its value.
+        references, extras: case-specific numbers.
+        timings: seconds per stage.
+        masks: set name -> grid mask over X0 (not in JSON; for figures).
+    """
+
+    name: str
+    settings: dict
+    n_samples: int
+    eps: float
+    beta: float
+    seed: int
+    estimates: dict
+    distances: dict
+    areas: dict
+    leaks: dict
+    contained: dict
+    guarantee: dict | None
+    area_curve: dict
+    shift_check: dict
+    references: dict
+    extras: dict
+    timings: dict
+    masks: dict = dataclasses.field(repr=False, default_factory=dict)
+
+    def __getitem__(self, metric: str) -> float:
+        return self.distances[metric]
+
+    def warnings(self) -> list[str]:
+        """Conditions under which the numbers mean less than they seem to."""
+        notes = []
+        if self.eps >= 1:
+            notes.append(f"eps = {self.eps:.3g} >= 1: with N = {self.n_samples} samples Proposition 3 guarantees "
+                         "nothing; use more samples")
+        for name, est in self.estimates.items():
+            if est.oracle_failures:
+                notes.append(f"{name}: {est.oracle_failures} system executions failed and count as violations")
+        return notes
+
+    def to_json(self, max_witnesses: int = 100) -> dict:
+        """JSON-ready results (non-finite floats as strings)."""
+        counts = {est.metric: {k: v for k, v in est.summary().items() if k not in ("witnesses", "metric")}
+                  for est in self.estimates.values()}
+        spec = self.estimates.get("d_b")
+        return _jsonable({
+            "study": self.name, **self.settings, "eps": self.eps, "beta": self.beta, "n_samples": self.n_samples,
+            "seed": self.seed, **self.distances, "area": self.areas, "leak": self.leaks, "contained": self.contained,
+            "guarantee": self.guarantee, "area_curve": {k: np.asarray(v).tolist() for k, v in self.area_curve.items()},
+            "shift_check": self.shift_check, **self.references, **self.extras, "counts": counts,
+            "witnesses": [] if spec is None else spec.summary(max_witnesses=max_witnesses)["witnesses"],
+            "warnings": self.warnings(), "timings": self.timings,
+        })
+
+
+def _jsonable(value):
+    if isinstance(value, (float, np.floating)):
+        value = float(value)
+        return value if math.isfinite(value) else str(value)
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, (np.integer, np.bool_)):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    return value
+
+
+def _solve_concurrently(requests) -> None:
+    """Solve ``(sets, d)`` pairs two at a time (one hj solve keeps about 1.5 of 2 cores busy)."""
+    with concurrent.futures.ThreadPoolExecutor(2) as pool:
+        for future in [pool.submit(sets.safe_set, d) for sets, d in requests]:
+            future.result()
+
+
+def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, executor=None, sample_timeout=None,
+              checkpoint_dir=None, progress: bool = False) -> StudyResult:
+    """Run ``study``: its level sets, every metric (same seed for all), E_spec(d) at each estimate, leaks,
+    containment, the guarantee check and the area curve.
+
+    Args:
+        n, eps, beta: the scenario size: N, or (eps, beta) with N = N(eps, beta) (eq. ``num_samples``).
+        seed: every sample i uses ``fold_in(PRNGKey(seed), i)``; the guarantee check uses seed + 1.
+        executor: where a black-box system runs (``reachsafe.executors.Workers`` or any Executor).
+        sample_timeout: seconds after which a black-box execution is a failure.
+        checkpoint_dir: folder of per-metric checkpoints (black-box systems): a rerun resumes from them.
+        progress: progress bars.
+    """
+    n, eps, beta = scenario_size(n, eps, beta)
+    timings, clock = {}, time.perf_counter()
+    stages = tqdm.tqdm(total=len(study.metrics) + 3, desc=study.name, disable=not progress, leave=False)
+
+    def lap(stage):
+        nonlocal clock
+        now = time.perf_counter()
+        timings[stage] = round(now - clock, 3)
+        clock = now
+        stages.set_postfix_str(stage)
+        stages.update()
+
+    _solve_concurrently([(s, 0.0) for s in (study.model_sets, study.system_sets) if s is not None])
+    problem = study.get_problem()
+    lap("level_sets")
+
+    oracle = as_oracle(study.system, executor=executor, sample_timeout=sample_timeout, progress=progress)
+    checkpoints = checkpoint_dir is not None and not isinstance(oracle, JaxOracle)
+
+    def checkpoint(name, run_seed):
+        if not checkpoints:
+            return None
+        return Checkpoint(checkpoint_dir / f"{name}.jsonl",
+                          {**study.settings, "study": study.name, "estimate": name, "seed": run_seed, "n": n})
+
+    estimates: dict[str, Estimate] = {}
+    for name in study.metrics:
+        stage, estimator = METRICS[name]
+        estimates[name] = estimator(problem, oracle, n=n, seed=seed, checkpoint=checkpoint(name, seed))
+        estimates[name] = dataclasses.replace(estimates[name], eps=eps, beta=beta)
+        lap(stage)
+    guarantee = None
+    if study.guarantee_check:
+        d_b = estimates["d_b"].value
+        fraction = exceedance(problem, oracle, d_b, n=n, seed=seed + 1, checkpoint=checkpoint("guarantee", seed + 1))
+        guarantee = {"fresh_samples": n, "fresh_seed": seed + 1, "exceed_fraction": fraction, "eps": eps}
+    lap("guarantee_check")
+
+    distances = {name: est.value for name, est in estimates.items()}
+    masks, areas, leaks, inside, shift_check, curve = {}, {}, {}, {}, {}, {}
+    sets = study.model_sets
+    if sets is not None:
+        at = {"E_spec_0": 0.0, **{f"E_spec_{m}": distances[m] for m in study.safe_sets_at}}
+        for key, d in at.items():
+            if not math.isfinite(d):
+                raise ReachsafeError(f"{key}: the distance is not finite ({d}); oracle failures make it unknown")
+        _solve_concurrently([(sets, d) for d in at.values()])
+        masks = {key: sets.safe_set(d) for key, d in at.items()}
+        largest = max([d for d in at.values()] + [1e-9])
+        ds = np.linspace(0.0, 1.25 * largest, CURVE_POINTS)
+        curve = {"d": ds, "area": sets.area_curve(ds)}
+        if study.shift_exact:
+            shift_check = {m: sets.shift_error(distances[m]) for m in study.safe_sets_at}
+        if study.system_sets is not None:
+            masks["E_S"] = study.system_sets.safe_set(0.0)
+        region = sets.region
+        areas = {key: area_fraction(mask, region) for key, mask in masks.items()}
+        if "E_S" in masks:
+            leaks = {key: area_fraction(mask & ~masks["E_S"], region) for key, mask in masks.items() if key != "E_S"}
+            inside = {f"{key}_in_E_S": contained(mask, masks["E_S"]) for key, mask in masks.items() if key != "E_S"}
+    lap("resolve")
+    references = study.references(study) if study.references else {}
+    extras = study.extras(study, estimates, n, seed) if study.extras else {}
+    stages.close()
+    return StudyResult(name=study.name, settings=study.settings, n_samples=n, eps=eps, beta=beta, seed=seed,
+                       estimates=estimates, distances=distances, areas=areas, leaks=leaks, contained=inside,
+                       guarantee=guarantee, area_curve=curve, shift_check=shift_check, references=references,
+                       extras=extras, timings=timings, masks=masks)
+
+
+@dataclasses.dataclass(frozen=True)
+class CaseEntry:
+    """A case study as a command: ``reachsafe <name> [its arguments] [the common ones]``.
+
+    Attributes:
+        name: the subcommand.
+        help: one line for ``reachsafe --help``.
+        build: ``fn(args) -> Study`` from the parsed arguments (the common ones included: ``args.accuracy``).
+        add_arguments: ``fn(parser)`` adding the case's own arguments.
+        default_seed: the seed the case's reported numbers use.
+        out_name: ``fn(args) -> str``, the default folder under ``results/``.
+        summary: ``fn(result) -> str``, the lines printed after a run.
+    """
+
+    name: str
+    help: str
+    build: Callable
+    add_arguments: Callable = lambda parser: None
+    default_seed: int = 0
+    out_name: Callable | None = None
+    summary: Callable | None = None
+
+
+CASES: dict[str, CaseEntry] = {}
+
+
+def register_case(entry: CaseEntry) -> CaseEntry:
+    """Offer a case on the command line."""
+    if entry.name in CASES:
+        raise ReachsafeError(f"a case named {entry.name!r} is already registered")
+    CASES[entry.name] = entry
+    return entry
