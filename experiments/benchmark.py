@@ -9,9 +9,13 @@
    distance per sample); both must give the same d^b.
 4. Identification from flight logs: 100 flights x 300 samples (closed loop, hidden quadratic drag and lag),
    selection + 20 bootstrap refits + held-out evaluation, without the safe sets.
+5. Executors: a CPU-bound pure-Python black box (the quadrotor plus about 50 ms of GIL-holding work per
+   sample), SPEC with N = 64, on 1 and 2 threads and on a Dask LocalCluster of 1 and 2 single-threaded worker
+   processes (clusters started and warmed up before timing); all give the same d^b.
 """
 
 import argparse
+import dataclasses
 import platform
 import time
 
@@ -19,7 +23,6 @@ import jax
 import numpy as np
 
 import reachsafe as rs
-from reachsafe import oracles
 from reachsafe.cases import quadrotor as q
 
 
@@ -30,10 +33,8 @@ def spec_loop(problem, simulate, n, seed):
         draws = rs.draw(problem, seed, np.array([i]))
         if not bool(draws.accepted[0]):
             continue
-        params = jax_tree_first(draws.params)
-        y_system = simulate(np.asarray(draws.envs.x0[0]),
-                            lambda x, t: np.asarray(oracles._control(problem.candidates, params, x, t)),
-                            problem.horizon)
+        policy = rs.Policy(problem.candidates, jax_tree_first(draws.params), 0.0)
+        y_system = simulate(np.asarray(draws.envs.x0[0]), policy, problem.horizon)
         spec = jax_tree_first(draws.envs.spec)
         d_max = max(d_max, float(rs.spec_distance(spec, draws.model_outputs[0], y_system)))
     return d_max
@@ -44,14 +45,50 @@ def jax_tree_first(tree):
 
 
 def identification():
-    from reachsafe.flightdata import synthesize_flights
-    from reachsafe.identify import identify_log
+    from reachsafe.cases.quadrotor import VerticalFlight, synthesize_flights
+    from reachsafe.identification import identify_log
     log = synthesize_flights(n_flights=100, duration=3.0, seed=0, lag_tau=0.05,
                              extra_acceleration=lambda z, v, t: -0.1 * v * np.abs(v))
-    (report, _), seconds = timed(lambda: identify_log(log, n_boot=20))
+    (report, _), seconds = timed(lambda: identify_log(log, VerticalFlight(12.0), n_boot=20))
     names = [e["name"] for e in report["effects"]]
     print(f"\n4. identification, 100 flights x 300 samples: {seconds:.1f} s "
           f"({report['fits_tried']} model fits + 20 bootstrap refits; named {names})")
+
+
+@dataclasses.dataclass(frozen=True)
+class BusyQuadrotor:
+    """The Python quadrotor plus ``loops`` iterations of pure-Python arithmetic per sample (holds the GIL)."""
+
+    loops: int
+
+    def __call__(self, x0, policy, horizon):
+        total = 0
+        for i in range(self.loops):
+            total += i * i % 7
+        return q.PythonQuadrotor(12.0)(x0, policy, horizon)
+
+
+def executors(problem, seed):
+    start, loops = time.perf_counter(), 2_000_000
+    BusyQuadrotor(loops)(np.zeros(2), lambda x, t: np.zeros(1), 0)
+    loops = int(loops * 0.05 / (time.perf_counter() - start))  # about 50 ms of work
+    busy, n = BusyQuadrotor(loops), 64
+    print(f"\n5. executors: CPU-bound Python oracle (~50 ms per sample + 100 policy calls), SPEC with N = {n}")
+    rows, values = [], set()
+    for label, make in (("1 thread", lambda: rs.Workers.threads(1)), ("2 threads", lambda: rs.Workers.threads(2)),
+                        ("Dask, 1 worker process", lambda: rs.Workers.local_cluster(1)),
+                        ("Dask, 2 worker processes", lambda: rs.Workers.local_cluster(2))):
+        with make() as workers:
+            oracle = rs.CallableOracle(busy, executor=workers)
+            rs.estimate_spec(problem, oracle, n=4, seed=seed)  # warm-up: imports and compilation on each worker
+            estimate, seconds = timed(lambda: rs.estimate_spec(problem, oracle, n=n, seed=seed))
+        values.add(estimate.value)
+        rows.append((label, seconds))
+    assert len(values) == 1, values
+    for label, seconds in rows:
+        print(f"   {label:<26} {seconds:6.2f} s")
+    print(f"   threads 2/1: {rows[1][1] / rows[0][1]:.2f}x the time; Dask 2/1: {rows[3][1] / rows[2][1]:.2f}x "
+          f"(same d_b = {values.pop():.4f} on every executor)")
 
 
 def timed(fn):
@@ -64,14 +101,14 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[101, 201, 401])
     parser.add_argument("--samples", type=int, default=2964)
-    parser.add_argument("--sections", type=int, nargs="+", default=[1, 2, 3, 4])
+    parser.add_argument("--sections", type=int, nargs="+", default=[1, 2, 3, 4, 5])
     args = parser.parse_args(argv)
     print(f"machine: {platform.processor() or platform.machine()}, {platform.system()}, "
           f"python {platform.python_version()}")
 
     if 4 in args.sections:
         identification()
-    if args.sections == [4]:
+    if not set(args.sections) & {1, 2, 3, 5}:
         return
     system, model = q.VerticalQuadrotor(k=12.0), q.VerticalQuadrotor(k=13.2)
     print("\n1. HJ solve of the optimistic model, H = 100 slices")
@@ -99,6 +136,8 @@ def main(argv=None):
     print(f"\n3. SPEC, N = {n}, H = {q.HORIZON}, 201x201 tube: d_b = {vectorised.value:.4f} on both paths")
     print(f"   vectorised: {warm:.3f} s warm ({cold:.2f} s first call, with compile)")
     print(f"   per-sample Python loop: {loop_time:.1f} s  ->  {loop_time / warm:.0f}x faster vectorised")
+    if 5 in args.sections:
+        executors(problem, seed)
 
 
 if __name__ == "__main__":

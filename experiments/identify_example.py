@@ -1,6 +1,6 @@
 """Worked example of ``reachsafe identify``: synthesise closed-loop flight logs of a quadrotor whose real
 physics has quadratic drag (c = 0.1 1/m) and an actuator lag (tau = 50 ms) that the model (k = 12) lacks,
-write them as CSV, and run the identification on them.
+write them as CSV, read them back and run the identification on them, as the command does.
 
     python experiments/identify_example.py [--flights 40] [--out results/identify-example]
 """
@@ -11,8 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-from reachsafe import cli
-from reachsafe.flightdata import synthesize_flights
+from reachsafe.cases.quadrotor import VerticalFlight, safe_set_gain, synthesize_flights
+from reachsafe.identification import identify_log, read_log, summary
+from reachsafe.output import prepare_folder, save_figure, write_json
+from reachsafe.plotting import identification_figure
 
 
 def main(argv=None) -> int:
@@ -22,13 +24,16 @@ def main(argv=None) -> int:
     parser.add_argument("--grid-points", type=int, default=81)
     parser.add_argument("--out", type=Path, default=Path("results") / "identify-example")
     args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    log = synthesize_flights(n_flights=args.flights, seed=21, lag_tau=0.05,
-                             extra_acceleration=lambda z, v, t: -0.1 * v * np.abs(v))
-    data = args.out / "flights.csv"
-    log.write_csv(data)
-    return cli.main(["identify", str(data), "--boot", str(args.boot), "--grid-points", str(args.grid_points),
-                     "--out", str(args.out)])
+    out = prepare_folder(args.out)
+    synthesize_flights(n_flights=args.flights, seed=21, lag_tau=0.05,
+                       extra_acceleration=lambda z, v, t: -0.1 * v * np.abs(v)).write_csv(out / "flights.csv")
+    model = VerticalFlight(k=12.0)
+    report, details = identify_log(read_log(out / "flights.csv", model), model, n_boot=args.boot,
+                                   safe_sets=safe_set_gain, grid_points=args.grid_points)
+    save_figure(identification_figure(report, details), out / "figure.png", dpi=120)
+    write_json(out / "report.json", report)
+    print(summary(report))
+    return 0
 
 
 if __name__ == "__main__":

@@ -2,16 +2,18 @@
 
     python experiments/quadrotor_figures.py [--grid PATH] [--samples N] [--out DIR]
 
-Writes DIR/{conservative,optimistic}/{results.json,figure.png} through the same library calls as
+Writes DIR/{conservative,optimistic}/{results.json,figure.png,area-curve.png} through the same library calls as
 ``reachsafe quadrotor``, then prints our numbers beside the paper's.
 """
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-from reachsafe import cli
+from reachsafe.cases import quadrotor
+from reachsafe.grids import load_grid
+from reachsafe.output import write_study
+from reachsafe.study import run_study
 
 PAPER = {"conservative": {"d_a": 0.30, "d_a2": 0.5, "d_b": 0.0},
          "optimistic": {"d_a": 0.30, "d_a2": 0.49, "d_b": 0.1}}
@@ -23,20 +25,17 @@ def main(argv=None) -> int:
     parser.add_argument("--samples", type=int)
     parser.add_argument("--out", type=Path, default=Path("results"))
     args = parser.parse_args(argv)
+    grid = quadrotor.DEFAULT_GRID if args.grid is None else load_grid(args.grid)
     rows = []
     for case in ("conservative", "optimistic"):
-        out = args.out / case
-        argv_case = ["quadrotor", "--case", case, "--out", str(out), "--quiet"]
-        argv_case += ["--grid", str(args.grid)] if args.grid else []
-        argv_case += ["--samples", str(args.samples)] if args.samples else []
-        if cli.main(argv_case) != 0:
-            return 2
-        r = json.loads((out / "results.json").read_text())
-        rows.append((case, r))
+        study = quadrotor.quadrotor_study(case, grid)
+        result = run_study(study, n=args.samples, seed=quadrotor.DEFAULT_SEED)
+        write_study(study, result, args.out / case)
+        rows.append((case, result))
     print(f"{'case':<13}{'metric':<8}{'paper':>7}{'ours':>8}")
-    for case, r in rows:
+    for case, result in rows:
         for key in ("d_a", "d_a2", "d_b"):
-            print(f"{case:<13}{key:<8}{PAPER[case][key]:>7.2f}{r[key]:>8.3f}")
+            print(f"{case:<13}{key:<8}{PAPER[case][key]:>7.2f}{result[key]:>8.3f}")
     return 0
 
 

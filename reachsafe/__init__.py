@@ -8,13 +8,14 @@ from reachsafe import _x64  # noqa: F401  (must come first)
 from reachsafe.controllers import ControlScheme, FilteredNominal, OpenLoopUniform, Replay
 from reachsafe.errors import ReachsafeError
 from reachsafe.grids import GridSpec, load_grid
-from reachsafe.levelset import ValueTube, area_fraction, box_mask, contained, safe_mask, solve_tube
+from reachsafe.levelset import (ValueTube, area_fraction, box_mask, contained, safe_mask, solve_tube,
+                                solver_compilations)
 from reachsafe.metric import (Estimate, Witness, eps_for, estimate_spec, estimate_spec_informative, estimate_ssm,
                               exceedance, sample_count)
 from reachsafe.checkpoint import Checkpoint
 from reachsafe.executors import Workers
 from reachsafe.oracles import CallableOracle, JaxOracle, Oracle, Policy, Simulator, as_oracle
-from reachsafe.resolve import Resolver, solver_compilations
+from reachsafe.resolve import Resolver
 from reachsafe.safety_filter import SafetyFilter
 from reachsafe.sampling import Environment, EnvironmentDistribution, Problem, UniformInitialStates, draw
 from reachsafe.spec import (Ball, Box, Complement, Empty, Set, Spec, Union, Whole, contract, inflate,

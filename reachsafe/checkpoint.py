@@ -9,29 +9,14 @@ a crash is ignored on reading (its sample is executed again).
 """
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 
 from reachsafe.errors import ReachsafeError
+from reachsafe.output import jsonable
 
 FORMAT = 1
-
-
-def _plain(value):
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _plain(value.tolist())
-    if isinstance(value, (np.floating, float)):
-        value = float(value)
-        return value if math.isfinite(value) else str(value)
-    if isinstance(value, (np.integer, np.bool_)):
-        return value.item()
-    return value
 
 
 class Checkpoint:
@@ -39,7 +24,7 @@ class Checkpoint:
     dict: metric, seed, N and whatever defines the study)."""
 
     def __init__(self, path, settings: dict):
-        self.path, self.settings = Path(path), _plain(settings)
+        self.path, self.settings = Path(path), jsonable(settings)
         self.records: dict[tuple[int, float], dict] = {}
         if self.path.exists():
             self._load()
@@ -88,7 +73,7 @@ class Checkpoint:
 
     def append(self, *, index: int, d: float, x0, scenario: dict, seed: int, outputs, failure, distance: float,
                violation: bool) -> None:
-        record = _plain({"index": int(index), "d": float(d), "x0": np.asarray(x0), "scenario": scenario,
+        record = jsonable({"index": int(index), "d": float(d), "x0": np.asarray(x0), "scenario": scenario,
                          "seed": int(seed), "outputs": None if outputs is None else np.asarray(outputs),
                          "failure": failure, "distance": float(distance), "violation": bool(violation)})
         self.records[(int(index), float(d))] = record

@@ -60,7 +60,7 @@ class Workers:
         check_positive_int("number of workers", n)
         distributed = _distributed()
         cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                           dashboard_address=None, silence_logs=40)
+                                           dashboard_address=":0", silence_logs=40)
         client = distributed.Client(cluster)
         return cls(client.get_executor(pure=False), n, client=client, cluster=cluster, owned=True)
 
@@ -120,14 +120,16 @@ class Workers:
         """Replace a broken executor; False if this one cannot be restarted."""
         if self._factory is None:
             return False
-        self.executor.shutdown(wait=False, cancel_futures=True)
+        self.executor.shutdown(wait=False)
         self.executor = self._factory()
         return True
 
     def close(self) -> None:
         if self._owned:
-            self.executor.shutdown(wait=False, cancel_futures=True)
-            if self._client is not None:
+            if self._client is None:
+                self.executor.shutdown(wait=False, cancel_futures=True)
+            else:
+                self.executor.shutdown(wait=False)
                 self._client.close()
             if self._cluster is not None:
                 self._cluster.close()

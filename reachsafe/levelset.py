@@ -10,11 +10,14 @@ Interpolation: ``hj.Grid.interpolate`` returns NaN off the domain; here a value 
 (unsafe, so no NaN reaches a decision) and gradients are taken at the state clipped onto the domain.
 """
 
+import threading
+
 import hj_reachability as hj
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+from jax import monitoring
 from scipy import ndimage
 
 from reachsafe.errors import ReachsafeError
@@ -79,6 +82,27 @@ def margin_on_grid(spec: Spec, system: System, grid: hj.Grid):
     return margins.reshape(grid.shape)
 
 
+_SOLVING = threading.local()
+_COMPILATIONS = {"count": 0}
+_LOCK = threading.Lock()
+
+
+def _count_compilation(event, duration, **kwargs):
+    if event == "/jax/core/compile/backend_compile_duration" and getattr(_SOLVING, "active", False):
+        with _LOCK:
+            _COMPILATIONS["count"] += 1
+
+
+monitoring.register_event_duration_secs_listener(_count_compilation)
+
+
+def solver_compilations() -> int:
+    """How many XLA compilations the hj solves of this process have needed so far (``jax.monitoring`` compile
+    events raised inside ``solve_tube``'s call of ``hj.solve``): a re-solve that reuses the compiled solver
+    leaves it unchanged."""
+    return _COMPILATIONS["count"]
+
+
 def check_accuracy(accuracy: str) -> str:
     if accuracy not in ACCURACIES:
         raise ReachsafeError(f"accuracy must be one of {', '.join(ACCURACIES)}, got {accuracy!r}")
@@ -95,8 +119,12 @@ def solve_tube(system: System, grid: hj.Grid, target, horizon: int, progress: bo
     settings = hj.SolverSettings.with_accuracy(
         check_accuracy(accuracy), hamiltonian_postprocessor=hj.solver.backwards_reachable_tube)
     times = -system.dt * jnp.arange(horizon + 1, dtype=float)
-    values = hj.solve(settings, system.dynamics, grid, times, jnp.asarray(target, dtype=float),
-                      progress_bar=progress)
+    _SOLVING.active = True
+    try:
+        values = hj.solve(settings, system.dynamics, grid, times, jnp.asarray(target, dtype=float),
+                          progress_bar=progress)
+    finally:
+        _SOLVING.active = False
     if not bool(jnp.all(jnp.isfinite(values))):
         raise ReachsafeError("the level-set solve produced non-finite values; check the target and the grid")
     return ValueTube(grid=grid, values=values, gradients=_gradients(grid, values), dt=system.dt)

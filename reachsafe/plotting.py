@@ -33,9 +33,10 @@ def area_curve_figure(result):
 
 
 def identification_figure(report: dict, details: dict):
-    """What the model gets wrong and what fixes it: (left) the held-out window the base model predicts worst,
-    measured against base and extended rollouts; (right) the base model's mean one-step v_z residual on the
-    fit flights against candidate features (v_z, z, u, time in flight), with 95 % intervals."""
+    """What the model gets wrong and what fixes it (``reachsafe.identification.identify_log``): (left) the
+    held-out window the base model predicts worst in the spec's output, measured against base and extended
+    rollouts; (right) the base model's mean one-step error in the rate of its last state on the fit
+    trajectories against candidate features (each state, each control, time), with 95 % intervals."""
     base, extended, train = details["baseline"], details["extended"], details["training_baseline"]
     fig = plt.figure(figsize=(12, 6.4))
     ax = fig.add_subplot(1, 2, 1)
@@ -45,14 +46,16 @@ def identification_figure(report: dict, details: dict):
     ax.plot(t, base["window_simulated"][worst], color="red", label="base model")
     ax.plot(t, extended["window_simulated"][worst], color="green", ls="--", label="extended model")
     names = ", ".join(e["name"] for e in report["effects"]) or "none"
-    ax.set(xlabel="time in window [s]", ylabel="altitude z [m]",
+    states = details["states"]
+    ax.set(xlabel="time in window [s]", ylabel=states[details["output"]],
            title=f"worst held-out window; effects named: {names}")
     ax.legend(fontsize=8)
-    residual = train["one_step_residual"][:, 1] / details["dt"]
-    features = [("v_z [m/s]", train["one_step_state"][:, 1]), ("z [m]", train["one_step_state"][:, 0]),
-                ("u", train["one_step_u"]), ("time in flight [s]", train["one_step_t"])]
+    residual = train["one_step_residual"][:, -1] / details["dt"]
+    u = train["one_step_u"].reshape(len(residual), -1)
+    features = ([(name, train["one_step_state"][:, j]) for j, name in enumerate(states)]
+                + [(f"control {j}", u[:, j]) for j in range(u.shape[1])] + [("time [s]", train["one_step_t"])])
     for i, (label, x) in enumerate(features):
-        sub = fig.add_subplot(4, 2, 2 * i + 2)
+        sub = fig.add_subplot(len(features), 2, 2 * i + 2)
         edges = np.unique(np.quantile(x, np.linspace(0, 1, 16)))
         which = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, len(edges) - 2)
         bins = [b for b in range(len(edges) - 1) if np.count_nonzero(which == b) > 1]
@@ -62,8 +65,8 @@ def identification_figure(report: dict, details: dict):
         sub.errorbar(centers, means, yerr=errors, fmt="o-", ms=3, color="red", lw=1)
         sub.axhline(0, color="0.5", lw=0.8)
         sub.set_xlabel(label, fontsize=8)
-        sub.set_ylabel(r"$\Delta\dot v_z$ [m/s²]", fontsize=8)
+        sub.set_ylabel(f"error in d{states[-1]}/dt", fontsize=8)
         sub.tick_params(labelsize=7)
-    fig.suptitle("base model: mean one-step acceleration error vs features (fit flights)", x=0.73, fontsize=9)
+    fig.suptitle("base model: mean one-step error vs features (fit trajectories)", x=0.73, fontsize=9)
     fig.tight_layout()
     return fig

@@ -6,36 +6,14 @@ instance and grid stay the same and only the target changes.
 """
 
 import concurrent.futures
-import threading
 
 import numpy as np
-from jax import monitoring
 
 from reachsafe.grids import GridSpec
 from reachsafe.levelset import (ACCURACY, ValueTube, area_fraction, box_mask, check_accuracy, margin_on_grid,
                                 safe_mask, solve_tube)
 from reachsafe.spec import Spec
 from reachsafe.systems import System
-
-
-_COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
-_compilations = {"count": 0}
-_lock = threading.Lock()
-
-
-def _count(event, duration, **kwargs):
-    if event == _COMPILE_EVENT:
-        with _lock:
-            _compilations["count"] += 1
-
-
-monitoring.register_event_duration_secs_listener(_count)
-
-
-def solver_compilations() -> int:
-    """How many XLA compilations JAX has run in this process so far (from ``jax.monitoring`` events): a
-    re-solve that compiles nothing leaves it unchanged."""
-    return _compilations["count"]
 
 
 class Resolver:
@@ -93,11 +71,12 @@ class Resolver:
 
 
 def solve_concurrently(requests, workers: int = 2) -> None:
-    """Solve the tubes of ``requests`` (pairs ``(resolver, d)``) in a thread pool.
+    """Solve the sets of ``requests`` (pairs ``(sets, d)``, ``sets`` a ``Resolver`` or anything with a cached
+    ``safe_set(d)``) in a thread pool.
 
     One hj solve keeps about one and a half of two cores busy, so two at a time finish sooner; results are
     the same as solving one by one."""
-    pending = {(id(r), float(d)): (r, float(d)) for r, d in requests if float(d) not in r._tubes}
+    pending = {(id(sets), float(d)): (sets, float(d)) for sets, d in requests}
     with concurrent.futures.ThreadPoolExecutor(max(1, workers)) as pool:
-        for future in [pool.submit(r.tube, d) for r, d in pending.values()]:
+        for future in [pool.submit(sets.safe_set, d) for sets, d in pending.values()]:
             future.result()

@@ -7,7 +7,6 @@ a frozen ``StudyResult`` with ``to_json()``. Case packages register a ``CaseEntr
 offers them (``reachsafe <case> ...``) without any change to ``reachsafe.cli``.
 """
 
-import concurrent.futures
 import dataclasses
 import math
 import time
@@ -22,6 +21,8 @@ from reachsafe.levelset import area_fraction, contained
 from reachsafe.metric import (Estimate, estimate_spec, estimate_spec_informative, estimate_ssm, exceedance,
                               scenario_size)
 from reachsafe.oracles import JaxOracle, as_oracle
+from reachsafe.output import jsonable
+from reachsafe.resolve import solve_concurrently
 from reachsafe.sampling import Problem
 
 METRICS = {
@@ -143,7 +144,7 @@ class StudyResult:
         counts = {est.metric: {k: v for k, v in est.summary().items() if k not in ("witnesses", "metric")}
                   for est in self.estimates.values()}
         spec = self.estimates.get("d_b")
-        return _jsonable({
+        return jsonable({
             "study": self.name, **self.settings, "eps": self.eps, "beta": self.beta, "n_samples": self.n_samples,
             "seed": self.seed, **self.distances, "area": self.areas, "leak": self.leaks, "contained": self.contained,
             "guarantee": self.guarantee, "area_curve": {k: np.asarray(v).tolist() for k, v in self.area_curve.items()},
@@ -151,28 +152,6 @@ class StudyResult:
             "witnesses": [] if spec is None else spec.summary(max_witnesses=max_witnesses)["witnesses"],
             "warnings": self.warnings(), "timings": self.timings,
         })
-
-
-def _jsonable(value):
-    if isinstance(value, (float, np.floating)):
-        value = float(value)
-        return value if math.isfinite(value) else str(value)
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, (np.integer, np.bool_)):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    return value
-
-
-def _solve_concurrently(requests) -> None:
-    """Solve ``(sets, d)`` pairs two at a time (one hj solve keeps about 1.5 of 2 cores busy)."""
-    with concurrent.futures.ThreadPoolExecutor(2) as pool:
-        for future in [pool.submit(sets.safe_set, d) for sets, d in requests]:
-            future.result()
 
 
 def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, executor=None, sample_timeout=None,
@@ -200,7 +179,7 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
         stages.set_postfix_str(stage)
         stages.update()
 
-    _solve_concurrently([(s, 0.0) for s in (study.model_sets, study.system_sets) if s is not None])
+    solve_concurrently([(s, 0.0) for s in (study.model_sets, study.system_sets) if s is not None])
     problem = study.get_problem()
     lap("level_sets")
 
@@ -234,7 +213,7 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
         for key, d in at.items():
             if not math.isfinite(d):
                 raise ReachsafeError(f"{key}: the distance is not finite ({d}); oracle failures make it unknown")
-        _solve_concurrently([(sets, d) for d in at.values()])
+        solve_concurrently([(sets, d) for d in at.values()])
         masks = {key: sets.safe_set(d) for key, d in at.items()}
         largest = max([d for d in at.values()] + [1e-9])
         ds = np.linspace(0.0, 1.25 * largest, CURVE_POINTS)

@@ -25,6 +25,9 @@ def test_quadrotor_command_writes_results_and_figure(tmp_path, coarse_grid_file)
     assert r["n_samples"] == 400 and r["k_model"] == pytest.approx(13.2)
     assert r["d_b"] > 0 and r["d_a2"] > r["d_b"] and not r["contained"]["E_spec_0_in_E_S"]
     assert r["area"]["E_spec_d_b"] > r["area"]["E_spec_d_a2"]
+    assert set(r["shift_check"]) == {"d_a2", "d_b", "d_b_informative"}
+    assert all(s["max_value_difference"] < 1e-3 for s in r["shift_check"].values())
+    assert len(r["area_curve"]["d"]) == len(r["area_curve"]["area"]) > 10
     assert r["leak"]["E_spec_d_b"] < r["leak"]["E_spec_0"]
     assert r["witnesses"] and all(w["distance"] > 0 for w in r["witnesses"])
     assert (out / "figure.png").stat().st_size > 10_000
@@ -90,3 +93,41 @@ def test_identify_bad_log_gives_one_line_and_exit_2(tmp_path, content, message):
                             capture_output=True, text=True, timeout=120)
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 2 and len(lines) == 1 and message in lines[0]
+
+
+def test_black_box_run_on_workers_resumes_and_refuses_other_settings(tmp_path, coarse_grid_file, capsys):
+    """``--black-box --workers 2``: the Python simulator on a 2-process Dask cluster gives the vectorised
+    numbers; a second run resumes from the checkpoints (no system executions) to the same results.json, and a
+    run with another seed is refused with one sentence."""
+    out = tmp_path / "bb"
+    common = ["quadrotor", "--case", "optimistic", "--grid", str(coarse_grid_file), "--samples", "40", "--quiet"]
+    assert cli.main(common + ["--black-box", "--workers", "2", "--out", str(out)]) == 0
+    first = json.loads((out / "results.json").read_text())
+    assert cli.main(common + ["--out", str(tmp_path / "jax")]) == 0
+    vectorised = json.loads((tmp_path / "jax" / "results.json").read_text())
+    for key in ("d_a", "d_a2", "d_b", "d_b_informative", "area", "leak"):
+        assert first[key] == vectorised[key], key
+    checkpoints = sorted(p.name for p in (out / "checkpoint").glob("*.jsonl"))
+    assert checkpoints == ["d_a.jsonl", "d_a2.jsonl", "d_b.jsonl", "d_b_informative.jsonl", "guarantee.jsonl"]
+    assert cli.main(common + ["--black-box", "--out", str(out)]) == 0
+    again = json.loads((out / "results.json").read_text())
+    assert {k: v for k, v in again.items() if k != "timings"} == {k: v for k, v in first.items() if k != "timings"}
+    capsys.readouterr()
+    assert cli.main(common + ["--black-box", "--seed", "7", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "was made with other settings (differing: seed)" in err[0]
+    assert (out / "area-curve.png").stat().st_size > 10_000
+
+
+def test_output_folder_is_checked_before_computing(tmp_path, capsys):
+    blocked = tmp_path / "file"
+    blocked.write_text("not a folder")
+    assert cli.main(["running-example", "--out", str(blocked / "sub")]) == 2
+    assert "cannot write results to" in capsys.readouterr().err
+
+
+def test_every_registered_case_is_a_command():
+    from reachsafe.study import CASES
+    parser = cli.build_parser()
+    choices = next(a for a in parser._actions if a.dest == "command").choices
+    assert set(CASES) <= set(choices) and {"quadrotor", "running-example", "identify"} <= set(choices)

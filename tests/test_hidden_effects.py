@@ -1,4 +1,4 @@
-"""Hide an effect in closed-loop flight logs and require the tool to find it (issue 4).
+"""Hide an effect in closed-loop flight logs and require the tool to find it .
 
 Coefficients and functional forms vary within physically sensible ranges, and the true forms are not the
 catalog's: ground effect from rotor theory (Cheeseman-Bennett, 1 / (1 - (R / 4z)^2)) and from an exponential
@@ -10,14 +10,15 @@ each effect predicts (e.g. the extra thrust fraction at 0.2 m), within 15-25 %.
 import numpy as np
 import pytest
 
-from reachsafe.flightdata import synthesize_flights
-from reachsafe.identify import identify_log
+from reachsafe.cases.quadrotor import VerticalFlight, synthesize_flights
+from reachsafe.identification import identify_log
 
 FLIGHTS = 32
 
 
 def report_for(**truth):
-    return identify_log(synthesize_flights(n_flights=FLIGHTS, seed=11, **truth), n_boot=3, seed=0)[0]
+    return identify_log(synthesize_flights(n_flights=FLIGHTS, seed=11, **truth), VerticalFlight(12.0), n_boot=3,
+                        seed=0)[0]
 
 
 def named(report):

@@ -1,17 +1,20 @@
-"""Learning from flight logs (issue 4, in progress): data validation and the output-error effect selection."""
+"""Learning from flight logs: data validation and the output-error effect selection."""
 
 import numpy as np
 import pytest
 
 import reachsafe as rs
-from reachsafe.flightdata import FlightLog, from_columns, read_log, synthesize_flights
-from reachsafe.identify import Identifier, _Data, noise_levels
+from reachsafe.cases.quadrotor import VerticalFlight, synthesize_flights
+from reachsafe.identification import FlightLog, Identifier, TrajectoryData, from_columns, noise_levels, read_log
+from reachsafe.identification.selection import select
+
+MODEL = VerticalFlight(k=12.0)
 
 
 def identify(log):
-    data, sigma = _Data.of(log), noise_levels(log)
-    identifier = Identifier(12.0)
-    fit, evidence, _ = identifier.select(data, sigma)
+    data, sigma = TrajectoryData.of(log), noise_levels(log)
+    identifier = Identifier(MODEL)
+    fit, evidence, _ = select(identifier, data, sigma)
     return identifier, fit, evidence
 
 
@@ -54,20 +57,20 @@ def test_bad_rows_are_named(edit, message):
     columns = _columns()
     edit(columns)
     with pytest.raises(rs.ReachsafeError, match=message.replace("[", r"\[").replace("]", r"\]")):
-        from_columns(columns)
+        from_columns(columns, MODEL)
 
 
 def test_bad_logs_are_rejected(tmp_path):
     columns = _columns(n=1)
     with pytest.raises(rs.ReachsafeError, match="single trajectory"):
-        from_columns(columns)
+        from_columns(columns, MODEL)
     short = _columns(n=2, T=10)
     with pytest.raises(rs.ReachsafeError, match="10 samples"):
-        from_columns(short)
+        from_columns(short, MODEL)
     path = tmp_path / "log.csv"
     path.write_text("trajectory,t,z,u\n0,0.0,1.0,0.5\n")
     with pytest.raises(rs.ReachsafeError, match=r"lacks column\(s\) \['vz'\]"):
-        read_log(path)
+        read_log(path, MODEL)
 
 
 def test_csv_and_npz_round_trip_with_the_step_read_from_the_data(tmp_path):
@@ -75,20 +78,20 @@ def test_csv_and_npz_round_trip_with_the_step_read_from_the_data(tmp_path):
     log.write_csv(tmp_path / "log.csv")
     np.savez(tmp_path / "log.npz", **log.to_columns())
     for name in ("log.csv", "log.npz"):
-        back = read_log(tmp_path / name)
+        back = read_log(tmp_path / name, MODEL)
         assert isinstance(back, FlightLog) and back.dt == pytest.approx(0.02) and len(back) == 3
         np.testing.assert_allclose(back.x[2], log.x[2])
     renamed = {"trajectory": "flight", "t": "time", "z": "alt", "vz": "climb", "u": "thrust"}
     columns = log.to_columns()
     np.savez(tmp_path / "mapped.npz", **{renamed[k]: v for k, v in columns.items()})
-    assert len(read_log(tmp_path / "mapped.npz", column_map=renamed)) == 3
+    assert len(read_log(tmp_path / "mapped.npz", MODEL, column_map=renamed)) == 3
 
 
 def test_report_on_held_out_flights():
     """identify_log: selection on fit flights, bootstrap intervals, whiteness, held-out errors of both models."""
-    from reachsafe.identify import identify_log
+    from reachsafe.identification import identify_log
     log = synthesize_flights(n_flights=32, seed=8, extra_acceleration=lambda z, v, t: -0.08 * v * np.abs(v))
-    report, _ = identify_log(log, n_boot=3, seed=1)
+    report, _ = identify_log(log, MODEL, n_boot=3, seed=1)
     (effect,) = report["effects"]
     assert effect["name"] == "quadratic_drag" and not report["unexplained"]
     lo, hi = effect["ci95"]["c"]
@@ -100,7 +103,8 @@ def test_report_on_held_out_flights():
 
 def test_a_user_registered_effect_is_found():
     """A user's own hypothesis, cubic drag -c v^3, registered next to the catalog, wins over the catalog's."""
-    from reachsafe.effects import Effect, register_effect, unregister_effect
+    from reachsafe.cases.quadrotor import register_effect, unregister_effect
+    from reachsafe.identification import Effect
     register_effect(Effect("cubic_drag", ("c",), ((0.0,),), ((-1.0, 1.0),), ("s^2/m^2",),
                            lambda p, z, vz, thrust, t, k: -p[0] * vz ** 3, "drag growing with v^3"))
     try:

@@ -24,3 +24,4 @@ def test_readme_commands_match_ci():
     ci = (ROOT / ".ci" / "run").read_text()
     test_command = "python -m pip install -e '.[test]' && python -m pytest -q"
     assert test_command in text and test_command in ci
+    assert ci.index("ruff check") < ci.index("pytest")  # lint before the tests

@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 import reachsafe as rs
+from reachsafe.oracles import Batch
 from reachsafe.cases import running_example as rex
 
 SYSTEM = rs.LinearSystem(rex.A, rex.B_SYSTEM)
@@ -72,7 +73,8 @@ def test_mismatch_in_x1_gives_positive_spec_distance_that_protects_the_system():
     def violating_fraction(d):
         fresh = rs.draw(p, seed=1, indices=np.arange(1000), d=d)
         accepted = np.asarray(fresh.accepted)
-        run = rs.JaxOracle(mismatched).run(rs.Replay(), fresh.model_controls, fresh.envs.x0, rex.HORIZON, 2)
+        batch = Batch(rs.Replay(), fresh.model_controls, 0.0, np.asarray(fresh.envs.x0), {}, np.arange(1000))
+        run = rs.JaxOracle(mismatched).run(batch, rex.HORIZON, 2, todo=range(1000))
         centers = np.asarray(fresh.envs.spec.reach.center)
         violated = np.linalg.norm(run.outputs[:, -1] - centers, axis=1) >= rex.GAMMA
         assert accepted.sum() > 500

@@ -4,13 +4,18 @@ logs what the model of it gets wrong."""
 from pathlib import Path
 
 from reachsafe.grids import load_grid
+from reachsafe.identification import ModelEntry, register_model
 from reachsafe.study import CaseEntry, register_case
 
 from .dynamics import SAFE_Z, PythonQuadrotor, VerticalQuadrotor, closed_form_safe_mask
+from .extended_model import safe_set_gain
+from .flightlogs import synthesize_flights
+from .greybox import CATALOG, VerticalFlight, register_effect, unregister_effect
 from .study import (CASES, DEFAULT_GRID, DEFAULT_GRID_FILE, DEFAULT_SEED, FILTER_MARGIN, HORIZON, K_SYSTEM, X0_HI,
                     X0_LO, quadrotor_problem, quadrotor_spec, quadrotor_study)
 
-__all__ = ["CASES", "DEFAULT_GRID", "DEFAULT_GRID_FILE", "DEFAULT_SEED", "FILTER_MARGIN", "HORIZON", "K_SYSTEM",
+__all__ = ["CATALOG", "VerticalFlight", "register_effect", "safe_set_gain", "synthesize_flights", "unregister_effect",
+           "CASES", "DEFAULT_GRID", "DEFAULT_GRID_FILE", "DEFAULT_SEED", "FILTER_MARGIN", "HORIZON", "K_SYSTEM",
            "PythonQuadrotor", "SAFE_Z", "VerticalQuadrotor", "X0_HI", "X0_LO", "closed_form_safe_mask",
            "quadrotor_problem", "quadrotor_spec", "quadrotor_study"]
 
@@ -44,3 +49,4 @@ def _summary(result) -> str:
 register_case(CaseEntry(name="quadrotor", help="reproduce the quadrotor Figures 2-3 (paper, Section 7.1)",
                         build=_build, add_arguments=_arguments, default_seed=DEFAULT_SEED,
                         out_name=lambda args: f"quadrotor-{args.case}", summary=_summary))
+register_model(ModelEntry(name=VerticalFlight.name, make=VerticalFlight, safe_sets=safe_set_gain))

@@ -1,5 +1,5 @@
-"""The abstraction extended by identified effects, as dynamics the level-set module can solve, and the safe-set
-area it gains (issue: identify, step 4).
+"""The quadrotor abstraction extended by identified effects, as dynamics the level-set module can solve, and
+the safe-set area it gains.
 
 Every catalog term is affine in the thrust input, so the extended vertical dynamics stay control-affine:
 terms without thrust (biases, drags) go to the drift, terms with it (gain error, ground effect, decay) to the
@@ -7,29 +7,27 @@ control Jacobian; thrust decay makes them time-varying (time in flight = ``fligh
 horizon plus the elapsed time); an actuator lag adds the thrust state w, w' = (u - w) / tau, and a 3-D grid.
 """
 
-import dataclasses
-
 import hj_reachability as hj
 import jax.numpy as jnp
 import numpy as np
 
-from reachsafe.cases import quadrotor as q
-from reachsafe.cases.quadrotor import VerticalQuadrotor
 from reachsafe.grids import GridSpec
 from reachsafe.levelset import area_fraction
 from reachsafe.resolve import Resolver, solve_concurrently
 from reachsafe.systems import DiscretizedSystem
+
+from .dynamics import VerticalQuadrotor
+from .study import HORIZON, X0_HI, X0_LO, quadrotor_spec
 
 
 class ExtendedQuadrotorDynamics(hj.ControlAndDisturbanceAffineDynamics):
     """z' = v, v' = f0(z, v, t) + f1(z, v, t) thrust, thrust = u or the lag state w (w' = (u - w) / tau)."""
 
     def __init__(self, identifier, fit, horizon_time: float, flight_time: float = 0.0):
-        self.identifier, self.fit = identifier, fit
+        self.identifier, self.fit, self.model = identifier, fit, identifier.model
         self.theta = jnp.asarray(fit.theta)
-        self.lag = any(identifier.effects[i].lag for i in range(len(identifier.effects))
-                       if identifier.effects[i].name in fit.active)
-        self.tau = float(fit.theta[identifier.slices[identifier._index("actuator_lag")]][0]) if self.lag else None
+        self.lag = any(e.hidden and e.name in fit.active for e in identifier.effects)
+        self.tau = float(fit.theta[identifier.slices[identifier.index("actuator_lag")]][0]) if self.lag else None
         self.horizon_time, self.flight_time = horizon_time, flight_time
         n = 3 if self.lag else 2
         super().__init__("max", "min", hj.sets.Box(jnp.zeros(1), jnp.ones(1)),
@@ -38,10 +36,10 @@ class ExtendedQuadrotorDynamics(hj.ControlAndDisturbanceAffineDynamics):
 
     def _acceleration(self, state, thrust, time):
         t_flight = self.flight_time + self.horizon_time + time  # hj time runs from -horizon to 0
-        a = self.identifier.k * thrust + self.identifier.g
+        a = self.model.k * thrust + self.model.g
         for effect, sl in zip(self.identifier.effects, self.identifier.slices):
-            if effect.name in self.fit.active and not effect.lag:
-                a = a + effect.term(self.theta[sl], state[0], state[1], thrust, t_flight, self.identifier.k)
+            if effect.name in self.fit.active and not effect.hidden:
+                a = a + effect.term(self.theta[sl], state[0], state[1], thrust, t_flight, self.model.k)
         return a
 
     def open_loop_dynamics(self, state, time):
@@ -60,36 +58,24 @@ class ExtendedQuadrotorDynamics(hj.ControlAndDisturbanceAffineDynamics):
         return jnp.zeros((self.n, 1))
 
 
-@dataclasses.dataclass(frozen=True)
-class SafeSetGain:
-    """E_spec(d) areas over X0 of the base and the extended model, each with its own data-driven d."""
-
-    base: dict
-    extended: dict
-    grid: str
-
-    def summary(self) -> dict:
-        return {"base": self.base, "extended": self.extended, "grid": self.grid}
-
-
 def safe_set_gain(identifier, fit, d_base: float, d_extended: float, points: int = 81,
-                  lag_points: int = 17) -> SafeSetGain:
+                  lag_points: int = 17) -> dict:
     """Solve the core issue's spec (avoid z < 0.5 or z > 2.5 over H = 100 steps) for the base model
     (k, exact ZOH) and the extended one, and report the area of E_spec(0) and E_spec(d) over X0. With a lag the
     extended grid is 3-D and the area is taken on the slice of thrust state nearest the hover command."""
-    dt, horizon = 0.01, q.HORIZON
-    spec = q.quadrotor_spec(horizon)
+    dt, horizon = 0.01, HORIZON
+    spec = quadrotor_spec(horizon)
     grid2 = GridSpec(lo=(0.0, -5.0), hi=(3.0, 6.0), shape=(points, points), names=("z", "v_z"))
-    base = Resolver(VerticalQuadrotor(k=identifier.k, g=identifier.g, dt=dt), grid2, spec, horizon,
-                    (q.X0_LO, q.X0_HI))
+    model = identifier.model
+    base = Resolver(VerticalQuadrotor(k=model.k, g=model.g, dt=dt), grid2, spec, horizon, (X0_LO, X0_HI))
     dynamics = ExtendedQuadrotorDynamics(identifier, fit, horizon * dt)
     extended_system = DiscretizedSystem(dynamics, dt, output_dims=(0,), substeps=2)
     if dynamics.lag:
         grid = GridSpec(lo=(0.0, -5.0, -0.35), hi=(3.0, 6.0, 1.35), shape=(points, points, lag_points),
                         names=("z", "v_z", "w"))
-        region = ((*q.X0_LO, 0.0), (*q.X0_HI, 1.0))
+        region = ((*X0_LO, 0.0), (*X0_HI, 1.0))
     else:
-        grid, region = grid2, (q.X0_LO, q.X0_HI)
+        grid, region = grid2, (X0_LO, X0_HI)
     extended = Resolver(extended_system, grid, spec, horizon, region)
     solve_concurrently([(base, 0.0), (base, d_base), (extended, 0.0), (extended, d_extended)])
 
@@ -98,10 +84,10 @@ def safe_set_gain(identifier, fit, d_base: float, d_extended: float, points: int
         region_mask = resolver.region
         if resolver.grid_spec.ndim == 3:  # the thrust-state slice nearest hover
             w_axis = resolver.grid_spec.axes()[2]
-            j = int(np.argmin(np.abs(w_axis + identifier.g / identifier.k)))
+            j = int(np.argmin(np.abs(w_axis + model.g / model.k)))
             masks = {k: m[:, :, j] for k, m in masks.items()}
             region_mask = region_mask[:, :, j]
         return {"d": d, **{k: area_fraction(m, region_mask) for k, m in masks.items()}}
 
-    return SafeSetGain(base=areas(base, d_base), extended=areas(extended, d_extended),
-                       grid=" x ".join(str(s) for s in grid.shape))
+    return {"base": areas(base, d_base), "extended": areas(extended, d_extended),
+            "grid": " x ".join(str(s) for s in grid.shape)}

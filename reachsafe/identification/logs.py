@@ -1,9 +1,10 @@
-"""Measured flight logs: reading and validating them, and synthesising realistic ones for tests and examples.
+"""Measured logs (flights, runs): reading and validating them.
 
 Long format, one row per sample: ``trajectory`` (id), ``t`` (seconds, increasing with a uniform step within
-each trajectory; the step is read from the data), state columns and control columns (for the quadrotor
-``z``, ``vz``, ``u`` with u in [0, 1]). CSV or NPZ with the same column names; names can be mapped.
-Bad rows are never dropped silently: every problem raises a ``ReachsafeError`` naming the row and column.
+each trajectory; the step is read from the data), state columns and control columns, named by the grey-box
+model (the vertical quadrotor: ``z``, ``vz``, ``u`` with u in [0, 1]). CSV or NPZ with the same column names;
+names can be mapped. Bad rows are never dropped silently: every problem raises a ``ReachsafeError`` naming
+the row and column.
 """
 
 import csv
@@ -64,11 +65,11 @@ class FlightLog:
                 writer.writerow([repr(float(v)) if k != "trajectory" else int(v) for k, v in zip(columns, row)])
 
 
-def read_log(path, state_names=("z", "vz"), control_names=("u",), column_map=None,
-             control_bounds=((0.0, 1.0),)) -> FlightLog:
-    """Read a CSV or NPZ flight log. ``column_map`` maps our names (``trajectory``, ``t``, states, controls) to
-    the file's column names."""
+def read_log(path, model, column_map=None) -> FlightLog:
+    """Read a CSV or NPZ log with the states and controls of the grey-box ``model``. ``column_map`` maps our
+    names (``trajectory``, ``t``, states, controls) to the file's column names."""
     path = Path(path)
+    state_names, control_names = tuple(model.states), tuple(model.controls)
     names = {n: (column_map or {}).get(n, n) for n in ("trajectory", "t", *state_names, *control_names)}
     try:
         if path.suffix.lower() == ".npz":
@@ -101,12 +102,14 @@ def read_log(path, state_names=("z", "vz"), control_names=("u",), column_map=Non
     if missing:
         raise ReachsafeError(f"flight log {str(path)!r} lacks column(s) {missing}; it has {sorted(raw)}")
     columns = {ours: np.asarray(raw[theirs], dtype=float) for ours, theirs in names.items()}
-    return from_columns(columns, state_names, control_names, control_bounds, source=str(path))
+    return from_columns(columns, model, source=str(path))
 
 
-def from_columns(columns: dict, state_names=("z", "vz"), control_names=("u",), control_bounds=((0.0, 1.0),),
-                 source: str = "flight log") -> FlightLog:
-    """Validate long-format columns and split them into trajectories (rows counted from 1 after the header)."""
+def from_columns(columns: dict, model, source: str = "flight log") -> FlightLog:
+    """Validate long-format columns (the states and controls of the grey-box ``model``) and split them into
+    trajectories (rows counted from 1 after the header)."""
+    state_names, control_names = tuple(model.states), tuple(model.controls)
+    control_bounds = tuple(model.control_bounds)
     n = len(columns["t"])
     for name, values in columns.items():
         if len(values) != n:
@@ -153,59 +156,3 @@ def from_columns(columns: dict, state_names=("z", "vz"), control_names=("u",), c
                              "at least 2 are needed")
     return FlightLog(tuple(ids), tuple(t_list), tuple(x_list), tuple(u_list), float(np.mean(steps)),
                      tuple(state_names), tuple(control_names))
-
-
-def synthesize_flights(*, k: float = 12.0, g: float = -9.8, thrust_factor=None, extra_acceleration=None,
-                       lag_tau: float | None = None, n_flights: int = 60, duration: float = 3.0, dt: float = 0.01,
-                       noise=(0.003, 0.02), setpoints=(0.15, 2.2), seed: int = 0, substeps: int = 10) -> FlightLog:
-    """Closed-loop flight logs of a vertical quadrotor with hidden effects, for tests and examples.
-
-    True dynamics: z' = v_z, v_z' = k w F(z, t) + g + a(z, v_z, t), with w = u or the command lagged by
-    ``lag_tau`` (settled on the first command when the log starts), F = ``thrust_factor`` (default 1) and
-    a = ``extra_acceleration`` (default 0), integrated with RK4 at dt / substeps. Each flight tracks random
-    altitude set points drawn from ``setpoints`` (a new one every 0.4 to 1 s) with a PD law computed from the
-    *noisy measured* state, plus a random piecewise-constant excitation of +-0.12 every 0.1 s: a closed-loop
-    log, with regressors correlated with the noise. The command is the recorded u (clipped to [0, 1]); z and
-    v_z carry white noise of std ``noise``.
-    """
-    rng = np.random.default_rng(seed)
-    steps, n = int(round(duration / dt)), n_flights
-    hover = -g / k
-    thrust_factor = thrust_factor or (lambda z, t: np.ones_like(z))
-    extra_acceleration = extra_acceleration or (lambda z, v, t: np.zeros_like(z))
-    z, v = rng.uniform(*setpoints, n), rng.uniform(-0.5, 0.5, n)
-    target, next_target = rng.uniform(*setpoints, n), rng.uniform(0.4, 1.0, n)
-    excitation, next_excitation = np.zeros(n), np.zeros(n)
-    log_x, log_u = np.empty((steps, n, 2)), np.empty((steps, n))
-
-    def f(state, u, time):
-        zz, vv, ww = state
-        thrust = ww if lag_tau else u
-        a = k * thrust * thrust_factor(zz, time) + g + extra_acceleration(zz, vv, time)
-        return np.stack([vv, a, (u - ww) / lag_tau if lag_tau else np.zeros_like(zz)])
-
-    for step in range(steps):
-        t = step * dt
-        new = t >= next_target
-        target = np.where(new, rng.uniform(*setpoints, n), target)
-        next_target = np.where(new, t + rng.uniform(0.4, 1.0, n), next_target)
-        new = t >= next_excitation - 1e-12
-        excitation = np.where(new, rng.uniform(-0.12, 0.12, n), excitation)
-        next_excitation = np.where(new, t + 0.1, next_excitation)
-        z_meas, v_meas = z + noise[0] * rng.standard_normal(n), v + noise[1] * rng.standard_normal(n)
-        u = np.clip(hover + 0.35 * (target - z_meas) - 0.25 * v_meas + excitation, 0.0, 1.0)
-        if step == 0:
-            w = u.copy()  # the log starts with the thrust settled on the first command
-        log_x[step], log_u[step] = np.stack([z_meas, v_meas], 1), u
-        h, s = dt / substeps, np.stack([z, v, w])
-        for sub in range(substeps):
-            time = t + sub * h
-            k1 = f(s, u, time)
-            k2 = f(s + 0.5 * h * k1, u, time + 0.5 * h)
-            k3 = f(s + 0.5 * h * k2, u, time + 0.5 * h)
-            k4 = f(s + h * k3, u, time + h)
-            s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        z, v, w = s
-    t = np.arange(steps) * dt
-    return FlightLog(tuple(range(n)), tuple(t for _ in range(n)), tuple(log_x[:, i] for i in range(n)),
-                     tuple(log_u[:, i, None] for i in range(n)), dt, ("z", "vz"), ("u",))

@@ -1,0 +1,145 @@
+"""From measured data to a better model, for any grey-box model: what the model gets wrong, which named effect
+causes it, the extended model, and the gain.
+
+Modules: ``logs`` (reading and validating logs), ``greybox`` (models and their effect catalogs),
+``identify`` (output-error fits), ``lsq`` (the least-squares solver), ``selection`` (BIC selection,
+bootstrap), ``evaluation`` (held-out prediction, whiteness). A case package registers its models with
+``register_model`` so that ``reachsafe identify --model NAME`` finds them.
+
+Remaining structure is reported as ``unexplained`` when the lag-1 autocorrelation of the normalised output
+residuals exceeds ``WHITENESS_LIMIT`` (white measurement noise gives about 0; a smooth unmodelled drift gives
+nearly 1).
+"""
+
+import dataclasses
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from reachsafe.errors import ReachsafeError, check_positive_int
+from reachsafe.identification.evaluation import one_step_errors, prediction_errors, whiteness
+from reachsafe.identification.greybox import Effect, GreyBoxModel
+from reachsafe.identification.identify import Fit, Identifier, TrajectoryData, noise_levels
+from reachsafe.identification.logs import FlightLog, from_columns, read_log
+from reachsafe.identification.selection import BIC_THRESHOLD, MIN_REDUCTION, bootstrap, select
+
+WHITENESS_LIMIT = 0.3
+
+__all__ = ["Effect", "Fit", "FlightLog", "GreyBoxModel", "Identifier", "ModelEntry", "MODELS", "TrajectoryData",
+           "from_columns", "identify_log", "noise_levels", "read_log", "register_model", "summary"]
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelEntry:
+    """A grey-box model offered to ``reachsafe identify``.
+
+    Attributes:
+        name: ``--model NAME``.
+        make: ``fn(**params) -> GreyBoxModel`` (``--param NAME=VALUE`` gives the params).
+        safe_sets: optional ``fn(identifier, fit, d_base, d_extended, points) -> dict``: E_spec(d) areas of the
+            base and the extended model for the case's spec.
+        figure: ``fn(report, details) -> Figure``.
+    """
+
+    name: str
+    make: Callable
+    safe_sets: Callable | None = None
+    figure: Callable | None = None
+
+
+MODELS: dict[str, ModelEntry] = {}
+
+
+def register_model(entry: ModelEntry) -> ModelEntry:
+    if entry.name in MODELS:
+        raise ReachsafeError(f"a grey-box model named {entry.name!r} is already registered")
+    MODELS[entry.name] = entry
+    return entry
+
+
+def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25, n_boot: int = 20,
+                 seed: int = 0, safe_sets: Callable | None = None, grid_points: int = 81) -> tuple[dict, dict]:
+    """What is wrong, why, the extended model and the gain: fit and select on trajectories, test on held-out
+    ones. Returns ``(report, details)``; ``details`` holds the arrays behind the figures.
+
+    The JSON-ready report has ``effects`` (most important first: name, coefficients, ci95, evidence = BIC rise
+    when the effect is removed), ``unexplained``, ``baseline`` and ``extended`` held-out errors and their
+    relative ``gain``; with ``safe_sets`` (a ``ModelEntry.safe_sets``), the E_spec(d) areas of both models,
+    each with d its held-out SSM distance (``safe_set_area``)."""
+    if not 0 < held_out < 1:
+        raise ReachsafeError(f"held_out must lie in (0, 1), got {held_out!r}")
+    check_positive_int("number of bootstrap resamples", n_boot)
+    if safe_sets and (isinstance(grid_points, bool) or not isinstance(grid_points, int) or grid_points < 11):
+        raise ReachsafeError(f"grid points per axis must be an integer >= 11, got {grid_points!r}")
+    if tuple(log.state_names) != tuple(model.states):
+        raise ReachsafeError(f"the log has states {list(log.state_names)}, the model {model.name} needs "
+                             f"{list(model.states)}")
+    start = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(log))
+    n_test = max(1, int(round(held_out * len(log))))
+    train, test = log.subset(order[n_test:]), log.subset(order[:n_test])
+    data, sigma = TrajectoryData.of(train), noise_levels(train)
+    identifier = Identifier(model)
+    fit, evidence, tried = select(identifier, data, sigma)
+    base = identifier.fit(data, sigma)
+    intervals = bootstrap(identifier, data, sigma, fit, n_boot, seed) if fit.active else {}
+    catalog = model.catalog
+    effects = sorted(({"name": name, "coefficients": identifier.coefficients(fit, name), "ci95": intervals[name],
+                       "evidence": evidence[name], "units": dict(zip(catalog[name].params, catalog[name].units)),
+                       "description": catalog[name].description} for name in fit.active),
+                     key=lambda e: -e["evidence"]["bic_drop"])
+    white = whiteness(identifier, fit, data, sigma)
+    baseline, base_detail = prediction_errors(identifier, base, test, sigma)
+    extended, extended_detail = prediction_errors(identifier, fit, test, sigma)
+
+    def reduction(before, after):
+        return 1.0 - after / before if before > 0 else 0.0
+
+    report = {
+        "model": model.name, **model.describe(), "output": model.output, "dt": log.dt,
+        "flights": {"fit": len(train), "held_out": len(test)},
+        "noise_std": dict(zip(log.state_names, sigma.tolist())),
+        "effects": effects, "unexplained": white["lag1_autocorrelation"] > WHITENESS_LIMIT, "whiteness": white,
+        "baseline": baseline, "extended": extended,
+        "gain": {"one_step_rmse": {s: reduction(baseline["one_step_rmse"][s], extended["one_step_rmse"][s])
+                                   for s in log.state_names},
+                 "multi_step_sup_error": reduction(baseline["multi_step_sup_error"], extended["multi_step_sup_error"]),
+                 "multi_step_rmse": reduction(baseline["multi_step_rmse"], extended["multi_step_rmse"]),
+                 "ssm_distance": reduction(baseline["ssm_distance"], extended["ssm_distance"])},
+        "fits_tried": tried, "bic_threshold": BIC_THRESHOLD, "min_reduction": MIN_REDUCTION,
+    }
+    if safe_sets is not None:
+        report["safe_set_area"] = safe_sets(identifier, fit, baseline["ssm_distance"], extended["ssm_distance"],
+                                            grid_points)
+    report["seconds"] = round(time.perf_counter() - start, 2)
+    return report, {"baseline": base_detail, "extended": extended_detail,
+                    "training_baseline": one_step_errors(identifier, base, train), "dt": log.dt,
+                    "states": tuple(model.states), "output": model.output}
+
+
+def summary(report: dict) -> str:
+    """One human sentence: what is wrong, the cause, the gain."""
+    if not report["effects"]:
+        cause = "no catalog effect needed"
+    else:
+        parts = []
+        for e in report["effects"]:
+            coefficients = ", ".join(f"{p} = {v:.4g} [{e['ci95'][p][0]:.4g}, {e['ci95'][p][1]:.4g}] {e['units'][p]}"
+                                     for p, v in e["coefficients"].items())
+            parts.append(f"{e['name']} ({coefficients})")
+        cause = "cause: " + "; ".join(parts)
+    g, states = report["gain"], list(report["noise_std"])
+    window = report["baseline"]["window_s"]
+    text = (f"{cause}; held-out {window:g}-s prediction RMSE of {states[report['output']]} "
+            f"{report['baseline']['multi_step_rmse']:.4g} -> {report['extended']['multi_step_rmse']:.4g} "
+            f"({-100 * g['multi_step_rmse']:+.0f} %), one-step {states[-1]} RMSE "
+            f"{-100 * g['one_step_rmse'][states[-1]]:+.1f} %")
+    if report["unexplained"]:
+        text += "; residual structure remains that no catalog effect explains (unexplained)"
+    if "safe_set_area" in report:
+        s = report["safe_set_area"]
+        text += (f"; safe-set area E_spec(d) {s['base']['E_spec_d']:.3f} (d = {s['base']['d']:.3f}) -> "
+                 f"{s['extended']['E_spec_d']:.3f} (d = {s['extended']['d']:.3f})")
+    return text

@@ -1,0 +1,84 @@
+"""How well a fitted model predicts trajectories it was not fitted on: one-step errors from every measured
+state, open-loop rollouts over windows of the spec's horizon, and the whiteness of the residuals."""
+
+import numpy as np
+
+from reachsafe.identification.identify import Fit, Identifier, TrajectoryData
+from reachsafe.identification.logs import FlightLog
+
+WINDOW = 100
+"""Multi-step prediction window (samples): the spec's horizon."""
+PREFIX = 20
+"""Samples at the start of each held-out window on which its initial state is fitted."""
+
+
+def windows(data: TrajectoryData, states: np.ndarray, length: int, stride: int):
+    """Cut trajectories into windows: initial measured state, hidden state, controls, times and measurements."""
+    n_x = data.x.shape[2]
+    pieces = []
+    for i in range(len(data.u)):
+        valid = int(data.mask[i].sum())
+        for s in range(0, valid - length + 1, stride):
+            pieces.append((data.x[i, s], states[i, s, n_x:], data.u[i, s:s + length], data.t[i, s:s + length],
+                           data.x[i, s:s + length]))
+    x0, h0, u, t, x = (np.array(p) for p in zip(*pieces))
+    return x0, h0, u, t, x
+
+
+def _rollouts(identifier: Identifier, fit: Fit, data: TrajectoryData):
+    """The hidden states along each trajectory (from its first measured state) and a batch simulator."""
+    full = identifier.simulate_states(fit, data, x0=data.x[:, 0])
+
+    def run(x0, h0, u, t):
+        return identifier.simulate_states(fit, TrajectoryData(x0[:, None], u, t, None, data.dt, hidden0=h0), x0=x0)
+    return full, run
+
+
+def one_step_errors(identifier: Identifier, fit: Fit, log: FlightLog) -> dict:
+    """One-step prediction errors (N, n_x) from every measured state, with the features at that sample."""
+    data = TrajectoryData.of(log)
+    full, run = _rollouts(identifier, fit, data)
+    x0, h0, u, t, x = windows(data, full, 2, 1)
+    n_x = data.x.shape[2]
+    return {"one_step_residual": run(x0, h0, u, t)[:, 1, :n_x] - x[:, 1], "one_step_state": x0,
+            "one_step_u": u[:, 0], "one_step_t": t[:, 0]}
+
+
+def prediction_errors(identifier: Identifier, fit: Fit, log: FlightLog, sigma, window: int = WINDOW) -> dict:
+    """Held-out prediction errors of ``fit`` on ``log`` (no coefficient refitted): the one-step RMSE per state
+    from each measured state, and, for open-loop rollouts of ``window`` samples, the sup of the output error
+    after a ``PREFIX``-sample prefix on which only the window's initial state is fitted (mean over windows,
+    and the max: the data-driven SSM distance in the spec's output). Starting a rollout from one raw
+    measurement would put the velocity noise (2 cm/s gives 2 cm in 1 s) into every model's error alike."""
+    data = TrajectoryData.of(log)
+    full, run = _rollouts(identifier, fit, data)
+    one_step = one_step_errors(identifier, fit, log)
+    x0, h0, u, t, x = windows(data, full, window, window // 2)
+    prefix = np.zeros(u.shape[:2], bool)
+    prefix[:, :PREFIX] = True
+    pieces = TrajectoryData(x=x, u=u, t=t, mask=prefix, dt=data.dt, hidden0=h0)
+    warm = Fit(fit.active, fit.theta, x0, fit.rss, fit.n, fit.n_params)
+    x0 = identifier.fit(pieces, sigma, fit.active, warm=warm, initial_states_only=True).x0
+    simulated = run(x0, h0, u, t)
+    k = identifier.model.output
+    error = np.abs(simulated[:, PREFIX:, k] - x[:, PREFIX:, k])
+    sup = np.max(error, axis=1)
+    detail = {**one_step, "window_measured": x[:, :, k], "window_simulated": simulated[:, :, k],
+              "window_sup_error": sup}
+    rmse = np.sqrt(np.mean(one_step["one_step_residual"] ** 2, 0))
+    return {"one_step_rmse": dict(zip(log.state_names, rmse.tolist())),
+            "multi_step_sup_error": float(np.mean(sup)), "multi_step_rmse": float(np.sqrt(np.mean(error ** 2))),
+            "ssm_distance": float(np.max(sup)),
+            "windows": int(len(sup)), "window_s": window * data.dt}, detail
+
+
+def whiteness(identifier: Identifier, fit: Fit, data: TrajectoryData, sigma) -> dict:
+    """Lag-1 autocorrelation of the normalised output residuals of the fit, pooled over trajectories, and the
+    residual to noise power ratio."""
+    states = identifier.simulate_states(fit, data)
+    k = identifier.model.output
+    r = (states[:, :, k] - data.x[:, :, k]) / sigma[k]
+    m = data.mask
+    pairs = m[:, 1:] & m[:, :-1]
+    lag1 = float(np.sum((r[:, 1:] * r[:, :-1])[pairs]) / np.sum((r ** 2)[m]))
+    return {"lag1_autocorrelation": lag1, "residual_to_noise": float(np.mean((r ** 2)[m]))}

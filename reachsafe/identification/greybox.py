@@ -1,0 +1,86 @@
+"""Grey-box models: a base model with named candidate effects, the hypotheses about what it is missing.
+
+A ``GreyBoxModel`` declares its measured states (all fitted, by output error), its controls, which state is
+the specification's output, any hidden states that effects add (an actuator's internal state), and its
+catalog of ``Effect``s. ``derivative`` is the continuous-time vector field of the full state (measured, then
+hidden) with the active effects switched on; everything else (fit, selection, bootstrap, held-out
+evaluation) is generic (``reachsafe.identification``).
+"""
+
+import abc
+import dataclasses
+from collections.abc import Callable
+
+import jax.numpy as jnp
+
+from reachsafe.errors import ReachsafeError
+
+
+@dataclasses.dataclass(frozen=True)
+class Effect:
+    """A named effect.
+
+    Attributes:
+        name: its name in reports.
+        params: parameter names; ``initial`` starting values (several rows: starts of a profile over the
+            nonlinear ones, the best fit wins); ``bounds`` (lo, hi) per parameter; ``units`` per parameter.
+        term: the effect's contribution, with a signature its model defines (None for an effect that acts
+            through a hidden state).
+        description: what it means physically.
+        hidden: True if the effect acts through the model's hidden state (e.g. a first-order lag).
+    """
+
+    name: str
+    params: tuple
+    initial: tuple
+    bounds: tuple
+    units: tuple
+    term: Callable | None
+    description: str
+    hidden: bool = False
+
+    def __post_init__(self):
+        n = len(self.params)
+        if not all(len(row) == n for row in self.initial) or len(self.bounds) != n or len(self.units) != n:
+            raise ReachsafeError(f"effect {self.name!r}: initial, bounds and units need one entry per parameter")
+        if (self.term is None) != self.hidden:
+            raise ReachsafeError(f"effect {self.name!r}: give a term, or hidden=True, not both")
+
+
+class GreyBoxModel(abc.ABC):
+    """A base model and its catalog of candidate effects (subclasses are frozen dataclasses: hashable, so the
+    simulator compiled for a model is reused).
+
+    Attributes (class or instance):
+        name: the model's name (``reachsafe identify --model NAME``).
+        states: names of the measured states, in log column order.
+        controls: names of the controls; ``control_bounds``: (lo, hi) per control.
+        output: index in ``states`` of the spec's output (held-out SSM distance, whiteness test).
+        n_hidden: number of hidden states appended to the state.
+    """
+
+    name: str
+    states: tuple
+    controls: tuple
+    control_bounds: tuple
+    output: int = 0
+    n_hidden: int = 0
+
+    @property
+    @abc.abstractmethod
+    def catalog(self) -> dict:
+        """Candidate effects by name."""
+
+    @abc.abstractmethod
+    def derivative(self, s, u, t, theta, active, effects, slices):
+        """ds/dt of the full state ``s`` (measured, then hidden) under control ``u`` at time in flight ``t``:
+        ``effects`` are the candidate ``Effect``s, ``theta[slices[i]]`` the parameters of ``effects[i]`` and
+        ``active[i]`` 1.0 where it is switched on, 0.0 elsewhere (JAX-traceable)."""
+
+    def hidden_start(self, u0):
+        """Hidden states at the start of a log from its first control (default: zeros)."""
+        return jnp.zeros(jnp.shape(u0)[:-1] + (self.n_hidden,))
+
+    def describe(self) -> dict:
+        """Parameters of the base model, for reports."""
+        return {}

@@ -1,0 +1,223 @@
+"""Output-error fits of a grey-box model's effects to measured trajectories.
+
+Each trajectory is simulated from its own initial state (a fitted parameter) under the *recorded* controls,
+and the coefficients of the candidate effects are fitted by nonlinear least squares on the simulated-versus-
+measured states, each weighted by its noise level (estimated from second differences of the data). Because
+the simulated states are driven only by the recorded controls, the regressors carry no measurement noise, so
+closed-loop logs (controls computed from noisy measurements) do not bias the fit the way equation-error
+regression on differentiated data does.
+"""
+
+import dataclasses
+import functools
+import itertools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from reachsafe.errors import ReachsafeError
+from reachsafe.identification.greybox import Effect, GreyBoxModel
+from reachsafe.identification.logs import FlightLog
+from reachsafe.identification.lsq import levenberg_marquardt
+from reachsafe.systems import rk4
+
+SUBSTEPS = 1
+FREE_COLUMNS = 4
+"""Jacobian columns compiled for fits of at most this many parameters (one compilation serves most fits)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrajectoryData:
+    """A log as padded arrays: x (N, T, n_x) measured states, u (N, T, n_u) controls, t (N, T) time since the
+    trajectory began, mask (N, T) real samples; ``hidden0`` (N, n_h) hidden states at the first sample
+    (default: the model's ``hidden_start`` of the first control)."""
+
+    x: np.ndarray
+    u: np.ndarray
+    t: np.ndarray
+    mask: np.ndarray
+    dt: float
+    hidden0: np.ndarray | None = None
+
+    @classmethod
+    def of(cls, log: FlightLog) -> "TrajectoryData":
+        n, T = len(log), max(len(t) for t in log.t)
+        n_x, n_u = log.x[0].shape[1], log.u[0].shape[1]
+        x, u, t = np.zeros((n, T, n_x)), np.zeros((n, T, n_u)), np.zeros((n, T))
+        mask = np.zeros((n, T), bool)
+        for i in range(n):
+            m = len(log.t[i])
+            x[i, :m], u[i, :m], t[i, :m], mask[i, :m] = log.x[i], log.u[i], log.t[i] - log.t[i][0], True
+            x[i, m:], u[i, m:], t[i, m:] = log.x[i][-1], log.u[i][-1], t[i, m - 1]
+        return cls(x, u, t, mask, log.dt)
+
+    def pick(self, rows) -> "TrajectoryData":
+        return TrajectoryData(self.x[rows], self.u[rows], self.t[rows], self.mask[rows], self.dt,
+                              None if self.hidden0 is None else self.hidden0[rows])
+
+
+def noise_levels(log: FlightLog) -> np.ndarray:
+    """Measurement-noise std per state from second differences (robust: MAD), shape (n_x,)."""
+    second = np.concatenate([np.diff(x, 2, axis=0) for x in log.x])
+    return 1.4826 * np.median(np.abs(second - np.median(second, 0)), 0) / math.sqrt(6.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Fit:
+    """A fitted model: active effect names, the full parameter vector, per-trajectory initial states, weighted
+    residual sum of squares ``rss`` over ``n`` residuals, and its BIC."""
+
+    active: tuple
+    theta: np.ndarray
+    x0: np.ndarray
+    rss: float
+    n: int
+    n_params: int
+
+    @property
+    def bic(self) -> float:
+        return self.n * math.log(self.rss / self.n) + self.n_params * math.log(self.n)
+
+
+@functools.cache
+def _simulator(model: GreyBoxModel, effects: tuple):
+    """Jitted simulation of the model with every candidate effect (switched on by ``active``), RK4 with
+    SUBSTEPS per sample under zero-order hold. Returns the full states (N, T, n_x + n_h) at the sample times,
+    and jitted residuals and Jacobians for the fit."""
+    slices, start = [], 0
+    for e in effects:
+        slices.append(slice(start, start + len(e.params)))
+        start += len(e.params)
+    slices = tuple(slices)
+    n_x = len(model.states)
+
+    @jax.jit
+    def simulate(theta, active, x0, h0, u, t, dt):
+        def one(x0_i, h0_i, u_i, t_i):
+            def advance(s, inputs):
+                u_t, t_t = inputs
+                h = dt / SUBSTEPS
+                new = s
+                for j in range(SUBSTEPS):
+                    new = rk4(lambda state, time: model.derivative(state, u_t, time, theta, active, effects, slices),
+                              new, t_t + j * h, h)
+                return new, s
+            _, states = jax.lax.scan(advance, jnp.concatenate([x0_i, h0_i]), (u_i, t_i))
+            return states
+        return jax.vmap(one)(x0, h0, u, t)
+
+    def residual_one(theta, active, x0_i, h0_i, u_i, t_i, xm_i, wt_i, dt):
+        states = simulate(theta, active, x0_i[None], h0_i[None], u_i[None], t_i[None], dt)[0]
+        return (states[:, :n_x].reshape(-1) - xm_i) * wt_i
+
+    def linearised_one(theta, directions, active, x0_i, *rest):
+        """Residuals and their Jacobians along the columns of ``directions`` (the free parameters) and x0."""
+        def along(c, x0):
+            return residual_one(theta + directions @ c, active, x0, *rest)
+        c0 = jnp.zeros(directions.shape[1])
+        jq, jx = jax.jacfwd(along, (0, 1))(c0, x0_i)
+        return along(c0, x0_i), jq, jx
+
+    axes = (None, None, 0, 0, 0, 0, 0, 0, None)
+    residuals = jax.jit(jax.vmap(residual_one, in_axes=axes))
+    linearised = jax.jit(jax.vmap(linearised_one, in_axes=(None,) + axes))
+    return simulate, slices, residuals, linearised
+
+
+class Identifier:
+    """Fits the effects of a grey-box model to trajectories (output error).
+
+    Args:
+        model: the ``GreyBoxModel``.
+        effects: names of candidate effects (default: the model's whole catalog).
+    """
+
+    def __init__(self, model: GreyBoxModel, effects=None):
+        catalog = model.catalog
+        names = tuple(catalog) if effects is None else tuple(effects)
+        unknown = [n for n in names if n not in catalog]
+        if unknown:
+            raise ReachsafeError(f"unknown effect(s) {unknown}; the catalog of {model.name} has {sorted(catalog)}")
+        self.model = model
+        self.effects: tuple[Effect, ...] = tuple(catalog[n] for n in names)
+        self.simulate, self.slices, self._residuals, self._linearised = _simulator(model, self.effects)
+
+    def index(self, name: str) -> int:
+        return [e.name for e in self.effects].index(name)
+
+    def active_mask(self, active):
+        return jnp.array([1.0 if e.name in active else 0.0 for e in self.effects])
+
+    def _initial_theta(self):
+        """The full parameter vector at every effect's first starting values."""
+        return np.concatenate([np.asarray(e.initial[0], float) for e in self.effects])
+
+    def hidden0(self, data: TrajectoryData) -> np.ndarray:
+        return np.asarray(self.model.hidden_start(data.u[:, 0])) if data.hidden0 is None else data.hidden0
+
+    def simulate_states(self, fit: Fit, data: TrajectoryData, x0=None):
+        """Simulated (N, T, n_x + n_h) states of ``data``'s trajectories under ``fit`` from ``x0`` (default:
+        the fit's)."""
+        return np.asarray(self.simulate(jnp.asarray(fit.theta), self.active_mask(fit.active),
+                                        jnp.asarray(fit.x0 if x0 is None else x0), jnp.asarray(self.hidden0(data)),
+                                        jnp.asarray(data.u), jnp.asarray(data.t), data.dt))
+
+    def coefficients(self, fit: Fit, name: str) -> dict:
+        e = self.effects[self.index(name)]
+        return dict(zip(e.params, (float(v) for v in fit.theta[self.slices[self.index(name)]])))
+
+    def fit(self, data: TrajectoryData, sigma, active=(), warm: Fit | None = None,
+            initial_states_only: bool = False) -> Fit:
+        """Least-squares fit of the ``active`` effects' parameters and every trajectory's initial state.
+
+        ``warm`` supplies starting values for the effects it has active (and the initial states, if it has one
+        per trajectory of ``data``); effects new to it start from each of their starting rows (a profile over
+        their nonlinear parameters) and the best fit is kept. ``initial_states_only`` keeps ``warm``'s
+        parameters."""
+        active = tuple(active)
+        fitted = () if initial_states_only else active
+        catalog = {e.name: e for e in self.effects}
+        free = np.concatenate([np.arange(self.slices[self.index(a)].start, self.slices[self.index(a)].stop)
+                               for a in fitted]).astype(int) if fitted else np.zeros(0, int)
+        lo = np.concatenate([[b[0] for b in catalog[a].bounds] for a in fitted]) if fitted else np.zeros(0)
+        hi = np.concatenate([[b[1] for b in catalog[a].bounds] for a in fitted]) if fitted else np.zeros(0)
+        mask = self.active_mask(active)
+        n, T, n_x = data.x.shape
+        weights = (data.mask[..., None] / np.asarray(sigma)).reshape(n, T * n_x)
+        tail = (jnp.asarray(self.hidden0(data)), jnp.asarray(data.u), jnp.asarray(data.t),
+                jnp.asarray(data.x.reshape(n, T * n_x)), jnp.asarray(weights), data.dt)
+        base = self._initial_theta()
+        known = () if warm is None else warm.active
+        for name in known:
+            base[self.slices[self.index(name)]] = warm.theta[self.slices[self.index(name)]]
+        nq = len(free)
+        width = FREE_COLUMNS if nq <= FREE_COLUMNS else len(base)  # a fixed width: one compilation for most fits
+        directions = np.zeros((len(base), width))
+        directions[free, np.arange(nq)] = 1.0
+        directions = jnp.asarray(directions)
+
+        def full(q):
+            return jnp.asarray(base).at[free].set(q)
+
+        def cost(q, x0):
+            return float(np.sum(np.asarray(self._residuals(full(q), mask, jnp.asarray(x0), *tail)) ** 2))
+
+        def linearised(q, x0):
+            return tuple(np.asarray(a) for a in self._linearised(full(q), directions, mask, jnp.asarray(x0), *tail))
+
+        x0_start = warm.x0 if warm is not None and len(warm.x0) == n else data.x[:, 0]
+        new = [a for a in fitted if a not in known]
+        best = None
+        for combo in itertools.product(*[catalog[a].initial for a in new]):
+            q0 = base.copy()
+            for name, row in zip(new, combo):
+                q0[self.slices[self.index(name)]] = row
+            q, x0, rss = levenberg_marquardt(cost, linearised, np.clip(q0[free], lo, hi), x0_start.copy(), lo, hi)
+            if best is None or rss < best[2]:
+                best = (q, x0, rss)
+        q, x0, rss = best
+        theta = base.copy()
+        theta[free] = q
+        return Fit(active, theta, x0, rss, int(n_x * data.mask.sum()), nq)

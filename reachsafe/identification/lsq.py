@@ -1,0 +1,48 @@
+"""Projected Levenberg-Marquardt for output-error fits with one initial state per trajectory.
+
+The unknowns are the shared parameters q (bounded) and one initial state x0_i per trajectory. Each
+trajectory's residuals depend on q and its own x0_i only, so the normal equations are block-arrowhead: the
+x0 blocks are eliminated by their Schur complements and only a (len(q) x len(q)) system is solved per step.
+"""
+
+import numpy as np
+
+MAX_ITERATIONS = 30
+
+
+def levenberg_marquardt(cost, linearised, q, x0, lo, hi):
+    """Minimise ``cost(q, x0)`` (sum of squared residuals) over q in [lo, hi] and x0 (n, n_x).
+
+    ``linearised(q, x0) -> (r (n, m), jq (n, m, >= len(q)), jx (n, m, n_x))``: the residuals of each trajectory
+    and their Jacobians with respect to q (the first len(q) columns are used) and to its initial state.
+    Returns ``(q, x0, cost)``."""
+    nq, n_x = len(q), x0.shape[1]
+    value, damping = cost(q, x0), 1e-3
+    for _ in range(MAX_ITERATIONS):
+        r, jq, jx = linearised(q, x0)
+        jq = jq[:, :, :nq]
+        A, B = np.einsum("nmi,nmj->ij", jq, jq), np.einsum("nmi,nmj->nij", jq, jx)
+        D = np.einsum("nmi,nmj->nij", jx, jx)
+        gq, gx = np.einsum("nmi,nm->i", jq, r), np.einsum("nmi,nm->ni", jx, r)
+        while True:
+            Dd = D + damping * np.eye(n_x) * np.einsum("nii->ni", D)[:, :, None]
+            Dinv = np.linalg.inv(Dd)
+            if nq:
+                S = A + damping * np.diag(np.diag(A)) - np.einsum("nij,njk,nlk->il", B, Dinv, B)
+                rhs = gq - np.einsum("nij,njk,nk->i", B, Dinv, gx)
+                dq = -np.linalg.solve(S + 1e-12 * np.eye(nq), rhs)
+            else:
+                dq = np.zeros(0)
+            q_new = np.clip(q + dq, lo, hi)
+            x_new = x0 - np.einsum("nij,nj->ni", Dinv, gx + np.einsum("nji,j->ni", B, q_new - q))
+            new = cost(q_new, x_new)
+            if new <= value:
+                break
+            damping *= 10
+            if damping > 1e8:
+                return q, x0, value
+        converged = value - new < 1e-8 * value
+        q, x0, value, damping = q_new, x_new, new, max(damping / 10, 1e-9)
+        if converged:
+            break
+    return q, x0, value

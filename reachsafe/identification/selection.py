@@ -1,0 +1,64 @@
+"""Which effects the data need: stepwise BIC selection with backward checks, and bootstrap intervals.
+
+Each named effect needs a BIC drop of at least ``BIC_THRESHOLD`` and a residual reduction of at least
+``MIN_REDUCTION``.
+"""
+
+import numpy as np
+
+from reachsafe.identification.identify import Fit, Identifier, TrajectoryData
+
+BIC_THRESHOLD = 10.0
+"""Minimum BIC drop to name an effect ("very strong" evidence on the Kass-Raftery scale)."""
+MIN_REDUCTION = 0.02
+"""Minimum relative drop of the residual sum of squares to name an effect. With tens of thousands of residuals
+BIC alone names effects of negligible size that absorb the shape mismatch of an effect already named (a
+catalog form never matches the true physics exactly); this floor keeps the report to effects that matter."""
+
+
+def needed(richer: Fit, poorer: Fit) -> bool:
+    """True iff the richer model is worth its extra effect: BIC and effect-size criteria both met."""
+    return (poorer.bic - richer.bic >= BIC_THRESHOLD) and (1.0 - richer.rss / poorer.rss >= MIN_REDUCTION)
+
+
+def select(identifier: Identifier, data: TrajectoryData, sigma):
+    """Stepwise BIC selection. Returns (final fit, evidence per named effect, fits tried)."""
+    current = identifier.fit(data, sigma)
+    tried = 1
+    while True:
+        options = [e.name for e in identifier.effects if e.name not in current.active]
+        if not options:
+            break
+        fits = [identifier.fit(data, sigma, current.active + (name,), warm=current) for name in options]
+        tried += len(fits)
+        best = min(fits, key=lambda f: f.bic)
+        if not needed(best, current):
+            break
+        current = best
+        for name in current.active[:-1]:
+            without = identifier.fit(data, sigma, tuple(a for a in current.active if a != name), warm=current)
+            tried += 1
+            if not needed(current, without):
+                current = without
+    evidence = {}
+    for name in current.active:
+        without = identifier.fit(data, sigma, tuple(a for a in current.active if a != name), warm=current)
+        tried += 1
+        evidence[name] = {"bic_drop": without.bic - current.bic,
+                          "residual_reduction": 1.0 - current.rss / without.rss}
+    return current, evidence, tried
+
+
+def bootstrap(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit, n_boot: int, seed: int) -> dict:
+    """95 % intervals of the named coefficients by resampling trajectories (percentile bootstrap)."""
+    rng = np.random.default_rng(seed)
+    draws = {name: [] for name in fit.active}
+    for _ in range(n_boot):
+        pick = rng.integers(0, len(data.u), len(data.u))
+        warm = Fit(fit.active, fit.theta, fit.x0[pick], fit.rss, fit.n, fit.n_params)
+        refit = identifier.fit(data.pick(pick), sigma, fit.active, warm=warm)
+        for name in fit.active:
+            draws[name].append(list(identifier.coefficients(refit, name).values()))
+    params = {e.name: e.params for e in identifier.effects}
+    return {name: {p: [float(np.percentile(np.array(v)[:, j], 2.5)), float(np.percentile(np.array(v)[:, j], 97.5))]
+                   for j, p in enumerate(params[name])} for name, v in draws.items()}

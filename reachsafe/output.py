@@ -1,0 +1,75 @@
+"""Writing results: folders checked before any computation, JSON written atomically, figures closed after
+saving. Used by the command line and the experiment scripts alike."""
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from reachsafe.errors import ReachsafeError
+
+
+def jsonable(value):
+    """``value`` as plain JSON types, non-finite floats written as strings ("inf", "nan"): JSON has no such
+    numbers."""
+    if isinstance(value, (float, np.floating)):
+        value = float(value)
+        return value if math.isfinite(value) else str(value)
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, (np.integer, np.bool_)):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    return value
+
+
+def prepare_folder(out_dir) -> Path:
+    """Create the output folder and check that it takes files."""
+    out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        probe = out_dir / ".reachsafe-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as err:
+        raise ReachsafeError(f"cannot write results to {str(out_dir)!r}: {err.strerror}") from None
+    return out_dir
+
+
+def write_json(path, data: dict) -> None:
+    """Write ``path`` atomically: a reader sees the old file or the complete new one."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(json.dumps(jsonable(data), indent=2, allow_nan=False) + "\n")
+        os.replace(tmp, path)
+    except OSError as err:
+        raise ReachsafeError(f"cannot write {str(path)!r}: {err.strerror}") from None
+
+
+def save_figure(fig, path, dpi: int = 130) -> None:
+    import matplotlib.pyplot as plt
+    try:
+        fig.savefig(path, dpi=dpi)
+    except OSError as err:
+        raise ReachsafeError(f"cannot write {str(path)!r}: {err.strerror}") from None
+    finally:
+        plt.close(fig)
+
+
+def write_study(study, result, out_dir) -> Path:
+    """``results.json``, the case's ``figure.png`` and ``area-curve.png`` of a study run into ``out_dir``;
+    results.json is written last, so it exists only when everything is complete."""
+    from reachsafe.plotting import area_curve_figure
+    out_dir = prepare_folder(out_dir)
+    if study.figure is not None:
+        save_figure(study.figure(study, result), out_dir / "figure.png")
+    if result.area_curve:
+        save_figure(area_curve_figure(result), out_dir / "area-curve.png")
+    write_json(out_dir / "results.json", result.to_json())
+    return out_dir

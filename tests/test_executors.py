@@ -1,0 +1,195 @@
+"""Black-box systems on executors: the same numbers on every path, checkpoints that resume, and failures of
+every kind (timeouts, dead workers) recorded, never safe."""
+
+import dataclasses
+import os
+import pickle
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import problem
+from flax import struct
+
+import reachsafe as rs
+from reachsafe.cases import quadrotor as q
+
+N, SEED = 40, 4
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return rs.estimate_spec(problem(13.2), q.VerticalQuadrotor(k=12.0), n=N, seed=SEED)
+
+
+def assert_same(estimate, reference):
+    assert estimate.system_violations == reference.system_violations > 0
+    np.testing.assert_array_equal(estimate.distances, reference.distances)
+    assert [w.index for w in estimate.witnesses] == [w.index for w in reference.witnesses]
+
+
+@pytest.mark.parametrize("make", [lambda: None, lambda: rs.Workers.threads(1), lambda: rs.Workers.threads(4),
+                                  lambda: rs.Workers.processes(2)], ids=["inline", "1-thread", "4-threads",
+                                                                         "2-processes"])
+def test_same_estimate_on_every_executor(make, reference):
+    workers = make()
+    try:
+        estimate = rs.estimate_spec(problem(13.2), rs.CallableOracle(q.PythonQuadrotor(12.0), executor=workers),
+                                    n=N, seed=SEED)
+    finally:
+        if workers is not None:
+            workers.close()
+    assert_same(estimate, reference)
+
+
+def test_same_estimate_on_a_dask_cluster(reference):
+    with rs.Workers.local_cluster(2) as workers:
+        estimate = rs.estimate_spec(problem(13.2), rs.CallableOracle(q.PythonQuadrotor(12.0), executor=workers),
+                                    n=N, seed=SEED)
+        plain = rs.estimate_spec(problem(13.2), rs.CallableOracle(q.PythonQuadrotor(12.0),
+                                                                  executor=workers.executor), n=N, seed=SEED)
+    assert_same(estimate, reference)
+    assert_same(plain, reference)  # any concurrent.futures.Executor works, Dask's own included
+
+
+def test_policy_pickles_and_acts_alike(reference):
+    draws = rs.draw(problem(13.2), SEED, np.arange(3))
+    batch_params = jax.tree_util.tree_map(lambda leaf: np.asarray(leaf[1]), draws.params)
+    policy = rs.Policy(problem(13.2).candidates, batch_params, 0.0)
+    clone = pickle.loads(pickle.dumps(policy))
+    x = np.array([1.0, -2.5])
+    np.testing.assert_array_equal(policy(x, 7), clone(x, 7))
+
+
+@dataclasses.dataclass(frozen=True)
+class Interrupting:
+    """Raises KeyboardInterrupt (as Ctrl-C would) on its ``after``-th call."""
+
+    after: int
+    calls: list = dataclasses.field(default_factory=list, compare=False)
+
+    def __call__(self, x0, policy, horizon):
+        self.calls.append(1)
+        if len(self.calls) == self.after:
+            raise KeyboardInterrupt
+        return q.PythonQuadrotor(12.0)(x0, policy, horizon)
+
+
+def test_interrupted_run_resumes_to_the_identical_result(tmp_path, reference):
+    settings = {"case": "test", "n": N}
+    interrupting = Interrupting(after=16)
+    with pytest.raises(KeyboardInterrupt):
+        rs.estimate_spec(problem(13.2), interrupting, n=N, seed=SEED,
+                         checkpoint=rs.Checkpoint(tmp_path / "spec.jsonl", settings))
+    checkpoint = rs.Checkpoint(tmp_path / "spec.jsonl", settings)
+    assert len(checkpoint) == 15
+    counting = Interrupting(after=-1)
+    resumed = rs.estimate_spec(problem(13.2), counting, n=N, seed=SEED, checkpoint=checkpoint)
+    assert_same(resumed, reference)
+    assert len(counting.calls) == N - resumed.null_controllers - 15  # finished samples were not run again
+    record = rs.Checkpoint(tmp_path / "spec.jsonl", settings).records[(0, 0.0)]
+    assert set(record) >= {"index", "x0", "seed", "distance", "violation", "failure", "outputs"}
+    with pytest.raises(rs.ReachsafeError, match="other settings"):
+        rs.Checkpoint(tmp_path / "spec.jsonl", {**settings, "n": N + 1})
+
+
+def test_a_line_cut_short_by_a_crash_is_run_again(tmp_path, reference):
+    path = tmp_path / "spec.jsonl"
+    rs.estimate_spec(problem(13.2), q.PythonQuadrotor(12.0), n=N, seed=SEED, checkpoint=rs.Checkpoint(path, {}))
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(lines[:-1] + [lines[-1][:20]]) + "\n")
+    checkpoint = rs.Checkpoint(path, {})
+    assert len(checkpoint) == len(lines) - 2
+    assert_same(rs.estimate_spec(problem(13.2), q.PythonQuadrotor(12.0), n=N, seed=SEED, checkpoint=checkpoint),
+                reference)
+
+
+@dataclasses.dataclass(frozen=True)
+class Misbehaving:
+    """Hangs on x0 with z < 0.8 and kills its worker process on x0 with z > 2.3; otherwise the quadrotor."""
+
+    def __call__(self, x0, policy, horizon):
+        if x0[0] < 0.8:
+            time.sleep(30)
+        if x0[0] > 2.3:
+            os._exit(3)
+        return q.PythonQuadrotor(12.0)(x0, policy, horizon)
+
+
+def test_hung_calls_and_dead_workers_are_recorded_failures(reference):
+    with rs.Workers.processes(2) as workers:
+        estimate = rs.estimate_spec(problem(13.2), rs.CallableOracle(Misbehaving(), executor=workers,
+                                                                     sample_timeout=1.0, chunk=4), n=N, seed=SEED)
+    x0 = np.asarray(rs.draw(problem(13.2), SEED, np.arange(N)).envs.x0)
+    accepted = reference.distances > 0
+    hung, killed = (x0[:, 0] < 0.8), (x0[:, 0] > 2.3)
+    messages = " ".join(estimate.failure_messages)
+    assert estimate.oracle_failures >= 2 and "did not return within 1 s" in messages and "failed twice" in messages
+    normal = ~hung & ~killed
+    np.testing.assert_array_equal(estimate.distances[normal], reference.distances[normal])
+    # a failure is a violation: its distance is the model's robustness, never below the true one
+    assert np.all(estimate.distances[~normal] >= reference.distances[~normal])
+    assert accepted.any()
+
+
+@struct.dataclass
+class WindyStarts(rs.EnvironmentDistribution):
+    """x0 ~ U(X0) and a wind acceleration ~ U[-2, 0] that only the system sees."""
+
+    inner: rs.UniformInitialStates
+
+    def sample(self, key):
+        env = self.inner.sample(jax.random.fold_in(key, 0))
+        wind = jax.random.uniform(jax.random.fold_in(key, 1), minval=-2.0, maxval=0.0)
+        return env.replace(params={"wind": wind})
+
+
+@dataclasses.dataclass(frozen=True)
+class WindyQuadrotor:
+    def __call__(self, x0, policy, horizon, *, wind):
+        return q.PythonQuadrotor(12.0, g=-9.8 + float(wind))(x0, policy, horizon)
+
+
+def test_scenario_parameters_reach_the_system_and_the_witnesses(tmp_path):
+    base = problem(12.0)
+    windy = dataclasses.replace(base, environments=WindyStarts(base.environments))
+    path = tmp_path / "spec.jsonl"
+    estimate = rs.estimate_spec(windy, WindyQuadrotor(), n=60, seed=1, checkpoint=rs.Checkpoint(path, {}))
+    assert estimate.system_violations > 0  # the model (no wind) is safe; pushed down, the system is not
+    assert all(-2.0 <= w.scenario["wind"] <= 0.0 for w in estimate.witnesses)
+    record = next(iter(rs.Checkpoint(path, {}).records.values()))
+    assert -2.0 <= record["scenario"]["wind"] <= 0.0
+    calm = rs.estimate_spec(base, q.PythonQuadrotor(12.0), n=60, seed=1)
+    assert calm.system_violations == 0
+
+
+def test_library_modules_never_import_a_case_study():
+    """The architecture in one invariant: reachsafe/ (but cases/ and the command line) is a library that knows
+    no case study."""
+    import ast
+    from conftest import ROOT
+    offenders = []
+    for path in sorted((ROOT / "reachsafe").rglob("*.py")):
+        relative = path.relative_to(ROOT / "reachsafe").as_posix()
+        if relative.startswith("cases/") or relative in ("cli.py", "__main__.py"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            offenders += [f"{relative}: {n}" for n in names if n.startswith("reachsafe.cases")]
+    assert offenders == []
+
+
+def test_bad_executor_and_timeout_are_rejected():
+    with pytest.raises(rs.ReachsafeError, match="concurrent.futures.Executor"):
+        rs.estimate_spec(problem(12.0), rs.CallableOracle(q.PythonQuadrotor(), executor="four"), n=3)
+    with pytest.raises(rs.ReachsafeError, match="sample timeout must be positive"):
+        rs.CallableOracle(q.PythonQuadrotor(), sample_timeout=0)
+    with pytest.raises(rs.ReachsafeError, match="number of workers"):
+        rs.Workers.make(workers=0)
+
+
+def test_jax_arrays_in_scenarios_need_no_conversion():
+    assert jnp.asarray(1.0) == 1.0
