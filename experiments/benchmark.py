@@ -80,7 +80,7 @@ def executors(problem, seed):
                         ("Dask, 2 worker processes", lambda: rs.Workers.local_cluster(2))):
         with make() as workers:
             oracle = rs.CallableOracle(busy, executor=workers)
-            rs.estimate_spec(problem, oracle, n=4, seed=seed)  # warm-up: imports and compilation on each worker
+            rs.estimate_spec(problem, oracle, n=n, seed=seed + 1)  # warm-up: imports, compilation on every worker
             estimate, seconds = timed(lambda: rs.estimate_spec(problem, oracle, n=n, seed=seed))
         values.add(estimate.value)
         rows.append((label, seconds))
@@ -129,6 +129,9 @@ def main(argv=None):
 
     problem = q.quadrotor_problem(model, sets)
     n, seed = args.samples, q.DEFAULT_SEED
+    if 3 not in args.sections:
+        executors(problem, seed)
+        return
     _, cold = timed(lambda: rs.estimate_spec(problem, system, n=n, seed=seed))
     vectorised, warm = timed(lambda: rs.estimate_spec(problem, system, n=n, seed=seed))
     looped, loop_time = timed(lambda: spec_loop(problem, q.PythonQuadrotor(12.0), n, seed))

@@ -9,8 +9,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from reachsafe.errors import ReachsafeError
+from reachsafe.errors import ReachsafeError, check_finite, check_positive_int, check_seed
 from reachsafe.levelset import ACCURACIES, ACCURACY
+from reachsafe.metric import MAX_SAMPLES, scenario_size
 from reachsafe.output import prepare_folder, save_figure, write_json, write_study
 
 
@@ -34,6 +35,19 @@ def _add_common(p, seed):
                    help="record a black-box execution that takes longer than S seconds as a failure")
     p.add_argument("--accuracy", default=ACCURACY, choices=ACCURACIES,
                    help=f"hj_reachability solver accuracy (default {ACCURACY})")
+    p.add_argument("--allow-large-n", action="store_true", help=f"accept more than {MAX_SAMPLES} scenarios")
+
+
+def _check_common(args) -> None:
+    """Validate the common options before anything is built or computed."""
+    scenario_size(args.samples, args.eps, args.beta, args.allow_large_n)
+    check_seed(args.seed)
+    if args.workers is not None:
+        check_positive_int("number of workers", args.workers)
+    if args.sample_timeout is not None and not check_finite("sample timeout", args.sample_timeout) > 0:
+        raise ReachsafeError(f"sample timeout must be positive, got {args.sample_timeout!r}")
+    if args.workers is not None and args.scheduler is not None:
+        raise ReachsafeError("give either --workers or --scheduler, not both")
 
 
 def _done_in(folder: Path) -> int:
@@ -49,6 +63,7 @@ def _run_case(entry, args) -> None:
     from reachsafe.executors import Workers
     from reachsafe.study import run_study
 
+    _check_common(args)
     out = prepare_folder(args.out or Path("results") / entry.out_name(args))
     study = entry.build(args)
     checkpoints = out / "checkpoint"
@@ -56,7 +71,8 @@ def _run_case(entry, args) -> None:
     try:
         workers = Workers.make(args.workers, args.scheduler)
         result = run_study(study, n=args.samples, eps=args.eps, beta=args.beta, seed=args.seed, executor=workers,
-                           sample_timeout=args.sample_timeout, checkpoint_dir=checkpoints, progress=not args.quiet)
+                           sample_timeout=args.sample_timeout, checkpoint_dir=checkpoints, progress=not args.quiet,
+                           allow_large=args.allow_large_n)
     except KeyboardInterrupt:
         done = _done_in(checkpoints) if checkpoints.exists() else 0
         raise Interrupted(f"interrupted: {done} finished samples are kept in {str(checkpoints)!r}; "
@@ -100,8 +116,10 @@ def _identify(args) -> None:
         raise ReachsafeError(f"model {args.model!r} has no parameter among {sorted(params)}") from None
     out = prepare_folder(args.out or Path("results") / "identify")
     log = read_log(args.data, model, column_map=_pairs(args.column, "--column", "vz=climb_rate") or None)
-    report, details = identify_log(log, model, n_boot=args.boot, seed=args.seed, grid_points=args.grid_points,
-                                   safe_sets=None if args.no_safe_sets else entry.safe_sets)
+    safe_sets = None if args.no_safe_sets else entry.safe_sets
+    report, details = identify_log(log, model, n_boot=args.boot, seed=check_seed(args.seed), safe_sets=safe_sets,
+                                   grid_points=args.grid_points, refuse_glitches=args.refuse_glitches,
+                                   source=str(args.data))
     save_figure((entry.figure or identification_figure)(report, details), out / "figure.png", dpi=120)
     write_json(out / "report.json", report)
     if not args.quiet:
@@ -133,6 +151,8 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--boot", type=int, default=20, help="bootstrap resamples over flights (default 20)")
     i.add_argument("--grid-points", type=int, default=81, help="grid nodes per axis for the safe sets")
     i.add_argument("--no-safe-sets", action="store_true", help="skip the safe-set areas")
+    i.add_argument("--refuse-glitches", action="store_true",
+                   help="stop with an error naming glitch rows instead of excluding and reporting them")
     i.add_argument("--seed", type=int, default=0)
     i.add_argument("--out", type=Path, help="output folder (default results/identify)")
     i.add_argument("--quiet", action="store_true")

@@ -1,17 +1,23 @@
 """Errors raised for bad user input, and the checks that raise them."""
 
 import math
-from numbers import Real
+from numbers import Integral, Real
 
 
 class ReachsafeError(ValueError):
     """Bad input to reachsafe: one sentence naming the bad value. The CLI turns it into exit code 2."""
 
 
+def shown(value, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters, for messages."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 def check_finite(name: str, value) -> float:
     """Return ``value`` as a float, or raise if it is not a finite real number."""
     if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(value):
-        raise ReachsafeError(f"{name} must be a finite number, got {value!r}")
+        raise ReachsafeError(f"{name} must be a finite number, got {shown(value)}")
     return float(value)
 
 
@@ -19,12 +25,22 @@ def check_probability(name: str, value) -> float:
     """Return ``value`` as a float, or raise if it is not in the open interval (0, 1)."""
     value = check_finite(name, value)
     if not 0.0 < value < 1.0:
-        raise ReachsafeError(f"{name} must lie in the open interval (0, 1), got {value!r}")
+        raise ReachsafeError(f"{name} must lie in the open interval (0, 1), got {shown(value)}")
     return value
 
 
 def check_positive_int(name: str, value) -> int:
     """Return ``value``, or raise if it is not a positive integer."""
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ReachsafeError(f"{name} must be a positive integer, got {value!r}")
+        raise ReachsafeError(f"{name} must be a positive integer, got {shown(value)}")
     return value
+
+
+MAX_SEED = 2 ** 32 - 1
+
+
+def check_seed(seed) -> int:
+    """Return ``seed``, or raise unless it is an integer in 0..2^32 - 1 (what a JAX PRNG key holds)."""
+    if isinstance(seed, bool) or not isinstance(seed, Integral) or not 0 <= seed <= MAX_SEED:
+        raise ReachsafeError(f"seed must be an integer in 0..{MAX_SEED}, got {shown(seed)}")
+    return int(seed)

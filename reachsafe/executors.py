@@ -36,6 +36,7 @@ class Workers:
         self._client, self._cluster, self._owned = client, cluster, owned
         self._local_processes = local_processes
         self._shared_files: list[str] = []
+        self._shared: dict = {}  # key -> (obj, handle): each object is sent once
 
     # -- constructors -----------------------------------------------------------------------------------
     @classmethod
@@ -102,9 +103,18 @@ class Workers:
         return cls.local_cluster(workers)
 
     # -- use --------------------------------------------------------------------------------------------
-    def share(self, obj):
+    def share(self, obj, key=None):
         """A handle to ``obj`` that every task can ``resolve()``: scattered once to each Dask worker, written once
-        to a file for local processes, passed as is to threads."""
+        to a file for local processes, passed as is to threads. Sharing again under the same ``key`` (default:
+        the object's identity) reuses the handle."""
+        key = id(obj) if key is None else key
+        if key in self._shared:
+            return self._shared[key][1]
+        handle = self._send(obj)
+        self._shared[key] = (obj, handle)  # the reference keeps the ids in the key from being reused
+        return handle
+
+    def _send(self, obj):
         if self._client is not None:  # a Dask future: as a task argument, Dask puts the object in its place
             return self._client.scatter(obj, broadcast=True, hash=True)
         if self._local_processes:
@@ -122,6 +132,7 @@ class Workers:
             return False
         self.executor.shutdown(wait=False)
         self.executor = self._factory()
+        self._shared.clear()
         return True
 
     def close(self) -> None:
@@ -139,6 +150,7 @@ class Workers:
             except OSError:
                 pass
         self._shared_files.clear()
+        self._shared.clear()
 
     def __enter__(self):
         return self

@@ -10,6 +10,8 @@ import numpy as np
 
 from reachsafe.errors import ReachsafeError, check_finite
 
+MAX_NODES = 4_000_000
+"""Largest grid accepted: its value tube (H + 1 slices, values and gradients) must fit in memory."""
 MIN_MARGIN_CELLS = 3
 """Cells of padding required between the region of interest and a non-periodic domain edge: hj_reachability
 pads the domain by extrapolation, so values within a WENO5 stencil (3 cells) of the edge are unreliable."""
@@ -35,8 +37,8 @@ class GridSpec:
     def __post_init__(self):
         n = len(self.shape)
         if n == 0 or len(self.lo) != n or len(self.hi) != n:
-            raise ReachsafeError(f"grid lo {self.lo}, hi {self.hi} and shape {self.shape} must have one entry "
-                                 "per state dimension")
+            raise ReachsafeError(f"grid lo, hi and shape must have one entry per state dimension, got "
+                                 f"{len(self.lo)}, {len(self.hi)} and {n}")
         for i, (lo, hi, size) in enumerate(zip(self.lo, self.hi, self.shape)):
             check_finite(f"grid lo[{i}]", lo)
             check_finite(f"grid hi[{i}]", hi)
@@ -44,10 +46,13 @@ class GridSpec:
                 raise ReachsafeError(f"grid dimension {i} has lo {lo} >= hi {hi}")
             if isinstance(size, bool) or not isinstance(size, int) or size < 5:
                 raise ReachsafeError(f"grid shape[{i}] must be an integer >= 5, got {size!r}")
-        if any(not 0 <= p < n for p in self.periodic):
-            raise ReachsafeError(f"grid periodic dimensions {self.periodic} must lie in 0..{n - 1}")
+        if int(np.prod(self.shape, dtype=object)) > MAX_NODES:
+            raise ReachsafeError(f"grid of shape {self.shape} has more than {MAX_NODES} nodes")
+        if any(not 0 <= p < n for p in self.periodic) or len(set(self.periodic)) != len(self.periodic):
+            raise ReachsafeError(f"grid periodic dimensions must be distinct and lie in 0..{n - 1}, got "
+                                 f"{str(self.periodic)[:60]}")
         if self.names and len(self.names) != n:
-            raise ReachsafeError(f"grid names {self.names} must have {n} entries")
+            raise ReachsafeError(f"grid names must have {n} entries, got {len(self.names)}")
 
     @property
     def ndim(self) -> int:
@@ -70,16 +75,20 @@ class GridSpec:
             box, self.shape, periodic_dims=self.periodic if self.periodic else None)
 
     def check_covers(self, lo, hi, what: str = "X0") -> None:
-        """Raise unless the box ``[lo, hi]`` lies inside the domain with ``MIN_MARGIN_CELLS`` cells to spare
-        in every non-periodic dimension."""
+        """Raise unless the box ``[lo, hi]`` lies inside the domain: with ``MIN_MARGIN_CELLS`` cells to spare in
+        every non-periodic dimension, within one period in a periodic one."""
         lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
         if lo.shape != (self.ndim,) or hi.shape != (self.ndim,):
             raise ReachsafeError(f"{what} has {lo.size} dimensions, the grid has {self.ndim}")
         need = MIN_MARGIN_CELLS * self.spacings
         for i in range(self.ndim):
-            if i in self.periodic:
-                continue
             name = self.names[i] if self.names else f"dimension {i}"
+            if i in self.periodic:
+                if lo[i] < self.lo[i] or hi[i] > self.hi[i]:
+                    raise ReachsafeError(
+                        f"grid does not cover {what} in the periodic dimension {name}: {what} spans "
+                        f"[{lo[i]:g}, {hi[i]:g}], one period of the grid [{self.lo[i]:g}, {self.hi[i]:g}]")
+                continue
             if lo[i] - self.lo[i] < need[i] or self.hi[i] - hi[i] < need[i]:
                 raise ReachsafeError(
                     f"grid does not cover {what} with margin in {name}: {what} spans [{lo[i]:g}, {hi[i]:g}], "
@@ -88,22 +97,30 @@ class GridSpec:
 
 
 def load_grid(path) -> GridSpec:
-    """Read a grid definition file (TOML with keys ``lo``, ``hi``, ``shape``, optional ``periodic``, ``names``)."""
+    """Read a grid definition file (TOML with keys ``lo``, ``hi``, ``shape``, optional ``periodic``, ``names``).
+
+    A grid's values off its (non-periodic) domain count as unsafe (-inf): the safety filter treats the domain
+    edge as a wall, so the domain should reach well beyond the states of interest."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8-sig"))
     except OSError as err:
         raise ReachsafeError(f"cannot read grid file {str(path)!r}: {err.strerror}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise ReachsafeError(f"grid file {str(path)!r} is not valid TOML: {err}") from None
+        raise ReachsafeError(f"grid file {str(path)!r} is not valid TOML: {str(err)[:160]}") from None
     unknown = set(data) - {"lo", "hi", "shape", "periodic", "names"}
     if unknown:
         raise ReachsafeError(f"grid file {str(path)!r} has unknown keys {sorted(unknown)}")
     missing = {"lo", "hi", "shape"} - set(data)
     if missing:
         raise ReachsafeError(f"grid file {str(path)!r} lacks keys {sorted(missing)}")
-    try:
-        return GridSpec(lo=tuple(data["lo"]), hi=tuple(data["hi"]), shape=tuple(data["shape"]),
-                        periodic=tuple(data.get("periodic", ())), names=tuple(data.get("names", ())))
-    except TypeError:
-        raise ReachsafeError(f"grid file {str(path)!r}: lo, hi, shape, periodic and names must be lists") from None
+    for key in ("lo", "hi", "shape", "periodic", "names"):
+        if key in data and not isinstance(data[key], list):
+            raise ReachsafeError(f"grid file {str(path)!r}: {key} must be a list, got {str(data[key])[:40]!r}")
+    for key in ("periodic", "names"):
+        kind = int if key == "periodic" else str
+        bad = [v for v in data.get(key, []) if isinstance(v, bool) or not isinstance(v, kind)]
+        if bad:
+            raise ReachsafeError(f"grid file {str(path)!r}: {key} must list {kind.__name__}s, got {str(bad[0])[:40]!r}")
+    return GridSpec(lo=tuple(data["lo"]), hi=tuple(data["hi"]), shape=tuple(data["shape"]),
+                    periodic=tuple(data.get("periodic", ())), names=tuple(data.get("names", ())))

@@ -28,16 +28,25 @@ INFORMATIVE_BLOCK = 256
 """Samples drawn at once by the running-max variant; the result does not depend on it."""
 
 
+MAX_SAMPLES = 1_000_000
+"""Largest N accepted unless asked for explicitly (``allow_large``; ``--allow-large-n``): beyond it a typo in
+eps (1e-30 for 1e-3) would ask for days of simulation or more memory than the machine has."""
+
+
 def sample_count(eps, beta) -> int:
     """N(eps, beta) = ceil((2/eps)(ln(1/beta) + 1)) (paper, eq. ``num_samples``); 2964 for (0.01, 1e-6)."""
     eps, beta = check_probability("eps", eps), check_probability("beta", beta)
-    return math.ceil((2.0 / eps) * (math.log(1.0 / beta) + 1.0))
+    n = (2.0 / eps) * (-math.log(beta) + 1.0)
+    if not math.isfinite(n):
+        raise ReachsafeError(f"eps {eps!r} and beta {beta!r} ask for more samples than can be counted")
+    return math.ceil(n)
 
 
 def eps_for(n: int, beta) -> float:
-    """The violation level eps that N samples support at confidence 1 - beta (inverse of ``sample_count``)."""
+    """The violation level eps that N samples support at confidence 1 - beta (inverse of ``sample_count``);
+    eps >= 1 means the N samples guarantee nothing."""
     beta = check_probability("beta", beta)
-    return 2.0 * (math.log(1.0 / beta) + 1.0) / check_positive_int("number of samples", n)
+    return 2.0 * (-math.log(beta) + 1.0) / check_positive_int("number of samples", n)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,15 +109,32 @@ class Estimate:
         }
 
 
-def scenario_size(n=None, eps=None, beta=None) -> tuple[int, float, float]:
-    """(N, eps, beta) from either N alone (eps follows at beta, default 1e-6) or (eps, beta)."""
+def scenario_size(n=None, eps=None, beta=None, allow_large: bool = False) -> tuple[int, float, float]:
+    """(N, eps, beta) from either N alone (eps follows at beta, default 1e-6) or (eps, beta); N above
+    ``MAX_SAMPLES`` is refused unless ``allow_large``."""
     if n is not None and eps is not None:
         raise ReachsafeError("give either the number of samples or eps (with beta), not both")
     beta = 1e-6 if beta is None else beta
     if n is not None:
-        return check_positive_int("number of samples", n), eps_for(n, beta), beta
-    eps = 0.01 if eps is None else eps
-    return sample_count(eps, beta), float(eps), float(beta)
+        n, eps = check_positive_int("number of samples", n), eps_for(n, beta)
+    else:
+        eps = 0.01 if eps is None else eps
+        n = sample_count(eps, beta)
+    if n > MAX_SAMPLES and not allow_large:
+        raise ReachsafeError(f"{n} samples (eps {eps:g}, beta {beta:g}) exceed the limit of {MAX_SAMPLES}; ask for "
+                             "them explicitly (allow_large, --allow-large-n) if you mean it")
+    return n, float(eps), float(beta)
+
+
+def guarantee_warnings(n: int, eps: float, beta: float) -> list[str]:
+    """Sentences for a void (eps >= 1) or weak (eps > 0.1) guarantee of Proposition 3."""
+    if eps >= 1:
+        return [f"eps = {eps:.3g} >= 1: with N = {n} samples at beta = {beta:g} Proposition 3 guarantees nothing; "
+                f"N >= {sample_count(0.1, beta)} gives eps = 0.1"]
+    if eps > 0.1:
+        return [f"eps = {eps:.3g}: with N = {n} samples the guarantee is weak (more than 10 % of (e, u) pairs may "
+                "exceed the estimate)"]
+    return []
 
 
 @dataclasses.dataclass(frozen=True)

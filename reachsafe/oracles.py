@@ -212,8 +212,11 @@ class CallableOracle(Oracle):
 def _run_on(workers: Workers, simulator, key, batch, horizon, n_outputs, todo, timeout, chunk, record):
     """Run ``todo`` on the workers in chunks; a chunk whose worker died is retried sample by sample once."""
     size = chunk or max(1, min(16, len(todo) // (8 * workers.size) or 1))
+    def share():  # the simulator and the scheme, sent to each worker once for all estimates that use them
+        return workers.share((simulator, batch.scheme), key=(key, id(batch.scheme)))
+
     try:
-        shared = workers.share((simulator, batch.scheme))
+        shared = share()
     except Exception as err:  # pickling for other processes failed: say so before any sample runs
         raise ReachsafeError(f"the system or controller cannot be sent to the workers ({type(err).__name__}: "
                              f"{err}); define the simulator at module level, or use threads") from None
@@ -244,7 +247,7 @@ def _run_on(workers: Workers, simulator, key, batch, horizon, n_outputs, todo, t
         broken = any(isinstance(err, concurrent.futures.BrokenExecutor) for _, err in retry)
         for i, first in retry:  # one at a time: a sample that kills its worker takes no other sample with it
             if broken and workers.restart():
-                shared = workers.share((simulator, batch.scheme))
+                shared = share()
             try:
                 (_, y, failure), = submit([i]).result()
                 broken = False

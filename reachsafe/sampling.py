@@ -15,7 +15,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from reachsafe.controllers import ControlScheme
-from reachsafe.errors import ReachsafeError, check_positive_int
+from reachsafe.errors import ReachsafeError, check_positive_int, check_seed
 from reachsafe.spec import Spec
 from reachsafe.systems import System, rollout
 
@@ -112,7 +112,7 @@ class Draws:
 
 def sample_keys(seed: int, indices):
     """Per-sample keys: (environment key, controller key) for each sample index."""
-    return _sample_keys(jnp.asarray(seed), jnp.asarray(indices))
+    return _sample_keys(jnp.asarray(check_seed(seed)), jnp.asarray(indices))
 
 
 @jax.jit

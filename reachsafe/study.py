@@ -16,10 +16,10 @@ import numpy as np
 import tqdm
 
 from reachsafe.checkpoint import Checkpoint
-from reachsafe.errors import ReachsafeError
 from reachsafe.levelset import area_fraction, contained
+from reachsafe.errors import MAX_SEED, ReachsafeError, check_seed
 from reachsafe.metric import (Estimate, estimate_spec, estimate_spec_informative, estimate_ssm, exceedance,
-                              scenario_size)
+                              guarantee_warnings, scenario_size)
 from reachsafe.oracles import JaxOracle, as_oracle
 from reachsafe.output import jsonable
 from reachsafe.resolve import solve_concurrently
@@ -130,10 +130,7 @@ class StudyResult:
 
     def warnings(self) -> list[str]:
         """Conditions under which the numbers mean less than they seem to."""
-        notes = []
-        if self.eps >= 1:
-            notes.append(f"eps = {self.eps:.3g} >= 1: with N = {self.n_samples} samples Proposition 3 guarantees "
-                         "nothing; use more samples")
+        notes = guarantee_warnings(self.n_samples, self.eps, self.beta)
         for name, est in self.estimates.items():
             if est.oracle_failures:
                 notes.append(f"{name}: {est.oracle_failures} system executions failed and count as violations")
@@ -155,7 +152,7 @@ class StudyResult:
 
 
 def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, executor=None, sample_timeout=None,
-              checkpoint_dir=None, progress: bool = False) -> StudyResult:
+              checkpoint_dir=None, progress: bool = False, allow_large: bool = False) -> StudyResult:
     """Run ``study``: its level sets, every metric (same seed for all), E_spec(d) at each estimate, leaks,
     containment, the guarantee check and the area curve.
 
@@ -166,8 +163,10 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
         sample_timeout: seconds after which a black-box execution is a failure.
         checkpoint_dir: folder of per-metric checkpoints (black-box systems): a rerun resumes from them.
         progress: progress bars.
+        allow_large: accept N above ``reachsafe.metric.MAX_SAMPLES``.
     """
-    n, eps, beta = scenario_size(n, eps, beta)
+    n, eps, beta = scenario_size(n, eps, beta, allow_large)
+    seed = check_seed(seed)
     timings, clock = {}, time.perf_counter()
     stages = tqdm.tqdm(total=len(study.metrics) + 3, desc=study.name, disable=not progress, leave=False)
 
@@ -201,8 +200,9 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
     guarantee = None
     if study.guarantee_check:
         d_b = estimates["d_b"].value
-        fraction = exceedance(problem, oracle, d_b, n=n, seed=seed + 1, checkpoint=checkpoint("guarantee", seed + 1))
-        guarantee = {"fresh_samples": n, "fresh_seed": seed + 1, "exceed_fraction": fraction, "eps": eps}
+        fresh = (seed + 1) % (MAX_SEED + 1)
+        fraction = exceedance(problem, oracle, d_b, n=n, seed=fresh, checkpoint=checkpoint("guarantee", fresh))
+        guarantee = {"fresh_samples": n, "fresh_seed": fresh, "exceed_fraction": fraction, "eps": eps}
     lap("guarantee_check")
 
     distances = {name: est.value for name, est in estimates.items()}

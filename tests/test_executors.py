@@ -7,7 +7,6 @@ import pickle
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import problem
@@ -191,5 +190,25 @@ def test_bad_executor_and_timeout_are_rejected():
         rs.Workers.make(workers=0)
 
 
-def test_jax_arrays_in_scenarios_need_no_conversion():
-    assert jnp.asarray(1.0) == 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class CountingSimulator(rs.Simulator):
+    """Records every ``open`` (per-worker state) in ``opened``."""
+
+    opened: list = dataclasses.field(default_factory=list, compare=False, hash=False)
+
+    def open(self):
+        self.opened.append(1)
+        return q.PythonQuadrotor(12.0)
+
+    def run(self, state, x0, policy, horizon):
+        return state(x0, policy, horizon)
+
+
+def test_worker_state_is_opened_once_per_worker(reference):
+    simulator = CountingSimulator()
+    with rs.Workers.threads(2) as workers:
+        estimate = rs.estimate_spec(problem(13.2), rs.CallableOracle(simulator, executor=workers), n=N, seed=SEED)
+    assert_same(estimate, reference)
+    assert 1 <= len(simulator.opened) <= 2

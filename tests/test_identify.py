@@ -12,7 +12,7 @@ MODEL = VerticalFlight(k=12.0)
 
 
 def identify(log):
-    data, sigma = TrajectoryData.of(log), noise_levels(log)
+    data, sigma = TrajectoryData.of(log), noise_levels(log).sigma
     identifier = Identifier(MODEL)
     fit, evidence, _ = select(identifier, data, sigma)
     return identifier, fit, evidence
@@ -20,7 +20,7 @@ def identify(log):
 
 def test_noise_levels_are_recovered_from_second_differences():
     log = synthesize_flights(n_flights=20, seed=3, noise=(0.004, 0.03))
-    np.testing.assert_allclose(noise_levels(log), [0.004, 0.03], rtol=0.1)
+    np.testing.assert_allclose(noise_levels(log).sigma, [0.004, 0.03], rtol=0.1)
 
 
 def test_no_hidden_effect_names_nothing():
@@ -41,7 +41,7 @@ def test_hidden_quadratic_drag_is_named_with_its_coefficient():
     assert identifier.coefficients(fit, "quadratic_drag")["c"] == pytest.approx(c, rel=0.1)
 
 
-def _columns(n=3, T=30):
+def _columns(n=3, T=50):
     t = np.tile(np.arange(T) * 0.02, n)
     return {"trajectory": np.repeat(np.arange(n), T).astype(float), "t": t, "z": np.ones(n * T),
             "vz": np.zeros(n * T), "u": np.full(n * T, 0.8)}
@@ -74,7 +74,7 @@ def test_bad_logs_are_rejected(tmp_path):
 
 
 def test_csv_and_npz_round_trip_with_the_step_read_from_the_data(tmp_path):
-    log = synthesize_flights(n_flights=3, duration=0.5, dt=0.02, seed=0)
+    log = synthesize_flights(n_flights=3, duration=1.0, dt=0.02, seed=0)
     log.write_csv(tmp_path / "log.csv")
     np.savez(tmp_path / "log.npz", **log.to_columns())
     for name in ("log.csv", "log.npz"):

@@ -8,7 +8,8 @@ bootstrap), ``evaluation`` (held-out prediction, whiteness). A case package regi
 
 Remaining structure is reported as ``unexplained`` when the lag-1 autocorrelation of the normalised output
 residuals exceeds ``WHITENESS_LIMIT`` (white measurement noise gives about 0; a smooth unmodelled drift gives
-nearly 1).
+nearly 1), when their power exceeds ``RESIDUAL_LIMIT`` times the noise power, or when either cannot be
+computed. Glitch rows (``quality``) are excluded from fits and evaluation and listed in the report.
 """
 
 import dataclasses
@@ -18,16 +19,21 @@ from collections.abc import Callable
 import numpy as np
 
 from reachsafe.errors import ReachsafeError, check_positive_int
-from reachsafe.identification.evaluation import one_step_errors, prediction_errors, whiteness
+from reachsafe.identification.evaluation import PREFIX, WINDOW, one_step_errors, prediction_errors, whiteness
 from reachsafe.identification.greybox import Effect, GreyBoxModel
-from reachsafe.identification.identify import Fit, Identifier, TrajectoryData, noise_levels
+from reachsafe.identification.identify import Fit, Identifier, TrajectoryData
 from reachsafe.identification.logs import FlightLog, from_columns, read_log
+from reachsafe.identification.quality import find_glitches, noise_levels, refuse
 from reachsafe.identification.selection import BIC_THRESHOLD, MIN_REDUCTION, bootstrap, select
 
 WHITENESS_LIMIT = 0.3
+RESIDUAL_LIMIT = 4.0
+"""Residual power, in units of the noise power, above which the named effects leave structure unexplained
+(a good model leaves about 1)."""
 
-__all__ = ["Effect", "Fit", "FlightLog", "GreyBoxModel", "Identifier", "ModelEntry", "MODELS", "TrajectoryData",
-           "from_columns", "identify_log", "noise_levels", "read_log", "register_model", "summary"]
+__all__ = ["PREFIX", "WINDOW", "Effect", "Fit", "FlightLog", "GreyBoxModel", "Identifier", "ModelEntry", "MODELS",
+           "TrajectoryData", "from_columns", "identify_log", "noise_levels", "read_log", "register_model",
+           "summary"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,14 +65,16 @@ def register_model(entry: ModelEntry) -> ModelEntry:
 
 
 def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25, n_boot: int = 20,
-                 seed: int = 0, safe_sets: Callable | None = None, grid_points: int = 81) -> tuple[dict, dict]:
+                 seed: int = 0, safe_sets: Callable | None = None, grid_points: int = 81,
+                 refuse_glitches: bool = False, source: str = "the log") -> tuple[dict, dict]:
     """What is wrong, why, the extended model and the gain: fit and select on trajectories, test on held-out
     ones. Returns ``(report, details)``; ``details`` holds the arrays behind the figures.
 
     The JSON-ready report has ``effects`` (most important first: name, coefficients, ci95, evidence = BIC rise
     when the effect is removed), ``unexplained``, ``baseline`` and ``extended`` held-out errors and their
     relative ``gain``; with ``safe_sets`` (a ``ModelEntry.safe_sets``), the E_spec(d) areas of both models,
-    each with d its held-out SSM distance (``safe_set_area``)."""
+    each with d its held-out SSM distance (``safe_set_area``). Glitch rows are excluded and listed under
+    ``glitches``; with ``refuse_glitches`` they are an error naming them."""
     if not 0 < held_out < 1:
         raise ReachsafeError(f"held_out must lie in (0, 1), got {held_out!r}")
     check_positive_int("number of bootstrap resamples", n_boot)
@@ -76,11 +84,17 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
         raise ReachsafeError(f"the log has states {list(log.state_names)}, the model {model.name} needs "
                              f"{list(model.states)}")
     start = time.perf_counter()
+    glitches, excluded = find_glitches(log)
+    if glitches and refuse_glitches:
+        refuse(glitches, source)
+    log = dataclasses.replace(log, excluded=excluded)
     rng = np.random.default_rng(seed)
     order = rng.permutation(len(log))
     n_test = max(1, int(round(held_out * len(log))))
     train, test = log.subset(order[n_test:]), log.subset(order[:n_test])
-    data, sigma = TrajectoryData.of(train), noise_levels(train)
+    noise = noise_levels(train, train.excluded)
+    data, sigma = TrajectoryData.of(train), noise.sigma
+    window = min(WINDOW, min(len(t) for t in test.t))
     identifier = Identifier(model)
     fit, evidence, tried = select(identifier, data, sigma)
     base = identifier.fit(data, sigma)
@@ -91,8 +105,8 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
                        "description": catalog[name].description} for name in fit.active),
                      key=lambda e: -e["evidence"]["bic_drop"])
     white = whiteness(identifier, fit, data, sigma)
-    baseline, base_detail = prediction_errors(identifier, base, test, sigma)
-    extended, extended_detail = prediction_errors(identifier, fit, test, sigma)
+    baseline, base_detail = prediction_errors(identifier, base, test, sigma, window)
+    extended, extended_detail = prediction_errors(identifier, fit, test, sigma, window)
 
     def reduction(before, after):
         return 1.0 - after / before if before > 0 else 0.0
@@ -100,8 +114,10 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
     report = {
         "model": model.name, **model.describe(), "output": model.output, "dt": log.dt,
         "flights": {"fit": len(train), "held_out": len(test)},
-        "noise_std": dict(zip(log.state_names, sigma.tolist())),
-        "effects": effects, "unexplained": white["lag1_autocorrelation"] > WHITENESS_LIMIT, "whiteness": white,
+        "noise_std": dict(zip(log.state_names, sigma.tolist())), "notes": list(noise.notes),
+        "glitches": glitches, "effects": effects, "whiteness": white,
+        "unexplained": not (white["lag1_autocorrelation"] <= WHITENESS_LIMIT
+                            and white["residual_to_noise"] <= RESIDUAL_LIMIT),
         "baseline": baseline, "extended": extended,
         "gain": {"one_step_rmse": {s: reduction(baseline["one_step_rmse"][s], extended["one_step_rmse"][s])
                                    for s in log.state_names},
@@ -138,6 +154,10 @@ def summary(report: dict) -> str:
             f"{-100 * g['one_step_rmse'][states[-1]]:+.1f} %")
     if report["unexplained"]:
         text += "; residual structure remains that no catalog effect explains (unexplained)"
+    if report["glitches"]:
+        text += f"; {len(report['glitches'])} glitch row(s) excluded (listed in the report)"
+    for note in report["notes"]:
+        text += f"; {note}"
     if "safe_set_area" in report:
         s = report["safe_set_area"]
         text += (f"; safe-set area E_spec(d) {s['base']['E_spec_d']:.3f} (d = {s['base']['d']:.3f}) -> "

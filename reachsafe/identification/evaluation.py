@@ -13,16 +13,17 @@ PREFIX = 20
 
 
 def windows(data: TrajectoryData, states: np.ndarray, length: int, stride: int):
-    """Cut trajectories into windows: initial measured state, hidden state, controls, times and measurements."""
+    """Cut trajectories into windows: initial measured state, hidden state, controls, times, measurements and
+    which of them are kept (not glitches)."""
     n_x = data.x.shape[2]
     pieces = []
     for i in range(len(data.u)):
-        valid = int(data.mask[i].sum())
-        for s in range(0, valid - length + 1, stride):
+        real = int(np.flatnonzero(data.t[i] == data.t[i].max())[0]) + 1  # the padding repeats the last time
+        for s in range(0, real - length + 1, stride):
             pieces.append((data.x[i, s], states[i, s, n_x:], data.u[i, s:s + length], data.t[i, s:s + length],
-                           data.x[i, s:s + length]))
-    x0, h0, u, t, x = (np.array(p) for p in zip(*pieces))
-    return x0, h0, u, t, x
+                           data.x[i, s:s + length], data.mask[i, s:s + length]))
+    x0, h0, u, t, x, kept = (np.array(p) for p in zip(*pieces))
+    return x0, h0, u, t, x, kept
 
 
 def _rollouts(identifier: Identifier, fit: Fit, data: TrajectoryData):
@@ -38,10 +39,11 @@ def one_step_errors(identifier: Identifier, fit: Fit, log: FlightLog) -> dict:
     """One-step prediction errors (N, n_x) from every measured state, with the features at that sample."""
     data = TrajectoryData.of(log)
     full, run = _rollouts(identifier, fit, data)
-    x0, h0, u, t, x = windows(data, full, 2, 1)
+    x0, h0, u, t, x, kept = windows(data, full, 2, 1)
     n_x = data.x.shape[2]
-    return {"one_step_residual": run(x0, h0, u, t)[:, 1, :n_x] - x[:, 1], "one_step_state": x0,
-            "one_step_u": u[:, 0], "one_step_t": t[:, 0]}
+    good = kept.all(axis=1)
+    return {"one_step_residual": (run(x0, h0, u, t)[:, 1, :n_x] - x[:, 1])[good], "one_step_state": x0[good],
+            "one_step_u": u[good, 0], "one_step_t": t[good, 0]}
 
 
 def prediction_errors(identifier: Identifier, fit: Fit, log: FlightLog, sigma, window: int = WINDOW) -> dict:
@@ -53,21 +55,24 @@ def prediction_errors(identifier: Identifier, fit: Fit, log: FlightLog, sigma, w
     data = TrajectoryData.of(log)
     full, run = _rollouts(identifier, fit, data)
     one_step = one_step_errors(identifier, fit, log)
-    x0, h0, u, t, x = windows(data, full, window, window // 2)
+    x0, h0, u, t, x, kept = windows(data, full, window, window // 2)
     prefix = np.zeros(u.shape[:2], bool)
     prefix[:, :PREFIX] = True
+    prefix &= kept
     pieces = TrajectoryData(x=x, u=u, t=t, mask=prefix, dt=data.dt, hidden0=h0)
     warm = Fit(fit.active, fit.theta, x0, fit.rss, fit.n, fit.n_params)
     x0 = identifier.fit(pieces, sigma, fit.active, warm=warm, initial_states_only=True).x0
     simulated = run(x0, h0, u, t)
     k = identifier.model.output
-    error = np.abs(simulated[:, PREFIX:, k] - x[:, PREFIX:, k])
+    valid = kept[:, PREFIX:]
+    error = np.where(valid, np.abs(simulated[:, PREFIX:, k] - x[:, PREFIX:, k]), 0.0)
     sup = np.max(error, axis=1)
     detail = {**one_step, "window_measured": x[:, :, k], "window_simulated": simulated[:, :, k],
               "window_sup_error": sup}
     rmse = np.sqrt(np.mean(one_step["one_step_residual"] ** 2, 0))
     return {"one_step_rmse": dict(zip(log.state_names, rmse.tolist())),
-            "multi_step_sup_error": float(np.mean(sup)), "multi_step_rmse": float(np.sqrt(np.mean(error ** 2))),
+            "multi_step_sup_error": float(np.mean(sup)),
+            "multi_step_rmse": float(np.sqrt(np.sum(error ** 2) / np.count_nonzero(valid))),
             "ssm_distance": float(np.max(sup)),
             "windows": int(len(sup)), "window_s": window * data.dt}, detail
 

@@ -43,25 +43,27 @@ class TrajectoryData:
 
     @classmethod
     def of(cls, log: FlightLog) -> "TrajectoryData":
+        """Padded arrays of ``log``; its excluded rows are masked and their values replaced by the nearest kept
+        row's (they only serve as starting guesses)."""
         n, T = len(log), max(len(t) for t in log.t)
         n_x, n_u = log.x[0].shape[1], log.u[0].shape[1]
         x, u, t = np.zeros((n, T, n_x)), np.zeros((n, T, n_u)), np.zeros((n, T))
         mask = np.zeros((n, T), bool)
         for i in range(n):
             m = len(log.t[i])
-            x[i, :m], u[i, :m], t[i, :m], mask[i, :m] = log.x[i], log.u[i], log.t[i] - log.t[i][0], True
-            x[i, m:], u[i, m:], t[i, m:] = log.x[i][-1], log.u[i][-1], t[i, m - 1]
+            xi = log.x[i]
+            keep = np.ones(m, bool) if log.excluded is None else ~log.excluded[i]
+            if not keep.all():
+                kept = np.flatnonzero(keep)
+                nearest = kept[np.clip(np.searchsorted(kept, np.arange(m)), 0, len(kept) - 1)]
+                xi = xi[nearest]
+            x[i, :m], u[i, :m], t[i, :m], mask[i, :m] = xi, log.u[i], log.t[i] - log.t[i][0], keep
+            x[i, m:], u[i, m:], t[i, m:] = xi[-1], log.u[i][-1], t[i, m - 1]
         return cls(x, u, t, mask, log.dt)
 
     def pick(self, rows) -> "TrajectoryData":
         return TrajectoryData(self.x[rows], self.u[rows], self.t[rows], self.mask[rows], self.dt,
                               None if self.hidden0 is None else self.hidden0[rows])
-
-
-def noise_levels(log: FlightLog) -> np.ndarray:
-    """Measurement-noise std per state from second differences (robust: MAD), shape (n_x,)."""
-    second = np.concatenate([np.diff(x, 2, axis=0) for x in log.x])
-    return 1.4826 * np.median(np.abs(second - np.median(second, 0)), 0) / math.sqrt(6.0)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -9,14 +9,16 @@ the row and column.
 
 import csv
 import dataclasses
+import io
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from reachsafe.errors import ReachsafeError
+from reachsafe.errors import ReachsafeError, shown
 
-MIN_SAMPLES = 20
-"""Shortest trajectory accepted (samples)."""
+MIN_SAMPLES = 40
+"""Shortest trajectory accepted (samples): a held-out window needs its 20-sample prefix and as many after it."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,6 +31,7 @@ class FlightLog:
         x: per trajectory (T_i, n_x) states, in ``state_names`` order.
         u: per trajectory (T_i, n_u) controls.
         dt: the sample step [s].
+        excluded: per trajectory (T_i,) rows left out (glitches), or None.
     """
 
     ids: tuple
@@ -38,11 +41,14 @@ class FlightLog:
     dt: float
     state_names: tuple
     control_names: tuple
+    excluded: tuple | None = None
+    """Per trajectory (T_i,) rows left out of fits and evaluation (glitches), or None."""
 
     def subset(self, indices) -> "FlightLog":
         pick = [int(i) for i in indices]
         return dataclasses.replace(self, ids=tuple(self.ids[i] for i in pick), t=tuple(self.t[i] for i in pick),
-                                   x=tuple(self.x[i] for i in pick), u=tuple(self.u[i] for i in pick))
+                                   x=tuple(self.x[i] for i in pick), u=tuple(self.u[i] for i in pick),
+                                   excluded=None if self.excluded is None else tuple(self.excluded[i] for i in pick))
 
     def __len__(self):
         return len(self.ids)
@@ -65,6 +71,70 @@ class FlightLog:
                 writer.writerow([repr(float(v)) if k != "trajectory" else int(v) for k, v in zip(columns, row)])
 
 
+def _read_csv(path: Path) -> dict:
+    """Columns of a CSV file as float arrays; every malformed line is an error naming it."""
+    data = path.read_bytes()
+    if b"\0" in data:
+        raise ReachsafeError(f"flight log {str(path)!r} is not a text CSV file (it contains binary data)")
+    try:
+        text = data.decode("utf-8-sig")  # a byte-order mark is not part of the first column's name
+    except UnicodeDecodeError as err:
+        raise ReachsafeError(f"flight log {str(path)!r} is not UTF-8 text (byte {err.start} cannot be decoded)") \
+            from None
+    rows = list(csv.reader(io.StringIO(text, newline="")))
+    while rows and not rows[-1]:
+        rows.pop()  # trailing blank lines carry no data
+    if not rows:
+        raise ReachsafeError(f"flight log {str(path)!r} is empty")
+    header = [name.strip() for name in rows[0]]
+    seen = set()
+    for name in header:
+        if not name:
+            raise ReachsafeError(f"flight log {str(path)!r}: the header has an empty column name")
+        if name in seen:
+            raise ReachsafeError(f"flight log {str(path)!r}: the header names column {shown(name)} twice")
+        seen.add(name)
+    values = np.empty((len(rows) - 1, len(header)))
+    for r, row in enumerate(rows[1:], start=2):
+        if len(row) != len(header):
+            raise ReachsafeError(f"flight log {str(path)!r}, row {r}: {len(row)} fields, the header has "
+                                 f"{len(header)}")
+        for j, field in enumerate(row):
+            try:
+                values[r - 2, j] = float(field)
+            except ValueError:
+                raise ReachsafeError(f"flight log {str(path)!r}, row {r}, column {shown(header[j])}: not a number: "
+                                     f"{shown(field)}") from None
+    return {name: values[:, j] for j, name in enumerate(header)}
+
+
+def _read_npz(path: Path) -> dict:
+    """Columns of an NPZ archive: one 1-D numeric array per column."""
+    try:
+        data = np.load(path, allow_pickle=False)
+    except (ValueError, EOFError, zipfile.BadZipFile) as err:
+        raise ReachsafeError(f"flight log {str(path)!r} is not a readable NPZ archive ({shown(str(err), 80)})") \
+            from None
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise ReachsafeError(f"flight log {str(path)!r} is a single NumPy array, not an NPZ archive of columns")
+    raw = {}
+    with data:
+        for key in data.files:
+            try:
+                column = np.asarray(data[key])
+            except ValueError as err:
+                raise ReachsafeError(f"flight log {str(path)!r}, column {shown(key)}: {shown(str(err), 80)}") \
+                    from None
+            if column.ndim != 1:
+                raise ReachsafeError(f"flight log {str(path)!r}, column {shown(key)}: shape {column.shape}, one "
+                                     "value per row needed")
+            if column.dtype.kind not in "iuf":
+                raise ReachsafeError(f"flight log {str(path)!r}, column {shown(key)}: values of type "
+                                     f"{column.dtype}, numbers needed")
+            raw[key] = column.astype(float)
+    return raw
+
+
 def read_log(path, model, column_map=None) -> FlightLog:
     """Read a CSV or NPZ log with the states and controls of the grey-box ``model``. ``column_map`` maps our
     names (``trajectory``, ``t``, states, controls) to the file's column names."""
@@ -72,36 +142,14 @@ def read_log(path, model, column_map=None) -> FlightLog:
     state_names, control_names = tuple(model.states), tuple(model.controls)
     names = {n: (column_map or {}).get(n, n) for n in ("trajectory", "t", *state_names, *control_names)}
     try:
-        if path.suffix.lower() == ".npz":
-            with np.load(path, allow_pickle=False) as data:
-                raw = {k: np.asarray(data[k]) for k in data.files}
-        else:
-            with open(path, newline="") as f:
-                reader = csv.reader(f)
-                header = next(reader, None)
-                if header is None:
-                    raise ReachsafeError(f"flight log {str(path)!r} is empty")
-                rows = list(reader)
-            raw = {}
-            for j, name in enumerate(header):
-                column = []
-                for r, row in enumerate(rows):
-                    try:
-                        column.append(float(row[j]))
-                    except (ValueError, IndexError):
-                        raise ReachsafeError(f"flight log {str(path)!r}, row {r + 2}, column {name!r}: "
-                                             f"not a number: {row[j] if j < len(row) else ''!r}") from None
-                raw[name.strip()] = np.array(column)
+        raw = _read_npz(path) if path.suffix.lower() == ".npz" else _read_csv(path)
     except OSError as err:
         raise ReachsafeError(f"cannot read flight log {str(path)!r}: {err.strerror}") from None
-    except ValueError as err:
-        if isinstance(err, ReachsafeError):
-            raise
-        raise ReachsafeError(f"cannot read flight log {str(path)!r}: {err}") from None
     missing = [file_name for file_name in names.values() if file_name not in raw]
     if missing:
-        raise ReachsafeError(f"flight log {str(path)!r} lacks column(s) {missing}; it has {sorted(raw)}")
-    columns = {ours: np.asarray(raw[theirs], dtype=float) for ours, theirs in names.items()}
+        raise ReachsafeError(f"flight log {str(path)!r} lacks column(s) {missing}; it has "
+                             f"{shown(sorted(raw), 120)}")
+    columns = {ours: raw[theirs] for ours, theirs in names.items()}
     return from_columns(columns, model, source=str(path))
 
 

@@ -40,13 +40,18 @@ def select(identifier: Identifier, data: TrajectoryData, sigma):
             tried += 1
             if not needed(current, without):
                 current = without
-    evidence = {}
-    for name in current.active:
-        without = identifier.fit(data, sigma, tuple(a for a in current.active if a != name), warm=current)
-        tried += 1
-        evidence[name] = {"bic_drop": without.bic - current.bic,
-                          "residual_reduction": 1.0 - current.rss / without.rss}
-    return current, evidence, tried
+    while True:  # the evidence of every named effect, from refits without it; an effect that fails is dropped
+        evidence, weakest = {}, None
+        for name in current.active:
+            without = identifier.fit(data, sigma, tuple(a for a in current.active if a != name), warm=current)
+            tried += 1
+            evidence[name] = {"bic_drop": without.bic - current.bic,
+                              "residual_reduction": 1.0 - current.rss / without.rss}
+            if not needed(current, without) and (weakest is None or evidence[name]["bic_drop"] < weakest[1]):
+                weakest = (without, evidence[name]["bic_drop"])
+        if weakest is None:
+            return current, evidence, tried
+        current = weakest[0]
 
 
 def bootstrap(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit, n_boot: int, seed: int) -> dict:

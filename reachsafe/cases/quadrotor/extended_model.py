@@ -60,7 +60,7 @@ class ExtendedQuadrotorDynamics(hj.ControlAndDisturbanceAffineDynamics):
 
 def safe_set_gain(identifier, fit, d_base: float, d_extended: float, points: int = 81,
                   lag_points: int = 17) -> dict:
-    """Solve the core issue's spec (avoid z < 0.5 or z > 2.5 over H = 100 steps) for the base model
+    """Solve the quadrotor spec of Figures 2-3 (avoid z < 0.5 or z > 2.5 over H = 100 steps) for the base model
     (k, exact ZOH) and the extended one, and report the area of E_spec(0) and E_spec(d) over X0. With a lag the
     extended grid is 3-D and the area is taken on the slice of thrust state nearest the hover command."""
     dt, horizon = 0.01, HORIZON
