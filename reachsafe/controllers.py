@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from reachsafe.errors import ReachsafeError
 from reachsafe.safety_filter import SafetyFilter
 
 
@@ -71,6 +72,12 @@ class FilteredNominal(ControlScheme):
 
     safety_filter: SafetyFilter
     nominal: OpenLoopUniform
+
+    def __post_init__(self):
+        dynamics = self.safety_filter.model.dynamics
+        if self.nominal.lo.shape != dynamics.control_space.lo.shape:
+            raise ReachsafeError(f"the nominal controls have shape {self.nominal.lo.shape}, the model's control "
+                                 f"space {dynamics.control_space.lo.shape}")
 
     def draw(self, key, env, d):
         return self.nominal.draw(key, env, d)

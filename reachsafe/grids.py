@@ -76,7 +76,7 @@ class GridSpec:
 
     def check_covers(self, lo, hi, what: str = "X0") -> None:
         """Raise unless the box ``[lo, hi]`` lies inside the domain: with ``MIN_MARGIN_CELLS`` cells to spare in
-        every non-periodic dimension, within one period in a periodic one."""
+        every non-periodic dimension; at most one period wide in a periodic one (it wraps)."""
         lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
         if lo.shape != (self.ndim,) or hi.shape != (self.ndim,):
             raise ReachsafeError(f"{what} has {lo.size} dimensions, the grid has {self.ndim}")
@@ -84,10 +84,10 @@ class GridSpec:
         for i in range(self.ndim):
             name = self.names[i] if self.names else f"dimension {i}"
             if i in self.periodic:
-                if lo[i] < self.lo[i] or hi[i] > self.hi[i]:
+                if hi[i] - lo[i] > self.hi[i] - self.lo[i]:
                     raise ReachsafeError(
                         f"grid does not cover {what} in the periodic dimension {name}: {what} spans "
-                        f"[{lo[i]:g}, {hi[i]:g}], one period of the grid [{self.lo[i]:g}, {self.hi[i]:g}]")
+                        f"[{lo[i]:g}, {hi[i]:g}], more than one period of the grid [{self.lo[i]:g}, {self.hi[i]:g}]")
                 continue
             if lo[i] - self.lo[i] < need[i] or self.hi[i] - hi[i] < need[i]:
                 raise ReachsafeError(

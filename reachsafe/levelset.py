@@ -6,9 +6,18 @@ with the backward-reachable-tube Hamiltonian min(H, 0) and the controller maximi
 states from which the abstraction can satisfy phi over H steps is {x0 : V_H(x0) >= 0} (paper, Section 7.1,
 where the Level Set Toolbox plays this role).
 
-Interpolation: ``hj.Grid.interpolate`` returns NaN off the domain; here a value off the domain is -inf
-(unsafe, so no NaN reaches a decision) and gradients are taken at the state clipped onto the domain.
+Interpolation: ``hj.Grid.interpolate`` returns NaN off the domain; here a value off the (non-periodic)
+domain is -inf (unsafe, so no NaN reaches a decision: the safety filter treats the domain edge as a wall)
+and gradients are taken at the state clipped onto the domain. Periodic dimensions are wrapped, never clipped.
+
+Conventions, checked when a model's level sets are set up (``check_model``): the controller maximises the
+value (hj ``control_mode="max"``); the model has no disturbance (the sampler and the oracles have no
+disturbance policy, so a disturbance adversarial in the solve would be 0 in every rollout); time is forward
+time, seconds since the start of the horizon, in the solve exactly as in ``System.step`` (hj's solve runs
+backward from 0 to -H T; ``solve_tube`` shifts it).
 """
+
+import functools
 
 import threading
 
@@ -50,17 +59,26 @@ class ValueTube:
     def horizon(self) -> int:
         return self.values.shape[0] - 1
 
+    @property
+    def periodic(self) -> np.ndarray:
+        """(n_x,) True for the grid's periodic dimensions."""
+        return np.array([bc is hj.boundary_conditions.periodic for bc in self.grid.boundary_conditions])
+
+    def _onto_domain(self, x):
+        """``x`` clipped onto the domain in non-periodic dimensions (periodic ones wrap in the interpolation),
+        and whether it was inside."""
+        lo, hi, periodic = self.grid.domain.lo, self.grid.domain.hi, self.periodic
+        inside = jnp.all(periodic | ((x >= lo) & (x <= hi)))
+        return jnp.where(periodic, x, jnp.clip(x, lo, hi)), inside
+
     def value(self, j, x):
-        """V_j(x) by multilinear interpolation; -inf off the domain."""
-        lo, hi = self.grid.domain.lo, self.grid.domain.hi
-        inside = jnp.all((x >= lo) & (x <= hi))
-        v = self.grid.interpolate(self.values[j], jnp.clip(x, lo, hi))
-        return jnp.where(inside, v, -jnp.inf)
+        """V_j(x) by multilinear interpolation; -inf off the domain (periodic dimensions wrap)."""
+        x, inside = self._onto_domain(x)
+        return jnp.where(inside, self.grid.interpolate(self.values[j], x), -jnp.inf)
 
     def gradient(self, j, x):
-        """grad V_j at ``x`` clipped onto the domain (n_x,)."""
-        lo, hi = self.grid.domain.lo, self.grid.domain.hi
-        return self.grid.interpolate(self.gradients[j], jnp.clip(x, lo, hi))
+        """grad V_j at ``x`` clipped onto the domain (n_x,; periodic dimensions wrap)."""
+        return self.grid.interpolate(self.gradients[j], self._onto_domain(x)[0])
 
     def shifted(self, d) -> "ValueTube":
         """The tube of phi(e; d) when phi's sets are inflated/contracted by ``d``: V - d.
@@ -70,6 +88,46 @@ class ValueTube:
         boundary condition depends on the sign of the values at the domain edge, so a re-solve differs from
         V - d near the edges; over X0 the two agree to about 1e-6 (see the tests)."""
         return self.replace(values=self.values - d)
+
+
+def check_model(system: System, grid_ndim: int) -> None:
+    """Raise unless ``system`` can have level sets here: see the conventions in the module docstring."""
+    dynamics = system.dynamics
+    if dynamics.control_mode != "max":
+        raise ReachsafeError(f"the model's dynamics have control_mode={dynamics.control_mode!r}: reachsafe's "
+                             "controller keeps the abstraction safe, so it maximises the value (control_mode='max')")
+    lo, hi = np.asarray(dynamics.disturbance_space.lo), np.asarray(dynamics.disturbance_space.hi)
+    if np.any(lo != hi):
+        raise ReachsafeError("the model has a disturbance (a non-degenerate disturbance_space): the level sets "
+                             "would make it adversarial while the sampler and oracles have no disturbance policy; "
+                             "model it as part of the system, or fix it to a point")
+    output_dims = getattr(system, "output_dims", None)
+    if output_dims is not None and any(not 0 <= d < grid_ndim for d in output_dims):
+        raise ReachsafeError(f"output_dims {output_dims} must lie in 0..{grid_ndim - 1} for a {grid_ndim}-D grid")
+
+
+class _ForwardTime(hj.Dynamics):
+    """``inner`` seen by hj with time shifted by ``offset``: hj's solve time s in [-H T, 0] becomes forward
+    time s + H T in [0, H T], the time ``System.step`` uses."""
+
+    def __init__(self, inner: hj.Dynamics, offset: float):
+        self.inner, self.offset = inner, offset
+        super().__init__(inner.control_mode, inner.disturbance_mode, inner.control_space, inner.disturbance_space)
+
+    def __call__(self, state, control, disturbance, time):
+        return self.inner(state, control, disturbance, time + self.offset)
+
+    def optimal_control_and_disturbance(self, state, time, grad_value):
+        return self.inner.optimal_control_and_disturbance(state, time + self.offset, grad_value)
+
+    def partial_max_magnitudes(self, state, time, value, grad_value_box):
+        return self.inner.partial_max_magnitudes(state, time + self.offset, value, grad_value_box)
+
+
+@functools.cache
+def _forward_time(dynamics: hj.Dynamics, offset: float) -> _ForwardTime:
+    # one wrapper per (dynamics, horizon): hj hashes dynamics by identity, so a new wrapper would recompile
+    return _ForwardTime(dynamics, offset)
 
 
 def margin_on_grid(spec: Spec, system: System, grid: hj.Grid):
@@ -119,10 +177,10 @@ def solve_tube(system: System, grid: hj.Grid, target, horizon: int, progress: bo
     settings = hj.SolverSettings.with_accuracy(
         check_accuracy(accuracy), hamiltonian_postprocessor=hj.solver.backwards_reachable_tube)
     times = -system.dt * jnp.arange(horizon + 1, dtype=float)
+    dynamics = _forward_time(system.dynamics, float(horizon * system.dt))
     _SOLVING.active = True
     try:
-        values = hj.solve(settings, system.dynamics, grid, times, jnp.asarray(target, dtype=float),
-                          progress_bar=progress)
+        values = hj.solve(settings, dynamics, grid, times, jnp.asarray(target, dtype=float), progress_bar=progress)
     finally:
         _SOLVING.active = False
     if not bool(jnp.all(jnp.isfinite(values))):
@@ -136,10 +194,16 @@ def _gradients(grid, values):
 
 
 def box_mask(grid_spec: GridSpec, lo, hi) -> np.ndarray:
-    """Boolean mask of the grid nodes inside the box [lo, hi] (e.g. X0)."""
+    """Boolean mask of the grid nodes inside the box [lo, hi] (e.g. X0); in periodic dimensions the box wraps."""
     mesh = np.stack(np.meshgrid(*grid_spec.axes(), indexing="ij"), -1)
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
     tol = 1e-9 * np.maximum(1.0, np.abs(mesh))
-    return np.all((mesh >= np.asarray(lo) - tol) & (mesh <= np.asarray(hi) + tol), axis=-1)
+    inside = (mesh >= lo - tol) & (mesh <= hi + tol)
+    for i in grid_spec.periodic:
+        period = grid_spec.hi[i] - grid_spec.lo[i]
+        offset = np.mod(mesh[..., i] - lo[i], period)
+        inside[..., i] = (offset <= hi[i] - lo[i] + tol[..., i]) | (offset >= period - tol[..., i])
+    return np.all(inside, axis=-1)
 
 
 def safe_mask(tube: ValueTube, region: np.ndarray) -> np.ndarray:

@@ -10,8 +10,8 @@ import concurrent.futures
 import numpy as np
 
 from reachsafe.grids import GridSpec
-from reachsafe.levelset import (ACCURACY, ValueTube, area_fraction, box_mask, check_accuracy, margin_on_grid,
-                                safe_mask, solve_tube)
+from reachsafe.levelset import (ACCURACY, ValueTube, area_fraction, box_mask, check_accuracy, check_model,
+                                margin_on_grid, safe_mask, solve_tube)
 from reachsafe.spec import Spec
 from reachsafe.systems import System
 
@@ -32,6 +32,7 @@ class Resolver:
     def __init__(self, system: System, grid_spec: GridSpec, spec: Spec, horizon: int, region, progress=False,
                  accuracy: str = ACCURACY):
         grid_spec.check_covers(*region)
+        check_model(system, grid_spec.ndim)
         self.system, self.grid_spec, self.spec, self.horizon = system, grid_spec, spec, horizon
         self.grid = grid_spec.to_hj()
         self.region = box_mask(grid_spec, *region)

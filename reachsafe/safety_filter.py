@@ -35,7 +35,7 @@ class SafetyFilter:
         x_next = self.model.step(x, u_nominal, t)
         keep = self.tube.value(steps_to_go - 1, x_next) - d > self.margin
         gradient = self.tube.gradient(steps_to_go, x)
-        u_star = self.model.dynamics.optimal_control(x, -steps_to_go * self.tube.dt, gradient)
+        u_star = self.model.dynamics.optimal_control(x, t * self.tube.dt, gradient)  # forward time
         return jnp.where(keep, u_nominal, u_star)
 
     def safe_at_start(self, x0, d=0.0):

@@ -14,7 +14,7 @@ import hj_reachability as hj
 import jax
 import jax.numpy as jnp
 
-from reachsafe.errors import ReachsafeError
+from reachsafe.errors import ReachsafeError, check_finite
 
 
 class System(abc.ABC):
@@ -64,15 +64,41 @@ def rollout(system: System, policy, x0, horizon: int):
 @dataclasses.dataclass(frozen=True)
 class DiscretizedSystem(System):
     """Any continuous-time hj ``Dynamics`` under zero-order hold, integrated with ``substeps`` RK4 steps per
-    sample period; output y = x[output_dims]. This is how a user's own control-affine dynamics enter."""
+    sample period; output y = x[output_dims]. This is how a user's own control-affine dynamics enter.
+
+    Time is forward time: step t runs over [t T, (t + 1) T], as the level sets see it. ``periodic`` lists
+    ``(dimension, lo, hi)`` of angles that wrap into [lo, hi) after every step (match the grid's periodic
+    dimensions). The disturbance is 0 (level sets reject models with a disturbance)."""
 
     vector_field: hj.Dynamics
     dt: float
     output_dims: tuple[int, ...]
     substeps: int = 10
+    periodic: tuple = ()
+
+    def __post_init__(self):
+        if not isinstance(self.vector_field, hj.Dynamics):
+            raise ReachsafeError(f"vector_field must be an hj_reachability Dynamics, got "
+                                 f"{type(self.vector_field).__name__}")
+        if check_finite("dt", self.dt) <= 0:
+            raise ReachsafeError(f"dt must be positive, got {self.dt!r}")
+        dims = self.output_dims
+        if isinstance(dims, int) or not all(isinstance(d, int) and not isinstance(d, bool) and d >= 0
+                                            for d in dims) or not dims:
+            raise ReachsafeError(f"output_dims must be a non-empty sequence of state indices, got {dims!r}")
+        object.__setattr__(self, "output_dims", tuple(dims))  # a list would not hash (jit needs it static)
+        if isinstance(self.substeps, bool) or not isinstance(self.substeps, int) or self.substeps < 1:
+            raise ReachsafeError(f"substeps must be a positive integer, got {self.substeps!r}")
+        periodic = tuple(tuple(p) for p in self.periodic)
+        if any(len(p) != 3 or not p[1] < p[2] for p in periodic):
+            raise ReachsafeError(f"periodic must list (dimension, lo, hi) with lo < hi, got {self.periodic!r}")
+        object.__setattr__(self, "periodic", periodic)
 
     def step(self, x, u, t):
         h = self.dt / self.substeps
+        n_u = self.vector_field.control_space.lo.shape
+        if jnp.shape(u) != n_u:
+            raise ReachsafeError(f"the control has shape {jnp.shape(u)}, the model's control space {n_u}")
         disturbance = jnp.zeros(self.vector_field.disturbance_space.lo.shape)
 
         def f(state, time):
@@ -81,7 +107,10 @@ class DiscretizedSystem(System):
         def substep(i, state):
             return rk4(f, state, (t + i / self.substeps) * self.dt, h)
 
-        return jax.lax.fori_loop(0, self.substeps, substep, x)
+        x = jax.lax.fori_loop(0, self.substeps, substep, x)
+        for d, lo, hi in self.periodic:
+            x = x.at[d].set(lo + jnp.mod(x[d] - lo, hi - lo))
+        return x
 
     def output(self, x):
         return x[jnp.array(self.output_dims)]

@@ -4,7 +4,7 @@ the safe-set area it gains.
 Every catalog term is affine in the thrust input, so the extended vertical dynamics stay control-affine:
 terms without thrust (biases, drags) go to the drift, terms with it (gain error, ground effect, decay) to the
 control Jacobian; thrust decay makes them time-varying (time in flight = ``flight_time`` at the start of the
-horizon plus the elapsed time); an actuator lag adds the thrust state w, w' = (u - w) / tau, and a 3-D grid.
+horizon plus the forward time); an actuator lag adds the thrust state w, w' = (u - w) / tau, and a 3-D grid.
 """
 
 import hj_reachability as hj
@@ -23,19 +23,19 @@ from .study import HORIZON, X0_HI, X0_LO, quadrotor_spec
 class ExtendedQuadrotorDynamics(hj.ControlAndDisturbanceAffineDynamics):
     """z' = v, v' = f0(z, v, t) + f1(z, v, t) thrust, thrust = u or the lag state w (w' = (u - w) / tau)."""
 
-    def __init__(self, identifier, fit, horizon_time: float, flight_time: float = 0.0):
+    def __init__(self, identifier, fit, flight_time: float = 0.0):
         self.identifier, self.fit, self.model = identifier, fit, identifier.model
         self.theta = jnp.asarray(fit.theta)
         self.lag = any(e.hidden and e.name in fit.active for e in identifier.effects)
         self.tau = float(fit.theta[identifier.slices[identifier.index("actuator_lag")]][0]) if self.lag else None
-        self.horizon_time, self.flight_time = horizon_time, flight_time
+        self.flight_time = flight_time
         n = 3 if self.lag else 2
         super().__init__("max", "min", hj.sets.Box(jnp.zeros(1), jnp.ones(1)),
                          hj.sets.Box(jnp.zeros(1), jnp.zeros(1)))
         self.n = n
 
     def _acceleration(self, state, thrust, time):
-        t_flight = self.flight_time + self.horizon_time + time  # hj time runs from -horizon to 0
+        t_flight = self.flight_time + time  # forward time since the start of the horizon
         a = self.model.k * thrust + self.model.g
         for effect, sl in zip(self.identifier.effects, self.identifier.slices):
             if effect.name in self.fit.active and not effect.hidden:
@@ -68,7 +68,7 @@ def safe_set_gain(identifier, fit, d_base: float, d_extended: float, points: int
     grid2 = GridSpec(lo=(0.0, -5.0), hi=(3.0, 6.0), shape=(points, points), names=("z", "v_z"))
     model = identifier.model
     base = Resolver(VerticalQuadrotor(k=model.k, g=model.g, dt=dt), grid2, spec, horizon, (X0_LO, X0_HI))
-    dynamics = ExtendedQuadrotorDynamics(identifier, fit, horizon * dt)
+    dynamics = ExtendedQuadrotorDynamics(identifier, fit)
     extended_system = DiscretizedSystem(dynamics, dt, output_dims=(0,), substeps=2)
     if dynamics.lag:
         grid = GridSpec(lo=(0.0, -5.0, -0.35), hi=(3.0, 6.0, 1.35), shape=(points, points, lag_points),

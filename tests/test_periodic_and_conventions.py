@@ -1,0 +1,140 @@
+"""A user's own system: periodic dimensions wrap everywhere (value lookups, steps, X0 boxes), and the
+conventions the level sets rely on are checked when the model's sets are set up, not found at the solve."""
+
+import hj_reachability as hj
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import reachsafe as rs
+
+H, DT = 20, 0.05
+GRID = rs.GridSpec(lo=(-3.0, -3.0, -np.pi), hi=(3.0, 3.0, np.pi), shape=(31, 31, 24), periodic=(2,),
+                   names=("x", "y", "theta"))
+X0 = ((-2.0, -0.5, -np.pi), (-1.0, 0.5, np.pi))
+
+
+class Dubins(hj.ControlAndDisturbanceAffineDynamics):
+    """x' = v cos(theta), y' = v sin(theta), theta' = 2 u, u in [-1, 1]."""
+
+    def __init__(self, speed=1.0, control_mode="max", disturbance=0.0):
+        self.speed = speed
+        super().__init__(control_mode, "min", hj.sets.Box(-jnp.ones(1), jnp.ones(1)),
+                         hj.sets.Box(-disturbance * jnp.ones(1), disturbance * jnp.ones(1)))
+
+    def open_loop_dynamics(self, state, time):
+        return jnp.array([self.speed * jnp.cos(state[2]), self.speed * jnp.sin(state[2]), 0.0])
+
+    def control_jacobian(self, state, time):
+        return jnp.array([[0.0], [0.0], [2.0]])
+
+    def disturbance_jacobian(self, state, time):
+        return jnp.array([[1.0], [0.0], [0.0]])
+
+
+MODEL = rs.DiscretizedSystem(Dubins(), DT, output_dims=[0, 1], substeps=2, periodic=((2, -np.pi, np.pi),))
+SYSTEM = rs.DiscretizedSystem(Dubins(speed=1.15), DT, output_dims=(0, 1), substeps=2, periodic=((2, -np.pi, np.pi),))
+SPEC = rs.Spec.make(H, avoid=rs.Ball(jnp.zeros(2), jnp.asarray(0.5)))
+
+
+def problem(sets, lo, hi):
+    nominal = rs.OpenLoopUniform(lo=-jnp.ones(1), hi=jnp.ones(1), horizon=H)
+    safety_filter = rs.SafetyFilter(tube=sets.tube(0.0), model=MODEL, margin=0.01)
+    return rs.Problem(model=MODEL, environments=rs.UniformInitialStates(jnp.array(lo), jnp.array(hi), SPEC),
+                      scheme=nominal, feasible_scheme=rs.FilteredNominal(safety_filter, nominal), horizon=H)
+
+
+@pytest.fixture(scope="module")
+def sets():
+    return rs.Resolver(MODEL, GRID, SPEC, H, X0)
+
+
+def test_value_lookups_wrap_a_periodic_heading(sets):
+    tube = sets.tube(0.0)
+    for theta in (0.3, np.pi - 0.01, -np.pi + 0.01):
+        here = float(tube.value(H, jnp.array([1.6, 1.4, theta])))
+        assert np.isfinite(here)
+        for turns in (-2, 1, 3):
+            wrapped = float(tube.value(H, jnp.array([1.6, 1.4, theta + 2 * np.pi * turns])))
+            assert wrapped == pytest.approx(here, abs=1e-9)
+    assert float(tube.value(H, jnp.array([3.5, 0.0, 0.0]))) == -np.inf  # off a non-periodic edge: unsafe
+
+
+def test_steps_wrap_the_heading():
+    x = jnp.array([0.0, 0.0, np.pi - 0.01])
+    for _ in range(5):
+        x = MODEL.step(x, jnp.ones(1), 0)
+        assert -np.pi <= float(x[2]) < np.pi
+
+
+def test_a_problem_shifted_by_two_pi_gives_the_same_estimates_and_sets(sets):
+    shifted_x0 = ((X0[0][0], X0[0][1], X0[0][2] + 2 * np.pi), (X0[1][0], X0[1][1], X0[1][2] + 2 * np.pi))
+    shifted_sets = rs.Resolver(MODEL, GRID, SPEC, H, shifted_x0)
+    assert np.array_equal(shifted_sets.region, sets.region)
+    assert np.array_equal(shifted_sets.safe_set(0.0), sets.safe_set(0.0))
+    original = rs.estimate_spec(problem(sets, *X0), SYSTEM, n=300, seed=2)
+    shifted = rs.estimate_spec(problem(sets, *shifted_x0), SYSTEM, n=300, seed=2)
+    assert original.system_violations > 0
+    np.testing.assert_allclose(shifted.distances, original.distances, atol=1e-9)
+    assert [w.index for w in shifted.witnesses] == [w.index for w in original.witnesses]
+    ssm = [rs.estimate_ssm(problem(sets, *box), SYSTEM, n=300, seed=2, feasible_only=True).value
+           for box in (X0, shifted_x0)]
+    assert ssm[0] == pytest.approx(ssm[1], abs=1e-9)
+
+
+def test_conventions_are_checked_when_the_sets_are_set_up():
+    with pytest.raises(rs.ReachsafeError, match="control_mode='min'"):
+        rs.Resolver(rs.DiscretizedSystem(Dubins(control_mode="min"), DT, (0, 1)), GRID, SPEC, H, X0)
+    with pytest.raises(rs.ReachsafeError, match="has a disturbance"):
+        rs.Resolver(rs.DiscretizedSystem(Dubins(disturbance=0.2), DT, (0, 1)), GRID, SPEC, H, X0)
+    with pytest.raises(rs.ReachsafeError, match=r"output_dims \(0, 5\) must lie in 0..2"):
+        rs.Resolver(rs.DiscretizedSystem(Dubins(), DT, (0, 5)), GRID, SPEC, H, X0)
+    assert MODEL.output_dims == (0, 1) and hash(MODEL)  # a list is taken as a tuple: the model stays hashable
+    with pytest.raises(rs.ReachsafeError, match="output_dims must be a non-empty sequence"):
+        rs.DiscretizedSystem(Dubins(), DT, 0)
+    with pytest.raises(rs.ReachsafeError, match="more than one period"):
+        rs.Resolver(MODEL, GRID, SPEC, H, ((-2.0, -0.5, -4.0), (-1.0, 0.5, 4.0)))
+
+
+def test_a_wrongly_sized_nominal_control_is_refused(sets):
+    safety_filter = rs.SafetyFilter(tube=sets.tube(0.0), model=MODEL, margin=0.01)
+    with pytest.raises(rs.ReachsafeError, match=r"nominal controls have shape \(2,\)"):
+        rs.FilteredNominal(safety_filter, rs.OpenLoopUniform(lo=-jnp.ones(2), hi=jnp.ones(2), horizon=H))
+
+
+class Descent(hj.ControlAndDisturbanceAffineDynamics):
+    """x' = -1 for the first 0.5 s of the horizon, +1 after (no control): down first, then up."""
+
+    def __init__(self):
+        super().__init__("max", "min", hj.sets.Box(jnp.zeros(1), jnp.zeros(1)), hj.sets.Box(jnp.zeros(1),
+                                                                                            jnp.zeros(1)))
+
+    def open_loop_dynamics(self, state, time):
+        return jnp.where(time < 0.5, -1.0, 1.0) * jnp.ones(1)
+
+    def control_jacobian(self, state, time):
+        return jnp.zeros((1, 1))
+
+    def disturbance_jacobian(self, state, time):
+        return jnp.zeros((1, 1))
+
+
+def test_time_is_forward_time_in_the_solve_and_in_the_step():
+    """Avoid x < 0 while x falls for 0.5 s and then rises: in forward time the lowest point is x0 - 0.5, so the
+    safe set is x0 >= 0.5 (read backward it would be x0 >= 0), and the model's own steps agree with it."""
+    system = rs.DiscretizedSystem(Descent(), 0.01, (0,), substeps=1)
+    spec = rs.Spec.make(100, avoid=rs.Complement(rs.Box(jnp.array([0.0]), jnp.array([3.0]))))
+    grid = rs.GridSpec(lo=(-2.0,), hi=(4.0,), shape=(241,))
+    sets = rs.Resolver(system, grid, spec, 100, ((-1.0,), (2.5,)))
+    tube = sets.tube(0.0)
+    for x0 in (0.3, 0.45, 0.55, 0.8):
+        states, _ = rs.rollout(system, lambda x, t: jnp.zeros(1), jnp.array([x0]), 100)
+        lowest = float(jnp.min(states))
+        assert lowest == pytest.approx(x0 - 0.5, abs=0.011)
+        assert float(tube.value(100, jnp.array([x0]))) == pytest.approx(lowest, abs=0.02)
+
+
+def test_jit_of_a_rollout_on_a_user_system():
+    ys = jax.jit(lambda x0: rs.rollout(MODEL, lambda x, t: jnp.zeros(1), x0, 3)[0])(jnp.array([0.0, 0.0, 3.1]))
+    assert ys.shape == (4, 3) and np.all(np.abs(np.asarray(ys[:, 2])) <= np.pi)
