@@ -14,6 +14,7 @@ from reachsafe.metric import (Estimate, Witness, eps_for, estimate_spec, estimat
                               exceedance, sample_count)
 from reachsafe.checkpoint import Checkpoint
 from reachsafe.executors import Workers
+from reachsafe.plotting import area_curve_figure, slice_figure
 from reachsafe.oracles import CallableOracle, JaxOracle, Oracle, Policy, Simulator, as_oracle
 from reachsafe.resolve import Resolver
 from reachsafe.safety_filter import SafetyFilter
@@ -28,8 +29,8 @@ __all__ = [
     "Empty", "Environment", "EnvironmentDistribution", "Estimate", "FilteredNominal", "GridSpec", "JaxOracle",
     "LinearSystem", "OpenLoopUniform", "Oracle", "Policy", "Problem", "ReachsafeError", "Replay", "Resolver",
     "SafetyFilter", "Set", "Simulator", "Spec", "Study", "StudyResult", "System", "UniformInitialStates", "Union",
-    "ValueTube", "Whole", "Witness", "Workers", "area_fraction", "as_oracle", "box_mask", "contained", "contract",
-    "draw", "eps_for", "estimate_spec", "estimate_spec_informative", "estimate_ssm", "exceedance", "inflate",
-    "load_grid", "output_distance", "register_case", "rk4", "rollout", "run_study", "safe_mask", "sample_count",
-    "solve_tube", "solver_compilations", "spec_distance",
+    "ValueTube", "Whole", "Witness", "Workers", "area_curve_figure", "area_fraction", "as_oracle", "box_mask",
+    "contained", "contract", "draw", "eps_for", "estimate_spec", "estimate_spec_informative", "estimate_ssm",
+    "exceedance", "inflate", "load_grid", "output_distance", "register_case", "rk4", "rollout", "run_study",
+    "safe_mask", "sample_count", "slice_figure", "solve_tube", "solver_compilations", "spec_distance",
 ]

@@ -18,9 +18,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from reachsafe.checkpoint import Checkpoint
-from reachsafe.controllers import Replay
+from reachsafe.controllers import FilteredNominal, Replay
 from reachsafe.errors import ReachsafeError, check_positive_int, check_probability
 from reachsafe.oracles import Batch, OracleRun, as_oracle
+from reachsafe.safety_filter import overrides as safety_filter_overrides
 from reachsafe.sampling import Draws, Problem, draw
 from reachsafe.spec import output_distance, spec_distance
 
@@ -80,6 +81,8 @@ class Estimate:
         system_violations: accepted samples whose system trajectory violates phi(e).
         oracle_failures: executions that failed (counted as violations); failure_messages: their reasons.
         witnesses: the samples behind the estimate, largest distance first.
+        filter_overrides, edge_overrides: for safety-filtered controllers, the model steps where the filter
+            overrode the nominal control, and those where it did so because the look-ahead left the grid.
     """
 
     metric: str
@@ -96,6 +99,8 @@ class Estimate:
     oracle_failures: int
     failure_messages: tuple
     witnesses: tuple
+    filter_overrides: int = 0
+    edge_overrides: int = 0
 
     def summary(self, max_witnesses: int = 50) -> dict:
         """JSON-ready description (witnesses truncated to ``max_witnesses``)."""
@@ -105,6 +110,7 @@ class Estimate:
             "rejections": self.rejections, "max_tries": self.max_tries,
             "system_violations": self.system_violations, "oracle_failures": self.oracle_failures,
             "failure_messages": list(self.failure_messages[:10]), "n_witnesses": len(self.witnesses),
+            "filter_overrides": self.filter_overrides, "edge_overrides": self.edge_overrides,
             "witnesses": [dataclasses.asdict(w) for w in self.witnesses[:max_witnesses]],
         }
 
@@ -262,13 +268,23 @@ def _estimate(metric, problem, system, seed, n, eps, beta, d_schedule=None, chec
                               scenario={k: np.asarray(v[i]).tolist() for k, v in scenarios.items()},
                               drawn_for=float(drawn_for[i]))
                       for i in order)
+    filtered, at_edge = 0, 0
+    scheme = problem.candidates if feasible else problem.scheme
+    if isinstance(scheme, FilteredNominal):
+        for p in parts:
+            keep = np.asarray(p.draws.accepted)
+            hit, edge = safety_filter_overrides(scheme.safety_filter, problem.horizon, jnp.asarray(p.draws.envs.x0),
+                                                jnp.asarray(p.draws.params), jnp.asarray(p.draws.model_controls),
+                                                jnp.asarray(p.draws.d))
+            filtered += int(np.count_nonzero(np.asarray(hit)[keep]))
+            at_edge += int(np.count_nonzero(np.asarray(edge)[keep]))
     return Estimate(
         metric=metric, value=float(distances.max(initial=0.0)), n_samples=int(n), eps=eps, beta=beta,
         seed=int(seed), distances=distances, null_controllers=int(np.count_nonzero(~accepted)),
         rejections=int(np.sum(np.maximum(tries - accepted, 0))), max_tries=int(tries.max(initial=0)),
         system_violations=int(np.count_nonzero(violations)), oracle_failures=int(np.count_nonzero(failed)),
         failure_messages=tuple(f for f, a in zip(failures, accepted) if f is not None and a),
-        witnesses=witnesses)
+        witnesses=witnesses, filter_overrides=filtered, edge_overrides=at_edge)
 
 
 def estimate_ssm(problem: Problem, system, *, n=None, eps=None, beta=None, seed: int = 0,

@@ -1,16 +1,65 @@
-"""Figures computed from results, for any study: the area of E_spec(d) against d, and layout helpers that the
-case packages' own figures use."""
+"""Figures computed from results, for any system and study: 2-D slices of E_spec(d) with witnesses and
+trajectories, the area of E_spec(d) against d, and layout helpers that the case packages' own figures use."""
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.lines import Line2D
+
+from reachsafe.errors import ReachsafeError
+from reachsafe.levelset import margin_on_grid
 
 def figure_grid(ncols: int = 1, width: float = 6.2, height: float = 5.2):
     """A row of ``ncols`` axes: (figure, list of axes)."""
     fig, axes = plt.subplots(1, ncols, figsize=(width * ncols, height), squeeze=False)
     return fig, list(axes[0])
+
+
+def slice_figure(sets, distances, dims=(0, 1), at=None, witnesses=(), trajectories=(), title=None):
+    """E_spec(d) of any model on a 2-D slice: for each d in ``distances`` (name -> d), the zero level set of
+    the re-solved V_H in state dimensions ``dims`` with the others fixed at the nodes nearest ``at`` (a full
+    state; default: the middle of the region); the spec's failure set (grey), the region X0 (dashed), the
+    initial states of ``witnesses`` and the ``trajectories`` (arrays (T, n_x)), projected on the slice.
+    ``sets`` is a ``reachsafe.Resolver``."""
+    grid = sets.grid_spec
+    axes = grid.axes()
+    i, j = dims
+    if not (0 <= i < grid.ndim and 0 <= j < grid.ndim and i != j):
+        raise ReachsafeError(f"dims {dims} must be two different state dimensions of the {grid.ndim}-D grid")
+    centre = np.array([a[np.flatnonzero(np.any(sets.region, axis=tuple(k for k in range(grid.ndim) if k != n)))]
+                       .mean() for n, a in enumerate(axes)])
+    at = centre if at is None else np.asarray(at, dtype=float)
+    index = tuple(slice(None) if n in dims else int(np.argmin(np.abs(axes[n] - at[n]))) for n in range(grid.ndim))
+    names = grid.names or tuple(f"x{n}" for n in range(grid.ndim))
+    fig, (ax,) = figure_grid(1, 6.4, 5.4)
+    margin = np.asarray(margin_on_grid(sets.spec, sets.system, sets.grid))[index]
+    if i > j:
+        margin = margin.T
+    ax.contourf(axes[i], axes[j], margin.T, levels=[-np.inf, 0.0], colors=["0.85"])
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    handles = [Line2D([], [], color="0.6", lw=6, label="failure set (margin <= 0)")]
+    region = sets.region[index].T if i < j else sets.region[index]
+    ax.contour(axes[i], axes[j], region.astype(float), levels=[0.5], colors="0.3", linestyles="--", linewidths=0.8)
+    for k, (label, d) in enumerate(distances.items()):
+        values = np.asarray(sets.tube(d).values[-1])[index]
+        values = values.T if i < j else values
+        colour = colours[k % len(colours)]
+        ax.contour(axes[i], axes[j], values, levels=[0.0], colors=colour, linewidths=1.8)
+        handles.append(Line2D([], [], color=colour, lw=1.8, label=f"boundary of $E_{{spec}}$({label}: d = {d:.3g})"))
+    if len(witnesses):
+        x0 = np.array([w.x0 for w in witnesses])
+        ax.scatter(x0[:, i], x0[:, j], s=9, color="k", zorder=5)
+        handles.append(Line2D([], [], color="k", marker="o", ls="", ms=3, label=f"witnesses ({len(x0)})"))
+    for trajectory in trajectories:
+        trajectory = np.asarray(trajectory)
+        ax.plot(trajectory[:, i], trajectory[:, j], color="k", lw=0.8, alpha=0.7)
+    fixed = ", ".join(f"{names[n]} = {axes[n][index[n]]:.3g}" for n in range(grid.ndim) if n not in dims)
+    ax.set(xlabel=names[i], ylabel=names[j], title=title or (f"slice at {fixed}" if fixed else "safe sets"))
+    ax.legend(handles=handles, fontsize=7.5, loc="best", framealpha=0.9)
+    fig.tight_layout()
+    return fig
 
 
 def area_curve_figure(result):

@@ -7,11 +7,14 @@ the switch looks one step ahead: keep u_nom iff V_{j-1}(x+(u_nom)) > margin, wit
 zero-order-hold step. Off the grid V is -inf, so the optimal control is used there.
 """
 
+import functools
+
+import jax
 import jax.numpy as jnp
 from flax import struct
 
 from reachsafe.levelset import ValueTube
-from reachsafe.systems import System
+from reachsafe.systems import System, rollout
 
 
 @struct.dataclass
@@ -41,3 +44,21 @@ class SafetyFilter:
     def safe_at_start(self, x0, d=0.0):
         """True iff x0 lies in the model's safe set of phi(e; d), V_H(x0) - d >= 0."""
         return self.tube.value(self.tube.horizon, x0) - d >= 0
+
+
+@functools.partial(jax.jit, static_argnames=("horizon",))
+def overrides(safety_filter: SafetyFilter, horizon: int, x0s, nominal, controls, d):
+    """Where the filter overrode the nominal control on the model's trajectories, and where it did so because
+    the look-ahead state left the grid's domain (its value is -inf there: the edge acts as a wall, not the
+    spec). ``x0s`` (N, n_x), ``nominal`` and ``controls`` (N, H, n_u); returns two (N, H) bool arrays."""
+    model, tube = safety_filter.model, safety_filter.tube
+
+    def one(x0, u_nominal, u):
+        xs, _ = rollout(model, lambda x, t: u[t], x0, horizon)
+        steps = jnp.arange(horizon)
+        x_next = jax.vmap(model.step)(xs[:-1], u_nominal, steps)
+        off_domain = ~jax.vmap(lambda x: tube._onto_domain(x)[1])(x_next)
+        overridden = jnp.any(u != u_nominal, axis=-1)
+        return overridden, overridden & off_domain
+
+    return jax.vmap(one)(x0s, nominal, controls)

@@ -34,6 +34,8 @@ METRICS = {
 """Metric name -> (timing stage, estimator): d^a and d^a2 (SSM, eq. ``sim_metric:naive``), d^b (SPEC, Algorithm
 1) and its running-max variant."""
 CURVE_POINTS = 101
+EDGE_SHARE = 0.1
+"""Share of safety-filter overrides caused by the grid's domain edge above which a study warns."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,6 +136,9 @@ class StudyResult:
         for name, est in self.estimates.items():
             if est.oracle_failures:
                 notes.append(f"{name}: {est.oracle_failures} system executions failed and count as violations")
+            if est.edge_overrides > EDGE_SHARE * est.filter_overrides:
+                notes.append(f"{name}: {est.edge_overrides} of {est.filter_overrides} safety-filter overrides were "
+                             "caused by the grid's domain edge, not the spec: extend the grid")
         return notes
 
     def to_json(self, max_witnesses: int = 100) -> dict:

@@ -138,3 +138,16 @@ def test_time_is_forward_time_in_the_solve_and_in_the_step():
 def test_jit_of_a_rollout_on_a_user_system():
     ys = jax.jit(lambda x0: rs.rollout(MODEL, lambda x, t: jnp.zeros(1), x0, 3)[0])(jnp.array([0.0, 0.0, 3.1]))
     assert ys.shape == (4, 3) and np.all(np.abs(np.asarray(ys[:, 2])) <= np.pi)
+
+
+def test_filter_overrides_caused_by_the_domain_edge_are_counted(sets):
+    """Off the grid the value is -inf, so near the edge the filter acts although the obstacle is far away:
+    on a grid that barely covers X0 many overrides are the edge's, on the roomy one far fewer."""
+    tight = rs.GridSpec(lo=(-2.4, -2.4, -np.pi), hi=(2.4, 2.4, np.pi), shape=(41, 41, 24), periodic=(2,))
+    tight_sets = rs.Resolver(MODEL, tight, SPEC, H, X0)
+    counts = {}
+    for name, s in (("roomy", sets), ("tight", tight_sets)):
+        est = rs.estimate_spec(problem(s, *X0), SYSTEM, n=200, seed=1)
+        assert 0 <= est.edge_overrides <= est.filter_overrides
+        counts[name] = est.edge_overrides / max(est.filter_overrides, 1)
+    assert counts["tight"] > 0.3 and counts["tight"] > 2 * counts["roomy"]
