@@ -19,7 +19,7 @@ from reachsafe.oracles import CallableOracle, JaxOracle, Oracle, Policy, Simulat
 from reachsafe.resolve import Resolver
 from reachsafe.safety_filter import SafetyFilter
 from reachsafe.sampling import Environment, EnvironmentDistribution, Problem, UniformInitialStates, draw
-from reachsafe.spec import (Ball, Box, Complement, Empty, Set, Spec, Union, Whole, contract, inflate,
+from reachsafe.spec import (Ball, Box, Complement, Empty, Moving, Set, Spec, Union, Whole, contract, inflate,
                             output_distance, spec_distance)
 from reachsafe.study import CaseEntry, Study, StudyResult, register_case, run_study
 from reachsafe.systems import DiscretizedSystem, LinearSystem, System, rk4, rollout
@@ -27,10 +27,10 @@ from reachsafe.systems import DiscretizedSystem, LinearSystem, System, rk4, roll
 __all__ = [
     "Ball", "Box", "CallableOracle", "CaseEntry", "Checkpoint", "Complement", "ControlScheme", "DiscretizedSystem",
     "Empty", "Environment", "EnvironmentDistribution", "Estimate", "FilteredNominal", "GridSpec", "JaxOracle",
-    "LinearSystem", "OpenLoopUniform", "Oracle", "Policy", "Problem", "ReachsafeError", "Replay", "Resolver",
-    "SafetyFilter", "Set", "Simulator", "Spec", "Study", "StudyResult", "System", "UniformInitialStates", "Union",
-    "ValueTube", "Whole", "Witness", "Workers", "area_curve_figure", "area_fraction", "as_oracle", "box_mask",
-    "contained", "contract", "draw", "eps_for", "estimate_spec", "estimate_spec_informative", "estimate_ssm",
-    "exceedance", "inflate", "load_grid", "output_distance", "register_case", "rk4", "rollout", "run_study",
-    "safe_mask", "sample_count", "slice_figure", "solve_tube", "solver_compilations", "spec_distance",
+    "LinearSystem", "Moving", "OpenLoopUniform", "Oracle", "Policy", "Problem", "ReachsafeError", "Replay",
+    "Resolver", "SafetyFilter", "Set", "Simulator", "Spec", "Study", "StudyResult", "System", "UniformInitialStates",
+    "Union", "ValueTube", "Whole", "Witness", "Workers", "area_curve_figure", "area_fraction", "as_oracle",
+    "box_mask", "contained", "contract", "draw", "eps_for", "estimate_spec", "estimate_spec_informative",
+    "estimate_ssm", "exceedance", "inflate", "load_grid", "output_distance", "register_case", "rk4", "rollout",
+    "run_study", "safe_mask", "sample_count", "slice_figure", "solve_tube", "solver_compilations", "spec_distance",
 ]

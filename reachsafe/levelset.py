@@ -131,13 +131,16 @@ def _forward_time(dynamics: hj.Dynamics, offset: float) -> _ForwardTime:
 
 
 def margin_on_grid(spec: Spec, system: System, grid: hj.Grid):
-    """The spec margin l(x) = min(h(Cx, A), -h(Cx, R)) at every grid node (time-invariant specs only)."""
-    if not (bool(jnp.all(spec.avoid_active)) and bool(jnp.all(spec.reach_active))):
-        raise ReachsafeError("level sets need a time-invariant spec (avoid and reach sets active at every time)")
+    """The spec margin l(x, t) = min(h(Cx, A(t)), -h(Cx, R(t))) at every grid node: one array of
+    ``grid.shape`` for a time-invariant spec, else (H+1, *grid.shape) for t = 0..H (+inf where no set applies).
+    A NaN margin (a set that cannot be evaluated) is an error."""
     flat = grid.states.reshape(-1, grid.ndim)
     ys = jax.vmap(system.output)(flat)
-    margins = jax.vmap(lambda y: spec.margin(y, 0))(ys)
-    return margins.reshape(grid.shape)
+    steps = [0] if spec.time_invariant else range(spec.horizon + 1)
+    margins = jnp.stack([jax.vmap(lambda y: spec.margin(y, t))(ys).reshape(grid.shape) for t in steps])
+    if bool(jnp.any(jnp.isnan(margins))):
+        raise ReachsafeError("the spec's signed distances are NaN at some grid nodes")
+    return margins[0] if spec.time_invariant else margins
 
 
 _SOLVING = threading.local()
@@ -169,23 +172,50 @@ def check_accuracy(accuracy: str) -> str:
 
 def solve_tube(system: System, grid: hj.Grid, target, horizon: int, progress: bool = False,
                accuracy: str = ACCURACY) -> ValueTube:
-    """Backward reachable tube of ``{target < 0}`` for ``system.dynamics`` over ``horizon`` steps of
-    ``system.dt``; ``target`` is l on the grid (array of ``grid.shape``), typically ``margin_on_grid``.
+    """Value tube of the spec whose margin on the grid is ``target`` (``margin_on_grid``) for
+    ``system.dynamics`` over ``horizon`` steps of ``system.dt``.
+
+    A time-invariant margin (``grid.shape``) gives the backward reachable tube of {l < 0} (hj's
+    ``backwards_reachable_tube``: the margin is checked continuously). A time-varying one ((H+1, *grid.shape):
+    moving sets, reach or avoid windows, a reach target at t = H) is solved step by step as the paper's
+    discrete-time spec reads: V_0 = l(., H), and V_j = min(S(V_{j-1}), l(., H - j)) with S one control period
+    of the max-control HJ equation, so the margin is checked at the control instants. Margins where no set
+    applies (+inf) are capped just above the largest finite one.
 
     The hj solver is jitted with the dynamics as a static argument hashed by identity: calls with the same
     system and grid but a new ``target`` reuse the compiled solver. ``accuracy`` is hj's preset (``ACCURACIES``)."""
-    settings = hj.SolverSettings.with_accuracy(
-        check_accuracy(accuracy), hamiltonian_postprocessor=hj.solver.backwards_reachable_tube)
-    times = -system.dt * jnp.arange(horizon + 1, dtype=float)
+    target = jnp.asarray(target, dtype=float)
     dynamics = _forward_time(system.dynamics, float(horizon * system.dt))
     _SOLVING.active = True
     try:
-        values = hj.solve(settings, dynamics, grid, times, jnp.asarray(target, dtype=float), progress_bar=progress)
+        if target.ndim == grid.ndim:
+            settings = hj.SolverSettings.with_accuracy(
+                check_accuracy(accuracy), hamiltonian_postprocessor=hj.solver.backwards_reachable_tube)
+            times = -system.dt * jnp.arange(horizon + 1, dtype=float)
+            values = hj.solve(settings, dynamics, grid, times, target, progress_bar=progress)
+        else:
+            values = _solve_stepwise(dynamics, grid, target, horizon, system.dt, check_accuracy(accuracy))
     finally:
         _SOLVING.active = False
     if not bool(jnp.all(jnp.isfinite(values))):
         raise ReachsafeError("the level-set solve produced non-finite values; check the target and the grid")
     return ValueTube(grid=grid, values=values, gradients=_gradients(grid, values), dt=system.dt)
+
+
+def _solve_stepwise(dynamics, grid, margins, horizon: int, dt: float, accuracy: str):
+    """V_j = min(S(V_{j-1}), l_{H-j}) for j = 1..H from V_0 = l_H (see ``solve_tube``)."""
+    if margins.shape[0] != horizon + 1:
+        raise ReachsafeError(f"the spec has {margins.shape[0] - 1} steps, the level sets {horizon}")
+    finite = margins[jnp.isfinite(margins)]
+    if finite.size == 0:
+        raise ReachsafeError("the spec constrains nothing on the grid: no avoid or reach set applies anywhere")
+    margins = jnp.clip(margins, float(finite.min()) - 1.0, float(finite.max()) + 1.0)
+    settings = hj.SolverSettings.with_accuracy(accuracy)
+    values = [margins[horizon]]
+    for j in range(1, horizon + 1):
+        step = hj.solve(settings, dynamics, grid, jnp.array([-(j - 1) * dt, -j * dt]), values[-1], progress_bar=False)
+        values.append(jnp.minimum(step[-1], margins[horizon - j]))
+    return jnp.stack(values)
 
 
 @jax.jit

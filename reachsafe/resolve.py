@@ -9,6 +9,7 @@ import concurrent.futures
 
 import numpy as np
 
+from reachsafe.errors import ReachsafeError
 from reachsafe.grids import GridSpec
 from reachsafe.levelset import (ACCURACY, ValueTube, area_fraction, box_mask, check_accuracy, check_model,
                                 margin_on_grid, safe_mask, solve_tube)
@@ -22,7 +23,7 @@ class Resolver:
     Args:
         system: the model (or, in experiments, the system with known dynamics).
         grid_spec: the grid; it must cover the region of interest ``[lo, hi]`` (X0) with margin.
-        spec: the time-invariant spec phi.
+        spec: the spec phi (time-invariant, or with moving sets and reach/avoid windows).
         horizon: H control steps of ``system.dt``.
         region: (lo, hi) of X0, where areas are measured.
         progress: show hj_reachability's progress bar.
@@ -33,6 +34,8 @@ class Resolver:
                  accuracy: str = ACCURACY):
         grid_spec.check_covers(*region)
         check_model(system, grid_spec.ndim)
+        if spec.horizon != horizon:
+            raise ReachsafeError(f"the spec has a horizon of {spec.horizon} steps, the level sets {horizon}")
         self.system, self.grid_spec, self.spec, self.horizon = system, grid_spec, spec, horizon
         self.grid = grid_spec.to_hj()
         self.region = box_mask(grid_spec, *region)

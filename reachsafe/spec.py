@@ -24,11 +24,17 @@ from reachsafe.errors import ReachsafeError, check_finite
 
 
 class Set(abc.ABC):
-    """A subset of the output space, given by its signed distance function."""
+    """A subset of the output space, possibly moving with time, given by its signed distance function."""
 
     @abc.abstractmethod
-    def signed_distance(self, y):
-        """h(y, K) for one output ``y`` of shape (n_y,): positive outside K, negative inside."""
+    def signed_distance(self, y, t=0):
+        """h(y, K(t)) for one output ``y`` of shape (n_y,) at step index ``t``: positive outside K(t), negative
+        inside."""
+
+    @property
+    def time_varying(self) -> bool:
+        """True if the set moves with t."""
+        return False
 
 
 @struct.dataclass
@@ -38,7 +44,7 @@ class Box(Set):
     lo: jax.Array
     hi: jax.Array
 
-    def signed_distance(self, y):
+    def signed_distance(self, y, t=0):
         excess = jnp.maximum(self.lo - y, y - self.hi)
         outside = jnp.sqrt(jnp.sum(jnp.maximum(excess, 0.0) ** 2))
         return jnp.where(jnp.any(excess > 0), outside, jnp.max(excess))
@@ -51,7 +57,7 @@ class Ball(Set):
     center: jax.Array
     radius: jax.Array
 
-    def signed_distance(self, y):
+    def signed_distance(self, y, t=0):
         return jnp.linalg.norm(y - self.center) - self.radius
 
 
@@ -61,8 +67,12 @@ class Complement(Set):
 
     inner: Set
 
-    def signed_distance(self, y):
-        return -self.inner.signed_distance(y)
+    def signed_distance(self, y, t=0):
+        return -self.inner.signed_distance(y, t)
+
+    @property
+    def time_varying(self) -> bool:
+        return self.inner.time_varying
 
 
 @struct.dataclass
@@ -72,15 +82,19 @@ class Union(Set):
 
     members: tuple
 
-    def signed_distance(self, y):
-        return jnp.min(jnp.stack([m.signed_distance(y) for m in self.members]))
+    def signed_distance(self, y, t=0):
+        return jnp.min(jnp.stack([m.signed_distance(y, t) for m in self.members]))
+
+    @property
+    def time_varying(self) -> bool:
+        return any(m.time_varying for m in self.members)
 
 
 @struct.dataclass
 class Empty(Set):
     """The empty set: h = +inf everywhere."""
 
-    def signed_distance(self, y):
+    def signed_distance(self, y, t=0):
         return jnp.asarray(jnp.inf)
 
 
@@ -88,7 +102,7 @@ class Empty(Set):
 class Whole(Set):
     """The whole output space: h = -inf everywhere."""
 
-    def signed_distance(self, y):
+    def signed_distance(self, y, t=0):
         return jnp.asarray(-jnp.inf)
 
 
@@ -99,8 +113,12 @@ class Inflated(Set):
     inner: Set
     d: jax.Array
 
-    def signed_distance(self, y):
-        return self.inner.signed_distance(y) - self.d
+    def signed_distance(self, y, t=0):
+        return self.inner.signed_distance(y, t) - self.d
+
+    @property
+    def time_varying(self) -> bool:
+        return self.inner.time_varying
 
 
 @struct.dataclass
@@ -110,8 +128,28 @@ class Contracted(Set):
     inner: Set
     d: jax.Array
 
-    def signed_distance(self, y):
-        return self.inner.signed_distance(y) + self.d
+    def signed_distance(self, y, t=0):
+        return self.inner.signed_distance(y, t) + self.d
+
+    @property
+    def time_varying(self) -> bool:
+        return self.inner.time_varying
+
+
+@struct.dataclass
+class Moving(Set):
+    """``inner`` translated by ``velocity`` per step: K(t) = inner + t * velocity (a moving obstacle or target;
+    ``velocity`` in output units per control step)."""
+
+    inner: Set
+    velocity: jax.Array
+
+    def signed_distance(self, y, t=0):
+        return self.inner.signed_distance(y - t * self.velocity, t)
+
+    @property
+    def time_varying(self) -> bool:
+        return True
 
 
 def inflate(avoid: Set, d) -> Set:
@@ -177,8 +215,14 @@ class Spec:
 
     def margin(self, y, t):
         """Margin ``min(h(y, A(t)), -h(y, R(t)))`` of one output ``y`` (n_y,) at time index ``t``."""
-        return jnp.minimum(jnp.where(self.avoid_active[t], self.avoid.signed_distance(y), jnp.inf),
-                           jnp.where(self.reach_active[t], -self.reach.signed_distance(y), jnp.inf))
+        return jnp.minimum(jnp.where(self.avoid_active[t], self.avoid.signed_distance(y, t), jnp.inf),
+                           jnp.where(self.reach_active[t], -self.reach.signed_distance(y, t), jnp.inf))
+
+    @property
+    def time_invariant(self) -> bool:
+        """True if the same sets apply at every step (no window, nothing moving)."""
+        return (bool(jnp.all(self.avoid_active)) and bool(jnp.all(self.reach_active))
+                and not self.avoid.time_varying and not self.reach.time_varying)
 
     def margins(self, ys):
         """Per-time margins, shape (H+1,), of the outputs ``ys`` (H+1, n_y)."""

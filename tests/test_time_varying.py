@@ -1,0 +1,142 @@
+"""Level sets for the paper's whole spec class: reach targets at the final time, moving sets, windows; checked
+against closed forms and grid refinement, and used by the safety filter."""
+
+import hj_reachability as hj
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import reachsafe as rs
+
+
+class Affine(hj.ControlAndDisturbanceAffineDynamics):
+    """x' = drift + B u with u in [-1, 1]^m (time-invariant)."""
+
+    def __init__(self, drift, B):
+        self.drift, self.B = jnp.asarray(drift, dtype=float), jnp.asarray(B, dtype=float)
+        m = self.B.shape[1]
+        super().__init__("max", "min", hj.sets.Box(-jnp.ones(m), jnp.ones(m)), hj.sets.Box(jnp.zeros(1),
+                                                                                             jnp.zeros(1)))
+
+    def open_loop_dynamics(self, state, time):
+        return self.drift @ jnp.concatenate([state, jnp.ones(1)])
+
+    def control_jacobian(self, state, time):
+        return self.B
+
+    def disturbance_jacobian(self, state, time):
+        return jnp.zeros((len(state), 1))
+
+
+def test_reach_a_moving_target_at_the_final_time_matches_the_closed_form():
+    """x' = u, |u| <= 1, reach |x - c(H)| < 0.2 at t = H = 1 s with the target moving at 0.5 m/s: the set is
+    |x0 - 0.5| < 1.2 exactly."""
+    dt, H = 0.02, 50
+    system = rs.DiscretizedSystem(Affine([[0.0, 0.0]], [[1.0]]), dt, (0,), substeps=1)
+    target = rs.Moving(rs.Ball(jnp.zeros(1), jnp.asarray(0.2)), jnp.array([0.5 * dt]))
+    spec = rs.Spec.make(H, reach=target, reach_times=[H])
+    grid = rs.GridSpec(lo=(-3.0,), hi=(4.0,), shape=(281,))
+    sets = rs.Resolver(system, grid, spec, H, ((-2.0,), (3.0,)))
+    x = grid.axes()[0]
+    safe = sets.safe_set(0.0)
+    exact = np.abs(x - 0.5) < 1.2
+    region = sets.region
+    assert np.all(safe[region & (np.abs(x - 0.5) < 1.2 - 0.03)]) and not np.any(safe[np.abs(x - 0.5) > 1.2 + 0.03])
+    assert rs.area_fraction(safe, region) == pytest.approx(rs.area_fraction(exact, region), abs=0.01)
+    shrunk = sets.safe_set(0.1)  # the target contracted by d = 0.1
+    assert rs.area_fraction(shrunk, region) == pytest.approx(rs.area_fraction(np.abs(x - 0.5) < 1.1, region),
+                                                             abs=0.01)
+
+
+def min_time_to_origin(x, v):
+    """Double integrator x'' = u, |u| <= 1: minimum time to the origin (bang-bang, one switch)."""
+    above = x + v * np.abs(v) / 2 > 0
+    return np.where(above, v + 2 * np.sqrt(np.maximum(v ** 2 / 2 + x, 0)),
+                    -v + 2 * np.sqrt(np.maximum(v ** 2 / 2 - x, 0)))
+
+
+def reach_at_time(X, V, T, half, directions=720):
+    """Exact reference: (x0, v0) from which x'' = u, |u| <= 1 can be in the box |x|, |v| <= half at time T.
+    x(T) = x0 + v0 T + int (T - s) u ds, v(T) = v0 + int u ds, and the set K of (int (T - s) u, int u) is
+    convex with support function h_K(a, b) = int_0^T |a tau + b| dtau; the shifted box meets K iff no
+    direction separates them."""
+    angles = np.linspace(0, 2 * np.pi, directions, endpoint=False)
+    a, b = np.cos(angles), np.sin(angles)
+
+    def F(tau):
+        return a * tau ** 2 / 2 + b * tau
+    with np.errstate(divide="ignore", invalid="ignore"):
+        root = np.where(a != 0, -b / a, -1.0)
+    r = np.clip(root, 0, T)
+    support = np.where((root > 0) & (root < T), np.abs(F(r)) + np.abs(F(T) - F(r)), np.abs(F(T)))
+    lowest = a * -(X + V * T)[..., None] + b * -V[..., None] - half * (np.abs(a) + np.abs(b))
+    return np.all(support >= lowest, axis=-1)
+
+
+def test_double_integrator_reach_set_converges_to_the_exact_one_from_inside():
+    """Reach a 0.05-box around the origin (in x and v) at t = H = 1 s. Against the exact set: the HJ set lies
+    inside it (within one cell: numerical dissipation errs on the safe side), contains every state with
+    minimum time to the origin <= 1 s, and its area converges to the exact one under refinement."""
+    dt, H = 0.02, 50
+    system = rs.DiscretizedSystem(Affine([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0]], [[0.0], [1.0]]), dt, (0, 1),
+                                  substeps=1)
+    spec = rs.Spec.make(H, reach=rs.Box(jnp.array([-0.05, -0.05]), jnp.array([0.05, 0.05])), reach_times=[H])
+    errors = []
+    for n in (61, 121):
+        grid = rs.GridSpec(lo=(-1.5, -1.8), hi=(1.5, 1.8), shape=(n, n))
+        sets = rs.Resolver(system, grid, spec, H, ((-1.0, -1.2), (1.0, 1.2)))
+        X, V = np.meshgrid(*grid.axes(), indexing="ij")
+        exact = reach_at_time(X, V, 1.0, 0.05) & sets.region
+        safe = sets.safe_set(0.0)
+        assert rs.contained(safe, exact)
+        assert rs.contained(sets.region & (min_time_to_origin(X, V) <= 1.0), safe)
+        errors.append(rs.area_fraction(exact, sets.region) - rs.area_fraction(safe, sets.region))
+    assert 0 <= errors[1] < errors[0] and errors[1] < 0.03
+
+
+def corridor(shape, moving: bool):
+    """x' = 1, y' = 0.6 u: drive through x while dodging a ball of radius 0.5 that starts at (1, 0) and moves
+    up at 0.5 m/s (or stands still)."""
+    dt, H = 0.02, 50
+    system = rs.DiscretizedSystem(Affine([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0]], [[0.0], [0.6]]), dt, (0, 1),
+                                  substeps=1)
+    obstacle = rs.Ball(jnp.array([1.0, 0.0]), jnp.asarray(0.5))
+    avoid = rs.Moving(obstacle, jnp.array([0.0, 0.5 * dt])) if moving else obstacle
+    spec = rs.Spec.make(H, avoid=avoid)
+    grid = rs.GridSpec(lo=(-1.0, -2.0), hi=(2.5, 2.0), shape=shape)
+    return system, spec, rs.Resolver(system, grid, spec, H, ((-0.5, -1.0), (0.5, 1.0)))
+
+
+def test_a_moving_obstacle_converges_under_grid_refinement():
+    areas = [rs.area_fraction(s.safe_set(0.0), s.region) for s in (corridor((36, 41), True)[2],
+                                                                    corridor((71, 81), True)[2],
+                                                                    corridor((141, 161), True)[2])]
+    assert abs(areas[1] - areas[2]) < 0.005 and abs(areas[0] - areas[2]) < 0.01
+    still = corridor((71, 81), False)[2]  # the motion matters: a standing obstacle leaves another set
+    assert rs.area_fraction(still.safe_set(0.0), still.region) > areas[1] + 0.01
+
+
+def test_the_safety_filter_follows_the_moving_obstacle():
+    system, spec, sets = corridor((71, 81), True)
+    tube = sets.tube(0.0)
+    nominal = rs.OpenLoopUniform(lo=-jnp.ones(1), hi=jnp.ones(1), horizon=spec.horizon)
+    safety_filter = rs.SafetyFilter(tube=tube, model=system, margin=0.02)
+    problem = rs.Problem(model=system, environments=rs.UniformInitialStates(jnp.array([-0.5, -1.0]),
+                                                                            jnp.array([0.5, 1.0]), spec),
+                         scheme=nominal, feasible_scheme=rs.FilteredNominal(safety_filter, nominal),
+                         horizon=spec.horizon)
+    draws = rs.draw(problem, seed=0, indices=np.arange(400))
+    start = np.asarray(jax.vmap(lambda x: tube.value(spec.horizon, x))(draws.envs.x0))
+    comfortable = start > 0.02
+    assert comfortable.sum() > 100
+    assert np.all(np.asarray(draws.accepted)[comfortable]) and np.all(np.asarray(draws.tries)[comfortable] == 1)
+    est = rs.estimate_spec(problem, system, n=200, seed=0)
+    assert est.value == 0.0 and est.system_violations == 0
+
+
+def test_the_spec_horizon_must_match_the_level_sets():
+    system, spec, _ = corridor((36, 41), True)
+    with pytest.raises(rs.ReachsafeError, match="horizon of 50 steps, the level sets 40"):
+        rs.Resolver(system, rs.GridSpec(lo=(-1.0, -2.0), hi=(2.5, 2.0), shape=(36, 41)), spec, 40,
+                    ((-0.5, -1.0), (0.5, 1.0)))
