@@ -166,8 +166,8 @@ class Scores:
 @jax.jit
 def _scores(envs, y_model, y_system):
     def one(env, ym, ys):
-        return (spec_distance(env.spec, ym, ys), output_distance(ym, ys), env.spec.satisfied(ys),
-                env.spec.first_violation(ys), env.spec.robustness(ym))
+        return (spec_distance(env.spec, ym, ys), output_distance(ym, ys, env.spec.output_periods),
+                env.spec.satisfied(ys), env.spec.first_violation(ys), env.spec.robustness(ym))
     return jax.vmap(one)(envs, y_model, y_system)
 
 

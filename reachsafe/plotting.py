@@ -21,7 +21,8 @@ def slice_figure(sets, distances, dims=(0, 1), at=None, witnesses=(), trajectori
     """E_spec(d) of any model on a 2-D slice: for each d in ``distances`` (name -> d), the zero level set of
     the re-solved V_H in state dimensions ``dims`` with the others fixed at the nodes nearest ``at`` (a full
     state; default: the middle of the region); the spec's failure set (grey), the region X0 (dashed), the
-    initial states of ``witnesses`` and the ``trajectories`` (arrays (T, n_x)), projected on the slice.
+    initial states of ``witnesses`` and the ``trajectories`` (arrays (T, n_x)), projected on the slice. For a
+    spec whose sets move, the failure set drawn is the one at t = 0.
     ``sets`` is a ``reachsafe.Resolver``."""
     grid = sets.grid_spec
     axes = grid.axes()
@@ -34,12 +35,13 @@ def slice_figure(sets, distances, dims=(0, 1), at=None, witnesses=(), trajectori
     index = tuple(slice(None) if n in dims else int(np.argmin(np.abs(axes[n] - at[n]))) for n in range(grid.ndim))
     names = grid.names or tuple(f"x{n}" for n in range(grid.ndim))
     fig, (ax,) = figure_grid(1, 6.4, 5.4)
-    margin = np.asarray(margin_on_grid(sets.spec, sets.system, sets.grid))[index]
+    margin = np.asarray(margin_on_grid(sets.spec, sets.system, sets.grid))
+    margin = (margin if margin.ndim == grid.ndim else margin[0])[index]  # a moving spec: its sets at t = 0
     if i > j:
         margin = margin.T
     ax.contourf(axes[i], axes[j], margin.T, levels=[-np.inf, 0.0], colors=["0.85"])
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    handles = [Line2D([], [], color="0.6", lw=6, label="failure set (margin <= 0)")]
+    handles = [Line2D([], [], color="0.6", lw=6, label="failure set at t = 0 (margin <= 0)")]
     region = sets.region[index].T if i < j else sets.region[index]
     ax.contour(axes[i], axes[j], region.astype(float), levels=[0.5], colors="0.3", linestyles="--", linewidths=0.8)
     for k, (label, d) in enumerate(distances.items()):

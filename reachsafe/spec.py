@@ -178,18 +178,21 @@ class Spec:
         reach: the reach set R (``Whole()`` for none).
         avoid_active: bool array (H+1,): times at which A applies (A(t) is empty elsewhere).
         reach_active: bool array (H+1,): times at which R applies (R(t) is the whole space elsewhere).
+        output_periods: (n_y,) the period of each output that is an angle, 0 for the others (output distances
+            use the wrapped difference); empty when no output is periodic.
     """
 
     avoid: Set
     reach: Set
     avoid_active: jax.Array
     reach_active: jax.Array
+    output_periods: jax.Array = struct.field(default_factory=lambda: jnp.zeros(0))
 
     @classmethod
     def make(cls, horizon: int, avoid: Set | None = None, reach: Set | None = None,
-             avoid_times=None, reach_times=None) -> "Spec":
+             avoid_times=None, reach_times=None, output_periods=None) -> "Spec":
         """Build a spec; ``avoid_times`` / ``reach_times`` list the times at which each set applies
-        (default: all of 0..H)."""
+        (default: all of 0..H); ``output_periods`` gives the period of each output (0: not periodic)."""
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
             raise ReachsafeError(f"horizon must be a positive integer, got {horizon!r}")
 
@@ -201,9 +204,12 @@ class Spec:
                 raise ReachsafeError(f"{name} {times.tolist()} must lie in 0..{horizon}")
             return jnp.zeros(horizon + 1, dtype=bool).at[times].set(True)
 
+        periods = jnp.zeros(0) if output_periods is None else jnp.asarray(output_periods, dtype=float).ravel()
+        if bool(jnp.any(~jnp.isfinite(periods) | (periods < 0))):
+            raise ReachsafeError(f"output_periods must be finite and >= 0, got {np.asarray(periods).tolist()}")
         return cls(avoid=Empty() if avoid is None else avoid, reach=Whole() if reach is None else reach,
                    avoid_active=active(avoid_times, "avoid_times"),
-                   reach_active=active(reach_times, "reach_times"))
+                   reach_active=active(reach_times, "reach_times"), output_periods=periods)
 
     @property
     def horizon(self) -> int:
@@ -253,7 +259,12 @@ def spec_distance(spec: Spec, y_model, y_system):
     return jnp.where(spec.satisfied(y_system), 0.0, spec.robustness(y_model))
 
 
-def output_distance(y_model, y_system):
+def output_distance(y_model, y_system, periods=None):
     """Sup-norm output distance max_t ||y_S(t) - y_M(t)||_2 of the standard simulation metric
-    (eq. ``sim_metric:naive``); NaN if either trajectory has NaN outputs."""
-    return jnp.max(jnp.linalg.norm(y_system - y_model, axis=-1))
+    (eq. ``sim_metric:naive``); NaN if either trajectory has NaN outputs. Outputs with a period p > 0 in
+    ``periods`` (``Spec.output_periods``) use the wrapped difference, in [-p/2, p/2)."""
+    difference = y_system - y_model
+    if periods is not None and periods.shape[0]:
+        wrapped = jnp.mod(difference + periods / 2, jnp.where(periods > 0, periods, 1.0)) - periods / 2
+        difference = jnp.where(periods > 0, wrapped, difference)
+    return jnp.max(jnp.linalg.norm(difference, axis=-1))

@@ -151,3 +151,31 @@ def test_filter_overrides_caused_by_the_domain_edge_are_counted(sets):
         assert 0 <= est.edge_overrides <= est.filter_overrides
         counts[name] = est.edge_overrides / max(est.filter_overrides, 1)
     assert counts["tight"] > 0.3 and counts["tight"] > 2 * counts["roomy"]
+
+
+def test_distances_between_angle_outputs_use_the_wrapped_difference():
+    periods = jnp.array([0.0, 2 * np.pi])
+    y_model = jnp.array([[0.0, np.pi - 0.05], [1.0, np.pi - 0.01]])
+    y_system = jnp.array([[0.0, -np.pi + 0.05], [1.0, -np.pi + 0.01]])
+    assert float(rs.output_distance(y_model, y_system, periods)) == pytest.approx(0.1)
+    assert float(rs.output_distance(y_model, y_system)) == pytest.approx(2 * np.pi - 0.02)
+    spec = rs.Spec.make(1, output_periods=periods)
+    assert spec.output_periods.shape == (2,)
+    with pytest.raises(rs.ReachsafeError, match="output_periods"):
+        rs.Spec.make(1, output_periods=[-1.0])
+
+
+def test_the_car_example_runs(tmp_path):
+    """experiments/car_example.py: periodic heading, a moving obstacle and a goal at the final time, with a
+    black-box real car (coarse grid, few samples)."""
+    import json
+    import subprocess
+    import sys
+    from conftest import ROOT
+    result = subprocess.run([sys.executable, str(ROOT / "experiments" / "car_example.py"), "--samples", "120",
+                             "--coarse", "--out", str(tmp_path)], capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    r = json.loads((tmp_path / "results.json").read_text())
+    assert r["d_b"] > 0 and r["system_violations"] > 0 and r["d_a2"] > r["d_b"]
+    assert r["area"]["E_spec_0"] >= r["area"]["E_spec_d_b"] >= r["area"]["E_spec_d_a2"]
+    assert (tmp_path / "figure.png").stat().st_size > 10_000
