@@ -130,6 +130,32 @@ def _forward_time(dynamics: hj.Dynamics, offset: float) -> _ForwardTime:
     return _ForwardTime(dynamics, offset)
 
 
+_CANONICAL: dict = {}
+
+
+def _value_key(obj, depth: int = 0):
+    """A hashable description of ``obj`` by value (arrays by their bytes, objects by their attributes)."""
+    if isinstance(obj, (bool, int, float, str, type(None))):
+        return obj
+    if isinstance(obj, (np.ndarray, jax.Array)):
+        array = np.asarray(obj)
+        return ("array", array.shape, str(array.dtype), array.tobytes())
+    if isinstance(obj, (tuple, list)):
+        return tuple(_value_key(v, depth + 1) for v in obj)
+    if isinstance(obj, dict):
+        return tuple(sorted((k, _value_key(v, depth + 1)) for k, v in obj.items()))
+    if depth < 4 and hasattr(obj, "__dict__"):
+        return (type(obj).__module__, type(obj).__qualname__, _value_key(vars(obj), depth + 1))
+    return ("id", id(obj))
+
+
+def canonical_dynamics(dynamics: hj.Dynamics) -> hj.Dynamics:
+    """The first instance seen with the same class and attribute values as ``dynamics``: models that are equal
+    by value share one compiled solver (hj hashes dynamics by identity)."""
+    key = _value_key(dynamics)
+    return _CANONICAL.setdefault(key, dynamics)
+
+
 def margin_on_grid(spec: Spec, system: System, grid: hj.Grid):
     """The spec margin l(x, t) = min(h(Cx, A(t)), -h(Cx, R(t))) at every grid node: one array of
     ``grid.shape`` for a time-invariant spec, else (H+1, *grid.shape) for t = 0..H (+inf where no set applies).
@@ -185,7 +211,7 @@ def solve_tube(system: System, grid: hj.Grid, target, horizon: int, progress: bo
     The hj solver is jitted with the dynamics as a static argument hashed by identity: calls with the same
     system and grid but a new ``target`` reuse the compiled solver. ``accuracy`` is hj's preset (``ACCURACIES``)."""
     target = jnp.asarray(target, dtype=float)
-    dynamics = _forward_time(system.dynamics, float(horizon * system.dt))
+    dynamics = _forward_time(canonical_dynamics(system.dynamics), float(horizon * system.dt))
     _SOLVING.active = True
     try:
         if target.ndim == grid.ndim:

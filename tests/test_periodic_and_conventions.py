@@ -179,3 +179,16 @@ def test_the_car_example_runs(tmp_path):
     assert r["d_b"] > 0 and r["system_violations"] > 0 and r["d_a2"] > r["d_b"]
     assert r["area"]["E_spec_0"] >= r["area"]["E_spec_d_b"] >= r["area"]["E_spec_d_a2"]
     assert (tmp_path / "figure.png").stat().st_size > 10_000
+
+
+def test_models_equal_by_value_share_the_compiled_solver():
+    grid = rs.GridSpec(lo=(-3.0, -3.0, -np.pi), hi=(3.0, 3.0, np.pi), shape=(21, 21, 12), periodic=(2,))
+    first = rs.DiscretizedSystem(Dubins(speed=0.9), DT, (0, 1), periodic=((2, -np.pi, np.pi),))
+    rs.Resolver(first, grid, SPEC, H, X0).tube(0.0)
+    compiled = rs.solver_compilations()
+    twin = rs.DiscretizedSystem(Dubins(speed=0.9), DT, (0, 1), periodic=((2, -np.pi, np.pi),))  # a new instance
+    rs.Resolver(twin, grid, SPEC, H, X0).tube(0.0)
+    assert rs.solver_compilations() == compiled
+    other = rs.DiscretizedSystem(Dubins(speed=0.8), DT, (0, 1), periodic=((2, -np.pi, np.pi),))
+    rs.Resolver(other, grid, SPEC, H, X0).tube(0.0)
+    assert rs.solver_compilations() > compiled  # another speed is another model
