@@ -15,7 +15,7 @@ from reachsafe.metric import (Estimate, Witness, eps_for, estimate_spec, estimat
 from reachsafe.checkpoint import Checkpoint
 from reachsafe.executors import Workers
 from reachsafe.plotting import area_curve_figure, slice_figure
-from reachsafe.oracles import CallableOracle, JaxOracle, Oracle, Policy, Simulator, as_oracle
+from reachsafe.oracles import Batch, CallableOracle, JaxOracle, Oracle, Policy, Simulator, as_oracle
 from reachsafe.resolve import Resolver
 from reachsafe.safety_filter import SafetyFilter
 from reachsafe.sampling import Environment, EnvironmentDistribution, Problem, UniformInitialStates, draw
@@ -25,12 +25,12 @@ from reachsafe.study import CaseEntry, Study, StudyResult, register_case, run_st
 from reachsafe.systems import DiscretizedSystem, LinearSystem, System, rk4, rollout
 
 __all__ = [
-    "Ball", "Box", "CallableOracle", "CaseEntry", "Checkpoint", "Complement", "ControlScheme", "DiscretizedSystem",
-    "Empty", "Environment", "EnvironmentDistribution", "Estimate", "FilteredNominal", "GridSpec", "JaxOracle",
-    "LinearSystem", "Moving", "OpenLoopUniform", "Oracle", "Policy", "Problem", "ReachsafeError", "Replay",
-    "Resolver", "SafetyFilter", "Set", "Simulator", "Spec", "Study", "StudyResult", "System", "UniformInitialStates",
-    "Union", "ValueTube", "Whole", "Witness", "Workers", "area_curve_figure", "area_fraction", "as_oracle",
-    "box_mask", "contained", "contract", "draw", "eps_for", "estimate_spec", "estimate_spec_informative",
+    "Ball", "Batch", "Box", "CallableOracle", "CaseEntry", "Checkpoint", "Complement", "ControlScheme",
+    "DiscretizedSystem", "Empty", "Environment", "EnvironmentDistribution", "Estimate", "FilteredNominal", "GridSpec",
+    "JaxOracle", "LinearSystem", "Moving", "OpenLoopUniform", "Oracle", "Policy", "Problem", "ReachsafeError",
+    "Replay", "Resolver", "SafetyFilter", "Set", "Simulator", "Spec", "Study", "StudyResult", "System",
+    "UniformInitialStates", "Union", "ValueTube", "Whole", "Witness", "Workers", "area_curve_figure", "area_fraction",
+    "as_oracle", "box_mask", "contained", "contract", "draw", "eps_for", "estimate_spec", "estimate_spec_informative",
     "estimate_ssm", "exceedance", "inflate", "load_grid", "output_distance", "register_case", "rk4", "rollout",
     "run_study", "safe_mask", "sample_count", "slice_figure", "solve_tube", "solver_compilations", "spec_distance",
 ]

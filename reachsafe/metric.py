@@ -200,7 +200,7 @@ def _execute(problem: Problem, oracle, seed, indices, d, feasible, checkpoint: C
         scheme, params = Replay(), draws.model_controls
     x0s = np.asarray(draws.envs.x0)
     scenarios = {k: np.asarray(v) for k, v in draws.envs.params.items()}
-    batch = Batch(scheme, params, float(d), x0s, scenarios, np.asarray(indices))
+    batch = Batch(scheme, params, float(d), x0s, scenarios, np.asarray(indices), problem.model.periodic)
     n_outputs = draws.model_outputs.shape[-1]
     accepted = np.asarray(draws.accepted)
     todo, resumed = [], {}

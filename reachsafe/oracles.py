@@ -57,9 +57,12 @@ class Batch:
     scenarios: dict
     indices: np.ndarray
     """Sample indices, for messages and checkpoints."""
+    periodic: tuple = ()
+    """The model's periodic state coordinates ``(dimension, lo, hi)``: policies wrap observations into them."""
 
     def policy(self, i: int) -> "Policy":
-        return Policy(self.scheme, jax.tree_util.tree_map(lambda leaf: np.asarray(leaf[i]), self.params), self.d)
+        return Policy(self.scheme, jax.tree_util.tree_map(lambda leaf: np.asarray(leaf[i]), self.params), self.d,
+                      self.periodic)
 
     def scenario(self, i: int) -> dict:
         return {k: np.asarray(v[i]) for k, v in self.scenarios.items()}
@@ -75,17 +78,23 @@ class Oracle(abc.ABC):
 
 @dataclasses.dataclass(frozen=True)
 class Policy:
-    """One controller as plain data: the scheme, one sample's parameters (NumPy arrays) and the tightening d.
+    """One controller as plain data: the scheme, one sample's parameters (NumPy arrays), the tightening d and
+    the periodic coordinates of the model's state.
 
     ``policy(observation, t) -> u`` (NumPy, (n_u,)). It holds no closures, so it pickles to process pools and
-    Dask workers; a perception-in-the-loop simulator calls it with its own estimate of the state."""
+    Dask workers; a perception-in-the-loop simulator calls it with its own estimate of the state. Angles in
+    the observation are wrapped into the model's range first (a simulator may let a heading grow)."""
 
     scheme: ControlScheme
     params: object
     d: float
+    periodic: tuple = ()
 
     def __call__(self, observation, t):
-        return np.asarray(_control(self.scheme, self.params, jnp.asarray(observation, dtype=float), t, self.d))
+        x = np.array(observation, dtype=float)
+        for dim, lo, hi in self.periodic:
+            x[dim] = lo + np.mod(x[dim] - lo, hi - lo)
+        return np.asarray(_control(self.scheme, self.params, jnp.asarray(x), t, self.d))
 
 
 @jax.jit
@@ -226,8 +235,8 @@ def _run_on(workers: Workers, simulator, key, batch, horizon, n_outputs, todo, t
                  np.asarray(batch.x0s[i]), batch.scenario(i)) for i in positions]
 
     def submit(positions):
-        return workers.executor.submit(_run_chunk, shared, key, float(batch.d), items(positions), horizon,
-                                       n_outputs, timeout)
+        return workers.executor.submit(_run_chunk, shared, key, float(batch.d), batch.periodic, items(positions),
+                                       horizon, n_outputs, timeout)
 
     pending = {}
     try:
@@ -287,11 +296,11 @@ def _forget_state(key: str) -> None:
     getattr(_LOCAL, "states", {}).pop(key, None)
 
 
-def _run_chunk(shared, key, d, items, horizon, n_outputs, timeout):
+def _run_chunk(shared, key, d, periodic, items, horizon, n_outputs, timeout):
     """A task: run the samples ``items`` (position, sample index, params, x0, scenario) on this worker."""
     simulator, scheme = resolve(shared)
-    return [(i, *_execute(simulator, key, Policy(scheme, params, d), x0, scenario, horizon, n_outputs, timeout,
-                          index)) for i, index, params, x0, scenario in items]
+    return [(i, *_execute(simulator, key, Policy(scheme, params, d, periodic), x0, scenario, horizon, n_outputs,
+                          timeout, index)) for i, index, params, x0, scenario in items]
 
 
 def _execute(simulator, key, policy, x0, scenario, horizon, n_outputs, timeout, index):

@@ -40,13 +40,14 @@ class Resolver:
         self.grid = grid_spec.to_hj()
         self.region = box_mask(grid_spec, *region)
         self.progress, self.accuracy = progress, check_accuracy(accuracy)
+        self._target = margin_on_grid(spec, system, self.grid)  # the spec is checked here, not at the solve
         self._tubes: dict[float, ValueTube] = {}
 
     def tube(self, d: float = 0.0) -> ValueTube:
         """The value tube of phi(e; d): the avoid set inflated by d, re-solved."""
         d = float(d)
         if d not in self._tubes:
-            target = margin_on_grid(self.spec.tighten(d), self.system, self.grid)
+            target = self._target if d == 0.0 else margin_on_grid(self.spec.tighten(d), self.system, self.grid)
             self._tubes[d] = solve_tube(self.system, self.grid, target, self.horizon, self.progress, self.accuracy)
         return self._tubes[d]
 

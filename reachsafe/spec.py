@@ -204,9 +204,13 @@ class Spec:
                 raise ReachsafeError(f"{name} {times.tolist()} must lie in 0..{horizon}")
             return jnp.zeros(horizon + 1, dtype=bool).at[times].set(True)
 
-        periods = jnp.zeros(0) if output_periods is None else jnp.asarray(output_periods, dtype=float).ravel()
-        if bool(jnp.any(~jnp.isfinite(periods) | (periods < 0))):
-            raise ReachsafeError(f"output_periods must be finite and >= 0, got {np.asarray(periods).tolist()}")
+        if output_periods is None:
+            periods = jnp.zeros(0)
+        else:
+            periods = np.asarray(output_periods, dtype=float).ravel()
+            if np.any(~np.isfinite(periods) | (periods < 0)):
+                raise ReachsafeError(f"output_periods must be finite and >= 0, got {periods.tolist()}")
+            periods = jnp.asarray(periods)
         return cls(avoid=Empty() if avoid is None else avoid, reach=Whole() if reach is None else reach,
                    avoid_active=active(avoid_times, "avoid_times"),
                    reach_active=active(reach_times, "reach_times"), output_periods=periods)

@@ -18,9 +18,12 @@ from reachsafe.errors import ReachsafeError, check_finite
 
 
 class System(abc.ABC):
-    """A discrete-time system x(t+1) = step(x(t), u(t), t), y(t) = output(x(t))."""
+    """A discrete-time system x(t+1) = step(x(t), u(t), t), y(t) = output(x(t)).
+
+    ``periodic`` lists ``(dimension, lo, hi)`` of state coordinates that are angles: they wrap into [lo, hi)."""
 
     dt: float
+    periodic: tuple = ()
 
     @abc.abstractmethod
     def step(self, x, u, t):

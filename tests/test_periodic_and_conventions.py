@@ -192,3 +192,20 @@ def test_models_equal_by_value_share_the_compiled_solver():
     other = rs.DiscretizedSystem(Dubins(speed=0.8), DT, (0, 1), periodic=((2, -np.pi, np.pi),))
     rs.Resolver(other, grid, SPEC, H, X0).tube(0.0)
     assert rs.solver_compilations() > compiled  # another speed is another model
+
+
+def test_policies_wrap_the_heading_a_black_box_reports(sets):
+    p = problem(sets, *X0)
+    draws = rs.draw(p, 0, np.arange(2))
+    policy = rs.Batch(p.candidates, draws.params, 0.0, np.asarray(draws.envs.x0), {}, np.arange(2),
+                      MODEL.periodic).policy(0)
+    state = np.array([-1.2, 0.3, 3.0])
+    for turns in (1, -3):
+        np.testing.assert_allclose(policy(state + np.array([0.0, 0.0, 2 * np.pi * turns]), 5), policy(state, 5),
+                                   atol=1e-12)
+
+
+def test_a_spec_that_cannot_be_evaluated_is_refused_when_the_sets_are_built():
+    broken = rs.Spec.make(H, avoid=rs.Ball(jnp.array([np.nan, 0.0]), jnp.asarray(0.5)))
+    with pytest.raises(rs.ReachsafeError, match="NaN"):
+        rs.Resolver(MODEL, GRID, broken, H, X0)
