@@ -270,14 +270,13 @@ def _estimate(metric, problem, system, seed, n, eps, beta, d_schedule=None, chec
                       for i in order)
     filtered, at_edge = 0, 0
     scheme = problem.candidates if feasible else problem.scheme
-    if isinstance(scheme, FilteredNominal):
-        for p in parts:
-            keep = np.asarray(p.draws.accepted)
-            hit, edge = safety_filter_overrides(scheme.safety_filter, problem.horizon, jnp.asarray(p.draws.envs.x0),
-                                                jnp.asarray(p.draws.params), jnp.asarray(p.draws.model_controls),
-                                                jnp.asarray(p.draws.d))
-            filtered += int(np.count_nonzero(np.asarray(hit)[keep]))
-            at_edge += int(np.count_nonzero(np.asarray(edge)[keep]))
+    if isinstance(scheme, FilteredNominal):  # all parts at once: one compilation for N samples
+        nominal = np.concatenate([np.asarray(p.draws.params) for p in parts])
+        controls = np.concatenate([np.asarray(p.draws.model_controls) for p in parts])
+        hit, edge = safety_filter_overrides(scheme.safety_filter, problem.horizon, jnp.asarray(x0s),
+                                            jnp.asarray(nominal), jnp.asarray(controls))
+        filtered = int(np.count_nonzero(np.asarray(hit)[accepted]))
+        at_edge = int(np.count_nonzero(np.asarray(edge)[accepted]))
     return Estimate(
         metric=metric, value=float(distances.max(initial=0.0)), n_samples=int(n), eps=eps, beta=beta,
         seed=int(seed), distances=distances, null_controllers=int(np.count_nonzero(~accepted)),

@@ -47,7 +47,7 @@ class SafetyFilter:
 
 
 @functools.partial(jax.jit, static_argnames=("horizon",))
-def overrides(safety_filter: SafetyFilter, horizon: int, x0s, nominal, controls, d):
+def overrides(safety_filter: SafetyFilter, horizon: int, x0s, nominal, controls):
     """Where the filter overrode the nominal control on the model's trajectories, and where it did so because
     the look-ahead state left the grid's domain (its value is -inf there: the edge acts as a wall, not the
     spec). ``x0s`` (N, n_x), ``nominal`` and ``controls`` (N, H, n_u); returns two (N, H) bool arrays."""
