@@ -22,6 +22,7 @@ from reachsafe.metric import (Estimate, estimate_spec, estimate_spec_informative
                               guarantee_warnings, scenario_size)
 from reachsafe.oracles import JaxOracle, as_oracle
 from reachsafe.output import jsonable
+from reachsafe.registry import Registry
 from reachsafe.resolve import solve_concurrently
 from reachsafe.sampling import Problem
 
@@ -265,12 +266,6 @@ class CaseEntry:
     summary: Callable | None = None
 
 
-CASES: dict[str, CaseEntry] = {}
-
-
-def register_case(entry: CaseEntry) -> CaseEntry:
-    """Offer a case on the command line."""
-    if entry.name in CASES:
-        raise ReachsafeError(f"a case named {entry.name!r} is already registered")
-    CASES[entry.name] = entry
-    return entry
+CASES = Registry("case")
+register_case = CASES.register
+"""Offer a case on the command line."""

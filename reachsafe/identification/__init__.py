@@ -24,6 +24,7 @@ from reachsafe.identification.greybox import Effect, GreyBoxModel
 from reachsafe.identification.identify import Fit, Identifier, TrajectoryData
 from reachsafe.identification.logs import FlightLog, from_columns, read_log
 from reachsafe.identification.quality import find_glitches, noise_levels, refuse
+from reachsafe.registry import Registry
 from reachsafe.identification.selection import BIC_THRESHOLD, MIN_REDUCTION, bootstrap, select
 
 WHITENESS_LIMIT = 0.3
@@ -54,14 +55,8 @@ class ModelEntry:
     figure: Callable | None = None
 
 
-MODELS: dict[str, ModelEntry] = {}
-
-
-def register_model(entry: ModelEntry) -> ModelEntry:
-    if entry.name in MODELS:
-        raise ReachsafeError(f"a grey-box model named {entry.name!r} is already registered")
-    MODELS[entry.name] = entry
-    return entry
+MODELS = Registry("grey-box model")
+register_model = MODELS.register
 
 
 def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25, n_boot: int = 20,

@@ -13,16 +13,11 @@ import jax.numpy as jnp
 
 from reachsafe.errors import ReachsafeError, check_finite
 from reachsafe.identification.greybox import Effect, GreyBoxModel
+from reachsafe.registry import Registry
 
-CATALOG: dict[str, Effect] = {}
-
-
-def register_effect(effect: Effect) -> Effect:
-    """Add an effect to the catalog (a new name; the catalog's own names are reserved)."""
-    if effect.name in CATALOG:
-        raise ReachsafeError(f"an effect named {effect.name!r} is already registered")
-    CATALOG[effect.name] = effect
-    return effect
+CATALOG = Registry("effect")
+register_effect = CATALOG.register
+"""Add an effect to the catalog (a new name; the catalog's own names are reserved)."""
 
 
 def unregister_effect(name: str) -> None:
