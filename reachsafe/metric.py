@@ -12,6 +12,7 @@ worst-case bound: the estimate can sit below the true supremum.
 
 import dataclasses
 import math
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -24,6 +25,14 @@ from reachsafe.oracles import Batch, OracleRun, as_oracle
 from reachsafe.safety_filter import overrides as safety_filter_overrides
 from reachsafe.sampling import Draws, Problem, draw
 from reachsafe.spec import output_distance, spec_distance
+
+EDGE_SHARE = 0.1
+"""Share of safety-filter overrides caused by the grid's domain edge above which an estimate warns."""
+
+
+class GridEdgeWarning(UserWarning):
+    """Many safety-filter overrides came from the grid's domain edge rather than the spec."""
+
 
 INFORMATIVE_BLOCK = 256
 """Samples drawn at once by the running-max variant; the result does not depend on it."""
@@ -277,6 +286,10 @@ def _estimate(metric, problem, system, seed, n, eps, beta, d_schedule=None, chec
                                             jnp.asarray(nominal), jnp.asarray(controls))
         filtered = int(np.count_nonzero(np.asarray(hit)[accepted]))
         at_edge = int(np.count_nonzero(np.asarray(edge)[accepted]))
+        if at_edge > EDGE_SHARE * filtered:
+            warnings.warn(f"{at_edge} of {filtered} safety-filter overrides were caused by the grid's domain edge "
+                          "(values off the grid are -inf), not by the spec: extend the grid", GridEdgeWarning,
+                          stacklevel=3)
     return Estimate(
         metric=metric, value=float(distances.max(initial=0.0)), n_samples=int(n), eps=eps, beta=beta,
         seed=int(seed), distances=distances, null_controllers=int(np.count_nonzero(~accepted)),

@@ -18,7 +18,7 @@ import tqdm
 from reachsafe.checkpoint import Checkpoint
 from reachsafe.levelset import area_fraction, contained
 from reachsafe.errors import MAX_SEED, ReachsafeError, check_seed
-from reachsafe.metric import (Estimate, estimate_spec, estimate_spec_informative, estimate_ssm, exceedance,
+from reachsafe.metric import (EDGE_SHARE, Estimate, estimate_spec, estimate_spec_informative, estimate_ssm, exceedance,
                               guarantee_warnings, scenario_size)
 from reachsafe.oracles import JaxOracle, as_oracle
 from reachsafe.output import jsonable
@@ -35,8 +35,6 @@ METRICS = {
 """Metric name -> (timing stage, estimator): d^a and d^a2 (SSM, eq. ``sim_metric:naive``), d^b (SPEC, Algorithm
 1) and its running-max variant."""
 CURVE_POINTS = 101
-EDGE_SHARE = 0.1
-"""Share of safety-filter overrides caused by the grid's domain edge above which a study warns."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,6 +1,8 @@
 """A user's own system: periodic dimensions wrap everywhere (value lookups, steps, X0 boxes), and the
 conventions the level sets rely on are checked when the model's sets are set up, not found at the solve."""
 
+import warnings
+
 import hj_reachability as hj
 import jax
 import jax.numpy as jnp
@@ -146,8 +148,13 @@ def test_filter_overrides_caused_by_the_domain_edge_are_counted(sets):
     tight = rs.GridSpec(lo=(-2.4, -2.4, -np.pi), hi=(2.4, 2.4, np.pi), shape=(41, 41, 24), periodic=(2,))
     tight_sets = rs.Resolver(MODEL, tight, SPEC, H, X0)
     counts = {}
+    est = rs.estimate_spec(problem(sets, *X0), SYSTEM, n=200, seed=1)
+    with pytest.warns(rs.metric.GridEdgeWarning, match="caused by the grid's domain edge"):
+        rs.estimate_spec(problem(tight_sets, *X0), SYSTEM, n=200, seed=1)
     for name, s in (("roomy", sets), ("tight", tight_sets)):
-        est = rs.estimate_spec(problem(s, *X0), SYSTEM, n=200, seed=1)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", rs.metric.GridEdgeWarning)
+            est = rs.estimate_spec(problem(s, *X0), SYSTEM, n=200, seed=1)
         assert 0 <= est.edge_overrides <= est.filter_overrides
         counts[name] = est.edge_overrides / max(est.filter_overrides, 1)
     assert counts["tight"] > 0.3 and counts["tight"] > 2 * counts["roomy"]

@@ -140,3 +140,17 @@ def test_the_spec_horizon_must_match_the_level_sets():
     with pytest.raises(rs.ReachsafeError, match="horizon of 50 steps, the level sets 40"):
         rs.Resolver(system, rs.GridSpec(lo=(-1.0, -2.0), hi=(2.5, 2.0), shape=(36, 41)), spec, 40,
                     ((-0.5, -1.0), (0.5, 1.0)))
+
+
+def test_an_avoid_window_only_constrains_its_steps():
+    """x' = 1 with no control: avoid x > 1 only during steps 0..20 (the first 0.4 s). From x0 the car passes 1
+    at t = 1 - x0, so x0 is safe iff 1 - x0 > 0.4 (x0 < 0.6); with the window open all horizon, iff x0 < 0."""
+    dt, H = 0.02, 50
+    system = rs.DiscretizedSystem(Affine([[0.0, 1.0]], [[0.0]]), dt, (0,), substeps=1)
+    wall = rs.Complement(rs.Box(jnp.array([-10.0]), jnp.array([1.0])))
+    grid = rs.GridSpec(lo=(-2.0,), hi=(3.0,), shape=(251,))
+    x = grid.axes()[0]
+    for times, edge in ((range(21), 0.6), (None, 0.0)):
+        sets = rs.Resolver(system, grid, rs.Spec.make(H, avoid=wall, avoid_times=times), H, ((-1.0,), (1.0,)))
+        safe = sets.safe_set(0.0) & sets.region
+        assert np.all(safe[sets.region & (x < edge - 0.03)]) and not np.any(safe[x > edge + 0.03])
