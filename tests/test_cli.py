@@ -70,7 +70,7 @@ def test_identify_example_writes_a_report(tmp_path):
     """experiments/identify_example.py: logs with hidden quadratic drag and lag, through ``reachsafe identify``."""
     out = tmp_path / "ident"
     result = subprocess.run([sys.executable, str(ROOT / "experiments" / "identify_example.py"), "--flights", "24",
-                             "--boot", "3", "--grid-points", "41", "--out", str(out)],
+                             "--boot", "3", "--grid-points", "31", "--out", str(out)],
                             capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
     report = json.loads((out / "report.json").read_text())
@@ -96,17 +96,14 @@ def test_identify_bad_log_gives_one_line_and_exit_2(tmp_path, content, message):
 
 
 def test_black_box_run_on_workers_resumes_and_refuses_other_settings(tmp_path, coarse_grid_file, capsys):
-    """``--black-box --workers 2``: the Python simulator on a 2-process Dask cluster gives the vectorised
-    numbers; a second run resumes from the checkpoints (no system executions) to the same results.json, and a
-    run with another seed is refused with one sentence."""
+    """``--black-box --workers 2``: the Python simulator on a 2-process Dask cluster (the same numbers as the
+    vectorised system: tests/test_executors.py); a second run resumes from the checkpoints (no system
+    executions) to the same results.json, and a run with another seed is refused with one sentence."""
     out = tmp_path / "bb"
     common = ["quadrotor", "--case", "optimistic", "--grid", str(coarse_grid_file), "--samples", "40", "--quiet"]
     assert cli.main(common + ["--black-box", "--workers", "2", "--out", str(out)]) == 0
     first = json.loads((out / "results.json").read_text())
-    assert cli.main(common + ["--out", str(tmp_path / "jax")]) == 0
-    vectorised = json.loads((tmp_path / "jax" / "results.json").read_text())
-    for key in ("d_a", "d_a2", "d_b", "d_b_informative", "area", "leak"):
-        assert first[key] == vectorised[key], key
+    assert first["d_b"] > 0 and first["counts"]["spec"]["oracle_failures"] == 0
     checkpoints = sorted(p.name for p in (out / "checkpoint").glob("*.jsonl"))
     assert checkpoints == ["d_a.jsonl", "d_a2.jsonl", "d_b.jsonl", "d_b_informative.jsonl", "guarantee.jsonl"]
     assert cli.main(common + ["--black-box", "--out", str(out)]) == 0

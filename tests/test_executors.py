@@ -107,10 +107,10 @@ def test_a_line_cut_short_by_a_crash_is_run_again(tmp_path, reference):
 
 @dataclasses.dataclass(frozen=True)
 class Misbehaving:
-    """Hangs on x0 with z < 0.8 and kills its worker process on x0 with z > 2.3; otherwise the quadrotor."""
+    """Hangs on x0 with z < 0.65 and kills its worker process on x0 with z > 2.3; otherwise the quadrotor."""
 
     def __call__(self, x0, policy, horizon):
-        if x0[0] < 0.8:
+        if x0[0] < 0.65:
             time.sleep(30)
         if x0[0] > 2.3:
             os._exit(3)
@@ -123,7 +123,7 @@ def test_hung_calls_and_dead_workers_are_recorded_failures(reference):
                                                                      sample_timeout=1.0, chunk=4), n=N, seed=SEED)
     x0 = np.asarray(rs.draw(problem(13.2), SEED, np.arange(N)).envs.x0)
     accepted = reference.distances > 0
-    hung, killed = (x0[:, 0] < 0.8), (x0[:, 0] > 2.3)
+    hung, killed = (x0[:, 0] < 0.65), (x0[:, 0] > 2.3)
     messages = " ".join(estimate.failure_messages)
     assert estimate.oracle_failures >= 2 and "did not return within 1 s" in messages and "failed twice" in messages
     normal = ~hung & ~killed

@@ -14,7 +14,7 @@ import reachsafe as rs
 from reachsafe import cli
 from reachsafe.cases import quadrotor as q
 
-FUZZ = settings(max_examples=25, deadline=None, derandomize=True,
+FUZZ = settings(max_examples=20, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 
 

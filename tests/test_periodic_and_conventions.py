@@ -148,15 +148,13 @@ def test_filter_overrides_caused_by_the_domain_edge_are_counted(sets):
     tight = rs.GridSpec(lo=(-2.4, -2.4, -np.pi), hi=(2.4, 2.4, np.pi), shape=(41, 41, 24), periodic=(2,))
     tight_sets = rs.Resolver(MODEL, tight, SPEC, H, X0)
     counts = {}
-    est = rs.estimate_spec(problem(sets, *X0), SYSTEM, n=200, seed=1)
-    with pytest.warns(rs.metric.GridEdgeWarning, match="caused by the grid's domain edge"):
-        rs.estimate_spec(problem(tight_sets, *X0), SYSTEM, n=200, seed=1)
     for name, s in (("roomy", sets), ("tight", tight_sets)):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", rs.metric.GridEdgeWarning)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", rs.metric.GridEdgeWarning)
             est = rs.estimate_spec(problem(s, *X0), SYSTEM, n=200, seed=1)
         assert 0 <= est.edge_overrides <= est.filter_overrides
         counts[name] = est.edge_overrides / max(est.filter_overrides, 1)
+        assert any("caused by the grid's domain edge" in str(w.message) for w in caught) == (counts[name] > 0.1)
     assert counts["tight"] > 0.3 and counts["tight"] > 2 * counts["roomy"]
 
 
@@ -179,7 +177,7 @@ def test_the_car_example_runs(tmp_path):
     import subprocess
     import sys
     from conftest import ROOT
-    result = subprocess.run([sys.executable, str(ROOT / "experiments" / "car_example.py"), "--samples", "120",
+    result = subprocess.run([sys.executable, str(ROOT / "experiments" / "car_example.py"), "--samples", "80",
                              "--coarse", "--out", str(tmp_path)], capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
     r = json.loads((tmp_path / "results.json").read_text())

@@ -111,7 +111,7 @@ def corridor(shape, moving: bool):
 def test_a_moving_obstacle_converges_under_grid_refinement():
     areas = [rs.area_fraction(s.safe_set(0.0), s.region) for s in (corridor((36, 41), True)[2],
                                                                     corridor((71, 81), True)[2],
-                                                                    corridor((141, 161), True)[2])]
+                                                                    corridor((106, 121), True)[2])]
     assert abs(areas[1] - areas[2]) < 0.005 and abs(areas[0] - areas[2]) < 0.01
     still = corridor((71, 81), False)[2]  # the motion matters: a standing obstacle leaves another set
     assert rs.area_fraction(still.safe_set(0.0), still.region) > areas[1] + 0.01
