@@ -86,7 +86,7 @@ class ValueTube:
         Exact for the PDE: inflating every set by d lowers the margin l by d, and both the min over time and
         the max over controls commute with a constant shift. Numerically, hj's extrapolate-away-from-zero
         boundary condition depends on the sign of the values at the domain edge, so a re-solve differs from
-        V - d near the edges; over X0 the two agree to about 1e-6 (see the tests)."""
+        V - d near the edges; over X0 the two agree to about 1e-12 (``Resolver.shift_error``)."""
         return self.replace(values=self.values - d)
 
 

@@ -104,7 +104,7 @@ def identification_figure(report: dict, details: dict):
     residual = train["one_step_residual"][:, -1] / details["dt"]
     u = train["one_step_u"].reshape(len(residual), -1)
     features = ([(name, train["one_step_state"][:, j]) for j, name in enumerate(states)]
-                + [(f"control {j}", u[:, j]) for j in range(u.shape[1])] + [("time [s]", train["one_step_t"])])
+                + [(name, u[:, j]) for j, name in enumerate(details["controls"])] + [("time [s]", train["one_step_t"])])
     for i, (label, x) in enumerate(features):
         sub = fig.add_subplot(len(features), 2, 2 * i + 2)
         edges = np.unique(np.quantile(x, np.linspace(0, 1, 16)))

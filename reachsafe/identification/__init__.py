@@ -127,7 +127,7 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
     report["seconds"] = round(time.perf_counter() - start, 2)
     return report, {"baseline": base_detail, "extended": extended_detail,
                     "training_baseline": one_step_errors(identifier, base, train), "dt": log.dt,
-                    "states": tuple(model.states), "output": model.output}
+                    "states": tuple(model.states), "controls": tuple(model.controls), "output": model.output}
 
 
 def summary(report: dict) -> str:
