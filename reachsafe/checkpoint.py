@@ -64,7 +64,7 @@ class Checkpoint:
         return len(self.records)
 
     def get(self, index: int, d: float):
-        """(outputs (H+1, n_y) or None, failure message or None) of a finished sample, or None."""
+        """(outputs (H+1, n_y) or None, failure message or None, x0) of a finished sample, or None."""
         record = self.records.get((int(index), float(d)))
         if record is None:
             return None
