@@ -62,6 +62,15 @@ def save_figure(fig, path, dpi: int = 130) -> None:
         plt.close(fig)
 
 
+def save_image(path, rgb) -> None:
+    """An RGB uint8 image (height, width, 3) as PNG."""
+    import matplotlib.image
+    try:
+        matplotlib.image.imsave(path, np.asarray(rgb, dtype=np.uint8))
+    except OSError as err:
+        raise ReachsafeError(f"cannot write {str(path)!r}: {err.strerror}") from None
+
+
 def write_study(study, result, out_dir) -> Path:
     """``results.json``, the case's ``figure.png`` and ``area-curve.png`` of a study run into ``out_dir``;
     results.json is written last, so it exists only when everything is complete."""
@@ -71,5 +80,12 @@ def write_study(study, result, out_dir) -> Path:
         save_figure(study.figure(study, result), out_dir / "figure.png")
     if result.area_curve:
         save_figure(area_curve_figure(result), out_dir / "area-curve.png")
+    for name, content in result.files.items():
+        path = out_dir / name
+        prepare_folder(path.parent)
+        if isinstance(content, np.ndarray):
+            save_image(path, content)
+        else:
+            save_figure(content, path)
     write_json(out_dir / "results.json", result.to_json())
     return out_dir

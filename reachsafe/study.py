@@ -54,7 +54,8 @@ class Study:
         guarantee_check: count fresh samples above d^b (Proposition 3, compare with eps).
         settings: JSON-ready description of the case (written to results and checkpoints).
         references: ``fn(study) -> dict`` of numbers from independent references (closed forms).
-        extras: ``fn(study, estimates, n, seed) -> dict`` of further case-specific results.
+        extras: ``fn(study, estimates, context) -> dict`` of further case-specific results; ``context`` (a
+            ``StudyContext``) runs more estimates on the same workers, with checkpoints.
         figure: ``fn(study, result) -> matplotlib Figure`` for the case's own figure.
         shift_exact: V^d = V^0 - d holds for the case's sets, so the area curve comes from one solve.
     """
@@ -88,6 +89,32 @@ class Study:
 
 
 @dataclasses.dataclass(frozen=True)
+class StudyContext:
+    """What a study's ``extras`` may use: the run's scenario size and seed, its problem, and the workers and
+    checkpoints of the run, so that further estimates (another system, another perception) resume and
+    parallelise like the main ones."""
+
+    n: int
+    eps: float
+    beta: float
+    seed: int
+    problem: Problem
+    oracle_options: dict
+    checkpoint: Callable
+    timings: dict = dataclasses.field(default_factory=dict)
+    """Seconds per extra stage (merged into the result's timings)."""
+    files: dict = dataclasses.field(default_factory=dict)
+    """Files the study writes besides results.json: relative path -> a matplotlib Figure or an RGB image."""
+
+    def estimate_spec(self, name: str, system, problem: Problem | None = None) -> Estimate:
+        """d^b of ``system`` with this run's N and seed (the same scenarios), checkpointed as ``name``."""
+        oracle = as_oracle(system, **self.oracle_options)
+        estimate = estimate_spec(problem or self.problem, oracle, n=self.n, seed=self.seed,
+                                 checkpoint=self.checkpoint(name, self.seed, oracle))
+        return dataclasses.replace(estimate, eps=self.eps, beta=self.beta)
+
+
+@dataclasses.dataclass(frozen=True)
 class StudyResult:
     """Everything a study computed, with its provenance.
 
@@ -105,6 +132,7 @@ class StudyResult:
         references, extras: case-specific numbers.
         timings: seconds per stage.
         masks: set name -> grid mask over X0 (not in JSON; for figures).
+        files: relative path -> Figure or RGB image, written next to results.json (not in JSON).
     """
 
     name: str
@@ -125,6 +153,7 @@ class StudyResult:
     extras: dict
     timings: dict
     masks: dict = dataclasses.field(repr=False, default_factory=dict)
+    files: dict = dataclasses.field(repr=False, default_factory=dict)
 
     def __getitem__(self, metric: str) -> float:
         return self.distances[metric]
@@ -149,9 +178,9 @@ class StudyResult:
             "study": self.name, **self.settings, "eps": self.eps, "beta": self.beta, "n_samples": self.n_samples,
             "seed": self.seed, **self.distances, "area": self.areas, "leak": self.leaks, "contained": self.contained,
             "guarantee": self.guarantee, "area_curve": {k: np.asarray(v).tolist() for k, v in self.area_curve.items()},
-            "shift_check": self.shift_check, **self.references, **self.extras, "counts": counts,
+            "shift_check": self.shift_check, **self.references, "counts": counts,
             "witnesses": [] if spec is None else spec.summary(max_witnesses=max_witnesses)["witnesses"],
-            "warnings": self.warnings(), "timings": self.timings,
+            **self.extras, "warnings": self.warnings(), "timings": self.timings,
         })
 
 
@@ -172,7 +201,7 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
     n, eps, beta = scenario_size(n, eps, beta, allow_large)
     seed = check_seed(seed)
     timings, clock = {}, time.perf_counter()
-    stages = tqdm.tqdm(total=len(study.metrics) + 3, desc=study.name, disable=not progress, leave=False)
+    stages = tqdm.tqdm(total=len(study.metrics) + 3 + bool(study.extras), desc=study.name, disable=not progress, leave=False)
 
     def lap(stage):
         nonlocal clock
@@ -186,11 +215,11 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
     problem = study.get_problem()
     lap("level_sets")
 
-    oracle = as_oracle(study.system, executor=executor, sample_timeout=sample_timeout, progress=progress)
-    checkpoints = checkpoint_dir is not None and not isinstance(oracle, JaxOracle)
+    options = {"executor": executor, "sample_timeout": sample_timeout, "progress": progress}
+    oracle = as_oracle(study.system, **options)
 
-    def checkpoint(name, run_seed):
-        if not checkpoints:
+    def checkpoint(name, run_seed, used=oracle):
+        if checkpoint_dir is None or isinstance(used, JaxOracle):
             return None
         return Checkpoint(checkpoint_dir / f"{name}.jsonl",
                           {**study.settings, "study": study.name, "estimate": name, "seed": run_seed, "n": n})
@@ -233,12 +262,19 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
             inside = {f"{key}_in_E_S": contained(mask, masks["E_S"]) for key, mask in masks.items() if key != "E_S"}
     lap("resolve")
     references = study.references(study) if study.references else {}
-    extras = study.extras(study, estimates, n, seed) if study.extras else {}
+    extras, files = {}, {}
+    if study.extras:
+        context = StudyContext(n, eps, beta, seed, problem, options, checkpoint)
+        extras = study.extras(study, estimates, context)
+        lap("extras")
+        timings.update(context.timings)  # the extra stages by name; "extras" keeps only the rest
+        timings["extras"] = round(max(0.0, timings["extras"] - sum(context.timings.values())), 3)
+        files = context.files
     stages.close()
     return StudyResult(name=study.name, settings=study.settings, n_samples=n, eps=eps, beta=beta, seed=seed,
                        estimates=estimates, distances=distances, areas=areas, leaks=leaks, contained=inside,
                        guarantee=guarantee, area_curve=curve, shift_check=shift_check, references=references,
-                       extras=extras, timings=timings, masks=masks)
+                       extras=extras, timings=timings, masks=masks, files=files)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -154,7 +154,8 @@ def running_example_study(*, B_system=B_SYSTEM, n_targets: int = 801, n_q: int =
     qs = np.geomspace(*Q_RANGE, n_q)
     err_m, err_s = terminal_errors(problem, system, targets, qs)
 
-    def extras(study, estimates, n, seed):
+    def extras(study, estimates, context):
+        n, seed = context.n, context.seed
         feedback = running_example_problem(feedback=True)
         d_a, d_b = estimates["d_a"], estimates["d_b"]
         return {"max_rejections": d_b.max_tries - 1, "rejections": d_b.rejections,

@@ -1,0 +1,181 @@
+"""The lane-keeping case study (paper, Section 7.2) as a ``Study``: SPEC of the camera-in-the-loop car against
+the bicycle model, the cause of each violation, E_spec(d), the viability kernel, and the perception fix.
+
+Algorithm 1 with the deterministic hybrid LQR (|Pi| = 1: a scenario's controller is accepted iff the model
+satisfies phi(e), otherwise it is the null controller). Besides d^b with the paper's baseline detector, the
+same N scenarios (same seed) run twice more on the workers: with ground-truth perception (the camera
+bypassed) and with the fixed detector. A violation that disappears with ground-truth perception is caused by
+perception; one that stays is caused by the dynamics (slip, actuators).
+"""
+
+import dataclasses
+import time
+
+import numpy as np
+
+from reachsafe.explain import decision_rule
+from reachsafe.levelset import ACCURACY
+from reachsafe.sampling import Problem, draw
+from reachsafe.study import Study
+
+from .model import (ACCEL, ENV_CAR_BOX, HORIZON, LQR_Q, LQR_R, V_MAX, VIABILITY_GRID, WHEELBASE, X0_BOX, Bicycle,
+                    HybridLQR, LaneScenarios, TrajectorySets, lane_spec, model_trajectories, viability_sets)
+from .simulator import LaneSimulator
+from .world import Camera
+
+PAPER = {"safe": 2519, "violating": 445, "d_b": 0.34}
+DEFAULT_SEED = 72
+WITNESS_FRAMES = 30
+"""Witnesses replayed with their camera frames (largest distance first)."""
+FIGURE6_TRIES = 12
+"""Scenarios simulated to find one for Figure 6."""
+WRONG = 0.25
+"""A frame's estimate is wrong when it misses the true offset by more than this (m), half the spec's margin."""
+
+
+def lane_problem(x0_box=X0_BOX, car_box=ENV_CAR_BOX) -> Problem:
+    spec = lane_spec(HORIZON)
+    return Problem(model=Bicycle(), environments=LaneScenarios.make(spec, x0_box, car_box), scheme=HybridLQR.make(),
+                   horizon=HORIZON, max_tries=1)
+
+
+def lane_keeping_study(camera: Camera = Camera(), *, physics_substeps: int = 3, x0_box=X0_BOX, car_box=ENV_CAR_BOX,
+                       points: int = 81, viability_grid=VIABILITY_GRID, accuracy: str = ACCURACY,
+                       witness_frames: int = WITNESS_FRAMES) -> Study:
+    """d^b of the car with the baseline detector, E_spec(d) of the controller on an (x0, theta0) grid of
+    ``points`` per axis, the viability kernel on ``viability_grid``, and (extras) the ground-truth and fixed
+    perception runs, causes, the failure rule, witness frames and Figure 6."""
+    problem = lane_problem(x0_box, car_box)
+    systems = {name: LaneSimulator(name, camera, physics_substeps) for name in ("baseline", "ground-truth", "fixed")}
+    sets = TrajectorySets(problem.model, problem.scheme, problem.environments.spec, HORIZON, points, x0_box)
+    viability = viability_sets(viability_grid, accuracy, x0_box)
+
+    def extras(study, estimates, context):
+        clock = time.perf_counter()
+        viability.tube(0.0)
+        context.timings["viability_kernel"] = round(time.perf_counter() - clock, 3)
+        clock = time.perf_counter()
+        baseline = estimates["d_b"]
+        truth = context.estimate_spec("spec_ground_truth", systems["ground-truth"])
+        context.timings["spec_ground_truth"] = round(time.perf_counter() - clock, 3)
+        clock = time.perf_counter()
+        fixed = context.estimate_spec("spec_fixed", systems["fixed"])
+        context.timings["spec_fixed"] = round(time.perf_counter() - clock, 3)
+        clock = time.perf_counter()
+        draws = draw(problem, context.seed, np.arange(context.n))
+        failed_truth = {w.index for w in truth.witnesses}
+        result = {"paper": PAPER, **_counts(baseline, failed_truth), "d_b_ground_truth_perception": truth.value,
+                  "ground_truth_perception": _counts(truth, failed_truth),
+                  "area": _areas(sets, viability, baseline.value),
+                  "fixed": {"d_b": fixed.value, **_counts(fixed, failed_truth), "area": _areas(sets, viability,
+                                                                                                fixed.value)},
+                  "failure_rule": _rule(draws, baseline)}
+        local = systems["baseline"]
+        state = local.open()
+        witnesses, traces = [], []
+        for w in baseline.witnesses[:witness_frames]:
+            trace = local.trace(state, np.array(w.x0), _policy(problem), HORIZON, **w.scenario, keep_frames=True)
+            frame, when, why = _wrong_frame(trace, w.violation_time)
+            path = f"frames/witness-{w.index:05d}.png"
+            from .figures import annotated_frame
+            context.files[path] = annotated_frame(trace.frames[frame], trace.detections[frame],
+                                                  trace.observations[when][3], camera, trace.states[when])
+            witnesses.append({"index": w.index, "x0": w.x0[0], "theta0": w.x0[3], "x_e": w.scenario["x_e"],
+                              "y_e": w.scenario["y_e"], "distance": w.distance, "violation_time": w.violation_time,
+                              "cause": "dynamics" if w.index in failed_truth else "perception", "frame": path,
+                              "frame_time": when, "frame_shows": why})
+            traces.append(trace)
+        if witnesses:
+            context.files["failed-frame.png"] = context.files[witnesses[0]["frame"]]
+        result["witnesses"] = witnesses
+        result["per_scenario_seconds"] = {k: float(np.mean([t.seconds[k] for t in traces])) for k in
+                                          (traces[0].seconds if traces else {})}
+        figure6 = _figure6_sample(problem, draws, baseline, local, state)
+        if figure6 is not None:
+            from .figures import figure6_figure
+            context.files["figure-6.png"] = figure6_figure(*figure6, baseline.value)
+            result["figure_6_sample"] = figure6[0]
+        state[0].close()
+        context.timings["witness_replays"] = round(time.perf_counter() - clock, 3)
+        return result
+
+    from .figures import x0_plane_figure
+    return Study(
+        name="lane-keeping", problem=problem, system=systems["baseline"], metrics=("d_b",), model_sets=sets,
+        safe_sets_at=("d_b",), guarantee_check=False, shift_exact=False, extras=extras, figure=x0_plane_figure,
+        settings={"perception": "baseline", "camera": dataclasses.asdict(camera),
+                  "physics_hz": round(physics_substeps / problem.model.dt, 1), "compass_noise_rad":
+                  systems["baseline"].compass_noise, "x0_box": x0_box, "env_car_box": car_box, "v_max": V_MAX,
+                  "accel": ACCEL, "wheelbase": WHEELBASE, "lqr": {"Q": LQR_Q, "R": LQR_R}, "horizon": HORIZON,
+                  "grid_points": points, "viability_grid": dataclasses.asdict(viability_grid),
+                  "accuracy": accuracy})
+
+
+def _policy(problem):
+    from reachsafe.oracles import Policy
+    return Policy(problem.scheme, np.zeros(0), 0.0)
+
+
+def _counts(estimate, failed_truth) -> dict:
+    violating = [w.index for w in estimate.witnesses]
+    dynamics = sum(i in failed_truth for i in violating)
+    return {"safe": estimate.n_samples - estimate.null_controllers - len(violating), "violating": len(violating),
+            "model_unsafe": estimate.null_controllers, "oracle_failures": estimate.oracle_failures,
+            "cause": {"perception": len(violating) - dynamics, "dynamics": dynamics}}
+
+
+def _areas(sets, viability, d) -> dict:
+    curve = viability.area_curve([0.0, d])
+    return {"E_spec_0": sets.area(0.0), "E_spec_d_b": sets.area(d), "viability_0": float(curve[0]),
+            "viability_d_b": float(curve[1])}
+
+
+def _rule(draws, estimate) -> dict:
+    """Where the violations are, over the accepted scenarios, in one sentence."""
+    accepted = np.asarray(draws.accepted)
+    x0 = np.asarray(draws.envs.x0)
+    params = {k: np.asarray(v) for k, v in draws.envs.params.items()}
+    violating = np.isin(np.arange(accepted.size), [w.index for w in estimate.witnesses])
+    features = {"x0": x0[:, 0], "theta0": x0[:, 3], "x_e - x0": params["x_e"] - x0[:, 0], "y_e - y0": params["y_e"]}
+    if not accepted.any():
+        return {"sentence": "no scenario had a controller", "accuracy": None}
+    rule = decision_rule({k: v[accepted] for k, v in features.items()}, violating[accepted])
+    return dataclasses.asdict(rule)
+
+
+def _wrong_frame(trace, violation_time):
+    """The camera frame at which perception went wrong: the first whose estimate misses the true offset by more
+    than ``WRONG`` (or that lost the lane), else the last frame before the violation."""
+    for k, (t, det) in enumerate(zip(trace.frame_times, trace.detections)):
+        if t > violation_time >= 0:
+            break
+        truth = trace.states[t][0]
+        if not det.detected:
+            return k, t, "lane lost"
+        if abs(det.offset - truth) > WRONG:
+            return k, t, f"offset estimate {det.offset:+.2f} m, true {truth:+.2f} m"
+    k = max(0, sum(t <= violation_time for t in trace.frame_times) - 1)
+    return k, trace.frame_times[k], "the last frame before the violation (no perception error above 0.25 m)"
+
+
+def _figure6_sample(problem, draws, estimate, simulator, state):
+    """The paper's Figure 6: a scenario whose model trajectory satisfies the contracted spec phi(e; d^b) and
+    whose system trajectory leaves the contracted reach set but stays in the lane. Candidates: the safe
+    scenarios with model robustness above d^b and the largest |theta0| (the ones that swing most), simulated
+    until one leaves the contracted set; None if none does."""
+    x0s = np.asarray(draws.envs.x0)
+    violating = {w.index for w in estimate.witnesses}
+    model = model_trajectories(problem.model, problem.scheme, x0s)
+    robustness = 0.5 - np.max(np.abs(model[:, :, 0]), axis=1)
+    candidates = [i for i in np.argsort(-np.abs(x0s[:, 3]), kind="stable")
+                  if bool(np.asarray(draws.accepted)[i]) and int(i) not in violating and robustness[i] > estimate.value]
+    best = None
+    for i in candidates[:FIGURE6_TRIES]:
+        scenario = {name: float(np.asarray(v)[i]) for name, v in draws.envs.params.items()}
+        states = simulator.trace(state, x0s[i], _policy(problem), HORIZON, **scenario).states
+        excursion = np.max(np.abs(states[:, 0]))
+        if excursion < 0.5 and (best is None or excursion > best[0]):
+            best = (excursion, int(i), model[i], states)
+    if best is None or best[0] <= 0.5 - estimate.value:
+        return None
+    return best[1], best[2], best[3]
