@@ -2,10 +2,13 @@
 loop, in pybullet, against the kinematic bicycle model, with the cause of each failure named."""
 
 
+from pathlib import Path
+
 from reachsafe.errors import ReachsafeError, check_finite
+from reachsafe.grids import load_grid
 from reachsafe.study import CaseEntry, register_case
 
-from .model import DT, ENV_CAR_BOX, X0_BOX, Bicycle, HybridLQR, LaneScenarios, TrajectorySets, check_box, lane_spec
+from .model import DT, ENV_CAR_BOX, VIABILITY_GRID, X0_BOX, Bicycle, HybridLQR, LaneScenarios, TrajectorySets, check_box, lane_spec
 from .perception import BaselineDetector, FixedDetector, marking_offsets
 from .simulator import LaneSimulator
 from .study import DEFAULT_SEED, WITNESS_FRAMES, lane_keeping_study, lane_problem
@@ -33,6 +36,8 @@ def _arguments(parser):
     parser.add_argument("--env-car-box", type=float, nargs=4, metavar=("DX_LO", "DY_LO", "DX_HI", "DY_HI"),
                         default=(*ENV_CAR_BOX[0], *ENV_CAR_BOX[1]),
                         help="the environment car's start relative to the ego car (default -2 6.25 2 8)")
+    parser.add_argument("--grid", type=Path, help="grid file of the viability kernel over (x, theta, v) (default: "
+                        "grids/lane_keeping_viability.toml)")
     parser.add_argument("--witness-frames", type=int, default=WITNESS_FRAMES,
                         help=f"witnesses replayed with their camera frames (default {WITNESS_FRAMES})")
 
@@ -44,7 +49,8 @@ def _build(args):
         raise ReachsafeError(f"--witness-frames must be >= 0, got {args.witness_frames}")
     x0_box = check_box("X0", (args.x0_box[:2], args.x0_box[2:]))
     car_box = check_box("the environment car's box", (args.env_car_box[:2], args.env_car_box[2:]))
-    return lane_keeping_study(camera, x0_box=x0_box, car_box=car_box, accuracy=args.accuracy,
+    grid = VIABILITY_GRID if args.grid is None else load_grid(args.grid)
+    return lane_keeping_study(camera, x0_box=x0_box, car_box=car_box, viability_grid=grid, accuracy=args.accuracy,
                               witness_frames=args.witness_frames)
 
 

@@ -1,0 +1,214 @@
+"""The lane-keeping case (paper, Section 7.2): perception accuracy on rendered frames, occlusion, the model
+under the controller, determinism across workers, the command line and its bad input."""
+
+import ast
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from reachsafe import cli
+from reachsafe.cases.lane_keeping import (BaselineDetector, Camera, FixedDetector, HybridLQR, LaneSimulator,
+                                          TrajectorySets, lane_problem, lane_spec, marking_offsets)
+from reachsafe.cases.lane_keeping.model import X0_BOX, Bicycle, model_trajectories
+from reachsafe.cases.lane_keeping.world import World
+from reachsafe.executors import Workers
+from reachsafe.metric import estimate_spec
+from reachsafe.oracles import CallableOracle, Policy
+
+COARSE_GRID = Path(__file__).parent.parent / "grids" / "lane_keeping_viability_coarse.toml"
+
+
+@pytest.fixture(scope="module")
+def world():
+    w = World()
+    yield w
+    w.close()
+
+
+def test_rendered_points_land_where_the_camera_model_projects_them():
+    """The intrinsics and pixel convention perception uses match TinyRenderer's raster (to half a pixel)."""
+    import pybullet as pb
+    camera = Camera()
+    client = pb.connect(pb.DIRECT)
+    try:
+        position, forward, _, up = camera.axes()
+        view = pb.computeViewMatrix(position, position + forward, up, physicsClientId=client)
+        projection = pb.computeProjectionMatrixFOV(camera.fov_deg, camera.width / camera.height, 0.1, 80.0,
+                                                   physicsClientId=client)
+        for point in ((5.0, 2.0), (8.0, -1.0), (6.0, 0.0)):
+            pb.resetSimulation(physicsClientId=client)
+            ground = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[50, 50, 0.001], rgbaColor=[0.2, 0.2, 0.2, 1],
+                                          physicsClientId=client)
+            pb.createMultiBody(0, -1, ground, [0, 0, -0.001], physicsClientId=client)
+            square = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[0.2, 0.2, 0.001], rgbaColor=[1, 1, 1, 1],
+                                          physicsClientId=client)
+            pb.createMultiBody(0, -1, square, [point[0], point[1], 0.001], physicsClientId=client)
+            image = np.reshape(np.asarray(pb.getCameraImage(camera.width, camera.height, view, projection,
+                                                            renderer=pb.ER_TINY_RENDERER, shadow=0,
+                                                            physicsClientId=client)[2], dtype=np.uint8),
+                               (camera.height, camera.width, 4))
+            rows, cols = np.nonzero((image[..., 0] > 200) & (np.arange(camera.height) > camera.height / 2)[:, None])
+            corners = [(point[0] + a, point[1] + b, 0.0) for a in (-0.2, 0.2) for b in (-0.2, 0.2)]
+            u, v = camera.project(np.array(corners))
+            assert abs(cols.mean() - u.mean()) < 0.75 and abs(rows.mean() - v.mean()) < 0.75
+    finally:
+        pb.disconnect(client)
+
+
+def test_perception_accuracy_on_unoccluded_frames(world):
+    """60 rendered frames, the car anywhere within 0.4 m of the lane centre, headed within 20 degrees, the
+    other car out of sight: both detectors estimate the offset within 5 cm (one bird's-eye cell; measured
+    errors are below 1 cm) with the compass's own noise on the heading."""
+    rng = np.random.default_rng(3)
+    camera = Camera()
+    detectors = [BaselineDetector(camera), FixedDetector(camera)]
+    errors = []
+    for _ in range(60):
+        x, theta = rng.uniform(-0.4, 0.4), rng.uniform(-0.35, 0.35)
+        world.reset(x, theta, 3.0, 80.0)
+        image = world.render(camera)
+        truth = world.state()
+        heading = truth[3] + 0.005 * rng.standard_normal()
+        for detector in detectors:
+            detector.reset()
+            detection = detector(image, heading)
+            assert detection.detected
+            errors.append(detection.offset - truth[0])
+    assert np.max(np.abs(errors)) < 0.05
+
+
+def test_environment_car_covering_a_marking_confuses_the_baseline_detector(world):
+    """The car on the centre line, straight; the other car 7 m ahead on the right marking hides its near dash:
+    the baseline takes the right lane's far edge for the ego lane's bound. Without the other car the same
+    view is read correctly; the fixed detector reads it correctly with the car there."""
+    camera = Camera()
+    world.reset(0.0, 0.0, 1.3, 7.0)
+    occluded = world.render(camera)
+    world.reset(0.0, 0.0, 30.0, 7.0)
+    free = world.render(camera)
+    baseline, fixed = BaselineDetector(camera), FixedDetector(camera)
+    wrong = baseline(occluded, 0.0)
+    assert not wrong.detected or abs(wrong.offset) > 1.0
+    assert abs(baseline(free, 0.0).offset) < 0.05
+    assert abs(fixed(occluded, 0.0).offset) < 0.05
+
+
+def test_large_heading_hides_the_far_marking_and_the_baseline_takes_the_wrong_lane(world):
+    """The paper's failure: turned left by 40 degrees, the right marking leaves the view and the two nearest
+    markings are both on the left; the fixed detector uses the lane width instead."""
+    camera = Camera()
+    theta = -math.radians(40)
+    world.reset(0.0, theta, 30.0, 7.0)
+    image = world.render(camera)
+    assert np.all(marking_offsets(image, theta, BaselineDetector(camera).projection) < 0)
+    assert BaselineDetector(camera)(image, theta).offset > 2.0
+    assert abs(FixedDetector(camera)(image, theta).offset) < 0.05
+
+
+def test_perception_sees_only_the_image_and_the_compass(world):
+    """The detector takes (image, heading), holds no simulator, imports no simulator, and works on a frame
+    after the simulation that rendered it is gone."""
+    import inspect
+
+    from reachsafe.cases.lane_keeping import perception
+    tree = ast.parse(inspect.getsource(perception))
+    imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    imported |= {f"{n.module}:{a.name}" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) for a in n.names}
+    assert not any("pybullet" in name for name in imported)
+    assert imported & {"world:World", "simulator:LaneSimulator"} == set()
+    assert list(inspect.signature(BaselineDetector.__call__).parameters) == ["self", "image", "heading"]
+    camera = Camera()
+    other = World()
+    other.reset(0.2, 0.1, 3.0, 80.0)
+    image = other.render(camera)
+    other.close()
+    assert abs(BaselineDetector(camera)(image, 0.1).offset - 0.2) < 0.05
+
+
+def test_model_under_the_controller_stays_in_the_lane():
+    """From the lane centre (any heading within 20 degrees) the model stays in |x| <= 0.5 and converges; the
+    controller's E_spec(0) is most of X0 and shrinks as d grows."""
+    problem = lane_problem()
+    x0s = np.array([[0.0, 0, 0, th] for th in np.radians([-20, -10, 0, 10, 20])])
+    states = model_trajectories(problem.model, problem.scheme, x0s)
+    assert np.all(np.abs(states[:, :, 0]) < 0.5) and np.all(np.abs(states[:, -1, 0]) < 0.02)
+    assert np.allclose(states[2, :, 0], 0.0) and np.all(states[:, -1, 2] > 2.7)
+    sets = TrajectorySets(problem.model, problem.scheme, lane_spec(), points=21)
+    areas = sets.area_curve([0.0, 0.1, 0.3, 0.5])
+    assert areas[0] > 0.9 and np.all(np.diff(areas) <= 0) and areas[-1] == 0.0
+
+
+def test_controller_modes_follow_the_paper():
+    scheme = HybridLQR.make()
+    params = np.zeros(0)
+    accelerate = scheme.control(params, np.array([0.1, 0, 1.0, 0.0, 1.0]), 0, 0.0)
+    hold = scheme.control(params, np.array([0.1, 0, 2.8, 0.0, 1.0]), 0, 0.0)
+    brake = scheme.control(params, np.array([0.1, 0, 1.0, 0.0, 0.0]), 0, 0.0)
+    stopped = scheme.control(params, np.array([0.1, 0, 0.0, 0.3, 0.0]), 0, 0.0)
+    assert accelerate[0] > 0 and hold[0] == 0 and brake[0] < 0 and stopped[0] == 0
+    assert accelerate[1] < 0 and brake[1] == 0 and stopped[1] == 0  # steer back left; lane lost: no offset
+    assert np.array_equal(scheme.control(params, np.array([0.1, 0, 1.0, 0.0]), 0, 0.0), accelerate)
+
+
+def test_same_seed_same_distances_with_one_and_two_workers():
+    problem = lane_problem()
+    system = LaneSimulator("baseline")
+    inline = estimate_spec(problem, system, n=4, seed=11)
+    workers = Workers.processes(2)
+    try:
+        parallel = estimate_spec(problem, CallableOracle(system, executor=workers), n=4, seed=11)
+    finally:
+        workers.close()
+    assert np.array_equal(inline.distances, parallel.distances)
+    assert inline.system_violations == parallel.system_violations
+
+
+def test_simulator_refuses_a_controller_output_of_the_wrong_shape():
+    simulator = LaneSimulator("ground-truth")
+    state = simulator.open()
+    try:
+        with pytest.raises(Exception, match="expected two finite numbers"):
+            simulator.run(state, np.zeros(4), lambda obs, t: np.array([np.nan, 0.0]), 5, x_e=1.0, y_e=7.0)
+        y = simulator.run(state, np.zeros(4), Policy(HybridLQR.make(), np.zeros(0), 0.0), 5, x_e=1.0, y_e=7.0)
+        assert y.shape == (6, 2) and np.all(np.isfinite(y))
+    finally:
+        state[0].close()
+
+
+def test_cli_small_run_writes_results(tmp_path, capsys):
+    out = tmp_path / "lane"
+    code = cli.main(["lane-keeping", "--samples", "6", "--seed", "3", "--out", str(out), "--grid", str(COARSE_GRID),
+                     "--witness-frames", "2", "--quiet"])
+    assert code == 0
+    r = json.loads((out / "results.json").read_text())
+    for key in ("n_samples", "eps", "beta", "d_b", "safe", "violating", "cause", "d_b_ground_truth_perception",
+                "area", "fixed", "witnesses", "timings", "failure_rule"):
+        assert key in r, key
+    assert r["n_samples"] == 6 and r["safe"] + r["violating"] + r["model_unsafe"] == 6
+    assert r["cause"]["perception"] + r["cause"]["dynamics"] == r["violating"]
+    assert set(r["area"]) == {"E_spec_0", "E_spec_d_b", "viability_0", "viability_d_b"}
+    assert r["area"]["E_spec_d_b"] <= r["area"]["E_spec_0"] and r["area"]["viability_d_b"] <= r["area"]["viability_0"]
+    assert {"d_b", "safe", "violating", "area"} <= set(r["fixed"])
+    for w in r["witnesses"]:
+        assert {"index", "x0", "theta0", "x_e", "y_e", "distance", "violation_time", "cause", "frame"} <= set(w)
+        assert (out / w["frame"]).is_file()
+    assert (out / "figure.png").is_file()
+    assert set(r["timings"]) >= {"spec_d_b", "spec_ground_truth", "spec_fixed", "viability_kernel"}
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--samples", "0"], "number of samples"),
+    (["--x0-box", "0.2", "-0.5", "-0.2", "0.5"], "X0 is empty or inverted"),
+    (["--env-car-box", "-2", "8", "2", "8"], "empty or inverted"),
+    (["--frame-rate", "0"], "frame rate"),
+    (["--frame-rate", "-5"], "frame rate"),
+    (["--resolution", "0", "96"], "camera width"),
+])
+def test_bad_input_gets_one_clear_error(tmp_path, capsys, args, message):
+    code = cli.main(["lane-keeping", "--out", str(tmp_path / "o"), *args])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o" / "results.json").exists()
