@@ -12,6 +12,9 @@
 5. Executors: a CPU-bound pure-Python black box (the quadrotor plus about 50 ms of GIL-holding work per
    sample), SPEC with N = 64, on 1 and 2 threads and on a Dask LocalCluster of 1 and 2 single-threaded worker
    processes (clusters started and warmed up before timing); all give the same d^b.
+6. Lane keeping in pybullet (``--sections 6``): one scenario's cost by stage (physics, rendering, perception,
+   controller) for each perception, the lateral trajectory's sensitivity to the physics step, and SPEC with
+   N = 40 on a Dask LocalCluster of 1 and 2 workers (same d_i), extrapolated to N = 2964.
 """
 
 import argparse
@@ -91,6 +94,48 @@ def executors(problem, seed):
           f"(same d_b = {values.pop():.4f} on every executor)")
 
 
+def lane_keeping(seed=72):
+    from reachsafe.cases import lane_keeping as lk
+    from reachsafe.cases.lane_keeping.simulator import STAGES
+
+    problem = lk.lane_problem()
+    policy = rs.Policy(problem.scheme, np.zeros(0), 0.0)
+    draws = rs.draw(problem, seed, np.arange(20))
+    x0s = np.asarray(draws.envs.x0)
+    scenarios = [{k: float(np.asarray(v)[i]) for k, v in draws.envs.params.items()} for i in range(20)]
+    print("\n6. lane keeping, one scenario (H = 200 control steps, 6 s), mean of 20, seconds by stage")
+    print(f"   {'perception':<13}" + "".join(f"{s:>11}" for s in STAGES) + f"{'total':>9}")
+    for perception in ("baseline", "fixed", "ground-truth"):
+        simulator = lk.LaneSimulator(perception)
+        state = simulator.open()
+        simulator.trace(state, x0s[0], policy, problem.horizon, **scenarios[0])  # warm-up: compilation
+        traces = [simulator.trace(state, x0s[i], policy, problem.horizon, **scenarios[i]) for i in range(20)]
+        state[0].close()
+        means = [np.mean([t.seconds[s] for t in traces]) for s in STAGES]
+        print(f"   {perception:<13}" + "".join(f"{m:>11.3f}" for m in means) + f"{sum(means):>9.3f}")
+    runs = {}
+    for substeps in (3, 4, 8, 16):
+        simulator = lk.LaneSimulator("ground-truth", physics_substeps=substeps)
+        state = simulator.open()
+        runs[substeps] = [simulator.run(state, x0s[i], policy, problem.horizon, **scenarios[i]) for i in range(5)]
+        state[0].close()
+    print("   physics step sensitivity, largest lateral difference to 16 substeps (1600 Hz) over 5 scenarios: " +
+          ", ".join(f"{k} substeps {max(np.abs(a[:, 0] - b[:, 0]).max() for a, b in zip(runs[k], runs[16])):.3f} m"
+                    for k in (3, 4, 8)))
+    n, rows, values = 40, [], []
+    for size in (1, 2):
+        with rs.Workers.local_cluster(size) as workers:
+            oracle = rs.CallableOracle(lk.LaneSimulator("baseline"), executor=workers)
+            rs.estimate_spec(problem, oracle, n=2 * size, seed=seed + 1)  # warm-up: imports on every worker
+            estimate, seconds = timed(lambda: rs.estimate_spec(problem, oracle, n=n, seed=seed))
+        values.append(estimate.distances)
+        rows.append(seconds)
+    assert np.array_equal(values[0], values[1])
+    print(f"   SPEC with the camera, N = {n}: Dask 1 worker {rows[0]:.1f} s, 2 workers {rows[1]:.1f} s "
+          f"({rows[1] / rows[0]:.2f}x the time, same d_i); N = 2964 at that rate: {rows[1] / n * 2964 / 60:.1f} min "
+          "per perception")
+
+
 def timed(fn):
     start = time.perf_counter()
     value = fn()
@@ -101,11 +146,13 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[101, 201, 401])
     parser.add_argument("--samples", type=int, default=2964)
-    parser.add_argument("--sections", type=int, nargs="+", default=[1, 2, 3, 4, 5])
+    parser.add_argument("--sections", type=int, nargs="+", default=[1, 2, 3, 4, 5, 6])
     args = parser.parse_args(argv)
     print(f"machine: {platform.processor() or platform.machine()}, {platform.system()}, "
           f"python {platform.python_version()}")
 
+    if 6 in args.sections:
+        lane_keeping()
     if 4 in args.sections:
         identification()
     if not set(args.sections) & {1, 2, 3, 5}:

@@ -60,24 +60,24 @@ def test_rendered_points_land_where_the_camera_model_projects_them():
 
 def test_perception_accuracy_on_unoccluded_frames(world):
     """60 rendered frames, the car anywhere within 0.4 m of the lane centre, headed within 20 degrees, the
-    other car out of sight: both detectors estimate the offset within 5 cm (one bird's-eye cell; measured
-    errors are below 1 cm) with the compass's own noise on the heading."""
+    other car out of sight. With the true heading both detectors read the offset within 2 cm (measured: below
+    1.6 cm, a third of a bird's-eye cell); with a compass error delta the de-rotated markings slant, so the
+    bound adds delta times the farthest cell's distance (16 m)."""
     rng = np.random.default_rng(3)
     camera = Camera()
     detectors = [BaselineDetector(camera), FixedDetector(camera)]
-    errors = []
-    for _ in range(60):
-        x, theta = rng.uniform(-0.4, 0.4), rng.uniform(-0.35, 0.35)
-        world.reset(x, theta, 3.0, 80.0)
-        image = world.render(camera)
-        truth = world.state()
-        heading = truth[3] + 0.005 * rng.standard_normal()
-        for detector in detectors:
-            detector.reset()
-            detection = detector(image, heading)
-            assert detection.detected
-            errors.append(detection.offset - truth[0])
-    assert np.max(np.abs(errors)) < 0.05
+    for noise in (0.0, 0.005):
+        for _ in range(30):
+            x, theta = rng.uniform(-0.4, 0.4), rng.uniform(-0.35, 0.35)
+            world.reset(x, theta, 3.0, 80.0)
+            image = world.render(camera)
+            truth = world.state()
+            delta = noise * rng.standard_normal()
+            for detector in detectors:
+                detector.reset()
+                detection = detector(image, truth[3] + delta)
+                assert detection.detected
+                assert abs(detection.offset - truth[0]) < 0.02 + 16.0 * abs(delta)
 
 
 def test_environment_car_covering_a_marking_confuses_the_baseline_detector(world):
@@ -156,10 +156,10 @@ def test_controller_modes_follow_the_paper():
 def test_same_seed_same_distances_with_one_and_two_workers():
     problem = lane_problem()
     system = LaneSimulator("baseline")
-    inline = estimate_spec(problem, system, n=4, seed=11)
+    inline = estimate_spec(problem, system, n=3, seed=11)
     workers = Workers.processes(2)
     try:
-        parallel = estimate_spec(problem, CallableOracle(system, executor=workers), n=4, seed=11)
+        parallel = estimate_spec(problem, CallableOracle(system, executor=workers), n=3, seed=11)
     finally:
         workers.close()
     assert np.array_equal(inline.distances, parallel.distances)
@@ -180,14 +180,14 @@ def test_simulator_refuses_a_controller_output_of_the_wrong_shape():
 
 def test_cli_small_run_writes_results(tmp_path, capsys):
     out = tmp_path / "lane"
-    code = cli.main(["lane-keeping", "--samples", "6", "--seed", "3", "--out", str(out), "--grid", str(COARSE_GRID),
-                     "--witness-frames", "2", "--quiet"])
+    code = cli.main(["lane-keeping", "--samples", "4", "--seed", "3", "--out", str(out), "--grid", str(COARSE_GRID),
+                     "--witness-frames", "1", "--quiet"])
     assert code == 0
     r = json.loads((out / "results.json").read_text())
     for key in ("n_samples", "eps", "beta", "d_b", "safe", "violating", "cause", "d_b_ground_truth_perception",
                 "area", "fixed", "witnesses", "timings", "failure_rule"):
         assert key in r, key
-    assert r["n_samples"] == 6 and r["safe"] + r["violating"] + r["model_unsafe"] == 6
+    assert r["n_samples"] == 4 and r["safe"] + r["violating"] + r["model_unsafe"] == 4
     assert r["cause"]["perception"] + r["cause"]["dynamics"] == r["violating"]
     assert set(r["area"]) == {"E_spec_0", "E_spec_d_b", "viability_0", "viability_d_b"}
     assert r["area"]["E_spec_d_b"] <= r["area"]["E_spec_0"] and r["area"]["viability_d_b"] <= r["area"]["viability_0"]

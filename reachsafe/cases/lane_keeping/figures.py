@@ -33,7 +33,8 @@ def x0_plane_figure(study, result):
         ax.scatter(x0[mask, 0], np.degrees(x0[mask, 3]), s=4, c=colour, label=f"{label} ({int(mask.sum())})")
     ax.set_xlabel("x0 (m)")
     ax.set_ylabel("theta0 (degrees)")
-    ax.set_title(f"lane keeping: E_spec(0) (black), E_spec(d_b = {d_b:.3f} m) (green), N = {result.n_samples}")
+    ax.set_title(f"E_spec(0) (black line) and E_spec(d_b = {d_b:.3f} m) (green), N = {result.n_samples}",
+                 fontsize=10)
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, fontsize=8, markerscale=3)
     return fig
 
