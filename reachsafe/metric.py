@@ -92,6 +92,8 @@ class Estimate:
         witnesses: the samples behind the estimate, largest distance first.
         filter_overrides, edge_overrides: for safety-filtered controllers, the model steps where the filter
             overrode the nominal control, and those where it did so because the look-ahead left the grid.
+        system_final: (N, n_y) the system's outputs at t = H (NaN where it was not executed or failed), to
+            see what "safe" meant (a car that stopped in its lane satisfies a lane spec).
     """
 
     metric: str
@@ -110,6 +112,7 @@ class Estimate:
     witnesses: tuple
     filter_overrides: int = 0
     edge_overrides: int = 0
+    system_final: np.ndarray | None = dataclasses.field(default=None, repr=False)
 
     def summary(self, max_witnesses: int = 50) -> dict:
         """JSON-ready description (witnesses truncated to ``max_witnesses``)."""
@@ -296,7 +299,8 @@ def _estimate(metric, problem, system, seed, n, eps, beta, d_schedule=None, chec
         rejections=int(np.sum(np.maximum(tries - accepted, 0))), max_tries=int(tries.max(initial=0)),
         system_violations=int(np.count_nonzero(violations)), oracle_failures=int(np.count_nonzero(failed)),
         failure_messages=tuple(f for f, a in zip(failures, accepted) if f is not None and a),
-        witnesses=witnesses, filter_overrides=filtered, edge_overrides=at_edge)
+        witnesses=witnesses, filter_overrides=filtered, edge_overrides=at_edge,
+        system_final=np.concatenate([p.run.outputs[:, -1] for p in parts]))
 
 
 def estimate_ssm(problem: Problem, system, *, n=None, eps=None, beta=None, seed: int = 0,

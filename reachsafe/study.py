@@ -201,7 +201,8 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
     n, eps, beta = scenario_size(n, eps, beta, allow_large)
     seed = check_seed(seed)
     timings, clock = {}, time.perf_counter()
-    stages = tqdm.tqdm(total=len(study.metrics) + 3 + bool(study.extras), desc=study.name, disable=not progress, leave=False)
+    stages = tqdm.tqdm(total=len(study.metrics) + 3 + bool(study.extras), desc=study.name, disable=not progress,
+                       leave=False)
 
     def lap(stage):
         nonlocal clock

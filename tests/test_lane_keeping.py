@@ -12,7 +12,7 @@ import pytest
 from reachsafe import cli
 from reachsafe.cases.lane_keeping import (BaselineDetector, Camera, FixedDetector, HybridLQR, LaneSimulator,
                                           TrajectorySets, lane_problem, lane_spec, marking_offsets)
-from reachsafe.cases.lane_keeping.model import X0_BOX, Bicycle, model_trajectories
+from reachsafe.cases.lane_keeping.model import model_trajectories
 from reachsafe.cases.lane_keeping.world import World
 from reachsafe.executors import Workers
 from reachsafe.metric import estimate_spec

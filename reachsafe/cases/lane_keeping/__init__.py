@@ -8,7 +8,8 @@ from reachsafe.errors import ReachsafeError, check_finite
 from reachsafe.grids import load_grid
 from reachsafe.study import CaseEntry, register_case
 
-from .model import DT, ENV_CAR_BOX, VIABILITY_GRID, X0_BOX, Bicycle, HybridLQR, LaneScenarios, TrajectorySets, check_box, lane_spec
+from .model import (DT, ENV_CAR_BOX, VIABILITY_GRID, X0_BOX, Bicycle, HybridLQR, LaneScenarios, TrajectorySets,
+                    check_box, lane_spec)
 from .perception import BaselineDetector, FixedDetector, marking_offsets
 from .simulator import LaneSimulator
 from .study import DEFAULT_SEED, WITNESS_FRAMES, lane_keeping_study, lane_problem
@@ -59,13 +60,14 @@ def _summary(result) -> str:
     a, fa = e["area"], f["area"]
     return (f"lane keeping (N = {result.n_samples}): baseline detector d_b = {result['d_b']:.3f} m, "
             f"{e['safe']} safe / {e['violating']} violating / {e['model_unsafe']} model-unsafe "
-            f"(paper: 2519 / 445, d_b = 0.34 m)\n"
+            f"(paper: 2519 / 445, d_b = 0.34 m); {e['safe_but_stopped']} of the safe ones stopped (lane lost)\n"
             f"  causes: perception {e['cause']['perception']}, dynamics {e['cause']['dynamics']}; "
             f"d_b with ground-truth perception {e['d_b_ground_truth_perception']:.3f} m\n"
             f"  {e['failure_rule']['sentence']}\n"
             f"  area of X0: E_spec(0) {a['E_spec_0']:.3f}, E_spec(d_b) {a['E_spec_d_b']:.3f}, viability kernel "
             f"{a['viability_0']:.3f} -> {a['viability_d_b']:.3f} at d_b\n"
-            f"  fixed detector: d_b = {f['d_b']:.3f} m, {f['violating']} violating, E_spec(d_b) {fa['E_spec_d_b']:.3f}; "
+            f"  fixed detector: d_b = {f['d_b']:.3f} m, {f['violating']} violating, {f['safe_but_stopped']} stopped, "
+            f"E_spec(d_b) {fa['E_spec_d_b']:.3f}; "
             f"total {sum(result.timings.values()):.0f} s")
 
 

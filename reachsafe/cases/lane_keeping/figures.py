@@ -46,7 +46,8 @@ def figure6_figure(index, model_states, system_states, d_b):
 
     fig, ax = plt.subplots(figsize=(7.0, 3.4), layout="constrained")
     end = max(model_states[:, 1].max(), system_states[:, 1].max())
-    ax.fill_between([0, end], -(0.5 - d_b), 0.5 - d_b, color="#fde68a", label=f"contracted reach set (d_b = {d_b:.3f} m)")
+    ax.fill_between([0, end], -(0.5 - d_b), 0.5 - d_b, color="#fde68a",
+                    label=f"contracted reach set (d_b = {d_b:.3f} m)")
     for edge in (-0.5, 0.5):
         ax.axhline(edge, color="g", lw=1.5)
     ax.plot(model_states[:, 1], model_states[:, 0], "b-", lw=1.8, label="model trajectory")

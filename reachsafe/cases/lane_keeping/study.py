@@ -27,6 +27,9 @@ PAPER = {"safe": 2519, "violating": 445, "d_b": 0.34}
 DEFAULT_SEED = 72
 WITNESS_FRAMES = 30
 """Witnesses replayed with their camera frames (largest distance first)."""
+STOPPED = 2.0
+"""A safe scenario in which the car travelled less than this (m) in 6 s stopped: the lane was lost (modes 3-4)
+and the spec, which only asks to stay in the lane, calls it safe."""
 FIGURE6_TRIES = 12
 """Scenarios simulated to find one for Figure 6."""
 WRONG = 0.25
@@ -119,7 +122,10 @@ def _policy(problem):
 def _counts(estimate, failed_truth) -> dict:
     violating = [w.index for w in estimate.witnesses]
     dynamics = sum(i in failed_truth for i in violating)
+    travelled = estimate.system_final[:, 1]
+    safe = np.isfinite(travelled) & ~np.isin(np.arange(estimate.n_samples), violating)
     return {"safe": estimate.n_samples - estimate.null_controllers - len(violating), "violating": len(violating),
+            "safe_but_stopped": int(np.count_nonzero(safe & (travelled < STOPPED))),
             "model_unsafe": estimate.null_controllers, "oracle_failures": estimate.oracle_failures,
             "cause": {"perception": len(violating) - dynamics, "dynamics": dynamics}}
 
@@ -136,7 +142,9 @@ def _rule(draws, estimate) -> dict:
     x0 = np.asarray(draws.envs.x0)
     params = {k: np.asarray(v) for k, v in draws.envs.params.items()}
     violating = np.isin(np.arange(accepted.size), [w.index for w in estimate.witnesses])
-    features = {"x0": x0[:, 0], "theta0": x0[:, 3], "x_e - x0": params["x_e"] - x0[:, 0], "y_e - y0": params["y_e"]}
+    heading = np.degrees(x0[:, 3])  # the road is symmetric: |theta0| lets a shallow tree say "turned either way"
+    features = {"x0 (m)": x0[:, 0], "theta0 (deg)": heading, "|theta0| (deg)": np.abs(heading),
+                "x_e - x0 (m)": params["x_e"] - x0[:, 0], "y_e - y0 (m)": params["y_e"]}
     if not accepted.any():
         return {"sentence": "no scenario had a controller", "accuracy": None}
     rule = decision_rule({k: v[accepted] for k, v in features.items()}, violating[accepted])

@@ -12,6 +12,7 @@ Coordinates: the case's lateral x is -Y (positive to the right), y is X; heading
 """
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -104,11 +105,9 @@ class World:
     in the same process."""
 
     def __init__(self, physics_substeps: int = 3, dt: float = 0.03):
-        import pybullet
         import pybullet_data
-        from pybullet_utils import bullet_client
 
-        self.p = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        self.p = _Client()
         self.p.setAdditionalSearchPath(pybullet_data.getDataPath())
         self.substeps, self.dt = physics_substeps, dt
 
@@ -204,3 +203,19 @@ class World:
 
     def close(self) -> None:
         self.p.disconnect()
+
+
+class _Client:
+    """pybullet's functions bound to one DIRECT connection (as ``pybullet_utils.BulletClient``, whose
+    destructor raises at interpreter exit when a worker's connection was never closed)."""
+
+    def __init__(self):
+        import pybullet
+        self._pybullet = pybullet
+        self.id = pybullet.connect(pybullet.DIRECT)
+
+    def __getattr__(self, name):
+        attribute = getattr(self._pybullet, name)
+        if callable(attribute):
+            return functools.partial(attribute, physicsClientId=self.id)
+        return attribute
