@@ -119,8 +119,9 @@ def lane_keeping(seed=72):
         state = simulator.open()
         runs[substeps] = [simulator.run(state, x0s[i], policy, problem.horizon, **scenarios[i]) for i in range(5)]
         state[0].close()
-    print("   physics step sensitivity, largest lateral difference to 16 substeps (1600 Hz) over 5 scenarios: " +
-          ", ".join(f"{k} substeps {max(np.abs(a[:, 0] - b[:, 0]).max() for a, b in zip(runs[k], runs[16])):.3f} m"
+    hz = {k: k / problem.model.dt for k in runs}
+    print(f"   physics step sensitivity, largest lateral difference to {hz[16]:.0f} Hz over 5 scenarios: " +
+          ", ".join(f"{hz[k]:.0f} Hz {max(np.abs(a[:, 0] - b[:, 0]).max() for a, b in zip(runs[k], runs[16])):.3f} m"
                     for k in (3, 4, 8)))
     n, rows, values = 40, [], []
     for size in (1, 2):

@@ -44,6 +44,12 @@ def _arguments(parser):
 
 
 def _build(args):
+    try:
+        import cv2  # noqa: F401
+        import pybullet  # noqa: F401
+    except ImportError as err:
+        raise ReachsafeError(f"lane keeping needs pybullet and OpenCV ({err.name} is missing): "
+                             "pip install -e '.[lane]'") from None
     width, height = args.resolution
     camera = Camera(width=width, height=height, period=frame_period(args.frame_rate))
     if args.witness_frames < 0:

@@ -48,8 +48,8 @@ class LaneSimulator(Simulator):
         perception: "baseline" (the paper's simple detector), "fixed" (the corrected one) or "ground-truth".
         camera: the camera (resolution, field of view, pose, frame period in control steps).
         physics_substeps: Bullet steps per control step (3: 100 Hz, the rate of pybullet's own racecar
-            environment; lateral trajectories differ by 1-3 cm between 4, 8 and 16 substeps, as the contact
-            solver's step-size sensitivity, far below the 0.5 m spec; ``experiments/benchmark.py``).
+            environment; the lateral trajectory moves by at most 4.5 cm against 533 Hz, 2-3 cm at 133-267 Hz,
+            the contact solver's step-size sensitivity, far below the 0.5 m spec; ``experiments/benchmark.py``).
         compass_noise: standard deviation of the compass (rad).
     """
 
