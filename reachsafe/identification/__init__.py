@@ -8,8 +8,10 @@ bootstrap), ``evaluation`` (held-out prediction, whiteness). A case package regi
 
 Remaining structure is reported as ``unexplained`` when the lag-1 autocorrelation of the normalised output
 residuals exceeds ``WHITENESS_LIMIT`` (white measurement noise gives about 0; a smooth unmodelled drift gives
-nearly 1), when their power exceeds ``RESIDUAL_LIMIT`` times the noise power, or when either cannot be
-computed. Glitch rows (``quality``) are excluded from fits and evaluation and listed in the report.
+nearly 1), when their power exceeds ``RESIDUAL_LIMIT`` times the noise power, when either cannot be
+computed, or when an effect the evidence asked for was rejected as physically implausible (``rejected``: its
+fitted coefficients are outside the range its physics allows or at a bound of the search). Glitch rows
+(``quality``) are excluded from fits and evaluation and listed in the report.
 """
 
 import dataclasses
@@ -91,7 +93,7 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
     data, sigma = TrajectoryData.of(train), noise.sigma
     window = min(WINDOW, min(len(t) for t in test.t))
     identifier = Identifier(model)
-    fit, evidence, tried = select(identifier, data, sigma)
+    fit, evidence, tried, rejected = select(identifier, data, sigma)
     base = identifier.fit(data, sigma)
     intervals = bootstrap(identifier, data, sigma, fit, n_boot, seed) if fit.active else {}
     catalog = model.catalog
@@ -111,8 +113,9 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
         "flights": {"fit": len(train), "held_out": len(test)},
         "noise_std": dict(zip(log.state_names, sigma.tolist())), "notes": list(noise.notes),
         "glitches": glitches, "effects": effects, "whiteness": white,
-        "unexplained": not (white["lag1_autocorrelation"] <= WHITENESS_LIMIT
-                            and white["residual_to_noise"] <= RESIDUAL_LIMIT),
+        "rejected": [{"name": name, **r} for name, r in rejected.items()],
+        "unexplained": bool(rejected) or not (white["lag1_autocorrelation"] <= WHITENESS_LIMIT
+                                              and white["residual_to_noise"] <= RESIDUAL_LIMIT),
         "baseline": baseline, "extended": extended,
         "gain": {"one_step_rmse": {s: reduction(baseline["one_step_rmse"][s], extended["one_step_rmse"][s])
                                    for s in log.state_names},
@@ -147,6 +150,8 @@ def summary(report: dict) -> str:
             f"{report['baseline']['multi_step_rmse']:.4g} -> {report['extended']['multi_step_rmse']:.4g} "
             f"({-100 * g['multi_step_rmse']:+.0f} %), one-step {states[-1]} RMSE "
             f"{-100 * g['one_step_rmse'][states[-1]]:+.1f} %")
+    for r in report["rejected"]:
+        text += f"; not named: {r['reason']} (the data have structure its form does not)"
     if report["unexplained"]:
         text += "; residual structure remains that no catalog effect explains (unexplained)"
     if report["glitches"]:

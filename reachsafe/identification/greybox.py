@@ -28,6 +28,9 @@ class Effect:
             through a hidden state).
         description: what it means physically.
         hidden: True if the effect acts through the model's hidden state (e.g. a first-order lag).
+        physical: (lo, hi) per parameter that its physics allows (drag >= 0, a time constant > 0), None for
+            the search bounds. A fit outside it, or at a search bound, does not name the effect: it is
+            evidence of structure the catalog's form does not have (``reachsafe.identification.selection``).
     """
 
     name: str
@@ -38,6 +41,7 @@ class Effect:
     term: Callable | None
     description: str
     hidden: bool = False
+    physical: tuple | None = None
 
     def __post_init__(self):
         n = len(self.params)
@@ -45,6 +49,23 @@ class Effect:
             raise ReachsafeError(f"effect {self.name!r}: initial, bounds and units need one entry per parameter")
         if (self.term is None) != self.hidden:
             raise ReachsafeError(f"effect {self.name!r}: give a term, or hidden=True, not both")
+        if self.physical is not None and len(self.physical) != n:
+            raise ReachsafeError(f"effect {self.name!r}: physical needs one (lo, hi) per parameter")
+
+    def implausible(self, values) -> str | None:
+        """Why fitted ``values`` (one per parameter) cannot be this effect, or None: outside the range its
+        physics allows, or within 0.1 % of the search range from a search bound that lies inside that range
+        (the fit wanted to go further than the search let it; a bound that is also a physical limit, such as
+        an exponential shape as the limit of a power law, may be reached)."""
+        for i, (name, value) in enumerate(zip(self.params, values)):
+            lo, hi = self.bounds[i]
+            allowed = (lo, hi) if self.physical is None else self.physical[i]
+            if not allowed[0] <= value <= allowed[1]:
+                return f"{name} = {value:.4g} is outside the physical range [{allowed[0]:g}, {allowed[1]:g}]"
+            near = 1e-3 * (hi - lo)
+            if (value - lo <= near and lo > allowed[0]) or (hi - value <= near and hi < allowed[1]):
+                return f"{name} = {value:.4g} sits at a bound of its search range [{lo:g}, {hi:g}]"
+        return None
 
 
 class GreyBoxModel(abc.ABC):

@@ -1,7 +1,12 @@
 """Which effects the data need: stepwise BIC selection with backward checks, and bootstrap intervals.
 
 Each named effect needs a BIC drop of at least ``BIC_THRESHOLD`` and a residual reduction of at least
-``MIN_REDUCTION``.
+``MIN_REDUCTION``, and every fit that names effects must be physically plausible (``Effect.implausible``: no
+coefficient outside the range its physics allows, none at a bound of its search range). A candidate that
+would pass the evidence tests but not plausibility is not named: it is *rejected*, evidence of structure the
+catalog's forms do not have (the report then calls the data unexplained). When the best candidate of a step
+is implausible and clearly better (by ``BIC_THRESHOLD``) than the best plausible one, selection stops there:
+a plausible runner-up would only stand in for structure it does not have.
 """
 
 import numpy as np
@@ -21,24 +26,39 @@ def needed(richer: Fit, poorer: Fit) -> bool:
     return (poorer.bic - richer.bic >= BIC_THRESHOLD) and (1.0 - richer.rss / poorer.rss >= MIN_REDUCTION)
 
 
+def implausible(identifier: Identifier, fit: Fit) -> str | None:
+    """Why ``fit`` names an effect that cannot be what the data show (see ``Effect.implausible``), or None."""
+    for name in fit.active:
+        effect = identifier.effects[identifier.index(name)]
+        reason = effect.implausible(list(identifier.coefficients(fit, name).values()))
+        if reason is not None:
+            return f"{name}: {reason}"
+    return None
+
+
 def select(identifier: Identifier, data: TrajectoryData, sigma):
-    """Stepwise BIC selection. Returns (final fit, evidence per named effect, fits tried)."""
+    """Stepwise BIC selection among plausible fits. Returns (final fit, evidence per named effect, fits tried,
+    rejected candidates: name -> {reason, coefficients, bic_drop, residual_reduction})."""
     current = identifier.fit(data, sigma)
-    tried = 1
+    tried, extensions = 1, (None, {})
     while True:
         options = [e.name for e in identifier.effects if e.name not in current.active]
         if not options:
             break
         fits = [identifier.fit(data, sigma, current.active + (name,), warm=current) for name in options]
         tried += len(fits)
-        best = min(fits, key=lambda f: f.bic)
-        if not needed(best, current):
+        extensions = (current, dict(zip(options, fits)))
+        plausible = [f for f in fits if implausible(identifier, f) is None]
+        best = min(plausible, key=lambda f: f.bic) if plausible else None
+        if best is None or not needed(best, current):
             break
+        if min(f.bic for f in fits) < best.bic - BIC_THRESHOLD:
+            break  # the best explanation is implausible: the runner-up would only stand in for it
         current = best
         for name in current.active[:-1]:
             without = identifier.fit(data, sigma, tuple(a for a in current.active if a != name), warm=current)
             tried += 1
-            if not needed(current, without):
+            if not needed(current, without) and implausible(identifier, without) is None:
                 current = without
     while True:  # the evidence of every named effect, from refits without it; an effect that fails is dropped
         evidence, weakest = {}, None
@@ -47,11 +67,26 @@ def select(identifier: Identifier, data: TrajectoryData, sigma):
             tried += 1
             evidence[name] = {"bic_drop": without.bic - current.bic,
                               "residual_reduction": 1.0 - current.rss / without.rss}
-            if not needed(current, without) and (weakest is None or evidence[name]["bic_drop"] < weakest[1]):
+            if not needed(current, without) and implausible(identifier, without) is None and (
+                    weakest is None or evidence[name]["bic_drop"] < weakest[1]):
                 weakest = (without, evidence[name]["bic_drop"])
         if weakest is None:
-            return current, evidence, tried
+            break
         current = weakest[0]
+    # what the data still ask for beyond the named effects, but only in an implausible form
+    rejected = {}
+    for e in identifier.effects:
+        if e.name in current.active:
+            continue
+        f = extensions[1].get(e.name) if extensions[0] is current else None
+        if f is None:
+            f = identifier.fit(data, sigma, current.active + (e.name,), warm=current)
+            tried += 1
+        reason = implausible(identifier, f)
+        if reason is not None and needed(f, current):
+            rejected[e.name] = {"reason": reason, "coefficients": identifier.coefficients(f, e.name),
+                                "bic_drop": current.bic - f.bic, "residual_reduction": 1.0 - f.rss / current.rss}
+    return current, evidence, tried, rejected
 
 
 def bootstrap(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit, n_boot: int, seed: int) -> dict:

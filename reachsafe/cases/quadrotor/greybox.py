@@ -15,6 +15,7 @@ from reachsafe.errors import ReachsafeError, check_finite
 from reachsafe.identification.greybox import Effect, GreyBoxModel
 from reachsafe.registry import Registry
 
+INF = float("inf")
 CATALOG = Registry("effect")
 register_effect = CATALOG.register
 """Add an effect to the catalog (a new name; the catalog's own names are reserved)."""
@@ -74,25 +75,27 @@ class VerticalFlight(GreyBoxModel):
 for _effect in (
     Effect("thrust_gain", ("delta_k",), ((0.0,),), ((-20.0, 20.0),), ("m/s^2",),
            lambda p, z, vz, thrust, t, k: p[0] * thrust,
-           "the thrust gain k is wrong: true gain k + delta_k"),
+           "the thrust gain k is wrong: true gain k + delta_k", physical=((-INF, INF),)),
     Effect("gravity_bias", ("b",), ((0.0,),), ((-5.0, 5.0),), ("m/s^2",),
            lambda p, z, vz, thrust, t, k: p[0] + 0.0 * z,
-           "a constant acceleration offset (mass or gravity error, a trim bias)"),
+           "a constant acceleration offset (mass or gravity error, a trim bias)", physical=((-INF, INF),)),
     Effect("linear_drag", ("c",), ((0.0,),), ((-5.0, 5.0),), ("1/s",),
            lambda p, z, vz, thrust, t, k: -p[0] * vz,
-           "drag proportional to v_z: acceleration -c v_z"),
+           "drag proportional to v_z: acceleration -c v_z", physical=((0.0, INF),)),
     Effect("quadratic_drag", ("c",), ((0.0,),), ((-2.0, 2.0),), ("1/m",),
            lambda p, z, vz, thrust, t, k: -p[0] * vz * jnp.abs(vz),
-           "aerodynamic drag: acceleration -c v_z |v_z|"),
+           "aerodynamic drag: acceleration -c v_z |v_z|", physical=((0.0, INF),)),
+    # p = 80 is the exponential limit of the power law within the search: reaching it is a shape, not a cut-off
     Effect("ground_effect", ("a", "h", "p"), ((0.0, 0.05, 2.0), (0.0, 2.0, 20.0)),
            ((-2.0, 2.0), (0.01, 10.0), (1.0, 80.0)), ("1", "m", "1"),
            lambda p, z, vz, thrust, t, k: p[0] * k * thrust * (1.0 + jnp.maximum(z, 0.0) / p[1]) ** -p[2],
            "extra thrust near the floor: k u a (1 + z / h)^-p (p = 2: the inverse-square decay of rotor theory, "
-           "large p: an exponential decay)"),
+           "large p: an exponential decay)", physical=((0.0, INF), (0.0, INF), (1.0, 80.0))),
     Effect("actuator_lag", ("tau",), ((0.03,), (0.1,)), ((0.005, 0.5),), ("s",), None,
-           "the thrust follows the command through a first-order lag of time constant tau", hidden=True),
+           "the thrust follows the command through a first-order lag of time constant tau", hidden=True,
+           physical=((0.0, INF),)),
     Effect("thrust_decay", ("rate",), ((0.0,),), ((-1.0, 1.0),), ("1/s",),
            lambda p, z, vz, thrust, t, k: -p[0] * k * thrust * t,
-           "the thrust gain drifts during a flight (battery sag): k (1 - rate t)"),
+           "the thrust gain drifts during a flight (battery sag): k (1 - rate t)", physical=((0.0, INF),)),
 ):
     register_effect(_effect)
