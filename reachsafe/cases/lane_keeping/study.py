@@ -15,9 +15,11 @@ import numpy as np
 
 from reachsafe.explain import decision_rule
 from reachsafe.levelset import ACCURACY
+from reachsafe.oracles import Policy
 from reachsafe.sampling import Problem, draw
 from reachsafe.study import Study
 
+from .figures import annotated_frame, figure6_figure, x0_plane_figure
 from .model import (ACCEL, ENV_CAR_BOX, HORIZON, LQR_Q, LQR_R, V_MAX, VIABILITY_GRID, WHEELBASE, X0_BOX, Bicycle,
                     HybridLQR, LaneScenarios, TrajectorySets, lane_spec, model_trajectories, viability_sets)
 from .simulator import LaneSimulator
@@ -80,7 +82,6 @@ def lane_keeping_study(camera: Camera = Camera(), *, physics_substeps: int = 3, 
             trace = local.trace(state, np.array(w.x0), _policy(problem), HORIZON, **w.scenario, keep_frames=True)
             frame, when, why = _wrong_frame(trace, w.violation_time)
             path = f"frames/witness-{w.index:05d}.png"
-            from .figures import annotated_frame
             context.files[path] = annotated_frame(trace.frames[frame], trace.detections[frame],
                                                   trace.observations[when][3], camera, trace.states[when])
             witnesses.append({"index": w.index, "x0": w.x0[0], "theta0": w.x0[3], "x_e": w.scenario["x_e"],
@@ -95,14 +96,12 @@ def lane_keeping_study(camera: Camera = Camera(), *, physics_substeps: int = 3, 
                                           (traces[0].seconds if traces else {})}
         figure6 = _figure6_sample(problem, draws, baseline, local, state)
         if figure6 is not None:
-            from .figures import figure6_figure
             context.files["figure-6.png"] = figure6_figure(*figure6, baseline.value)
             result["figure_6_sample"] = figure6[0]
         state[0].close()
         context.timings["witness_replays"] = round(time.perf_counter() - clock, 3)
         return result
 
-    from .figures import x0_plane_figure
     return Study(
         name="lane-keeping", problem=problem, system=systems["baseline"], metrics=("d_b",), model_sets=sets,
         safe_sets_at=("d_b",), guarantee_check=False, shift_exact=False, extras=extras, figure=x0_plane_figure,
@@ -115,7 +114,6 @@ def lane_keeping_study(camera: Camera = Camera(), *, physics_substeps: int = 3, 
 
 
 def _policy(problem):
-    from reachsafe.oracles import Policy
     return Policy(problem.scheme, np.zeros(0), 0.0)
 
 
