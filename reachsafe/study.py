@@ -7,6 +7,7 @@ a frozen ``StudyResult`` with ``to_json()``. Case packages register a ``CaseEntr
 offers them (``reachsafe <case> ...``) without any change to ``reachsafe.cli``.
 """
 
+import contextlib
 import dataclasses
 import math
 import time
@@ -106,12 +107,21 @@ class StudyContext:
     files: dict = dataclasses.field(default_factory=dict)
     """Files the study writes besides results.json: relative path -> a matplotlib Figure or an RGB image."""
 
-    def estimate_spec(self, name: str, system, problem: Problem | None = None) -> Estimate:
+    def estimate_spec(self, name: str, system) -> Estimate:
         """d^b of ``system`` with this run's N and seed (the same scenarios), checkpointed as ``name``."""
         oracle = as_oracle(system, **self.oracle_options)
-        estimate = estimate_spec(problem or self.problem, oracle, n=self.n, seed=self.seed,
+        estimate = estimate_spec(self.problem, oracle, n=self.n, seed=self.seed,
                                  checkpoint=self.checkpoint(name, self.seed, oracle))
         return dataclasses.replace(estimate, eps=self.eps, beta=self.beta)
+
+    @contextlib.contextmanager
+    def stage(self, name: str):
+        """Time the enclosed block as the stage ``name`` of ``timings``."""
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[name] = round(time.perf_counter() - start, 3)
 
 
 @dataclasses.dataclass(frozen=True)

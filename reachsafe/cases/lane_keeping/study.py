@@ -9,8 +9,8 @@ perception; one that stays is caused by the dynamics (slip, actuators).
 """
 
 import dataclasses
-import time
 
+import jax
 import numpy as np
 
 from reachsafe.explain import decision_rule
@@ -20,9 +20,9 @@ from reachsafe.sampling import Problem, draw
 from reachsafe.study import Study
 
 from .figures import annotated_frame, figure6_figure, x0_plane_figure
-from .model import (ACCEL, ENV_CAR_BOX, HORIZON, LQR_Q, LQR_R, V_MAX, VIABILITY_GRID, WHEELBASE, X0_BOX, Bicycle,
-                    HybridLQR, LaneScenarios, TrajectorySets, lane_spec, model_trajectories, viability_sets)
-from .simulator import LaneSimulator
+from .model import (ACCEL, ENV_CAR_BOX, HALF_WIDTH_SPEC, HORIZON, LQR_Q, LQR_R, V_MAX, VIABILITY_GRID, WHEELBASE,
+                    X0_BOX, Bicycle, HybridLQR, LaneScenarios, TrajectorySets, lane_spec, viability_sets)
+from .simulator import STAGES, LaneSimulator
 from .world import Camera
 
 PAPER = {"safe": 2519, "violating": 445, "d_b": 0.34}
@@ -56,17 +56,17 @@ def lane_keeping_study(camera: Camera = Camera(), *, physics_substeps: int = 3, 
     viability = viability_sets(viability_grid, accuracy, x0_box)
 
     def extras(study, estimates, context):
-        clock = time.perf_counter()
-        viability.tube(0.0)
-        context.timings["viability_kernel"] = round(time.perf_counter() - clock, 3)
-        clock = time.perf_counter()
+        with context.stage("viability_kernel"):
+            viability.tube(0.0)
         baseline = estimates["d_b"]
-        truth = context.estimate_spec("spec_ground_truth", systems["ground-truth"])
-        context.timings["spec_ground_truth"] = round(time.perf_counter() - clock, 3)
-        clock = time.perf_counter()
-        fixed = context.estimate_spec("spec_fixed", systems["fixed"])
-        context.timings["spec_fixed"] = round(time.perf_counter() - clock, 3)
-        clock = time.perf_counter()
+        with context.stage("spec_ground_truth"):
+            truth = context.estimate_spec("spec_ground_truth", systems["ground-truth"])
+        with context.stage("spec_fixed"):
+            fixed = context.estimate_spec("spec_fixed", systems["fixed"])
+        with context.stage("witness_replays"):
+            return _report(baseline, truth, fixed, context)
+
+    def _report(baseline, truth, fixed, context):
         draws = draw(problem, context.seed, np.arange(context.n))
         failed_truth = {w.index for w in truth.witnesses}
         result = {"paper": PAPER, **_counts(baseline, failed_truth), "d_b_ground_truth_perception": truth.value,
@@ -92,14 +92,13 @@ def lane_keeping_study(camera: Camera = Camera(), *, physics_substeps: int = 3, 
         if witnesses:
             context.files["failed-frame.png"] = context.files[witnesses[0]["frame"]]
         result["witnesses"] = witnesses
-        result["per_scenario_seconds"] = {k: float(np.mean([t.seconds[k] for t in traces])) for k in
-                                          (traces[0].seconds if traces else {})}
+        if traces:
+            result["per_scenario_seconds"] = {k: float(np.mean([t.seconds[k] for t in traces])) for k in STAGES}
         figure6 = _figure6_sample(problem, draws, baseline, local, state)
         if figure6 is not None:
             context.files["figure-6.png"] = figure6_figure(*figure6, baseline.value)
             result["figure_6_sample"] = figure6[0]
         state[0].close()
-        context.timings["witness_replays"] = round(time.perf_counter() - clock, 3)
         return result
 
     return Study(
@@ -171,8 +170,8 @@ def _figure6_sample(problem, draws, estimate, simulator, state):
     until one leaves the contracted set; None if none does."""
     x0s = np.asarray(draws.envs.x0)
     violating = {w.index for w in estimate.witnesses}
-    model = model_trajectories(problem.model, problem.scheme, x0s)
-    robustness = 0.5 - np.max(np.abs(model[:, :, 0]), axis=1)
+    model = np.asarray(draws.model_outputs)  # (x, y) of the model, drawn with the scenarios
+    robustness = np.asarray(jax.vmap(problem.environments.spec.robustness)(draws.model_outputs))
     candidates = [i for i in np.argsort(-np.abs(x0s[:, 3]), kind="stable")
                   if bool(np.asarray(draws.accepted)[i]) and int(i) not in violating and robustness[i] > estimate.value]
     best = None
@@ -180,8 +179,8 @@ def _figure6_sample(problem, draws, estimate, simulator, state):
         scenario = {name: float(np.asarray(v)[i]) for name, v in draws.envs.params.items()}
         states = simulator.trace(state, x0s[i], _policy(problem), HORIZON, **scenario).states
         excursion = np.max(np.abs(states[:, 0]))
-        if excursion < 0.5 and (best is None or excursion > best[0]):
+        if excursion < HALF_WIDTH_SPEC and (best is None or excursion > best[0]):
             best = (excursion, int(i), model[i], states)
-    if best is None or best[0] <= 0.5 - estimate.value:
+    if best is None or best[0] <= HALF_WIDTH_SPEC - estimate.value:
         return None
     return best[1], best[2], best[3]

@@ -93,12 +93,6 @@ class Camera:
         return u, v
 
 
-def check_frame_rate(period) -> int:
-    if isinstance(period, bool) or not isinstance(period, int) or period < 1:
-        raise ReachsafeError(f"the camera frame period must be a positive number of control steps, got {period!r}")
-    return period
-
-
 class World:
     """One pybullet connection holding the road, the ego car and the environment car. ``reset`` rebuilds
     the whole simulation for each scenario, so a scenario's trajectory does not depend on what ran before it
