@@ -8,7 +8,9 @@
    straightforward per-sample Python loop (one draw, one NumPy simulation calling the filter each step, one
    distance per sample); both must give the same d^b.
 4. Identification from flight logs: 100 flights x 300 samples (closed loop, hidden quadratic drag and lag),
-   selection + 20 bootstrap refits + held-out evaluation, without the safe sets.
+   selection + sandwich intervals + held-out evaluation, without the safe sets; and the identify command on
+   40 flights with its default (coarse) safe-set stage; each in a fresh process, with an empty and with a
+   warm compilation cache.
 5. Executors: a CPU-bound pure-Python black box (the quadrotor plus about 50 ms of GIL-holding work per
    sample), SPEC with N = 64, on 1 and 2 threads and on a Dask LocalCluster of 1 and 2 single-threaded worker
    processes (clusters started and warmed up before timing); all give the same d^b.
@@ -19,7 +21,11 @@
 
 import argparse
 import dataclasses
+import os
 import platform
+import subprocess
+import sys
+import tempfile
 import time
 
 import jax
@@ -47,15 +53,38 @@ def jax_tree_first(tree):
     return jax.tree_util.tree_map(lambda leaf: leaf[0], tree)
 
 
+IDENTIFY = """
+import sys, tempfile, time
+from pathlib import Path
+import numpy as np
+from reachsafe import cli
+from reachsafe.cases.quadrotor import VerticalFlight, synthesize_flights
+from reachsafe.identification import identify_log
+drag = lambda z, v, t: -0.1 * v * np.abs(v)
+log = synthesize_flights(n_flights=100, duration=3.0, seed=0, lag_tau=0.05, extra_acceleration=drag)
+start = time.perf_counter()
+report, _ = identify_log(log, VerticalFlight(12.0))
+seconds = time.perf_counter() - start
+folder = Path(tempfile.mkdtemp())
+synthesize_flights(n_flights=40, seed=21, lag_tau=0.05, extra_acceleration=drag).write_csv(folder / "flights.csv")
+start = time.perf_counter()
+cli.main(["identify", str(folder / "flights.csv"), "--out", str(folder / "out"), "--quiet"])
+command = time.perf_counter() - start
+print(seconds, report["fits_tried"], ",".join(e["name"] for e in report["effects"]), command)
+"""
+
+
 def identification():
-    from reachsafe.cases.quadrotor import VerticalFlight, synthesize_flights
-    from reachsafe.identification import identify_log
-    log = synthesize_flights(n_flights=100, duration=3.0, seed=0, lag_tau=0.05,
-                             extra_acceleration=lambda z, v, t: -0.1 * v * np.abs(v))
-    (report, _), seconds = timed(lambda: identify_log(log, VerticalFlight(12.0), n_boot=20))
-    names = [e["name"] for e in report["effects"]]
-    print(f"\n4. identification, 100 flights x 300 samples: {seconds:.1f} s "
-          f"({report['fits_tried']} model fits + 20 bootstrap refits; named {names})")
+    """Each measurement in a fresh process, first with an empty compilation cache (a first run) and then with
+    the cache it left (every later run)."""
+    print("\n4. identification (hidden quadratic drag and a 50 ms lag, closed-loop logs):")
+    with tempfile.TemporaryDirectory() as cache:
+        for label in ("empty compilation cache (first run)", "compilation cache warm (later runs)"):
+            out = subprocess.run([sys.executable, "-c", IDENTIFY], env={**os.environ, "REACHSAFE_JAX_CACHE": cache},
+                                 capture_output=True, text=True, check=True).stdout.split()
+            seconds, fits, names, command = float(out[0]), out[1], out[2], float(out[3])
+            print(f"   {label}: identify_log on 100 flights x 300 samples {seconds:.1f} s ({fits} fits, named "
+                  f"{names}); `reachsafe identify` on 40 flights with the coarse safe sets {command:.1f} s")
 
 
 @dataclasses.dataclass(frozen=True)

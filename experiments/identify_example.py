@@ -20,7 +20,7 @@ from reachsafe.plotting import identification_figure
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--flights", type=int, default=40)
-    parser.add_argument("--boot", type=int, default=20)
+    parser.add_argument("--boot", type=int, default=0, help="bootstrap resamples (default 0: sandwich intervals)")
     parser.add_argument("--grid-points", type=int, default=81)
     parser.add_argument("--out", type=Path, default=Path("results") / "identify-example")
     args = parser.parse_args(argv)

@@ -1,10 +1,10 @@
 """reachsafe: safe environments and controllers for systems with unknown dynamics, by the
 specification-centric simulation metric SPEC (Ghosh, Bansal et al.) on Hamilton-Jacobi reachability.
 
-Importing reachsafe enables JAX's 64-bit mode (see ``reachsafe._x64``).
+Importing reachsafe enables JAX's 64-bit mode and a persistent compilation cache (see ``reachsafe._jax_setup``).
 """
 
-from reachsafe import _x64  # noqa: F401  (must come first)
+from reachsafe import _jax_setup  # noqa: F401  (must come first)
 from reachsafe.controllers import ControlScheme, FilteredNominal, OpenLoopUniform, Replay
 from reachsafe.errors import ReachsafeError
 from reachsafe.grids import GridSpec, load_grid

@@ -15,6 +15,10 @@ from reachsafe.metric import MAX_SAMPLES, scenario_size
 from reachsafe.output import prepare_folder, save_figure, write_json, write_study
 
 
+SAFE_SET_GRIDS = {"coarse": 41, "fine": 81}
+"""Grid nodes per axis of the identify command's safe-set stage (the lag axis gets about a fifth)."""
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):
         sys.stderr.write(f"reachsafe: error: {message}\n")
@@ -116,10 +120,11 @@ def _identify(args) -> None:
         raise ReachsafeError(f"model {args.model!r} has no parameter among {sorted(params)}") from None
     out = prepare_folder(args.out or Path("results") / "identify")
     log = read_log(args.data, model, column_map=_pairs(args.column, "--column", "vz=climb_rate") or None)
-    safe_sets = None if args.no_safe_sets else entry.safe_sets
+    level = "off" if args.no_safe_sets else args.safe_sets
+    safe_sets = None if level == "off" else entry.safe_sets
+    points = SAFE_SET_GRIDS.get(level, 0) if args.grid_points is None else args.grid_points
     report, details = identify_log(log, model, n_boot=args.boot, seed=check_seed(args.seed), safe_sets=safe_sets,
-                                   grid_points=args.grid_points, refuse_glitches=args.refuse_glitches,
-                                   source=str(args.data))
+                                   grid_points=points, refuse_glitches=args.refuse_glitches, source=str(args.data))
     save_figure((entry.figure or identification_figure)(report, details), out / "figure.png", dpi=120)
     write_json(out / "report.json", report)
     if not args.quiet:
@@ -148,9 +153,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a parameter of the base model, e.g. --param k=19.17 (quadrotor-vertical: k, default 12)")
     i.add_argument("--column", action="append", metavar="OURS=THEIRS",
                    help="map a column name, e.g. --column vz=climb_rate (repeatable)")
-    i.add_argument("--boot", type=int, default=20, help="bootstrap resamples over flights (default 20)")
-    i.add_argument("--grid-points", type=int, default=81, help="grid nodes per axis for the safe sets")
-    i.add_argument("--no-safe-sets", action="store_true", help="skip the safe-set areas")
+    i.add_argument("--boot", type=int, default=0,
+                   help="bootstrap resamples over flights for the intervals (default 0: the sandwich covariance)")
+    i.add_argument("--safe-sets", choices=("off", *SAFE_SET_GRIDS), default="coarse",
+                   help="the safe-set stage (E_spec(d) of both models; a 3-D solve when a lag is named): off, "
+                   f"coarse ({SAFE_SET_GRIDS['coarse']} nodes per axis, default) or fine "
+                   f"({SAFE_SET_GRIDS['fine']})")
+    i.add_argument("--grid-points", type=int, help="grid nodes per axis for the safe sets (overrides --safe-sets)")
+    i.add_argument("--no-safe-sets", action="store_true", help="the same as --safe-sets off")
     i.add_argument("--refuse-glitches", action="store_true",
                    help="stop with an error naming glitch rows instead of excluding and reporting them")
     i.add_argument("--seed", type=int, default=0)

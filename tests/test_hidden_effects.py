@@ -1,10 +1,17 @@
-"""Hide an effect in closed-loop flight logs and require the tool to find it .
+"""Hide an effect in closed-loop flight logs and require the tool to find it, and only it.
 
-Coefficients and functional forms vary within physically sensible ranges, and the true forms are not the
-catalog's: ground effect from rotor theory (Cheeseman-Bennett, 1 / (1 - (R / 4z)^2)) and from an exponential
-fit; thrust decay linear and exponential in time; drags of different sizes. Tolerances: the catalog form is
-fitted to a different true form, so coefficients are compared where the forms agree, through the quantity
-each effect predicts (e.g. the extra thrust fraction at 0.2 m), within 15-25 %.
+Every effect is hidden in two functional forms the catalog does not contain verbatim, within physically
+sensible ranges: a thrust gain error that differs between flights (battery charge) and one from flying at a
+high-altitude site (air density 93 % of the model's, falling with altitude); a gravity bias that differs
+between flights (payloads) and a payload swinging on its line; linear drag with a soft saturation and one
+that differs between flights (propeller guards or not); quadratic drag with
+a Reynolds exponent of 2.2 and a smooth laminar-to-turbulent one; ground effect from rotor theory
+(Cheeseman-Bennett, 1 / (1 - (R / 4z)^2)) and from an exponential fit; an actuator lag of two cascaded
+stages and a transport delay plus a lag; thrust decay exponential and quadratic in time. Tolerances: the
+catalog form is fitted to a different true form, so coefficients are compared where the forms agree,
+through the quantity each effect predicts (e.g. the extra thrust fraction at 0.2 m), within 15-30 %. Where
+the truth varies between flights or within one beyond what the noise hides, the effect must still be named
+alone, and the report must also say that structure remains (``unexplained``); elsewhere it must not.
 """
 
 import numpy as np
@@ -26,24 +33,47 @@ def named(report):
 
 
 def coefficients(report, name):
-    return next(e["coefficients"] for e in report["effects"] if e["name"] == name)
+    return next({**e["coefficients"], "form": e.get("form")} for e in report["effects"] if e["name"] == name)
 
 
 def assert_real_gain(report):
     assert report["gain"]["multi_step_rmse"] >= 0.5, report["gain"]
 
 
+HOVER = 9.8 / 12
+PAYLOADS = np.linspace(-0.38, -0.32, FLIGHTS)  # one per flight, mean -0.35 m/s^2
+PHASES = np.linspace(0, 2 * np.pi, FLIGHTS, endpoint=False)  # a payload swinging on its line at 1.2 Hz
+BATTERIES = np.linspace(0.90, 0.96, FLIGHTS)
+DRAGS = np.linspace(0.25, 0.35, FLIGHTS)  # propeller guards on some flights, not others
+
+
+def at_hover(c):
+    """A linear drag's coefficient at hover, whichever form was fitted (rotor drag: c at full rotor speed)."""
+    return c["c"] * (np.sqrt(HOVER) if c["form"] == "rotor_drag" else 1.0)
+
 CASES = [
-    ("thrust_gain", dict(thrust_factor=lambda z, t: 0.93 + 0 * z), lambda c: c["delta_k"] / 12, -0.07, 0.15),
-    ("thrust_gain", dict(thrust_factor=lambda z, t: 1.05 + 0 * z), lambda c: c["delta_k"] / 12, 0.05, 0.15),
-    ("gravity_bias", dict(extra_acceleration=lambda z, v, t: -0.35 + 0 * z), lambda c: c["b"], -0.35, 0.15),
-    ("linear_drag", dict(extra_acceleration=lambda z, v, t: -0.3 * v), lambda c: c["c"], 0.3, 0.15),
-    ("quadratic_drag", dict(extra_acceleration=lambda z, v, t: -0.1 * v * np.abs(v)), lambda c: c["c"], 0.1, 0.15),
-    ("actuator_lag", dict(lag_tau=0.04), lambda c: c["tau"], 0.04, 0.15),
-    ("actuator_lag", dict(lag_tau=0.1), lambda c: c["tau"], 0.1, 0.15),
+    # batteries charged differently from flight to flight (gain 0.90 to 0.96); a thrust curve 0.95 u^1.1, which
+    # near hover (u = 0.82) gives 0.95 * 0.82^0.1 = 0.931 of the model's thrust
+    ("thrust_gain", dict(thrust_factor=lambda z, t: BATTERIES + 0 * z, leaves_structure=True),
+     lambda c: c["delta_k"] / 12, -0.07, 0.15),
+    ("thrust_gain", dict(thrust_factor=lambda z, t: 0.93 * (1 - 1e-4 * z)), lambda c: c["delta_k"] / 12, -0.07, 0.15),
+    ("gravity_bias", dict(extra_acceleration=lambda z, v, t: PAYLOADS + 0 * z, leaves_structure=True),
+     lambda c: c["b"], -0.35, 0.15),
+    ("gravity_bias", dict(extra_acceleration=lambda z, v, t: -0.35 + 0.04 * np.sin(2 * np.pi * 1.2 * t + PHASES)),
+     lambda c: c["b"], -0.35, 0.15),
+    ("linear_drag", dict(extra_acceleration=lambda z, v, t: -0.3 * v / (1 + (v / 6) ** 2)), at_hover, 0.3, 0.15),
+    ("linear_drag", dict(extra_acceleration=lambda z, v, t: -DRAGS * v, leaves_structure=True), at_hover, 0.3, 0.15),
+    ("quadratic_drag", dict(extra_acceleration=lambda z, v, t: -0.1 * v * np.abs(v) ** 1.2), lambda c: c["c"],
+     0.1 * 1.5 ** 0.2, 0.25),
+    ("quadratic_drag", dict(extra_acceleration=lambda z, v, t: -0.1 * v * np.sqrt(v ** 2 + 0.3 ** 2)),
+     lambda c: c["c"], 0.1, 0.2),
+    # a 50 ms lag in two stages (second order), and 20 ms of transport delay ahead of a 30 ms lag
+    ("actuator_lag", dict(lag_tau=0.05, lag_stages=2), lambda c: c["tau"], 0.05, 0.25),
+    ("actuator_lag", dict(lag_tau=0.03, delay_steps=2), lambda c: c["tau"], 0.05, 0.3),
     # battery sag of 1.5-2.5 % per second of a log (a few seconds cut from a longer flight)
-    ("thrust_decay", dict(thrust_factor=lambda z, t: 1 - 0.025 * t), lambda c: c["rate"], 0.025, 0.15),
     ("thrust_decay", dict(thrust_factor=lambda z, t: np.exp(-0.015 * t)), lambda c: c["rate"], 0.015, 0.2),
+    ("thrust_decay", dict(thrust_factor=lambda z, t: 1 - 0.01 * t - 0.004 * t ** 2, leaves_structure=True),
+     lambda c: c["rate"], 0.01 + 0.004 * 2.25, 0.3),
     # ground effect shows only near the floor: these logs hover low (set points 0.1 to 0.8 m), R = 0.12 m
     ("ground_effect", dict(thrust_factor=lambda z, t: 1 / (1 - (0.12 / (4 * z)) ** 2), setpoints=(0.1, 0.8)),
      lambda c: c["a"] * (1 + 0.2 / c["h"]) ** -c["p"], 1 / (1 - (0.12 / 0.8) ** 2) - 1, 0.25),
@@ -55,10 +85,12 @@ CASES = [
 @pytest.mark.parametrize("effect, truth, quantity, expected, rel", CASES,
                          ids=[f"{c[0]}-{i}" for i, c in enumerate(CASES)])
 def test_hidden_effect_is_named_alone_with_its_size(effect, truth, quantity, expected, rel):
+    truth = dict(truth)
+    leaves_structure = truth.pop("leaves_structure", False)  # the truth varies in a way no catalog form follows
     report = report_for(**truth)
     assert named(report) == [effect]
     assert quantity(coefficients(report, effect)) == pytest.approx(expected, rel=rel)
-    assert not report["unexplained"]
+    assert report["unexplained"] == leaves_structure  # what one coefficient cannot follow is reported
     assert_real_gain(report)
 
 

@@ -14,7 +14,7 @@ MODEL = VerticalFlight(k=12.0)
 def identify(log):
     data, sigma = TrajectoryData.of(log), noise_levels(log).sigma
     identifier = Identifier(MODEL)
-    fit, evidence, _, _ = select(identifier, data, sigma)
+    fit, evidence, _, _, _ = select(identifier, data, sigma)
     return identifier, fit, evidence
 
 

@@ -20,14 +20,14 @@ from collections.abc import Callable
 
 import numpy as np
 
-from reachsafe.errors import ReachsafeError, check_positive_int
+from reachsafe.errors import ReachsafeError
 from reachsafe.identification.evaluation import PREFIX, WINDOW, one_step_errors, prediction_errors, whiteness
 from reachsafe.identification.greybox import Effect, GreyBoxModel
 from reachsafe.identification.identify import Fit, Identifier, TrajectoryData
 from reachsafe.identification.logs import FlightLog, from_columns, read_log
 from reachsafe.identification.quality import find_glitches, noise_levels, refuse
 from reachsafe.registry import Registry
-from reachsafe.identification.selection import BIC_THRESHOLD, MIN_REDUCTION, bootstrap, select
+from reachsafe.identification.selection import BIC_THRESHOLD, MIN_REDUCTION, bootstrap, sandwich, select
 
 WHITENESS_LIMIT = 0.3
 RESIDUAL_LIMIT = 4.0
@@ -61,20 +61,24 @@ MODELS = Registry("grey-box model")
 register_model = MODELS.register
 
 
-def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25, n_boot: int = 20,
+def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25, n_boot: int = 0,
                  seed: int = 0, safe_sets: Callable | None = None, grid_points: int = 81,
                  refuse_glitches: bool = False, source: str = "the log") -> tuple[dict, dict]:
     """What is wrong, why, the extended model and the gain: fit and select on trajectories, test on held-out
-    ones. Returns ``(report, details)``; ``details`` holds the arrays behind the figures.
+    ones. Returns ``(report, details)``; ``details`` holds the ``identifier`` and the selected ``fit`` (to build
+    the extended model) and the arrays behind the figures.
 
-    The JSON-ready report has ``effects`` (most important first: name, coefficients, ci95, evidence = BIC rise
-    when the effect is removed), ``unexplained``, ``baseline`` and ``extended`` held-out errors and their
-    relative ``gain``; with ``safe_sets`` (a ``ModelEntry.safe_sets``), the E_spec(d) areas of both models,
-    each with d its held-out SSM distance (``safe_set_area``). Glitch rows are excluded and listed under
-    ``glitches``; with ``refuse_glitches`` they are an error naming them."""
+    The JSON-ready report has ``effects`` (most important first: name, form where the effect has several,
+    coefficients, ci95, evidence = BIC rise when the effect is removed), ``unexplained``, ``rejected`` and
+    ``shape_only`` candidates, ``baseline`` and ``extended`` held-out errors and their relative ``gain``; with
+    ``safe_sets`` (a ``ModelEntry.safe_sets``), the E_spec(d) areas of both models, each with d its held-out
+    SSM distance (``safe_set_area``). Glitch rows are excluded and listed under
+    ``glitches``; with ``refuse_glitches`` they are an error naming them. The intervals come from the
+    cluster-robust sandwich covariance (``n_boot`` = 0) or a percentile bootstrap over flights."""
     if not 0 < held_out < 1:
         raise ReachsafeError(f"held_out must lie in (0, 1), got {held_out!r}")
-    check_positive_int("number of bootstrap resamples", n_boot)
+    if isinstance(n_boot, bool) or not isinstance(n_boot, int) or n_boot < 0:
+        raise ReachsafeError(f"the number of bootstrap resamples must be an integer >= 0, got {n_boot!r}")
     if safe_sets and (isinstance(grid_points, bool) or not isinstance(grid_points, int) or grid_points < 11):
         raise ReachsafeError(f"grid points per axis must be an integer >= 11, got {grid_points!r}")
     if tuple(log.state_names) != tuple(model.states):
@@ -93,11 +97,17 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
     data, sigma = TrajectoryData.of(train), noise.sigma
     window = min(WINDOW, min(len(t) for t in test.t))
     identifier = Identifier(model)
-    fit, evidence, tried, rejected = select(identifier, data, sigma)
     base = identifier.fit(data, sigma)
-    intervals = bootstrap(identifier, data, sigma, fit, n_boot, seed) if fit.active else {}
+    fit, evidence, tried, rejected, shape_only = select(identifier, data, sigma, base)
+    if not fit.active:
+        intervals = {}
+    elif n_boot:
+        intervals = bootstrap(identifier, data, sigma, fit, n_boot, seed)
+    else:
+        intervals = sandwich(identifier, data, sigma, fit)
     catalog = model.catalog
-    effects = sorted(({"name": name, "coefficients": identifier.coefficients(fit, name), "ci95": intervals[name],
+    effects = sorted(({"name": name, **({"form": identifier.form(fit, name)} if catalog[name].forms else {}),
+                       "coefficients": identifier.coefficients(fit, name), "ci95": intervals[name],
                        "evidence": evidence[name], "units": dict(zip(catalog[name].params, catalog[name].units)),
                        "description": catalog[name].description} for name in fit.active),
                      key=lambda e: -e["evidence"]["bic_drop"])
@@ -114,6 +124,7 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
         "noise_std": dict(zip(log.state_names, sigma.tolist())), "notes": list(noise.notes),
         "glitches": glitches, "effects": effects, "whiteness": white,
         "rejected": [{"name": name, **r} for name, r in rejected.items()],
+        "shape_only": [{"name": name, **r} for name, r in shape_only.items()],
         "unexplained": bool(rejected) or not (white["lag1_autocorrelation"] <= WHITENESS_LIMIT
                                               and white["residual_to_noise"] <= RESIDUAL_LIMIT),
         "baseline": baseline, "extended": extended,
@@ -128,7 +139,7 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
         report["safe_set_area"] = safe_sets(identifier, fit, baseline["ssm_distance"], extended["ssm_distance"],
                                             grid_points)
     report["seconds"] = round(time.perf_counter() - start, 2)
-    return report, {"baseline": base_detail, "extended": extended_detail,
+    return report, {"identifier": identifier, "fit": fit, "baseline": base_detail, "extended": extended_detail,
                     "training_baseline": one_step_errors(identifier, base, train), "dt": log.dt,
                     "states": tuple(model.states), "controls": tuple(model.controls), "output": model.output}
 
@@ -142,7 +153,8 @@ def summary(report: dict) -> str:
         for e in report["effects"]:
             coefficients = ", ".join(f"{p} = {v:.4g} [{e['ci95'][p][0]:.4g}, {e['ci95'][p][1]:.4g}] {e['units'][p]}"
                                      for p, v in e["coefficients"].items())
-            parts.append(f"{e['name']} ({coefficients})")
+            form = f" [{e['form']}]" if "form" in e else ""
+            parts.append(f"{e['name']}{form} ({coefficients})")
         cause = "cause: " + "; ".join(parts)
     g, states = report["gain"], list(report["noise_std"])
     window = report["baseline"]["window_s"]
@@ -150,6 +162,8 @@ def summary(report: dict) -> str:
             f"{report['baseline']['multi_step_rmse']:.4g} -> {report['extended']['multi_step_rmse']:.4g} "
             f"({-100 * g['multi_step_rmse']:+.0f} %), one-step {states[-1]} RMSE "
             f"{-100 * g['one_step_rmse'][states[-1]]:+.1f} %")
+    for r in report["shape_only"]:
+        text += f"; not named: {r['name']} (only absorbs the shape mismatch of {', '.join(r['shapes'])})"
     for r in report["rejected"]:
         text += f"; not named: {r['reason']} (the data have structure its form does not)"
     if report["unexplained"]:

@@ -10,6 +10,7 @@ WINDOW = 100
 """Multi-step prediction window (samples): the spec's horizon."""
 PREFIX = 20
 """Samples at the start of each held-out window on which its initial state is fitted."""
+GAUSS_NEWTON_STEPS = 3
 
 
 def windows(data: TrajectoryData, states: np.ndarray, length: int, stride: int):
@@ -33,6 +34,21 @@ def _rollouts(identifier: Identifier, fit: Fit, data: TrajectoryData):
     def run(x0, h0, u, t):
         return identifier.simulate_states(fit, TrajectoryData(x0[:, None], u, t, None, data.dt, hidden0=h0), x0=x0)
     return full, run
+
+
+def initial_states(run, x0, h0, u, t, x, weight, iterations: int = GAUSS_NEWTON_STEPS, step: float = 1e-6):
+    """Weighted least-squares initial states of each window (measured part; the fitted model's own
+    coefficients fixed) by Gauss-Newton with finite-difference Jacobians: the windows' outputs are nearly
+    linear in their initial state, so a few steps converge, and only the batch simulator is needed."""
+    n, T, n_x = x.shape
+    for _ in range(iterations):
+        simulated = run(x0, h0, u, t)[:, :, :n_x]
+        r = ((simulated - x) * weight).reshape(n, T * n_x)
+        J = np.stack([((run(x0 + step * e, h0, u, t)[:, :, :n_x] - simulated) / step * weight).reshape(n, T * n_x)
+                      for e in np.eye(n_x)], -1)
+        JtJ = np.einsum("nmi,nmj->nij", J, J) + 1e-12 * np.eye(n_x)
+        x0 = x0 - np.linalg.solve(JtJ, np.einsum("nmi,nm->ni", J, r)[..., None])[..., 0]
+    return x0
 
 
 def one_step_errors(identifier: Identifier, fit: Fit, log: FlightLog) -> dict:
@@ -59,9 +75,7 @@ def prediction_errors(identifier: Identifier, fit: Fit, log: FlightLog, sigma, w
     prefix = np.zeros(u.shape[:2], bool)
     prefix[:, :PREFIX] = True
     prefix &= kept
-    pieces = TrajectoryData(x=x, u=u, t=t, mask=prefix, dt=data.dt, hidden0=h0)
-    warm = Fit(fit.active, fit.theta, x0, fit.rss, fit.n, fit.n_params)
-    x0 = identifier.fit(pieces, sigma, fit.active, warm=warm, initial_states_only=True).x0
+    x0 = initial_states(run, x0, h0, u, t, x, prefix[..., None] / np.asarray(sigma))
     simulated = run(x0, h0, u, t)
     k = identifier.model.output
     valid = kept[:, PREFIX:]

@@ -31,6 +31,13 @@ class Effect:
         physical: (lo, hi) per parameter that its physics allows (drag >= 0, a time constant > 0), None for
             the search bounds. A fit outside it, or at a search bound, does not name the effect: it is
             evidence of structure the catalog's form does not have (``reachsafe.identification.selection``).
+        forms: names of alternative functional forms of the same physical effect (e.g. a lag on the command
+            or on rotor speed), the data choose: every fit tries each and keeps the best. The form's index
+            is then one more entry of the effect's parameter vector, after its parameters (``term`` and the
+            model's ``derivative`` read it there); it is not fitted and not a coefficient.
+        shape: a more flexible version of this effect's shape (a smooth basis: extra terms that are added on
+            top of its form when selection checks whether a further effect is only soaking up the shape
+            mismatch of this one); never named itself.
     """
 
     name: str
@@ -42,6 +49,8 @@ class Effect:
     description: str
     hidden: bool = False
     physical: tuple | None = None
+    forms: tuple = ()
+    shape: "Effect | None" = None
 
     def __post_init__(self):
         n = len(self.params)
@@ -51,6 +60,15 @@ class Effect:
             raise ReachsafeError(f"effect {self.name!r}: give a term, or hidden=True, not both")
         if self.physical is not None and len(self.physical) != n:
             raise ReachsafeError(f"effect {self.name!r}: physical needs one (lo, hi) per parameter")
+        if len(self.forms) == 1:
+            raise ReachsafeError(f"effect {self.name!r}: give two or more forms, or none")
+        if self.shape is not None and (self.shape.hidden or self.shape.forms or self.shape.shape is not None):
+            raise ReachsafeError(f"effect {self.name!r}: its shape must be a plain term effect")
+
+    @property
+    def size(self) -> int:
+        """Entries of the parameter vector: the parameters, and the form's index if the effect has forms."""
+        return len(self.params) + (1 if self.forms else 0)
 
     def implausible(self, values) -> str | None:
         """Why fitted ``values`` (one per parameter) cannot be this effect, or None: outside the range its

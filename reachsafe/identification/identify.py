@@ -20,12 +20,16 @@ import numpy as np
 from reachsafe.errors import ReachsafeError
 from reachsafe.identification.greybox import Effect, GreyBoxModel
 from reachsafe.identification.logs import FlightLog
-from reachsafe.identification.lsq import levenberg_marquardt
+from reachsafe.identification.lsq import MAX_ITERATIONS, levenberg_marquardt
 from reachsafe.systems import rk4
 
 SUBSTEPS = 1
-FREE_COLUMNS = 4
-"""Jacobian columns compiled for fits of at most this many parameters (one compilation serves most fits)."""
+FORM_EVIDENCE = 6.0
+"""BIC units by which an effect's second (or later) form must beat the fits tried before it: forms that the
+data cannot tell apart keep the first, the catalog's default ("strong" evidence on the Kass-Raftery scale)."""
+FREE_COLUMNS = (4, 8)
+"""Jacobian widths compiled: a fit of q parameters uses the smallest that holds q (or one column per entry of
+the parameter vector), so one compilation serves most fits."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,8 +94,8 @@ def _simulator(model: GreyBoxModel, effects: tuple):
     and jitted residuals and Jacobians for the fit."""
     slices, start = [], 0
     for e in effects:
-        slices.append(slice(start, start + len(e.params)))
-        start += len(e.params)
+        slices.append(slice(start, start + e.size))
+        start += e.size
     slices = tuple(slices)
     n_x = len(model.states)
 
@@ -134,6 +138,9 @@ class Identifier:
     Args:
         model: the ``GreyBoxModel``.
         effects: names of candidate effects (default: the model's whole catalog).
+
+    ``effects`` holds the candidates, then their flexible ``shape``s (``Effect.shape``: fitted only in the
+    selection's shape check, never named); ``candidates`` the names of the candidates.
     """
 
     def __init__(self, model: GreyBoxModel, effects=None):
@@ -143,18 +150,25 @@ class Identifier:
         if unknown:
             raise ReachsafeError(f"unknown effect(s) {unknown}; the catalog of {model.name} has {sorted(catalog)}")
         self.model = model
-        self.effects: tuple[Effect, ...] = tuple(catalog[n] for n in names)
+        candidates = tuple(catalog[n] for n in names)
+        self.candidates = names
+        self.effects: tuple[Effect, ...] = candidates + tuple(e.shape for e in candidates if e.shape is not None)
         self.simulate, self.slices, self._residuals, self._linearised = _simulator(model, self.effects)
 
     def index(self, name: str) -> int:
         return [e.name for e in self.effects].index(name)
 
+    def shapes(self, active) -> tuple:
+        """Names of the flexible shapes of the ``active`` effects that have one."""
+        return tuple(e.shape.name for e in self.effects if e.name in active and e.shape is not None)
+
     def active_mask(self, active):
         return jnp.array([1.0 if e.name in active else 0.0 for e in self.effects])
 
     def _initial_theta(self):
-        """The full parameter vector at every effect's first starting values."""
-        return np.concatenate([np.asarray(e.initial[0], float) for e in self.effects])
+        """The full parameter vector at every effect's first starting values (and first form)."""
+        return np.concatenate([np.r_[np.asarray(e.initial[0], float), [0.0] * (e.size - len(e.params))]
+                               for e in self.effects])
 
     def hidden0(self, data: TrajectoryData) -> np.ndarray:
         return np.asarray(self.model.hidden_start(data.u[:, 0])) if data.hidden0 is None else data.hidden0
@@ -170,56 +184,87 @@ class Identifier:
         e = self.effects[self.index(name)]
         return dict(zip(e.params, (float(v) for v in fit.theta[self.slices[self.index(name)]])))
 
-    def fit(self, data: TrajectoryData, sigma, active=(), warm: Fit | None = None,
-            initial_states_only: bool = False) -> Fit:
-        """Least-squares fit of the ``active`` effects' parameters and every trajectory's initial state.
+    def form(self, fit: Fit, name: str) -> str | None:
+        """The name of the form of effect ``name`` that ``fit`` uses (None for an effect with one form)."""
+        e = self.effects[self.index(name)]
+        return e.forms[int(round(fit.theta[self.slices[self.index(name)]][-1]))] if e.forms else None
 
-        ``warm`` supplies starting values for the effects it has active (and the initial states, if it has one
-        per trajectory of ``data``); effects new to it start from each of their starting rows (a profile over
-        their nonlinear parameters) and the best fit is kept. ``initial_states_only`` keeps ``warm``'s
-        parameters."""
-        active = tuple(active)
-        fitted = () if initial_states_only else active
+    def _problem(self, data: TrajectoryData, sigma, active, fitted):
+        """What a fit of the ``fitted`` parameters with the ``active`` effects on needs: the free entries of the
+        parameter vector, their bounds, the active mask, the data arrays and the Jacobian directions."""
         catalog = {e.name: e for e in self.effects}
-        free = np.concatenate([np.arange(self.slices[self.index(a)].start, self.slices[self.index(a)].stop)
+        free = np.concatenate([np.arange(self.slices[self.index(a)].start,
+                                         self.slices[self.index(a)].start + len(catalog[a].params))
                                for a in fitted]).astype(int) if fitted else np.zeros(0, int)
         lo = np.concatenate([[b[0] for b in catalog[a].bounds] for a in fitted]) if fitted else np.zeros(0)
         hi = np.concatenate([[b[1] for b in catalog[a].bounds] for a in fitted]) if fitted else np.zeros(0)
-        mask = self.active_mask(active)
         n, T, n_x = data.x.shape
         weights = (data.mask[..., None] / np.asarray(sigma)).reshape(n, T * n_x)
         tail = (jnp.asarray(self.hidden0(data)), jnp.asarray(data.u), jnp.asarray(data.t),
                 jnp.asarray(data.x.reshape(n, T * n_x)), jnp.asarray(weights), data.dt)
+        size = len(self._initial_theta())
+        width = min([w for w in FREE_COLUMNS if w >= len(free)] + [size])
+        directions = np.zeros((size, max(width, len(free))))
+        directions[free, np.arange(len(free))] = 1.0
+        return free, lo, hi, self.active_mask(active), tail, jnp.asarray(directions)
+
+    def jacobian(self, data: TrajectoryData, sigma, fit: Fit):
+        """Weighted residuals (N, m) of ``fit`` and their Jacobians (N, m, n_q) in its fitted coefficients and
+        (N, m, n_x) in each trajectory's initial state."""
+        free, _, _, mask, tail, directions = self._problem(data, sigma, fit.active, fit.active)
+        r, jq, jx = (np.asarray(a) for a in self._linearised(fit.theta, directions, mask, fit.x0, *tail))
+        return r, jq[:, :, :len(free)], jx
+
+    def fit(self, data: TrajectoryData, sigma, active=(), warm: Fit | None = None,
+            initial_states_only: bool = False, iterations: int = MAX_ITERATIONS) -> Fit:
+        """Least-squares fit of the ``active`` effects' parameters and every trajectory's initial state.
+
+        ``warm`` supplies starting values for the effects it has active (and the initial states, if it has one
+        per trajectory of ``data``); effects new to it start from each of their starting rows and forms (a
+        profile over their nonlinear parameters) and the best fit is kept. ``initial_states_only`` keeps
+        ``warm``'s parameters; ``iterations`` caps the Levenberg-Marquardt steps (1: a screening step)."""
+        active = tuple(active)
+        fitted = () if initial_states_only else active
+        catalog = {e.name: e for e in self.effects}
+        free, lo, hi, mask, tail, directions = self._problem(data, sigma, active, fitted)
+        n, _, n_x = data.x.shape
         base = self._initial_theta()
         known = () if warm is None else warm.active
         for name in known:
             base[self.slices[self.index(name)]] = warm.theta[self.slices[self.index(name)]]
-        nq = len(free)
-        width = FREE_COLUMNS if nq <= FREE_COLUMNS else len(base)  # a fixed width: one compilation for most fits
-        directions = np.zeros((len(base), width))
-        directions[free, np.arange(nq)] = 1.0
-        directions = jnp.asarray(directions)
 
-        def full(q):
-            return jnp.asarray(base).at[free].set(q)
+        def at(start, q):
+            theta = start.copy()
+            theta[free] = q
+            return theta
 
-        def cost(q, x0):
-            return float(np.sum(np.asarray(self._residuals(full(q), mask, jnp.asarray(x0), *tail)) ** 2))
+        def cost_at(start, q, x0):
+            return float(np.sum(np.asarray(self._residuals(at(start, q), mask, x0, *tail)) ** 2))
 
-        def linearised(q, x0):
-            return tuple(np.asarray(a) for a in self._linearised(full(q), directions, mask, jnp.asarray(x0), *tail))
+        def linearised_at(start, q, x0):
+            return tuple(np.asarray(a) for a in self._linearised(at(start, q), directions, mask, x0, *tail))
 
         x0_start = warm.x0 if warm is not None and len(warm.x0) == n else data.x[:, 0]
         new = [a for a in fitted if a not in known]
-        best = None
-        for combo in itertools.product(*[catalog[a].initial for a in new]):
-            q0 = base.copy()
-            for name, row in zip(new, combo):
-                q0[self.slices[self.index(name)]] = row
-            q, x0, rss = levenberg_marquardt(cost, linearised, np.clip(q0[free], lo, hi), x0_start.copy(), lo, hi)
-            if best is None or rss < best[2]:
-                best = (q, x0, rss)
-        q, x0, rss = best
-        theta = base.copy()
+        best = [None, None]  # the best fit with every new effect in its default form, and with another form
+        starts = [[(row, form) for row in catalog[a].initial for form in range(max(1, len(catalog[a].forms)))]
+                  for a in new]
+        for combo in itertools.product(*starts):
+            start = base.copy()
+            for name, (row, form) in zip(new, combo):
+                sl = self.slices[self.index(name)]
+                start[sl] = np.r_[row, [form] * (catalog[name].size - len(row))]
+            q, x0, rss = levenberg_marquardt(lambda q, x0: cost_at(start, q, x0),
+                                             lambda q, x0: linearised_at(start, q, x0),
+                                             np.clip(start[free], lo, hi), x0_start.copy(), lo, hi, iterations)
+            other = any(form for _, form in combo)
+            if best[other] is None or rss < best[other][3]:
+                best[other] = (start, q, x0, rss)
+        default, other = best  # the data must clearly prefer a second form to the default one
+        if default is None or (other is not None and
+                               n_x * data.mask.sum() * math.log(default[3] / other[3]) > FORM_EVIDENCE):
+            default = other
+        theta, q, x0, rss = default
+        theta = theta.copy()
         theta[free] = q
-        return Fit(active, theta, x0, rss, int(n_x * data.mask.sum()), nq)
+        return Fit(active, theta, x0, rss, int(n_x * data.mask.sum()), len(free))

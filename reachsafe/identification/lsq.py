@@ -10,15 +10,15 @@ import numpy as np
 MAX_ITERATIONS = 30
 
 
-def levenberg_marquardt(cost, linearised, q, x0, lo, hi):
+def levenberg_marquardt(cost, linearised, q, x0, lo, hi, iterations: int = MAX_ITERATIONS):
     """Minimise ``cost(q, x0)`` (sum of squared residuals) over q in [lo, hi] and x0 (n, n_x).
 
     ``linearised(q, x0) -> (r (n, m), jq (n, m, >= len(q)), jx (n, m, n_x))``: the residuals of each trajectory
     and their Jacobians with respect to q (the first len(q) columns are used) and to its initial state.
-    Returns ``(q, x0, cost)``."""
+    At most ``iterations`` steps. Returns ``(q, x0, cost)``."""
     nq, n_x = len(q), x0.shape[1]
     value, damping = cost(q, x0), 1e-3
-    for _ in range(MAX_ITERATIONS):
+    for _ in range(iterations):
         r, jq, jx = linearised(q, x0)
         jq = jq[:, :, :nq]
         A, B = np.einsum("nmi,nmj->ij", jq, jq), np.einsum("nmi,nmj->nij", jq, jx)

@@ -7,7 +7,14 @@ would pass the evidence tests but not plausibility is not named: it is *rejected
 catalog's forms do not have (the report then calls the data unexplained). When the best candidate of a step
 is implausible and clearly better (by ``BIC_THRESHOLD``) than the best plausible one, selection stops there:
 a plausible runner-up would only stand in for structure it does not have.
+
+No catalog form matches real physics exactly, and the mismatch of one effect's form can look like another
+effect (a ground effect of another shape makes a thrust-gain error appear). So every named effect must also
+be needed when the other named effects take their flexible ``shape`` (``Effect.shape``, a smooth basis on top
+of their form): one that is not only soaks up a shape mismatch, and is reported under ``shape_only``.
 """
+
+import concurrent.futures
 
 import numpy as np
 
@@ -19,6 +26,15 @@ MIN_REDUCTION = 0.02
 """Minimum relative drop of the residual sum of squares to name an effect. With tens of thousands of residuals
 BIC alone names effects of negligible size that absorb the shape mismatch of an effect already named (a
 catalog form never matches the true physics exactly); this floor keeps the report to effects that matter."""
+
+
+SCREEN_STEPS = 1
+"""Levenberg-Marquardt steps of the screen that ranks the candidates of a selection step."""
+THREADS = 2
+"""Fits run at once in a selection step (one per core of a small machine; the result does not depend on it)."""
+SCREENED = 2
+"""Candidates fitted to convergence per step: the best by the screen (the others cannot win: a screen that
+starts from the current fit only falls short of the full fit's drop by a small part of it)."""
 
 
 def needed(richer: Fit, poorer: Fit) -> bool:
@@ -36,18 +52,45 @@ def implausible(identifier: Identifier, fit: Fit) -> str | None:
     return None
 
 
-def select(identifier: Identifier, data: TrajectoryData, sigma):
+def extensions_of(identifier: Identifier, data: TrajectoryData, sigma, current: Fit, options):
+    """Fits of ``current`` with each of ``options`` added: all screened by ``SCREEN_STEPS`` steps from the
+    current fit, the ``SCREENED`` best then fitted to convergence. Returns (full fits by name, fits made)."""
+    with concurrent.futures.ThreadPoolExecutor(THREADS) as pool:  # XLA runs without the GIL: two fits at once
+        screened = dict(zip(options, pool.map(lambda name: identifier.fit(
+            data, sigma, current.active + (name,), warm=current, iterations=SCREEN_STEPS), options)))
+        best = sorted(screened, key=lambda name: screened[name].bic)[:SCREENED]
+        fits = dict(zip(best, pool.map(lambda name: identifier.fit(
+            data, sigma, current.active + (name,), warm=current), best)))
+    return fits, len(screened) + len(fits)
+
+
+def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None = None):
     """Stepwise BIC selection among plausible fits. Returns (final fit, evidence per named effect, fits tried,
-    rejected candidates: name -> {reason, coefficients, bic_drop, residual_reduction})."""
-    current = identifier.fit(data, sigma)
-    tried, extensions = 1, (None, {})
+    rejected candidates: name -> {reason, coefficients, bic_drop, residual_reduction}, shape-only effects:
+    name -> {shapes, bic_drop, residual_reduction} measured against the flexible fit). ``base``: the fit without
+    effects, if already made."""
+    current = identifier.fit(data, sigma) if base is None else base
+    tried, extensions, refits = 1, (None, {}), {}
+
+    def without(fit: Fit, name: str) -> Fit:
+        """``fit`` refitted without ``name`` (made once per set of effects: the backward check and the
+        evidence ask for the same refits)."""
+        nonlocal tried
+        active = tuple(a for a in fit.active if a != name)
+        key = frozenset(active)
+        if key not in refits:
+            refits[key] = identifier.fit(data, sigma, active, warm=fit)
+            tried += 1
+        return refits[key]
+
     while True:
-        options = [e.name for e in identifier.effects if e.name not in current.active]
+        options = [name for name in identifier.candidates if name not in current.active]
         if not options:
             break
-        fits = [identifier.fit(data, sigma, current.active + (name,), warm=current) for name in options]
-        tried += len(fits)
-        extensions = (current, dict(zip(options, fits)))
+        by_name, made = extensions_of(identifier, data, sigma, current, options)
+        tried += made
+        extensions = (current, by_name)
+        fits = list(by_name.values())
         plausible = [f for f in fits if implausible(identifier, f) is None]
         best = min(plausible, key=lambda f: f.bic) if plausible else None
         if best is None or not needed(best, current):
@@ -56,37 +99,83 @@ def select(identifier: Identifier, data: TrajectoryData, sigma):
             break  # the best explanation is implausible: the runner-up would only stand in for it
         current = best
         for name in current.active[:-1]:
-            without = identifier.fit(data, sigma, tuple(a for a in current.active if a != name), warm=current)
-            tried += 1
-            if not needed(current, without) and implausible(identifier, without) is None:
-                current = without
+            poorer = without(current, name)
+            if not needed(current, poorer) and implausible(identifier, poorer) is None:
+                current = poorer
+    shape_only = {}
     while True:  # the evidence of every named effect, from refits without it; an effect that fails is dropped
         evidence, weakest = {}, None
         for name in current.active:
-            without = identifier.fit(data, sigma, tuple(a for a in current.active if a != name), warm=current)
-            tried += 1
-            evidence[name] = {"bic_drop": without.bic - current.bic,
-                              "residual_reduction": 1.0 - current.rss / without.rss}
-            if not needed(current, without) and implausible(identifier, without) is None and (
+            others = tuple(a for a in current.active if a != name)
+            poorer = without(current, name)
+            evidence[name] = {"bic_drop": poorer.bic - current.bic,
+                              "residual_reduction": 1.0 - current.rss / poorer.rss}
+            weak = not needed(current, poorer)
+            shapes = identifier.shapes(others)
+            if not weak and shapes:  # still needed when the others may take a flexible shape?
+                flexible = identifier.fit(data, sigma, others + shapes, warm=poorer)
+                with_it = identifier.fit(data, sigma, others + shapes + (name,), warm=flexible)
+                tried += 2
+                if not needed(with_it, flexible):
+                    weak = True
+                    shape_only[name] = {"shapes": list(shapes), "bic_drop": flexible.bic - with_it.bic,
+                                        "residual_reduction": 1.0 - with_it.rss / flexible.rss}
+            if weak and implausible(identifier, poorer) is None and (
                     weakest is None or evidence[name]["bic_drop"] < weakest[1]):
-                weakest = (without, evidence[name]["bic_drop"])
+                weakest = (poorer, evidence[name]["bic_drop"])
         if weakest is None:
             break
         current = weakest[0]
+    shape_only = {name: v for name, v in shape_only.items() if name not in current.active}
     # what the data still ask for beyond the named effects, but only in an implausible form
     rejected = {}
-    for e in identifier.effects:
-        if e.name in current.active:
+    remaining = [name for name in identifier.candidates if name not in current.active and name not in shape_only]
+    if extensions[0] is current:
+        fits = extensions[1]
+    else:
+        fits, made = extensions_of(identifier, data, sigma, current, remaining) if remaining else ({}, 0)
+        tried += made
+    shapes, flexible = identifier.shapes(current.active), None
+    for name, f in fits.items():
+        if name not in remaining:
             continue
-        f = extensions[1].get(e.name) if extensions[0] is current else None
-        if f is None:
-            f = identifier.fit(data, sigma, current.active + (e.name,), warm=current)
-            tried += 1
         reason = implausible(identifier, f)
-        if reason is not None and needed(f, current):
-            rejected[e.name] = {"reason": reason, "coefficients": identifier.coefficients(f, e.name),
-                                "bic_drop": current.bic - f.bic, "residual_reduction": 1.0 - f.rss / current.rss}
-    return current, evidence, tried, rejected
+        if reason is None or not needed(f, current):
+            continue
+        if shapes:  # evidence of missing structure only if the named effects' flexible shapes leave it
+            if flexible is None:
+                flexible = identifier.fit(data, sigma, current.active + shapes, warm=current)
+                tried += 1
+            with_it = identifier.fit(data, sigma, current.active + shapes + (name,), warm=flexible)
+            tried += 1
+            if not needed(with_it, flexible):
+                continue
+        rejected[name] = {"reason": reason, "coefficients": identifier.coefficients(f, name),
+                          "bic_drop": current.bic - f.bic, "residual_reduction": 1.0 - f.rss / current.rss}
+    return current, evidence, tried, rejected, shape_only
+
+
+def sandwich(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit) -> dict:
+    """95 % intervals of the named coefficients from the cluster-robust sandwich covariance at the fit, one
+    Jacobian: A^-1 (sum_i s_i s_i^T) A^-1 with the trajectories as clusters, each trajectory's initial state
+    profiled out (its Schur complement), so correlated residuals within a flight and noise levels that
+    differ from the estimate do not make the interval too narrow. Normal quantiles (+-1.96 sigma)."""
+    r, jq, jx = identifier.jacobian(data, sigma, fit)
+    coupling = np.linalg.pinv(np.einsum("nmi,nmj->nij", jx, jx)) @ np.einsum("nmi,nmj->nij", jx, jq)
+    profiled = jq - np.einsum("nmi,nij->nmj", jx, coupling)
+    A = np.einsum("nmi,nmj->ij", profiled, profiled)
+    scores = np.einsum("nmi,nm->ni", profiled, r)
+    n = len(scores)
+    A_inv = np.linalg.pinv(A)
+    covariance = A_inv @ (scores.T @ scores) @ A_inv * n / max(n - 1, 1)
+    half = 1.96 * np.sqrt(np.maximum(np.diag(covariance), 0.0))
+    intervals, j = {}, 0
+    for name in fit.active:
+        intervals[name] = {}
+        for p, value in identifier.coefficients(fit, name).items():
+            intervals[name][p] = [value - half[j], value + half[j]]
+            j += 1
+    return intervals
 
 
 def bootstrap(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit, n_boot: int, seed: int) -> dict:

@@ -7,13 +7,16 @@ from reachsafe.systems import rk4
 
 
 def synthesize_flights(*, k: float = 12.0, g: float = -9.8, thrust_factor=None, extra_acceleration=None,
-                       lag_tau: float | None = None, n_flights: int = 60, duration: float = 3.0, dt: float = 0.01,
-                       noise=(0.003, 0.02), setpoints=(0.15, 2.2), seed: int = 0, substeps: int = 10) -> FlightLog:
+                       lag_tau: float | None = None, lag_stages: int = 1, delay_steps: int = 0, thrust_map=None,
+                       n_flights: int = 60, duration: float = 3.0, dt: float = 0.01, noise=(0.003, 0.02),
+                       setpoints=(0.15, 2.2), seed: int = 0, substeps: int = 10) -> FlightLog:
     """Closed-loop flight logs of a vertical quadrotor with hidden effects, for tests and examples.
 
-    True dynamics: z' = v_z, v_z' = k w F(z, t) + g + a(z, v_z, t), with w = u or the command lagged by
-    ``lag_tau`` (settled on the first command when the log starts), F = ``thrust_factor`` (default 1) and
-    a = ``extra_acceleration`` (default 0), integrated with RK4 at dt / substeps. Each flight tracks random
+    True dynamics: z' = v_z, v_z' = k m(w) F(z, t) + g + a(z, v_z, t), with w = u or the command lagged by
+    ``lag_tau`` (``lag_stages`` first-order stages of lag_tau / lag_stages each; settled on the first command
+    when the log starts) and applied ``delay_steps`` samples late, m = ``thrust_map`` (default identity),
+    F = ``thrust_factor`` (default 1) and a = ``extra_acceleration`` (default 0; arrays over flights allowed),
+    integrated with RK4 at dt / substeps. Each flight tracks random
     altitude set points drawn from ``setpoints`` (a new one every 0.4 to 1 s) with a PD law computed from the
     *noisy measured* state, plus a random piecewise-constant excitation of +-0.12 every 0.1 s: a closed-loop
     log, with regressors correlated with the noise. The command is the recorded u (clipped to [0, 1]); z and
@@ -24,16 +27,20 @@ def synthesize_flights(*, k: float = 12.0, g: float = -9.8, thrust_factor=None, 
     hover = -g / k
     thrust_factor = thrust_factor or (lambda z, t: np.ones_like(z))
     extra_acceleration = extra_acceleration or (lambda z, v, t: np.zeros_like(z))
+    thrust_map = thrust_map or (lambda w: w)
+    stages = lag_stages if lag_tau else 0
     z, v = rng.uniform(*setpoints, n), rng.uniform(-0.5, 0.5, n)
     target, next_target = rng.uniform(*setpoints, n), rng.uniform(0.4, 1.0, n)
     excitation, next_excitation = np.zeros(n), np.zeros(n)
     log_x, log_u = np.empty((steps, n, 2)), np.empty((steps, n))
 
     def f(state, u, time):
-        zz, vv, ww = state
-        thrust = ww if lag_tau else u
-        a = k * thrust * thrust_factor(zz, time) + g + extra_acceleration(zz, vv, time)
-        return np.stack([vv, a, (u - ww) / lag_tau if lag_tau else np.zeros_like(zz)])
+        zz, vv, ww = state[0], state[1], state[2:]
+        thrust = ww[-1] if stages else u
+        a = k * thrust_map(thrust) * thrust_factor(zz, time) + g + extra_acceleration(zz, vv, time)
+        inputs = np.concatenate([u[None], ww[:-1]]) if stages else u[None]
+        lag = (inputs - ww) * stages / lag_tau if stages else np.zeros_like(ww)
+        return np.concatenate([np.stack([vv, a]), lag])
 
     for step in range(steps):
         t = step * dt
@@ -45,13 +52,15 @@ def synthesize_flights(*, k: float = 12.0, g: float = -9.8, thrust_factor=None, 
         next_excitation = np.where(new, t + 0.1, next_excitation)
         z_meas, v_meas = z + noise[0] * rng.standard_normal(n), v + noise[1] * rng.standard_normal(n)
         u = np.clip(hover + 0.35 * (target - z_meas) - 0.25 * v_meas + excitation, 0.0, 1.0)
-        if step == 0:
-            w = u.copy()  # the log starts with the thrust settled on the first command
+        if step == 0:  # the log starts with the thrust settled on the first command
+            w, pending = np.repeat(u[None], max(stages, 1), 0), [u] * delay_steps
         log_x[step], log_u[step] = np.stack([z_meas, v_meas], 1), u
-        h, s = dt / substeps, np.stack([z, v, w])
+        pending.append(u)
+        applied = pending.pop(0)
+        h, s = dt / substeps, np.concatenate([np.stack([z, v]), w])
         for sub in range(substeps):
-            s = rk4(lambda state, time: f(state, u, time), s, t + sub * h, h)
-        z, v, w = s
+            s = rk4(lambda state, time: f(state, applied, time), s, t + sub * h, h)
+        z, v, w = s[0], s[1], s[2:]
     t = np.arange(steps) * dt
     return FlightLog(tuple(range(n)), tuple(t for _ in range(n)), tuple(log_x[:, i] for i in range(n)),
                      tuple(log_u[:, i, None] for i in range(n)), dt, ("z", "vz"), ("u",))

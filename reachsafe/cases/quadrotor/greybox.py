@@ -1,10 +1,20 @@
 """The vertical quadrotor as a grey-box model: the base model z' = v_z, v_z' = k u + g and a catalog of named
 physical effects, the hypotheses about what it is missing.
 
-Each effect but the lag adds a term ``term(p, z, vz, thrust, t, k)`` to v_z' (affine in the thrust, so that
-the extended model stays control-affine for level sets); ``actuator_lag`` instead filters the command through
-the hidden thrust state w, w' = (u - w) / tau, and the thrust follows w. Users can add their own effects with
-``register_effect``.
+Each effect but the lag adds a term ``term(p, z, vz, thrust, t, k)`` to v_z'; ``actuator_lag`` instead
+filters the command through the hidden thrust state w (normalised like u), and the thrust follows w. Two
+effects have a second form, chosen by the data, for how multirotors work (thrust k_eta omega^2 per rotor,
+omega_c = omega_max sqrt(u)):
+
+- ``actuator_lag``: "command", w' = (u - w) / tau; or "rotor_speed", a first-order lag on rotor speed,
+  omega' = (omega_c - omega) / tau, which for w = (omega / omega_max)^2 reads w' = 2 sqrt(w) (sqrt(u) - sqrt(w)) / tau
+  (a large step up is slower than the command lag, a step down faster).
+- ``linear_drag``: "constant", -c v_z; or "rotor_drag", the rotor's H-force -c sqrt(thrust) v_z, proportional
+  to rotor speed x v_z (c at full rotor speed).
+
+Each of ground effect, the drags and the decay also has a flexible ``shape`` (a smooth basis in z, v_z or t),
+which selection uses to check that a further effect is not only soaking up its shape mismatch. Users can add
+their own effects with ``register_effect``.
 """
 
 import dataclasses
@@ -56,13 +66,13 @@ class VerticalFlight(GreyBoxModel):
         z, v, w = s
         lag = [i for i, e in enumerate(effects) if e.hidden]
         lag_on = active[lag[0]] > 0 if lag else False
-        tau = theta[slices[lag[0]]][0] if lag else 1.0
+        tau, form = theta[slices[lag[0]]] if lag else (1.0, 0.0)
         thrust = jnp.where(lag_on, w, u[0])
         a = self.k * thrust + self.g
         for e, sl, on in zip(effects, slices, active):
             if not e.hidden:
                 a = a + on * e.term(theta[sl], z, v, thrust, t, self.k)
-        return jnp.stack([v, a, jnp.where(lag_on, (u[0] - w) / tau, 0.0)])
+        return jnp.stack([v, a, jnp.where(lag_on, lag_rate(w, u[0], tau, form), 0.0)])
 
     def hidden_start(self, u0):
         """The log starts with the thrust settled on the first command: w = u."""
@@ -72,6 +82,33 @@ class VerticalFlight(GreyBoxModel):
         return {"k": self.k}
 
 
+def root(x):
+    """sqrt with a finite slope at 0 (a thrust state can touch 0 under a zero command)."""
+    return jnp.sqrt(jnp.maximum(x, 1e-6))
+
+
+def lag_rate(w, u, tau, form):
+    """dw/dt of the lagged thrust w: form 0 lags the command, form 1 the rotor speed (see the module)."""
+    return jnp.where(form > 0.5, 2.0 * root(w) * (root(u) - root(w)), u - w) / tau
+
+
+def _drag(p, vz, thrust):
+    return -p[0] * vz * jnp.where(p[1] > 0.5, root(thrust), 1.0)
+
+
+def _shape(name, params, description, term):
+    return Effect(f"{name} shape", params, ((0.0,) * len(params),), ((-20.0, 20.0),) * len(params),
+                  ("m/s^2",) * len(params), term, description)
+
+
+GROUND_SHAPE = _shape("ground_effect", ("g1", "g2", "g3"), "thrust k u sum_j g_j exp(-z / h_j), h = 0.1, 0.3, 0.9 m",
+                      lambda p, z, vz, thrust, t, k: k * thrust * (
+                          p[0] * jnp.exp(-z / 0.1) + p[1] * jnp.exp(-z / 0.3) + p[2] * jnp.exp(-z / 0.9)))
+DRAG_SHAPE = _shape("drag", ("s1", "s2"), "odd saturating shapes in v_z: -s1 tanh(v_z) - s2 v_z exp(-v_z^2)",
+                    lambda p, z, vz, thrust, t, k: -p[0] * jnp.tanh(vz) - p[1] * vz * jnp.exp(-vz ** 2))
+DECAY_SHAPE = _shape("thrust_decay", ("r2", "r3"), "k u (r2 (t/3)^2 + r3 (t/3)^3): curvature of the drift",
+                     lambda p, z, vz, thrust, t, k: k * thrust * (p[0] * (t / 3) ** 2 + p[1] * (t / 3) ** 3))
+
 for _effect in (
     Effect("thrust_gain", ("delta_k",), ((0.0,),), ((-20.0, 20.0),), ("m/s^2",),
            lambda p, z, vz, thrust, t, k: p[0] * thrust,
@@ -80,8 +117,10 @@ for _effect in (
            lambda p, z, vz, thrust, t, k: p[0] + 0.0 * z,
            "a constant acceleration offset (mass or gravity error, a trim bias)", physical=((-INF, INF),)),
     Effect("linear_drag", ("c",), ((0.0,),), ((-5.0, 5.0),), ("1/s",),
-           lambda p, z, vz, thrust, t, k: -p[0] * vz,
-           "drag proportional to v_z: acceleration -c v_z", physical=((0.0, INF),)),
+           lambda p, z, vz, thrust, t, k: _drag(p, vz, thrust),
+           "drag proportional to v_z: acceleration -c v_z (constant), or the rotors' H-force -c sqrt(u) v_z "
+           "proportional to rotor speed (rotor_drag, c at full rotor speed)", physical=((0.0, INF),),
+           forms=("constant", "rotor_drag"), shape=DRAG_SHAPE),
     Effect("quadratic_drag", ("c",), ((0.0,),), ((-2.0, 2.0),), ("1/m",),
            lambda p, z, vz, thrust, t, k: -p[0] * vz * jnp.abs(vz),
            "aerodynamic drag: acceleration -c v_z |v_z|", physical=((0.0, INF),)),
@@ -90,12 +129,14 @@ for _effect in (
            ((-2.0, 2.0), (0.01, 10.0), (1.0, 80.0)), ("1", "m", "1"),
            lambda p, z, vz, thrust, t, k: p[0] * k * thrust * (1.0 + jnp.maximum(z, 0.0) / p[1]) ** -p[2],
            "extra thrust near the floor: k u a (1 + z / h)^-p (p = 2: the inverse-square decay of rotor theory, "
-           "large p: an exponential decay)", physical=((0.0, INF), (0.0, INF), (1.0, 80.0))),
+           "large p: an exponential decay)", physical=((0.0, INF), (0.0, INF), (1.0, 80.0)), shape=GROUND_SHAPE),
     Effect("actuator_lag", ("tau",), ((0.03,), (0.1,)), ((0.005, 0.5),), ("s",), None,
-           "the thrust follows the command through a first-order lag of time constant tau", hidden=True,
-           physical=((0.0, INF),)),
+           "the thrust follows the command through a first-order lag of time constant tau, on the command "
+           "(command) or on rotor speed with thrust ~ omega^2 (rotor_speed)", hidden=True,
+           physical=((0.0, INF),), forms=("command", "rotor_speed")),
     Effect("thrust_decay", ("rate",), ((0.0,),), ((-1.0, 1.0),), ("1/s",),
            lambda p, z, vz, thrust, t, k: -p[0] * k * thrust * t,
-           "the thrust gain drifts during a flight (battery sag): k (1 - rate t)", physical=((0.0, INF),)),
+           "the thrust gain drifts during a flight (battery sag): k (1 - rate t)", physical=((0.0, INF),),
+           shape=DECAY_SHAPE),
 ):
     register_effect(_effect)
