@@ -1,0 +1,62 @@
+"""The whole loop on RotorPy's multirotor (a simulator nobody here wrote): SPEC of the base model, flight
+logs, identification, the extended model, SPEC again (``reachsafe rotorpy-loop``)."""
+
+from pathlib import Path
+
+from reachsafe.errors import ReachsafeError, check_positive_int
+from reachsafe.grids import load_grid
+from reachsafe.study import CaseEntry, register_case
+
+from .loop import DEFAULT_SEED, EMPIRICAL_STATES, FLIGHT_SECONDS, FLIGHTS, GRID, rotorpy_loop_study
+from .vehicle import PARAMETER_SETS, RotorPyVertical, VehicleConstants, quad_params, record_flights
+
+__all__ = ["PARAMETER_SETS", "RotorPyVertical", "VehicleConstants", "quad_params", "record_flights",
+           "rotorpy_loop_study"]
+
+
+def _arguments(parser):
+    parser.add_argument("--params", default="crazyflie", choices=PARAMETER_SETS,
+                        help="RotorPy parameter set (default crazyflie)")
+    parser.add_argument("--flights", type=int, default=FLIGHTS, help=f"flight logs recorded (default {FLIGHTS})")
+    parser.add_argument("--flight-seconds", type=float, default=FLIGHT_SECONDS,
+                        help=f"length of each flight log (default {FLIGHT_SECONDS:g} s)")
+    parser.add_argument("--empirical", type=int, default=EMPIRICAL_STATES,
+                        help=f"RotorPy runs of each empirical check of E_spec(d_b) (default {EMPIRICAL_STATES})")
+    parser.add_argument("--grid", type=Path, help="grid file over (z, v_z) for both models' level sets (default "
+                        f"{' x '.join(map(str, GRID.shape))} over [0, 3] x [-5, 6]; a lag adds a thrust axis)")
+
+
+def _build(args):
+    quad_params(args.params)  # a clear error without RotorPy
+    check_positive_int("--flights", args.flights)
+    check_positive_int("--empirical", args.empirical)
+    if not args.flight_seconds >= 1.0:
+        raise ReachsafeError(f"--flight-seconds must be at least 1 (the prediction window), got {args.flight_seconds}")
+    grid = GRID if args.grid is None else load_grid(args.grid)
+    if grid.ndim != 2:
+        raise ReachsafeError(f"--grid must be a grid over (z, v_z), got {grid.ndim} dimensions")
+    return rotorpy_loop_study(args.params, flights=args.flights, flight_seconds=args.flight_seconds,
+                              empirical=args.empirical, grid=grid, accuracy=args.accuracy)
+
+
+def _summary(result) -> str:
+    e = result.extras
+    b, x, g = e["base"], e["extended"], e["gain"]
+    named = ", ".join(f"{f['name']}" + (f" [{f['form']}]" if "form" in f else "") + " (" +
+                      ", ".join(f"{k} = {v:.4g}" for k, v in f["coefficients"].items()) + ")" for f in e["effects"])
+
+    def row(name, s):
+        c, c0 = s["empirical_check"], s["empirical_check_E_spec_0"]
+        return (f"  {name}: d_a {s['d_a']:.3f}, d_a2 {s['d_a2']:.3f}, d_b {s['d_b']:.3f}; area E_spec(0) "
+                f"{s['area']['E_spec_0']:.3f}, E_spec(d_b) {s['area']['E_spec_d_b']:.3f}; RotorPy failures in "
+                f"E_spec(0) {c0['violations']} of {c0['executed']}, in E_spec(d_b) {c['violations']} of "
+                f"{c['executed']}")
+    return (f"RotorPy {result.settings['params']} (N = {result.n_samples}): identified {named or 'nothing'}\n"
+            f"{row('base    ', b)}\n{row('extended', x)}\n"
+            f"  gain: d_b {100 * g['d_b']:+.0f} %, area of E_spec(d_b) {100 * g['area_E_spec_d_b']:+.0f} %; "
+            f"total {sum(result.timings.values()):.0f} s")
+
+
+register_case(CaseEntry(name="rotorpy-loop", help="the whole loop against RotorPy: SPEC, identify, extend, SPEC",
+                        build=_build, add_arguments=_arguments, default_seed=DEFAULT_SEED,
+                        out_name=lambda args: f"rotorpy-loop-{args.params}", summary=_summary))

@@ -1,0 +1,104 @@
+"""RotorPy (a simulator nobody here wrote) as the system: its vertical flight physics is in the catalog's
+forms, its logs name exactly the effects its source has, and the whole loop runs on it (issue 11)."""
+
+import numpy as np
+import pytest
+
+from reachsafe import cli
+from reachsafe.cases.quadrotor import VerticalFlight
+from reachsafe.cases.quadrotor.extended_model import ExtendedQuadrotorDynamics
+from reachsafe.cases.rotorpy_loop import RotorPyVertical, record_flights, rotorpy_loop_study
+from reachsafe.grids import GridSpec
+from reachsafe.identification import Fit, Identifier, TrajectoryData, identify_log
+from reachsafe.study import run_study
+
+TRUE_EFFECTS = {"actuator_lag": "rotor_speed", "linear_drag": "rotor_drag"}
+"""What RotorPy's ``Multirotor.compute_body_wrench`` has in vertical flight beyond the double integrator:
+first-order motor dynamics on rotor speed (tau_m) and rotor drag -omega k_z v_z per rotor. (Its parasitic
+drag c_Dz is 0 for both Crazyflies, translational lift needs horizontal airspeed, the flapping moments
+vanish without rotation.)"""
+
+
+def true_fit(identifier: Identifier, system: RotorPyVertical, n: int) -> Fit:
+    c = system.constants
+    theta = identifier._initial_theta()
+    for name, values in (("actuator_lag", (c.tau, 1.0)), ("linear_drag", (c.rotor_drag, 1.0))):
+        theta[identifier.slices[identifier.index(name)]] = values
+    return Fit(tuple(TRUE_EFFECTS), theta, np.zeros((n, 2)), 1.0, 1, 2)
+
+
+def test_the_catalog_forms_with_rotorpy_constants_reproduce_rotorpy():
+    """RotorPy under a recorded command sequence against the grey-box model with a rotor-speed lag of tau_m
+    and rotor drag n k_z omega_max / m: the same trajectory within 0.1 mm (RK4 at 100 Hz against RK45)."""
+    system = RotorPyVertical("crazyflie")
+    log = record_flights("crazyflie", n_flights=2, duration=2.0, noise=(0.0, 0.0), seed=4)
+    model = VerticalFlight(k=system.constants.k, g=-9.81)
+    identifier = Identifier(model)
+    data = TrajectoryData.of(log)
+    states = identifier.simulate_states(true_fit(identifier, system, 2), data, x0=data.x[:, 0])
+    assert np.max(np.abs(states[:, :, 0] - data.x[:, :, 0])) < 1e-4
+    assert np.max(np.abs(states[:, :, 1] - data.x[:, :, 1])) < 1e-3
+
+
+@pytest.mark.parametrize("params", ["crazyflie", "crazyfliebrushless"])
+def test_rotorpy_logs_name_exactly_the_effects_its_source_has(params):
+    system = RotorPyVertical(params)
+    c = system.constants
+    log = record_flights(params, n_flights=12, duration=2.0, seed=5)
+    report, _ = identify_log(log, VerticalFlight(k=c.k, g=-9.81))
+    assert {e["name"]: e["form"] for e in report["effects"]} == TRUE_EFFECTS
+    by_name = {e["name"]: e["coefficients"] for e in report["effects"]}
+    assert by_name["actuator_lag"]["tau"] == pytest.approx(c.tau, rel=0.03)
+    assert by_name["linear_drag"]["c"] == pytest.approx(c.rotor_drag, rel=0.03)
+    assert report["rejected"] == [] and not report["unexplained"]
+    assert report["gain"]["multi_step_rmse"] > 0.8
+
+
+def test_extended_dynamics_keep_u_as_the_control_whatever_the_form():
+    """With a rotor-speed lag the solver works in c = sqrt(u) (affine) and hands back u = c^2; without a lag,
+    rotor drag is not affine in u and the optimal control is the best of a fine set of commands."""
+    system = RotorPyVertical("crazyflie")
+    model = VerticalFlight(k=system.constants.k, g=-9.81)
+    identifier = Identifier(model)
+    fit = true_fit(identifier, system, 1)
+    lagged = ExtendedQuadrotorDynamics(identifier, fit)
+    state, u = np.array([1.0, 0.5, 0.4]), 0.7
+    expected = model.derivative(state, np.array([u]), 0.0, fit.theta, identifier.active_mask(fit.active),
+                                identifier.effects, identifier.slices)
+    np.testing.assert_allclose(lagged(state, np.array([u]), np.zeros(1), 0.0), expected, rtol=1e-9)
+    assert float(lagged.optimal_control(state, 0.0, np.array([0.0, 0.0, 1.0]))[0]) == 1.0
+    assert float(lagged.optimal_control(state, 0.0, np.array([0.0, 0.0, -1.0]))[0]) == 0.0
+
+    drag_only = Fit(("linear_drag",), fit.theta, fit.x0, 1.0, 1, 1)
+    direct = ExtendedQuadrotorDynamics(identifier, drag_only)
+    assert not direct.affine
+    state2, gradient = np.array([1.0, 80.0]), np.array([0.0, 1.0])  # a fast climb: drag can beat thrust
+    best = float(direct.optimal_control(state2, 0.0, gradient)[0])
+    grid = np.linspace(0, 1, 2001)
+    values = [float(gradient @ direct(state2, np.array([g]), None, 0.0)) for g in grid]
+    assert float(gradient @ direct(state2, np.array([best]), None, 0.0)) >= max(values) - 1e-3
+
+
+def test_the_loop_runs_end_to_end_on_rotorpy(tmp_path):
+    grid = GridSpec(lo=(0.0, -5.0), hi=(3.0, 6.0), shape=(31, 31), names=("z", "v_z"))
+    study = rotorpy_loop_study("crazyflie", flights=8, flight_seconds=2.0, empirical=8, grid=grid)
+    result = run_study(study, n=8, seed=3, checkpoint_dir=tmp_path)
+    out = result.to_json()
+    assert {e["name"] for e in out["effects"]} == set(TRUE_EFFECTS)
+    for side in ("base", "extended"):
+        assert set(out[side]) >= {"d_a", "d_a2", "d_b", "area", "empirical_failures_in_E_spec_d_b",
+                                  "empirical_failures_in_E_spec_0"}
+        assert 0.0 <= out[side]["area"]["E_spec_d_b"] <= out[side]["area"]["E_spec_0"] <= 1.0
+        assert out[side]["empirical_check"]["executed"] > 0
+    assert out["extended"]["grid"] == "31 x 31 x 17"
+    assert set(out["gain"]) == {"d_b", "area_E_spec_d_b", "empirical_failures", "empirical_failures_in_E_spec_0"}
+    assert {"identification", "extended_level_sets", "extended_d_b", "empirical_check_extended"} <= set(
+        result.timings)
+    assert "rotorpy-loop.png" in result.files
+
+
+def test_the_loop_command_refuses_bad_options(capsys, tmp_path):
+    assert cli.main(["rotorpy-loop", "--flights", "0", "--out", str(tmp_path / "a")]) == 2
+    assert "--flights" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.main(["rotorpy-loop", "--params", "boeing747"])
