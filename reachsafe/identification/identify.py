@@ -139,11 +139,12 @@ class Identifier:
         model: the ``GreyBoxModel``.
         effects: names of candidate effects (default: the model's whole catalog).
 
-    ``effects`` holds the candidates, then their flexible ``shape``s (``Effect.shape``: fitted only in the
-    selection's shape check, never named); ``candidates`` the names of the candidates.
+    ``candidates`` are the names of the candidate effects; ``effects`` the candidates and, with ``shapes``,
+    their flexible ``shape``s after them (``Effect.shape``: fitted only in the selection's shape check, never
+    named; ``flexible()`` is that identifier, kept apart so that ordinary fits do not carry the extra terms).
     """
 
-    def __init__(self, model: GreyBoxModel, effects=None):
+    def __init__(self, model: GreyBoxModel, effects=None, shapes: bool = False):
         catalog = model.catalog
         names = tuple(catalog) if effects is None else tuple(effects)
         unknown = [n for n in names if n not in catalog]
@@ -152,8 +153,10 @@ class Identifier:
         self.model = model
         candidates = tuple(catalog[n] for n in names)
         self.candidates = names
-        self.effects: tuple[Effect, ...] = candidates + tuple(e.shape for e in candidates if e.shape is not None)
+        extra = tuple(e.shape for e in candidates if e.shape is not None) if shapes else ()
+        self.effects: tuple[Effect, ...] = candidates + extra
         self.simulate, self.slices, self._residuals, self._linearised = _simulator(model, self.effects)
+        self._flexible = self if shapes else None
 
     def index(self, name: str) -> int:
         return [e.name for e in self.effects].index(name)
@@ -161,6 +164,19 @@ class Identifier:
     def shapes(self, active) -> tuple:
         """Names of the flexible shapes of the ``active`` effects that have one."""
         return tuple(e.shape.name for e in self.effects if e.name in active and e.shape is not None)
+
+    def flexible(self) -> "Identifier":
+        """The same candidates with their flexible shapes (made once)."""
+        if self._flexible is None:
+            self._flexible = Identifier(self.model, self.candidates, shapes=True)
+        return self._flexible
+
+    def widen(self, fit: Fit) -> Fit:
+        """``fit`` as a fit of ``flexible()`` (the shapes' entries at their starting values)."""
+        flexible = self.flexible()
+        theta = flexible._initial_theta()
+        theta[:len(fit.theta)] = fit.theta
+        return dataclasses.replace(fit, theta=theta)
 
     def active_mask(self, active):
         return jnp.array([1.0 if e.name in active else 0.0 for e in self.effects])
@@ -216,13 +232,14 @@ class Identifier:
         return r, jq[:, :, :len(free)], jx
 
     def fit(self, data: TrajectoryData, sigma, active=(), warm: Fit | None = None,
-            initial_states_only: bool = False, iterations: int = MAX_ITERATIONS) -> Fit:
+            initial_states_only: bool = False, iterations: int = MAX_ITERATIONS, screen: int | None = None) -> Fit:
         """Least-squares fit of the ``active`` effects' parameters and every trajectory's initial state.
 
         ``warm`` supplies starting values for the effects it has active (and the initial states, if it has one
         per trajectory of ``data``); effects new to it start from each of their starting rows and forms (a
         profile over their nonlinear parameters) and the best fit is kept. ``initial_states_only`` keeps
-        ``warm``'s parameters; ``iterations`` caps the Levenberg-Marquardt steps (1: a screening step)."""
+        ``warm``'s parameters; ``iterations`` caps the Levenberg-Marquardt steps (1: a screening step);
+        ``screen`` gives every start that many steps and converges only the best (of each kind of form)."""
         active = tuple(active)
         fitted = () if initial_states_only else active
         catalog = {e.name: e for e in self.effects}
@@ -256,10 +273,15 @@ class Identifier:
                 start[sl] = np.r_[row, [form] * (catalog[name].size - len(row))]
             q, x0, rss = levenberg_marquardt(lambda q, x0: cost_at(start, q, x0),
                                              lambda q, x0: linearised_at(start, q, x0),
-                                             np.clip(start[free], lo, hi), x0_start.copy(), lo, hi, iterations)
+                                             np.clip(start[free], lo, hi), x0_start.copy(), lo, hi,
+                                             iterations if screen is None else screen)
             other = any(form for _, form in combo)
             if best[other] is None or rss < best[other][3]:
                 best[other] = (start, q, x0, rss)
+        if screen is not None:  # converge the best screened start of each kind
+            best = [None if b is None else (b[0], *levenberg_marquardt(
+                lambda q, x0, start=b[0]: cost_at(start, q, x0), lambda q, x0, start=b[0]: linearised_at(start, q, x0),
+                b[1], b[2], lo, hi, iterations)) for b in best]
         default, other = best  # the data must clearly prefer a second form to the default one
         if default is None or (other is not None and
                                n_x * data.mask.sum() * math.log(default[3] / other[3]) > FORM_EVIDENCE):

@@ -60,7 +60,7 @@ def extensions_of(identifier: Identifier, data: TrajectoryData, sigma, current: 
             data, sigma, current.active + (name,), warm=current, iterations=SCREEN_STEPS), options)))
         best = sorted(screened, key=lambda name: screened[name].bic)[:SCREENED]
         fits = dict(zip(best, pool.map(lambda name: identifier.fit(
-            data, sigma, current.active + (name,), warm=current), best)))
+            data, sigma, current.active + (name,), warm=current, screen=SCREEN_STEPS), best)))
     return fits, len(screened) + len(fits)
 
 
@@ -113,8 +113,9 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
             weak = not needed(current, poorer)
             shapes = identifier.shapes(others)
             if not weak and shapes:  # still needed when the others may take a flexible shape?
-                flexible = identifier.fit(data, sigma, others + shapes, warm=poorer)
-                with_it = identifier.fit(data, sigma, others + shapes + (name,), warm=flexible)
+                flex = identifier.flexible()
+                flexible = flex.fit(data, sigma, others + shapes, warm=identifier.widen(poorer))
+                with_it = flex.fit(data, sigma, others + shapes + (name,), warm=flexible)
                 tried += 2
                 if not needed(with_it, flexible):
                     weak = True
@@ -143,10 +144,11 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
         if reason is None or not needed(f, current):
             continue
         if shapes:  # evidence of missing structure only if the named effects' flexible shapes leave it
+            flex = identifier.flexible()
             if flexible is None:
-                flexible = identifier.fit(data, sigma, current.active + shapes, warm=current)
+                flexible = flex.fit(data, sigma, current.active + shapes, warm=identifier.widen(current))
                 tried += 1
-            with_it = identifier.fit(data, sigma, current.active + shapes + (name,), warm=flexible)
+            with_it = flex.fit(data, sigma, current.active + shapes + (name,), warm=flexible)
             tried += 1
             if not needed(with_it, flexible):
                 continue
