@@ -358,6 +358,20 @@ def exceedance(problem: Problem, system, threshold: float, *, n: int, seed: int,
     return float(np.mean(fresh.distances > threshold))
 
 
+def violations(problem: Problem, system, d: float, *, n: int, seed: int,
+               checkpoint: Checkpoint | None = None) -> dict:
+    """Empirical check of a certified set: n samples whose controllers are drawn from U_phi(e; d) (they keep the
+    model d-robustly safe), run on the system; counts the system's violations of phi(e), failed executions
+    among them. Returns {executed, violations, oracle_failures, violating_x0}; samples without a controller
+    are not executed."""
+    part = _execute(problem, as_oracle(system), seed, np.arange(n), float(d), True, checkpoint)
+    accepted = np.asarray(part.draws.accepted)
+    failed = np.array([f is not None for f in part.run.failures]) & accepted
+    violating = accepted & (~part.scores.system_ok | failed)
+    return {"executed": int(accepted.sum()), "violations": int(violating.sum()),
+            "oracle_failures": int(failed.sum()), "violating_x0": np.asarray(part.draws.envs.x0)[violating].tolist()}
+
+
 def replay(problem: Problem, system, estimate: Estimate, index: int, d: float = 0.0):
     """Re-run sample ``index`` of ``estimate``: returns (model outputs, system outputs, accepted), each for one
     sample, (H+1, n_y). ``d`` is the tightening it was drawn under (0 except for the running-max variant)."""

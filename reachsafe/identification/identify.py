@@ -156,6 +156,7 @@ class Identifier:
         extra = tuple(e.shape for e in candidates if e.shape is not None) if shapes else ()
         self.effects: tuple[Effect, ...] = candidates + extra
         self.simulate, self.slices, self._residuals, self._linearised = _simulator(model, self.effects)
+        self.size = sum(e.size for e in self.effects)
         self._flexible = self if shapes else None
 
     def index(self, name: str) -> int:
@@ -218,9 +219,8 @@ class Identifier:
         weights = (data.mask[..., None] / np.asarray(sigma)).reshape(n, T * n_x)
         tail = (jnp.asarray(self.hidden0(data)), jnp.asarray(data.u), jnp.asarray(data.t),
                 jnp.asarray(data.x.reshape(n, T * n_x)), jnp.asarray(weights), data.dt)
-        size = len(self._initial_theta())
-        width = min([w for w in FREE_COLUMNS if w >= len(free)] + [size])
-        directions = np.zeros((size, max(width, len(free))))
+        width = min([w for w in FREE_COLUMNS if w >= len(free)] + [self.size])
+        directions = np.zeros((self.size, max(width, len(free))))
         directions[free, np.arange(len(free))] = 1.0
         return free, lo, hi, self.active_mask(active), tail, jnp.asarray(directions)
 

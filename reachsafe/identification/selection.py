@@ -64,6 +64,18 @@ def extensions_of(identifier: Identifier, data: TrajectoryData, sigma, current: 
     return fits, len(screened) + len(fits)
 
 
+def needed_beyond_shapes(identifier: Identifier, data: TrajectoryData, sigma, active, name: str, warm: Fit,
+                         flexible: Fit | None = None):
+    """Is ``name`` still needed on top of ``active`` when those take their flexible shapes? ``warm``: a fit of
+    ``active``; ``flexible``: the flexible fit of ``active``, if already made. Returns (needed, the flexible fit,
+    the flexible fit with ``name``, fits made)."""
+    flex, shapes, made = identifier.flexible(), identifier.shapes(active), 1
+    if flexible is None:
+        flexible, made = flex.fit(data, sigma, tuple(active) + shapes, warm=identifier.widen(warm)), 2
+    with_it = flex.fit(data, sigma, tuple(active) + shapes + (name,), warm=flexible)
+    return needed(with_it, flexible), flexible, with_it, made
+
+
 def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None = None):
     """Stepwise BIC selection among plausible fits. Returns (final fit, evidence per named effect, fits tried,
     rejected candidates: name -> {reason, coefficients, bic_drop, residual_reduction}, shape-only effects:
@@ -111,15 +123,13 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
             evidence[name] = {"bic_drop": poorer.bic - current.bic,
                               "residual_reduction": 1.0 - current.rss / poorer.rss}
             weak = not needed(current, poorer)
-            shapes = identifier.shapes(others)
-            if not weak and shapes:  # still needed when the others may take a flexible shape?
-                flex = identifier.flexible()
-                flexible = flex.fit(data, sigma, others + shapes, warm=identifier.widen(poorer))
-                with_it = flex.fit(data, sigma, others + shapes + (name,), warm=flexible)
-                tried += 2
-                if not needed(with_it, flexible):
+            if not weak and identifier.shapes(others):  # still needed when the others take a flexible shape?
+                still, flexible, with_it, made = needed_beyond_shapes(identifier, data, sigma, others, name, poorer)
+                tried += made
+                if not still:
                     weak = True
-                    shape_only[name] = {"shapes": list(shapes), "bic_drop": flexible.bic - with_it.bic,
+                    shape_only[name] = {"shapes": list(identifier.shapes(others)),
+                                        "bic_drop": flexible.bic - with_it.bic,
                                         "residual_reduction": 1.0 - with_it.rss / flexible.rss}
             if weak and implausible(identifier, poorer) is None and (
                     weakest is None or evidence[name]["bic_drop"] < weakest[1]):
@@ -136,21 +146,18 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
     else:
         fits, made = extensions_of(identifier, data, sigma, current, remaining) if remaining else ({}, 0)
         tried += made
-    shapes, flexible = identifier.shapes(current.active), None
+    flexible = None
     for name, f in fits.items():
         if name not in remaining:
             continue
         reason = implausible(identifier, f)
         if reason is None or not needed(f, current):
             continue
-        if shapes:  # evidence of missing structure only if the named effects' flexible shapes leave it
-            flex = identifier.flexible()
-            if flexible is None:
-                flexible = flex.fit(data, sigma, current.active + shapes, warm=identifier.widen(current))
-                tried += 1
-            with_it = flex.fit(data, sigma, current.active + shapes + (name,), warm=flexible)
-            tried += 1
-            if not needed(with_it, flexible):
+        if identifier.shapes(current.active):  # missing structure only if the flexible shapes leave it
+            still, flexible, _, made = needed_beyond_shapes(identifier, data, sigma, current.active, name, current,
+                                                            flexible)
+            tried += made
+            if not still:
                 continue
         rejected[name] = {"reason": reason, "coefficients": identifier.coefficients(f, name),
                           "bic_drop": current.bic - f.bic, "residual_reduction": 1.0 - f.rss / current.rss}

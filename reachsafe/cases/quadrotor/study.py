@@ -38,15 +38,17 @@ def quadrotor_spec(horizon: int = HORIZON) -> Spec:
     return Spec.make(horizon, avoid=Complement(Box(jnp.array([SAFE_Z[0]]), jnp.array([SAFE_Z[1]]))))
 
 
-def quadrotor_problem(model, resolver: Resolver, feedback: bool = True, margin: float = FILTER_MARGIN) -> Problem:
-    """The sampling problem: x0 ~ U(X0), Pi = i.i.d. uniform u in [0, 1], U_phi(e) by the safety filter on
-    the model's tube ``resolver.tube(0)``."""
+def quadrotor_problem(model, resolver: Resolver, feedback: bool = True, margin: float = FILTER_MARGIN,
+                      environments=None) -> Problem:
+    """The sampling problem: x0 ~ U(X0) (or ``environments``), Pi = i.i.d. uniform u in [0, 1], U_phi(e) by
+    the safety filter on the model's tube ``resolver.tube(0)``."""
     nominal = OpenLoopUniform(lo=jnp.zeros(1), hi=jnp.ones(1), horizon=resolver.horizon)
     safety_filter = SafetyFilter(tube=resolver.tube(0.0), model=model, margin=margin)
-    return Problem(model=model,
-                   environments=UniformInitialStates(jnp.array(X0_LO), jnp.array(X0_HI), resolver.spec),
-                   scheme=nominal, feasible_scheme=FilteredNominal(safety_filter, nominal),
-                   horizon=resolver.horizon, feedback=feedback)
+    if environments is None:
+        environments = UniformInitialStates(jnp.array(X0_LO), jnp.array(X0_HI), resolver.spec)
+    return Problem(model=model, environments=environments, scheme=nominal,
+                   feasible_scheme=FilteredNominal(safety_filter, nominal), horizon=resolver.horizon,
+                   feedback=feedback)
 
 
 def quadrotor_study(case: str, grid_spec: GridSpec = DEFAULT_GRID, *, system=None, feedback: bool = True,

@@ -21,18 +21,16 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from reachsafe.controllers import FilteredNominal, OpenLoopUniform
 from reachsafe.grids import GridSpec
 from reachsafe.levelset import ACCURACY
-from reachsafe.metric import _execute, estimate_spec, estimate_ssm
+from reachsafe.metric import estimate_spec, estimate_ssm, violations
 from reachsafe.oracles import as_oracle
 from reachsafe.resolve import Resolver, solve_concurrently
-from reachsafe.safety_filter import SafetyFilter
 from reachsafe.sampling import EnvironmentDistribution, Environment, Problem, UniformInitialStates
 from reachsafe.study import Study
 from reachsafe.systems import DiscretizedSystem
 
-from reachsafe.cases.quadrotor import (FILTER_MARGIN, HORIZON, X0_HI, X0_LO, VerticalFlight, VerticalQuadrotor,
+from reachsafe.cases.quadrotor import (HORIZON, X0_HI, X0_LO, VerticalFlight, VerticalQuadrotor,
                                        quadrotor_problem, quadrotor_spec)
 from reachsafe.cases.quadrotor.extended_model import ExtendedQuadrotorDynamics
 from reachsafe.identification import identify_log
@@ -56,13 +54,6 @@ class GridStates(EnvironmentDistribution):
 
     def sample(self, key):
         return Environment(x0=self.states[jax.random.randint(key, (), 0, self.states.shape[0])], spec=self.spec)
-
-
-def _problem(model, resolver: Resolver, environments) -> Problem:
-    nominal = OpenLoopUniform(lo=jnp.zeros(1), hi=jnp.ones(1), horizon=HORIZON)
-    safety_filter = SafetyFilter(tube=resolver.tube(0.0), model=model, margin=FILTER_MARGIN)
-    return Problem(model=model, environments=environments, scheme=nominal,
-                   feasible_scheme=FilteredNominal(safety_filter, nominal), horizon=HORIZON)
 
 
 @dataclasses.dataclass
@@ -95,13 +86,8 @@ def empirical_check(side: Side, system, d: float, n: int, seed: int, context, na
         return {"states": 0, "executed": 0, "violations": 0, "oracle_failures": 0, "violating_x0": []}
     problem = dataclasses.replace(side.problem, environments=GridStates(jnp.asarray(states), quadrotor_spec(HORIZON)))
     oracle = as_oracle(system, **context.oracle_options)
-    part = _execute(problem, oracle, seed, np.arange(n), float(d), True, context.checkpoint(name, seed, oracle))
-    accepted = np.asarray(part.draws.accepted)
-    failed = np.array([f is not None for f in part.run.failures]) & accepted
-    violating = accepted & (~part.scores.system_ok | failed)
-    x0 = np.asarray(part.draws.envs.x0)
-    return {"states": int(len(states)), "executed": int(accepted.sum()), "violations": int(violating.sum()),
-            "oracle_failures": int(failed.sum()), "violating_x0": x0[violating, :2].tolist()}
+    check = violations(problem, oracle, d, n=n, seed=seed, checkpoint=context.checkpoint(name, seed, oracle))
+    return {"states": int(len(states)), **check, "violating_x0": [x0[:2] for x0 in check["violating_x0"]]}
 
 
 def extended_side(details, constants: VehicleConstants, grid2: GridSpec, accuracy: str) -> Side:
@@ -121,7 +107,7 @@ def extended_side(details, constants: VehicleConstants, grid2: GridSpec, accurac
         environments = UniformInitialStates(jnp.array(X0_LO), jnp.array(X0_HI), spec)
     sets = Resolver(model, grid, spec, HORIZON, region, accuracy=accuracy)
     solve_concurrently([(sets, 0.0)])
-    return Side(model, sets, _problem(model, sets, environments))
+    return Side(model, sets, quadrotor_problem(model, sets, environments=environments))
 
 
 def loop_extras(params: str, flights: int, flight_seconds: float, empirical: int, grid: GridSpec, accuracy: str):
