@@ -102,7 +102,8 @@ def _pairs(items, what: str, example: str) -> dict:
 
 
 def _identify(args) -> None:
-    from reachsafe.identification import MODELS, identify_log, read_log, summary
+    from reachsafe.identification import MODELS, identify_log, read_logs, summary
+    from reachsafe.identification.expressions import assignment
     from reachsafe.plotting import identification_figure
 
     if args.model not in MODELS:
@@ -118,13 +119,25 @@ def _identify(args) -> None:
         model = entry.make(**params)
     except TypeError:
         raise ReachsafeError(f"model {args.model!r} has no parameter among {sorted(params)}") from None
+    columns = _pairs(args.column, "--column", "vz=climb_rate")
+    for text in args.control or []:
+        name, expression = assignment(text, "--control")
+        if name not in model.controls:
+            raise ReachsafeError(f"--control names {name!r}, which is not a control of model {args.model!r} "
+                                 f"({', '.join(model.controls)})")
+        columns[name] = expression.text
+    for name, value in (("--window", args.window), ("--horizon", args.horizon), ("--tolerance", args.tolerance)):
+        if value is not None and not check_finite(name, value) > 0:
+            raise ReachsafeError(f"{name} must be positive, got {value!r}")
     out = prepare_folder(args.out or Path("results") / "identify")
-    log = read_log(args.data, model, column_map=_pairs(args.column, "--column", "vz=climb_rate") or None)
+    log = read_logs(args.data, model, column_map=columns or None, keep=args.keep, tolerance=args.tolerance)
     level = "off" if args.no_safe_sets else args.safe_sets
     safe_sets = None if level == "off" else entry.safe_sets
     points = SAFE_SET_GRIDS.get(level, 0) if args.grid_points is None else args.grid_points
     report, details = identify_log(log, model, n_boot=args.boot, seed=check_seed(args.seed), safe_sets=safe_sets,
-                                   grid_points=points, refuse_glitches=args.refuse_glitches, source=str(args.data))
+                                   grid_points=points, refuse_glitches=args.refuse_glitches,
+                                   source=", ".join(str(p) for p in args.data), window=args.window,
+                                   horizon=args.horizon)
     save_figure((entry.figure or identification_figure)(report, details), out / "figure.png", dpi=120)
     write_json(out / "report.json", report)
     if not args.quiet:
@@ -133,7 +146,8 @@ def _identify(args) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     from reachsafe.cases import load_all
-    from reachsafe.identification import MODELS
+    from reachsafe.identification import FIT_WINDOW, MODELS
+    from reachsafe.identification.logs import JITTER_TOLERANCE
     from reachsafe.study import CASES
 
     load_all()
@@ -145,14 +159,28 @@ def build_parser() -> argparse.ArgumentParser:
         _add_common(p, seed=entry.default_seed)
         p.set_defaults(run=lambda args, entry=entry: _run_case(entry, args))
     i = sub.add_parser("identify", help="from flight logs: what the model gets wrong, why, and the gain")
-    i.add_argument("data", type=Path, help="CSV or NPZ, long format: trajectory, t, the model's states and "
-                   "controls (quadrotor-vertical: z, vz, u)")
+    i.add_argument("data", type=Path, nargs="+", help="CSV or NPZ logs, long format: t, the model's states and "
+                   "controls (quadrotor-vertical: z, vz, u), optionally trajectory; several files = several flights")
     i.add_argument("--model", default="quadrotor-vertical",
                    help=f"grey-box model: {', '.join(sorted(MODELS))} (default quadrotor-vertical)")
     i.add_argument("--param", action="append", metavar="NAME=VALUE",
                    help="a parameter of the base model, e.g. --param k=19.17 (quadrotor-vertical: k, default 12)")
     i.add_argument("--column", action="append", metavar="OURS=THEIRS",
-                   help="map a column name, e.g. --column vz=climb_rate (repeatable)")
+                   help="map a column name or an expression of columns, e.g. --column vz=climb_rate (repeatable)")
+    i.add_argument("--control", action="append", metavar="'U = EXPR'",
+                   help="a control from the log's columns in physical units, e.g. --control 'u = thrust_cmd_N * R33 "
+                   "/ 0.6' (repeatable)")
+    i.add_argument("--keep", metavar="CONDITION",
+                   help="use only rows where CONDITION holds, e.g. --keep 'airborne == 1 and z_m > 0.047'; a flight "
+                   "is split where it fails")
+    i.add_argument("--tolerance", type=float, default=JITTER_TOLERANCE,
+                   help=f"clock jitter accepted, relative to the median step (default {JITTER_TOLERANCE}); a longer "
+                   "or shorter step splits the flight")
+    i.add_argument("--window", type=float, default=FIT_WINDOW,
+                   help=f"seconds per fit window (multiple shooting, default {FIT_WINDOW:g})")
+    i.add_argument("--horizon", type=float,
+                   help="seconds of the held-out prediction windows (default: the model's spec horizon, 1 s for "
+                   "quadrotor-vertical)")
     i.add_argument("--boot", type=int, default=0,
                    help="bootstrap resamples over flights for the intervals (default 0: the sandwich covariance)")
     i.add_argument("--safe-sets", choices=("off", *SAFE_SET_GRIDS), default="coarse",

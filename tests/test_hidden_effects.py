@@ -24,7 +24,7 @@ FLIGHTS = 32
 
 
 def report_for(**truth):
-    return identify_log(synthesize_flights(n_flights=FLIGHTS, seed=11, **truth), VerticalFlight(12.0), n_boot=3,
+    return identify_log(synthesize_flights(n_flights=FLIGHTS, seed=11, **truth), VerticalFlight(12.0),
                         seed=0)[0]
 
 

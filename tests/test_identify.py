@@ -14,7 +14,8 @@ MODEL = VerticalFlight(k=12.0)
 def identify(log):
     data, sigma = TrajectoryData.of(log), noise_levels(log).sigma
     identifier = Identifier(MODEL)
-    fit, evidence, _, _, _ = select(identifier, data, sigma)
+    chosen = select(identifier, data, sigma)
+    fit, evidence = chosen.fit, chosen.evidence
     return identifier, fit, evidence
 
 
@@ -49,7 +50,6 @@ def _columns(n=3, T=50):
 
 @pytest.mark.parametrize("edit, message", [
     (lambda c: c["t"].__setitem__(5, c["t"][3]), "row 7, column 't': time does not increase"),
-    (lambda c: c["t"].__setitem__(5, c["t"][5] + 0.005), "row 7, column 't': non-uniform time step"),
     (lambda c: c["z"].__setitem__(8, np.nan), "row 10, column 'z': non-finite"),
     (lambda c: c["u"].__setitem__(12, 1.2), "row 14, column 'u': control 1.2 outside [0.0, 1.0]"),
 ])
@@ -62,7 +62,7 @@ def test_bad_rows_are_named(edit, message):
 
 def test_bad_logs_are_rejected(tmp_path):
     columns = _columns(n=1)
-    with pytest.raises(rs.ReachsafeError, match="single trajectory"):
+    with pytest.raises(rs.ReachsafeError, match="single short trajectory"):
         from_columns(columns, MODEL)
     short = _columns(n=2, T=10)
     with pytest.raises(rs.ReachsafeError, match="10 samples"):

@@ -20,14 +20,15 @@ from collections.abc import Callable
 
 import numpy as np
 
-from reachsafe.errors import ReachsafeError
-from reachsafe.identification.evaluation import PREFIX, WINDOW, one_step_errors, prediction_errors, whiteness
+from reachsafe.errors import ReachsafeError, check_finite
+from reachsafe.identification.evaluation import (PREFIX, WINDOW, one_step_errors, prediction_errors, samples,
+                                                 whiteness)
 from reachsafe.identification.greybox import Effect, GreyBoxModel
 from reachsafe.identification.identify import Fit, Identifier, TrajectoryData
-from reachsafe.identification.logs import FlightLog, from_columns, read_log
+from reachsafe.identification.logs import FlightLog, from_columns, read_log, read_logs
 from reachsafe.identification.quality import find_glitches, noise_levels, refuse
 from reachsafe.registry import Registry
-from reachsafe.identification.selection import BIC_THRESHOLD, MIN_REDUCTION, bootstrap, sandwich, select
+from reachsafe.identification.selection import BIC_THRESHOLD, MIN_REDUCTION, bootstrap, select
 
 WHITENESS_LIMIT = 0.3
 RESIDUAL_LIMIT = 4.0
@@ -35,7 +36,7 @@ RESIDUAL_LIMIT = 4.0
 (a good model leaves about 1)."""
 
 __all__ = ["PREFIX", "WINDOW", "Effect", "Fit", "FlightLog", "GreyBoxModel", "Identifier", "ModelEntry", "MODELS",
-           "TrajectoryData", "from_columns", "identify_log", "noise_levels", "read_log", "register_model",
+           "TrajectoryData", "from_columns", "identify_log", "noise_levels", "read_log", "read_logs", "register_model",
            "summary"]
 
 
@@ -61,9 +62,35 @@ MODELS = Registry("grey-box model")
 register_model = MODELS.register
 
 
+FIT_WINDOW = 3.0
+"""Seconds per multiple-shooting window of a fit (``FlightLog.windows``): long enough for drags and lags to
+show, short enough that an open-loop rollout of a double integrator stays well posed."""
+
+
+MIN_HELD_OUT_FLIGHTS = 4
+"""Fewest flights for which whole flights are held out (with fewer, a quarter of them would be too much of the
+data, or none)."""
+
+
+def split_held_out(log: FlightLog, held_out: float, rng, window: float) -> tuple[FlightLog, FlightLog]:
+    """(fit, held-out) data: whole flights held out at random, or, for fewer than ``MIN_HELD_OUT_FLIGHTS``
+    flights, windows of them."""
+    flights = list(dict.fromkeys(log.flights))
+    if len(flights) < MIN_HELD_OUT_FLIGHTS:
+        log = log.windows(window)
+        log = dataclasses.replace(log, flights=log.ids)
+        flights = list(log.ids)
+    order = rng.permutation(len(flights))
+    n_test = max(1, int(round(held_out * len(flights))))
+    if n_test >= len(flights):
+        raise ReachsafeError(f"{len(flights)} flight(s) cannot be split into fit and held-out data")
+    return (log.of_flights([flights[i] for i in order[n_test:]]), log.of_flights([flights[i] for i in order[:n_test]]))
+
+
 def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25, n_boot: int = 0,
                  seed: int = 0, safe_sets: Callable | None = None, grid_points: int = 81,
-                 refuse_glitches: bool = False, source: str = "the log") -> tuple[dict, dict]:
+                 refuse_glitches: bool = False, source: str = "the log", window: float = FIT_WINDOW,
+                 horizon: float | None = None) -> tuple[dict, dict]:
     """What is wrong, why, the extended model and the gain: fit and select on trajectories, test on held-out
     ones. Returns ``(report, details)``; ``details`` holds the ``identifier`` and the selected ``fit`` (to build
     the extended model) and the arrays behind the figures.
@@ -74,11 +101,19 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
     ``safe_sets`` (a ``ModelEntry.safe_sets``), the E_spec(d) areas of both models, each with d its held-out
     SSM distance (``safe_set_area``). Glitch rows are excluded and listed under
     ``glitches``; with ``refuse_glitches`` they are an error naming them. The intervals come from the
-    cluster-robust sandwich covariance (``n_boot`` = 0) or a percentile bootstrap over flights."""
+    cluster-robust sandwich covariance (``n_boot`` = 0) or a percentile bootstrap over windows.
+
+    Fits are made on the fit flights cut into ``window``-second windows, each with its own initial state
+    (hidden states included); held-out errors are measured on rollouts of ``horizon`` seconds (default: the
+    model's ``horizon``, the spec's) at whatever rate the log has."""
     if not 0 < held_out < 1:
         raise ReachsafeError(f"held_out must lie in (0, 1), got {held_out!r}")
     if isinstance(n_boot, bool) or not isinstance(n_boot, int) or n_boot < 0:
         raise ReachsafeError(f"the number of bootstrap resamples must be an integer >= 0, got {n_boot!r}")
+    horizon = model.horizon if horizon is None else horizon
+    for name, value in (("window", window), ("horizon", horizon)):
+        if not check_finite(name, value) > 0:
+            raise ReachsafeError(f"the {name} must be positive seconds, got {value!r}")
     if safe_sets and (isinstance(grid_points, bool) or not isinstance(grid_points, int) or grid_points < 11):
         raise ReachsafeError(f"grid points per axis must be an integer >= 11, got {grid_points!r}")
     if tuple(log.state_names) != tuple(model.states):
@@ -90,42 +125,46 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
         refuse(glitches, source)
     log = dataclasses.replace(log, excluded=excluded)
     rng = np.random.default_rng(seed)
-    order = rng.permutation(len(log))
-    n_test = max(1, int(round(held_out * len(log))))
-    train, test = log.subset(order[n_test:]), log.subset(order[:n_test])
+    train, test = split_held_out(log, held_out, rng, window)
     noise = noise_levels(train, train.excluded)
-    data, sigma = TrajectoryData.of(train), noise.sigma
-    window = min(WINDOW, min(len(t) for t in test.t))
+    data, sigma = TrajectoryData.of(train.windows(window)), noise.sigma
+    horizon_samples = min(samples(horizon, log.dt), min(len(t) for t in test.t))
     identifier = Identifier(model)
     base = identifier.fit(data, sigma)
-    fit, evidence, tried, rejected, shape_only = select(identifier, data, sigma, base)
-    if not fit.active:
-        intervals = {}
-    elif n_boot:
-        intervals = bootstrap(identifier, data, sigma, fit, n_boot, seed)
-    else:
-        intervals = sandwich(identifier, data, sigma, fit)
+    intervals = (lambda f: bootstrap(identifier, data, sigma, f, n_boot, seed)) if n_boot else None
+    chosen = select(identifier, data, sigma, base, intervals=intervals)
+    fit, evidence = chosen.fit, chosen.evidence
     catalog = model.catalog
-    effects = sorted(({"name": name, **({"form": identifier.form(fit, name)} if catalog[name].forms else {}),
-                       "coefficients": identifier.coefficients(fit, name), "ci95": intervals[name],
-                       "evidence": evidence[name], "units": dict(zip(catalog[name].params, catalog[name].units)),
-                       "description": catalog[name].description} for name in fit.active),
-                     key=lambda e: -e["evidence"]["bic_drop"])
+
+    def described(name):
+        return {"name": name, **({"form": identifier.form(fit, name)} if catalog[name].forms else {}),
+                "coefficients": identifier.coefficients(fit, name), "ci95": chosen.intervals[name],
+                "evidence": evidence[name], "units": dict(zip(catalog[name].params, catalog[name].units)),
+                "description": catalog[name].description}
+    effects = sorted((described(name) for name in chosen.named), key=lambda e: -e["evidence"]["bic_drop"])
+    u_all = np.concatenate(train.u)
+    controls = {c: [float(np.percentile(u_all[:, j], 1)), float(np.percentile(u_all[:, j], 99))]
+                for j, c in enumerate(model.controls)}
+    confounded = [{**group, "ci95": {name: chosen.intervals[name] for name in group["selected"]},
+                   "control_range": controls} for group in chosen.confounded]
     white = whiteness(identifier, fit, data, sigma)
-    baseline, base_detail = prediction_errors(identifier, base, test, sigma, window)
-    extended, extended_detail = prediction_errors(identifier, fit, test, sigma, window)
+    baseline, base_detail = prediction_errors(identifier, base, test, sigma, horizon_samples)
+    extended, extended_detail = prediction_errors(identifier, fit, test, sigma, horizon_samples)
 
     def reduction(before, after):
         return 1.0 - after / before if before > 0 else 0.0
 
     report = {
         "model": model.name, **model.describe(), "output": model.output, "dt": log.dt,
-        "flights": {"fit": len(train), "held_out": len(test)},
+        "flights": {"fit": len(set(train.flights)), "held_out": len(set(test.flights))},
+        "windows": {"fit": len(data.u), "seconds": window}, "reading": dict(log.reading),
         "noise_std": dict(zip(log.state_names, sigma.tolist())), "notes": list(noise.notes),
         "glitches": glitches, "effects": effects, "whiteness": white,
-        "rejected": [{"name": name, **r} for name, r in rejected.items()],
-        "shape_only": [{"name": name, **r} for name, r in shape_only.items()],
-        "unexplained": bool(rejected) or not (white["lag1_autocorrelation"] <= WHITENESS_LIMIT
+        "rejected": [{"name": name, **r} for name, r in chosen.rejected.items()],
+        "shape_only": [{"name": name, **r} for name, r in chosen.shape_only.items()],
+        "unresolved": [{"name": name, **r} for name, r in chosen.unresolved.items()],
+        "confounded": confounded,
+        "unexplained": bool(chosen.rejected) or not (white["lag1_autocorrelation"] <= WHITENESS_LIMIT
                                               and white["residual_to_noise"] <= RESIDUAL_LIMIT),
         "baseline": baseline, "extended": extended,
         "gain": {"one_step_rmse": {s: reduction(baseline["one_step_rmse"][s], extended["one_step_rmse"][s])
@@ -133,7 +172,7 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
                  "multi_step_sup_error": reduction(baseline["multi_step_sup_error"], extended["multi_step_sup_error"]),
                  "multi_step_rmse": reduction(baseline["multi_step_rmse"], extended["multi_step_rmse"]),
                  "ssm_distance": reduction(baseline["ssm_distance"], extended["ssm_distance"])},
-        "fits_tried": tried, "bic_threshold": BIC_THRESHOLD, "min_reduction": MIN_REDUCTION,
+        "fits_tried": chosen.tried, "bic_threshold": BIC_THRESHOLD, "min_reduction": MIN_REDUCTION,
     }
     if safe_sets is not None:
         report["safe_set_area"] = safe_sets(identifier, fit, baseline["ssm_distance"], extended["ssm_distance"],
@@ -158,16 +197,32 @@ def summary(report: dict) -> str:
         cause = "cause: " + "; ".join(parts)
     g, states = report["gain"], list(report["noise_std"])
     window = report["baseline"]["window_s"]
-    text = (f"{cause}; held-out {window:g}-s prediction RMSE of {states[report['output']]} "
+    text = (f"{cause}; held-out {window:.3g}-s prediction RMSE of {states[report['output']]} "
             f"{report['baseline']['multi_step_rmse']:.4g} -> {report['extended']['multi_step_rmse']:.4g} "
             f"({-100 * g['multi_step_rmse']:+.0f} %), one-step {states[-1]} RMSE "
             f"{-100 * g['one_step_rmse'][states[-1]]:+.1f} %")
     for r in report["shape_only"]:
         text += f"; not named: {r['name']} (only absorbs the shape mismatch of {', '.join(r['shapes'])})"
+    for group in report.get("confounded", []):
+        a, b = group["effects"]
+        span = ", ".join(f"{c} {lo:.3g} to {hi:.3g}" for c, (lo, hi) in group["control_range"].items())
+        text += (f"; {a} and {b} are confounded, neither named ({group['reason']}; the extended model keeps "
+                 f"{' and '.join(group['selected'])}; to separate them: {group['separate_by'] or 'other excitation'};"
+                 f" the controls here span {span})")
+    for r in report.get("unresolved", []):
+        text += f"; not resolved: {r['name']} ({r['reason']})"
     for r in report["rejected"]:
         text += f"; not named: {r['reason']} (the data have structure its form does not)"
     if report["unexplained"]:
         text += "; residual structure remains that no catalog effect explains (unexplained)"
+    reading = report.get("reading") or {}
+    if reading.get("outside_condition") or reading.get("gaps") or reading.get("short_segments"):
+        text += (f"; read {reading['rows']} rows of {reading['flights']} flight(s): {reading['outside_condition']} "
+                 f"outside the row condition, {reading['gaps']} gap(s) splitting flights, "
+                 f"{reading['short_rows']} rows in {reading['short_segments']} segment(s) too short to use")
+    if reading.get("jitter"):
+        text += (f"; clock jitter up to {100 * reading['jitter']:.1f} % of the step (each sample simulated with its "
+                 "own step)")
     if report["glitches"]:
         text += f"; {len(report['glitches'])} glitch row(s) excluded (listed in the report)"
     for note in report["notes"]:

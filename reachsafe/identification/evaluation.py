@@ -1,51 +1,60 @@
 """How well a fitted model predicts trajectories it was not fitted on: one-step errors from every measured
-state, open-loop rollouts over windows of the spec's horizon, and the whiteness of the residuals."""
+state, open-loop rollouts over windows of the spec's horizon (in seconds, at any sample rate), and the
+whiteness of the residuals."""
 
 import numpy as np
 
 from reachsafe.identification.identify import Fit, Identifier, TrajectoryData
 from reachsafe.identification.logs import FlightLog
 
-WINDOW = 100
-"""Multi-step prediction window (samples): the spec's horizon."""
-PREFIX = 20
-"""Samples at the start of each held-out window on which its initial state is fitted."""
+WINDOW = 1.0
+"""Multi-step prediction window [s]: the spec's horizon (the model's ``horizon`` overrides it)."""
+PREFIX = 0.2
+"""Seconds at the start of each held-out window on which its initial state is fitted."""
 GAUSS_NEWTON_STEPS = 3
 
 
 def windows(data: TrajectoryData, states: np.ndarray, length: int, stride: int):
-    """Cut trajectories into windows: initial measured state, hidden state, controls, times, measurements and
-    which of them are kept (not glitches)."""
+    """Cut trajectories into windows of ``length`` samples: initial measured state, hidden state, controls,
+    times, steps, measurements and which of them are kept (not glitches)."""
     n_x = data.x.shape[2]
     pieces = []
     for i in range(len(data.u)):
         real = int(np.flatnonzero(data.t[i] == data.t[i].max())[0]) + 1  # the padding repeats the last time
         for s in range(0, real - length + 1, stride):
+            steps = data.steps[i, s:s + length].copy()
+            steps[-1] = 0.0
             pieces.append((data.x[i, s], states[i, s, n_x:], data.u[i, s:s + length], data.t[i, s:s + length],
-                           data.x[i, s:s + length], data.mask[i, s:s + length]))
-    x0, h0, u, t, x, kept = (np.array(p) for p in zip(*pieces))
-    return x0, h0, u, t, x, kept
+                           steps, data.x[i, s:s + length], data.mask[i, s:s + length]))
+    return tuple(np.array(p) for p in zip(*pieces))
 
 
 def _rollouts(identifier: Identifier, fit: Fit, data: TrajectoryData):
     """The hidden states along each trajectory (from its first measured state) and a batch simulator."""
     full = identifier.simulate_states(fit, data, x0=data.x[:, 0])
 
-    def run(x0, h0, u, t):
-        return identifier.simulate_states(fit, TrajectoryData(x0[:, None], u, t, None, data.dt, hidden0=h0), x0=x0)
+    def run(x0, h0, u, t, steps):
+        return identifier.simulate_states(fit, TrajectoryData(x0[:, None], u, t, None, data.dt, hidden0=h0,
+                                                              steps=steps), x0=x0)
     return full, run
 
 
-def initial_states(run, x0, h0, u, t, x, weight, iterations: int = GAUSS_NEWTON_STEPS, step: float = 1e-6):
+def samples(seconds: float, dt: float) -> int:
+    """Samples in ``seconds`` at the median step ``dt``."""
+    return max(2, int(round(seconds / dt)))
+
+
+def initial_states(run, x0, h0, u, t, steps, x, weight, iterations: int = GAUSS_NEWTON_STEPS,
+                   step: float = 1e-6):
     """Weighted least-squares initial states of each window (measured part; the fitted model's own
     coefficients fixed) by Gauss-Newton with finite-difference Jacobians: the windows' outputs are nearly
     linear in their initial state, so a few steps converge, and only the batch simulator is needed."""
     n, T, n_x = x.shape
     for _ in range(iterations):
-        simulated = run(x0, h0, u, t)[:, :, :n_x]
+        simulated = run(x0, h0, u, t, steps)[:, :, :n_x]
         r = ((simulated - x) * weight).reshape(n, T * n_x)
-        J = np.stack([((run(x0 + step * e, h0, u, t)[:, :, :n_x] - simulated) / step * weight).reshape(n, T * n_x)
-                      for e in np.eye(n_x)], -1)
+        J = np.stack([((run(x0 + step * e, h0, u, t, steps)[:, :, :n_x] - simulated) / step * weight)
+                      .reshape(n, T * n_x) for e in np.eye(n_x)], -1)
         JtJ = np.einsum("nmi,nmj->nij", J, J) + 1e-12 * np.eye(n_x)
         x0 = x0 - np.linalg.solve(JtJ, np.einsum("nmi,nm->ni", J, r)[..., None])[..., 0]
     return x0
@@ -55,31 +64,33 @@ def one_step_errors(identifier: Identifier, fit: Fit, log: FlightLog) -> dict:
     """One-step prediction errors (N, n_x) from every measured state, with the features at that sample."""
     data = TrajectoryData.of(log)
     full, run = _rollouts(identifier, fit, data)
-    x0, h0, u, t, x, kept = windows(data, full, 2, 1)
+    x0, h0, u, t, steps, x, kept = windows(data, full, 2, 1)
     n_x = data.x.shape[2]
     good = kept.all(axis=1)
-    return {"one_step_residual": (run(x0, h0, u, t)[:, 1, :n_x] - x[:, 1])[good], "one_step_state": x0[good],
+    return {"one_step_residual": (run(x0, h0, u, t, steps)[:, 1, :n_x] - x[:, 1])[good], "one_step_state": x0[good],
             "one_step_u": u[good, 0], "one_step_t": t[good, 0]}
 
 
-def prediction_errors(identifier: Identifier, fit: Fit, log: FlightLog, sigma, window: int = WINDOW) -> dict:
+def prediction_errors(identifier: Identifier, fit: Fit, log: FlightLog, sigma, window: int) -> dict:
     """Held-out prediction errors of ``fit`` on ``log`` (no coefficient refitted): the one-step RMSE per state
-    from each measured state, and, for open-loop rollouts of ``window`` samples, the sup of the output error
-    after a ``PREFIX``-sample prefix on which only the window's initial state is fitted (mean over windows,
-    and the max: the data-driven SSM distance in the spec's output). Starting a rollout from one raw
-    measurement would put the velocity noise (2 cm/s gives 2 cm in 1 s) into every model's error alike."""
+    from each measured state, and, for open-loop rollouts of ``window`` samples (the spec's horizon), the sup
+    of the output error after a prefix of ``PREFIX`` seconds (a fifth of the window at most) on which only
+    the window's initial state is fitted (mean over windows, and the max: the data-driven SSM distance in the
+    spec's output). Starting a rollout from one raw measurement would put the velocity noise (2 cm/s gives
+    2 cm in 1 s) into every model's error alike."""
     data = TrajectoryData.of(log)
     full, run = _rollouts(identifier, fit, data)
     one_step = one_step_errors(identifier, fit, log)
-    x0, h0, u, t, x, kept = windows(data, full, window, window // 2)
+    x0, h0, u, t, steps, x, kept = windows(data, full, window, max(1, window // 2))
+    lead = min(samples(PREFIX, log.dt), max(1, window // 5))
     prefix = np.zeros(u.shape[:2], bool)
-    prefix[:, :PREFIX] = True
+    prefix[:, :lead] = True
     prefix &= kept
-    x0 = initial_states(run, x0, h0, u, t, x, prefix[..., None] / np.asarray(sigma))
-    simulated = run(x0, h0, u, t)
+    x0 = initial_states(run, x0, h0, u, t, steps, x, prefix[..., None] / np.asarray(sigma))
+    simulated = run(x0, h0, u, t, steps)
     k = identifier.model.output
-    valid = kept[:, PREFIX:]
-    error = np.where(valid, np.abs(simulated[:, PREFIX:, k] - x[:, PREFIX:, k]), 0.0)
+    valid = kept[:, lead:]
+    error = np.where(valid, np.abs(simulated[:, lead:, k] - x[:, lead:, k]), 0.0)
     sup = np.max(error, axis=1)
     detail = {**one_step, "window_measured": x[:, :, k], "window_simulated": simulated[:, :, k],
               "window_sup_error": sup}
@@ -88,7 +99,7 @@ def prediction_errors(identifier: Identifier, fit: Fit, log: FlightLog, sigma, w
             "multi_step_sup_error": float(np.mean(sup)),
             "multi_step_rmse": float(np.sqrt(np.sum(error ** 2) / np.count_nonzero(valid))),
             "ssm_distance": float(np.max(sup)),
-            "windows": int(len(sup)), "window_s": window * data.dt}, detail
+            "windows": int(len(sup)), "window_s": float(np.median(t[:, -1] - t[:, 0]) + log.dt)}, detail
 
 
 def whiteness(identifier: Identifier, fit: Fit, data: TrajectoryData, sigma) -> dict:

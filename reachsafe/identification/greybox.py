@@ -11,6 +11,7 @@ import abc
 import dataclasses
 from collections.abc import Callable
 
+import jax
 import jax.numpy as jnp
 
 from reachsafe.errors import ReachsafeError
@@ -38,6 +39,10 @@ class Effect:
         shape: a more flexible version of this effect's shape (a smooth basis: extra terms that are added on
             top of its form when selection checks whether a further effect is only soaking up the shape
             mismatch of this one); never named itself.
+        null: per parameter the value at which the effect vanishes (None: no such value); an effect whose
+            95 % interval contains it on any parameter is never named.
+        excitation: what data would show this effect apart from others (named when it is confounded).
+        form_params: per form, the names of the parameters it uses (default: all of them for every form).
     """
 
     name: str
@@ -51,6 +56,9 @@ class Effect:
     physical: tuple | None = None
     forms: tuple = ()
     shape: "Effect | None" = None
+    null: tuple | None = None
+    excitation: str = ""
+    form_params: tuple | None = None
 
     def __post_init__(self):
         n = len(self.params)
@@ -64,18 +72,46 @@ class Effect:
             raise ReachsafeError(f"effect {self.name!r}: give two or more forms, or none")
         if self.shape is not None and (self.shape.hidden or self.shape.forms or self.shape.shape is not None):
             raise ReachsafeError(f"effect {self.name!r}: its shape must be a plain term effect")
+        if self.null is not None and len(self.null) != n:
+            raise ReachsafeError(f"effect {self.name!r}: null needs one value (or None) per parameter")
+        if self.form_params is not None and (len(self.form_params) != len(self.forms) or any(
+                p not in self.params for names in self.form_params for p in names)):
+            raise ReachsafeError(f"effect {self.name!r}: form_params needs, per form, names among {self.params}")
+
+    def used(self, form: int) -> tuple:
+        """Indices of the parameters that form ``form`` uses."""
+        if self.form_params is None:
+            return tuple(range(len(self.params)))
+        return tuple(self.params.index(p) for p in self.form_params[form])
+
+    def fit_bounds(self, constrained: bool) -> tuple:
+        """Search bounds per parameter, cut to the physical range when ``constrained`` (a drag cannot go
+        negative to make room for another effect)."""
+        if not constrained or self.physical is None:
+            return self.bounds
+        return tuple((max(lo, plo), min(hi, phi)) for (lo, hi), (plo, phi) in zip(self.bounds, self.physical))
+
+    def through_null(self, interval: dict) -> str | None:
+        """Why the 95 % ``interval`` (parameter -> [lo, hi]) does not resolve the effect, or None."""
+        for name, null in zip(self.params, self.null or ()):
+            if null is not None and name in interval and interval[name][0] <= null <= interval[name][1]:
+                lo, hi = interval[name]
+                return f"the 95 % interval of {name}, [{lo:.4g}, {hi:.4g}], contains {null:g} (no effect)"
+        return None
 
     @property
     def size(self) -> int:
         """Entries of the parameter vector: the parameters, and the form's index if the effect has forms."""
         return len(self.params) + (1 if self.forms else 0)
 
-    def implausible(self, values) -> str | None:
+    def implausible(self, values, form: int = 0) -> str | None:
         """Why fitted ``values`` (one per parameter) cannot be this effect, or None: outside the range its
         physics allows, or within 0.1 % of the search range from a search bound that lies inside that range
         (the fit wanted to go further than the search let it; a bound that is also a physical limit, such as
         an exponential shape as the limit of a power law, may be reached)."""
         for i, (name, value) in enumerate(zip(self.params, values)):
+            if i not in self.used(form):
+                continue
             lo, hi = self.bounds[i]
             allowed = (lo, hi) if self.physical is None else self.physical[i]
             if not allowed[0] <= value <= allowed[1]:
@@ -96,6 +132,7 @@ class GreyBoxModel(abc.ABC):
         controls: names of the controls; ``control_bounds``: (lo, hi) per control.
         output: index in ``states`` of the spec's output (held-out SSM distance, whiteness test).
         n_hidden: number of hidden states appended to the state.
+        horizon: the spec's horizon [s]: the length of the held-out prediction windows.
     """
 
     name: str
@@ -104,6 +141,7 @@ class GreyBoxModel(abc.ABC):
     control_bounds: tuple
     output: int = 0
     n_hidden: int = 0
+    horizon: float = 1.0
 
     @property
     @abc.abstractmethod
@@ -123,3 +161,10 @@ class GreyBoxModel(abc.ABC):
     def describe(self) -> dict:
         """Parameters of the base model, for reports."""
         return {}
+
+
+def switched(on, term, like):
+    """``term()`` where ``on`` (an effect's entry of the ``active`` mask) is 1, zeros shaped like ``like`` where
+    it is 0, as a real branch: the mask is the same for every trajectory of a batch, so the simulator skips the
+    terms of inactive effects instead of computing and discarding them (most of a fit's cost)."""
+    return jax.lax.cond(on > 0, term, lambda: jnp.zeros_like(like))

@@ -1,11 +1,16 @@
-"""Output-error fits of a grey-box model's effects to measured trajectories.
+"""Output-error fits of a grey-box model's effects to measured trajectories, by multiple shooting.
 
-Each trajectory is simulated from its own initial state (a fitted parameter) under the *recorded* controls,
-and the coefficients of the candidate effects are fitted by nonlinear least squares on the simulated-versus-
-measured states, each weighted by its noise level (estimated from second differences of the data). Because
-the simulated states are driven only by the recorded controls, the regressors carry no measurement noise, so
-closed-loop logs (controls computed from noisy measurements) do not bias the fit the way equation-error
-regression on differentiated data does.
+Each trajectory (a window of a flight, ``FlightLog.windows``) is simulated from its own initial state -- the
+measured states and the hidden ones (an actuator's thrust state), all fitted -- under the *recorded*
+controls, each sample advanced by its own logged time step, and the coefficients of the candidate effects
+are fitted by nonlinear least squares on the simulated-versus-measured states, each weighted by its noise
+level. Because the simulated states are driven only by the recorded controls, the regressors carry no
+measurement noise, so closed-loop logs (controls computed from noisy measurements) do not bias the fit the way
+equation-error regression on differentiated data does. Windows are not tied to each other (continuity is
+left free): a long flight is then as well posed as many short ones, a gap costs nothing, and a window that
+starts mid-manoeuvre gets the hidden state it really had instead of "settled on the first command". The
+hidden initial states carry a weak prior (``HIDDEN_PRIOR``) at the model's ``hidden_start``, which only
+decides them when no active effect uses them.
 """
 
 import dataclasses
@@ -24,9 +29,21 @@ from reachsafe.identification.lsq import MAX_ITERATIONS, levenberg_marquardt
 from reachsafe.systems import rk4
 
 SUBSTEPS = 1
+CONFOUNDED_CORRELATION = 0.99
+"""|correlation| of two fitted coefficients at or above which the data do not tell them apart."""
 FORM_EVIDENCE = 6.0
 """BIC units by which an effect's second (or later) form must beat the fits tried before it: forms that the
 data cannot tell apart keep the first, the catalog's default ("strong" evidence on the Kass-Raftery scale)."""
+HIDDEN_PRIOR = 0.5
+"""Prior standard deviation of a window's hidden initial state around the model's ``hidden_start`` (units of
+the hidden state: for the quadrotor's thrust state, half of full thrust): negligible against a window's
+samples when the hidden state is observable, and what fixes it when no active effect uses it."""
+SCREEN_START_STEPS = 2
+"""Levenberg-Marquardt steps every start gets before only the best of each kind is converged, when a fit has
+more than two starts."""
+OTHER_FORM_MARGIN = 1.2
+"""A screened start in another form is converged only if its residual sum is within this factor of the
+converged default form's (a screen has done most of a fit's descent; a form that far behind cannot win)."""
 FREE_COLUMNS = (4, 8)
 """Jacobian widths compiled: a fit of q parameters uses the smallest that holds q (or one column per entry of
 the parameter vector), so one compilation serves most fits."""
@@ -35,8 +52,9 @@ the parameter vector), so one compilation serves most fits."""
 @dataclasses.dataclass(frozen=True)
 class TrajectoryData:
     """A log as padded arrays: x (N, T, n_x) measured states, u (N, T, n_u) controls, t (N, T) time since the
-    trajectory began, mask (N, T) real samples; ``hidden0`` (N, n_h) hidden states at the first sample
-    (default: the model's ``hidden_start`` of the first control)."""
+    trajectory began, mask (N, T) real samples, steps (N, T) the time from each sample to the next (0 on the
+    last sample and the padding); ``hidden0`` (N, n_h) hidden states at the first sample (default: the
+    model's ``hidden_start`` of the first control: the starting guess and prior of a fit)."""
 
     x: np.ndarray
     u: np.ndarray
@@ -44,6 +62,13 @@ class TrajectoryData:
     mask: np.ndarray
     dt: float
     hidden0: np.ndarray | None = None
+    steps: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.steps is None:
+            steps = np.zeros_like(self.t)
+            steps[:, :-1] = np.maximum(np.diff(self.t, axis=1), 0.0)
+            object.__setattr__(self, "steps", steps)
 
     @classmethod
     def of(cls, log: FlightLog) -> "TrajectoryData":
@@ -67,13 +92,13 @@ class TrajectoryData:
 
     def pick(self, rows) -> "TrajectoryData":
         return TrajectoryData(self.x[rows], self.u[rows], self.t[rows], self.mask[rows], self.dt,
-                              None if self.hidden0 is None else self.hidden0[rows])
+                              None if self.hidden0 is None else self.hidden0[rows], self.steps[rows])
 
 
 @dataclasses.dataclass(frozen=True)
 class Fit:
-    """A fitted model: active effect names, the full parameter vector, per-trajectory initial states, weighted
-    residual sum of squares ``rss`` over ``n`` residuals, and its BIC."""
+    """A fitted model: active effect names, the full parameter vector, per-trajectory initial states (N, n_x +
+    n_h: measured, then hidden), weighted residual sum of squares ``rss`` over ``n`` residuals, and its BIC."""
 
     active: tuple
     theta: np.ndarray
@@ -90,8 +115,9 @@ class Fit:
 @functools.cache
 def _simulator(model: GreyBoxModel, effects: tuple):
     """Jitted simulation of the model with every candidate effect (switched on by ``active``), RK4 with
-    SUBSTEPS per sample under zero-order hold. Returns the full states (N, T, n_x + n_h) at the sample times,
-    and jitted residuals and Jacobians for the fit."""
+    SUBSTEPS per sample under zero-order hold, each sample advanced by its own step. ``simulate(theta, active,
+    s0, u, t, steps)`` returns the full states (N, T, n_x + n_h) at the sample times from full initial states
+    s0 (N, n_x + n_h); also jitted residuals and Jacobians for the fit."""
     slices, start = [], 0
     for e in effects:
         slices.append(slice(start, start + e.size))
@@ -100,23 +126,24 @@ def _simulator(model: GreyBoxModel, effects: tuple):
     n_x = len(model.states)
 
     @jax.jit
-    def simulate(theta, active, x0, h0, u, t, dt):
-        def one(x0_i, h0_i, u_i, t_i):
+    def simulate(theta, active, s0, u, t, steps):
+        def one(s0_i, u_i, t_i, steps_i):
             def advance(s, inputs):
-                u_t, t_t = inputs
+                u_t, t_t, dt = inputs
                 h = dt / SUBSTEPS
                 new = s
                 for j in range(SUBSTEPS):
                     new = rk4(lambda state, time: model.derivative(state, u_t, time, theta, active, effects, slices),
                               new, t_t + j * h, h)
                 return new, s
-            _, states = jax.lax.scan(advance, jnp.concatenate([x0_i, h0_i]), (u_i, t_i))
+            _, states = jax.lax.scan(advance, s0_i, (u_i, t_i, steps_i))
             return states
-        return jax.vmap(one)(x0, h0, u, t)
+        return jax.vmap(one)(s0, u, t, steps)
 
-    def residual_one(theta, active, x0_i, h0_i, u_i, t_i, xm_i, wt_i, dt):
-        states = simulate(theta, active, x0_i[None], h0_i[None], u_i[None], t_i[None], dt)[0]
-        return (states[:, :n_x].reshape(-1) - xm_i) * wt_i
+    def residual_one(theta, active, s0_i, h0_i, u_i, t_i, steps_i, xm_i, wt_i):
+        states = simulate(theta, active, s0_i[None], u_i[None], t_i[None], steps_i[None])[0]
+        prior = (s0_i[n_x:] - h0_i) / HIDDEN_PRIOR
+        return jnp.concatenate([(states[:, :n_x].reshape(-1) - xm_i) * wt_i, prior])
 
     def linearised_one(theta, directions, active, x0_i, *rest):
         """Residuals and their Jacobians along the columns of ``directions`` (the free parameters) and x0."""
@@ -126,7 +153,7 @@ def _simulator(model: GreyBoxModel, effects: tuple):
         jq, jx = jax.jacfwd(along, (0, 1))(c0, x0_i)
         return along(c0, x0_i), jq, jx
 
-    axes = (None, None, 0, 0, 0, 0, 0, 0, None)
+    axes = (None, None, 0, 0, 0, 0, 0, 0, 0)
     residuals = jax.jit(jax.vmap(residual_one, in_axes=axes))
     linearised = jax.jit(jax.vmap(linearised_one, in_axes=(None,) + axes))
     return simulate, slices, residuals, linearised
@@ -144,13 +171,13 @@ class Identifier:
     named; ``flexible()`` is that identifier, kept apart so that ordinary fits do not carry the extra terms).
     """
 
-    def __init__(self, model: GreyBoxModel, effects=None, shapes: bool = False):
+    def __init__(self, model: GreyBoxModel, effects=None, shapes: bool = False, constrained: bool = True):
         catalog = model.catalog
         names = tuple(catalog) if effects is None else tuple(effects)
         unknown = [n for n in names if n not in catalog]
         if unknown:
             raise ReachsafeError(f"unknown effect(s) {unknown}; the catalog of {model.name} has {sorted(catalog)}")
-        self.model = model
+        self.model, self.constrained = model, constrained
         candidates = tuple(catalog[n] for n in names)
         self.candidates = names
         extra = tuple(e.shape for e in candidates if e.shape is not None) if shapes else ()
@@ -169,8 +196,13 @@ class Identifier:
     def flexible(self) -> "Identifier":
         """The same candidates with their flexible shapes (made once)."""
         if self._flexible is None:
-            self._flexible = Identifier(self.model, self.candidates, shapes=True)
+            self._flexible = Identifier(self.model, self.candidates, shapes=True, constrained=self.constrained)
         return self._flexible
+
+    def unconstrained(self) -> "Identifier":
+        """The same candidates searched over their whole search ranges, physical or not (to tell what the data
+        ask for beyond the physical ranges)."""
+        return Identifier(self.model, self.candidates, constrained=False)
 
     def widen(self, fit: Fit) -> Fit:
         """``fit`` as a fit of ``flexible()`` (the shapes' entries at their starting values)."""
@@ -190,35 +222,52 @@ class Identifier:
     def hidden0(self, data: TrajectoryData) -> np.ndarray:
         return np.asarray(self.model.hidden_start(data.u[:, 0])) if data.hidden0 is None else data.hidden0
 
+    def start(self, data: TrajectoryData, x0=None) -> np.ndarray:
+        """Full initial states (N, n_x + n_h): ``x0`` (default: the first measured states), with the hidden part
+        from ``data.hidden0`` where ``x0`` has only the measured states."""
+        x0 = data.x[:, 0] if x0 is None else np.asarray(x0)
+        return x0 if x0.shape[1] > data.x.shape[2] else np.concatenate([x0, self.hidden0(data)], 1)
+
     def simulate_states(self, fit: Fit, data: TrajectoryData, x0=None):
-        """Simulated (N, T, n_x + n_h) states of ``data``'s trajectories under ``fit`` from ``x0`` (default:
-        the fit's)."""
-        return np.asarray(self.simulate(jnp.asarray(fit.theta), self.active_mask(fit.active),
-                                        jnp.asarray(fit.x0 if x0 is None else x0), jnp.asarray(self.hidden0(data)),
-                                        jnp.asarray(data.u), jnp.asarray(data.t), data.dt))
+        """Simulated (N, T, n_x + n_h) states of ``data``'s trajectories under ``fit`` from ``x0`` (default: the
+        fit's initial states; measured states only take the hidden ones from ``data``)."""
+        s0 = self.start(data, fit.x0 if x0 is None else x0)
+        return np.asarray(self.simulate(jnp.asarray(fit.theta), self.active_mask(fit.active), jnp.asarray(s0),
+                                        jnp.asarray(data.u), jnp.asarray(data.t), jnp.asarray(data.steps)))
+
+    def _form_index(self, theta, i: int) -> int:
+        e = self.effects[i]
+        return int(round(theta[self.slices[i]][-1])) if e.forms else 0
 
     def coefficients(self, fit: Fit, name: str) -> dict:
-        e = self.effects[self.index(name)]
-        return dict(zip(e.params, (float(v) for v in fit.theta[self.slices[self.index(name)]])))
+        """The fitted values of the parameters that effect ``name`` uses in its fitted form."""
+        i = self.index(name)
+        e, values = self.effects[i], fit.theta[self.slices[i]]
+        return {e.params[j]: float(values[j]) for j in e.used(self._form_index(fit.theta, i))}
 
     def form(self, fit: Fit, name: str) -> str | None:
         """The name of the form of effect ``name`` that ``fit`` uses (None for an effect with one form)."""
-        e = self.effects[self.index(name)]
-        return e.forms[int(round(fit.theta[self.slices[self.index(name)]][-1]))] if e.forms else None
+        i = self.index(name)
+        return self.effects[i].forms[self._form_index(fit.theta, i)] if self.effects[i].forms else None
 
-    def _problem(self, data: TrajectoryData, sigma, active, fitted):
-        """What a fit of the ``fitted`` parameters with the ``active`` effects on needs: the free entries of the
-        parameter vector, their bounds, the active mask, the data arrays and the Jacobian directions."""
-        catalog = {e.name: e for e in self.effects}
-        free = np.concatenate([np.arange(self.slices[self.index(a)].start,
-                                         self.slices[self.index(a)].start + len(catalog[a].params))
-                               for a in fitted]).astype(int) if fitted else np.zeros(0, int)
-        lo = np.concatenate([[b[0] for b in catalog[a].bounds] for a in fitted]) if fitted else np.zeros(0)
-        hi = np.concatenate([[b[1] for b in catalog[a].bounds] for a in fitted]) if fitted else np.zeros(0)
+    def _problem(self, data: TrajectoryData, sigma, active, fitted, theta):
+        """What a fit of the ``fitted`` parameters with the ``active`` effects on needs (each effect in the form
+        ``theta`` holds): the free entries of the parameter vector, their bounds, the active mask, the data
+        arrays and the Jacobian directions."""
+        free, lo, hi = [], [], []
+        for a in fitted:
+            i = self.index(a)
+            e = self.effects[i]
+            bounds = e.fit_bounds(self.constrained)
+            for j in e.used(self._form_index(theta, i)):
+                free.append(self.slices[i].start + j)
+                lo.append(bounds[j][0])
+                hi.append(bounds[j][1])
+        free, lo, hi = np.array(free, int), np.array(lo, float), np.array(hi, float)
         n, T, n_x = data.x.shape
         weights = (data.mask[..., None] / np.asarray(sigma)).reshape(n, T * n_x)
-        tail = (jnp.asarray(self.hidden0(data)), jnp.asarray(data.u), jnp.asarray(data.t),
-                jnp.asarray(data.x.reshape(n, T * n_x)), jnp.asarray(weights), data.dt)
+        tail = (jnp.asarray(self.hidden0(data)), jnp.asarray(data.u), jnp.asarray(data.t), jnp.asarray(data.steps),
+                jnp.asarray(data.x.reshape(n, T * n_x)), jnp.asarray(weights))
         width = min([w for w in FREE_COLUMNS if w >= len(free)] + [self.size])
         directions = np.zeros((self.size, max(width, len(free))))
         directions[free, np.arange(len(free))] = 1.0
@@ -226,10 +275,55 @@ class Identifier:
 
     def jacobian(self, data: TrajectoryData, sigma, fit: Fit):
         """Weighted residuals (N, m) of ``fit`` and their Jacobians (N, m, n_q) in its fitted coefficients and
-        (N, m, n_x) in each trajectory's initial state."""
-        free, _, _, mask, tail, directions = self._problem(data, sigma, fit.active, fit.active)
+        (N, m, n_x + n_h) in each trajectory's initial state (the m residuals end with the hidden-state prior)."""
+        free, _, _, mask, tail, directions = self._problem(data, sigma, fit.active, fit.active, fit.theta)
         r, jq, jx = (np.asarray(a) for a in self._linearised(fit.theta, directions, mask, fit.x0, *tail))
         return r, jq[:, :, :len(free)], jx
+
+    def covariance(self, data: TrajectoryData, sigma, fit: Fit, columns=None) -> np.ndarray:
+        """The cluster-robust sandwich covariance of the fitted coefficients (in ``coefficients`` order, effect by
+        effect) at the fit, one Jacobian: A^-1 (sum_i s_i s_i^T) A^-1 with the trajectories as clusters, each
+        trajectory's initial state profiled out (its Schur complement), so correlated residuals within a window and
+        noise levels that differ from the estimate do not make it too small. ``columns``: indices (in that order)
+        of the coefficients left free, the others held at their fitted values (a conditional covariance)."""
+        r, jq, jx = self.jacobian(data, sigma, fit)
+        if columns is not None:
+            jq = jq[:, :, list(columns)]
+        coupling = np.linalg.pinv(np.einsum("nmi,nmj->nij", jx, jx)) @ np.einsum("nmi,nmj->nij", jx, jq)
+        profiled = jq - np.einsum("nmi,nij->nmj", jx, coupling)
+        A = np.einsum("nmi,nmj->ij", profiled, profiled)
+        scores = np.einsum("nmi,nm->ni", profiled, r)
+        n = len(scores)
+        A_inv = np.linalg.pinv(A)
+        return A_inv @ (scores.T @ scores) @ A_inv * n / max(n - 1, 1)
+
+    def correlation(self, data: TrajectoryData, sigma, fit: Fit) -> np.ndarray:
+        """The correlation matrix of the fitted coefficients (``covariance`` normalised)."""
+        cov = self.covariance(data, sigma, fit)
+        scale = np.sqrt(np.maximum(np.diag(cov), 1e-300))
+        return cov / np.outer(scale, scale)
+
+
+    def _form_wins(self, data: TrajectoryData, sigma, active, default, other) -> bool:
+        """Does a start with a non-default form clearly beat the default, by ``FORM_EVIDENCE`` BIC units (its
+        extra parameters counted), with every parameter it adds resolved (no correlation of
+        ``CONFOUNDED_CORRELATION`` or more with another coefficient: a thrust offset and a gain error near hover
+        are one number to the data, and the default form then stands)?"""
+        fits = [self._as_fit(active, active, data, sigma, b) for b in (default, other)]
+        if fits[0].bic - fits[1].bic <= FORM_EVIDENCE:
+            return False
+        if fits[1].n_params == fits[0].n_params:
+            return True
+        rho = np.abs(self.correlation(data, sigma, fits[1]) - np.eye(fits[1].n_params))
+        return not np.any(rho >= CONFOUNDED_CORRELATION)
+
+    def _as_fit(self, active, fitted, data, sigma, best) -> Fit:
+        """The ``Fit`` of a start ``best`` = (start theta, fitted values q, initial states, rss)."""
+        start, q, x0, rss = best
+        free = self._problem(data, sigma, active, fitted, start)[0]
+        theta = start.copy()
+        theta[free] = q
+        return Fit(tuple(active), theta, x0, rss, int(data.x.shape[2] * data.mask.sum()), len(free))
 
     def fit(self, data: TrajectoryData, sigma, active=(), warm: Fit | None = None,
             initial_states_only: bool = False, iterations: int = MAX_ITERATIONS, screen: int | None = None) -> Fit:
@@ -243,50 +337,72 @@ class Identifier:
         active = tuple(active)
         fitted = () if initial_states_only else active
         catalog = {e.name: e for e in self.effects}
-        free, lo, hi, mask, tail, directions = self._problem(data, sigma, active, fitted)
         n, _, n_x = data.x.shape
         base = self._initial_theta()
         known = () if warm is None else warm.active
         for name in known:
             base[self.slices[self.index(name)]] = warm.theta[self.slices[self.index(name)]]
+        problems = {}
+
+        def problem(start):
+            """The fit problem of ``start``'s forms (made once per combination of forms)."""
+            key = tuple(self._form_index(start, self.index(a)) for a in fitted)
+            if key not in problems:
+                problems[key] = self._problem(data, sigma, active, fitted, start)
+            return problems[key]
 
         def at(start, q):
             theta = start.copy()
-            theta[free] = q
+            theta[problem(start)[0]] = q
             return theta
 
         def cost_at(start, q, x0):
-            return float(np.sum(np.asarray(self._residuals(at(start, q), mask, x0, *tail)) ** 2))
+            _, _, _, mask, tail, _ = problem(start)
+            with np.errstate(over="ignore", invalid="ignore"):  # a diverging start is skipped, not an error
+                return float(np.sum(np.asarray(self._residuals(at(start, q), mask, x0, *tail)) ** 2))
 
         def linearised_at(start, q, x0):
+            _, _, _, mask, tail, directions = problem(start)
             return tuple(np.asarray(a) for a in self._linearised(at(start, q), directions, mask, x0, *tail))
 
-        x0_start = warm.x0 if warm is not None and len(warm.x0) == n else data.x[:, 0]
+        x0_start = warm.x0 if warm is not None and len(warm.x0) == n else self.start(data)
         new = [a for a in fitted if a not in known]
         best = [None, None]  # the best fit with every new effect in its default form, and with another form
-        starts = [[(row, form) for row in catalog[a].initial for form in range(max(1, len(catalog[a].forms)))]
-                  for a in new]
-        for combo in itertools.product(*starts):
+        rows = (lambda a: catalog[a].initial[:1]) if iterations <= SCREEN_START_STEPS and screen is None else \
+            (lambda a: catalog[a].initial)  # a screen starts each form from its first row only
+        starts = [[(row, form) for row in rows(a) for form in range(max(1, len(catalog[a].forms)))] for a in new]
+        combos = list(itertools.product(*starts))
+        if screen is None and iterations > SCREEN_START_STEPS and len(combos) > 2:
+            screen = SCREEN_START_STEPS  # many starts: screen them all, converge the best of each kind
+        for combo in combos:
             start = base.copy()
             for name, (row, form) in zip(new, combo):
                 sl = self.slices[self.index(name)]
                 start[sl] = np.r_[row, [form] * (catalog[name].size - len(row))]
+            free, lo, hi = problem(start)[:3]
             q, x0, rss = levenberg_marquardt(lambda q, x0: cost_at(start, q, x0),
                                              lambda q, x0: linearised_at(start, q, x0),
                                              np.clip(start[free], lo, hi), x0_start.copy(), lo, hi,
                                              iterations if screen is None else screen)
+            if not np.isfinite(rss):
+                continue  # a start whose simulation diverges is skipped, never kept
             other = any(form for _, form in combo)
             if best[other] is None or rss < best[other][3]:
                 best[other] = (start, q, x0, rss)
-        if screen is not None:  # converge the best screened start of each kind
-            best = [None if b is None else (b[0], *levenberg_marquardt(
-                lambda q, x0, start=b[0]: cost_at(start, q, x0), lambda q, x0, start=b[0]: linearised_at(start, q, x0),
-                b[1], b[2], lo, hi, iterations)) for b in best]
+        if screen is not None:  # converge the best screened start of each kind (another form only if close)
+            def converge(b):
+                return b[0], *levenberg_marquardt(lambda q, x0: cost_at(b[0], q, x0),
+                                                  lambda q, x0: linearised_at(b[0], q, x0), b[1], b[2],
+                                                  *problem(b[0])[1:3], iterations)
+            if best[0] is not None:
+                best[0] = converge(best[0])
+            if best[1] is not None and (best[0] is None or best[1][3] < OTHER_FORM_MARGIN * best[0][3]):
+                best[1] = converge(best[1])
+            elif best[1] is not None:
+                best[1] = None
         default, other = best  # the data must clearly prefer a second form to the default one
-        if default is None or (other is not None and
-                               n_x * data.mask.sum() * math.log(default[3] / other[3]) > FORM_EVIDENCE):
+        if default is None or (other is not None and self._form_wins(data, sigma, active, default, other)):
             default = other
-        theta, q, x0, rss = default
-        theta = theta.copy()
-        theta[free] = q
-        return Fit(active, theta, x0, rss, int(n_x * data.mask.sum()), len(free))
+        if default is None:
+            raise ReachsafeError(f"every start of the fit of {list(active)} diverged (non-finite residuals)")
+        return self._as_fit(active, fitted, data, sigma, default)

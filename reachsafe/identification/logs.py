@@ -1,10 +1,18 @@
-"""Measured logs (flights, runs): reading and validating them.
+"""Measured logs (flights, runs) as vehicles record them: reading, validating and cutting them.
 
-Long format, one row per sample: ``trajectory`` (id), ``t`` (seconds, increasing with a uniform step within
-each trajectory; the step is read from the data), state columns and control columns, named by the grey-box
-model (the vertical quadrotor: ``z``, ``vz``, ``u`` with u in [0, 1]). CSV or NPZ with the same column names;
-names can be mapped. Bad rows are never dropped silently: every problem raises a ``ReachsafeError`` naming
-the row and column.
+Long format, one row per sample: ``t`` (seconds, increasing), the grey-box model's state and control columns
+(the vertical quadrotor: ``z``, ``vz``, ``u`` with u in [0, 1]) and optionally ``trajectory`` (a flight id; a
+file without it is one flight). CSV or NPZ; several files are several flights. Each of our columns can be a
+column of the file or an expression of its columns in physical units (``u = thrust_cmd_N * R33 / 0.6``,
+``reachsafe.identification.expressions``), and a row condition (``airborne == 1 and z_m > 0.047``) splits a
+flight where it fails (ground contact, motors off).
+
+Timestamps are taken as logged: a step within ``JITTER_TOLERANCE`` of the flight's median step is jitter,
+and every sample is simulated with its own step (exact under the zero-order hold of the controls, nothing is
+resampled); a longer or shorter step is a gap that splits the flight into segments. Segments shorter than
+``MIN_SAMPLES`` are set aside. Every exclusion, split and set-aside is counted in ``FlightLog.reading`` and
+the report; bad values (not a number, non-finite, a control outside its bounds, time running backward) raise
+a ``ReachsafeError`` naming the file, row and column.
 """
 
 import csv
@@ -18,20 +26,26 @@ import numpy as np
 from reachsafe.errors import ReachsafeError, shown
 
 MIN_SAMPLES = 40
-"""Shortest trajectory accepted (samples): a held-out window needs its 20-sample prefix and as many after it."""
+"""Shortest segment used (samples): a held-out window needs its prefix and as many samples after it."""
+JITTER_TOLERANCE = 0.05
+"""Largest relative departure of a time step from its flight's median step that counts as clock jitter."""
+RATES = (20.0, 1000.0)
+"""Sample rates accepted [Hz] (the median step of each flight)."""
 
 
 @dataclasses.dataclass(frozen=True)
 class FlightLog:
-    """Trajectories of equal step ``dt``: lists of arrays, one entry per trajectory.
+    """Trajectories (gap-free segments of flights, or windows of them): lists of arrays, one entry each.
 
     Attributes:
         ids: trajectory ids.
-        t: per trajectory (T_i,) times [s].
+        t: per trajectory (T_i,) times [s] as logged (each sample is simulated with its own step).
         x: per trajectory (T_i, n_x) states, in ``state_names`` order.
         u: per trajectory (T_i, n_u) controls.
-        dt: the sample step [s].
+        dt: the median sample step [s] (the nominal period).
         excluded: per trajectory (T_i,) rows left out (glitches), or None.
+        flights: per trajectory the flight it comes from (held-out data are whole flights); default ``ids``.
+        reading: what reading did: rows, rows outside the condition, gaps, segments set aside, jitter.
     """
 
     ids: tuple
@@ -42,19 +56,56 @@ class FlightLog:
     state_names: tuple
     control_names: tuple
     excluded: tuple | None = None
-    """Per trajectory (T_i,) rows left out of fits and evaluation (glitches), or None."""
+    flights: tuple | None = None
+    reading: dict = dataclasses.field(default_factory=dict, compare=False)
+
+    def __post_init__(self):
+        if self.flights is None:
+            object.__setattr__(self, "flights", tuple(self.ids))
 
     def subset(self, indices) -> "FlightLog":
         pick = [int(i) for i in indices]
         return dataclasses.replace(self, ids=tuple(self.ids[i] for i in pick), t=tuple(self.t[i] for i in pick),
                                    x=tuple(self.x[i] for i in pick), u=tuple(self.u[i] for i in pick),
-                                   excluded=None if self.excluded is None else tuple(self.excluded[i] for i in pick))
+                                   excluded=None if self.excluded is None else tuple(self.excluded[i] for i in pick),
+                                   flights=tuple(self.flights[i] for i in pick))
+
+    def of_flights(self, flights) -> "FlightLog":
+        """The trajectories of the given flights."""
+        wanted = set(flights)
+        return self.subset([i for i, f in enumerate(self.flights) if f in wanted])
 
     def __len__(self):
         return len(self.ids)
 
+    @property
+    def duration(self) -> float:
+        """Seconds of data in all trajectories."""
+        return float(sum(t[-1] - t[0] for t in self.t))
+
+    def windows(self, seconds: float) -> "FlightLog":
+        """Each trajectory cut into consecutive windows of about ``seconds`` (multiple shooting: each window gets
+        its own initial state in a fit). A trajectory of length L becomes max(1, round(L / seconds)) windows of
+        equal sample count, so every sample is used and a window is between 2/3 and 3/2 of ``seconds`` long
+        (or the whole trajectory, if shorter)."""
+        ids, t, x, u, excluded, flights = [], [], [], [], [], []
+        for i, ti in enumerate(self.t):
+            n = len(ti)
+            pieces = max(1, int(round((ti[-1] - ti[0]) / seconds)), 1)
+            pieces = min(pieces, max(1, n // MIN_SAMPLES))
+            bounds = np.linspace(0, n, pieces + 1).round().astype(int)
+            for k, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
+                ids.append(self.ids[i] if pieces == 1 else f"{self.ids[i]}/{k}")
+                t.append(ti[a:b])
+                x.append(self.x[i][a:b])
+                u.append(self.u[i][a:b])
+                excluded.append(None if self.excluded is None else self.excluded[i][a:b])
+                flights.append(self.flights[i])
+        return dataclasses.replace(self, ids=tuple(ids), t=tuple(t), x=tuple(x), u=tuple(u), flights=tuple(flights),
+                                   excluded=None if self.excluded is None else tuple(excluded))
+
     def to_columns(self) -> dict:
-        columns = {"trajectory": np.concatenate([np.full(len(t), i) for i, t in zip(self.ids, self.t)]),
+        columns = {"trajectory": np.concatenate([np.full(len(t), k) for k, t in enumerate(self.t)]),
                    "t": np.concatenate(self.t)}
         for j, name in enumerate(self.state_names):
             columns[name] = np.concatenate([x[:, j] for x in self.x])
@@ -135,72 +186,172 @@ def _read_npz(path: Path) -> dict:
     return raw
 
 
-def read_log(path, model, column_map=None) -> FlightLog:
-    """Read a CSV or NPZ log with the states and controls of the grey-box ``model``. ``column_map`` maps our
-    names (``trajectory``, ``t``, states, controls) to the file's column names."""
-    path = Path(path)
-    state_names, control_names = tuple(model.states), tuple(model.controls)
-    names = {n: (column_map or {}).get(n, n) for n in ("trajectory", "t", *state_names, *control_names)}
+
+
+def _read_file(path: Path) -> dict:
     try:
-        raw = _read_npz(path) if path.suffix.lower() == ".npz" else _read_csv(path)
+        return _read_npz(path) if path.suffix.lower() == ".npz" else _read_csv(path)
     except OSError as err:
         raise ReachsafeError(f"cannot read flight log {str(path)!r}: {err.strerror}") from None
-    missing = [file_name for file_name in names.values() if file_name not in raw]
-    if missing:
-        raise ReachsafeError(f"flight log {str(path)!r} lacks column(s) {missing}; it has "
-                             f"{shown(sorted(raw), 120)}")
-    columns = {ours: raw[theirs] for ours, theirs in names.items()}
-    return from_columns(columns, model, source=str(path))
 
 
-def from_columns(columns: dict, model, source: str = "flight log") -> FlightLog:
-    """Validate long-format columns (the states and controls of the grey-box ``model``) and split them into
-    trajectories (rows counted from 1 after the header)."""
+def read_log(path, model, column_map=None, keep=None, tolerance: float = JITTER_TOLERANCE) -> FlightLog:
+    """Read one CSV or NPZ log (see ``read_logs``)."""
+    return read_logs([path], model, column_map, keep, tolerance)
+
+
+def read_logs(paths, model, column_map=None, keep=None, tolerance: float = JITTER_TOLERANCE) -> FlightLog:
+    """Read CSV or NPZ logs with the states and controls of the grey-box ``model``: each file is one flight, or
+    several if it has a ``trajectory`` column.
+
+    ``column_map`` maps our names (``trajectory``, ``t``, states, controls) to the file's column names or to
+    expressions of its columns (``{"u": "thrust_cmd_N * R33 / 0.6"}``); ``keep`` is a row condition (rows
+    where it fails are left out and split their flight); ``tolerance`` is the clock jitter accepted (relative
+    to each flight's median step). Returns the gap-free segments as trajectories, with ``reading`` counting
+    what was left out and why."""
+    from reachsafe.identification.expressions import Expression
+
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise ReachsafeError("no flight log given")
     state_names, control_names = tuple(model.states), tuple(model.controls)
-    control_bounds = tuple(model.control_bounds)
+    column_map = dict(column_map or {})
+    unknown = sorted(set(column_map) - {"trajectory", "t", *state_names, *control_names})
+    if unknown:
+        raise ReachsafeError(f"column mapping names {unknown}, which are not columns of model {model.name} "
+                             f"(trajectory, t, {', '.join(state_names + control_names)})")
+    condition = None if keep is None else Expression(keep, "row condition")
+    pieces = []
+    for path in paths:
+        raw = _read_file(path)
+        columns = {}
+        for ours in ("trajectory", "t", *state_names, *control_names):
+            text = column_map.get(ours, ours)
+            if text in raw:
+                columns[ours] = raw[text]
+            elif ours == "trajectory" and ours not in column_map:
+                columns[ours] = np.zeros(len(next(iter(raw.values()))))
+            elif ours in column_map and not text.isidentifier():
+                expression = Expression(text, f"the expression for {ours}")
+                columns[ours] = expression.evaluate(raw, f"flight log {str(path)!r}")
+            else:
+                missing = [column_map.get(n, n) for n in ("t", *state_names, *control_names)
+                           if column_map.get(n, n) not in raw and column_map.get(n, n).isidentifier()]
+                raise ReachsafeError(f"flight log {str(path)!r} lacks column(s) {missing}; it has "
+                                     f"{shown(sorted(raw), 120)}")
+        kept = None if condition is None else condition.evaluate(raw, f"flight log {str(path)!r}").astype(bool)
+        pieces.append(_segments(columns, model, f"flight log {str(path)!r}", kept, tolerance,
+                                prefix=path.stem if len(paths) > 1 else ""))
+    return _join(pieces, model, ", ".join(str(p) for p in paths) if len(paths) < 4 else f"{len(paths)} logs")
+
+
+def from_columns(columns: dict, model, source: str = "flight log", keep=None,
+                 tolerance: float = JITTER_TOLERANCE) -> FlightLog:
+    """Validate long-format columns (the states and controls of the grey-box ``model``; ``trajectory`` optional)
+    and split them into gap-free segments (rows counted from 1 after the header). ``keep``: a boolean array of
+    rows to use, or None."""
+    columns = dict(columns)
+    columns.setdefault("trajectory", np.zeros(len(columns["t"])))
+    return _join([_segments(columns, model, source, keep, tolerance)], model, source)
+
+
+def _segments(columns: dict, model, source: str, keep, tolerance: float, prefix: str = "") -> dict:
+    """The gap-free segments of one file's flights, and the counts of what was left out."""
+    state_names, control_names = tuple(model.states), tuple(model.controls)
     n = len(columns["t"])
     for name, values in columns.items():
         if len(values) != n:
             raise ReachsafeError(f"{source}: column {name!r} has {len(values)} rows, 't' has {n}")
-        bad = np.flatnonzero(~np.isfinite(values))
+    keep = np.ones(n, bool) if keep is None else np.asarray(keep, bool)
+    for name, values in columns.items():
+        bad = np.flatnonzero(~np.isfinite(values) & keep)
         if bad.size:
             raise ReachsafeError(f"{source}, row {bad[0] + 2}, column {name!r}: non-finite value "
                                  f"{float(values[bad[0]])!r} ({bad.size} such rows; nothing is dropped silently)")
-    for name, (lo, hi) in zip(control_names, control_bounds):
-        bad = np.flatnonzero((columns[name] < lo) | (columns[name] > hi))
+    for name, (lo, hi) in zip(control_names, model.control_bounds):
+        bad = np.flatnonzero(((columns[name] < lo) | (columns[name] > hi)) & keep)
         if bad.size:
             raise ReachsafeError(f"{source}, row {bad[0] + 2}, column {name!r}: control "
                                  f"{float(columns[name][bad[0]])!r} outside [{lo}, {hi}] ({bad.size} such rows)")
     traj = columns["trajectory"]
-    ids, t_list, x_list, u_list, steps = [], [], [], [], []
+    out = {"segments": [], "rows": n, "outside_condition": int(n - keep.sum()), "gaps": [], "short": [],
+           "flights": 0, "steps": [], "jitter": 0.0}
     for tid in dict.fromkeys(traj.tolist()):
         rows = np.flatnonzero(traj == tid)
         if np.any(np.diff(rows) != 1):
             raise ReachsafeError(f"{source}: the rows of trajectory {tid:g} are not contiguous (row {rows[0] + 2})")
         t = columns["t"][rows]
-        if len(t) < MIN_SAMPLES:
-            raise ReachsafeError(f"{source}: trajectory {tid:g} has {len(t)} samples; at least {MIN_SAMPLES} needed")
         step = np.diff(t)
         if np.any(step <= 0):
             r = rows[1 + np.flatnonzero(step <= 0)[0]]
             raise ReachsafeError(f"{source}, row {r + 2}, column 't': time does not increase in trajectory {tid:g}")
-        dt = np.median(step)
-        off = np.flatnonzero(np.abs(step - dt) > 1e-6 * max(dt, 1e-9) + 1e-9)
-        if off.size:
-            r = rows[1 + off[0]]
-            raise ReachsafeError(f"{source}, row {r + 2}, column 't': non-uniform time step {step[off[0]]:g} s in "
-                                 f"trajectory {tid:g} (its step is {dt:g} s)")
-        ids.append(tid)
-        t_list.append(t)
-        x_list.append(np.stack([columns[s][rows] for s in state_names], 1))
-        u_list.append(np.stack([columns[c][rows] for c in control_names], 1))
-        steps.append(dt)
-    if not ids:
-        raise ReachsafeError(f"{source} has no samples")
-    if max(steps) - min(steps) > 1e-6 * max(steps):
-        raise ReachsafeError(f"{source}: trajectories have different time steps ({min(steps):g} to {max(steps):g} s)")
-    if len(ids) < 2:
-        raise ReachsafeError(f"{source}: a single trajectory cannot be split into fit and held-out flights; "
+        flight = tid if not prefix else (prefix if len(set(traj.tolist())) == 1 else f"{prefix}#{tid:g}")
+        out["flights"] += 1
+        used = keep[rows]
+        if len(t) > 1:
+            dt = float(np.median(step[used[1:] & used[:-1]] if np.any(used[1:] & used[:-1]) else step))
+            if not RATES[0] <= 1.0 / dt <= RATES[1]:
+                raise ReachsafeError(f"{source}, trajectory {tid:g}: median time step {dt:g} s ({1 / dt:.4g} Hz) is "
+                                     f"outside the rates accepted, {RATES[0]:g} to {RATES[1]:g} Hz (is column 't' "
+                                     "in seconds?)")
+            out["steps"].append(dt)
+            jittered = np.abs(step / dt - 1.0)
+            gap = jittered > tolerance
+            for k in np.flatnonzero(gap & used[1:] & used[:-1]):
+                out["gaps"].append({"flight": flight, "t": float(t[k]), "step": float(step[k]),
+                                    "row": int(rows[k] + 3)})
+            ok = ~gap & used[1:] & used[:-1]
+            if ok.any():
+                out["jitter"] = max(out["jitter"], float(jittered[ok].max()))
+            linked = used[1:] & used[:-1] & ~gap  # row k and row k + 1 belong to one segment
+        else:
+            linked = np.zeros(0, bool)
+        starts = np.flatnonzero(used & ~np.r_[False, linked])
+        ends = np.flatnonzero(used & ~np.r_[linked, False]) + 1
+        for a, b in zip(starts, ends):
+            if b - a < MIN_SAMPLES:
+                out["short"].append({"flight": flight, "rows": (int(rows[a] + 2), int(rows[b - 1] + 2)),
+                                     "samples": int(b - a)})
+                continue
+            segment = rows[a:b]
+            out["segments"].append((flight, segment, t[a:b],
+                                    np.stack([columns[s][segment] for s in state_names], 1),
+                                    np.stack([columns[c][segment] for c in control_names], 1)))
+    if not out["segments"]:
+        if out["short"]:
+            s = out["short"][0]
+            raise ReachsafeError(f"{source}: no segment is long enough after the row condition and the gaps: "
+                                 f"trajectory {s['flight']} (rows {s['rows'][0]} to {s['rows'][1]}) has "
+                                 f"{s['samples']} samples; at least {MIN_SAMPLES} needed")
+        raise ReachsafeError(f"{source} has no samples" + (" that meet the row condition" if n else ""))
+    return out
+
+
+def _join(pieces: list, model, source: str) -> FlightLog:
+    """One ``FlightLog`` of the segments of every file, with the counts of the reading."""
+    segments = [s for piece in pieces for s in piece["segments"]]
+    flights = [s[0] for s in segments]
+    counts = {}
+    for f in flights:
+        counts[f] = counts.get(f, 0) + 1
+    seen, ids = {}, []
+    for f in flights:
+        seen[f] = seen.get(f, 0) + 1
+        ids.append(f if counts[f] == 1 else f"{f}:{seen[f] - 1}")
+    steps = [dt for piece in pieces for dt in piece["steps"]]
+    gaps = [g for piece in pieces for g in piece["gaps"]]
+    short = [s for piece in pieces for s in piece["short"]]
+    reading = {"files": len(pieces), "flights": sum(p["flights"] for p in pieces),
+               "rows": sum(p["rows"] for p in pieces),
+               "rows_used": int(sum(len(s[1]) for s in segments)),
+               "outside_condition": sum(p["outside_condition"] for p in pieces),
+               "gaps": len(gaps), "first_gaps": gaps[:5], "segments": len(segments),
+               "short_segments": len(short), "short_rows": int(sum(s["samples"] for s in short)),
+               "rate_hz": [round(1 / max(steps), 3), round(1 / min(steps), 3)] if steps else None,
+               "jitter": max(p["jitter"] for p in pieces)}
+    if len(segments) < 2 and len(segments[0][1]) < 2 * MIN_SAMPLES:
+        raise ReachsafeError(f"{source}: a single short trajectory cannot be split into fit and held-out data; "
                              "at least 2 are needed")
-    return FlightLog(tuple(ids), tuple(t_list), tuple(x_list), tuple(u_list), float(np.mean(steps)),
-                     tuple(state_names), tuple(control_names))
+    return FlightLog(tuple(ids), tuple(s[2] for s in segments), tuple(s[3] for s in segments),
+                     tuple(s[4] for s in segments), float(np.median(steps)), tuple(model.states),
+                     tuple(model.controls), flights=tuple(flights), reading=reading)

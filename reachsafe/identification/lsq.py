@@ -8,6 +8,10 @@ x0 blocks are eliminated by their Schur complements and only a (len(q) x len(q))
 import numpy as np
 
 MAX_ITERATIONS = 30
+STALL = (3, 3e-5)
+"""A fit stops when its last 3 steps together lowered the cost by less than this relative amount: it is
+crawling along a flat valley (the shape parameters of an effect at zero size), gaining less than a BIC unit
+on logs of 10^4 or more residuals."""
 
 
 def levenberg_marquardt(cost, linearised, q, x0, lo, hi, iterations: int = MAX_ITERATIONS):
@@ -18,6 +22,7 @@ def levenberg_marquardt(cost, linearised, q, x0, lo, hi, iterations: int = MAX_I
     At most ``iterations`` steps. Returns ``(q, x0, cost)``."""
     nq, n_x = len(q), x0.shape[1]
     value, damping = cost(q, x0), 1e-3
+    history = [value]
     for _ in range(iterations):
         r, jq, jx = linearised(q, x0)
         jq = jq[:, :, :nq]
@@ -43,6 +48,8 @@ def levenberg_marquardt(cost, linearised, q, x0, lo, hi, iterations: int = MAX_I
                 return q, x0, value
         converged = value - new < 1e-8 * value
         q, x0, value, damping = q_new, x_new, new, max(damping / 10, 1e-9)
-        if converged:
+        history.append(value)
+        stalled = len(history) > STALL[0] and history[-1 - STALL[0]] - value < STALL[1] * value
+        if converged or stalled:
             break
     return q, x0, value

@@ -1,25 +1,33 @@
-"""Which effects the data need: stepwise BIC selection with backward checks, and bootstrap intervals.
+"""Which effects the data need: stepwise BIC selection with backward checks and swap moves, intervals, and
+what the data cannot tell apart.
 
 Each named effect needs a BIC drop of at least ``BIC_THRESHOLD`` and a residual reduction of at least
-``MIN_REDUCTION``, and every fit that names effects must be physically plausible (``Effect.implausible``: no
-coefficient outside the range its physics allows, none at a bound of its search range). A candidate that
-would pass the evidence tests but not plausibility is not named: it is *rejected*, evidence of structure the
-catalog's forms do not have (the report then calls the data unexplained). When the best candidate of a step
-is implausible and clearly better (by ``BIC_THRESHOLD``) than the best plausible one, selection stops there:
-a plausible runner-up would only stand in for structure it does not have.
+``MIN_REDUCTION``. Fits are constrained to each effect's physical range (``Effect.fit_bounds``: a drag
+cannot go negative to make room for another effect), and a fit at a bound of its search range inside that
+range is not named (``Effect.implausible``). Selection does not depend on its path: forward steps add the
+best candidate, backward checks drop what is no longer needed, and swap moves replace a named effect by
+another where that fits better; every set of effects is visited once. A candidate that the data ask for
+only outside its physical range (an unconstrained fit, after selection) is *rejected*: evidence of structure
+the catalog's forms do not have (the report then calls the data unexplained).
 
 No catalog form matches real physics exactly, and the mismatch of one effect's form can look like another
 effect (a ground effect of another shape makes a thrust-gain error appear). So every named effect must also
 be needed when the other named effects take their flexible ``shape`` (``Effect.shape``, a smooth basis on top
-of their form): one that is not only soaks up a shape mismatch, and is reported under ``shape_only``.
+of their form): one that is not only soaks up a shape mismatch, and is reported under ``shape_only``. An
+effect whose 95 % interval contains its null value (``Effect.null``) is not resolved by the data and is not
+named (``unresolved``). Where replacing a named effect by another changes the BIC by less than
+``CONFOUNDED_BIC``, or the estimates of two named effects are correlated by ``CONFOUNDED_CORRELATION`` or
+more (a thrust-gain error and a bias near hover), the data cannot tell them apart: both are reported
+together as ``confounded``, with the excitation that would separate them, and neither is named (the extended
+model keeps what was selected: its predictions are as good).
 """
 
 import concurrent.futures
+import dataclasses
 
 import numpy as np
 
-from reachsafe.identification.identify import Fit, Identifier, TrajectoryData
-
+from reachsafe.identification.identify import CONFOUNDED_CORRELATION, Fit, Identifier, TrajectoryData
 BIC_THRESHOLD = 10.0
 """Minimum BIC drop to name an effect ("very strong" evidence on the Kass-Raftery scale)."""
 MIN_REDUCTION = 0.02
@@ -28,7 +36,10 @@ BIC alone names effects of negligible size that absorb the shape mismatch of an 
 catalog form never matches the true physics exactly); this floor keeps the report to effects that matter."""
 
 
-SCREEN_STEPS = 1
+CONFOUNDED_BIC = 6.0
+"""BIC units within which two explanations count as indistinguishable ("strong" evidence on the Kass-Raftery
+scale is needed to prefer one)."""
+SCREEN_STEPS = 2
 """Levenberg-Marquardt steps of the screen that ranks the candidates of a selection step."""
 THREADS = 2
 """Fits run at once in a selection step (one per core of a small machine; the result does not depend on it)."""
@@ -45,8 +56,10 @@ def needed(richer: Fit, poorer: Fit) -> bool:
 def implausible(identifier: Identifier, fit: Fit) -> str | None:
     """Why ``fit`` names an effect that cannot be what the data show (see ``Effect.implausible``), or None."""
     for name in fit.active:
-        effect = identifier.effects[identifier.index(name)]
-        reason = effect.implausible(list(identifier.coefficients(fit, name).values()))
+        i = identifier.index(name)
+        effect = identifier.effects[i]
+        values = fit.theta[identifier.slices[i]][:len(effect.params)]
+        reason = effect.implausible(list(values), identifier._form_index(fit.theta, i))
         if reason is not None:
             return f"{name}: {reason}"
     return None
@@ -54,14 +67,22 @@ def implausible(identifier: Identifier, fit: Fit) -> str | None:
 
 def extensions_of(identifier: Identifier, data: TrajectoryData, sigma, current: Fit, options):
     """Fits of ``current`` with each of ``options`` added: all screened by ``SCREEN_STEPS`` steps from the
-    current fit, the ``SCREENED`` best then fitted to convergence. Returns (full fits by name, fits made)."""
+    current fit, the ``SCREENED`` best then fitted to convergence. Returns (full fits by name, fits made,
+    screened fits by name)."""
+    return _screened(identifier, data, sigma, {name: (current.active + (name,), current) for name in options})
+
+
+def _screened(identifier: Identifier, data: TrajectoryData, sigma, moves: dict):
+    """Fits of ``moves`` (key -> (active effects, warm fit)): all screened, the ``SCREENED`` best converged.
+    Returns (converged fits by key, fits made, screened fits by key)."""
     with concurrent.futures.ThreadPoolExecutor(THREADS) as pool:  # XLA runs without the GIL: two fits at once
-        screened = dict(zip(options, pool.map(lambda name: identifier.fit(
-            data, sigma, current.active + (name,), warm=current, iterations=SCREEN_STEPS), options)))
-        best = sorted(screened, key=lambda name: screened[name].bic)[:SCREENED]
-        fits = dict(zip(best, pool.map(lambda name: identifier.fit(
-            data, sigma, current.active + (name,), warm=current, screen=SCREEN_STEPS), best)))
-    return fits, len(screened) + len(fits)
+        screened = dict(zip(moves, pool.map(lambda key: identifier.fit(
+            data, sigma, moves[key][0], warm=moves[key][1], iterations=SCREEN_STEPS), moves)))
+    with concurrent.futures.ThreadPoolExecutor(THREADS) as pool:
+        best = sorted(screened, key=lambda key: screened[key].bic)[:SCREENED]
+        fits = dict(zip(best, pool.map(lambda key: identifier.fit(
+            data, sigma, moves[key][0], warm=moves[key][1], screen=SCREEN_STEPS), best)))
+    return fits, len(screened) + len(fits), screened
 
 
 def needed_beyond_shapes(identifier: Identifier, data: TrajectoryData, sigma, active, name: str, warm: Fit,
@@ -76,17 +97,47 @@ def needed_beyond_shapes(identifier: Identifier, data: TrajectoryData, sigma, ac
     return needed(with_it, flexible), flexible, with_it, made
 
 
-def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None = None):
-    """Stepwise BIC selection among plausible fits. Returns (final fit, evidence per named effect, fits tried,
-    rejected candidates: name -> {reason, coefficients, bic_drop, residual_reduction}, shape-only effects:
-    name -> {shapes, bic_drop, residual_reduction} measured against the flexible fit). ``base``: the fit without
-    effects, if already made."""
+@dataclasses.dataclass(frozen=True)
+class Selection:
+    """What selection found: the final ``fit``; per named effect its ``evidence`` (BIC rise and residual rise
+    when it is removed) and 95 % ``intervals``; ``tried`` fits; ``rejected`` (name -> reason, coefficients,
+    bic_drop, residual_reduction), ``shape_only`` (name -> shapes, bic_drop, residual_reduction) and
+    ``unresolved`` (name -> reason, coefficients) candidates; ``confounded`` groups (effects, their fits'
+    coefficients, bic_difference, separate_by); ``named``: the effects the report names (the fit's active ones
+    less the confounded)."""
+
+    fit: Fit
+    evidence: dict
+    intervals: dict
+    tried: int
+    rejected: dict
+    shape_only: dict
+    unresolved: dict
+    confounded: list
+
+    @property
+    def named(self) -> tuple:
+        hidden = {name for group in self.confounded for name in group["effects"]}
+        return tuple(name for name in self.fit.active if name not in hidden)
+
+
+def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None = None,
+           intervals=None) -> Selection:
+    """Select the effects the data need (module docstring). ``base``: the fit without effects, if already made;
+    ``intervals(fit) -> {name: {param: [lo, hi]}}``: 95 % intervals (default: ``sandwich``)."""
+    intervals_given = intervals
+    interval_of, memo = intervals or (lambda fit: sandwich(identifier, data, sigma, fit)), {}
+
+    def intervals(fit: Fit) -> dict:
+        key = (frozenset(fit.active), fit.rss)
+        if key not in memo:
+            memo[key] = interval_of(fit)
+        return memo[key]
     current = identifier.fit(data, sigma) if base is None else base
-    tried, extensions, refits = 1, (None, {}), {}
+    tried, refits, visited = 1, {}, {frozenset()}
 
     def without(fit: Fit, name: str) -> Fit:
-        """``fit`` refitted without ``name`` (made once per set of effects: the backward check and the
-        evidence ask for the same refits)."""
+        """``fit`` refitted without ``name`` (made once per set of effects)."""
         nonlocal tried
         active = tuple(a for a in fit.active if a != name)
         key = frozenset(active)
@@ -95,26 +146,66 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
             tried += 1
         return refits[key]
 
+    def better(fits) -> Fit | None:
+        plausible = [f for f in fits if implausible(identifier, f) is None and frozenset(f.active) not in visited]
+        return min(plausible, key=lambda f: f.bic) if plausible else None
+
+    swaps_of, extended = {}, {}
+
+    def extend(fit: Fit):
+        """``extensions_of`` ``fit`` by every candidate it lacks (made once per set of effects)."""
+        nonlocal tried
+        key = frozenset(fit.active)
+        if key not in extended:
+            options = [name for name in identifier.candidates if name not in fit.active]
+            extended[key] = extensions_of(identifier, data, sigma, fit, options) if options else ({}, 0, {})
+            tried += extended[key][1]
+        return extended[key][0], extended[key][2]
+
+    def swaps(fit: Fit) -> dict:
+        """Fits with one named effect replaced by one candidate not named: (out, in) -> fit (a set whose
+        extensions were already made, e.g. on the forward path, gives them without new fits)."""
+        nonlocal tried
+        key = frozenset(fit.active)
+        if key not in swaps_of:
+            moves, found = {}, {}
+            for out in fit.active:
+                poorer = without(fit, out)
+                if frozenset(poorer.active) in extended:
+                    found.update({(out, name): f for name, f in extended[frozenset(poorer.active)][0].items()
+                                  if name not in fit.active})
+                    continue
+                for name in identifier.candidates:
+                    if name not in fit.active:
+                        moves[(out, name)] = (poorer.active + (name,), poorer)
+            fits, made, _ = _screened(identifier, data, sigma, moves) if moves else ({}, 0, {})
+            swaps_of[key] = {**found, **fits}
+            tried += made
+        return swaps_of[key]
+
     while True:
         options = [name for name in identifier.candidates if name not in current.active]
-        if not options:
-            break
-        by_name, made = extensions_of(identifier, data, sigma, current, options)
-        tried += made
-        extensions = (current, by_name)
-        fits = list(by_name.values())
-        plausible = [f for f in fits if implausible(identifier, f) is None]
-        best = min(plausible, key=lambda f: f.bic) if plausible else None
-        if best is None or not needed(best, current):
-            break
-        if min(f.bic for f in fits) < best.bic - BIC_THRESHOLD:
-            break  # the best explanation is implausible: the runner-up would only stand in for it
-        current = best
-        for name in current.active[:-1]:
-            poorer = without(current, name)
-            if not needed(current, poorer) and implausible(identifier, poorer) is None:
-                current = poorer
-    shape_only = {}
+        by_name, screened = extend(current)
+        best = better(by_name.values())
+        pinned = [name for name in options if _pinned(identifier, screened[name], name)]
+        if best is not None and needed(best, current) and _wants_unphysical(identifier, data, sigma, current, pinned,
+                                                                            best):
+            break  # the data ask for a new effect with an unphysical sign: a plausible one would only stand in
+        if best is not None and needed(best, current):
+            current = best
+            visited.add(frozenset(current.active))
+            for name in current.active[:-1]:
+                poorer = without(current, name)
+                if not needed(current, poorer) and implausible(identifier, poorer) is None:
+                    current = poorer
+            continue
+        swap = better(swaps(current).values()) if current.active else None
+        if swap is not None and swap.bic < current.bic:
+            current = swap
+            visited.add(frozenset(current.active))
+            continue
+        break
+    shape_only, unresolved, lost = {}, {}, {}
     while True:  # the evidence of every named effect, from refits without it; an effect that fails is dropped
         evidence, weakest = {}, None
         for name in current.active:
@@ -134,23 +225,114 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
             if weak and implausible(identifier, poorer) is None and (
                     weakest is None or evidence[name]["bic_drop"] < weakest[1]):
                 weakest = (poorer, evidence[name]["bic_drop"])
+        found = null_intervals(identifier, data, sigma, current) if current.active and weakest is None else {}
+        for name in current.active if weakest is None else ():
+            reason = identifier.effects[identifier.index(name)].through_null(found[name])
+            if reason is not None and (weakest is None or evidence[name]["bic_drop"] < weakest[1]):
+                weakest = (without(current, name), evidence[name]["bic_drop"])
+                unresolved[name] = {"reason": reason, "coefficients": identifier.coefficients(current, name)}
         if weakest is None:
             break
+        dropped = [name for name in current.active if name not in weakest[0].active][0]
+        partner = _confounded_with(identifier, data, sigma, current, dropped)
+        if partner is not None:  # dropped because another effect stands in for it: the data fix only their sum
+            lost[dropped] = (partner, current)
         current = weakest[0]
     shape_only = {name: v for name, v in shape_only.items() if name not in current.active}
-    # what the data still ask for beyond the named effects, but only in an implausible form
-    rejected = {}
-    remaining = [name for name in identifier.candidates if name not in current.active and name not in shape_only]
-    if extensions[0] is current:
-        fits = extensions[1]
-    else:
-        fits, made = extensions_of(identifier, data, sigma, current, remaining) if remaining else ({}, 0)
-        tried += made
-    flexible = None
-    for name, f in fits.items():
-        if name not in remaining:
+    unresolved = {name: v for name, v in unresolved.items() if name not in current.active}
+    confounded, catalog = [], {e.name: e for e in identifier.effects}
+
+    def group(effects, reason, coefficients, selected):
+        confounded.append({"effects": list(effects), "reason": reason, "coefficients": coefficients,
+                           "separate_by": "; ".join(f"{n}: {catalog[n].excitation}" for n in effects
+                                                    if catalog[n].excitation), "selected": list(selected)})
+    if len(current.active) > 1:  # named effects whose estimates the data cannot separate
+        for (a, b), rho in correlations(identifier, data, sigma, current).items():
+            ea, eb = a.split(".")[0], b.split(".")[0]
+            taken = {n for g in confounded for n in g["effects"]}
+            if ea != eb and abs(rho) >= CONFOUNDED_CORRELATION and ea not in taken and eb not in taken:
+                group((ea, eb), f"their estimates are correlated {rho:+.4f}: the data fix one combination of "
+                      f"{a} and {b}, not each", {n: identifier.coefficients(current, n) for n in (ea, eb)}, (ea, eb))
+    for name, (partner, joint) in lost.items():
+        taken = {n for g in confounded for n in g["effects"]}
+        if partner in current.active and name not in current.active and partner not in taken and name not in taken:
+            rho = _confounded_with(identifier, data, sigma, joint, name, value=True)
+            group((partner, name), f"fitted together their estimates are correlated {rho:+.4f}, and {name} was "
+                  f"dropped while {partner} stands in for it", {partner: identifier.coefficients(current, partner),
+                                                               name: identifier.coefficients(joint, name)}, (partner,))
+    for (out, name), f in sorted(swaps(current).items(), key=lambda item: item[1].bic) if current.active else ():
+        taken = {n for g in confounded for n in g["effects"]}
+        if out in taken or name in taken or implausible(identifier, f) is not None:
             continue
-        reason = implausible(identifier, f)
+        if f.bic - current.bic < CONFOUNDED_BIC and needed(f, without(current, out)):
+            group((out, name), f"replacing {out} by {name} changes the BIC by only {f.bic - current.bic:.1f}",
+                  {out: identifier.coefficients(current, out), name: identifier.coefficients(f, name)}, (out,))
+    shape_only = {n: v for n, v in shape_only.items() if n not in {m for g in confounded for m in g["effects"]}}
+    _, screened = extend(current)
+    pinned = [name for name, f in screened.items() if _pinned(identifier, f, name) and name not in shape_only]
+    rejected, made = _rejected(identifier, data, sigma, current, pinned)
+    tried += made
+    final = intervals(current) if current.active else {}
+    if intervals_given is None:  # sandwich: an effect's size conditional on its shape
+        for name, values in (null_intervals(identifier, data, sigma, current) if current.active else {}).items():
+            final[name] = {**final[name], **values}
+    return Selection(current, evidence, final, tried, rejected, shape_only, unresolved, confounded)
+
+
+def _confounded_with(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit, name: str, value: bool = False):
+    """The effect of ``fit`` (other than ``name``) whose estimates are correlated with ``name``'s by
+    ``CONFOUNDED_CORRELATION`` or more, or None (with ``value``: that correlation)."""
+    best = (None, 0.0)
+    for (a, b), rho in correlations(identifier, data, sigma, fit).items():
+        ea, eb = a.split(".")[0], b.split(".")[0]
+        if name in (ea, eb) and ea != eb and abs(rho) >= CONFOUNDED_CORRELATION and abs(rho) > abs(best[1]):
+            best = (eb if ea == name else ea, rho)
+    return best[1] if value else best[0]
+
+
+def _pinned(identifier: Identifier, fit: Fit, name: str) -> bool:
+    """Does effect ``name`` sit at a finite bound of its physical range in ``fit`` (the data push it out)?"""
+    i = identifier.index(name)
+    effect = identifier.effects[i]
+    values = fit.theta[identifier.slices[i]]
+    bounds = effect.fit_bounds(identifier.constrained)
+    for j in effect.used(identifier._form_index(fit.theta, i)):
+        lo, hi = bounds[j]
+        physical = effect.physical[j] if effect.physical is not None else (-np.inf, np.inf)
+        near = 1e-3 * (hi - lo)
+        if (lo == physical[0] and values[j] - lo <= near) or (hi == physical[1] and hi - values[j] <= near):
+            return True
+    return False
+
+
+def _wants_unphysical(identifier: Identifier, data: TrajectoryData, sigma, current: Fit, options, best: Fit) -> bool:
+    """True iff, fitted over its whole search range, some new effect of ``options`` (those whose physical fit is
+    pinned at a bound of their physical range) is clearly better (by ``BIC_THRESHOLD``) than the best physical
+    step ``best`` and is itself outside its physical range. (Only the new effect counts:
+    a joint fit that would push an effect already named out of its range is what the constraints are for.)"""
+    if not options:
+        return False
+    wide = identifier.unconstrained()
+    fits, _, _ = extensions_of(wide, data, sigma, current, options)
+    for name, f in fits.items():
+        i = wide.index(name)
+        effect = wide.effects[i]
+        values = f.theta[wide.slices[i]][:len(effect.params)]
+        if f.bic < best.bic - BIC_THRESHOLD and effect.implausible(list(values), wide._form_index(f.theta, i)):
+            return True
+    return False
+
+
+def _rejected(identifier: Identifier, data: TrajectoryData, sigma, current: Fit, remaining):
+    """What the data still ask for beyond the named effects, but only outside its physical range: fits over the
+    whole search range of the ``remaining`` candidates (those whose physical fit is pinned at a bound of its
+    range: any other has the same optimum inside it). Returns (rejected: name -> reason, coefficients,
+    bic_drop, residual_reduction; fits made)."""
+    wide = identifier.unconstrained()
+    fits, tried, _ = extensions_of(wide, data, sigma, current, remaining) if remaining else ({}, 0, {})
+    rejected, flexible = {}, None
+    for name, f in fits.items():
+        reason = implausible(wide, f)
         if reason is None or not needed(f, current):
             continue
         if identifier.shapes(current.active):  # missing structure only if the flexible shapes leave it
@@ -159,25 +341,15 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
             tried += made
             if not still:
                 continue
-        rejected[name] = {"reason": reason, "coefficients": identifier.coefficients(f, name),
+        rejected[name] = {"reason": reason, "coefficients": wide.coefficients(f, name),
                           "bic_drop": current.bic - f.bic, "residual_reduction": 1.0 - f.rss / current.rss}
-    return current, evidence, tried, rejected, shape_only
+    return rejected, tried
 
 
 def sandwich(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit) -> dict:
-    """95 % intervals of the named coefficients from the cluster-robust sandwich covariance at the fit, one
-    Jacobian: A^-1 (sum_i s_i s_i^T) A^-1 with the trajectories as clusters, each trajectory's initial state
-    profiled out (its Schur complement), so correlated residuals within a flight and noise levels that
-    differ from the estimate do not make the interval too narrow. Normal quantiles (+-1.96 sigma)."""
-    r, jq, jx = identifier.jacobian(data, sigma, fit)
-    coupling = np.linalg.pinv(np.einsum("nmi,nmj->nij", jx, jx)) @ np.einsum("nmi,nmj->nij", jx, jq)
-    profiled = jq - np.einsum("nmi,nij->nmj", jx, coupling)
-    A = np.einsum("nmi,nmj->ij", profiled, profiled)
-    scores = np.einsum("nmi,nm->ni", profiled, r)
-    n = len(scores)
-    A_inv = np.linalg.pinv(A)
-    covariance = A_inv @ (scores.T @ scores) @ A_inv * n / max(n - 1, 1)
-    half = 1.96 * np.sqrt(np.maximum(np.diag(covariance), 0.0))
+    """95 % intervals of the named coefficients from the sandwich ``covariance``, normal quantiles (+-1.96
+    sigma)."""
+    half = 1.96 * np.sqrt(np.maximum(np.diag(identifier.covariance(data, sigma, fit)), 0.0))
     intervals, j = {}, 0
     for name in fit.active:
         intervals[name] = {}
@@ -185,6 +357,36 @@ def sandwich(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit) -> d
             intervals[name][p] = [value - half[j], value + half[j]]
             j += 1
     return intervals
+
+
+def null_intervals(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit) -> dict:
+    """95 % sandwich intervals of the parameters that have a null value (``Effect.null``), conditional on the
+    shape parameters of their effects (a ground effect's h and p): the question is whether the effect's size is
+    resolved at the shape the data chose; a Wald interval over a poorly determined shape is not an answer to
+    it. Returns {name: {param: [lo, hi]}} for those parameters."""
+    keep, names = [], []
+    for name in fit.active:
+        effect = identifier.effects[identifier.index(name)]
+        for p in identifier.coefficients(fit, name):
+            null = dict(zip(effect.params, effect.null or (None,) * len(effect.params)))[p]
+            if null is not None or effect.null is None:
+                keep.append(len(names))
+            names.append((name, p))
+    half = 1.96 * np.sqrt(np.maximum(np.diag(identifier.covariance(data, sigma, fit, keep)), 0.0))
+    out = {name: {} for name in fit.active}
+    for h, j in zip(half, keep):
+        name, p = names[j]
+        value = identifier.coefficients(fit, name)[p]
+        out[name][p] = [value - h, value + h]
+    return out
+
+
+def correlations(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit) -> dict:
+    """Correlations of the fitted coefficients from the sandwich covariance: ("effect.param", "effect.param")
+    -> rho, for every pair."""
+    rho = identifier.correlation(data, sigma, fit)
+    names = [f"{name}.{p}" for name in fit.active for p in identifier.coefficients(fit, name)]
+    return {(names[i], names[j]): float(rho[i, j]) for i in range(len(names)) for j in range(i + 1, len(names))}
 
 
 def bootstrap(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit, n_boot: int, seed: int) -> dict:
@@ -197,6 +399,5 @@ def bootstrap(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit, n_b
         refit = identifier.fit(data.pick(pick), sigma, fit.active, warm=warm)
         for name in fit.active:
             draws[name].append(list(identifier.coefficients(refit, name).values()))
-    params = {e.name: e.params for e in identifier.effects}
     return {name: {p: [float(np.percentile(np.array(v)[:, j], 2.5)), float(np.percentile(np.array(v)[:, j], 97.5))]
-                   for j, p in enumerate(params[name])} for name, v in draws.items()}
+                   for j, p in enumerate(identifier.coefficients(fit, name))} for name, v in draws.items()}

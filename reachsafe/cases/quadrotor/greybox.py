@@ -22,7 +22,7 @@ import dataclasses
 import jax.numpy as jnp
 
 from reachsafe.errors import ReachsafeError, check_finite
-from reachsafe.identification.greybox import Effect, GreyBoxModel
+from reachsafe.identification.greybox import Effect, GreyBoxModel, switched
 from reachsafe.registry import Registry
 
 INF = float("inf")
@@ -71,8 +71,9 @@ class VerticalFlight(GreyBoxModel):
         a = self.k * thrust + self.g
         for e, sl, on in zip(effects, slices, active):
             if not e.hidden:
-                a = a + on * e.term(theta[sl], z, v, thrust, t, self.k)
-        return jnp.stack([v, a, jnp.where(lag_on, lag_rate(w, u[0], tau, form), 0.0)])
+                a = a + switched(on, lambda e=e, sl=sl: e.term(theta[sl], z, v, thrust, t, self.k), a)
+        rate = switched(lag_on, lambda: lag_rate(w, u[0], tau, form), w) if lag else jnp.zeros_like(w)
+        return jnp.stack([v, a, rate])
 
     def hidden_start(self, u0):
         """The log starts with the thrust settled on the first command: w = u."""
@@ -110,33 +111,42 @@ DECAY_SHAPE = _shape("thrust_decay", ("r2", "r3"), "k u (r2 (t/3)^2 + r3 (t/3)^3
                      lambda p, z, vz, thrust, t, k: k * thrust * (p[0] * (t / 3) ** 2 + p[1] * (t / 3) ** 3))
 
 for _effect in (
-    Effect("thrust_gain", ("delta_k",), ((0.0,),), ((-20.0, 20.0),), ("m/s^2",),
-           lambda p, z, vz, thrust, t, k: p[0] * thrust,
-           "the thrust gain k is wrong: true gain k + delta_k", physical=((-INF, INF),)),
+    Effect("thrust_gain", ("delta_k", "offset"), ((0.0, 0.0),), ((-20.0, 20.0), (-0.5, 0.5)), ("m/s^2", "1"),
+           lambda p, z, vz, thrust, t, k: p[0] * thrust + jnp.where(p[2] > 0.5, k * p[1], 0.0),
+           "the thrust map is wrong: true gain k + delta_k (linear), or a thrust curve with an offset, "
+           "k (u + offset) + delta_k u (offset: what a motor's thrust ~ omega^2 with omega affine in the "
+           "command gives near its operating range)", physical=((-INF, INF), (-INF, INF)), null=(0.0, None),
+           forms=("linear", "offset"), form_params=(("delta_k",), ("delta_k", "offset")),
+           excitation="thrust commands over a wider range (a gain error grows with u)"),
     Effect("gravity_bias", ("b",), ((0.0,),), ((-5.0, 5.0),), ("m/s^2",),
            lambda p, z, vz, thrust, t, k: p[0] + 0.0 * z,
-           "a constant acceleration offset (mass or gravity error, a trim bias)", physical=((-INF, INF),)),
+           "a constant acceleration offset (mass or gravity error, a trim bias)", physical=((-INF, INF),),
+           null=(0.0,), excitation="thrust commands over a wider range (a bias does not change with u)"),
     Effect("linear_drag", ("c",), ((0.0,),), ((-5.0, 5.0),), ("1/s",),
            lambda p, z, vz, thrust, t, k: _drag(p, vz, thrust),
            "drag proportional to v_z: acceleration -c v_z (constant), or the rotors' H-force -c sqrt(u) v_z "
            "proportional to rotor speed (rotor_drag, c at full rotor speed)", physical=((0.0, INF),),
-           forms=("constant", "rotor_drag"), shape=DRAG_SHAPE),
+           forms=("constant", "rotor_drag"), shape=DRAG_SHAPE, null=(0.0,),
+           excitation="fast climbs and descents at several thrust levels"),
     Effect("quadratic_drag", ("c",), ((0.0,),), ((-2.0, 2.0),), ("1/m",),
            lambda p, z, vz, thrust, t, k: -p[0] * vz * jnp.abs(vz),
-           "aerodynamic drag: acceleration -c v_z |v_z|", physical=((0.0, INF),)),
+           "aerodynamic drag: acceleration -c v_z |v_z|", physical=((0.0, INF),), null=(0.0,),
+           excitation="fast climbs and descents (quadratic drag grows with v_z^2)"),
     # p = 80 is the exponential limit of the power law within the search: reaching it is a shape, not a cut-off
     Effect("ground_effect", ("a", "h", "p"), ((0.0, 0.05, 2.0), (0.0, 2.0, 20.0)),
            ((-2.0, 2.0), (0.01, 10.0), (1.0, 80.0)), ("1", "m", "1"),
            lambda p, z, vz, thrust, t, k: p[0] * k * thrust * (1.0 + jnp.maximum(z, 0.0) / p[1]) ** -p[2],
            "extra thrust near the floor: k u a (1 + z / h)^-p (p = 2: the inverse-square decay of rotor theory, "
-           "large p: an exponential decay)", physical=((0.0, INF), (0.0, INF), (1.0, 80.0)), shape=GROUND_SHAPE),
+           "large p: an exponential decay)", physical=((0.0, INF), (0.0, INF), (1.0, 80.0)), shape=GROUND_SHAPE,
+           null=(0.0, None, None), excitation="hover at several heights below one rotor diameter"),
     Effect("actuator_lag", ("tau",), ((0.03,), (0.1,)), ((0.005, 0.5),), ("s",), None,
            "the thrust follows the command through a first-order lag of time constant tau, on the command "
            "(command) or on rotor speed with thrust ~ omega^2 (rotor_speed)", hidden=True,
-           physical=((0.0, INF),), forms=("command", "rotor_speed")),
+           physical=((0.0, INF),), forms=("command", "rotor_speed"), null=(0.0,),
+           excitation="fast command steps"),
     Effect("thrust_decay", ("rate",), ((0.0,),), ((-1.0, 1.0),), ("1/s",),
            lambda p, z, vz, thrust, t, k: -p[0] * k * thrust * t,
            "the thrust gain drifts during a flight (battery sag): k (1 - rate t)", physical=((0.0, INF),),
-           shape=DECAY_SHAPE),
+           shape=DECAY_SHAPE, null=(0.0,), excitation="longer flights at a steady command"),
 ):
     register_effect(_effect)

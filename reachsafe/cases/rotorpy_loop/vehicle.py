@@ -144,3 +144,92 @@ def record_flights(params: str = "crazyflie", *, n_flights: int = 40, duration: 
         xs.append(x_log)
         us.append(u_log[:, None])
     return FlightLog(tuple(ids), tuple(ts), tuple(xs), tuple(us), DT, ("z", "vz"), ("u",))
+
+
+@dataclasses.dataclass(frozen=True)
+class Protocol:
+    """How flight logs are recorded: the experiment design and the logger, for logs on protocols that
+    identification was not written on.
+
+    Attributes:
+        flights, duration: number of flights and seconds each.
+        rate: logger and controller rate [Hz]; ``jitter``: relative clock jitter (each step uniform within
+            +-jitter of 1 / rate, passed to RotorPy as the step); ``drop``: probability that the logger loses a
+            sample (the vehicle flies on; the log has a gap).
+        excitation: amplitude of the random piecewise-constant command excitation, as a fraction of the hover
+            command, changed every ``excitation_period`` s.
+        kp, kd: PD gains of the altitude controller, u = hover (1 + kp (z_ref - z) - kd v_z) + excitation, on
+            the noisy measured state; the set point changes every ``setpoint_every`` s (a range) within
+            ``setpoints`` [m].
+        settled: True: the rotors start settled on the first command; False: at hover speed whatever the first
+            command (a log that starts mid-flight).
+        noise: std of the white noise on z [m] and v_z [m/s].
+    """
+
+    flights: int = 12
+    duration: float = 2.0
+    rate: float = 100.0
+    jitter: float = 0.0
+    drop: float = 0.0
+    excitation: float = 0.25
+    excitation_period: float = 0.1
+    kp: float = 0.6
+    kd: float = 0.4
+    setpoint_every: tuple = (0.4, 1.0)
+    setpoints: tuple = (0.5, 2.5)
+    settled: bool = True
+    noise: tuple = (0.003, 0.02)
+
+
+def record(params: str, protocol: Protocol, seed: int = 0) -> dict:
+    """Long-format log columns (``trajectory``, ``t`` as logged, ``z``, ``vz``, ``u`` as commanded, clipped to
+    [0, 1]) of RotorPy's vehicle flown under ``protocol``: read them with
+    ``reachsafe.identification.from_columns`` as any logger's output."""
+    from rotorpy.vehicles.multirotor import Multirotor
+    system = RotorPyVertical(params)
+    vehicle = Multirotor(quad_params(params), control_abstraction="cmd_motor_speeds", aero=True)
+    c, p = system.constants, protocol
+    rng = np.random.default_rng(seed)
+    steps = int(round(p.duration * p.rate))
+    rows = {"trajectory": [], "t": [], "z": [], "vz": [], "u": []}
+    for flight in range(p.flights):
+        state = system.start(vehicle, rng.uniform(*p.setpoints), 0.0)
+        target, next_target, next_excitation = rng.uniform(*p.setpoints), rng.uniform(*p.setpoint_every), 0.0
+        excitation, t, first = 0.0, 0.0, True
+        for _ in range(steps):
+            if t >= next_target:
+                target, next_target = rng.uniform(*p.setpoints), t + rng.uniform(*p.setpoint_every)
+            if t >= next_excitation - 1e-12:
+                excitation, next_excitation = rng.uniform(-1, 1) * p.excitation * c.hover, t + p.excitation_period
+            z = state["x"][2] + p.noise[0] * rng.standard_normal()
+            v = state["v"][2] + p.noise[1] * rng.standard_normal()
+            u = float(np.clip(c.hover * (1 + p.kp * (target - z) - p.kd * v) + excitation, 0.0, 1.0))
+            if rng.uniform() >= p.drop:
+                for key, value in zip(rows, (flight, t, z, v, u)):
+                    rows[key].append(value)
+            if first and p.settled:
+                state = system.start(vehicle, state["x"][2], state["v"][2], u)
+            first = False
+            dt = (1 + p.jitter * rng.uniform(-1, 1)) / p.rate
+            command = vehicle.rotor_speed_max * np.sqrt(u)
+            state = vehicle.step(state, {"cmd_motor_speeds": np.full(vehicle.num_rotors, command)}, dt)
+            t += dt
+    return {key: np.asarray(values, float) for key, values in rows.items()}
+
+
+def draw_protocol(rng, samples: int = 4000) -> Protocol:
+    """A recording protocol drawn at random over what real logs show (for tests and experiments on protocols
+    nobody tuned on): excitation 5-50 % of hover, PD gains, set points changed every 0.3-3 s, flights of 3-120 s
+    (shortened to fit ``samples`` logged samples in all, at least two flights), half of them starting
+    mid-flight with the rotors not settled, clock jitter up to 2 %, up to 1 % of samples lost by the logger,
+    50-500 Hz (log-uniform)."""
+    rate = float(np.exp(rng.uniform(np.log(50.0), np.log(500.0))))
+    seconds = samples / rate
+    duration = float(min(rng.uniform(3.0, 120.0), max(3.0, seconds / 2)))
+    return Protocol(flights=max(2, int(round(seconds / duration))), duration=duration, rate=rate,
+                    jitter=float(rng.uniform(0.0, 0.02)), drop=float(rng.choice([0.0, rng.uniform(0.0, 0.01)])),
+                    excitation=float(rng.uniform(0.05, 0.5)), excitation_period=float(rng.uniform(0.05, 0.3)),
+                    kp=float(rng.uniform(0.3, 1.2)), kd=float(rng.uniform(0.2, 0.8)),
+                    setpoint_every=(float(rng.uniform(0.3, 1.0)), float(rng.uniform(1.0, 3.0))),
+                    settled=bool(rng.uniform() < 0.5), noise=(float(rng.uniform(0.001, 0.005)),
+                                                             float(rng.uniform(0.01, 0.03))))

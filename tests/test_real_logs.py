@@ -1,0 +1,139 @@
+"""Logs as vehicles record them (issue 16): jittered clocks, gaps, row conditions, controls in physical units,
+any rate, flights that start mid-manoeuvre, and the real Crazyflie logs in tests/data (MIT, see its LICENSE)."""
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import reachsafe as rs
+from reachsafe.cases.quadrotor import VerticalFlight, synthesize_flights
+from reachsafe.cli import main
+from reachsafe.identification import from_columns, identify_log, read_logs
+from reachsafe.identification.quality import find_glitches
+
+MODEL = VerticalFlight(12.0)
+REAL = Path(__file__).parent / "data" / "crazyswarm2-tools"
+REAL_COLUMNS = ["--column", "t=t_s", "--column", "z=z_m", "--column", "vz=vz_mps",
+                "--control", "u = thrust_cmd_N * R33 / 0.6", "--keep", "airborne == 1 and z_m > 0.047",
+                "--param", "k=16.304", "--param", "g=-9.81"]
+
+
+def _columns(T=200, dt=0.01, jitter=0.0, seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(np.r_[0.0, dt * (1 + jitter * rng.uniform(-1, 1, T - 1))])
+    return {"t": t, "z": 1 + 0.1 * np.sin(t), "vz": 0.1 * np.cos(t), "u": np.full(T, 0.8)}
+
+
+def test_clock_jitter_is_accepted_and_each_sample_keeps_its_own_step():
+    columns = _columns(jitter=0.02)
+    log = from_columns(columns, MODEL)
+    assert len(log) == 1 and np.array_equal(log.t[0], columns["t"])  # nothing resampled
+    assert 0.015 < log.reading["jitter"] <= 0.025 and log.reading["gaps"] == 0  # relative to the median step
+    data = rs.identification.TrajectoryData.of(log)
+    assert np.allclose(data.steps[0, :-1], np.diff(columns["t"]))
+
+
+def test_gaps_split_flights_and_short_pieces_are_counted():
+    columns = _columns(T=300)
+    columns["t"][150:] += 0.05  # a 60-ms gap (five dropped samples)
+    columns["t"][280:] += 0.03  # another, leaving a 20-sample piece at the end
+    log = from_columns(columns, MODEL)
+    assert [len(t) for t in log.t] == [150, 130]
+    assert log.reading["gaps"] == 2 and log.reading["short_segments"] == 1 and log.reading["short_rows"] == 20
+    assert log.flights == (0.0, 0.0)  # two segments of one flight: held out together
+
+
+def test_row_condition_splits_a_flight_and_is_counted(tmp_path):
+    columns = _columns(T=300)
+    columns["airborne"] = np.ones(300)
+    columns["airborne"][100:120] = 0
+    columns["thrust_N"] = columns.pop("u") * 0.3
+    path = tmp_path / "flight.csv"
+    path.write_text(",".join(columns) + "\n" + "\n".join(",".join(repr(float(v)) for v in row)
+                                                       for row in zip(*columns.values())))
+    log = read_logs([path], MODEL, {"u": "thrust_N / 0.3"}, keep="airborne == 1")
+    assert [len(t) for t in log.t] == [100, 180] and log.reading["outside_condition"] == 20
+    assert np.allclose(log.u[0], 0.8)
+
+
+@pytest.mark.parametrize("keep, control, message", [
+    ("airborne ==", None, "row condition 'airborne ==' does not parse"),
+    ("motors_on == 1", None, r"names column\(s\) \['motors_on'\]"),
+    (None, "thrust_N.__class__", "Attribute is not allowed"),
+    ("__import__('os')", None, "only the functions"),
+])
+def test_bad_expressions_get_one_sentence(tmp_path, keep, control, message):
+    path = tmp_path / "flight.csv"
+    path.write_text("t,z,vz,thrust_N,airborne\n" + "\n".join(f"{0.01 * i},1,0,0.2,1" for i in range(100)))
+    with pytest.raises(rs.ReachsafeError, match=message):
+        read_logs([path], MODEL, {"u": control or "thrust_N / 0.3"}, keep=keep)
+
+
+def test_rates_outside_what_is_accepted_and_empty_conditions_are_refused():
+    with pytest.raises(rs.ReachsafeError, match="outside the rates accepted"):
+        from_columns(_columns(dt=0.1), MODEL)
+    with pytest.raises(rs.ReachsafeError, match="no samples that meet the row condition"):
+        from_columns(_columns(), MODEL, keep=np.zeros(200, bool))
+    keep = np.zeros(200, bool)
+    keep[10:30] = True
+    with pytest.raises(rs.ReachsafeError, match=r"rows 12 to 31\) has 20 samples; at least 40 needed"):
+        from_columns(_columns(), MODEL, keep=keep)
+
+
+def test_held_out_windows_are_the_horizon_in_seconds_at_any_rate():
+    log = synthesize_flights(n_flights=12, duration=3.0, dt=0.004, seed=3)  # 250 Hz
+    report, _ = identify_log(log, MODEL)
+    assert report["baseline"]["window_s"] == pytest.approx(1.0, abs=0.005)
+    assert report["effects"] == [] and report["glitches"] == []
+
+
+def test_a_log_that_starts_mid_flight_gets_its_hidden_state_estimated():
+    """A 50-ms command lag; every flight is cut 0.37 s after its start, so the thrust state is not settled on
+    the first command (the old convention biased tau by several per cent)."""
+    log = synthesize_flights(n_flights=30, seed=5, lag_tau=0.05, duration=3.4)
+    cut = 37
+    log = dataclasses.replace(log, t=tuple(t[cut:] for t in log.t), x=tuple(x[cut:] for x in log.x),
+                              u=tuple(u[cut:] for u in log.u))
+    report, _ = identify_log(log, MODEL)
+    assert [e["name"] for e in report["effects"]] == ["actuator_lag"]
+    assert report["effects"][0]["coefficients"]["tau"] == pytest.approx(0.05, rel=0.02)
+
+
+def test_real_crazyflie_logs_are_read_raw_and_few_rows_are_glitches():
+    model = VerticalFlight(16.304, -9.81)
+    log = read_logs(sorted(REAL.glob("log*.csv")), model, {"t": "t_s", "z": "z_m", "vz": "vz_mps",
+                                                           "u": "thrust_cmd_N * R33 / 0.6"},
+                    keep="airborne == 1 and z_m > 0.047")
+    reading = log.reading
+    assert reading["files"] == 5 and reading["rows"] == 19014 and len(log) == 5
+    assert reading["rows_used"] + reading["outside_condition"] + reading["short_rows"] == reading["rows"]
+    assert 0.01 < reading["jitter"] < 0.05 and reading["gaps"] == 0
+    glitches, _ = find_glitches(log)
+    assert len(glitches) < 0.005 * reading["rows_used"]
+
+
+def test_real_crazyflie_logs_name_the_thrust_map_error(tmp_path, capsys):
+    """The source: upgraded motors and propellers under the firmware's standard thrust map, hover at 0.23 N
+    for a weight of 0.36 N. The model takes the command at face value (k = 0.6 N / 0.0368 kg)."""
+    out = tmp_path / "real"
+    assert main(["identify", *map(str, sorted(REAL.glob("log*.csv"))), *REAL_COLUMNS, "--safe-sets", "off",
+                 "--out", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    named = [e["name"] for e in report["effects"]]
+    confounded = [set(g["effects"]) for g in report["confounded"]]
+    assert "thrust_gain" in named or {"thrust_gain", "gravity_bias"} in confounded
+    assert "gravity_bias" not in named
+    if "thrust_gain" in named:  # thrust at the hover command, relative to the model's: about 1.56
+        c = next(e["coefficients"] for e in report["effects"] if e["name"] == "thrust_gain")
+        factor = ((16.304 + c["delta_k"]) * 0.386 + 16.304 * c.get("offset", 0.0)) / (16.304 * 0.386)
+        assert 1.45 < factor < 1.65, factor
+    for e in report["effects"]:  # no named effect has an interval through its null value
+        effect = MODEL.catalog[e["name"]]
+        for p, null in zip(effect.params, effect.null):
+            assert null is None or p not in e["ci95"] or not e["ci95"][p][0] <= null <= e["ci95"][p][1]
+    assert report["gain"]["multi_step_rmse"] >= 0.5
+    assert report["baseline"]["window_s"] == pytest.approx(1.0, abs=0.01)
+    assert "1403 outside the row condition" in capsys.readouterr().out
