@@ -8,9 +8,10 @@
    straightforward per-sample Python loop (one draw, one NumPy simulation calling the filter each step, one
    distance per sample); both must give the same d^b.
 4. Identification from flight logs: 100 flights x 300 samples (closed loop, hidden quadratic drag and lag),
-   selection + sandwich intervals + held-out evaluation, without the safe sets; and the identify command on
-   40 flights with its default (coarse) safe-set stage; each in a fresh process, with an empty and with a
-   warm compilation cache.
+   selection + sandwich intervals + held-out evaluation, without the safe sets; and the identify command, with
+   its default (coarse) safe-set stage, on 40 flights, on 10 flights x 60 s at 250 Hz (150,000 samples) and
+   on the five real Crazyflie logs of tests/data; each in a fresh process, with an empty and with a warm
+   compilation cache.
 5. Executors: a CPU-bound pure-Python black box (the quadrotor plus about 50 ms of GIL-holding work per
    sample), SPEC with N = 64, on 1 and 2 threads and on a Dask LocalCluster of 1 and 2 single-threaded worker
    processes (clusters started and warmed up before timing); all give the same d^b.
@@ -27,6 +28,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -70,8 +72,22 @@ synthesize_flights(n_flights=40, seed=21, lag_tau=0.05, extra_acceleration=drag)
 start = time.perf_counter()
 cli.main(["identify", str(folder / "flights.csv"), "--out", str(folder / "out"), "--quiet"])
 command = time.perf_counter() - start
-print(seconds, report["fits_tried"], ",".join(e["name"] for e in report["effects"]), command)
+synthesize_flights(n_flights=10, duration=60.0, dt=0.004, seed=22, lag_tau=0.05,
+                   extra_acceleration=drag).write_csv(folder / "long.csv")
+start = time.perf_counter()
+cli.main(["identify", str(folder / "long.csv"), "--out", str(folder / "long"), "--quiet"])
+long = time.perf_counter() - start
+real = sorted(Path(sys.argv[1]).glob("log*.csv"))
+start = time.perf_counter()
+cli.main(["identify", *map(str, real), "--column", "t=t_s", "--column", "z=z_m", "--column", "vz=vz_mps",
+          "--control", "u = thrust_cmd_N * R33 / 0.6", "--keep", "airborne == 1 and z_m > 0.047",
+          "--param", "k=16.304", "--param", "g=-9.81", "--out", str(folder / "real"), "--quiet"])
+crazyflie = time.perf_counter() - start
+print(seconds, report["fits_tried"], ",".join(e["name"] for e in report["effects"]), command, long, crazyflie)
 """
+
+
+REAL_LOGS = Path(__file__).resolve().parent.parent / "tests" / "data" / "crazyswarm2-tools"
 
 
 def identification():
@@ -80,11 +96,13 @@ def identification():
     print("\n4. identification (hidden quadratic drag and a 50 ms lag, closed-loop logs):")
     with tempfile.TemporaryDirectory() as cache:
         for label in ("empty compilation cache (first run)", "compilation cache warm (later runs)"):
-            out = subprocess.run([sys.executable, "-c", IDENTIFY], env={**os.environ, "REACHSAFE_JAX_CACHE": cache},
+            out = subprocess.run([sys.executable, "-c", IDENTIFY, str(REAL_LOGS)],
+                                 env={**os.environ, "REACHSAFE_JAX_CACHE": cache},
                                  capture_output=True, text=True, check=True).stdout.split()
-            seconds, fits, names, command = float(out[0]), out[1], out[2], float(out[3])
+            seconds, fits, names, command, long, real = float(out[0]), out[1], out[2], *map(float, out[3:6])
             print(f"   {label}: identify_log on 100 flights x 300 samples {seconds:.1f} s ({fits} fits, named "
-                  f"{names}); `reachsafe identify` on 40 flights with the coarse safe sets {command:.1f} s")
+                  f"{names}); `reachsafe identify` (coarse safe sets) on 40 flights {command:.1f} s, on 10 "
+                  f"flights x 60 s at 250 Hz {long:.1f} s, on the five real Crazyflie logs {real:.1f} s")
 
 
 @dataclasses.dataclass(frozen=True)

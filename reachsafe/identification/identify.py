@@ -41,9 +41,6 @@ samples when the hidden state is observable, and what fixes it when no active ef
 SCREEN_START_STEPS = 2
 """Levenberg-Marquardt steps every start gets before only the best of each kind is converged, when a fit has
 more than two starts."""
-OTHER_FORM_MARGIN = 1.2
-"""A screened start in another form is converged only if its residual sum is within this factor of the
-converged default form's (a screen has done most of a fit's descent; a form that far behind cannot win)."""
 FREE_COLUMNS = (4, 8)
 """Jacobian widths compiled: a fit of q parameters uses the smallest that holds q (or one column per entry of
 the parameter vector), so one compilation serves most fits."""
@@ -389,17 +386,10 @@ class Identifier:
             other = any(form for _, form in combo)
             if best[other] is None or rss < best[other][3]:
                 best[other] = (start, q, x0, rss)
-        if screen is not None:  # converge the best screened start of each kind (another form only if close)
-            def converge(b):
-                return b[0], *levenberg_marquardt(lambda q, x0: cost_at(b[0], q, x0),
-                                                  lambda q, x0: linearised_at(b[0], q, x0), b[1], b[2],
-                                                  *problem(b[0])[1:3], iterations)
-            if best[0] is not None:
-                best[0] = converge(best[0])
-            if best[1] is not None and (best[0] is None or best[1][3] < OTHER_FORM_MARGIN * best[0][3]):
-                best[1] = converge(best[1])
-            elif best[1] is not None:
-                best[1] = None
+        if screen is not None:  # converge the best screened start of each kind
+            best = [None if b is None else (b[0], *levenberg_marquardt(
+                lambda q, x0, start=b[0]: cost_at(start, q, x0), lambda q, x0, start=b[0]: linearised_at(start, q, x0),
+                b[1], b[2], *problem(b[0])[1:3], iterations)) for b in best]
         default, other = best  # the data must clearly prefer a second form to the default one
         if default is None or (other is not None and self._form_wins(data, sigma, active, default, other)):
             default = other

@@ -6,9 +6,12 @@ Each named effect needs a BIC drop of at least ``BIC_THRESHOLD`` and a residual 
 cannot go negative to make room for another effect), and a fit at a bound of its search range inside that
 range is not named (``Effect.implausible``). Selection does not depend on its path: forward steps add the
 best candidate, backward checks drop what is no longer needed, and swap moves replace a named effect by
-another where that fits better; every set of effects is visited once. A candidate that the data ask for
-only outside its physical range (an unconstrained fit, after selection) is *rejected*: evidence of structure
-the catalog's forms do not have (the report then calls the data unexplained).
+another where that fits better; every set of effects is visited once. Once an effect is named, a step at
+which the data ask for a new effect with an unphysical sign (fitted over its whole search range it is
+outside its physical range and clearly better than the best physical candidate) ends selection: a physical
+runner-up would only stand in for it. A candidate that the data ask for only outside its physical range (an
+unconstrained fit, after selection) is *rejected*: evidence of structure the catalog's forms do not have
+(the report then calls the data unexplained).
 
 No catalog form matches real physics exactly, and the mismatch of one effect's form can look like another
 effect (a ground effect of another shape makes a thrust-gain error appear). So every named effect must also
@@ -188,8 +191,8 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
         by_name, screened = extend(current)
         best = better(by_name.values())
         pinned = [name for name in options if _pinned(identifier, screened[name], name)]
-        if best is not None and needed(best, current) and _wants_unphysical(identifier, data, sigma, current, pinned,
-                                                                            best):
+        if current.active and best is not None and needed(best, current) and _wants_unphysical(
+                identifier, data, sigma, current, pinned, best):
             break  # the data ask for a new effect with an unphysical sign: a plausible one would only stand in
         if best is not None and needed(best, current):
             current = best
@@ -234,8 +237,13 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
         if weakest is None:
             break
         dropped = [name for name in current.active if name not in weakest[0].active][0]
-        partner = _confounded_with(identifier, data, sigma, current, dropped)
-        if partner is not None:  # dropped because another effect stands in for it: the data fix only their sum
+        partner = _confounded_with(identifier, data, sigma, current, dropped) if dropped in shape_only else None
+        if partner is not None and identifier.shapes((partner,)) and \
+                identifier.shapes((partner,))[0] in shape_only[dropped]["shapes"]:
+            partner = None  # the partner's own shape absorbed it: a shape mismatch of the partner, not a confound
+        resolved = partner is not None and identifier.effects[identifier.index(dropped)].through_null(
+            null_intervals(identifier, data, sigma, current)[dropped]) is None
+        if resolved:  # needed, but dropped as shape-only while a correlated effect stands in: the data fix their sum
             lost[dropped] = (partner, current)
         current = weakest[0]
     shape_only = {name: v for name, v in shape_only.items() if name not in current.active}
