@@ -220,7 +220,7 @@ def summary(report: dict) -> str:
         text += (f"; read {reading['rows']} rows of {reading['flights']} flight(s): {reading['outside_condition']} "
                  f"outside the row condition, {reading['gaps']} gap(s) splitting flights, "
                  f"{reading['short_rows']} rows in {reading['short_segments']} segment(s) too short to use")
-    if reading.get("jitter"):
+    if reading.get("jitter", 0.0) >= 5e-4:  # below 0.05 % it is the rounding of the logged times
         text += (f"; clock jitter up to {100 * reading['jitter']:.1f} % of the step (each sample simulated with its "
                  "own step)")
     if report["glitches"]:
