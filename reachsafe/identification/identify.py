@@ -232,7 +232,8 @@ class Identifier:
         return np.asarray(self.simulate(jnp.asarray(fit.theta), self.active_mask(fit.active), jnp.asarray(s0),
                                         jnp.asarray(data.u), jnp.asarray(data.t), jnp.asarray(data.steps)))
 
-    def _form_index(self, theta, i: int) -> int:
+    def form_index(self, theta, i: int) -> int:
+        """The index of the form in which ``theta`` holds the effect at position ``i`` (0 for one form)."""
         e = self.effects[i]
         return int(round(theta[self.slices[i]][-1])) if e.forms else 0
 
@@ -240,12 +241,12 @@ class Identifier:
         """The fitted values of the parameters that effect ``name`` uses in its fitted form."""
         i = self.index(name)
         e, values = self.effects[i], fit.theta[self.slices[i]]
-        return {e.params[j]: float(values[j]) for j in e.used(self._form_index(fit.theta, i))}
+        return {e.params[j]: float(values[j]) for j in e.used(self.form_index(fit.theta, i))}
 
     def form(self, fit: Fit, name: str) -> str | None:
         """The name of the form of effect ``name`` that ``fit`` uses (None for an effect with one form)."""
         i = self.index(name)
-        return self.effects[i].forms[self._form_index(fit.theta, i)] if self.effects[i].forms else None
+        return self.effects[i].forms[self.form_index(fit.theta, i)] if self.effects[i].forms else None
 
     def _problem(self, data: TrajectoryData, sigma, active, fitted, theta):
         """What a fit of the ``fitted`` parameters with the ``active`` effects on needs (each effect in the form
@@ -256,7 +257,7 @@ class Identifier:
             i = self.index(a)
             e = self.effects[i]
             bounds = e.fit_bounds(self.constrained)
-            for j in e.used(self._form_index(theta, i)):
+            for j in e.used(self.form_index(theta, i)):
                 free.append(self.slices[i].start + j)
                 lo.append(bounds[j][0])
                 hi.append(bounds[j][1])
@@ -343,7 +344,7 @@ class Identifier:
 
         def problem(start):
             """The fit problem of ``start``'s forms (made once per combination of forms)."""
-            key = tuple(self._form_index(start, self.index(a)) for a in fitted)
+            key = tuple(self.form_index(start, self.index(a)) for a in fitted)
             if key not in problems:
                 problems[key] = self._problem(data, sigma, active, fitted, start)
             return problems[key]

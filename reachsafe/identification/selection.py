@@ -62,7 +62,7 @@ def implausible(identifier: Identifier, fit: Fit) -> str | None:
         i = identifier.index(name)
         effect = identifier.effects[i]
         values = fit.theta[identifier.slices[i]][:len(effect.params)]
-        reason = effect.implausible(list(values), identifier._form_index(fit.theta, i))
+        reason = effect.implausible(list(values), identifier.form_index(fit.theta, i))
         if reason is not None:
             return f"{name}: {reason}"
     return None
@@ -304,7 +304,7 @@ def _pinned(identifier: Identifier, fit: Fit, name: str) -> bool:
     effect = identifier.effects[i]
     values = fit.theta[identifier.slices[i]]
     bounds = effect.fit_bounds(identifier.constrained)
-    for j in effect.used(identifier._form_index(fit.theta, i)):
+    for j in effect.used(identifier.form_index(fit.theta, i)):
         lo, hi = bounds[j]
         physical = effect.physical[j] if effect.physical is not None else (-np.inf, np.inf)
         near = 1e-3 * (hi - lo)
@@ -326,7 +326,7 @@ def _wants_unphysical(identifier: Identifier, data: TrajectoryData, sigma, curre
         i = wide.index(name)
         effect = wide.effects[i]
         values = f.theta[wide.slices[i]][:len(effect.params)]
-        if f.bic < best.bic - BIC_THRESHOLD and effect.implausible(list(values), wide._form_index(f.theta, i)):
+        if f.bic < best.bic - BIC_THRESHOLD and effect.implausible(list(values), wide.form_index(f.theta, i)):
             return True
     return False
 
