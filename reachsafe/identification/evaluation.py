@@ -18,15 +18,15 @@ def windows(data: TrajectoryData, states: np.ndarray, length: int, stride: int):
     """Cut trajectories into windows of ``length`` samples: initial measured state, hidden state, controls,
     times, steps, measurements and which of them are kept (not glitches)."""
     n_x = data.x.shape[2]
-    pieces = []
-    for i in range(len(data.u)):
-        real = int(np.flatnonzero(data.t[i] == data.t[i].max())[0]) + 1  # the padding repeats the last time
-        for s in range(0, real - length + 1, stride):
-            steps = data.steps[i, s:s + length].copy()
-            steps[-1] = 0.0
-            pieces.append((data.x[i, s], states[i, s, n_x:], data.u[i, s:s + length], data.t[i, s:s + length],
-                           steps, data.x[i, s:s + length], data.mask[i, s:s + length]))
-    return tuple(np.array(p) for p in zip(*pieces))
+    real = np.argmax(data.t == data.t.max(axis=1, keepdims=True), axis=1) + 1  # the padding repeats the last time
+    starts = [np.arange(0, r - length + 1, stride) for r in real]
+    rows = np.repeat(np.arange(len(real)), [len(s) for s in starts])
+    first = np.concatenate(starts).astype(int)
+    rows, at = rows[:, None], first[:, None] + np.arange(length)
+    steps = data.steps[rows, at]
+    steps[:, -1] = 0.0
+    return (data.x[rows[:, 0], first], states[rows[:, 0], first, n_x:], data.u[rows, at], data.t[rows, at], steps,
+            data.x[rows, at], data.mask[rows, at])
 
 
 def _rollouts(identifier: Identifier, fit: Fit, data: TrajectoryData):

@@ -12,7 +12,6 @@ never dropped silently.
 
 import dataclasses
 import math
-import warnings
 
 import numpy as np
 
@@ -105,11 +104,19 @@ def _windowed(values: np.ndarray, before: int, after: int) -> np.ndarray:
     return np.moveaxis(np.lib.stride_tricks.sliding_window_view(padded, before + after + 1, axis=0), -1, 1)
 
 
+def _nanmedian(windows: np.ndarray) -> np.ndarray:
+    """``np.nanmedian(windows, axis=1)`` by one sort (NaN sorts last), NaN where a window has no finite value;
+    numpy's own takes a masked-array path for short windows that is many times slower."""
+    ordered = np.sort(windows, axis=1)
+    count = np.isfinite(ordered).sum(axis=1, keepdims=True)
+    lo = np.take_along_axis(ordered, np.maximum(count - 1, 0) // 2, axis=1)[:, 0]
+    hi = np.take_along_axis(ordered, count // 2 - (count == 0), axis=1)[:, 0]
+    return np.where(count[:, 0] > 0, 0.5 * (lo + hi), np.nan)
+
+
 def _local_motion(motion: np.ndarray, m: int) -> np.ndarray:
     """Per row the median of the finite local motions within ``m`` rows (0 where there are none)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows give NaN, set to 0 below
-        out = np.nanmedian(_windowed(motion, m, m), axis=1)
+    out = _nanmedian(_windowed(motion, m, m))
     return np.where(np.isfinite(out), out, 0.0)
 
 
@@ -121,12 +128,10 @@ def _excess(x: np.ndarray, m: int):
     """Per row, how far each value lies outside the range of the medians of its ``m`` neighbours before and
     after (rows near an end: from the median of the ``2m`` nearest rows on the inner side), and the local
     motion |after - before| per row (NaN near an end)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # windows past an end are all NaN
-        before = np.nanmedian(_windowed(x, m, 0)[:, :m], axis=1)
-        after = np.nanmedian(_windowed(x, 0, m)[:, 1:], axis=1)
-        inner_after = np.nanmedian(_windowed(x, 0, 2 * m)[:, 1:], axis=1)
-        inner_before = np.nanmedian(_windowed(x, 2 * m, 0)[:, :-1], axis=1)
+    before = _nanmedian(_windowed(x, m, 0)[:, :m])
+    after = _nanmedian(_windowed(x, 0, m)[:, 1:])
+    inner_after = _nanmedian(_windowed(x, 0, 2 * m)[:, 1:])
+    inner_before = _nanmedian(_windowed(x, 2 * m, 0)[:, :-1])
     low, high = np.minimum(before, after), np.maximum(before, after)
     excess = np.maximum(low - x, 0.0) + np.maximum(x - high, 0.0)
     motion = high - low

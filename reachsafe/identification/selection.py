@@ -30,7 +30,7 @@ import dataclasses
 
 import numpy as np
 
-from reachsafe.identification.identify import CONFOUNDED_CORRELATION, Fit, Identifier, TrajectoryData
+from reachsafe.identification.identify import CONFOUNDED_CORRELATION, Fit, Identifier, TrajectoryData, screen_rows
 BIC_THRESHOLD = 10.0
 """Minimum BIC drop to name an effect ("very strong" evidence on the Kass-Raftery scale)."""
 MIN_REDUCTION = 0.02
@@ -78,9 +78,15 @@ def extensions_of(identifier: Identifier, data: TrajectoryData, sigma, current: 
 def _screened(identifier: Identifier, data: TrajectoryData, sigma, moves: dict):
     """Fits of ``moves`` (key -> (active effects, warm fit)): all screened, the ``SCREENED`` best converged.
     Returns (converged fits by key, fits made, screened fits by key)."""
+    rows = screen_rows(len(data.x))
+    sample = data.pick(rows)
+
+    def screen(key):
+        active, warm = moves[key]
+        return identifier.fit(sample, sigma, active, warm=dataclasses.replace(warm, x0=warm.x0[rows]),
+                              iterations=SCREEN_STEPS)
     with concurrent.futures.ThreadPoolExecutor(THREADS) as pool:  # XLA runs without the GIL: two fits at once
-        screened = dict(zip(moves, pool.map(lambda key: identifier.fit(
-            data, sigma, moves[key][0], warm=moves[key][1], iterations=SCREEN_STEPS), moves)))
+        screened = dict(zip(moves, pool.map(screen, moves)))
     with concurrent.futures.ThreadPoolExecutor(THREADS) as pool:
         best = sorted(screened, key=lambda key: screened[key].bic)[:SCREENED]
         fits = dict(zip(best, pool.map(lambda key: identifier.fit(
