@@ -117,3 +117,48 @@ def test_a_user_registered_effect_is_found():
                                    lambda p, z, vz, thrust, t, k: 0 * z, "duplicate"))
     finally:
         unregister_effect("cubic_drag")
+
+
+def test_every_fit_says_whether_it_converged():
+    """The optimiser's status travels with the fit: one step of a lag fit is not a minimum, a full fit is."""
+    log = synthesize_flights(n_flights=8, seed=6, lag_tau=0.05)
+    data, sigma = TrajectoryData.of(log), noise_levels(log).sigma
+    identifier = Identifier(MODEL, effects=("actuator_lag",))
+    short = identifier.fit(data, sigma, ("actuator_lag",), iterations=1)
+    assert not short.converged and short.status == "iteration limit"
+    full = identifier.fit(data, sigma, ("actuator_lag",))
+    assert full.converged and full.status in ("converged", "stalled", "no descent")
+    assert full.rss < short.rss
+
+
+def test_an_unconverged_fit_names_nothing(monkeypatch):
+    """An optimiser that never reports convergence (as on a log whose fit runs out of iterations): selection
+    still runs, but the report names no effect from the selected fit and says why, instead of naming what a
+    half-finished fit shows. With the real optimiser the same log names its effects."""
+    from reachsafe.identification import identify, identify_log, summary
+    log = synthesize_flights(n_flights=24, seed=5, lag_tau=0.08, extra_acceleration=lambda z, v, t: -0.3 * v)
+    assert identify_log(log, MODEL)[0]["effects"]
+    optimise = identify.levenberg_marquardt
+    monkeypatch.setattr(identify, "levenberg_marquardt", lambda *a: (*optimise(*a)[:3], "iteration limit"))
+    report, _ = identify_log(log, MODEL)
+    assert report["effects"] == [] and report["unexplained"]
+    assert report["not_converged"][0]["status"] == "iteration limit" and report["not_converged"][0]["effects"]
+    assert "did not converge" in summary(report)
+
+
+def test_a_diverging_first_start_never_stands_for_the_fit(monkeypatch):
+    """A start whose simulation is not finite is skipped: the fit comes from the finite starts after it."""
+    log = synthesize_flights(n_flights=8, seed=6, lag_tau=0.05)
+    data, sigma = TrajectoryData.of(log), noise_levels(log).sigma
+    identifier = Identifier(MODEL, effects=("actuator_lag",))
+    reference = identifier.fit(data, sigma, ("actuator_lag",))
+    residuals, calls = identifier._residuals, {"n": 0}
+
+    def first_start_diverges(theta, *rest):
+        calls["n"] += 1
+        out = residuals(theta, *rest)
+        return out * np.nan if calls["n"] == 1 else out
+    monkeypatch.setattr(identifier, "_residuals", first_start_diverges)
+    fit = identifier.fit(data, sigma, ("actuator_lag",))
+    assert np.isfinite(fit.rss) and fit.converged
+    assert fit.rss == pytest.approx(reference.rss, rel=1e-6)

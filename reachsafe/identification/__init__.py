@@ -24,6 +24,7 @@ from reachsafe.errors import ReachsafeError, check_finite
 from reachsafe.identification.evaluation import (PREFIX, WINDOW, one_step_errors, prediction_errors, samples,
                                                  whiteness)
 from reachsafe.identification.greybox import Effect, GreyBoxModel
+from reachsafe.identification import lsq
 from reachsafe.identification.identify import Fit, Identifier, TrajectoryData
 from reachsafe.identification.logs import FlightLog, from_columns, read_log, read_logs
 from reachsafe.identification.quality import find_glitches, noise_levels, refuse
@@ -31,6 +32,9 @@ from reachsafe.registry import Registry
 from reachsafe.identification.selection import BIC_THRESHOLD, MIN_REDUCTION, bootstrap, select
 
 WHITENESS_LIMIT = 0.3
+UNCONVERGED_RETRY = 3
+"""A selected fit that ran out of iterations is continued for this many times ``lsq.MAX_ITERATIONS`` more; if
+it still has not converged, no effect is named from it (``not_converged`` in the report)."""
 RESIDUAL_LIMIT = 4.0
 """Residual power, in units of the noise power, above which the named effects leave structure unexplained
 (a good model leaves about 1)."""
@@ -134,6 +138,10 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
     intervals = (lambda f: bootstrap(identifier, data, sigma, f, n_boot, seed)) if n_boot else None
     chosen = select(identifier, data, sigma, base, intervals=intervals)
     fit, evidence = chosen.fit, chosen.evidence
+    if not fit.converged:  # one more try from where it stopped, then nothing is named from it
+        fit = identifier.fit(data, sigma, fit.active, warm=fit, iterations=UNCONVERGED_RETRY * lsq.MAX_ITERATIONS)
+        chosen = dataclasses.replace(chosen, fit=fit)
+    named = chosen.named if fit.converged else ()
     catalog = model.catalog
 
     def described(name):
@@ -141,7 +149,7 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
                 "coefficients": identifier.coefficients(fit, name), "ci95": chosen.intervals[name],
                 "evidence": evidence[name], "units": dict(zip(catalog[name].params, catalog[name].units)),
                 "description": catalog[name].description}
-    effects = sorted((described(name) for name in chosen.named), key=lambda e: -e["evidence"]["bic_drop"])
+    effects = sorted((described(name) for name in named), key=lambda e: -e["evidence"]["bic_drop"])
     u_all = np.concatenate(train.u)
     controls = {c: [float(np.percentile(u_all[:, j], 1)), float(np.percentile(u_all[:, j], 99))]
                 for j, c in enumerate(model.controls)}
@@ -164,8 +172,9 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
         "shape_only": [{"name": name, **r} for name, r in chosen.shape_only.items()],
         "unresolved": [{"name": name, **r} for name, r in chosen.unresolved.items()],
         "confounded": confounded,
-        "unexplained": bool(chosen.rejected) or not (white["lag1_autocorrelation"] <= WHITENESS_LIMIT
-                                              and white["residual_to_noise"] <= RESIDUAL_LIMIT),
+        "not_converged": [] if fit.converged else [{"effects": list(fit.active), "status": fit.status}],
+        "unexplained": bool(chosen.rejected) or not fit.converged or not (
+            white["lag1_autocorrelation"] <= WHITENESS_LIMIT and white["residual_to_noise"] <= RESIDUAL_LIMIT),
         "baseline": baseline, "extended": extended,
         "gain": {"one_step_rmse": {s: reduction(baseline["one_step_rmse"][s], extended["one_step_rmse"][s])
                                    for s in log.state_names},
@@ -209,6 +218,9 @@ def summary(report: dict) -> str:
         text += (f"; {a} and {b} are confounded, neither named ({group['reason']}; the extended model keeps "
                  f"{' and '.join(group['selected'])}; to separate them: {group['separate_by'] or 'other excitation'};"
                  f" the controls here span {span})")
+    for r in report.get("not_converged", []):
+        text += (f"; not named: the fit of {', '.join(r['effects'])} did not converge ({r['status']}), so no effect "
+                 "is named from it")
     for r in report.get("unresolved", []):
         text += f"; not resolved: {r['name']} ({r['reason']})"
     for r in report["rejected"]:

@@ -25,7 +25,8 @@ import numpy as np
 from reachsafe.errors import ReachsafeError
 from reachsafe.identification.greybox import Effect, GreyBoxModel
 from reachsafe.identification.logs import FlightLog
-from reachsafe.identification.lsq import MAX_ITERATIONS, levenberg_marquardt
+from reachsafe.identification import lsq
+from reachsafe.identification.lsq import levenberg_marquardt
 from reachsafe.systems import rk4
 
 SUBSTEPS = 1
@@ -41,6 +42,9 @@ samples when the hidden state is observable, and what fixes it when no active ef
 SCREEN_START_STEPS = 2
 """Levenberg-Marquardt steps every start gets before only the best of each kind is converged, when a fit has
 more than two starts."""
+SCREEN_WINDOWS = 24
+"""Windows a screen fits at most (evenly spread over the log, so over its flights): a ranking of starts or
+candidates needs far fewer samples than an estimate, and the converged fits use every window."""
 FREE_COLUMNS = (4, 8)
 """Jacobian widths compiled: a fit of q parameters uses the smallest that holds q (or one column per entry of
 the parameter vector), so one compilation serves most fits."""
@@ -92,10 +96,19 @@ class TrajectoryData:
                               None if self.hidden0 is None else self.hidden0[rows], self.steps[rows])
 
 
+CONVERGED = ("converged", "stalled", "no descent")
+
+
+def screen_rows(n: int) -> np.ndarray:
+    """The windows (of ``n``) a screen fits: at most ``SCREEN_WINDOWS``, evenly spread."""
+    return np.unique(np.linspace(0, n - 1, min(SCREEN_WINDOWS, n)).round().astype(int))
+
+
 @dataclasses.dataclass(frozen=True)
 class Fit:
     """A fitted model: active effect names, the full parameter vector, per-trajectory initial states (N, n_x +
-    n_h: measured, then hidden), weighted residual sum of squares ``rss`` over ``n`` residuals, and its BIC."""
+    n_h: measured, then hidden), weighted residual sum of squares ``rss`` over ``n`` residuals, its BIC, and
+    the ``status`` its optimiser stopped with (``converged`` unless it ran out of iterations)."""
 
     active: tuple
     theta: np.ndarray
@@ -103,6 +116,12 @@ class Fit:
     rss: float
     n: int
     n_params: int
+    status: str = "converged"
+
+    @property
+    def converged(self) -> bool:
+        """Did the fit reach a minimum (``levenberg_marquardt``'s status is not "iteration limit")?"""
+        return self.status in CONVERGED
 
     @property
     def bic(self) -> float:
@@ -317,22 +336,24 @@ class Identifier:
 
     def _as_fit(self, active, fitted, data, sigma, best) -> Fit:
         """The ``Fit`` of a start ``best`` = (start theta, fitted values q, initial states, rss)."""
-        start, q, x0, rss = best
+        start, q, x0, rss, status = best
         free = self._problem(data, sigma, active, fitted, start)[0]
         theta = start.copy()
         theta[free] = q
-        return Fit(tuple(active), theta, x0, rss, int(data.x.shape[2] * data.mask.sum()), len(free))
+        return Fit(tuple(active), theta, x0, rss, int(data.x.shape[2] * data.mask.sum()), len(free), status)
 
     def fit(self, data: TrajectoryData, sigma, active=(), warm: Fit | None = None,
-            initial_states_only: bool = False, iterations: int = MAX_ITERATIONS, screen: int | None = None) -> Fit:
+            initial_states_only: bool = False, iterations: int | None = None, screen: int | None = None) -> Fit:
         """Least-squares fit of the ``active`` effects' parameters and every trajectory's initial state.
 
         ``warm`` supplies starting values for the effects it has active (and the initial states, if it has one
         per trajectory of ``data``); effects new to it start from each of their starting rows and forms (a
         profile over their nonlinear parameters) and the best fit is kept. ``initial_states_only`` keeps
-        ``warm``'s parameters; ``iterations`` caps the Levenberg-Marquardt steps (1: a screening step);
+        ``warm``'s parameters; ``iterations`` caps the Levenberg-Marquardt steps (default ``lsq.MAX_ITERATIONS``;
+        1: a screening step);
         ``screen`` gives every start that many steps and converges only the best (of each kind of form)."""
         active = tuple(active)
+        iterations = lsq.MAX_ITERATIONS if iterations is None else iterations
         fitted = () if initial_states_only else active
         catalog = {e.name: e for e in self.effects}
         n, _, n_x = data.x.shape
@@ -341,56 +362,60 @@ class Identifier:
         for name in known:
             base[self.slices[self.index(name)]] = warm.theta[self.slices[self.index(name)]]
         problems = {}
-
-        def problem(start):
-            """The fit problem of ``start``'s forms (made once per combination of forms)."""
-            key = tuple(self.form_index(start, self.index(a)) for a in fitted)
-            if key not in problems:
-                problems[key] = self._problem(data, sigma, active, fitted, start)
-            return problems[key]
-
-        def at(start, q):
-            theta = start.copy()
-            theta[problem(start)[0]] = q
-            return theta
-
-        def cost_at(start, q, x0):
-            _, _, _, mask, tail, _ = problem(start)
-            with np.errstate(over="ignore", invalid="ignore"):  # a diverging start is skipped, not an error
-                return float(np.sum(np.asarray(self._residuals(at(start, q), mask, x0, *tail)) ** 2))
-
-        def linearised_at(start, q, x0):
-            _, _, _, mask, tail, directions = problem(start)
-            return tuple(np.asarray(a) for a in self._linearised(at(start, q), directions, mask, x0, *tail))
-
         x0_start = warm.x0 if warm is not None and len(warm.x0) == n else self.start(data)
         new = [a for a in fitted if a not in known]
-        best = [None, None]  # the best fit with every new effect in its default form, and with another form
         rows = (lambda a: catalog[a].initial[:1]) if iterations <= SCREEN_START_STEPS and screen is None else \
             (lambda a: catalog[a].initial)  # a screen starts each form from its first row only
         starts = [[(row, form) for row in rows(a) for form in range(max(1, len(catalog[a].forms)))] for a in new]
         combos = list(itertools.product(*starts))
         if screen is None and iterations > SCREEN_START_STEPS and len(combos) > 2:
             screen = SCREEN_START_STEPS  # many starts: screen them all, converge the best of each kind
+        sample = screen_rows(n) if screen is not None else np.arange(n)  # the windows the starts are fitted on
+        part = "sample" if len(sample) < n else "all"
+        on = {"all": data, "sample": data.pick(sample)} if part == "sample" else {"all": data}
+
+        def problem(start, part="all"):
+            """The fit problem of ``start``'s forms on ``part`` of the data (made once per combination)."""
+            key = (part,) + tuple(self.form_index(start, self.index(a)) for a in fitted)
+            if key not in problems:
+                problems[key] = self._problem(on[part], sigma, active, fitted, start)
+            return problems[key]
+
+        def lm(start, q, x0, steps, part="all"):
+            free, lo, hi, mask, tail, directions = problem(start, part)
+
+            def at(q):
+                theta = start.copy()
+                theta[free] = q
+                return theta
+
+            def cost(q, x0):
+                with np.errstate(over="ignore", invalid="ignore"):  # a diverging start is skipped, not an error
+                    return float(np.sum(np.asarray(self._residuals(at(q), mask, x0, *tail)) ** 2))
+            return levenberg_marquardt(
+                cost, lambda q, x0: tuple(np.asarray(a) for a in self._linearised(at(q), directions, mask, x0, *tail)),
+                q, x0, lo, hi, steps)
+
+        best = [None, None]  # the best fit with every new effect in its default form, and with another form
         for combo in combos:
             start = base.copy()
             for name, (row, form) in zip(new, combo):
                 sl = self.slices[self.index(name)]
                 start[sl] = np.r_[row, [form] * (catalog[name].size - len(row))]
             free, lo, hi = problem(start)[:3]
-            q, x0, rss = levenberg_marquardt(lambda q, x0: cost_at(start, q, x0),
-                                             lambda q, x0: linearised_at(start, q, x0),
-                                             np.clip(start[free], lo, hi), x0_start.copy(), lo, hi,
-                                             iterations if screen is None else screen)
+            q, x0, rss, status = lm(start, np.clip(start[free], lo, hi), x0_start[sample],
+                                    iterations if screen is None else screen, part)
             if not np.isfinite(rss):
                 continue  # a start whose simulation diverges is skipped, never kept
             other = any(form for _, form in combo)
             if best[other] is None or rss < best[other][3]:
-                best[other] = (start, q, x0, rss)
-        if screen is not None:  # converge the best screened start of each kind
-            best = [None if b is None else (b[0], *levenberg_marquardt(
-                lambda q, x0, start=b[0]: cost_at(start, q, x0), lambda q, x0, start=b[0]: linearised_at(start, q, x0),
-                b[1], b[2], *problem(b[0])[1:3], iterations)) for b in best]
+                best[other] = (start, q, x0, rss, status)
+        if screen is not None:  # converge the best screened start of each kind, on every window
+            def converged(b):
+                x0 = x0_start.copy()
+                x0[sample] = b[2]  # the screened windows start where their screen left them
+                return b[0], *lm(b[0], b[1], x0, iterations)
+            best = [None if b is None else converged(b) for b in best]
         default, other = best  # the data must clearly prefer a second form to the default one
         if default is None or (other is not None and self._form_wins(data, sigma, active, default, other)):
             default = other

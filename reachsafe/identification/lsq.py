@@ -19,9 +19,14 @@ def levenberg_marquardt(cost, linearised, q, x0, lo, hi, iterations: int = MAX_I
 
     ``linearised(q, x0) -> (r (n, m), jq (n, m, >= len(q)), jx (n, m, n_x))``: the residuals of each trajectory
     and their Jacobians with respect to q (the first len(q) columns are used) and to its initial state.
-    At most ``iterations`` steps. Returns ``(q, x0, cost)``."""
+    At most ``iterations`` steps. Returns ``(q, x0, cost, status)``: status "converged" (a step lowered the cost
+    by less than 1e-8 of it), "stalled" (``STALL``), "no descent" (no damping finds a lower cost: a minimum to
+    the cost's precision), "diverged" (a non-finite cost) or "iteration limit" (stopped before any of these:
+    not converged)."""
     nq, n_x = len(q), x0.shape[1]
     value, damping = cost(q, x0), 1e-3
+    if not np.isfinite(value):
+        return q, x0, value, "diverged"
     history = [value]
     for _ in range(iterations):
         r, jq, jx = linearised(q, x0)
@@ -45,11 +50,11 @@ def levenberg_marquardt(cost, linearised, q, x0, lo, hi, iterations: int = MAX_I
                 break
             damping *= 10
             if damping > 1e8:
-                return q, x0, value
+                return q, x0, value, "no descent"
         converged = value - new < 1e-8 * value
         q, x0, value, damping = q_new, x_new, new, max(damping / 10, 1e-9)
         history.append(value)
         stalled = len(history) > STALL[0] and history[-1 - STALL[0]] - value < STALL[1] * value
         if converged or stalled:
-            break
-    return q, x0, value
+            return q, x0, value, "converged" if converged else "stalled"
+    return q, x0, value, "iteration limit"
