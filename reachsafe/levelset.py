@@ -18,8 +18,8 @@ backward from 0 to -H T; ``solve_tube`` shifts it).
 """
 
 import functools
-
 import threading
+import types
 
 import hj_reachability as hj
 import jax
@@ -131,29 +131,40 @@ def _forward_time(dynamics: hj.Dynamics, offset: float) -> _ForwardTime:
 
 
 _CANONICAL: dict = {}
+_BY_IDENTITY = (types.FunctionType, types.BuiltinFunctionType, types.MethodType, types.ModuleType, type,
+                functools.partial)
+"""Objects whose behaviour is not in their attributes (a function's code and closure, a partial's arguments):
+equal only to themselves."""
 
 
-def _value_key(obj, depth: int = 0):
-    """A hashable description of ``obj`` by value (arrays by their bytes, objects by their attributes)."""
-    if isinstance(obj, (bool, int, float, str, type(None))):
-        return obj
-    if isinstance(obj, (np.ndarray, jax.Array)):
+def _value_key(obj, seen=()):
+    """A hashable description of ``obj`` that two objects share only if they compute the same thing: plain
+    values and arrays by value, ``cache_key()`` where an object defines one, other objects by their class (the
+    class object itself, not its name) and every attribute, recursively; functions, partials, methods and
+    objects without a ``__dict__`` by identity (the first instance with a key is kept in ``_CANONICAL``, so the
+    identities in its key stay taken)."""
+    if isinstance(obj, (bool, int, float, complex, str, bytes, type(None))):
+        return (type(obj), obj)
+    if isinstance(obj, (np.ndarray, jax.Array, np.generic)):
         array = np.asarray(obj)
         return ("array", array.shape, str(array.dtype), array.tobytes())
     if isinstance(obj, (tuple, list)):
-        return tuple(_value_key(v, depth + 1) for v in obj)
+        return (type(obj), tuple(_value_key(v, seen) for v in obj))
     if isinstance(obj, dict):
-        return tuple(sorted((k, _value_key(v, depth + 1)) for k, v in obj.items()))
-    if depth < 4 and hasattr(obj, "__dict__"):
-        return (type(obj).__module__, type(obj).__qualname__, _value_key(vars(obj), depth + 1))
-    return ("id", id(obj))
+        return (dict, tuple(sorted(((repr(k), _value_key(v, seen)) for k, v in obj.items()), key=lambda kv: kv[0])))
+    if id(obj) in seen or isinstance(obj, _BY_IDENTITY) or not hasattr(obj, "__dict__"):
+        return ("id", id(obj))
+    if callable(getattr(obj, "cache_key", None)):
+        return (type(obj), "cache_key", _value_key(obj.cache_key(), seen + (id(obj),)))
+    return (type(obj), _value_key(vars(obj), seen + (id(obj),)))
 
 
 def canonical_dynamics(dynamics: hj.Dynamics) -> hj.Dynamics:
-    """The first instance seen with the same class and attribute values as ``dynamics``: models that are equal
-    by value share one compiled solver (hj hashes dynamics by identity)."""
-    key = _value_key(dynamics)
-    return _CANONICAL.setdefault(key, dynamics)
+    """The first instance seen that is provably the same model as ``dynamics`` (``_value_key``): models equal by
+    value share one compiled solver (hj hashes dynamics by identity); a model whose behaviour lives in a
+    function or a partial shares it only with itself. A model class can define ``cache_key()`` (any value made
+    of numbers, strings, arrays and tuples) to say by which values its instances are equal."""
+    return _CANONICAL.setdefault(_value_key(dynamics), dynamics)
 
 
 def margin_on_grid(spec: Spec, system: System, grid: hj.Grid):

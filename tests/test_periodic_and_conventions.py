@@ -1,6 +1,7 @@
 """A user's own system: periodic dimensions wrap everywhere (value lookups, steps, X0 boxes), and the
 conventions the level sets rely on are checked when the model's sets are set up, not found at the solve."""
 
+import functools
 import warnings
 
 import hj_reachability as hj
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 
 import reachsafe as rs
+from reachsafe.levelset import canonical_dynamics
 
 H, DT = 20, 0.05
 GRID = rs.GridSpec(lo=(-3.0, -3.0, -np.pi), hi=(3.0, 3.0, np.pi), shape=(31, 31, 24), periodic=(2,),
@@ -214,3 +216,53 @@ def test_a_spec_that_cannot_be_evaluated_is_refused_when_the_sets_are_built():
     broken = rs.Spec.make(H, avoid=rs.Ball(jnp.array([np.nan, 0.0]), jnp.asarray(0.5)))
     with pytest.raises(rs.ReachsafeError, match="NaN"):
         rs.Resolver(MODEL, GRID, broken, H, X0)
+
+
+class _Steered(hj.ControlAndDisturbanceAffineDynamics):
+    """Dubins with the turn rate a function of the state, held as an attribute (a closure or a partial)."""
+
+    def __init__(self, turn):
+        self.turn = turn
+        super().__init__("max", "min", hj.sets.Box(-jnp.ones(1), jnp.ones(1)), hj.sets.Box(jnp.zeros(1), jnp.zeros(1)))
+
+    def open_loop_dynamics(self, state, time):
+        return jnp.array([jnp.cos(state[2]), jnp.sin(state[2]), 0.0])
+
+    def control_jacobian(self, state, time):
+        return jnp.array([[0.0], [0.0], [self.turn(state)]])
+
+    def disturbance_jacobian(self, state, time):
+        return jnp.zeros((3, 1))
+
+
+def _rate(k):
+    return lambda state: k
+
+
+def _scaled(state, k):
+    return k
+
+
+@pytest.mark.parametrize("make", [_rate, lambda k: functools.partial(_scaled, k=k)], ids=["closure", "partial"])
+def test_models_that_differ_only_in_a_function_get_their_own_solves(make):
+    """Two dynamics whose only attribute is a function (closures or partials of different k) are different
+    models: each gets its own solve and its own set (they used to share the first one's through vars() == {})."""
+    grid = rs.GridSpec(lo=(-3.0, -3.0, -np.pi), hi=(3.0, 3.0, np.pi), shape=(21, 21, 12), periodic=(2,))
+    areas = []
+    for k in (0.2, 3.0):
+        system = rs.DiscretizedSystem(_Steered(make(k)), DT, (0, 1), periodic=((2, -np.pi, np.pi),))
+        assert canonical_dynamics(system.dynamics) is system.dynamics
+        areas.append(rs.Resolver(system, grid, SPEC, H, X0).area(0.0))
+    assert areas[1] > areas[0] + 0.01  # a faster turn avoids the disc from more states
+
+
+def test_a_model_class_can_say_by_which_values_it_is_equal():
+    class Keyed(_Steered):
+        def __init__(self, k):
+            super().__init__(_rate(k))
+            self.k = k
+
+        def cache_key(self):
+            return self.k
+    assert canonical_dynamics(Keyed(1.5)) is canonical_dynamics(Keyed(1.5))
+    assert canonical_dynamics(Keyed(1.5)) is not canonical_dynamics(Keyed(2.5))
