@@ -90,8 +90,11 @@ class ValueTube:
         return self.replace(values=self.values - d)
 
 
-def check_model(system: System, grid_ndim: int) -> None:
-    """Raise unless ``system`` can have level sets here: see the conventions in the module docstring."""
+def check_model(system: System, grid_spec) -> None:
+    """Raise unless ``system`` can have level sets on ``grid_spec``: see the conventions in the module docstring;
+    the model's periodic coordinates (which its steps wrap) are the grid's periodic dimensions, over the same
+    range."""
+    grid_ndim = grid_spec.ndim
     dynamics = system.dynamics
     if dynamics.control_mode != "max":
         raise ReachsafeError(f"the model's dynamics have control_mode={dynamics.control_mode!r}: reachsafe's "
@@ -104,6 +107,15 @@ def check_model(system: System, grid_ndim: int) -> None:
     output_dims = getattr(system, "output_dims", None)
     if output_dims is not None and any(not 0 <= d < grid_ndim for d in output_dims):
         raise ReachsafeError(f"output_dims {output_dims} must lie in 0..{grid_ndim - 1} for a {grid_ndim}-D grid")
+    wrapped = {int(d): (float(lo), float(hi)) for d, lo, hi in getattr(system, "periodic", ())}
+    if set(wrapped) != set(grid_spec.periodic):
+        raise ReachsafeError(f"the model wraps state dimension(s) {sorted(wrapped)} but the grid is periodic in "
+                             f"{sorted(grid_spec.periodic)}: an angle must be periodic in both, or the sets and the "
+                             "rollouts describe different state spaces")
+    for d, (lo, hi) in wrapped.items():
+        if not np.isclose([lo, hi], [grid_spec.lo[d], grid_spec.hi[d]]).all():
+            raise ReachsafeError(f"the model wraps dimension {d} into [{lo:g}, {hi:g}) but the grid spans "
+                                 f"[{grid_spec.lo[d]:g}, {grid_spec.hi[d]:g}]: the wrap must be the grid's range")
 
 
 class _ForwardTime(hj.Dynamics):

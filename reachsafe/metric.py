@@ -139,8 +139,9 @@ def scenario_size(n=None, eps=None, beta=None, allow_large: bool = False) -> tup
         eps = 0.01 if eps is None else eps
         n = sample_count(eps, beta)
     if n > MAX_SAMPLES and not allow_large:
-        raise ReachsafeError(f"{n} samples (eps {eps:g}, beta {beta:g}) exceed the limit of {MAX_SAMPLES}; ask for "
-                             "them explicitly (allow_large, --allow-large-n) if you mean it")
+        count = f"{n}" if n < 10 ** 12 else f"about {float(n):.1e}"
+        raise ReachsafeError(f"{count} samples (eps {eps:g}, beta {beta:g}) exceed the limit of {MAX_SAMPLES}; ask "
+                             "for them explicitly (allow_large, --allow-large-n) if you mean it")
     return n, float(eps), float(beta)
 
 
@@ -212,7 +213,8 @@ def _execute(problem: Problem, oracle, seed, indices, d, feasible, checkpoint: C
         scheme, params = Replay(), draws.model_controls
     x0s = np.asarray(draws.envs.x0)
     scenarios = {k: np.asarray(v) for k, v in draws.envs.params.items()}
-    batch = Batch(scheme, params, float(d), x0s, scenarios, np.asarray(indices), problem.model.periodic)
+    batch = Batch(scheme, params, float(d), x0s, scenarios, np.asarray(indices), problem.model.periodic,
+                  problem.horizon)
     n_outputs = draws.model_outputs.shape[-1]
     accepted = np.asarray(draws.accepted)
     todo, resumed = [], {}

@@ -59,10 +59,12 @@ class Batch:
     """Sample indices, for messages and checkpoints."""
     periodic: tuple = ()
     """The model's periodic state coordinates ``(dimension, lo, hi)``: policies wrap observations into them."""
+    horizon: int | None = None
+    """H: the steps 0..H-1 at which a policy may be called (None: not checked)."""
 
     def policy(self, i: int) -> "Policy":
         return Policy(self.scheme, jax.tree_util.tree_map(lambda leaf: np.asarray(leaf[i]), self.params), self.d,
-                      self.periodic)
+                      self.periodic, self.horizon)
 
     def scenario(self, i: int) -> dict:
         return {k: np.asarray(v[i]) for k, v in self.scenarios.items()}
@@ -89,8 +91,14 @@ class Policy:
     params: object
     d: float
     periodic: tuple = ()
+    horizon: int | None = None
 
     def __call__(self, observation, t):
+        if self.horizon is not None and not (np.ndim(t) == 0 and float(t) == int(t) and 0 <= t < self.horizon):
+            raise ReachsafeError(f"the policy was called at step t = {t!r}, outside 0..{self.horizon - 1}: a "
+                                 f"controller of an H = {self.horizon} step spec has no control there (a simulator "
+                                 "that runs longer than the horizon, or passes time in seconds, would reuse the "
+                                 "last control without a word)")
         x = np.array(observation, dtype=float)
         for dim, lo, hi in self.periodic:
             x[dim] = lo + np.mod(x[dim] - lo, hi - lo)
@@ -299,8 +307,8 @@ def _forget_state(key: str) -> None:
 def _run_chunk(shared, key, d, periodic, items, horizon, n_outputs, timeout):
     """A task: run the samples ``items`` (position, sample index, params, x0, scenario) on this worker."""
     simulator, scheme = resolve(shared)
-    return [(i, *_execute(simulator, key, Policy(scheme, params, d, periodic), x0, scenario, horizon, n_outputs,
-                          timeout, index)) for i, index, params, x0, scenario in items]
+    return [(i, *_execute(simulator, key, Policy(scheme, params, d, periodic, horizon), x0, scenario, horizon,
+                          n_outputs, timeout, index)) for i, index, params, x0, scenario in items]
 
 
 def _execute(simulator, key, policy, x0, scenario, horizon, n_outputs, timeout, index):

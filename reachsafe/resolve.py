@@ -33,7 +33,7 @@ class Resolver:
     def __init__(self, system: System, grid_spec: GridSpec, spec: Spec, horizon: int, region, progress=False,
                  accuracy: str = ACCURACY):
         grid_spec.check_covers(*region)
-        check_model(system, grid_spec.ndim)
+        check_model(system, grid_spec)
         if spec.horizon != horizon:
             raise ReachsafeError(f"the spec has a horizon of {spec.horizon} steps, the level sets {horizon}")
         self.system, self.grid_spec, self.spec, self.horizon = system, grid_spec, spec, horizon

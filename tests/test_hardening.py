@@ -154,7 +154,7 @@ def test_failure_messages_name_the_sample_index_in_every_variant():
 @pytest.mark.parametrize("args, message", [
     (["--seed", "100000000000000000000"], "seed must be an integer in 0..4294967295"),
     (["--seed", "-1"], "seed must be an integer"),
-    (["--eps", "1e-300"], "exceed the limit of 1000000"),
+    (["--eps", "1e-300"], "about 3.0e+301 samples (eps 1e-300, beta 1e-06) exceed the limit of 1000000"),
     (["--eps", "5e-324"], "more samples than can be counted"),
     (["--beta", "1e-320", "--samples", "5", "--workers", "0"], "number of workers must be a positive integer"),
     (["--sample-timeout", "-3"], "sample timeout must be positive"),
@@ -165,6 +165,7 @@ def test_cli_rejects_bad_common_options_before_computing(tmp_path, args, message
                             capture_output=True, text=True, timeout=120)
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 2 and len(lines) == 1 and message in lines[0], result.stderr
+    assert len(lines[0]) < 300  # one sentence, not a 300-digit number
     assert not (tmp_path / "results.json").exists()
 
 

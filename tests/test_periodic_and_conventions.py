@@ -101,6 +101,19 @@ def test_conventions_are_checked_when_the_sets_are_set_up():
         rs.Resolver(MODEL, GRID, SPEC, H, ((-2.0, -0.5, -4.0), (-1.0, 0.5, 4.0)))
 
 
+def test_the_model_and_the_grid_agree_on_which_dimensions_are_angles():
+    """A model that wraps its heading on a grid that does not (or the other way round, or over another range)
+    describes another state space than its sets: refused when the sets are set up."""
+    flat = rs.GridSpec(lo=GRID.lo, hi=GRID.hi, shape=GRID.shape)
+    with pytest.raises(rs.ReachsafeError, match=r"wraps state dimension\(s\) \[2\] but the grid is periodic in \[\]"):
+        rs.Resolver(MODEL, flat, SPEC, H, ((-2.0, -0.5, -1.0), (-1.0, 0.5, 1.0)))
+    with pytest.raises(rs.ReachsafeError, match=r"wraps state dimension\(s\) \[\] but the grid is periodic in \[2\]"):
+        rs.Resolver(rs.DiscretizedSystem(Dubins(), DT, (0, 1)), GRID, SPEC, H, X0)
+    degrees = rs.DiscretizedSystem(Dubins(), DT, (0, 1), periodic=((2, -180.0, 180.0),))
+    with pytest.raises(rs.ReachsafeError, match=r"wraps dimension 2 into \[-180, 180\) but the grid spans"):
+        rs.Resolver(degrees, GRID, SPEC, H, X0)
+
+
 def test_a_wrongly_sized_nominal_control_is_refused(sets):
     safety_filter = rs.SafetyFilter(tube=sets.tube(0.0), model=MODEL, margin=0.01)
     with pytest.raises(rs.ReachsafeError, match=r"nominal controls have shape \(2,\)"):
@@ -210,6 +223,20 @@ def test_policies_wrap_the_heading_a_black_box_reports(sets):
     for turns in (1, -3):
         np.testing.assert_allclose(policy(state + np.array([0.0, 0.0, 2 * np.pi * turns]), 5), policy(state, 5),
                                    atol=1e-12)
+
+
+def test_a_policy_called_past_the_horizon_raises(sets):
+    """A simulator that runs longer than H (or passes time in seconds) would silently reuse the last control:
+    the policy of an H-step problem refuses any step outside 0..H-1."""
+    p = problem(sets, *X0)
+    draws = rs.draw(p, 0, np.arange(2))
+    policy = rs.Batch(p.candidates, draws.params, 0.0, np.asarray(draws.envs.x0), {}, np.arange(2),
+                      MODEL.periodic, H).policy(0)
+    state = np.array([-1.2, 0.3, 3.0])
+    assert np.all(np.isfinite(policy(state, 0))) and np.all(np.isfinite(policy(state, np.int64(H - 1))))
+    for t in (H, -1, 2.5):
+        with pytest.raises(rs.ReachsafeError, match=f"called at step t = {t!r}, outside 0..{H - 1}"):
+            policy(state, t)
 
 
 def test_a_spec_that_cannot_be_evaluated_is_refused_when_the_sets_are_built():
