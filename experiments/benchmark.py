@@ -59,9 +59,10 @@ IDENTIFY = """
 import sys, tempfile, time
 from pathlib import Path
 import numpy as np
-from reachsafe import cli
+from reachsafe import cli, configure
 from reachsafe.cases.quadrotor import VerticalFlight, synthesize_flights
 from reachsafe.identification import identify_log
+configure()
 drag = lambda z, v, t: -0.1 * v * np.abs(v)
 log = synthesize_flights(n_flights=100, duration=3.0, seed=0, lag_tau=0.05, extra_acceleration=drag)
 start = time.perf_counter()
@@ -191,6 +192,7 @@ def timed(fn):
 
 
 def main(argv=None):
+    rs.configure(plotting="Agg")
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[101, 201, 401])
     parser.add_argument("--samples", type=int, default=2964)

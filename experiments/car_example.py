@@ -82,6 +82,7 @@ def car_problem(shape):
 
 
 def main(argv=None) -> int:
+    rs.configure(plotting="Agg")
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=2964)
     parser.add_argument("--coarse", action="store_true", help="a coarse grid (for the tests)")

@@ -15,9 +15,11 @@ from reachsafe.cases.quadrotor import VerticalFlight, safe_set_gain, synthesize_
 from reachsafe.identification import identify_log, read_log, summary
 from reachsafe.output import prepare_folder, save_figure, write_json
 from reachsafe.plotting import identification_figure
+from reachsafe.runtime import configure
 
 
 def main(argv=None) -> int:
+    configure(plotting="Agg")
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--flights", type=int, default=40)
     parser.add_argument("--boot", type=int, default=0, help="bootstrap resamples (default 0: sandwich intervals)")

@@ -22,6 +22,7 @@ import numpy as np
 from reachsafe.cases.quadrotor import VerticalFlight
 from reachsafe.cases.rotorpy_loop.vehicle import RotorPyVertical, draw_protocol, record
 from reachsafe.identification import from_columns, identify_log
+from reachsafe.runtime import configure
 
 VEHICLES = ("crazyflie", "crazyfliebrushless")
 TRUE = {"actuator_lag": ("rotor_speed", "tau"), "linear_drag": ("rotor_drag", "c")}
@@ -46,6 +47,7 @@ def judge(report: dict, constants, protocol) -> dict:
 
 
 def main(argv=None) -> int:
+    configure(plotting="Agg")
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--protocols", type=int, default=20)
     parser.add_argument("--samples", type=int, default=6000, help="logged samples per log (all flights)")

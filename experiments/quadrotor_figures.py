@@ -14,12 +14,14 @@ from reachsafe.cases import quadrotor
 from reachsafe.grids import load_grid
 from reachsafe.output import write_study
 from reachsafe.study import run_study
+from reachsafe.runtime import configure
 
 PAPER = {"conservative": {"d_a": 0.30, "d_a2": 0.5, "d_b": 0.0},
          "optimistic": {"d_a": 0.30, "d_a2": 0.49, "d_b": 0.1}}
 
 
 def main(argv=None) -> int:
+    configure(plotting="Agg")
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--grid", type=Path)
     parser.add_argument("--samples", type=int)

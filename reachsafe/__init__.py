@@ -1,10 +1,10 @@
 """reachsafe: safe environments and controllers for systems with unknown dynamics, by the
 specification-centric simulation metric SPEC (Ghosh, Bansal et al.) on Hamilton-Jacobi reachability.
 
-Importing reachsafe enables JAX's 64-bit mode and a persistent compilation cache (see ``reachsafe._jax_setup``).
+Importing reachsafe changes nothing in the process: call ``reachsafe.configure()`` once, before creating JAX
+arrays, for JAX's 64-bit mode (required) and the persistent compilation cache (``reachsafe.runtime``).
 """
 
-from reachsafe import _jax_setup  # noqa: F401  (must come first)
 from reachsafe.controllers import ControlScheme, FilteredNominal, OpenLoopUniform, Replay
 from reachsafe.errors import ReachsafeError
 from reachsafe.grids import GridSpec, load_grid
@@ -17,6 +17,7 @@ from reachsafe.executors import Workers
 from reachsafe.plotting import area_curve_figure, slice_figure
 from reachsafe.oracles import Batch, CallableOracle, JaxOracle, Oracle, Policy, Simulator, as_oracle
 from reachsafe.resolve import Resolver
+from reachsafe.runtime import configure
 from reachsafe.safety_filter import SafetyFilter
 from reachsafe.sampling import Environment, EnvironmentDistribution, Problem, UniformInitialStates, draw
 from reachsafe.spec import (Ball, Box, Complement, Empty, Moving, Set, Spec, Union, Whole, contract, inflate,
@@ -30,7 +31,8 @@ __all__ = [
     "JaxOracle", "LinearSystem", "Moving", "OpenLoopUniform", "Oracle", "Policy", "Problem", "ReachsafeError",
     "Replay", "Resolver", "SafetyFilter", "Set", "Simulator", "Spec", "Study", "StudyResult", "System",
     "UniformInitialStates", "Union", "ValueTube", "Whole", "Witness", "Workers", "area_curve_figure", "area_fraction",
-    "as_oracle", "box_mask", "contained", "contract", "draw", "eps_for", "estimate_spec", "estimate_spec_informative",
-    "estimate_ssm", "exceedance", "inflate", "load_grid", "output_distance", "register_case", "rk4", "rollout",
-    "run_study", "safe_mask", "sample_count", "slice_figure", "solve_tube", "solver_compilations", "spec_distance",
+    "as_oracle", "box_mask", "configure", "contained", "contract", "draw", "eps_for", "estimate_spec",
+    "estimate_spec_informative", "estimate_ssm", "exceedance", "inflate", "load_grid", "output_distance",
+    "register_case", "rk4", "rollout", "run_study", "safe_mask", "sample_count", "slice_figure", "solve_tube",
+    "solver_compilations", "spec_distance",
 ]

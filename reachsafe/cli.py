@@ -13,6 +13,7 @@ from reachsafe.errors import ReachsafeError, check_finite, check_positive_int, c
 from reachsafe.levelset import ACCURACIES, ACCURACY
 from reachsafe.metric import MAX_SAMPLES, scenario_size
 from reachsafe.output import prepare_folder, save_figure, write_json, write_study
+from reachsafe.runtime import configure
 
 
 SAFE_SET_GRIDS = {"coarse": 41, "fine": 81}
@@ -200,6 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    configure(plotting="Agg")
     try:
         args.run(args)
     except ReachsafeError as err:

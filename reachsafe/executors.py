@@ -5,7 +5,8 @@ Dask scheduler, behind one small ``Workers`` object.
 per scenario needs: ``share`` (send a large object, such as a safety filter's value tube, to every worker
 once instead of with every task) and ``restart`` (replace a pool whose worker process died). Any executor
 works, a Dask one included (``distributed.Client(...).get_executor()``); the constructors below build the
-common ones.
+common ones. The pools and clusters it starts call ``reachsafe.configure()`` in every worker (64-bit mode, as
+in the parent); a user's own executor must do so in its workers (samples refuse to run without it).
 """
 
 import concurrent.futures
@@ -17,6 +18,7 @@ import tempfile
 import threading
 
 from reachsafe.errors import ReachsafeError, check_positive_int
+from reachsafe.runtime import configure
 
 
 class Workers:
@@ -52,7 +54,8 @@ class Workers:
         check_positive_int("number of workers", n)
 
         def factory():
-            return concurrent.futures.ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"))
+            return concurrent.futures.ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"),
+                                                          initializer=configure)  # 64-bit, like the parent
         return cls(factory(), n, factory=factory, owned=True, local_processes=True)
 
     @classmethod
@@ -63,6 +66,7 @@ class Workers:
         cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                            dashboard_address=":0", silence_logs=40)
         client = distributed.Client(cluster)
+        client.register_plugin(_configuring(distributed))
         return cls(client.get_executor(pure=False), n, client=client, cluster=cluster, owned=True)
 
     @classmethod
@@ -73,6 +77,7 @@ class Workers:
             client = distributed.Client(address, timeout=20)
         except (OSError, TimeoutError) as err:
             raise ReachsafeError(f"cannot connect to the Dask scheduler at {address!r}: {err}") from None
+        client.register_plugin(_configuring(distributed))
         size = max(1, sum(w.get("nthreads", 1) for w in client.scheduler_info()["workers"].values()))
         return cls(client.get_executor(pure=False), size, client=client, owned=True)
 
@@ -165,6 +170,15 @@ def _distributed():
     except ImportError:
         raise ReachsafeError("Dask executors need the optional extra: pip install 'reachsafe[dask]'") from None
     return distributed
+
+
+def _configuring(distributed):
+    """A Dask worker plugin that calls ``configure()`` on every worker (those started later included), so that
+    samples run in 64-bit mode there as here."""
+    class Configure(distributed.WorkerPlugin):
+        def setup(self, worker):
+            configure()
+    return Configure()
 
 
 def resolve(shared):

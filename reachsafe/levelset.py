@@ -31,6 +31,7 @@ from scipy import ndimage
 
 from reachsafe.errors import ReachsafeError
 from reachsafe.grids import GridSpec
+from reachsafe.runtime import require_x64
 from reachsafe.spec import Spec
 from reachsafe.systems import System
 
@@ -193,7 +194,7 @@ def margin_on_grid(spec: Spec, system: System, grid: hj.Grid):
 
 
 _SOLVING = threading.local()
-_COMPILATIONS = {"count": 0}
+_COMPILATIONS = {"count": 0, "listening": False}
 _LOCK = threading.Lock()
 
 
@@ -203,7 +204,12 @@ def _count_compilation(event, duration, **kwargs):
             _COMPILATIONS["count"] += 1
 
 
-monitoring.register_event_duration_secs_listener(_count_compilation)
+def _listen_for_compilations() -> None:
+    """Register the compile-event listener with ``jax.monitoring`` at the first solve (not at import)."""
+    with _LOCK:
+        if not _COMPILATIONS["listening"]:
+            monitoring.register_event_duration_secs_listener(_count_compilation)
+            _COMPILATIONS["listening"] = True
 
 
 def solver_compilations() -> int:
@@ -233,6 +239,8 @@ def solve_tube(system: System, grid: hj.Grid, target, horizon: int, progress: bo
 
     The hj solver is jitted with the dynamics as a static argument hashed by identity: calls with the same
     system and grid but a new ``target`` reuse the compiled solver. ``accuracy`` is hj's preset (``ACCURACIES``)."""
+    require_x64("a level-set solve")
+    _listen_for_compilations()
     target = jnp.asarray(target, dtype=float)
     dynamics = _forward_time(canonical_dynamics(system.dynamics), float(horizon * system.dt))
     _SOLVING.active = True

@@ -29,6 +29,7 @@ import tqdm
 from reachsafe.controllers import ControlScheme
 from reachsafe.errors import ReachsafeError, check_finite
 from reachsafe.executors import Workers, resolve
+from reachsafe.runtime import require_x64
 from reachsafe.systems import System, rollout
 
 
@@ -306,6 +307,7 @@ def _forget_state(key: str) -> None:
 
 def _run_chunk(shared, key, d, periodic, items, horizon, n_outputs, timeout):
     """A task: run the samples ``items`` (position, sample index, params, x0, scenario) on this worker."""
+    require_x64("running samples on a worker")
     simulator, scheme = resolve(shared)
     return [(i, *_execute(simulator, key, Policy(scheme, params, d, periodic, horizon), x0, scenario, horizon,
                           n_outputs, timeout, index)) for i, index, params, x0, scenario in items]

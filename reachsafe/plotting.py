@@ -1,9 +1,6 @@
 """Figures computed from results, for any system and study: 2-D slices of E_spec(d) with witnesses and
 trajectories, the area of E_spec(d) against d, and layout helpers that the case packages' own figures use."""
 
-import matplotlib
-
-matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.lines import Line2D

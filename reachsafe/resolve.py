@@ -13,6 +13,7 @@ from reachsafe.errors import ReachsafeError
 from reachsafe.grids import GridSpec
 from reachsafe.levelset import (ACCURACY, ValueTube, area_fraction, box_mask, check_accuracy, check_model,
                                 margin_on_grid, safe_mask, solve_tube)
+from reachsafe.runtime import require_x64
 from reachsafe.spec import Spec
 from reachsafe.systems import System
 
@@ -32,6 +33,7 @@ class Resolver:
 
     def __init__(self, system: System, grid_spec: GridSpec, spec: Spec, horizon: int, region, progress=False,
                  accuracy: str = ACCURACY):
+        require_x64("level sets")
         grid_spec.check_covers(*region)
         check_model(system, grid_spec)
         if spec.horizon != horizon:

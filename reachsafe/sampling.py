@@ -16,6 +16,7 @@ from flax import struct
 
 from reachsafe.controllers import ControlScheme
 from reachsafe.errors import ReachsafeError, check_positive_int, check_seed
+from reachsafe.runtime import require_x64
 from reachsafe.spec import Spec
 from reachsafe.systems import System, rollout
 
@@ -126,6 +127,7 @@ def draw(problem: Problem, seed: int, indices, d=0.0, *, feasible: bool = True) 
 
     With ``feasible`` the controller is drawn from U_phi(e; d) by rejection on the model (paper, Section 6);
     otherwise it is one unconditional draw from Pi (``problem.scheme``)."""
+    require_x64("drawing samples")
     env_keys, ctrl_keys = sample_keys(seed, indices)
     envs = _environments(problem.environments, env_keys)
     scheme = problem.candidates if feasible else problem.scheme

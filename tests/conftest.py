@@ -6,7 +6,9 @@ from pathlib import Path
 import pytest
 
 import reachsafe as rs
-from reachsafe.cases import quadrotor as q
+
+rs.configure()  # 64-bit mode and the compilation cache, before any test module makes an array
+from reachsafe.cases import quadrotor as q  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 COARSE_GRID = ROOT / "grids" / "quadrotor_vertical_coarse.toml"

@@ -24,9 +24,10 @@ import numpy as np
 
 from reachsafe.errors import ReachsafeError
 from reachsafe.identification.greybox import Effect, GreyBoxModel
-from reachsafe.identification.logs import FlightLog
 from reachsafe.identification import lsq
+from reachsafe.identification.logs import FlightLog
 from reachsafe.identification.lsq import levenberg_marquardt
+from reachsafe.runtime import require_x64
 from reachsafe.systems import rk4
 
 SUBSTEPS = 1
@@ -188,6 +189,7 @@ class Identifier:
     """
 
     def __init__(self, model: GreyBoxModel, effects=None, shapes: bool = False, constrained: bool = True):
+        require_x64("identification")
         catalog = model.catalog
         names = tuple(catalog) if effects is None else tuple(effects)
         unknown = [n for n in names if n not in catalog]

@@ -1,0 +1,52 @@
+"""The process-wide settings reachsafe needs, made by ``configure()`` -- never by ``import reachsafe``.
+
+The command line and the test suite call ``configure()``; a program or a notebook that uses the library calls
+it once, before it creates any JAX array:
+
+- 64-bit mode: a safe/unsafe threshold decision must not depend on float32 rounding, and a float64 Python
+  simulator must see the same numbers as the vectorised path. The library refuses to compute without it
+  (``require_x64``) rather than give float32 answers.
+- A persistent compilation cache: the identification's fits and the level-set solvers compile the same
+  programs in every run (seconds each on this kind of machine). Results do not depend on it: a cached program
+  is the same program.
+- Optionally a matplotlib backend ("Agg" for writing figures without a display, as the command line does).
+"""
+
+import os
+from pathlib import Path
+
+import jax
+
+from reachsafe.errors import ReachsafeError
+
+CACHE_VARIABLE = "REACHSAFE_JAX_CACHE"
+DEFAULT_CACHE = Path.home() / ".cache" / "reachsafe" / "jax"
+
+
+def configure(*, cache=True, plotting: str | None = None) -> None:
+    """Set up JAX (64-bit mode, the compilation cache) and, if asked, matplotlib for reachsafe.
+
+    Args:
+        cache: where JAX keeps compiled programs: True for ``$REACHSAFE_JAX_CACHE`` or, where that is unset,
+            ``~/.cache/reachsafe/jax`` (an empty ``$REACHSAFE_JAX_CACHE`` switches it off); a folder; or
+            None/False for no cache.
+        plotting: a matplotlib backend to select (``"Agg"``: figures written to files, no display); None
+            leaves matplotlib as it is.
+    """
+    jax.config.update("jax_enable_x64", True)
+    if cache is True:
+        cache = os.environ.get(CACHE_VARIABLE, str(DEFAULT_CACHE))
+    if cache:
+        jax.config.update("jax_compilation_cache_dir", str(cache))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    if plotting is not None:
+        import matplotlib
+        matplotlib.use(plotting)
+
+
+def require_x64(what: str) -> None:
+    """Raise unless JAX's 64-bit mode is on (``configure``)."""
+    if not jax.config.jax_enable_x64:
+        raise ReachsafeError(f"{what} needs JAX's 64-bit mode (a safe/unsafe decision must not depend on float32 "
+                             "rounding): call reachsafe.configure() once before creating any JAX array")
