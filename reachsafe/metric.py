@@ -21,7 +21,8 @@ import numpy as np
 from reachsafe.checkpoint import Checkpoint
 from reachsafe.controllers import FilteredNominal, Replay
 from reachsafe.errors import ReachsafeError, check_positive_int, check_probability
-from reachsafe.oracles import Batch, OracleRun, as_oracle
+from reachsafe.fingerprint import fingerprint, reachsafe_identity
+from reachsafe.oracles import Batch, CallableOracle, OracleRun, as_oracle
 from reachsafe.safety_filter import overrides as safety_filter_overrides
 from reachsafe.sampling import Draws, Problem, draw
 from reachsafe.spec import output_distance, spec_distance
@@ -205,7 +206,8 @@ class Part:
 
 
 def _execute(problem: Problem, oracle, seed, indices, d, feasible, checkpoint: Checkpoint | None = None) -> Part:
-    """Draw samples ``indices``, run them on the system (skipping those a checkpoint has), and score them."""
+    """Draw samples ``indices``, run them on the system (skipping those a checkpoint has, bound to this run's
+    ``run_identity``), and score them."""
     draws = draw(problem, seed, indices, d, feasible=feasible)
     if problem.feedback:
         scheme, params = (problem.candidates if feasible else problem.scheme), draws.params
@@ -249,8 +251,23 @@ def _execute(problem: Problem, oracle, seed, indices, d, feasible, checkpoint: C
     return Part(np.asarray(indices), draws, run, scores)
 
 
+def run_identity(problem: Problem, oracle) -> dict:
+    """What a checkpointed sample's outputs depend on, each part by its digest (``reachsafe.fingerprint``):
+    the model, the spec, the environment distribution, the controllers, the horizon, the system (with its
+    timeout: it decides which samples fail) and reachsafe itself."""
+    system = (oracle.fn, oracle.sample_timeout) if isinstance(oracle, CallableOracle) else getattr(oracle, "system",
+                                                                                                    oracle)
+    return {"model": fingerprint(problem.model), "spec": fingerprint(getattr(problem.environments, "spec", None)),
+            "environment distribution": fingerprint(problem.environments),
+            "controllers": fingerprint((problem.scheme, problem.feasible_scheme, problem.feedback, problem.max_tries)),
+            "horizon": fingerprint(problem.horizon), "system": fingerprint(system),
+            "reachsafe version": reachsafe_identity()}
+
+
 def _estimate(metric, problem, system, seed, n, eps, beta, d_schedule=None, checkpoint=None) -> Estimate:
     oracle = as_oracle(system)
+    if checkpoint is not None:
+        checkpoint.bind(run_identity(problem, oracle))
     feasible = metric != "ssm"
     if d_schedule is None:
         parts = [_execute(problem, oracle, seed, np.arange(n), 0.0, feasible, checkpoint)]
@@ -366,7 +383,10 @@ def violations(problem: Problem, system, d: float, *, n: int, seed: int,
     model d-robustly safe), run on the system; counts the system's violations of phi(e), failed executions
     among them. Returns {executed, violations, oracle_failures, violating_x0}; samples without a controller
     are not executed."""
-    part = _execute(problem, as_oracle(system), seed, np.arange(n), float(d), True, checkpoint)
+    oracle = as_oracle(system)
+    if checkpoint is not None:
+        checkpoint.bind(run_identity(problem, oracle))
+    part = _execute(problem, oracle, seed, np.arange(n), float(d), True, checkpoint)
     accepted = np.asarray(part.draws.accepted)
     failed = np.array([f is not None for f in part.run.failures]) & accepted
     violating = accepted & (~part.scores.system_ok | failed)

@@ -64,9 +64,10 @@ def test_policy_pickles_and_acts_alike(reference):
 
 @dataclasses.dataclass(frozen=True)
 class Interrupting:
-    """Raises KeyboardInterrupt (as Ctrl-C would) on its ``after``-th call."""
+    """Raises KeyboardInterrupt (as Ctrl-C would) on its ``after``-th call; the same system whatever ``after``
+    (fields with compare=False are not part of a dataclass's value, nor of a checkpoint's identity)."""
 
-    after: int
+    after: int = dataclasses.field(compare=False)
     calls: list = dataclasses.field(default_factory=list, compare=False)
 
     def __call__(self, x0, policy, horizon):
@@ -212,3 +213,42 @@ def test_worker_state_is_opened_once_per_worker(reference):
         estimate = rs.estimate_spec(problem(13.2), rs.CallableOracle(simulator, executor=workers), n=N, seed=SEED)
     assert_same(estimate, reference)
     assert 1 <= len(simulator.opened) <= 2
+
+
+def _gusty(gust):
+    def system(x0, policy, horizon):
+        return q.PythonQuadrotor(12.0 - gust)(x0, policy, horizon)
+    return system
+
+
+@pytest.mark.parametrize("first, then, named", [
+    (lambda: (problem(13.2), q.PythonQuadrotor(12.0)), lambda: (problem(13.2), q.PythonQuadrotor(11.0)), "system"),
+    (lambda: (problem(13.2), _gusty(0.0)), lambda: (problem(13.2), _gusty(0.5)), "system"),
+    (lambda: (problem(13.2), q.PythonQuadrotor(12.0)), lambda: (problem(12.0), q.PythonQuadrotor(12.0)), "model"),
+], ids=["system parameter", "closure value", "model"])
+def test_a_checkpoint_resumes_only_what_it_was_made_for(tmp_path, first, then, named):
+    """The checkpoint's header holds the digest of the model, spec, environments, controllers, system and
+    reachsafe: a rerun with the same settings dict but another system or model is refused, naming the part
+    (x0 alone, the old check, depends only on the seed and the environment distribution)."""
+    path = tmp_path / "spec.jsonl"
+    rs.estimate_spec(*first(), n=20, seed=SEED, checkpoint=rs.Checkpoint(path, {}))
+    again = rs.Checkpoint(path, {})
+    assert len(again) > 0
+    rs.estimate_spec(*first(), n=20, seed=SEED, checkpoint=again)  # the same run resumes
+    with pytest.raises(rs.ReachsafeError, match=f"was made for another .*{named}"):
+        rs.estimate_spec(*then(), n=20, seed=SEED, checkpoint=rs.Checkpoint(path, {}))
+
+
+def test_fingerprints_see_values_not_names():
+    from reachsafe.fingerprint import fingerprint
+    assert fingerprint(_gusty(0.5)) == fingerprint(_gusty(0.5)) != fingerprint(_gusty(0.25))
+    assert fingerprint(q.PythonQuadrotor(12.0)) == fingerprint(q.PythonQuadrotor(12.0))
+    assert fingerprint(np.arange(3.0)) != fingerprint(np.arange(3.0) + 1e-12)
+    assert fingerprint(Interrupting(after=3)) == fingerprint(Interrupting(after=9))  # compare=False fields
+
+
+def test_a_checkpoint_of_an_older_format_is_refused(tmp_path):
+    path = tmp_path / "spec.jsonl"
+    path.write_text('{"reachsafe_checkpoint": 1, "settings": {}}\n')
+    with pytest.raises(rs.ReachsafeError, match="written by another version of reachsafe"):
+        rs.Checkpoint(path, {})
