@@ -6,7 +6,7 @@ arrays, for JAX's 64-bit mode (required) and the persistent compilation cache (`
 """
 
 from reachsafe.controllers import ControlScheme, FilteredNominal, OpenLoopUniform, Replay
-from reachsafe.errors import ReachsafeError
+from reachsafe.errors import HarnessError, ReachsafeError, SystemFailure
 from reachsafe.grids import GridSpec, load_grid
 from reachsafe.levelset import (ValueTube, area_fraction, box_mask, contained, safe_mask, solve_tube,
                                 solver_compilations)
@@ -28,11 +28,11 @@ from reachsafe.systems import DiscretizedSystem, LinearSystem, System, rk4, roll
 __all__ = [
     "Ball", "Batch", "Box", "CallableOracle", "CaseEntry", "Checkpoint", "Complement", "ControlScheme",
     "DiscretizedSystem", "Empty", "Environment", "EnvironmentDistribution", "Estimate", "FilteredNominal", "GridSpec",
-    "JaxOracle", "LinearSystem", "Moving", "OpenLoopUniform", "Oracle", "Policy", "Problem", "ReachsafeError",
-    "Replay", "Resolver", "SafetyFilter", "Set", "Simulator", "Spec", "Study", "StudyResult", "System",
-    "UniformInitialStates", "Union", "ValueTube", "Whole", "Witness", "Workers", "area_curve_figure", "area_fraction",
-    "as_oracle", "box_mask", "configure", "contained", "contract", "draw", "eps_for", "estimate_spec",
-    "estimate_spec_informative", "estimate_ssm", "exceedance", "inflate", "load_grid", "output_distance",
-    "register_case", "rk4", "rollout", "run_study", "safe_mask", "sample_count", "slice_figure", "solve_tube",
-    "solver_compilations", "spec_distance",
+    "HarnessError", "JaxOracle", "LinearSystem", "Moving", "OpenLoopUniform", "Oracle", "Policy", "Problem",
+    "ReachsafeError", "Replay", "Resolver", "SafetyFilter", "Set", "Simulator", "Spec", "Study", "StudyResult",
+    "System", "SystemFailure", "UniformInitialStates", "Union", "ValueTube", "Whole", "Witness", "Workers",
+    "area_curve_figure", "area_fraction", "as_oracle", "box_mask", "configure", "contained", "contract", "draw",
+    "eps_for", "estimate_spec", "estimate_spec_informative", "estimate_ssm", "exceedance", "inflate", "load_grid",
+    "output_distance", "register_case", "rk4", "rollout", "run_study", "safe_mask", "sample_count", "slice_figure",
+    "solve_tube", "solver_compilations", "spec_distance",
 ]

@@ -8,6 +8,16 @@ class ReachsafeError(ValueError):
     """Bad input to reachsafe: one sentence naming the bad value. The CLI turns it into exit code 2."""
 
 
+class HarnessError(ReachsafeError):
+    """The code around the system failed -- reachsafe's controller, or a simulator wrapper that fails the same
+    way on every sample -- not the system: the run stops instead of counting it as the system's violations."""
+
+
+class SystemFailure(Exception):
+    """Raise it from a simulator to record a failure of the system itself (a crash of the vehicle, a diverged
+    physics step): counted as a violation, never taken for a harness bug."""
+
+
 def shown(value, limit: int = 60) -> str:
     """``repr(value)`` cut to ``limit`` characters, for messages."""
     text = repr(value)

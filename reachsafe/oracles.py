@@ -17,6 +17,8 @@ import concurrent.futures
 import dataclasses
 import functools
 import hashlib
+import multiprocessing
+import os
 import pickle
 import threading
 from collections.abc import Callable
@@ -27,7 +29,7 @@ import numpy as np
 import tqdm
 
 from reachsafe.controllers import ControlScheme
-from reachsafe.errors import ReachsafeError, check_finite
+from reachsafe.errors import HarnessError, ReachsafeError, SystemFailure, check_finite
 from reachsafe.executors import Workers, resolve
 from reachsafe.runtime import require_x64
 from reachsafe.systems import System, rollout
@@ -96,14 +98,19 @@ class Policy:
 
     def __call__(self, observation, t):
         if self.horizon is not None and not (np.ndim(t) == 0 and float(t) == int(t) and 0 <= t < self.horizon):
-            raise ReachsafeError(f"the policy was called at step t = {t!r}, outside 0..{self.horizon - 1}: a "
-                                 f"controller of an H = {self.horizon} step spec has no control there (a simulator "
-                                 "that runs longer than the horizon, or passes time in seconds, would reuse the "
-                                 "last control without a word)")
-        x = np.array(observation, dtype=float)
-        for dim, lo, hi in self.periodic:
-            x[dim] = lo + np.mod(x[dim] - lo, hi - lo)
-        return np.asarray(_control(self.scheme, self.params, jnp.asarray(x), t, self.d))
+            raise HarnessError(f"the policy was called at step t = {t!r}, outside 0..{self.horizon - 1}: a "
+                               f"controller of an H = {self.horizon} step spec has no control there (a simulator "
+                               "that runs longer than the horizon, or passes time in seconds, would reuse the last "
+                               "control without a word)")
+        try:
+            x = np.array(observation, dtype=float)
+            for dim, lo, hi in self.periodic:
+                x[dim] = lo + np.mod(x[dim] - lo, hi - lo)
+            return np.asarray(_control(self.scheme, self.params, jnp.asarray(x), t, self.d))
+        except Exception as err:  # reachsafe's side of the loop failed: not something the system did
+            raise HarnessError(f"the controller failed at step t = {t!r} on an observation of shape "
+                               f"{np.shape(observation)} ({type(err).__name__}: {str(err)[:200]}): a bug in the "
+                               "simulator's call of the policy or in reachsafe, not the system") from None
 
 
 @jax.jit
@@ -196,7 +203,17 @@ class CallableOracle(Oracle):
         outputs = np.full((len(batch.x0s), horizon + 1, n_outputs), np.nan)
         failures = [None] * len(batch.x0s)
 
+        first, kinds = sorted(todo)[:HARNESS_SAMPLES], {}
+
         def record(i, y, failure):
+            if i in first:
+                kinds[i] = _harness_kind(failure)
+                if len(kinds) == HARNESS_SAMPLES and None not in kinds.values() and len(set(kinds.values())) == 1:
+                    raise HarnessError(
+                        f"the first {HARNESS_SAMPLES} samples all failed the same way ({kinds[i]}): that looks like "
+                        "a bug in the simulator's wrapper or in reachsafe, not something the system did, so the run "
+                        "stops; fix it, or raise reachsafe.SystemFailure in the simulator to record a failure of "
+                        "the system itself (counted as a violation)")
             if y is not None:
                 outputs[i] = y
             failures[i] = failure
@@ -227,6 +244,19 @@ class CallableOracle(Oracle):
         return OracleRun(outputs, tuple(failures))
 
 
+HARNESS_SAMPLES = 3
+"""A run whose first this-many samples (by index) all raise the same exception with the same message, or all
+return the same wrong shape, stops as a harness bug."""
+
+
+def _harness_kind(failure: str | None) -> str | None:
+    """The part of a failure message that a harness bug repeats on every sample (None: not that kind)."""
+    if failure is None:
+        return None
+    _, _, what = failure.partition(": ")
+    return what if what.startswith(("the oracle raised", "the oracle returned shape")) else None
+
+
 def _run_on(workers: Workers, simulator, key, batch, horizon, n_outputs, todo, timeout, chunk, record):
     """Run ``todo`` on the workers in chunks; a chunk whose worker died is retried sample by sample once."""
     size = chunk or max(1, min(16, len(todo) // (8 * workers.size) or 1))
@@ -247,7 +277,7 @@ def _run_on(workers: Workers, simulator, key, batch, horizon, n_outputs, todo, t
         return workers.executor.submit(_run_chunk, shared, key, float(batch.d), batch.periodic, items(positions),
                                        horizon, n_outputs, timeout)
 
-    pending = {}
+    pending, ending = {}, False  # ending: a worker process is to end at its next task (a sample hung there)
     try:
         for start in range(0, len(todo), size):
             positions = todo[start:start + size]
@@ -256,19 +286,23 @@ def _run_on(workers: Workers, simulator, key, batch, horizon, n_outputs, todo, t
         for future in concurrent.futures.as_completed(list(pending)):
             positions = pending.pop(future)
             try:
-                results = future.result()
+                results, hung = future.result()
+                ending |= hung
+            except HarnessError:
+                raise
             except Exception as err:  # the worker died or the task could not run: retry these samples once
                 retry.extend((i, err) for i in positions)
                 continue
             for i, y, failure in results:
                 record(i, y, failure)
-        broken = any(isinstance(err, concurrent.futures.BrokenExecutor) for _, err in retry)
+        broken = ending or any(isinstance(err, concurrent.futures.BrokenExecutor) for _, err in retry)
         for i, first in retry:  # one at a time: a sample that kills its worker takes no other sample with it
             if broken and workers.restart():
                 shared = share()
             try:
-                (_, y, failure), = submit([i]).result()
-                broken = False
+                [(_, y, failure)], broken = submit([i]).result()
+            except HarnessError:
+                raise
             except Exception as err:
                 broken = isinstance(err, concurrent.futures.BrokenExecutor)
                 y, failure = None, (f"sample {batch.indices[i]}: the worker failed twice "
@@ -305,12 +339,23 @@ def _forget_state(key: str) -> None:
     getattr(_LOCAL, "states", {}).pop(key, None)
 
 
+_HUNG = {"in_this_process": False}
+
+
 def _run_chunk(shared, key, d, periodic, items, horizon, n_outputs, timeout):
-    """A task: run the samples ``items`` (position, sample index, params, x0, scenario) on this worker."""
+    """A task: run the samples ``items`` (position, sample index, params, x0, scenario) on this worker.
+
+    A worker *process* in which a sample hung (its thread cannot be stopped) ends itself when its next task
+    arrives -- after taking the task off the queue, never while it holds the queue's lock -- so the hung
+    computation does not keep a core busy for the rest of the run; that task fails like a dead worker's and
+    its samples are run again elsewhere. Returns (results, whether this worker process is now to end)."""
+    if _HUNG["in_this_process"] and multiprocessing.parent_process() is not None:
+        os._exit(75)
     require_x64("running samples on a worker")
     simulator, scheme = resolve(shared)
-    return [(i, *_execute(simulator, key, Policy(scheme, params, d, periodic, horizon), x0, scenario, horizon,
-                          n_outputs, timeout, index)) for i, index, params, x0, scenario in items]
+    results = [(i, *_execute(simulator, key, Policy(scheme, params, d, periodic, horizon), x0, scenario, horizon,
+                             n_outputs, timeout, index)) for i, index, params, x0, scenario in items]
+    return results, _HUNG["in_this_process"] and multiprocessing.parent_process() is not None
 
 
 def _execute(simulator, key, policy, x0, scenario, horizon, n_outputs, timeout, index):
@@ -328,7 +373,12 @@ def _execute(simulator, key, policy, x0, scenario, horizon, n_outputs, timeout, 
         y = np.asarray(y, dtype=float)
     except _Timeout:
         _forget_state(key)  # the hung call may still hold this worker's simulator: open a fresh one
+        _HUNG["in_this_process"] = True
         return None, f"sample {index}: the oracle did not return within {timeout:g} s"
+    except HarnessError:
+        raise
+    except SystemFailure as err:
+        return None, f"sample {index}: the system failed: {err}"
     except Exception as err:  # a failed execution is recorded, never taken as safe
         return None, f"sample {index}: the oracle raised {type(err).__name__}: {err}"
     if y.shape != (horizon + 1, n_outputs):

@@ -7,10 +7,19 @@ as the paper states.
 
 The *margin* of an output y at time t is ``min(h(y, A(t)), -h(y, R(t)))`` and the *robustness* of a
 trajectory is its minimum over t. A trajectory satisfies the tightened specification phi(e; d)
-(avoid sets inflated, reach sets contracted by d, eq. ``spec:modified``) exactly when its robustness
-exceeds d: for any closed set K and point y outside K + B(d), dist(y, K + B(d)) = dist(y, K) - d, and
-y lies in R - B(d) iff dist(y, R^c) exceeds d. Satisfaction is strict (``> d``), so a NaN output never
-satisfies anything.
+(avoid sets inflated, reach sets contracted by d, eq. ``spec:modified``) exactly when its robustness is at
+least d: for any set K and point y outside K + B(d), dist(y, K + B(d)) = dist(y, K) - d, and y lies in
+R - B(d) iff dist(y, R^c) >= d.
+
+One convention for "inside", everywhere in reachsafe: a margin of exactly 0 is safe. Avoid sets are open
+(their boundary is not a failure: "avoid z < 0.5" allows z = 0.5), reach sets closed; satisfaction is
+robustness >= d and the level sets' safe sets are V_H - d >= 0 (``reachsafe.levelset``), so a trajectory
+and a set agree on the boundary. A NaN output never satisfies anything (NaN >= d is false).
+
+Whether the margin is checked between the control instants too is a property of the spec, not of how its
+sets are written: a spec whose sets do not move and apply at every step is checked continuously (the level
+sets' backward reachable tube), any other at the control instants (``Spec.time_invariant``); a ``Moving``
+set with zero velocity does not move.
 """
 
 import abc
@@ -149,7 +158,13 @@ class Moving(Set):
 
     @property
     def time_varying(self) -> bool:
-        return True
+        """True unless the velocity is zero (then K(t) is ``inner`` at every t: the same set, checked the same
+        way); a velocity that is not a concrete array (traced) counts as moving."""
+        try:
+            still = not np.any(np.asarray(self.velocity))
+        except jax.errors.ConcretizationTypeError:
+            return True
+        return self.inner.time_varying or not still
 
 
 def inflate(avoid: Set, d) -> Set:
@@ -244,12 +259,12 @@ class Spec:
         return jnp.where(jnp.any(jnp.isnan(ys)), jnp.nan, jnp.min(margins))
 
     def satisfied(self, ys, d=0.0):
-        """True iff the trajectory satisfies phi(e; d), i.e. robustness > d (False for NaN outputs)."""
-        return self.robustness(ys) > d
+        """True iff the trajectory satisfies phi(e; d), i.e. robustness >= d (False for NaN outputs)."""
+        return self.robustness(ys) >= d
 
     def first_violation(self, ys):
-        """First time index with margin <= 0 (or a NaN output), or -1 if the trajectory satisfies phi(e)."""
-        bad = (self.margins(ys) <= 0) | jnp.any(jnp.isnan(ys), axis=-1)
+        """First time index with margin < 0 (or a NaN output), or -1 if the trajectory satisfies phi(e)."""
+        bad = (self.margins(ys) < 0) | jnp.any(jnp.isnan(ys), axis=-1)
         return jnp.where(jnp.any(bad), jnp.argmax(bad), -1)
 
 

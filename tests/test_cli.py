@@ -106,7 +106,10 @@ def test_black_box_run_on_workers_resumes_and_refuses_other_settings(tmp_path, c
     assert first["d_b"] > 0 and first["counts"]["spec"]["oracle_failures"] == 0
     checkpoints = sorted(p.name for p in (out / "checkpoint").glob("*.jsonl"))
     assert checkpoints == ["d_a.jsonl", "d_a2.jsonl", "d_b.jsonl", "d_b_informative.jsonl", "guarantee.jsonl"]
+    recorded = {p.name: p.read_bytes() for p in (out / "checkpoint").glob("*.jsonl")}
     assert cli.main(common + ["--black-box", "--out", str(out)]) == 0
+    # every execution appends its line to a checkpoint: files unchanged = no sample was run again
+    assert {p.name: p.read_bytes() for p in (out / "checkpoint").glob("*.jsonl")} == recorded
     again = json.loads((out / "results.json").read_text())
     assert {k: v for k, v in again.items() if k != "timings"} == {k: v for k, v in first.items() if k != "timings"}
     capsys.readouterr()

@@ -5,6 +5,7 @@ import dataclasses
 import os
 import pickle
 import time
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -132,6 +133,46 @@ def test_hung_calls_and_dead_workers_are_recorded_failures(reference):
     # a failure is a violation: its distance is the model's robustness, never below the true one
     assert np.all(estimate.distances[~normal] >= reference.distances[~normal])
     assert accepted.any()
+
+
+@dataclasses.dataclass(frozen=True)
+class Hanging:
+    """Writes its process id to ``folder`` and hangs (forever) on x0 with z < 0.65; otherwise the quadrotor."""
+
+    folder: str
+
+    def __call__(self, x0, policy, horizon):
+        if x0[0] < 0.65:
+            (Path(self.folder) / f"{os.getpid()}-{time.monotonic_ns()}").write_text("")
+            while True:
+                time.sleep(0.05)
+        return q.PythonQuadrotor(12.0)(x0, policy, horizon)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_a_hung_sample_ends_its_worker_process(tmp_path, reference):
+    """A timed-out sample in a worker process is not left running in an abandoned thread for the rest of the
+    run: its process ends itself at its next task (the pool is replaced, that task's samples run again), and
+    the other samples' results are unchanged."""
+    with rs.Workers.processes(2) as workers:
+        oracle = rs.CallableOracle(Hanging(str(tmp_path)), executor=workers, sample_timeout=3.0, chunk=4)
+        estimate = rs.estimate_spec(problem(13.2), oracle, n=N, seed=SEED)
+        hung = {int(p.name.split("-")[0]) for p in tmp_path.iterdir()}
+        again = rs.estimate_spec(problem(13.2), rs.CallableOracle(q.PythonQuadrotor(12.0), executor=workers,
+                                                                  chunk=1), n=8, seed=SEED)  # more tasks
+        np.testing.assert_array_equal(again.distances, reference.distances[:8])
+        assert hung and not any(_alive(pid) for pid in hung)
+    x0 = np.asarray(rs.draw(problem(13.2), SEED, np.arange(N)).envs.x0)
+    normal = x0[:, 0] >= 0.65
+    np.testing.assert_array_equal(estimate.distances[normal], reference.distances[normal])
+    assert "did not return within 3 s" in " ".join(estimate.failure_messages)
 
 
 @struct.dataclass

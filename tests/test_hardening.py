@@ -143,7 +143,7 @@ def test_void_and_weak_guarantees_are_said_and_recorded():
 
 def test_failure_messages_name_the_sample_index_in_every_variant():
     def broken(x0, policy, horizon):
-        raise RuntimeError("down")
+        raise rs.SystemFailure("down")  # the system's own failure, on purpose: a violation on every sample
     for estimator in (rs.estimate_spec, rs.estimate_spec_informative):
         est = estimator(problem(13.2), broken, n=300, seed=0)
         named_indices = sorted(int(m.split(":")[0].removeprefix("sample ")) for m in est.failure_messages)
@@ -181,3 +181,35 @@ def test_identify_checks_its_output_folder_first(tmp_path, capsys):
     blocked.write_text("")
     assert cli.main(["identify", str(tmp_path / "missing.csv"), "--out", str(blocked / "out")]) == 2
     assert "cannot write results" in capsys.readouterr().err
+
+
+def test_a_harness_bug_stops_the_run_instead_of_counting_as_violations():
+    """The same exception with the same message on the first samples is the wrapper's bug, not the system's
+    unsafety: the run stops saying so. A failure that depends on the sample is recorded as before."""
+    def wrong_call(x0, policy, horizon):
+        return policy(x0)  # forgets t: a TypeError on every sample
+
+    def wrong_shape(x0, policy, horizon):
+        return np.zeros((horizon, 1))
+    for system in (wrong_call, wrong_shape):
+        with pytest.raises(rs.HarnessError, match="the first 3 samples all failed the same way"):
+            rs.estimate_spec(problem(13.2), system, n=50, seed=0)
+
+    def sometimes(x0, policy, horizon):
+        if x0[0] > 1.5:
+            raise RuntimeError(f"motor fault at z = {x0[0]:.3f}")
+        return q.PythonQuadrotor(12.0)(x0, policy, horizon)
+    est = rs.estimate_spec(problem(13.2), sometimes, n=50, seed=0)
+    assert 0 < est.oracle_failures < 50
+
+
+def test_the_controller_failing_is_a_harness_error_not_a_violation():
+    """reachsafe's own policy raising (here: an observation of the wrong size) stops the run, on every
+    execution path, with a sentence that says whose bug it is."""
+    def wrong_observation(x0, policy, horizon):
+        return np.array([[x0[0]]] * (horizon + 1)) + 0 * policy(np.zeros(5), 0)[0]
+    for executor in (None, rs.Workers.threads(2)):
+        with pytest.raises(rs.HarnessError, match="the controller failed at step t = 0"):
+            rs.estimate_spec(problem(13.2), rs.CallableOracle(wrong_observation, executor=executor), n=20, seed=0)
+        if executor is not None:
+            executor.close()

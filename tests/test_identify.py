@@ -162,3 +162,17 @@ def test_a_diverging_first_start_never_stands_for_the_fit(monkeypatch):
     fit = identifier.fit(data, sigma, ("actuator_lag",))
     assert np.isfinite(fit.rss) and fit.converged
     assert fit.rss == pytest.approx(reference.rss, rel=1e-6)
+
+
+def test_sandwich_intervals_cover_the_true_coefficient_about_95_percent_of_the_time():
+    """Coverage of the nominal 95 % sandwich interval over 100 independent synthetic logs (6 flights each,
+    so 6 clusters: the hard case; normal quantiles gave 80 %, Student's t with 5 degrees of freedom 89 %)."""
+    from reachsafe.identification.selection import sandwich
+    identifier, c, hits = Identifier(MODEL, effects=("linear_drag",)), 0.3, 0
+    for seed in range(100):
+        log = synthesize_flights(n_flights=6, seed=1000 + seed, extra_acceleration=lambda z, v, t: -c * v)
+        data, sigma = TrajectoryData.of(log), noise_levels(log).sigma
+        fit = identifier.fit(data, sigma, ("linear_drag",))
+        lo, hi = sandwich(identifier, data, sigma, fit)["linear_drag"]["c"]
+        hits += lo <= c <= hi
+    assert 88 <= hits <= 99

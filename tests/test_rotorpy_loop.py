@@ -102,3 +102,47 @@ def test_the_loop_command_refuses_bad_options(capsys, tmp_path):
     assert "--flights" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         cli.main(["rotorpy-loop", "--params", "boeing747"])
+
+
+def _forms(effect):
+    return range(max(1, len(effect.forms)))
+
+
+@pytest.mark.parametrize("lag_form", [None, 0, 1], ids=["no lag", "command lag", "rotor-speed lag"])
+def test_the_extended_dynamics_are_the_grey_box_model_for_every_effect_and_form(lag_form):
+    """ExtendedQuadrotorDynamics (what the level sets solve) against VerticalFlight.derivative (what the fit
+    simulated), for every catalog effect in every form, alone and behind each lag form, at random states,
+    commands, times and coefficients: the same vector field."""
+    model = VerticalFlight(k=12.0, g=-9.81)
+    identifier = Identifier(model)
+    rng = np.random.default_rng(0)
+    compared = 0
+    for effect in identifier.effects:
+        if effect.hidden or effect.name not in identifier.candidates:
+            continue
+        for form in _forms(effect):
+            theta = identifier._initial_theta()
+            sl = identifier.slices[identifier.index(effect.name)]
+            lo, hi = np.array(effect.fit_bounds(True)).T
+            values = rng.uniform(np.maximum(lo, -2.0), np.minimum(hi, 2.0))
+            theta[sl] = np.r_[values, [form] * (effect.size - len(effect.params))]
+            active = (effect.name,)
+            if lag_form is not None:
+                lag = identifier.slices[identifier.index("actuator_lag")]
+                theta[lag] = (0.07, lag_form)
+                active += ("actuator_lag",)
+            fit = Fit(active, theta, np.zeros((1, 3)), 1.0, 1, len(values))
+            flight_time = float(rng.uniform(0.0, 5.0))
+            dynamics = ExtendedQuadrotorDynamics(identifier, fit, flight_time=flight_time)
+            for _ in range(3):
+                state = np.array([rng.uniform(0.05, 2.5), rng.uniform(-3.0, 3.0), rng.uniform(0.05, 1.0)])
+                u, t = rng.uniform(0.0, 1.0), float(rng.uniform(0.0, 1.0))
+                expected = np.asarray(model.derivative(state, np.array([u]), flight_time + t, theta,
+                                                       identifier.active_mask(active), identifier.effects,
+                                                       identifier.slices))
+                n = 3 if lag_form is not None else 2
+                got = np.asarray(dynamics(state[:n], np.array([u]), np.zeros(1), t))
+                np.testing.assert_allclose(got, expected[:n], rtol=1e-9, atol=1e-9,
+                                           err_msg=f"{effect.name} form {form}, lag {lag_form}")
+                compared += 1
+    assert compared == 3 * 8  # six effects besides the lag, two of them in two forms

@@ -1,6 +1,8 @@
 """Level sets for the paper's whole spec class: reach targets at the final time, moving sets, windows; checked
 against closed forms and grid refinement, and used by the safety filter."""
 
+import dataclasses
+
 import hj_reachability as hj
 import jax
 import jax.numpy as jnp
@@ -154,3 +156,39 @@ def test_an_avoid_window_only_constrains_its_steps():
         sets = rs.Resolver(system, grid, rs.Spec.make(H, avoid=wall, avoid_times=times), H, ((-1.0,), (1.0,)))
         safe = sets.safe_set(0.0) & sets.region
         assert np.all(safe[sets.region & (x < edge - 0.03)]) and not np.any(safe[x > edge + 0.03])
+
+
+def test_a_set_that_does_not_move_is_the_same_set_however_it_is_written():
+    """rs.Moving(S, 0) is S: the same spec class (checked continuously), the same safe set, the same
+    estimate. (It used to be solved step by step, checked only at the control instants: another set.)"""
+    from conftest import problem as quadrotor_problem
+    from reachsafe.cases import quadrotor as q
+    walls = q.quadrotor_spec()
+    still = rs.Spec.make(walls.horizon, avoid=rs.Moving(walls.avoid, jnp.zeros(1)))
+    moving = rs.Spec.make(walls.horizon, avoid=rs.Moving(walls.avoid, jnp.array([1e-3])))
+    assert still.time_invariant and not moving.time_invariant
+    grid = rs.GridSpec(lo=(0.0, -5.0), hi=(3.0, 6.0), shape=(41, 41))
+    sets = [rs.Resolver(q.VerticalQuadrotor(k=13.2), grid, spec, q.HORIZON, (q.X0_LO, q.X0_HI))
+            for spec in (walls, still)]
+    np.testing.assert_array_equal(np.asarray(sets[0].tube(0.0).values), np.asarray(sets[1].tube(0.0).values))
+    base = quadrotor_problem(13.2)
+    estimates = [rs.estimate_spec(dataclasses.replace(base, environments=dataclasses.replace(
+        base.environments, spec=spec)), q.VerticalQuadrotor(k=12.0), n=100, seed=3) for spec in (walls, still)]
+    np.testing.assert_array_equal(estimates[0].distances, estimates[1].distances)
+
+
+def test_the_boundary_is_inside_for_trajectories_and_sets_alike():
+    """One convention: a margin of exactly 0 is safe (avoid sets are open). A trajectory that touches the
+    wall z = 0.5 satisfies the spec, the level set holds the boundary node, a NaN satisfies nothing."""
+    from reachsafe.cases import quadrotor as q
+    spec = q.quadrotor_spec()
+    touching = jnp.concatenate([jnp.full((spec.horizon, 1), 1.0), jnp.full((1, 1), 0.5)])
+    assert float(spec.robustness(touching)) == 0.0
+    assert bool(spec.satisfied(touching)) and int(spec.first_violation(touching)) == -1
+    assert not bool(spec.satisfied(touching.at[3, 0].set(jnp.nan)))
+    assert not bool(spec.satisfied(touching.at[-1, 0].set(0.5 - 1e-9)))
+    grid = rs.GridSpec(lo=(0.0, -5.0), hi=(3.0, 6.0), shape=(61, 45))
+    sets = rs.Resolver(q.VerticalQuadrotor(k=13.2), grid, spec, q.HORIZON, (q.X0_LO, q.X0_HI))
+    values = np.asarray(sets.tube(0.0).values[-1])
+    wall = (np.abs(np.asarray(grid.to_hj().states[..., 0]) - 0.5) < 1e-12) & (values == 0.0)
+    assert wall.any() and np.all(sets.safe_set(0.0)[wall & sets.region])

@@ -29,6 +29,7 @@ import concurrent.futures
 import dataclasses
 
 import numpy as np
+from scipy import stats
 
 from reachsafe.identification.identify import CONFOUNDED_CORRELATION, Fit, Identifier, TrajectoryData, screen_rows
 BIC_THRESHOLD = 10.0
@@ -360,10 +361,17 @@ def _rejected(identifier: Identifier, data: TrajectoryData, sigma, current: Fit,
     return rejected, tried
 
 
+def quantile95(clusters: int) -> float:
+    """The two-sided 95 % quantile for a cluster-robust interval over ``clusters`` windows: Student's t with
+    clusters - 1 degrees of freedom (normal quantiles under-cover with few clusters: 80 % for 6 windows,
+    measured in tests/test_identify.py)."""
+    return float(stats.t.ppf(0.975, max(clusters - 1, 1)))
+
+
 def sandwich(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit) -> dict:
-    """95 % intervals of the named coefficients from the sandwich ``covariance``, normal quantiles (+-1.96
-    sigma)."""
-    half = 1.96 * np.sqrt(np.maximum(np.diag(identifier.covariance(data, sigma, fit)), 0.0))
+    """95 % intervals of the named coefficients from the sandwich ``covariance`` (``quantile95`` of the
+    windows)."""
+    half = quantile95(len(data.x)) * np.sqrt(np.maximum(np.diag(identifier.covariance(data, sigma, fit)), 0.0))
     intervals, j = {}, 0
     for name in fit.active:
         intervals[name] = {}
@@ -386,7 +394,8 @@ def null_intervals(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit
             if null is not None or effect.null is None:
                 keep.append(len(names))
             names.append((name, p))
-    half = 1.96 * np.sqrt(np.maximum(np.diag(identifier.covariance(data, sigma, fit, keep)), 0.0))
+    half = quantile95(len(data.x)) * np.sqrt(np.maximum(np.diag(identifier.covariance(data, sigma, fit, keep)),
+                                                         0.0))
     out = {name: {} for name in fit.active}
     for h, j in zip(half, keep):
         name, p = names[j]

@@ -189,7 +189,7 @@ class TrajectorySets:
         return self._robustness
 
     def safe_set(self, d: float = 0.0) -> np.ndarray:
-        return self.robustness > d
+        return self.robustness >= d
 
     def area(self, d: float = 0.0) -> float:
         return area_fraction(self.safe_set(d), self.region)

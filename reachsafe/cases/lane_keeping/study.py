@@ -172,8 +172,8 @@ def _figure6_sample(problem, draws, estimate, simulator, state):
     violating = {w.index for w in estimate.witnesses}
     model = np.asarray(draws.model_outputs)  # (x, y) of the model, drawn with the scenarios
     robustness = np.asarray(jax.vmap(problem.environments.spec.robustness)(draws.model_outputs))
-    candidates = [i for i in np.argsort(-np.abs(x0s[:, 3]), kind="stable")
-                  if bool(np.asarray(draws.accepted)[i]) and int(i) not in violating and robustness[i] > estimate.value]
+    candidates = [i for i in np.argsort(-np.abs(x0s[:, 3]), kind="stable") if bool(np.asarray(draws.accepted)[i])
+                  and int(i) not in violating and robustness[i] >= estimate.value]
     best = None
     for i in candidates[:FIGURE6_TRIES]:
         scenario = {name: float(np.asarray(v)[i]) for name, v in draws.envs.params.items()}
