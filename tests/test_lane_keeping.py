@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from reachsafe import cli
+from reachsafe.errors import ReachsafeError
 from reachsafe.cases.lane_keeping import (BaselineDetector, Camera, FixedDetector, HybridLQR, LaneSimulator,
                                           TrajectorySets, lane_problem, lane_spec, marking_offsets)
 from reachsafe.cases.lane_keeping.model import model_trajectories
@@ -156,13 +157,14 @@ def test_controller_modes_follow_the_paper():
 def test_same_seed_same_distances_with_one_and_two_workers():
     problem = lane_problem()
     system = LaneSimulator("baseline")
-    inline = estimate_spec(problem, system, n=3, seed=11)
+    inline = estimate_spec(problem, system, n=3, seed=8)
     workers = Workers.processes(2)
     try:
-        parallel = estimate_spec(problem, CallableOracle(system, executor=workers), n=3, seed=11)
+        parallel = estimate_spec(problem, CallableOracle(system, executor=workers), n=3, seed=8)
     finally:
         workers.close()
-    assert np.array_equal(inline.distances, parallel.distances)
+    assert inline.system_violations == 2  # seed 8: two of the three scenarios leave the lane
+    assert np.array_equal(inline.distances, parallel.distances) and np.count_nonzero(inline.distances) == 2
     assert inline.system_violations == parallel.system_violations
 
 
@@ -170,7 +172,7 @@ def test_simulator_refuses_a_controller_output_of_the_wrong_shape():
     simulator = LaneSimulator("ground-truth")
     state = simulator.open()
     try:
-        with pytest.raises(Exception, match="expected two finite numbers"):
+        with pytest.raises(ReachsafeError, match="expected two finite numbers"):
             simulator.run(state, np.zeros(4), lambda obs, t: np.array([np.nan, 0.0]), 5, x_e=1.0, y_e=7.0)
         y = simulator.run(state, np.zeros(4), Policy(HybridLQR.make(), np.zeros(0), 0.0), 5, x_e=1.0, y_e=7.0)
         assert y.shape == (6, 2) and np.all(np.isfinite(y))
@@ -180,20 +182,30 @@ def test_simulator_refuses_a_controller_output_of_the_wrong_shape():
 
 def test_cli_small_run_writes_results(tmp_path, capsys):
     out = tmp_path / "lane"
-    code = cli.main(["lane-keeping", "--samples", "4", "--seed", "3", "--out", str(out), "--grid", str(COARSE_GRID),
+    code = cli.main(["lane-keeping", "--samples", "4", "--seed", "8", "--out", str(out), "--grid", str(COARSE_GRID),
                      "--witness-frames", "1", "--quiet"])
     assert code == 0
     r = json.loads((out / "results.json").read_text())
     for key in ("n_samples", "eps", "beta", "d_b", "safe", "violating", "cause", "d_b_ground_truth_perception",
                 "area", "fixed", "witnesses", "timings", "failure_rule"):
         assert key in r, key
-    assert r["n_samples"] == 4 and r["safe"] + r["violating"] + r["model_unsafe"] == 4
-    assert r["cause"]["perception"] + r["cause"]["dynamics"] == r["violating"]
+    # recounted from the per-sample records the run stored (its checkpoints), not from the counts' own sums
+    def records(name):
+        lines = (out / "checkpoint" / f"{name}.jsonl").read_text().splitlines()[1:]
+        return {json.loads(line)["index"]: json.loads(line)["violation"] for line in lines}
+    baseline, truth = records("d_b"), records("spec_ground_truth")
+    violating = {i for i, v in baseline.items() if v}
+    assert r["n_samples"] == 4 and r["violating"] == len(violating) == 2  # seed 8: samples 0 and 1 leave the lane
+    assert r["safe"] == len(baseline) - len(violating) and r["model_unsafe"] == 4 - len(baseline)
+    assert r["cause"] == {"perception": len({i for i in violating if not truth.get(i)}),
+                          "dynamics": len({i for i in violating if truth.get(i)})}
     assert set(r["area"]) == {"E_spec_0", "E_spec_d_b", "viability_0", "viability_d_b"}
     assert r["area"]["E_spec_d_b"] <= r["area"]["E_spec_0"] and r["area"]["viability_d_b"] <= r["area"]["viability_0"]
     assert {"d_b", "safe", "violating", "area"} <= set(r["fixed"])
+    assert len(r["witnesses"]) == 1  # --witness-frames 1, and there are violations to show
     for w in r["witnesses"]:
         assert {"index", "x0", "theta0", "x_e", "y_e", "distance", "violation_time", "cause", "frame"} <= set(w)
+        assert w["index"] in violating and w["cause"] == ("dynamics" if truth.get(w["index"]) else "perception")
         assert (out / w["frame"]).is_file()
     assert (out / "figure.png").is_file()
     assert set(r["timings"]) >= {"spec_d_b", "spec_ground_truth", "spec_fixed", "viability_kernel"}
