@@ -6,7 +6,8 @@ speed (tau_m) and rotor drag (n k_z omega_max / m).
 
     python experiments/protocols.py [--protocols 20] [--samples 6000] [--seed 160] [--out results/protocols]
 
-Each finished (protocol, vehicle) is kept in OUT/rows.jsonl, so a rerun resumes; OUT/table.md is the README's
+Each finished (protocol, vehicle) is kept in OUT/rows.jsonl, keyed by the protocol, seed, sample count and
+reachsafe's version and source, so a rerun of the same code resumes; OUT/table.md is the README's
 table. A row passes when, with excitation >= 15 % of hover, exactly the true effects are named (names and
 forms) with coefficients within 10 %, and in every case nothing else is named.
 """
@@ -21,6 +22,7 @@ import numpy as np
 
 from reachsafe.cases.quadrotor import VerticalFlight
 from reachsafe.cases.rotorpy_loop.vehicle import RotorPyVertical, draw_protocol, record
+from reachsafe.fingerprint import reachsafe_identity
 from reachsafe.identification import from_columns, identify_log
 from reachsafe.runtime import configure
 
@@ -66,7 +68,7 @@ def main(argv=None) -> int:
     rows = []
     for i, protocol in enumerate(protocols):
         for vehicle in VEHICLES:
-            key = json.dumps([dataclasses.asdict(protocol), args.seed, args.samples])
+            key = json.dumps([dataclasses.asdict(protocol), args.seed, args.samples, reachsafe_identity()])
             if (i, vehicle, key) in done:
                 rows.append(done[(i, vehicle, key)])
                 continue

@@ -74,9 +74,7 @@ CASES = [
     ("thrust_decay", dict(thrust_factor=lambda z, t: np.exp(-0.015 * t)), lambda c: c["rate"], 0.015, 0.2),
     ("thrust_decay", dict(thrust_factor=lambda z, t: 1 - 0.01 * t - 0.004 * t ** 2, leaves_structure=True),
      lambda c: c["rate"], 0.01 + 0.004 * 2.25, 0.3),
-    # ground effect shows only near the floor: these logs hover low (set points 0.1 to 0.8 m), R = 0.12 m
-    ("ground_effect", dict(thrust_factor=lambda z, t: 1 / (1 - (0.12 / (4 * z)) ** 2), setpoints=(0.1, 0.8)),
-     lambda c: c["a"] * (1 + 0.2 / c["h"]) ** -c["p"], 1 / (1 - (0.12 / 0.8) ** 2) - 1, 0.25),
+    # ground effect shows only near the floor: these logs hover low (set points 0.1 to 0.8 m)
     ("ground_effect", dict(thrust_factor=lambda z, t: 1 + 0.3 * np.exp(-z / 0.1), setpoints=(0.1, 0.8)),
      lambda c: c["a"] * (1 + 0.2 / c["h"]) ** -c["p"], 0.3 * np.exp(-2.0), 0.25),
 ]
@@ -92,6 +90,18 @@ def test_hidden_effect_is_named_alone_with_its_size(effect, truth, quantity, exp
     assert quantity(coefficients(report, effect)) == pytest.approx(expected, rel=rel)
     assert report["unexplained"] == leaves_structure  # what one coefficient cannot follow is reported
     assert_real_gain(report)
+
+
+def test_a_ground_effect_the_catalog_form_reaches_only_in_a_limit_is_not_named_from_a_half_finished_fit():
+    """Rotor theory's ground effect 1 / (1 - (R / 4z)^2) (R = 0.12 m) is, at these heights, an inverse-square
+    power law; the catalog form k u a (1 + z/h)^-p reaches it only as h -> 0 with a h^p fixed, so its fit
+    crawls towards that limit and never converges inside the search box (300 more steps still gain hundreds
+    of BIC units). It used to be named from the half-finished fit; now nothing is named from it and the report
+    says why (issue 17). A form with the amplitude at a reference height would have the power law as a finite
+    limit (left for issue 16)."""
+    report = report_for(thrust_factor=lambda z, t: 1 / (1 - (0.12 / (4 * z)) ** 2), setpoints=(0.1, 0.8))
+    assert named(report) == [] and report["unexplained"]
+    assert report["not_converged"] == [{"effects": ["ground_effect"], "status": "iteration limit"}]
 
 
 def test_two_hidden_effects_are_both_named():

@@ -1,6 +1,8 @@
 """RotorPy (a simulator nobody here wrote) as the system: its vertical flight physics is in the catalog's
 forms, its logs name exactly the effects its source has, and the whole loop runs on it (issue 11)."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -146,3 +148,17 @@ def test_the_extended_dynamics_are_the_grey_box_model_for_every_effect_and_form(
                                            err_msg=f"{effect.name} form {form}, lag {lag_form}")
                 compared += 1
     assert compared == 3 * 8  # six effects besides the lag, two of them in two forms
+
+
+def test_a_checkpoint_of_an_extended_estimate_is_keyed_by_the_identified_fit():
+    """The RotorPy loop's extended estimates depend on the fit: the model's digest (a checkpoint's "model")
+    changes with the fitted coefficients, and not with a copy of the same fit."""
+    from reachsafe.fingerprint import fingerprint
+    system = RotorPyVertical("crazyflie")
+    identifier = Identifier(VerticalFlight(k=system.constants.k, g=-9.81))
+    fit = true_fit(identifier, system, 1)
+    other = Fit(fit.active, fit.theta * np.where(np.arange(fit.theta.size) == identifier.slices[
+        identifier.index("linear_drag")].start, 1.01, 1.0), fit.x0, 1.0, 1, 2)
+    same = fingerprint(ExtendedQuadrotorDynamics(identifier, fit))
+    assert same == fingerprint(ExtendedQuadrotorDynamics(identifier, Fit(*dataclasses.astuple(fit))))
+    assert same != fingerprint(ExtendedQuadrotorDynamics(identifier, other))
