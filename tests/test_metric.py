@@ -105,9 +105,17 @@ def test_failed_oracle_calls_are_counted_and_never_safe():
 
 
 def test_wrong_oracle_output_shape_is_a_failure():
-    est = rs.estimate_spec(problem(12.0), lambda x0, policy, horizon: np.zeros(3), n=5, seed=0)
-    assert est.oracle_failures == 5 - est.null_controllers
-    assert "shape" in est.failure_messages[0]
+    """A wrong output shape on some samples is their failure (a violation); on every one of the first samples
+    it is the wrapper's bug, and the run stops."""
+    def sometimes(x0, policy, horizon):
+        return np.zeros(3) if x0[0] > 2.0 else q.PythonQuadrotor(12.0)(x0, policy, horizon)
+    est = rs.estimate_spec(problem(12.0), sometimes, n=40, seed=0)
+    draws = rs.draw(problem(12.0), 0, np.arange(40))
+    executed = np.asarray(draws.accepted)
+    assert est.oracle_failures == np.count_nonzero((np.asarray(draws.envs.x0)[:, 0] > 2.0) & executed) > 0
+    assert all("shape" in m for m in est.failure_messages)
+    with pytest.raises(rs.HarnessError, match="returned shape"):
+        rs.estimate_spec(problem(12.0), lambda x0, policy, horizon: np.zeros(3), n=5, seed=0)
 
 
 def test_informative_variant_is_independent_of_block_size(monkeypatch):

@@ -118,4 +118,5 @@ def test_spec_is_vectorisable_over_environments():
     specs = jax.vmap(lambda c: rs.Spec.make(1, reach=rs.Ball(c, jnp.asarray(0.5)), reach_times=[1]))(centers)
     ys = jnp.zeros((5, 2, 1))
     sat = jax.vmap(lambda s, y: s.satisfied(y))(specs, ys)
-    assert np.asarray(sat).tolist() == [False, False, True, False, False]  # open ball: 0.5 away is outside
+    # reach sets are closed (a margin of exactly 0 is inside): 0.5 away from the centre is on the boundary
+    assert np.asarray(sat).tolist() == [False, True, True, True, False]
