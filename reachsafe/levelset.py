@@ -18,8 +18,8 @@ backward from 0 to -H T; ``solve_tube`` shifts it).
 """
 
 import functools
+import json
 import threading
-import types
 
 import hj_reachability as hj
 import jax
@@ -30,6 +30,7 @@ from jax import monitoring
 from scipy import ndimage
 
 from reachsafe.errors import ReachsafeError
+from reachsafe.fingerprint import describe
 from reachsafe.grids import GridSpec
 from reachsafe.runtime import require_x64
 from reachsafe.spec import Spec
@@ -144,40 +145,15 @@ def _forward_time(dynamics: hj.Dynamics, offset: float) -> _ForwardTime:
 
 
 _CANONICAL: dict = {}
-_BY_IDENTITY = (types.FunctionType, types.BuiltinFunctionType, types.MethodType, types.ModuleType, type,
-                functools.partial)
-"""Objects whose behaviour is not in their attributes (a function's code and closure, a partial's arguments):
-equal only to themselves."""
-
-
-def _value_key(obj, seen=()):
-    """A hashable description of ``obj`` that two objects share only if they compute the same thing: plain
-    values and arrays by value, ``cache_key()`` where an object defines one, other objects by their class (the
-    class object itself, not its name) and every attribute, recursively; functions, partials, methods and
-    objects without a ``__dict__`` by identity (the first instance with a key is kept in ``_CANONICAL``, so the
-    identities in its key stay taken)."""
-    if isinstance(obj, (bool, int, float, complex, str, bytes, type(None))):
-        return (type(obj), obj)
-    if isinstance(obj, (np.ndarray, jax.Array, np.generic)):
-        array = np.asarray(obj)
-        return ("array", array.shape, str(array.dtype), array.tobytes())
-    if isinstance(obj, (tuple, list)):
-        return (type(obj), tuple(_value_key(v, seen) for v in obj))
-    if isinstance(obj, dict):
-        return (dict, tuple(sorted(((repr(k), _value_key(v, seen)) for k, v in obj.items()), key=lambda kv: kv[0])))
-    if id(obj) in seen or isinstance(obj, _BY_IDENTITY) or not hasattr(obj, "__dict__"):
-        return ("id", id(obj))
-    if callable(getattr(obj, "cache_key", None)):
-        return (type(obj), "cache_key", _value_key(obj.cache_key(), seen + (id(obj),)))
-    return (type(obj), _value_key(vars(obj), seen + (id(obj),)))
 
 
 def canonical_dynamics(dynamics: hj.Dynamics) -> hj.Dynamics:
-    """The first instance seen that is provably the same model as ``dynamics`` (``_value_key``): models equal by
-    value share one compiled solver (hj hashes dynamics by identity); a model whose behaviour lives in a
-    function or a partial shares it only with itself. A model class can define ``cache_key()`` (any value made
-    of numbers, strings, arrays and tuples) to say by which values its instances are equal."""
-    return _CANONICAL.setdefault(_value_key(dynamics), dynamics)
+    """The first instance seen that is provably the same model as ``dynamics``: models equal by value
+    (``reachsafe.fingerprint.describe`` with ``local=True``: attributes, functions by code and closure, classes
+    and hidden-state objects by identity) share one compiled solver (hj hashes dynamics by identity); the
+    first instance is kept, so the identities in its key stay taken. A model class can define ``cache_key()``
+    (any value made of numbers, strings, arrays and tuples) to say by which values its instances are equal."""
+    return _CANONICAL.setdefault(json.dumps(describe(dynamics, local=True)), dynamics)
 
 
 def margin_on_grid(spec: Spec, system: System, grid: hj.Grid):

@@ -288,6 +288,22 @@ def test_fingerprints_see_values_not_names():
     assert fingerprint(Interrupting(after=3)) == fingerprint(Interrupting(after=9))  # compare=False fields
 
 
+def _system_class(gain):
+    def simulate(self, x0, controls):
+        return x0 + gain * controls.sum()
+    return type("EditedSystem", (), {"__module__": __name__, "simulate": simulate, "version": 1})
+
+
+def test_a_users_class_is_known_by_its_code_an_installed_one_by_its_version():
+    """Two user classes with one name whose methods differ (a method edited between two runs) are different
+    systems; an installed package's class counts by the package's version, not by walking its code."""
+    from reachsafe.fingerprint import describe, fingerprint
+    assert fingerprint(_system_class(1.0)()) == fingerprint(_system_class(1.0)())
+    assert fingerprint(_system_class(1.0)()) != fingerprint(_system_class(2.0)())
+    library = describe(np.random.Generator)
+    assert library[:3] == ["type", "numpy.random._generator", "Generator"] and "numpy" in library[3][0][1]
+
+
 def test_a_checkpoint_of_an_older_format_is_refused(tmp_path):
     path = tmp_path / "spec.jsonl"
     path.write_text('{"reachsafe_checkpoint": 1, "settings": {}}\n')
