@@ -2,7 +2,8 @@
 
 ``fingerprint(obj)`` is a digest of ``obj`` by value that is the same in every process and every run: plain
 values and arrays by their bytes, functions by their code (nested code included) and by the values their
-closures, defaults and the globals they name hold, partials by their function and arguments, classes by their
+closures, defaults and the globals they name hold (an installed package's or reachsafe's functions by their
+version and the values of their closures and defaults), partials by their function and arguments, classes by their
 code (an installed package's by its version, a user's class by the code of its methods: an edited method is
 another class), other objects by their class and every attribute (a dataclass by its fields with
 ``compare=True``: a counter declared compare=False is not part of its value; ``cache_key()`` where an object
@@ -39,6 +40,12 @@ def _names(code: types.CodeType) -> set:
     return set(code.co_names).union(*(_names(c) for c in code.co_consts if isinstance(c, types.CodeType)))
 
 
+@functools.cache
+def _distributions() -> dict:
+    return importlib.metadata.packages_distributions()
+
+
+@functools.cache
 def _library(module: str):
     """``"<distribution> <version>"`` for a module installed as a package (its code is that version's),
     ``"reachsafe"`` for reachsafe's own (its source is in ``reachsafe_identity``), ``None`` for a user's code."""
@@ -51,7 +58,7 @@ def _library(module: str):
     installed = [sysconfig.get_paths()[key] for key in ("purelib", "platlib")]
     if path is None or not any(Path(path).resolve().is_relative_to(Path(root).resolve()) for root in installed):
         return None
-    dists = importlib.metadata.packages_distributions().get(top, [top])
+    dists = _distributions().get(top, [top])
     try:
         return f"{dists[0]} {importlib.metadata.version(dists[0])}"
     except importlib.metadata.PackageNotFoundError:
@@ -61,16 +68,21 @@ def _library(module: str):
 _CLASS_STATE = ("__dict__", "__weakref__", "__doc__", "__module__", "__qualname__", "__annotations__")
 
 
-def _class(cls: type, seen: frozenset, local: bool):
+_CLASSES: dict = {}
+"""Descriptions of the classes met so far, by id (with the class, which keeps the id taken): a class's code does
+not change within a process, and many objects share a few classes."""
+
+
+def _class(cls: type, local: bool):
     """A class by identity (``local``) or by name and by what its code is: an installed package's version, or, for
     a user's class, the code and class attributes of every user class in its MRO (an edited method is another
     class)."""
     if local:
         return ["type", id(cls)]
     kind = ["type", cls.__module__, cls.__qualname__]
-    if id(cls) in seen:
-        return kind
-    seen = seen | {id(cls)}
+    if id(cls) in _CLASSES:
+        return _CLASSES[id(cls)][1]
+    _CLASSES[id(cls)] = (cls, kind)  # a method that names its own class meets this while it is described
     body = []
     for base in cls.__mro__:
         library = _library(base.__module__)
@@ -80,8 +92,9 @@ def _class(cls: type, seen: frozenset, local: bool):
         members = {name: value for name, value in vars(base).items() if name not in _CLASS_STATE
                    and (not name.startswith("__") or callable(value) or isinstance(value, (property, classmethod,
                                                                                             staticmethod)))}
-        body.append([base.__qualname__, describe(members, local, seen)])
-    return kind + [body]
+        body.append([base.__qualname__, describe(members)])
+    _CLASSES[id(cls)] = (cls, kind + [body])
+    return _CLASSES[id(cls)][1]
 
 
 def describe(obj, local: bool = False, seen: frozenset = frozenset()):
@@ -97,7 +110,7 @@ def describe(obj, local: bool = False, seen: frozenset = frozenset()):
     if isinstance(obj, dict):
         return ["dict", sorted([repr(k), describe(v, local, seen)] for k, v in obj.items())]
     if isinstance(obj, type):
-        return _class(obj, seen, local)
+        return _class(obj, local)
     if isinstance(obj, types.ModuleType):
         return ["module", obj.__name__]
     if id(obj) in seen:
@@ -106,9 +119,12 @@ def describe(obj, local: bool = False, seen: frozenset = frozenset()):
     if isinstance(obj, types.FunctionType):
         closure = [describe(c.cell_contents, local, seen) if c.cell_contents is not obj else "self"
                    for c in obj.__closure__ or ()]
+        defaults = [describe(obj.__defaults__, local, seen), describe(obj.__kwdefaults__, local, seen)]
+        library = _library(obj.__module__ or "")
+        if library is not None:  # its code is the package's version (or in reachsafe_identity); its values are not
+            return ["function", obj.__module__, obj.__qualname__, library, closure, *defaults]
         names = {name: obj.__globals__[name] for name in sorted(_names(obj.__code__)) if name in obj.__globals__}
-        return ["function", obj.__module__, obj.__qualname__, _code(obj.__code__), closure,
-                describe(obj.__defaults__, local, seen), describe(obj.__kwdefaults__, local, seen),
+        return ["function", obj.__module__, obj.__qualname__, _code(obj.__code__), closure, *defaults,
                 describe(names, local, seen)]
     if isinstance(obj, types.MethodType):
         return ["method", describe(obj.__func__, local, seen), describe(obj.__self__, local, seen)]

@@ -137,3 +137,18 @@ def test_real_crazyflie_logs_name_the_thrust_map_error(tmp_path, capsys):
     assert report["gain"]["multi_step_rmse"] >= 0.5
     assert report["baseline"]["window_s"] == pytest.approx(1.0, abs=0.01)
     assert "1403 outside the row condition" in capsys.readouterr().out
+
+
+def test_the_named_effects_do_not_depend_on_how_gravity_is_rounded():
+    """g = -9.8 or -9.81 is the same model to a user: the report names the same effects (and groups the same
+    confounded ones) on the real logs, and the fitted thrust at hover moves by the rounding only."""
+    columns = {"t": "t_s", "z": "z_m", "vz": "vz_mps", "u": "thrust_cmd_N * R33 / 0.6"}
+    reports = []
+    for g in (-9.8, -9.81):
+        model = VerticalFlight(16.304, g)
+        log = read_logs(sorted(REAL.glob("log*.csv")), model, columns, keep="airborne == 1 and z_m > 0.047")
+        reports.append(identify_log(log, model)[0])
+    names = [sorted((e["name"], e.get("form")) for e in r["effects"]) for r in reports]
+    groups = [sorted(sorted(g["effects"]) for g in r["confounded"]) for r in reports]
+    assert names[0] == names[1] and groups[0] == groups[1]
+    assert names[0] or groups[0]  # something is found on these logs: the invariance is not vacuous
