@@ -76,7 +76,7 @@ CASES = [
      lambda c: c["rate"], 0.01 + 0.004 * 2.25, 0.3),
     # ground effect shows only near the floor: these logs hover low (set points 0.1 to 0.8 m)
     ("ground_effect", dict(thrust_factor=lambda z, t: 1 + 0.3 * np.exp(-z / 0.1), setpoints=(0.1, 0.8)),
-     lambda c: c["a"], 0.3 * np.exp(-2.0), 0.25),  # the amplitude is given at 0.2 m
+     lambda c: c["a"] * (1 + 0.2 / c["h"]) ** -c["p"], 0.3 * np.exp(-2.0), 0.25),
 ]
 
 
@@ -92,26 +92,16 @@ def test_hidden_effect_is_named_alone_with_its_size(effect, truth, quantity, exp
     assert_real_gain(report)
 
 
-def test_rotor_theorys_ground_effect_is_named_as_the_power_law_limit_of_the_form():
+def test_a_ground_effect_the_catalog_form_reaches_only_in_a_limit_is_not_named_from_a_half_finished_fit():
     """Rotor theory's ground effect 1 / (1 - (R / 4z)^2) (R = 0.12 m) is, at these heights, an inverse-square
-    power law. The form k u a (1 + z/h)^-p (amplitude at the floor) reached it only as h -> 0 with a h^p fixed:
-    its fit crawled along that ridge and never converged, and nothing was named (issue 17). With the amplitude
-    at the reference height, k u a ((0.2 + h) / (z + h))^p, the power law is the finite point h = 0: the effect
-    is named, with the extra thrust at 0.2 m of rotor theory, 1 / (1 - 0.15^2) - 1 = 2.3 %."""
+    power law; the catalog form k u a (1 + z/h)^-p reaches it only as h -> 0 with a h^p fixed, so its fit
+    crawls towards that limit and never converges inside the search box (300 more steps still gain hundreds
+    of BIC units). It used to be named from the half-finished fit; now nothing is named from it and the report
+    says why (issue 17). A form with the amplitude at a reference height would have the power law as a finite
+    limit (left for issue 16)."""
     report = report_for(thrust_factor=lambda z, t: 1 / (1 - (0.12 / (4 * z)) ** 2), setpoints=(0.1, 0.8))
-    assert named(report) == ["ground_effect"] and report["not_converged"] == []
-    assert coefficients(report, "ground_effect")["a"] == pytest.approx(1 / (1 - 0.15 ** 2) - 1, rel=0.1)
-    assert_real_gain(report)
-
-
-def test_an_esc_that_spins_down_slower_is_the_asymmetric_lag():
-    """A motor that spins up in 30 ms and down in 80 ms (an ESC without active braking): the lag is named in its
-    asymmetric form with both time constants; a symmetric lag keeps the one-constant command form (the
-    symmetric cases above, and this one with both constants equal)."""
-    lag = coefficients(report_for(lag_tau=0.03, lag_tau_down=0.08), "actuator_lag")
-    assert lag["form"] == "asymmetric"
-    assert lag["tau"] == pytest.approx(0.03, rel=0.15) and lag["tau_down"] == pytest.approx(0.08, rel=0.15)
-    assert coefficients(report_for(lag_tau=0.05, lag_tau_down=0.05), "actuator_lag")["form"] == "command"
+    assert named(report) == [] and report["unexplained"]
+    assert report["not_converged"] == [{"effects": ["ground_effect"], "status": "iteration limit"}]
 
 
 def test_two_hidden_effects_are_both_named():

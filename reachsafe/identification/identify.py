@@ -36,10 +36,6 @@ CONFOUNDED_CORRELATION = 0.99
 FORM_EVIDENCE = 6.0
 """BIC units by which an effect's second (or later) form must beat the fits tried before it: forms that the
 data cannot tell apart keep the first, the catalog's default ("strong" evidence on the Kass-Raftery scale)."""
-FORM_MIN_REDUCTION = 0.02
-"""Relative residual drop a form with more parameters than the default needs as well (as an effect does to be
-named): with tens of thousands of residuals a few BIC units are bought by any extra freedom that absorbs
-another effect's shape mismatch (a two-stage lag fitted as a lag with its own spin-down constant, 0.2 % apart)."""
 HIDDEN_PRIOR = 0.5
 """Prior standard deviation of a window's hidden initial state around the model's ``hidden_start`` (units of
 the hidden state: for the quadrotor's thrust state, half of full thrust): negligible against a window's
@@ -329,8 +325,7 @@ class Identifier:
 
     def _form_wins(self, data: TrajectoryData, sigma, active, default, other) -> bool:
         """Does a start with a non-default form clearly beat the default, by ``FORM_EVIDENCE`` BIC units (its
-        extra parameters counted; one with more parameters also by ``FORM_MIN_REDUCTION``), with every parameter it
-        adds resolved (no correlation of
+        extra parameters counted), with every parameter it adds resolved (no correlation of
         ``CONFOUNDED_CORRELATION`` or more with another coefficient: a thrust offset and a gain error near hover
         are one number to the data, and the default form then stands)?"""
         fits = [self._as_fit(active, active, data, sigma, b) for b in (default, other)]
@@ -338,8 +333,6 @@ class Identifier:
             return False
         if fits[1].n_params == fits[0].n_params:
             return True
-        if 1.0 - fits[1].rss / fits[0].rss < FORM_MIN_REDUCTION:
-            return False
         rho = np.abs(self.correlation(data, sigma, fits[1]) - np.eye(fits[1].n_params))
         return not np.any(rho >= CONFOUNDED_CORRELATION)
 
@@ -405,9 +398,7 @@ class Identifier:
                 cost, lambda q, x0: tuple(np.asarray(a) for a in self._linearised(at(q), directions, mask, x0, *tail)),
                 q, x0, lo, hi, steps)
 
-        best, scores = [None, None], [np.inf, np.inf]  # the best fit with every new effect in its default form,
-        # and with another form, by BIC (forms with more parameters pay for them)
-        n_obs = n_x * float(on[part].mask.sum())
+        best = [None, None]  # the best fit with every new effect in its default form, and with another form
         for combo in combos:
             start = base.copy()
             for name, (row, form) in zip(new, combo):
@@ -419,9 +410,8 @@ class Identifier:
             if not np.isfinite(rss):
                 continue  # a start whose simulation diverges is skipped, never kept
             other = any(form for _, form in combo)
-            score = n_obs * np.log(max(rss, 1e-300)) + len(free) * np.log(n_obs)
-            if score < scores[other]:
-                best[other], scores[other] = (start, q, x0, rss, status), score
+            if best[other] is None or rss < best[other][3]:
+                best[other] = (start, q, x0, rss, status)
         if screen is not None:  # converge the best screened start of each kind, on every window
             def converged(b):
                 x0 = x0_start.copy()
