@@ -2,15 +2,15 @@
 
 ``fingerprint(obj)`` is a digest of ``obj`` by value that is the same in every process and every run: plain
 values and arrays by their bytes, functions by their code (nested code included) and by the values their
-closures, defaults and the globals they name hold (an installed package's or reachsafe's functions by their
-version and the values of their closures and defaults), partials by their function and arguments, classes by their
-code (an installed package's by its version, a user's class by the code of its methods: an edited method is
-another class), other objects by their class and every attribute (a dataclass by its fields with
-``compare=True``: a counter declared compare=False is not part of its value; ``cache_key()`` where an object
-says by which values it is equal). An object whose state is hidden (no ``__dict__``, e.g. a C extension's
-handle) counts by its class only; give such a system a ``version`` attribute to tell versions apart.
-reachsafe's own version and the digest of its source files are part of every checkpoint's identity
-(``reachsafe_identity``): a code change never resumes outputs the old code computed.
+closures, defaults and the globals they name hold (for an installed package's or reachsafe's functions, its
+version stands for the globals), partials by their function and arguments, classes by their code (an
+installed package's by its version, a user's class by the code of its methods: an edited method is another
+class), other objects by their class and every attribute (a dataclass by its fields with ``compare=True``: a
+counter declared compare=False is not part of its value; ``cache_key()`` where an object says by which values
+it is equal). An object whose state is hidden (no ``__dict__``, e.g. a C extension's handle) counts by its
+class only; give such a system a ``version`` attribute to tell versions apart. reachsafe's own version and the
+digest of its source files are part of every checkpoint's identity (``reachsafe_identity``): a code change
+never resumes outputs the old code computed.
 
 ``describe(obj, local=True)`` is the same walk for keys that live in one process (the level-set solver's
 cache): there classes and hidden-state objects count by identity.
@@ -121,8 +121,8 @@ def describe(obj, local: bool = False, seen: frozenset = frozenset()):
                    for c in obj.__closure__ or ()]
         defaults = [describe(obj.__defaults__, local, seen), describe(obj.__kwdefaults__, local, seen)]
         library = _library(obj.__module__ or "")
-        if library is not None:  # its code is the package's version (or in reachsafe_identity); its values are not
-            return ["function", obj.__module__, obj.__qualname__, library, closure, *defaults]
+        if library is not None:  # the globals it reads are the package's version (or in reachsafe_identity)
+            return ["function", obj.__module__, obj.__qualname__, library, _code(obj.__code__), closure, *defaults]
         names = {name: obj.__globals__[name] for name in sorted(_names(obj.__code__)) if name in obj.__globals__}
         return ["function", obj.__module__, obj.__qualname__, _code(obj.__code__), closure, *defaults,
                 describe(names, local, seen)]

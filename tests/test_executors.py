@@ -296,10 +296,14 @@ def _system_class(gain):
 
 def test_a_users_class_is_known_by_its_code_an_installed_one_by_its_version():
     """Two user classes with one name whose methods differ (a method edited between two runs) are different
-    systems; an installed package's class counts by the package's version, not by walking its code."""
+    systems; an installed package's class counts by the package's version, not by walking its code, and its
+    functions by their own code (two lambdas of one module are two functions)."""
     from reachsafe.fingerprint import describe, fingerprint
     assert fingerprint(_system_class(1.0)()) == fingerprint(_system_class(1.0)())
     assert fingerprint(_system_class(1.0)()) != fingerprint(_system_class(2.0)())
+    from reachsafe.cases.quadrotor.greybox import CATALOG
+    terms = [CATALOG[name].term for name in ("gravity_bias", "quadratic_drag")]  # two lambdas of one module
+    assert describe(terms[0]) != describe(terms[1]) and describe(terms[0], local=True) != describe(terms[1], local=True)
     library = describe(np.random.Generator)
     assert library[:3] == ["type", "numpy.random._generator", "Generator"] and "numpy" in library[3][0][1]
 
