@@ -1,5 +1,6 @@
 """Learning from flight logs: data validation and the output-error effect selection."""
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -117,6 +118,24 @@ def test_a_user_registered_effect_is_found():
                                    lambda p, z, vz, thrust, t, k: 0 * z, "duplicate"))
     finally:
         unregister_effect("cubic_drag")
+
+
+def test_a_candidate_whose_fit_diverges_is_reported_not_fatal():
+    """A user's effect whose simulation blows up from every start (here: always) cannot be tested by the data:
+    the identification goes on without it, names what the data show, and says which candidate it could not
+    fit (it used to stop the whole run with "every start of the fit ... diverged")."""
+    from reachsafe.cases.quadrotor import register_effect, unregister_effect
+    from reachsafe.identification import Effect, identify_log, summary
+    register_effect(Effect("blow_up", ("b",), ((0.0,),), ((-1.0, 1.0),), ("1",),
+                           lambda p, z, vz, thrust, t, k: jnp.exp(800.0 + p[0]) + 0.0 * z, "always diverges"))
+    try:
+        log = synthesize_flights(n_flights=30, seed=6, extra_acceleration=lambda z, v, t: -0.1 * v * np.abs(v))
+        report, _ = identify_log(log, MODEL)
+    finally:
+        unregister_effect("blow_up")
+    assert [e["name"] for e in report["effects"]] == ["quadratic_drag"]
+    assert report["diverged"] == ["blow_up"]
+    assert "not named: blow_up (every start of its fit diverged" in summary(report)
 
 
 def test_every_fit_says_whether_it_converged():

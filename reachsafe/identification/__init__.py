@@ -135,6 +135,10 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
     horizon_samples = min(samples(horizon, log.dt), min(len(t) for t in test.t))
     identifier = Identifier(model)
     base = identifier.fit(data, sigma)
+    if base.status == "diverged":
+        raise ReachsafeError(f"the model {model.name} without any effect cannot simulate {source}: its simulation "
+                             "diverges (non-finite states) from every window's start; check the model's "
+                             "parameters and the log's units")
     intervals = (lambda f: bootstrap(identifier, data, sigma, f, n_boot, seed)) if n_boot else None
     chosen = select(identifier, data, sigma, base, intervals=intervals)
     fit, evidence = chosen.fit, chosen.evidence
@@ -173,6 +177,7 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
         "unresolved": [{"name": name, **r} for name, r in chosen.unresolved.items()],
         "confounded": confounded,
         "not_converged": [] if fit.converged else [{"effects": list(fit.active), "status": fit.status}],
+        "diverged": list(chosen.diverged),
         "unexplained": bool(chosen.rejected) or not fit.converged or not (
             white["lag1_autocorrelation"] <= WHITENESS_LIMIT and white["residual_to_noise"] <= RESIDUAL_LIMIT),
         "baseline": baseline, "extended": extended,
@@ -221,6 +226,8 @@ def summary(report: dict) -> str:
     for r in report.get("not_converged", []):
         text += (f"; not named: the fit of {', '.join(r['effects'])} did not converge ({r['status']}), so no effect "
                  "is named from it")
+    for name in report.get("diverged", []):
+        text += f"; not named: {name} (every start of its fit diverged: the data could not test it)"
     for r in report.get("unresolved", []):
         text += f"; not resolved: {r['name']} ({r['reason']})"
     for r in report["rejected"]:

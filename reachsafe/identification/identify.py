@@ -109,7 +109,8 @@ def screen_rows(n: int) -> np.ndarray:
 class Fit:
     """A fitted model: active effect names, the full parameter vector, per-trajectory initial states (N, n_x +
     n_h: measured, then hidden), weighted residual sum of squares ``rss`` over ``n`` residuals, its BIC, and
-    the ``status`` its optimiser stopped with (``converged`` unless it ran out of iterations)."""
+    the ``status`` its optimiser stopped with (``converged`` unless it ran out of iterations; ``diverged``, with
+    rss = +inf, where every start's simulation did)."""
 
     active: tuple
     theta: np.ndarray
@@ -421,6 +422,7 @@ class Identifier:
         default, other = best  # the data must clearly prefer a second form to the default one
         if default is None or (other is not None and self._form_wins(data, sigma, active, default, other)):
             default = other
-        if default is None:
-            raise ReachsafeError(f"every start of the fit of {list(active)} diverged (non-finite residuals)")
+        if default is None:  # every start diverged: a fit that loses to every other (BIC +inf), never named
+            free = problem(base)[0]
+            return Fit(active, base, x0_start, math.inf, int(n_x * data.mask.sum()), len(free), "diverged")
         return self._as_fit(active, fitted, data, sigma, default)

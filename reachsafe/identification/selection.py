@@ -27,6 +27,7 @@ model keeps what was selected: its predictions are as good).
 
 import concurrent.futures
 import dataclasses
+import math
 
 import numpy as np
 from scipy import stats
@@ -104,6 +105,8 @@ def needed_beyond_shapes(identifier: Identifier, data: TrajectoryData, sigma, ac
     if flexible is None:
         flexible, made = flex.fit(data, sigma, tuple(active) + shapes, warm=identifier.widen(warm)), 2
     with_it = flex.fit(data, sigma, tuple(active) + shapes + (name,), warm=flexible)
+    if not (math.isfinite(flexible.rss) and math.isfinite(with_it.rss)):
+        return True, flexible, with_it, made  # no flexible fit to compare with: the effect stands on its evidence
     return needed(with_it, flexible), flexible, with_it, made
 
 
@@ -113,7 +116,8 @@ class Selection:
     when it is removed) and 95 % ``intervals``; ``tried`` fits; ``rejected`` (name -> reason, coefficients,
     bic_drop, residual_reduction), ``shape_only`` (name -> shapes, bic_drop, residual_reduction) and
     ``unresolved`` (name -> reason, coefficients) candidates; ``confounded`` groups (effects, their fits'
-    coefficients, bic_difference, separate_by); ``named``: the effects the report names (the fit's active ones
+    coefficients, bic_difference, separate_by); ``diverged``: candidates that could not be fitted (every start's
+    simulation diverged: they never win a step); ``named``: the effects the report names (the fit's active ones
     less the confounded)."""
 
     fit: Fit
@@ -124,6 +128,7 @@ class Selection:
     shape_only: dict
     unresolved: dict
     confounded: list
+    diverged: tuple = ()
 
     @property
     def named(self) -> tuple:
@@ -291,7 +296,9 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
     if intervals_given is None:  # sandwich: an effect's size conditional on its shape
         for name, values in (null_intervals(identifier, data, sigma, current) if current.active else {}).items():
             final[name] = {**final[name], **values}
-    return Selection(current, evidence, final, tried, rejected, shape_only, unresolved, confounded)
+    diverged = tuple(sorted({name for fits, _, screened in extended.values() for name, f in
+                             (*fits.items(), *screened.items()) if f.status == "diverged"} - set(current.active)))
+    return Selection(current, evidence, final, tried, rejected, shape_only, unresolved, confounded, diverged)
 
 
 def _confounded_with(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit, name: str, value: bool = False):
