@@ -207,9 +207,7 @@ class Part:
 
 def _execute(problem: Problem, oracle, seed, indices, d, feasible, checkpoint: Checkpoint | None = None) -> Part:
     """Draw samples ``indices``, run them on the system (skipping those a checkpoint has, bound to this run's
-    ``run_identity``), and score them."""
-    if checkpoint is not None:
-        checkpoint.bind(run_identity(problem, oracle))
+    ``run_identity`` by the public estimator that called it, once per run), and score them."""
     draws = draw(problem, seed, indices, d, feasible=feasible)
     if problem.feedback:
         scheme, params = (problem.candidates if feasible else problem.scheme), draws.params
@@ -268,6 +266,8 @@ def run_identity(problem: Problem, oracle) -> dict:
 
 def _estimate(metric, problem, system, seed, n, eps, beta, d_schedule=None, checkpoint=None) -> Estimate:
     oracle = as_oracle(system)
+    if checkpoint is not None:
+        checkpoint.bind(run_identity(problem, oracle))
     feasible = metric != "ssm"
     if d_schedule is None:
         parts = [_execute(problem, oracle, seed, np.arange(n), 0.0, feasible, checkpoint)]
@@ -384,6 +384,8 @@ def violations(problem: Problem, system, d: float, *, n: int, seed: int,
     among them. Returns {executed, violations, oracle_failures, violating_x0}; samples without a controller
     are not executed."""
     oracle = as_oracle(system)
+    if checkpoint is not None:
+        checkpoint.bind(run_identity(problem, oracle))
     part = _execute(problem, oracle, seed, np.arange(n), float(d), True, checkpoint)
     accepted = np.asarray(part.draws.accepted)
     failed = np.array([f is not None for f in part.run.failures]) & accepted
