@@ -14,6 +14,7 @@ from reachsafe.metric import (Estimate, Witness, eps_for, estimate_spec, estimat
                               exceedance, sample_count)
 from reachsafe.checkpoint import Checkpoint
 from reachsafe.executors import Workers
+from reachsafe.falsify import Falsification, falsify
 from reachsafe.plotting import area_curve_figure, slice_figure
 from reachsafe.oracles import Batch, CallableOracle, JaxOracle, Oracle, Policy, Simulator, as_oracle
 from reachsafe.resolve import Resolver
@@ -27,12 +28,14 @@ from reachsafe.systems import DiscretizedSystem, LinearSystem, System, rk4, roll
 
 __all__ = [
     "Ball", "Batch", "Box", "CallableOracle", "CaseEntry", "Checkpoint", "Complement", "ControlScheme",
-    "DiscretizedSystem", "Empty", "Environment", "EnvironmentDistribution", "Estimate", "FilteredNominal", "GridSpec",
+    "DiscretizedSystem", "Empty", "Environment", "EnvironmentDistribution", "Estimate", "Falsification",
+    "FilteredNominal", "GridSpec",
     "HarnessError", "JaxOracle", "LinearSystem", "Moving", "OpenLoopUniform", "Oracle", "Policy", "Problem",
     "ReachsafeError", "Replay", "Resolver", "SafetyFilter", "Set", "Simulator", "Spec", "Study", "StudyResult",
     "System", "SystemFailure", "UniformInitialStates", "Union", "ValueTube", "Whole", "Witness", "Workers",
     "area_curve_figure", "area_fraction", "as_oracle", "box_mask", "configure", "contained", "contract", "draw",
-    "eps_for", "estimate_spec", "estimate_spec_informative", "estimate_ssm", "exceedance", "inflate", "load_grid",
+    "eps_for", "estimate_spec", "estimate_spec_informative", "estimate_ssm", "exceedance", "falsify", "inflate",
+    "load_grid",
     "output_distance", "register_case", "rk4", "rollout", "run_study", "safe_mask", "sample_count", "slice_figure",
     "solve_tube", "solver_compilations", "spec_distance",
 ]

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from reachsafe.errors import ReachsafeError, check_finite, check_positive_int, check_seed
+from reachsafe.falsify import METHODS
 from reachsafe.levelset import ACCURACIES, ACCURACY
 from reachsafe.metric import MAX_SAMPLES, scenario_size
 from reachsafe.output import prepare_folder, save_figure, write_json, write_study
@@ -41,6 +42,11 @@ def _add_common(p, seed):
     p.add_argument("--accuracy", default=ACCURACY, choices=ACCURACIES,
                    help=f"hj_reachability solver accuracy (default {ACCURACY})")
     p.add_argument("--allow-large-n", action="store_true", help=f"accept more than {MAX_SAMPLES} scenarios")
+    p.add_argument("--falsify", type=int, metavar="BUDGET",
+                   help="also search for the worst (environment, controller) pair with BUDGET system executions: "
+                        "adds d_f (a lower bound on the worst case) and E_spec(max(d_b, d_f))")
+    p.add_argument("--falsify-method", default="cma", choices=METHODS,
+                   help="the search of --falsify: CMA-ES (default) or the cross-entropy method")
 
 
 def _check_common(args) -> None:
@@ -51,6 +57,8 @@ def _check_common(args) -> None:
         check_positive_int("number of workers", args.workers)
     if args.sample_timeout is not None and not check_finite("sample timeout", args.sample_timeout) > 0:
         raise ReachsafeError(f"sample timeout must be positive, got {args.sample_timeout!r}")
+    if args.falsify is not None:
+        check_positive_int("falsification budget", args.falsify)
     if args.workers is not None and args.scheduler is not None:
         raise ReachsafeError("give either --workers or --scheduler, not both")
 
@@ -77,7 +85,8 @@ def _run_case(entry, args) -> None:
         workers = Workers.make(args.workers, args.scheduler)
         result = run_study(study, n=args.samples, eps=args.eps, beta=args.beta, seed=args.seed, executor=workers,
                            sample_timeout=args.sample_timeout, checkpoint_dir=checkpoints, progress=not args.quiet,
-                           allow_large=args.allow_large_n)
+                           allow_large=args.allow_large_n, falsify=args.falsify,
+                           falsify_method=args.falsify_method)
     except KeyboardInterrupt:
         done = _done_in(checkpoints) if checkpoints.exists() else 0
         raise Interrupted(f"interrupted: {done} finished samples are kept in {str(checkpoints)!r}; "

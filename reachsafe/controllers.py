@@ -50,6 +50,36 @@ class OpenLoopUniform(ControlScheme):
     def control(self, params, x, t, d):
         return params[t]
 
+    def search_size(self, knots: int | None = None) -> int:
+        """Coordinates of the search space of ``reachsafe.falsify``: one per knot and control, the sequence
+        held constant between ``knots`` knots spread over the horizon (default: one per step)."""
+        return _knots(knots, self.horizon) * int(self.lo.size)
+
+    def params_at(self, z, knots: int | None = None):
+        """The control sequence at point ``z`` of the unit cube: each knot mapped onto [lo, hi] and held over
+        its share of the steps."""
+        k = _knots(knots, self.horizon)
+        values = self.lo + jnp.reshape(z, (k,) + self.lo.shape) * (self.hi - self.lo)
+        return values[(jnp.arange(self.horizon) * k) // self.horizon]
+
+    def unit(self, params, knots: int | None = None):
+        """The point of the unit cube nearest to a control sequence (inverse of ``params_at``: each knot the
+        mean over its steps)."""
+        k = _knots(knots, self.horizon)
+        span = self.hi - self.lo
+        z = jnp.where(span > 0, (params - self.lo) / jnp.where(span > 0, span, 1.0), 0.0)
+        owner = (jnp.arange(self.horizon) * k) // self.horizon
+        sums = jax.ops.segment_sum(z, owner, num_segments=k)
+        return jnp.ravel(sums / jnp.bincount(owner, length=k).reshape((k,) + (1,) * (z.ndim - 1)))
+
+
+def _knots(knots: int | None, horizon: int) -> int:
+    if knots is None:
+        return horizon
+    if isinstance(knots, bool) or not isinstance(knots, int) or not 1 <= knots <= horizon:
+        raise ReachsafeError(f"knots must be an integer from 1 to the horizon {horizon}, got {knots!r}")
+    return knots
+
 
 @struct.dataclass
 class Replay(ControlScheme):
@@ -87,3 +117,19 @@ class FilteredNominal(ControlScheme):
 
     def available(self, env, d):
         return self.safety_filter.safe_at_start(env.x0, d)
+
+    def largest_tightening(self) -> float:
+        """The largest d with U_phi(e; d) non-empty somewhere on the grid (max of V_H): the range of
+        tightenings ``reachsafe.falsify`` gives the filter."""
+        tube = self.safety_filter.tube
+        return float(jnp.max(jnp.where(jnp.isfinite(tube.values[tube.horizon]), tube.values[tube.horizon], 0.0)))
+
+    def search_size(self, knots: int | None = None) -> int:
+        """The nominal signal's search space (``reachsafe.falsify``): every filtered signal is in U_phi(e)."""
+        return self.nominal.search_size(knots)
+
+    def params_at(self, z, knots: int | None = None):
+        return self.nominal.params_at(z, knots)
+
+    def unit(self, params, knots: int | None = None):
+        return self.nominal.unit(params, knots)

@@ -52,6 +52,19 @@ class UniformInitialStates(EnvironmentDistribution):
         return Environment(x0=jax.random.uniform(key, self.lo.shape, minval=self.lo, maxval=self.hi),
                            spec=self.spec)
 
+    def search_size(self) -> int:
+        """Coordinates of the search space of ``reachsafe.falsify`` (the unit cube mapped onto [lo, hi])."""
+        return int(self.lo.size)
+
+    def at(self, z) -> Environment:
+        """The environment at point ``z`` of the unit cube."""
+        return Environment(x0=self.lo + jnp.reshape(z, self.lo.shape) * (self.hi - self.lo), spec=self.spec)
+
+    def unit(self, env: Environment):
+        """The point of the unit cube of ``env`` (inverse of ``at``; 0 on a coordinate with lo = hi)."""
+        span = self.hi - self.lo
+        return jnp.ravel(jnp.where(span > 0, (env.x0 - self.lo) / jnp.where(span > 0, span, 1.0), 0.0))
+
 
 @dataclasses.dataclass(frozen=True)
 class Problem:

@@ -18,7 +18,8 @@ import tqdm
 
 from reachsafe.checkpoint import Checkpoint
 from reachsafe.levelset import area_fraction, contained
-from reachsafe.errors import MAX_SEED, ReachsafeError, check_seed
+from reachsafe.errors import MAX_SEED, ReachsafeError, check_positive_int, check_seed
+from reachsafe.falsify import Falsification, boundary_points, falsify as search_worst, search_size, witness_points
 from reachsafe.metric import (EDGE_SHARE, Estimate, estimate_spec, estimate_spec_informative, estimate_ssm, exceedance,
                               guarantee_warnings, scenario_size)
 from reachsafe.oracles import JaxOracle, as_oracle
@@ -36,6 +37,9 @@ METRICS = {
 """Metric name -> (timing stage, estimator): d^a and d^a2 (SSM, eq. ``sim_metric:naive``), d^b (SPEC, Algorithm
 1) and its running-max variant."""
 CURVE_POINTS = 101
+FALSIFY_STARTS = 5
+"""SPEC witnesses (largest distance first) a study's falsification starts from, and as many initial states on
+the boundary of E_spec(d^b) (with the largest witness's controller)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,6 +147,8 @@ class StudyResult:
         timings: seconds per stage.
         masks: set name -> grid mask over X0 (not in JSON; for figures).
         files: relative path -> Figure or RGB image, written next to results.json (not in JSON).
+        falsification: the search for the worst pair, where asked for (``run_study(falsify=...)``): its d_f is
+            in ``distances`` and E_spec(max(d_b, d_f)) is the set ``E_spec_d_f``.
     """
 
     name: str
@@ -164,6 +170,7 @@ class StudyResult:
     timings: dict
     masks: dict = dataclasses.field(repr=False, default_factory=dict)
     files: dict = dataclasses.field(repr=False, default_factory=dict)
+    falsification: Falsification | None = None
 
     def __getitem__(self, metric: str) -> float:
         return self.distances[metric]
@@ -190,12 +197,14 @@ class StudyResult:
             "guarantee": self.guarantee, "area_curve": {k: np.asarray(v).tolist() for k, v in self.area_curve.items()},
             "shift_check": self.shift_check, **self.references, "counts": counts,
             "witnesses": [] if spec is None else spec.summary(max_witnesses=max_witnesses)["witnesses"],
+            **({} if self.falsification is None else {"falsification": self.falsification.summary()}),
             **self.extras, "warnings": self.warnings(), "timings": self.timings,
         })
 
 
 def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, executor=None, sample_timeout=None,
-              checkpoint_dir=None, progress: bool = False, allow_large: bool = False) -> StudyResult:
+              checkpoint_dir=None, progress: bool = False, allow_large: bool = False, falsify: int | None = None,
+              falsify_method: str = "cma") -> StudyResult:
     """Run ``study``: its level sets, every metric (same seed for all), E_spec(d) at each estimate, leaks,
     containment, the guarantee check and the area curve.
 
@@ -207,12 +216,21 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
         checkpoint_dir: folder of per-metric checkpoints (black-box systems): a rerun resumes from them.
         progress: progress bars.
         allow_large: accept N above ``reachsafe.metric.MAX_SAMPLES``.
+        falsify: a budget of system executions for a search of the worst pair (``reachsafe.falsify``, started
+            from SPEC's largest witnesses and from the boundary of E_spec(d^b)): adds d_f, E_spec(max(d_b, d_f))
+            with its area and leak, and the search's witness and trace. d_f is a lower bound on the worst
+            case, not a sampled estimate.
+        falsify_method: "cma" or "cross_entropy".
     """
     n, eps, beta = scenario_size(n, eps, beta, allow_large)
     seed = check_seed(seed)
     timings, clock = {}, time.perf_counter()
-    stages = tqdm.tqdm(total=len(study.metrics) + 3 + bool(study.extras), desc=study.name, disable=not progress,
-                       leave=False)
+    if falsify is not None:
+        check_positive_int("falsification budget", falsify)
+        if "d_b" not in study.metrics:
+            raise ReachsafeError(f"study {study.name!r}: falsification starts from SPEC's witnesses and needs d_b")
+    stages = tqdm.tqdm(total=len(study.metrics) + 3 + bool(study.extras) + (falsify is not None), desc=study.name,
+                       disable=not progress, leave=False)
 
     def lap(stage):
         nonlocal clock
@@ -224,6 +242,8 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
 
     solve_concurrently([(s, 0.0) for s in (study.model_sets, study.system_sets) if s is not None])
     problem = study.get_problem()
+    if falsify is not None:
+        search_size(problem)  # a problem without a search space is refused before any system execution
     lap("level_sets")
 
     options = {"executor": executor, "sample_timeout": sample_timeout, "progress": progress}
@@ -250,10 +270,24 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
     lap("guarantee_check")
 
     distances = {name: est.value for name, est in estimates.items()}
+    falsification = None
+    if falsify is not None:
+        starts = witness_points(problem, estimates["d_b"], FALSIFY_STARTS)
+        if study.model_sets is not None and hasattr(study.model_sets, "grid_spec") and len(starts):
+            n_env = problem.environments.search_size()
+            edge = boundary_points(problem, study.model_sets, estimates["d_b"].value, FALSIFY_STARTS,
+                                   starts[0, n_env:])
+            starts = starts if edge is None else np.concatenate([starts, edge])
+        falsification = search_worst(problem, oracle, budget=falsify, method=falsify_method, seed=seed,
+                                     starts=starts, checkpoint=checkpoint("falsification", seed))
+        distances["d_f"] = falsification.value
+        lap("falsification")
     masks, areas, leaks, inside, shift_check, curve = {}, {}, {}, {}, {}, {}
     sets = study.model_sets
     if sets is not None:
         at = {"E_spec_0": 0.0, **{f"E_spec_{m}": distances[m] for m in study.safe_sets_at}}
+        if falsification is not None:  # the set certified against the worst pair found as well
+            at["E_spec_d_f"] = max(distances["d_b"], distances["d_f"])
         for key, d in at.items():
             if not math.isfinite(d):
                 raise ReachsafeError(f"{key}: the distance is not finite ({d}); oracle failures make it unknown")
@@ -285,7 +319,7 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
     return StudyResult(name=study.name, settings=study.settings, n_samples=n, eps=eps, beta=beta, seed=seed,
                        estimates=estimates, distances=distances, areas=areas, leaks=leaks, contained=inside,
                        guarantee=guarantee, area_curve=curve, shift_check=shift_check, references=references,
-                       extras=extras, timings=timings, masks=masks, files=files)
+                       extras=extras, timings=timings, masks=masks, files=files, falsification=falsification)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -33,6 +33,27 @@ def test_quadrotor_command_writes_results_and_figure(tmp_path, coarse_grid_file)
     assert (out / "figure.png").stat().st_size > 10_000
 
 
+def test_falsify_adds_the_worst_pair_and_its_certified_set(tmp_path, coarse_grid_file):
+    """--falsify: d_f from the search (its executions within the budget), E_spec(max(d_b, d_f)) with its area
+    and leak, the witness in results.json and in the figure's third panel."""
+    out = tmp_path / "falsified"
+    code = cli.main(["quadrotor", "--case", "optimistic", "--grid", str(coarse_grid_file), "--samples", "200",
+                     "--falsify", "120", "--out", str(out), "--quiet"])
+    assert code == 0
+    r = json.loads((out / "results.json").read_text())
+    f = r["falsification"]
+    assert f["executions"] == 120 and f["method"] == "cma" and r["d_f"] == f["d_f"] == f["best"]["distance"]
+    assert r["d_f"] > r["d_b"] and r["timings"]["falsification"] > 0
+    assert r["area"]["E_spec_d_f"] < r["area"]["E_spec_d_b"] and r["leak"]["E_spec_d_f"] <= r["leak"]["E_spec_d_b"]
+    assert f["best"]["violation_time"] >= 0 and len(f["best"]["system_outputs"]) == 101
+    code = cli.main(["quadrotor", "--case", "optimistic", "--grid", str(coarse_grid_file), "--samples", "200",
+                     "--out", str(tmp_path / "plain"), "--quiet"])
+    assert code == 0  # without --falsify: the same estimates, nothing of the search
+    base = json.loads((tmp_path / "plain" / "results.json").read_text())
+    assert "d_f" not in base and "falsification" not in base
+    assert all(base[k] == r[k] for k in ("d_a", "d_a2", "d_b", "d_b_informative"))
+
+
 def test_experiment_script_runs_both_cases(tmp_path, coarse_grid_file):
     result = subprocess.run([sys.executable, str(ROOT / "experiments" / "quadrotor_figures.py"), "--grid",
                              str(coarse_grid_file), "--samples", "200", "--out", str(tmp_path)],
@@ -50,6 +71,8 @@ def test_experiment_script_runs_both_cases(tmp_path, coarse_grid_file):
     (["quadrotor", "--case", "optimistic", "--eps", "nan"], "eps must be a finite number"),
     (["quadrotor", "--case", "optimistic", "--samples", "0"], "number of samples must be a positive integer"),
     (["quadrotor", "--case", "optimistic", "--grid", "/nonexistent/grid.toml"], "cannot read grid file"),
+    (["quadrotor", "--case", "optimistic", "--falsify", "0"], "falsification budget must be a positive integer"),
+    (["quadrotor", "--case", "optimistic", "--falsify", "10", "--falsify-method", "bayes"], "invalid choice"),
 ])
 def test_bad_input_gives_one_line_and_exit_2(args, message, tmp_path):
     result = subprocess.run([sys.executable, "-m", "reachsafe.cli", *args, "--out", str(tmp_path)],

@@ -43,7 +43,16 @@ def _summary(result) -> str:
             f"  area of X0: E_S {a['E_S']:.3f}, E_spec(0) {a['E_spec_0']:.3f}, E_spec(d_a2) {a['E_spec_d_a2']:.3f}, "
             f"E_spec(d_b) {a['E_spec_d_b']:.3f}; leak of E_spec(d_b) outside E_S {result.leaks['E_spec_d_b']:.4f}\n"
             f"  fresh samples above d_b: {result.guarantee['exceed_fraction']:.4f} (eps = {result.eps:.4f}); "
-            f"total {sum(result.timings.values()):.1f} s")
+            f"{_falsified(result)}total {sum(result.timings.values()):.1f} s")
+
+
+def _falsified(result) -> str:
+    f = result.falsification
+    if f is None:
+        return ""
+    leak = result.leaks.get("E_spec_d_f")
+    return (f"falsification ({f.method}, {f.executions} executions): d_f = {f.value:.3f}, E_spec(max(d_b, d_f)) "
+            f"{result.areas['E_spec_d_f']:.3f}" + ("" if leak is None else f", leak {leak:.4f}") + "; ")
 
 
 register_case(CaseEntry(name="quadrotor", help="reproduce the quadrotor Figures 2-3 (paper, Section 7.1)",
