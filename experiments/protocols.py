@@ -9,7 +9,8 @@ speed (tau_m) and rotor drag (n k_z omega_max / m).
 Each finished (protocol, vehicle) is kept in OUT/rows.jsonl, keyed by the protocol, seed, sample count and
 reachsafe's version and source, so a rerun of the same code resumes; OUT/table.md is the README's
 table. A row passes when, with excitation >= 15 % of hover, exactly the true effects are named (names and
-forms) with coefficients within 10 %, and in every case nothing else is named.
+forms, or a form the report says the data cannot resolve with the true one among the tied forms) with
+coefficients within 10 %, and in every case nothing else is named.
 """
 
 import argparse
@@ -21,31 +22,12 @@ from pathlib import Path
 import numpy as np
 
 from reachsafe.cases.quadrotor import VerticalFlight
-from reachsafe.cases.rotorpy_loop.vehicle import RotorPyVertical, draw_protocol, record
+from reachsafe.cases.rotorpy_loop.vehicle import TRUE_EFFECTS, RotorPyVertical, draw_protocol, judge, record
 from reachsafe.fingerprint import reachsafe_identity
 from reachsafe.identification import from_columns, identify_log
 from reachsafe.runtime import configure
 
 VEHICLES = ("crazyflie", "crazyfliebrushless")
-TRUE = {"actuator_lag": ("rotor_speed", "tau"), "linear_drag": ("rotor_drag", "c")}
-RESOLVED_EXCITATION = 0.15
-
-
-def judge(report: dict, constants, protocol) -> dict:
-    """What was named against the truth: pass/fail with the reason."""
-    truth = {"actuator_lag": constants.tau, "linear_drag": constants.rotor_drag}
-    named = {e["name"]: e for e in report["effects"]}
-    false = [n for n in named if n not in TRUE or named[n].get("form") != TRUE[n][0]]
-    errors = {n: named[n]["coefficients"][TRUE[n][1]] / truth[n] - 1 for n in named if n in TRUE}
-    if false:
-        verdict = f"false: {', '.join(false)}"
-    elif protocol.excitation >= RESOLVED_EXCITATION and set(named) != set(TRUE):
-        verdict = f"missing: {', '.join(sorted(set(TRUE) - set(named)))}"
-    elif any(abs(e) > 0.10 for e in errors.values()):
-        verdict = "coefficient off by more than 10 %"
-    else:
-        verdict = "pass"
-    return {"named": {n: named[n].get("form") for n in named}, "errors": errors, "verdict": verdict}
 
 
 def main(argv=None) -> int:
@@ -91,7 +73,7 @@ def main(argv=None) -> int:
              "tau / c error | verdict |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for row in rows:
         p = row["protocol"]
-        errors = " / ".join(f"{100 * row['errors'][n]:+.1f} %" if n in row["errors"] else "-" for n in TRUE)
+        errors = " / ".join(f"{100 * row['errors'][n]:+.1f} %" if n in row["errors"] else "-" for n in TRUE_EFFECTS)
         named = ", ".join(f"{n} ({f})" if f else n for n, f in row["named"].items()) or "nothing"
         lines.append(f"| {row['protocol_index']} | {row['vehicle']} | {p['rate']:.0f} | {p['flights']} x "
                      f"{p['duration']:.1f} | {100 * p['excitation']:.0f} % | {100 * p['jitter']:.1f} % | "

@@ -22,6 +22,7 @@ the same result.
 """
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -49,6 +50,8 @@ SMOOTHING = 0.7
 """Weight of the elite in each cross-entropy update (the rest keeps the previous distribution)."""
 MIN_STD = 0.02
 """Floor of a cross-entropy coordinate's standard deviation (keeps the search from collapsing onto a point)."""
+_TIER = 1e6
+"""Separates the tiers of a candidate's key (robustness values are far smaller in any unit)."""
 IDLE_GENERATIONS = 20
 """Populations in a row without a candidate the model accepts after which a search stops (nothing to run)."""
 
@@ -206,6 +209,7 @@ def _scheme(problem: Problem):
     return (Tightened(scheme), span) if span > 0 else (scheme, 0.0)
 
 
+@functools.partial(jax.jit, static_argnames=("model", "horizon", "n_env", "knots", "span"))
 def _candidates(model, horizon, environments, scheme, points, d, n_env, knots, span):
     def one(z):
         env = environments.at(z[:n_env])
@@ -218,9 +222,6 @@ def _candidates(model, horizon, environments, scheme, points, d, n_env, knots, s
         ys = jax.vmap(model.output)(xs)
         return env, params, ys, us, env.spec.robustness(ys), scheme.available(env, d)
     return jax.vmap(one)(points)
-
-
-_candidates = jax.jit(_candidates, static_argnames=("model", "horizon", "n_env", "knots", "span"))
 
 
 class _Evaluator:
@@ -321,10 +322,6 @@ class _Evaluator:
             outputs[i] = np.nan if y is None else y
             failures[i] = failure
         return OracleRun(outputs, tuple(failures))
-
-
-_TIER = 1e6
-"""Separates the tiers of a candidate's key (robustness values are far smaller in any unit)."""
 
 
 def falsify(problem: Problem, system, *, budget: int, method: str = "cma", population: int | None = None,

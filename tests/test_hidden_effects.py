@@ -104,6 +104,16 @@ def test_a_ground_effect_the_catalog_form_reaches_only_in_a_limit_is_not_named_f
     assert report["not_converged"] == [{"effects": ["ground_effect"], "status": "iteration limit"}]
 
 
+def test_an_esc_that_spins_down_slower_is_the_asymmetric_lag():
+    """A motor that spins up in 30 ms and down in 80 ms (an ESC without active braking): the lag is named in its
+    asymmetric form with both time constants; a symmetric lag keeps the one-constant command form (the
+    symmetric cases above, and this one with both constants equal)."""
+    lag = coefficients(report_for(lag_tau=0.03, lag_tau_down=0.08), "actuator_lag")
+    assert lag["form"] == "asymmetric"
+    assert lag["tau"] == pytest.approx(0.03, rel=0.15) and lag["tau_down"] == pytest.approx(0.08, rel=0.15)
+    assert coefficients(report_for(lag_tau=0.05, lag_tau_down=0.05), "actuator_lag")["form"] == "command"
+
+
 def test_two_hidden_effects_are_both_named():
     report = report_for(extra_acceleration=lambda z, v, t: -0.1 * v * np.abs(v), lag_tau=0.06)
     assert sorted(named(report)) == ["actuator_lag", "quadratic_drag"]

@@ -195,3 +195,25 @@ def test_sandwich_intervals_cover_the_true_coefficient_about_95_percent_of_the_t
         lo, hi = sandwich(identifier, data, sigma, fit)["linear_drag"]["c"]
         hits += lo <= c <= hi
     assert 88 <= hits <= 99
+
+
+def test_selection_finds_the_best_set_a_brute_force_search_finds():
+    """Path independence against brute force: every set of at most as many effects as selected, each fitted
+    from all its starts and forms, none plausible fits better than the selected set (the exhaustive check and
+    the swap moves make the greedy path unable to miss it), and the forms are those the brute force picks."""
+    import itertools
+
+    from reachsafe.identification.selection import implausible
+    log = synthesize_flights(n_flights=12, seed=23, lag_tau=0.06,
+                             extra_acceleration=lambda z, v, t: -0.3 * v)
+    data, sigma = TrajectoryData.of(log), noise_levels(log).sigma
+    identifier = Identifier(MODEL)
+    chosen = select(identifier, data, sigma)
+    assert sorted(chosen.fit.active) == ["actuator_lag", "linear_drag"]
+    fits = [identifier.fit(data, sigma, names) for size in range(1, len(chosen.fit.active) + 1)
+            for names in itertools.combinations(identifier.candidates, size)]
+    best = min((f for f in fits if implausible(identifier, f) is None), key=lambda f: f.bic)
+    assert sorted(best.active) == sorted(chosen.fit.active)
+    assert best.bic >= chosen.fit.bic - 1.0
+    assert {n: identifier.form(best, n) for n in best.active} == {n: identifier.form(chosen.fit, n)
+                                                                   for n in chosen.fit.active}

@@ -24,7 +24,7 @@ vanish without rotation.)"""
 def true_fit(identifier: Identifier, system: RotorPyVertical, n: int) -> Fit:
     c = system.constants
     theta = identifier._initial_theta()
-    for name, values in (("actuator_lag", (c.tau, 1.0)), ("linear_drag", (c.rotor_drag, 1.0))):
+    for name, values in (("actuator_lag", (c.tau, c.tau, 1.0)), ("linear_drag", (c.rotor_drag, 1.0))):
         theta[identifier.slices[identifier.index(name)]] = values
     return Fit(tuple(TRUE_EFFECTS), theta, np.zeros((n, 2)), 1.0, 1, 2)
 
@@ -110,7 +110,8 @@ def _forms(effect):
     return range(max(1, len(effect.forms)))
 
 
-@pytest.mark.parametrize("lag_form", [None, 0, 1], ids=["no lag", "command lag", "rotor-speed lag"])
+@pytest.mark.parametrize("lag_form", [None, 0, 1, 2],
+                         ids=["no lag", "command lag", "rotor-speed lag", "asymmetric lag"])
 def test_the_extended_dynamics_are_the_grey_box_model_for_every_effect_and_form(lag_form):
     """ExtendedQuadrotorDynamics (what the level sets solve) against VerticalFlight.derivative (what the fit
     simulated), for every catalog effect in every form, alone and behind each lag form, at random states,
@@ -131,7 +132,7 @@ def test_the_extended_dynamics_are_the_grey_box_model_for_every_effect_and_form(
             active = (effect.name,)
             if lag_form is not None:
                 lag = identifier.slices[identifier.index("actuator_lag")]
-                theta[lag] = (0.07, lag_form)
+                theta[lag] = (0.07, 0.03, lag_form)
                 active += ("actuator_lag",)
             fit = Fit(active, theta, np.zeros((1, 3)), 1.0, 1, len(values))
             flight_time = float(rng.uniform(0.0, 5.0))

@@ -25,7 +25,7 @@ from reachsafe.identification.evaluation import (PREFIX, WINDOW, one_step_errors
                                                  whiteness)
 from reachsafe.identification.greybox import Effect, GreyBoxModel
 from reachsafe.identification import lsq
-from reachsafe.identification.identify import Fit, Identifier, TrajectoryData
+from reachsafe.identification.identify import FORM_EVIDENCE, Fit, Identifier, TrajectoryData
 from reachsafe.identification.logs import FlightLog, from_columns, read_log, read_logs
 from reachsafe.identification.quality import find_glitches, noise_levels, refuse
 from reachsafe.registry import Registry
@@ -71,6 +71,20 @@ FIT_WINDOW = 3.0
 show, short enough that an open-loop rollout of a double integrator stays well posed."""
 
 
+MIN_FIT_WINDOWS = 6
+"""Fit windows a log should give at least: a short log is cut into shorter windows (down to the held-out
+horizon), so that the cluster-robust intervals rest on enough windows (with one, every pair of estimates
+looks perfectly correlated)."""
+
+
+def fit_window(log: FlightLog, window: float, held_out: float, horizon: float) -> float:
+    """The window length for ``log``: ``window``, or shorter (not below ``horizon``) where the log's flights
+    would otherwise give fewer than ``MIN_FIT_WINDOWS`` fit windows after ``held_out`` of them are held out."""
+    total = sum(float(t[-1] - t[0]) for t in log.t)
+    wanted = MIN_FIT_WINDOWS / (1.0 - held_out)
+    return window if total / window >= wanted else max(min(window, horizon), total / wanted)
+
+
 MIN_HELD_OUT_FLIGHTS = 4
 """Fewest flights for which whole flights are held out (with fewer, a quarter of them would be too much of the
 data, or none)."""
@@ -107,7 +121,8 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
     ``glitches``; with ``refuse_glitches`` they are an error naming them. The intervals come from the
     cluster-robust sandwich covariance (``n_boot`` = 0) or a percentile bootstrap over windows.
 
-    Fits are made on the fit flights cut into ``window``-second windows, each with its own initial state
+    Fits are made on the fit flights cut into ``window``-second windows (shorter for a short log:
+    ``fit_window``), each with its own initial state
     (hidden states included); held-out errors are measured on rollouts of ``horizon`` seconds (default: the
     model's ``horizon``, the spec's) at whatever rate the log has."""
     if not 0 < held_out < 1:
@@ -129,8 +144,13 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
         refuse(glitches, source)
     log = dataclasses.replace(log, excluded=excluded)
     rng = np.random.default_rng(seed)
+    asked, window = window, fit_window(log, window, held_out, horizon)
     train, test = split_held_out(log, held_out, rng, window)
     noise = noise_levels(train, train.excluded)
+    if window < asked:
+        noise = dataclasses.replace(noise, notes=noise.notes + (
+            f"the log holds {sum(float(t[-1] - t[0]) for t in log.t):.1f} s of flight: fitted in {window:.2f}-s "
+            f"windows instead of {asked:g}-s ones, so that the intervals rest on several windows",))
     data, sigma = TrajectoryData.of(train.windows(window)), noise.sigma
     horizon_samples = min(samples(horizon, log.dt), min(len(t) for t in test.t))
     identifier = Identifier(model)
@@ -148,8 +168,17 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
     named = chosen.named if fit.converged else ()
     catalog = model.catalog
 
+    def forms(name):
+        """The fitted form, and how the others compare (a form is resolved when every other is worse by
+        ``FORM_EVIDENCE`` BIC units or more: within that, the data cannot tell the forms apart)."""
+        if not catalog[name].forms:
+            return {}
+        others = chosen.forms.get(name, {})
+        return {"form": identifier.form(fit, name), "other_forms": others,
+                "form_resolved": all(f["bic_difference"] >= FORM_EVIDENCE for f in others.values())}
+
     def described(name):
-        return {"name": name, **({"form": identifier.form(fit, name)} if catalog[name].forms else {}),
+        return {"name": name, **forms(name),
                 "coefficients": identifier.coefficients(fit, name), "ci95": chosen.intervals[name],
                 "evidence": evidence[name], "units": dict(zip(catalog[name].params, catalog[name].units)),
                 "description": catalog[name].description}
@@ -207,6 +236,10 @@ def summary(report: dict) -> str:
             coefficients = ", ".join(f"{p} = {v:.4g} [{e['ci95'][p][0]:.4g}, {e['ci95'][p][1]:.4g}] {e['units'][p]}"
                                      for p, v in e["coefficients"].items())
             form = f" [{e['form']}]" if "form" in e else ""
+            if not e.get("form_resolved", True):
+                ties = ", ".join(f"{f} {v['bic_difference']:+.1f}" for f, v in e["other_forms"].items()
+                                 if v["bic_difference"] < FORM_EVIDENCE)
+                form = f" [{e['form']}; form not resolved: the data fit {ties} BIC units about as well]"
             parts.append(f"{e['name']}{form} ({coefficients})")
         cause = "cause: " + "; ".join(parts)
     g, states = report["gain"], list(report["noise_std"])

@@ -36,6 +36,10 @@ CONFOUNDED_CORRELATION = 0.99
 FORM_EVIDENCE = 6.0
 """BIC units by which an effect's second (or later) form must beat the fits tried before it: forms that the
 data cannot tell apart keep the first, the catalog's default ("strong" evidence on the Kass-Raftery scale)."""
+FORM_MIN_REDUCTION = 0.02
+"""Relative residual drop a form with more parameters than the default needs as well (as an effect does to be
+named): with tens of thousands of residuals a few BIC units are bought by any extra freedom that absorbs
+another effect's shape mismatch (a two-stage lag fitted as a lag with its own spin-down constant, 0.2 % apart)."""
 HIDDEN_PRIOR = 0.5
 """Prior standard deviation of a window's hidden initial state around the model's ``hidden_start`` (units of
 the hidden state: for the quadrotor's thrust state, half of full thrust): negligible against a window's
@@ -304,7 +308,9 @@ class Identifier:
         """The cluster-robust sandwich covariance of the fitted coefficients (in ``coefficients`` order, effect by
         effect) at the fit, one Jacobian: A^-1 (sum_i s_i s_i^T) A^-1 with the trajectories as clusters, each
         trajectory's initial state profiled out (its Schur complement), so correlated residuals within a window and
-        noise levels that differ from the estimate do not make it too small. ``columns``: indices (in that order)
+        noise levels that differ from the estimate do not make it too small (with no more windows than
+        coefficients it is singular, and the classical covariance A^-1 rss / dof stands in). ``columns``: indices
+        (in that order)
         of the coefficients left free, the others held at their fitted values (a conditional covariance)."""
         r, jq, jx = self.jacobian(data, sigma, fit)
         if columns is not None:
@@ -315,6 +321,8 @@ class Identifier:
         scores = np.einsum("nmi,nm->ni", profiled, r)
         n = len(scores)
         A_inv = np.linalg.pinv(A)
+        if n <= A.shape[0]:  # fewer windows than coefficients: the sandwich is singular; the classical covariance
+            return A_inv * float(np.sum(r ** 2)) / max(int(np.count_nonzero(r)) - A.shape[0], 1)
         return A_inv @ (scores.T @ scores) @ A_inv * n / max(n - 1, 1)
 
     def correlation(self, data: TrajectoryData, sigma, fit: Fit) -> np.ndarray:
@@ -324,17 +332,19 @@ class Identifier:
         return cov / np.outer(scale, scale)
 
 
-    def _form_wins(self, data: TrajectoryData, sigma, active, default, other) -> bool:
-        """Does a start with a non-default form clearly beat the default, by ``FORM_EVIDENCE`` BIC units (its
-        extra parameters counted), with every parameter it adds resolved (no correlation of
+    def form_wins(self, data: TrajectoryData, sigma, default: Fit, other: Fit) -> bool:
+        """Does ``other``, a fit with a non-default form, clearly beat ``default``, by ``FORM_EVIDENCE`` BIC units
+        (its extra parameters counted; one with more parameters also by ``FORM_MIN_REDUCTION``), with every
+        parameter it adds resolved (no correlation of
         ``CONFOUNDED_CORRELATION`` or more with another coefficient: a thrust offset and a gain error near hover
         are one number to the data, and the default form then stands)?"""
-        fits = [self._as_fit(active, active, data, sigma, b) for b in (default, other)]
-        if fits[0].bic - fits[1].bic <= FORM_EVIDENCE:
+        if default.bic - other.bic <= FORM_EVIDENCE:
             return False
-        if fits[1].n_params == fits[0].n_params:
+        if other.n_params == default.n_params:
             return True
-        rho = np.abs(self.correlation(data, sigma, fits[1]) - np.eye(fits[1].n_params))
+        if 1.0 - other.rss / default.rss < FORM_MIN_REDUCTION:
+            return False
+        rho = np.abs(self.correlation(data, sigma, other) - np.eye(other.n_params))
         return not np.any(rho >= CONFOUNDED_CORRELATION)
 
     def _as_fit(self, active, fitted, data, sigma, best) -> Fit:
@@ -346,7 +356,8 @@ class Identifier:
         return Fit(tuple(active), theta, x0, rss, int(data.x.shape[2] * data.mask.sum()), len(free), status)
 
     def fit(self, data: TrajectoryData, sigma, active=(), warm: Fit | None = None,
-            initial_states_only: bool = False, iterations: int | None = None, screen: int | None = None) -> Fit:
+            initial_states_only: bool = False, iterations: int | None = None, screen: int | None = None,
+            forms: dict | None = None) -> Fit:
         """Least-squares fit of the ``active`` effects' parameters and every trajectory's initial state.
 
         ``warm`` supplies starting values for the effects it has active (and the initial states, if it has one
@@ -354,7 +365,8 @@ class Identifier:
         profile over their nonlinear parameters) and the best fit is kept. ``initial_states_only`` keeps
         ``warm``'s parameters; ``iterations`` caps the Levenberg-Marquardt steps (default ``lsq.MAX_ITERATIONS``;
         1: a screening step);
-        ``screen`` gives every start that many steps and converges only the best (of each kind of form)."""
+        ``screen`` gives every start that many steps and converges only the best of each combination of forms;
+        ``forms`` ({name: form index}) holds new effects to one of their forms."""
         active = tuple(active)
         iterations = lsq.MAX_ITERATIONS if iterations is None else iterations
         fitted = () if initial_states_only else active
@@ -369,7 +381,9 @@ class Identifier:
         new = [a for a in fitted if a not in known]
         rows = (lambda a: catalog[a].initial[:1]) if iterations <= SCREEN_START_STEPS and screen is None else \
             (lambda a: catalog[a].initial)  # a screen starts each form from its first row only
-        starts = [[(row, form) for row in rows(a) for form in range(max(1, len(catalog[a].forms)))] for a in new]
+        forms = forms or {}
+        starts = [[(row, form) for row in rows(a) for form in range(max(1, len(catalog[a].forms)))
+                   if forms.get(a, form) == form] for a in new]
         combos = list(itertools.product(*starts))
         if screen is None and iterations > SCREEN_START_STEPS and len(combos) > 2:
             screen = SCREEN_START_STEPS  # many starts: screen them all, converge the best of each kind
@@ -399,7 +413,9 @@ class Identifier:
                 cost, lambda q, x0: tuple(np.asarray(a) for a in self._linearised(at(q), directions, mask, x0, *tail)),
                 q, x0, lo, hi, steps)
 
-        best = [None, None]  # the best fit with every new effect in its default form, and with another form
+        best, scores = {}, {}  # the best start of each combination of forms of the new effects, by BIC (forms with
+        # more parameters pay for them)
+        n_obs = n_x * float(on[part].mask.sum())
         for combo in combos:
             start = base.copy()
             for name, (row, form) in zip(new, combo):
@@ -410,19 +426,22 @@ class Identifier:
                                     iterations if screen is None else screen, part)
             if not np.isfinite(rss):
                 continue  # a start whose simulation diverges is skipped, never kept
-            other = any(form for _, form in combo)
-            if best[other] is None or rss < best[other][3]:
-                best[other] = (start, q, x0, rss, status)
-        if screen is not None:  # converge the best screened start of each kind, on every window
+            forms_of = tuple(form for _, form in combo)
+            score = n_obs * np.log(max(rss, 1e-300)) + len(free) * np.log(n_obs)
+            if score < scores.get(forms_of, np.inf):
+                best[forms_of], scores[forms_of] = (start, q, x0, rss, status), score
+        if screen is not None:  # converge the best screened start of each combination of forms, on every window
             def converged(b):
                 x0 = x0_start.copy()
                 x0[sample] = b[2]  # the screened windows start where their screen left them
                 return b[0], *lm(b[0], b[1], x0, iterations)
-            best = [None if b is None else converged(b) for b in best]
-        default, other = best  # the data must clearly prefer a second form to the default one
-        if default is None or (other is not None and self._form_wins(data, sigma, active, default, other)):
-            default = other
+            best = {forms_of: converged(b) for forms_of, b in best.items()}
+        fits = {forms_of: self._as_fit(active, fitted, data, sigma, b) for forms_of, b in best.items()}
+        default = fits.pop((0,) * len(new), None)
+        other = min(fits.values(), key=lambda f: f.bic) if fits else None
+        if default is None or (other is not None and self.form_wins(data, sigma, default, other)):
+            default = other  # the data must clearly prefer another form to the default one
         if default is None:  # every start diverged: a fit that loses to every other (BIC +inf), never named
             free = problem(base)[0]
             return Fit(active, base, x0_start, math.inf, int(n_x * data.mask.sum()), len(free), "diverged")
-        return self._as_fit(active, fitted, data, sigma, default)
+        return default

@@ -6,7 +6,11 @@ Each named effect needs a BIC drop of at least ``BIC_THRESHOLD`` and a residual 
 cannot go negative to make room for another effect), and a fit at a bound of its search range inside that
 range is not named (``Effect.implausible``). Selection does not depend on its path: forward steps add the
 best candidate, backward checks drop what is no longer needed, and swap moves replace a named effect by
-another where that fits better; every set of effects is visited once. Once an effect is named, a step at
+another where that fits better; every set of effects is visited once; and when the search ends every named
+effect's form is chosen again with the others as named (a form taken early may only have stood in for an
+effect named later), and a changed form restarts the search; so does a set of effects, of at most the size
+selected, that fits better when every effect of it starts cold in each of its forms (the exhaustive check, for
+catalogs of up to ``EXHAUSTIVE_CATALOG`` candidates). Once an effect is named, a step at
 which the data ask for a new effect with an unphysical sign (fitted over its whole search range it is
 outside its physical range and clearly better than the best physical candidate) ends selection: a physical
 runner-up would only stand in for it. A candidate that the data ask for only outside its physical range (an
@@ -27,6 +31,7 @@ model keeps what was selected: its predictions are as good).
 
 import concurrent.futures
 import dataclasses
+import itertools
 import math
 
 import numpy as np
@@ -48,6 +53,12 @@ SCREEN_STEPS = 2
 """Levenberg-Marquardt steps of the screen that ranks the candidates of a selection step."""
 THREADS = 2
 """Fits run at once in a selection step (one per core of a small machine; the result does not depend on it)."""
+EXHAUSTIVE_CATALOG = 10
+"""Catalogs of at most this many candidates get the exhaustive check: every set of effects up to the size
+selected is screened from a cold start (the best converged), so no set, in no form, is missed because the path
+did not pass it."""
+REVISITS = 3
+"""Rounds of choosing every named effect's form again at most (each round that changes a form searches again)."""
 SCREENED = 2
 """Candidates fitted to convergence per step: the best by the screen (the others cannot win: a screen that
 starts from the current fit only falls short of the full fit's drop by a small part of it)."""
@@ -117,8 +128,9 @@ class Selection:
     bic_drop, residual_reduction), ``shape_only`` (name -> shapes, bic_drop, residual_reduction) and
     ``unresolved`` (name -> reason, coefficients) candidates; ``confounded`` groups (effects, their fits'
     coefficients, bic_difference, separate_by); ``diverged``: candidates that could not be fitted (every start's
-    simulation diverged: they never win a step); ``named``: the effects the report names (the fit's active ones
-    less the confounded)."""
+    simulation diverged: they never win a step); ``forms``: per named effect with several forms, each other
+    form's BIC difference and coefficients with the rest of the fit as it is; ``named``: the effects the report
+    names (the fit's active ones less the confounded)."""
 
     fit: Fit
     evidence: dict
@@ -129,6 +141,7 @@ class Selection:
     unresolved: dict
     confounded: list
     diverged: tuple = ()
+    forms: dict = dataclasses.field(default_factory=dict)
 
     @property
     def named(self) -> tuple:
@@ -149,20 +162,25 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
             memo[key] = interval_of(fit)
         return memo[key]
     current = identifier.fit(data, sigma) if base is None else base
-    tried, refits, visited = 1, {}, {frozenset()}
+    tried, refits, visited, by_form, empty = 1, {}, {frozenset()}, {}, current
+
+    def key(fit: Fit, names=None) -> frozenset:
+        """The set of effects of ``fit`` (or its ``names``) with the form each is in: what a fit is made for."""
+        return frozenset((n, identifier.form_index(fit.theta, identifier.index(n)))
+                         for n in (fit.active if names is None else names))
 
     def without(fit: Fit, name: str) -> Fit:
-        """``fit`` refitted without ``name`` (made once per set of effects)."""
+        """``fit`` refitted without ``name`` (made once per set of effects in their forms)."""
         nonlocal tried
         active = tuple(a for a in fit.active if a != name)
-        key = frozenset(active)
-        if key not in refits:
-            refits[key] = identifier.fit(data, sigma, active, warm=fit)
+        k = key(fit, active)
+        if k not in refits:
+            refits[k] = identifier.fit(data, sigma, active, warm=fit)
             tried += 1
-        return refits[key]
+        return refits[k]
 
     def better(fits) -> Fit | None:
-        plausible = [f for f in fits if implausible(identifier, f) is None and frozenset(f.active) not in visited]
+        plausible = [f for f in fits if implausible(identifier, f) is None and key(f) not in visited]
         return min(plausible, key=lambda f: f.bic) if plausible else None
 
     swaps_of, extended = {}, {}
@@ -170,56 +188,106 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
     def extend(fit: Fit):
         """``extensions_of`` ``fit`` by every candidate it lacks (made once per set of effects)."""
         nonlocal tried
-        key = frozenset(fit.active)
-        if key not in extended:
+        k = key(fit)
+        if k not in extended:
             options = [name for name in identifier.candidates if name not in fit.active]
-            extended[key] = extensions_of(identifier, data, sigma, fit, options) if options else ({}, 0, {})
-            tried += extended[key][1]
-        return extended[key][0], extended[key][2]
+            extended[k] = extensions_of(identifier, data, sigma, fit, options) if options else ({}, 0, {})
+            tried += extended[k][1]
+        return extended[k][0], extended[k][2]
 
     def swaps(fit: Fit) -> dict:
         """Fits with one named effect replaced by one candidate not named: (out, in) -> fit (a set whose
         extensions were already made, e.g. on the forward path, gives them without new fits)."""
         nonlocal tried
-        key = frozenset(fit.active)
-        if key not in swaps_of:
+        k = key(fit)
+        if k not in swaps_of:
             moves, found = {}, {}
             for out in fit.active:
                 poorer = without(fit, out)
-                if frozenset(poorer.active) in extended:
-                    found.update({(out, name): f for name, f in extended[frozenset(poorer.active)][0].items()
+                if key(poorer) in extended:
+                    found.update({(out, name): f for name, f in extended[key(poorer)][0].items()
                                   if name not in fit.active})
                     continue
                 for name in identifier.candidates:
                     if name not in fit.active:
                         moves[(out, name)] = (poorer.active + (name,), poorer)
             fits, made, _ = _screened(identifier, data, sigma, moves) if moves else ({}, 0, {})
-            swaps_of[key] = {**found, **fits}
+            swaps_of[k] = {**found, **fits}
             tried += made
-        return swaps_of[key]
+        return swaps_of[k]
 
-    while True:
-        options = [name for name in identifier.candidates if name not in current.active]
-        by_name, screened = extend(current)
-        best = better(by_name.values())
-        pinned = [name for name in options if _pinned(identifier, screened[name], name)]
-        if current.active and best is not None and needed(best, current) and _wants_unphysical(
-                identifier, data, sigma, current, pinned, best):
-            break  # the data ask for a new effect with an unphysical sign: a plausible one would only stand in
-        if best is not None and needed(best, current):
-            current = best
-            visited.add(frozenset(current.active))
-            for name in current.active[:-1]:
-                poorer = without(current, name)
-                if not needed(current, poorer) and implausible(identifier, poorer) is None:
-                    current = poorer
-            continue
-        swap = better(swaps(current).values()) if current.active else None
-        if swap is not None and swap.bic < current.bic:
-            current = swap
-            visited.add(frozenset(current.active))
-            continue
-        break
+    exhaustive_of = {}
+
+    def exhaustive(fit: Fit) -> Fit:
+        """The exhaustive check: every set of at most as many effects as ``fit`` has, each started cold (every
+        effect from all its starting rows and forms, so no form taken on the path carries over), screened, the
+        best converged; the best if it beats ``fit``, else ``fit``."""
+        nonlocal tried
+        size = len(fit.active)
+        if len(identifier.candidates) > EXHAUSTIVE_CATALOG or not size:
+            return fit
+        if size not in exhaustive_of:
+            moves = {names: (names, empty) for k in range(1, size + 1)
+                     for names in itertools.combinations(identifier.candidates, k)}
+            fits, made, _ = _screened(identifier, data, sigma, moves)
+            tried += made
+            exhaustive_of[size] = fits
+        best = better(exhaustive_of[size].values())
+        return best if best is not None and best.bic < fit.bic else fit
+
+    def in_each_form(fit: Fit, name: str) -> list:
+        """``forms_of`` (made once per fit and effect)."""
+        nonlocal tried
+        k = (key(fit), fit.rss, name)
+        if k not in by_form:
+            by_form[k] = forms_of(identifier, data, sigma, fit, name)
+            tried += len(by_form[k])
+        return by_form[k]
+
+    def revisit(fit: Fit) -> Fit:
+        """Every named effect's form chosen again, the others as fitted, by the rule that chose it when the
+        effect entered (``choose_form``): a form taken early, before the effects it stood in for were named, is
+        not kept for that reason alone."""
+        for name in fit.active:
+            if len(identifier.effects[identifier.index(name)].forms) > 1:
+                fit = choose_form(identifier, data, sigma, in_each_form(fit, name))
+        return fit
+
+    def search(current: Fit) -> Fit:
+        """Forward steps, backward checks and swaps from ``current`` until none is needed."""
+        while True:
+            options = [name for name in identifier.candidates if name not in current.active]
+            by_name, screened = extend(current)
+            best = better(by_name.values())
+            pinned = [name for name in options if _pinned(identifier, screened[name], name)]
+            if current.active and best is not None and needed(best, current) and _wants_unphysical(
+                    identifier, data, sigma, current, pinned, best):
+                return current  # the data ask for a new effect with an unphysical sign: a plausible one would
+                # only stand in for it
+            if best is not None and needed(best, current):
+                current = best
+                visited.add(key(current))
+                for name in current.active[:-1]:
+                    poorer = without(current, name)
+                    if not needed(current, poorer) and implausible(identifier, poorer) is None:
+                        current = poorer
+                continue
+            swap = better(swaps(current).values()) if current.active else None
+            if swap is not None and swap.bic < current.bic:
+                current = swap
+                visited.add(key(current))
+                continue
+            return current
+
+    current = search(current)
+    for _ in range(REVISITS):  # until the forms stand and no unseen set does better (either restarts the search)
+        moved = revisit(current)
+        if key(moved) == key(current):
+            moved = exhaustive(current)
+        if key(moved) == key(current):
+            break
+        visited.add(key(moved))
+        current = search(moved)
     shape_only, unresolved, lost = {}, {}, {}
     while True:  # the evidence of every named effect, from refits without it; an effect that fails is dropped
         evidence, weakest = {}, None
@@ -298,7 +366,41 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
             final[name] = {**final[name], **values}
     diverged = tuple(sorted({name for fits, _, screened in extended.values() for name, f in
                              (*fits.items(), *screened.items()) if f.status == "diverged"} - set(current.active)))
-    return Selection(current, evidence, final, tried, rejected, shape_only, unresolved, confounded, diverged)
+    forms = {}
+    for name in current.active:  # how clearly the data chose each named effect's form
+        effect = identifier.effects[identifier.index(name)]
+        if len(effect.forms) > 1:
+            fits = in_each_form(current, name)
+            forms[name] = {effect.forms[j]: {"bic_difference": f.bic - current.bic,
+                                             "coefficients": identifier.coefficients(f, name)}
+                           for j, f in enumerate(fits) if j != identifier.form_index(current.theta,
+                                                                                    identifier.index(name))}
+    return Selection(current, evidence, final, tried, rejected, shape_only, unresolved, confounded, diverged, forms)
+
+
+def forms_of(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit, name: str) -> list:
+    """``fit`` refitted with effect ``name`` in each of its forms (from each of its starting rows; the other
+    effects start where ``fit`` has them), one fit per form; ``fit`` stands for its own form where it fits
+    better than the refit."""
+    others = dataclasses.replace(fit, active=tuple(a for a in fit.active if a != name))
+    i = identifier.index(name)
+    with concurrent.futures.ThreadPoolExecutor(THREADS) as pool:
+        fits = list(pool.map(lambda j: identifier.fit(data, sigma, fit.active, warm=others, forms={name: j}),
+                             range(len(identifier.effects[i].forms))))
+    own = identifier.form_index(fit.theta, i)
+    if fit.rss <= fits[own].rss:
+        fits[own] = fit
+    return fits
+
+
+def choose_form(identifier: Identifier, data: TrajectoryData, sigma, fits: list) -> Fit:
+    """Of one set of effects fitted with one effect in each of its forms (``forms_of``), the fit in the default
+    form unless the best other clearly beats it (``Identifier.form_wins``)."""
+    default, others = fits[0], [f for f in fits[1:] if math.isfinite(f.rss)]
+    other = min(others, key=lambda f: f.bic) if others else None
+    if other is not None and (not math.isfinite(default.rss) or identifier.form_wins(data, sigma, default, other)):
+        return other
+    return default
 
 
 def _confounded_with(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit, name: str, value: bool = False):

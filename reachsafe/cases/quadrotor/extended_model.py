@@ -18,7 +18,7 @@ from reachsafe.resolve import Resolver, solve_concurrently
 from reachsafe.systems import DiscretizedSystem
 
 from .dynamics import VerticalQuadrotor
-from .greybox import root
+from .greybox import lag_rate, root
 from .study import HORIZON, X0_HI, X0_LO, quadrotor_spec
 
 
@@ -26,11 +26,12 @@ class ExtendedQuadrotorDynamics(hj.ControlAndDisturbanceAffineDynamics):
     """z' = v, v' = a(z, v, thrust, t), thrust = u or the lag state w.
 
     Control-affine as hj_reachability needs it: without a lag, a is affine in u for every catalog term but the
-    rotor-drag form (-c sqrt(u) v_z), whose Hamiltonian is maximised over ``CONTROL_CANDIDATES`` commands
-    instead; with a command lag w' = (u - w) / tau is affine in u; with a rotor-speed lag
-    w' = 2 sqrt(w) (sqrt(u) - sqrt(w)) / tau is affine in c = sqrt(u), a bijection of [0, 1] that keeps the
+    rotor-drag form (-c sqrt(u) v_z); with a command lag w' = (u - w) / tau is affine in u; with a rotor-speed
+    lag w' = 2 sqrt(w) (sqrt(u) - sqrt(w)) / tau is affine in c = sqrt(u), a bijection of [0, 1] that keeps the
     bang-bang optimum, so the control is u everywhere outside (``__call__`` takes u, the optimal control is
-    returned as u = c^2)."""
+    returned as u = c^2). The forms that are not affine in either (rotor drag without a lag, the asymmetric
+    lag: one time constant up, another down) have their Hamiltonian maximised over ``CONTROL_CANDIDATES``
+    commands instead."""
 
     CONTROL_CANDIDATES = 65
 
@@ -38,10 +39,12 @@ class ExtendedQuadrotorDynamics(hj.ControlAndDisturbanceAffineDynamics):
         self.identifier, self.fit, self.model = identifier, fit, identifier.model
         self.theta = jnp.asarray(fit.theta)
         self.lag = "actuator_lag" in fit.active
-        self.tau = float(fit.theta[identifier.slices[identifier.index("actuator_lag")]][0]) if self.lag else None
-        self.rotor_lag = self.lag and identifier.form(fit, "actuator_lag") == "rotor_speed"
-        self.affine = self.lag or not ("linear_drag" in fit.active
-                                       and identifier.form(fit, "linear_drag") == "rotor_drag")
+        lag = fit.theta[identifier.slices[identifier.index("actuator_lag")]] if self.lag else None
+        self.tau, self.lag_params = (float(lag[0]), jnp.asarray(lag)) if self.lag else (None, None)
+        lag_form = identifier.form(fit, "actuator_lag") if self.lag else None
+        self.rotor_lag = lag_form == "rotor_speed"
+        rotor_drag = "linear_drag" in fit.active and identifier.form(fit, "linear_drag") == "rotor_drag"
+        self.affine = lag_form in ("command", "rotor_speed") or not (self.lag or rotor_drag)
         self.flight_time = flight_time
         n = 3 if self.lag else 2
         super().__init__("max", "min", hj.sets.Box(jnp.zeros(1), jnp.ones(1)),
@@ -49,6 +52,9 @@ class ExtendedQuadrotorDynamics(hj.ControlAndDisturbanceAffineDynamics):
         self.n = n
 
     def __call__(self, state, control, disturbance, time):
+        if not self.affine and self.lag:
+            return jnp.array([state[1], self._acceleration(state, state[2], time),
+                              lag_rate(state[2], control[0], *self.lag_params)])
         if not self.affine:
             return jnp.array([state[1], self._acceleration(state, control[0], time)])
         c = jnp.sqrt(jnp.clip(control, 0.0, 1.0)) if self.rotor_lag else control

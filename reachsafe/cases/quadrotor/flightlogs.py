@@ -7,14 +7,16 @@ from reachsafe.systems import rk4
 
 
 def synthesize_flights(*, k: float = 12.0, g: float = -9.8, thrust_factor=None, extra_acceleration=None,
-                       lag_tau: float | None = None, lag_stages: int = 1, delay_steps: int = 0, thrust_map=None,
+                       lag_tau: float | None = None, lag_tau_down: float | None = None, lag_stages: int = 1,
+                       delay_steps: int = 0, thrust_map=None,
                        n_flights: int = 60, duration: float = 3.0, dt: float = 0.01, noise=(0.003, 0.02),
                        setpoints=(0.15, 2.2), seed: int = 0, substeps: int = 10) -> FlightLog:
     """Closed-loop flight logs of a vertical quadrotor with hidden effects, for tests and examples.
 
     True dynamics: z' = v_z, v_z' = k m(w) F(z, t) + g + a(z, v_z, t), with w = u or the command lagged by
-    ``lag_tau`` (``lag_stages`` first-order stages of lag_tau / lag_stages each; settled on the first command
-    when the log starts) and applied ``delay_steps`` samples late, m = ``thrust_map`` (default identity),
+    ``lag_tau`` (``lag_stages`` first-order stages of lag_tau / lag_stages each, of ``lag_tau_down`` / lag_stages
+    while a stage's input is below its state, default lag_tau; settled on the first command when the log
+    starts) and applied ``delay_steps`` samples late, m = ``thrust_map`` (default identity),
     F = ``thrust_factor`` (default 1) and a = ``extra_acceleration`` (default 0; arrays over flights allowed),
     integrated with RK4 at dt / substeps. Each flight tracks random
     altitude set points drawn from ``setpoints`` (a new one every 0.4 to 1 s) with a PD law computed from the
@@ -39,7 +41,8 @@ def synthesize_flights(*, k: float = 12.0, g: float = -9.8, thrust_factor=None, 
         thrust = ww[-1] if stages else u
         a = k * thrust_map(thrust) * thrust_factor(zz, time) + g + extra_acceleration(zz, vv, time)
         inputs = np.concatenate([u[None], ww[:-1]]) if stages else u[None]
-        lag = (inputs - ww) * stages / lag_tau if stages else np.zeros_like(ww)
+        tau = np.where(inputs < ww, lag_tau_down or lag_tau, lag_tau) if stages else 1.0
+        lag = (inputs - ww) * stages / tau if stages else np.zeros_like(ww)
         return np.concatenate([np.stack([vv, a]), lag])
 
     for step in range(steps):

@@ -3,12 +3,13 @@ physical effects, the hypotheses about what it is missing.
 
 Each effect but the lag adds a term ``term(p, z, vz, thrust, t, k)`` to v_z'; ``actuator_lag`` instead
 filters the command through the hidden thrust state w (normalised like u), and the thrust follows w. Two
-effects have a second form, chosen by the data, for how multirotors work (thrust k_eta omega^2 per rotor,
+effects have further forms, chosen by the data, for how multirotors work (thrust k_eta omega^2 per rotor,
 omega_c = omega_max sqrt(u)):
 
 - ``actuator_lag``: "command", w' = (u - w) / tau; or "rotor_speed", a first-order lag on rotor speed,
   omega' = (omega_c - omega) / tau, which for w = (omega / omega_max)^2 reads w' = 2 sqrt(w) (sqrt(u) - sqrt(w)) / tau
-  (a large step up is slower than the command lag, a step down faster).
+  (a large step up is slower than the command lag, a step down faster); or "asymmetric", the command lag with
+  its own time constant tau_down while the command is below w (many ESCs spin down passively, more slowly).
 - ``linear_drag``: "constant", -c v_z; or "rotor_drag", the rotor's H-force -c sqrt(thrust) v_z, proportional
   to rotor speed x v_z (c at full rotor speed).
 
@@ -66,13 +67,13 @@ class VerticalFlight(GreyBoxModel):
         z, v, w = s
         lag = [i for i, e in enumerate(effects) if e.hidden]
         lag_on = active[lag[0]] > 0 if lag else False
-        tau, form = theta[slices[lag[0]]] if lag else (1.0, 0.0)
+        tau, tau_down, form = theta[slices[lag[0]]] if lag else (1.0, 1.0, 0.0)
         thrust = jnp.where(lag_on, w, u[0])
         a = self.k * thrust + self.g
         for e, sl, on in zip(effects, slices, active):
             if not e.hidden:
                 a = a + switched(on, lambda e=e, sl=sl: e.term(theta[sl], z, v, thrust, t, self.k), a)
-        rate = switched(lag_on, lambda: lag_rate(w, u[0], tau, form), w) if lag else jnp.zeros_like(w)
+        rate = switched(lag_on, lambda: lag_rate(w, u[0], tau, tau_down, form), w) if lag else jnp.zeros_like(w)
         return jnp.stack([v, a, rate])
 
     def hidden_start(self, u0):
@@ -88,9 +89,11 @@ def root(x):
     return jnp.sqrt(jnp.maximum(x, 1e-6))
 
 
-def lag_rate(w, u, tau, form):
-    """dw/dt of the lagged thrust w: form 0 lags the command, form 1 the rotor speed (see the module)."""
-    return jnp.where(form > 0.5, 2.0 * root(w) * (root(u) - root(w)), u - w) / tau
+def lag_rate(w, u, tau, tau_down, form):
+    """dw/dt of the lagged thrust w: form 0 lags the command, form 1 the rotor speed, form 2 the command with
+    tau_down where it falls (see the module)."""
+    command = (u - w) / jnp.where((form > 1.5) & (u < w), tau_down, tau)
+    return jnp.where((form > 0.5) & (form < 1.5), 2.0 * root(w) * (root(u) - root(w)) / tau, command)
 
 
 def _drag(p, vz, thrust):
@@ -139,11 +142,13 @@ for _effect in (
            "extra thrust near the floor: k u a (1 + z / h)^-p (p = 2: the inverse-square decay of rotor theory, "
            "large p: an exponential decay)", physical=((0.0, INF), (0.0, INF), (1.0, 80.0)), shape=GROUND_SHAPE,
            null=(0.0, None, None), excitation="hover at several heights below one rotor diameter"),
-    Effect("actuator_lag", ("tau",), ((0.03,), (0.1,)), ((0.005, 0.5),), ("s",), None,
+    Effect("actuator_lag", ("tau", "tau_down"), ((0.03, 0.03), (0.1, 0.1)), ((0.005, 0.5), (0.005, 0.5)),
+           ("s", "s"), None,
            "the thrust follows the command through a first-order lag of time constant tau, on the command "
-           "(command) or on rotor speed with thrust ~ omega^2 (rotor_speed)", hidden=True,
-           physical=((0.0, INF),), forms=("command", "rotor_speed"), null=(0.0,),
-           excitation="fast command steps"),
+           "(command), on rotor speed with thrust ~ omega^2 (rotor_speed), or on the command with its own time "
+           "constant tau_down for spinning down (asymmetric: an ESC that spins down passively)", hidden=True,
+           physical=((0.0, INF), (0.0, INF)), forms=("command", "rotor_speed", "asymmetric"), null=(0.0, None),
+           form_params=(("tau",), ("tau",), ("tau", "tau_down")), excitation="fast command steps"),
     Effect("thrust_decay", ("rate",), ((0.0,),), ((-1.0, 1.0),), ("1/s",),
            lambda p, z, vz, thrust, t, k: -p[0] * k * thrust * t,
            "the thrust gain drifts during a flight (battery sag): k (1 - rate t)", physical=((0.0, INF),),

@@ -14,12 +14,18 @@ import importlib
 import numpy as np
 
 from reachsafe.errors import ReachsafeError
+from reachsafe.identification.identify import FORM_EVIDENCE
 from reachsafe.identification.logs import FlightLog
 from reachsafe.oracles import Simulator
 
 PARAMETER_SETS = ("crazyflie", "crazyfliebrushless", "hummingbird")
 GRAVITY = 9.81
 DT = 0.01
+TRUE_EFFECTS = {"actuator_lag": ("rotor_speed", "tau", "tau"), "linear_drag": ("rotor_drag", "c", "rotor_drag")}
+"""What RotorPy's source has in vertical flight, as catalog effects: name -> (form, coefficient, the
+``VehicleConstants`` attribute that is its true value)."""
+RESOLVED_EXCITATION = 0.15
+"""Command excitation (fraction of hover) from which a log must resolve every true effect (``judge``)."""
 
 
 def quad_params(name: str) -> dict:
@@ -233,3 +239,36 @@ def draw_protocol(rng, samples: int = 4000) -> Protocol:
                     setpoint_every=(float(rng.uniform(0.3, 1.0)), float(rng.uniform(1.0, 3.0))),
                     settled=bool(rng.uniform() < 0.5), noise=(float(rng.uniform(0.001, 0.005)),
                                                              float(rng.uniform(0.01, 0.03))))
+
+
+def judge(report: dict, constants: VehicleConstants, protocol: Protocol) -> dict:
+    """An identification report of a RotorPy log against what RotorPy's source has (``TRUE_EFFECTS``):
+    ``verdict`` "pass" when nothing false is named and, with excitation of at least ``RESOLVED_EXCITATION``,
+    exactly the true effects are, coefficients within 10 %. An effect whose form the report says the data cannot
+    resolve counts in its true form when that is one of the tied forms (its coefficient is then that form's).
+    Returns the named effects (form, or the tied forms joined by " ~ "), relative coefficient errors and the
+    verdict."""
+    def in_true_form(effect):
+        form = TRUE_EFFECTS[effect["name"]][0]
+        if effect.get("form") == form:
+            return effect["coefficients"]
+        tied = effect.get("other_forms", {}).get(form)
+        if not effect.get("form_resolved", True) and tied and tied["bic_difference"] < FORM_EVIDENCE:
+            return tied["coefficients"]
+        return None
+    named = {e["name"]: e for e in report["effects"]}
+    false = [n for n, e in named.items() if n not in TRUE_EFFECTS or in_true_form(e) is None]
+    errors = {n: in_true_form(e)[TRUE_EFFECTS[n][1]] / getattr(constants, TRUE_EFFECTS[n][2]) - 1
+              for n, e in named.items() if n not in false}
+    if false:
+        verdict = f"false: {', '.join(false)}"
+    elif protocol.excitation >= RESOLVED_EXCITATION and set(named) != set(TRUE_EFFECTS):
+        verdict = f"missing: {', '.join(sorted(set(TRUE_EFFECTS) - set(named)))}"
+    elif any(abs(e) > 0.10 for e in errors.values()):
+        verdict = "coefficient off by more than 10 %"
+    else:
+        verdict = "pass"
+    forms = {n: e.get("form") if e.get("form_resolved", True) else " ~ ".join(
+        [e["form"]] + [f for f, v in e["other_forms"].items() if v["bic_difference"] < FORM_EVIDENCE])
+        for n, e in named.items()}
+    return {"named": forms, "errors": errors, "verdict": verdict}
