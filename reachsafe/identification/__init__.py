@@ -237,9 +237,13 @@ def summary(report: dict) -> str:
                                      for p, v in e["coefficients"].items())
             form = f" [{e['form']}]" if "form" in e else ""
             if not e.get("form_resolved", True):
-                ties = ", ".join(f"{f} {v['bic_difference']:+.1f}" for f, v in e["other_forms"].items()
-                                 if v["bic_difference"] < FORM_EVIDENCE)
-                form = f" [{e['form']}; form not resolved: the data fit {ties} BIC units about as well]"
+                ties = "; ".join(
+                    f"the data fit {f} {v['bic_difference']:+.1f} BIC units about as well"
+                    if v["bic_difference"] > -FORM_EVIDENCE else
+                    f"{f} fits {-v['bic_difference']:.0f} BIC units better, but the data do not resolve its "
+                    "extra parameter (correlated 0.99 or more with another, or less than 2 % of the residuals)"
+                    for f, v in e["other_forms"].items() if v["bic_difference"] < FORM_EVIDENCE)
+                form = f" [{e['form']}; form not resolved: {ties}]"
             parts.append(f"{e['name']}{form} ({coefficients})")
         cause = "cause: " + "; ".join(parts)
     g, states = report["gain"], list(report["noise_std"])
