@@ -31,7 +31,7 @@ from flax import struct
 
 from reachsafe.checkpoint import Checkpoint
 from reachsafe.controllers import ControlScheme, Replay
-from reachsafe.errors import ReachsafeError, check_positive_int, check_seed
+from reachsafe.errors import ReachsafeError, check_finite, check_positive_int, check_seed
 from reachsafe.fingerprint import fingerprint
 from reachsafe.metric import run_identity
 from reachsafe.oracles import Batch, OracleRun, as_oracle
@@ -228,11 +228,11 @@ class _Evaluator:
     """Scores populations of search points: model check, system executions (checkpointed), SPEC distance and
     the surrogate; keeps the count, the best pair and the trace."""
 
-    def __init__(self, problem: Problem, oracle, d: float, knots, budget: int, checkpoint: Checkpoint | None,
-                 seed: int):
+    def __init__(self, problem: Problem, oracle, d: float, knots, scheme, budget: int,
+                 checkpoint: Checkpoint | None, seed: int):
         self.problem, self.oracle, self.d, self.budget, self.checkpoint = problem, oracle, d, budget, checkpoint
         self.knots = knots
-        self.scheme, self.span = _scheme(problem)
+        self.scheme, self.span = scheme
         self.seed, self.executions, self.evaluations, self.violations, self.failures = seed, 0, 0, 0, 0
         self.best, self.best_key, self.trace, self.idle = None, None, [], 0
 
@@ -350,7 +350,11 @@ def falsify(problem: Problem, system, *, budget: int, method: str = "cma", popul
     seed = check_seed(seed)
     if method not in METHODS:
         raise ReachsafeError(f"unknown falsification method {method!r}; choose one of {list(METHODS)}")
-    dims = sum(search_size(problem, knots)) + (_scheme(problem)[1] > 0)
+    d = check_finite("d", d)
+    if d < 0:
+        raise ReachsafeError(f"the tightening d must be >= 0, got {d!r}")
+    scheme = _scheme(problem)  # the filter's range of tightenings: one pass over its value tube
+    dims = sum(search_size(problem, knots)) + (scheme[1] > 0)
     population = max(8, 4 + int(3 * np.log(dims))) if population is None else check_positive_int(
         "population", population)
     starts = np.zeros((0, dims)) if starts is None else np.asarray(starts, dtype=float).reshape(-1, dims)
@@ -360,7 +364,7 @@ def falsify(problem: Problem, system, *, budget: int, method: str = "cma", popul
     if checkpoint is not None:
         checkpoint.bind({**run_identity(problem, oracle), "search": fingerprint(
             (method, budget, population, seed, float(d), knots, starts))})
-    evaluate = _Evaluator(problem, oracle, float(d), knots, budget, checkpoint, seed)
+    evaluate = _Evaluator(problem, oracle, d, knots, scheme, budget, checkpoint, seed)
     search = _cma if method == "cma" else _cross_entropy
     search(evaluate, dims, population, seed, starts)
     return Falsification(value=evaluate.value, best=evaluate.best, method=method, seed=seed, budget=budget,

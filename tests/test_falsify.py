@@ -105,7 +105,9 @@ def test_a_failed_execution_counts_as_a_violation_never_as_safe():
 
 @pytest.mark.parametrize("kwargs, message", [
     (dict(budget=0), "falsification budget"), (dict(budget=10, method="bayes"), "unknown falsification method"),
-    (dict(budget=10, knots=0), "knots must be"), (dict(budget=10, starts=np.full((1, 13), 2.0)), "unit cube"),
+    (dict(budget=10, knots=0), "knots must be"), (dict(budget=10, d=float("nan")), "d must be a finite number"),
+    (dict(budget=10, d=-0.1), "tightening d must be >= 0"),
+    (dict(budget=10, starts=np.full((1, 13), 2.0)), "unit cube"),
 ])
 def test_bad_settings_are_refused(kwargs, message):
     with pytest.raises(rs.ReachsafeError, match=message):
