@@ -13,7 +13,7 @@ import numpy as np
 
 from reachsafe.cases.quadrotor import VerticalFlight, safe_set_gain, synthesize_flights
 from reachsafe.identification import identify_log, read_log, summary
-from reachsafe.output import prepare_folder, save_figure, write_json
+from reachsafe.output import prepare_folder, write_identification
 from reachsafe.plotting import identification_figure
 from reachsafe.runtime import configure
 
@@ -32,8 +32,7 @@ def main(argv=None) -> int:
     model = VerticalFlight(k=12.0)
     report, details = identify_log(read_log(out / "flights.csv", model), model, n_boot=args.boot,
                                    safe_sets=safe_set_gain, grid_points=args.grid_points)
-    save_figure(identification_figure(report, details), out / "figure.png", dpi=120)
-    write_json(out / "report.json", report)
+    write_identification(report, identification_figure(report, details), out)
     print(summary(report))
     return 0
 

@@ -6,8 +6,9 @@ outputs depend on (the model, the spec, the environment distribution, the contro
 timeout, reachsafe's version and source; ``reachsafe.fingerprint``). A later run whose settings or identity
 differ is refused, naming what differs. Each further line is one finished sample: its index, the tightening d
 it was drawn for, its initial state and scenario parameters, the seed that reproduces its controller, the
-system's outputs (or the failure message), its distance d_i and whether the system violated the spec. Lines
-are flushed as written; a line cut short by a crash is ignored on reading (its sample is executed again).
+system's outputs (or the failure message); its scores follow from them (the estimator computes them once, for
+all samples together, when a batch has run). Lines are flushed as written; a line cut short by a crash is
+ignored on reading (its sample is executed again).
 """
 
 import json
@@ -18,7 +19,7 @@ import numpy as np
 from reachsafe.errors import ReachsafeError
 from reachsafe.output import jsonable
 
-FORMAT = 2
+FORMAT = 3
 
 
 class Checkpoint:
@@ -90,13 +91,12 @@ class Checkpoint:
         outputs = None if record["outputs"] is None else np.asarray(record["outputs"], dtype=float)
         return outputs, record["failure"], record["x0"]
 
-    def append(self, *, index: int, d: float, x0, scenario: dict, seed: int, outputs, failure, distance: float,
-               violation: bool) -> None:
+    def append(self, *, index: int, d: float, x0, scenario: dict, seed: int, outputs, failure) -> None:
         if self.identity is None:
             raise ReachsafeError("a checkpoint must be bound to what it records (Checkpoint.bind) before appending")
         record = jsonable({"index": int(index), "d": float(d), "x0": np.asarray(x0), "scenario": scenario,
                          "seed": int(seed), "outputs": None if outputs is None else np.asarray(outputs),
-                         "failure": failure, "distance": float(distance), "violation": bool(violation)})
+                         "failure": failure})
         self.records[(int(index), float(d))] = record
         with open(self.path, "a") as f:
             f.write(json.dumps(record) + "\n")

@@ -12,8 +12,9 @@ from pathlib import Path
 from reachsafe.errors import ReachsafeError, check_finite, check_positive_int, check_seed
 from reachsafe.falsify import METHODS
 from reachsafe.levelset import ACCURACIES, ACCURACY
-from reachsafe.metric import MAX_SAMPLES, scenario_size
-from reachsafe.output import prepare_folder, save_figure, write_json, write_study
+from reachsafe.scenario import MAX_SAMPLES, scenario_size
+from reachsafe.output import prepare_folder, write_identification, write_study
+from reachsafe.report import write_report
 from reachsafe.runtime import configure
 
 
@@ -148,8 +149,7 @@ def _identify(args) -> None:
                                    grid_points=points, refuse_glitches=args.refuse_glitches,
                                    source=", ".join(str(p) for p in args.data), window=args.window,
                                    horizon=args.horizon)
-    save_figure((entry.figure or identification_figure)(report, details), out / "figure.png", dpi=120)
-    write_json(out / "report.json", report)
+    write_identification(report, (entry.figure or identification_figure)(report, details), out)
     if not args.quiet:
         print(summary(report))
 
@@ -205,6 +205,9 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--out", type=Path, help="output folder (default results/identify)")
     i.add_argument("--quiet", action="store_true")
     i.set_defaults(run=_identify)
+    r = sub.add_parser("report", help="rebuild report.html of a finished run's output folder")
+    r.add_argument("folder", type=Path, help="a study's or identify's output folder (results.json or report.json)")
+    r.set_defaults(run=lambda args: print(write_report(args.folder)))
     return parser
 
 

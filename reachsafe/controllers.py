@@ -13,7 +13,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from reachsafe.errors import ReachsafeError
-from reachsafe.safety_filter import SafetyFilter
+from reachsafe.safety_filter import SafetyFilter, overrides as safety_filter_overrides
 
 
 class ControlScheme(abc.ABC):
@@ -33,6 +33,12 @@ class ControlScheme(abc.ABC):
         """False where the scheme knows that no controller satisfies phi(e; d) on the model, so Algorithm 1
         takes the null controller without rejection sampling."""
         return jnp.asarray(True)
+
+    def overrides(self, horizon: int, x0s, params, controls):
+        """For a scheme that modifies a nominal control (a safety filter): two (N, H) bool arrays, the model steps
+        where it overrode the nominal control and those where it did so because of the grid's edge, for the
+        drawn ``params`` and the ``controls`` they gave from ``x0s``; None for a scheme without a nominal."""
+        return None
 
 
 @struct.dataclass
@@ -117,6 +123,9 @@ class FilteredNominal(ControlScheme):
 
     def available(self, env, d):
         return self.safety_filter.safe_at_start(env.x0, d)
+
+    def overrides(self, horizon, x0s, params, controls):
+        return safety_filter_overrides(self.safety_filter, horizon, x0s, params, controls)
 
     def largest_tightening(self) -> float:
         """The largest d with U_phi(e; d) non-empty somewhere on the grid (max of V_H): the range of

@@ -4,7 +4,7 @@ SPEC's d^b (Algorithm 1) carries a scenario guarantee for pairs drawn as the sam
 3); E_spec(d) is defined by the *existence* of a controller, so what matters for a certified set is the tail of
 the controller class. ``falsify`` searches D = {(e, u): u in U_phi(e; d)} (the class Algorithm 1 samples: the
 nominal signal's knots through the model's safety filter, e in the support of p(e)) for the pair that
-maximises the distance of eq. ``dist_fn:proposed``: the model trajectory's robustness where the system run
+maximises the distance of eq. (10): the model trajectory's robustness where the system run
 violates phi(e). Where no pair violates yet the search climbs a surrogate, min(model robustness, -system
 robustness): how close the system comes to violating.
 
@@ -165,6 +165,18 @@ def boundary_points(problem: Problem, sets, d: float, count: int, controller) ->
     return np.clip(np.concatenate([np.array(envs), np.tile(np.ravel(controller), (len(envs), 1))], axis=1), 0, 1)
 
 
+def starts_for(problem: Problem, estimate, sets=None, count: int = 5, knots: int | None = DEFAULT_KNOTS):
+    """Where a search starts: the ``count`` largest SPEC witnesses of ``estimate`` and, where ``sets`` (a
+    ``Resolver``) has a grid of the initial states, as many nodes on the boundary of E_spec(d^b) with the largest
+    witness's controller (paper, Figure 3: the witnesses sit there)."""
+    starts = witness_points(problem, estimate, count, knots)
+    if sets is not None and hasattr(sets, "grid_spec") and len(starts):
+        n_env = search_size(problem, knots)[0]
+        edge = boundary_points(problem, sets, estimate.value, count, starts[0, n_env:])
+        starts = starts if edge is None else np.concatenate([starts, edge])
+    return starts
+
+
 @jax.jit
 def _system_scores(envs, ys_system):
     """The system's robustness (-inf for non-finite outputs: an unknown outcome counts as a violation) and
@@ -314,8 +326,7 @@ class _Evaluator:
 
         def on_result(i, outputs, failure):
             self.checkpoint.append(index=batch.indices[i], d=self.d, x0=x0s[i], scenario=batch.scenario(i),
-                                   seed=self.seed, outputs=outputs, failure=failure, distance=0.0,
-                                   violation=failure is not None)
+                                   seed=self.seed, outputs=outputs, failure=failure)
         run = self.oracle.run(batch, self.problem.horizon, ys_model.shape[-1], fresh, on_result)
         outputs, failures = run.outputs.copy(), list(run.failures)
         for i, (y, failure, _) in resumed.items():

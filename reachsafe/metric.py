@@ -1,17 +1,23 @@
 """Estimators of the simulation metrics by scenario optimisation (paper, Sections 5 and 6).
 
-- ``estimate_ssm``: the standard simulation metric d^a (eq. ``sim_metric:naive``), the max over sampled
-  (e, u) of the sup-norm output distance, u drawn from Pi; with ``feasible_only`` it is d^a2 (u from U_phi(e)).
-- ``estimate_spec``: SPEC d^b by Algorithm 1 (eq. ``sim_metric:proposed`` with ``dist_fn:proposed``).
-- ``estimate_spec_informative``: the running-max variant described after Algorithm 1.
+``estimate(problem, system, distance=..., sampler=..., size=...)`` is the one entry point; its strategies are
+objects:
 
-With N >= (2/eps)(ln(1/beta) + 1) samples (eq. ``num_samples``) Proposition 3 holds: with confidence
-1 - beta, the probability of an (e, u) pair whose distance exceeds the estimate is at most eps. It is not a
-worst-case bound: the estimate can sit below the true supremum.
+- distances (``reachsafe.distances``): ``SpecDistance()`` gives SPEC d^b (Algorithm 1, eqs. (9)-(10));
+  ``SsmDistance()`` the standard simulation metric d^a (eq. (7)), ``SsmDistance(feasible_only=True)`` d^a2;
+- samplers: ``Iid()`` draws N independent pairs (Algorithm 1); ``RunningMax()`` is the running-max variant
+  described after Algorithm 1 (sample i+1's controller from U_phi(e; d_(i)));
+- sizes (``reachsafe.scenario``): ``Scenario(eps, beta)`` or a plain N.
+
+``estimate_spec``, ``estimate_ssm`` and ``estimate_spec_informative`` are the three usual combinations.
+
+With N >= (2/eps)(ln(1/beta) + 1) samples (eq. (13)) Proposition 3 holds: with confidence 1 - beta, the
+probability of an (e, u) pair whose distance exceeds the estimate is at most eps. It is not a worst-case bound:
+the estimate can sit below the true supremum (``reachsafe.falsify`` searches for it).
 """
 
 import dataclasses
-import math
+import functools
 import warnings
 
 import jax
@@ -19,13 +25,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from reachsafe.checkpoint import Checkpoint
-from reachsafe.controllers import FilteredNominal, Replay
-from reachsafe.errors import ReachsafeError, check_positive_int, check_probability
+from reachsafe.controllers import Replay
+from reachsafe.distances import Distance, SpecDistance, SsmDistance
+from reachsafe.errors import ReachsafeError, check_positive_int
 from reachsafe.fingerprint import fingerprint, reachsafe_identity
 from reachsafe.oracles import Batch, CallableOracle, OracleRun, as_oracle
-from reachsafe.safety_filter import overrides as safety_filter_overrides
 from reachsafe.sampling import Draws, Problem, draw
-from reachsafe.spec import output_distance, spec_distance
+from reachsafe.scenario import Scenario
 
 EDGE_SHARE = 0.1
 """Share of safety-filter overrides caused by the grid's domain edge above which an estimate warns."""
@@ -33,31 +39,6 @@ EDGE_SHARE = 0.1
 
 class GridEdgeWarning(UserWarning):
     """Many safety-filter overrides came from the grid's domain edge rather than the spec."""
-
-
-INFORMATIVE_BLOCK = 256
-"""Samples drawn at once by the running-max variant; the result does not depend on it."""
-
-
-MAX_SAMPLES = 1_000_000
-"""Largest N accepted unless asked for explicitly (``allow_large``; ``--allow-large-n``): beyond it a typo in
-eps (1e-30 for 1e-3) would ask for days of simulation or more memory than the machine has."""
-
-
-def sample_count(eps, beta) -> int:
-    """N(eps, beta) = ceil((2/eps)(ln(1/beta) + 1)) (paper, eq. ``num_samples``); 2964 for (0.01, 1e-6)."""
-    eps, beta = check_probability("eps", eps), check_probability("beta", beta)
-    n = (2.0 / eps) * (-math.log(beta) + 1.0)
-    if not math.isfinite(n):
-        raise ReachsafeError(f"eps {eps!r} and beta {beta!r} ask for more samples than can be counted")
-    return math.ceil(n)
-
-
-def eps_for(n: int, beta) -> float:
-    """The violation level eps that N samples support at confidence 1 - beta (inverse of ``sample_count``);
-    eps >= 1 means the N samples guarantee nothing."""
-    beta = check_probability("beta", beta)
-    return 2.0 * (-math.log(beta) + 1.0) / check_positive_int("number of samples", n)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,26 +56,50 @@ class Witness:
     oracle_failure: str | None = None
     scenario: dict = dataclasses.field(default_factory=dict)
     drawn_for: float = 0.0
+    model_outputs: np.ndarray | None = dataclasses.field(default=None, repr=False, compare=False)
+    system_outputs: np.ndarray | None = dataclasses.field(default=None, repr=False, compare=False)
+    """The model's and the system's outputs (H+1, n_y) of the sample (NaN where the execution failed)."""
+
+    def summary(self) -> dict:
+        """JSON-ready, without the trajectories."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                if f.name not in ("model_outputs", "system_outputs")}
 
 
 @dataclasses.dataclass(frozen=True)
 class Estimate:
-    """A metric estimate with its provenance.
+    """A metric estimate with its provenance and its per-sample record.
 
-    Attributes:
-        metric: "ssm" (d^a), "ssm_feasible" (d^a2), "spec" (d^b) or "spec_informative".
-        value: the estimate, max_i d_i (inf if an oracle failure leaves a sup-norm distance unknown).
-        n_samples, eps, beta, seed: scenario size, its guarantee and the seed.
-        distances: (N,) the d_i.
-        null_controllers: samples that got the null controller (d_i = 0).
-        rejections: controllers rejected on the model, in total; max_tries: most tries for one environment.
-        system_violations: accepted samples whose system trajectory violates phi(e).
-        oracle_failures: executions that failed (counted as violations); failure_messages: their reasons.
-        witnesses: the samples behind the estimate, largest distance first.
-        filter_overrides, edge_overrides: for safety-filtered controllers, the model steps where the filter
-            overrode the nominal control, and those where it did so because the look-ahead left the grid.
-        system_final: (N, n_y) the system's outputs at t = H (NaN where it was not executed or failed), to
-            see what "safe" meant (a car that stopped in its lane satisfies a lane spec).
+    Attributes
+    ----------
+    metric : str
+        The distance's name, with "_informative" for the running-max sampler: "ssm" (d^a), "ssm_feasible"
+        (d^a2), "spec" (d^b) or "spec_informative".
+    value : float
+        The estimate, max_i d_i (inf if an oracle failure leaves a sup-norm distance unknown).
+    n_samples, eps, beta, seed
+        The scenario size, its guarantee (Proposition 3) and the seed.
+    distances : (N,) array
+        The d_i.
+    accepted, violating, failed : (N,) bool arrays
+        Samples that got a controller (the others the null controller, d_i = 0); accepted samples whose system
+        run violated phi(e) (failed executions included); accepted samples whose execution failed.
+    drawn_for : (N,) array
+        The tightening each sample's controller was drawn for (0 except for the running-max sampler).
+    null_controllers, rejections, max_tries
+        Samples with the null controller; controllers rejected on the model in total; most tries for one
+        environment.
+    system_violations, oracle_failures : int
+        The counts of ``violating`` and ``failed``; failure_messages: the failures' reasons.
+    witnesses : tuple of Witness
+        The samples behind the estimate, largest distance first (which ones is the distance's choice: every
+        violation for SPEC, the largest distances for SSM).
+    filter_overrides, edge_overrides : int
+        For controllers that filter a nominal control: the model steps where the filter overrode it, and those
+        where it did so because the look-ahead left the grid.
+    system_final : (N, n_y) array
+        The system's outputs at t = H (NaN where it was not executed or failed), to see what "safe" meant (a car
+        that stopped in its lane satisfies a lane spec).
     """
 
     metric: str
@@ -114,6 +119,24 @@ class Estimate:
     filter_overrides: int = 0
     edge_overrides: int = 0
     system_final: np.ndarray | None = dataclasses.field(default=None, repr=False)
+    accepted: np.ndarray | None = dataclasses.field(default=None, repr=False)
+    violating: np.ndarray | None = dataclasses.field(default=None, repr=False)
+    failed: np.ndarray | None = dataclasses.field(default=None, repr=False)
+    drawn_for: np.ndarray | None = dataclasses.field(default=None, repr=False)
+
+    def __repr__(self) -> str:
+        return (f"Estimate({self.metric}={self.value:.6g}, N={self.n_samples}, eps={self.eps:.3g}, "
+                f"beta={self.beta:.3g}, seed={self.seed}, violations={self.system_violations}, "
+                f"null_controllers={self.null_controllers}, oracle_failures={self.oracle_failures}, "
+                f"witnesses={len(self.witnesses)})")
+
+    def _repr_html_(self) -> str:
+        from reachsafe.report import html_table
+        return html_table(f"{self.metric} = {self.value:.6g}", {
+            "N, eps, beta": f"{self.n_samples}, {self.eps:.3g}, {self.beta:.3g}", "seed": self.seed,
+            "system violations": self.system_violations, "null controllers": self.null_controllers,
+            "oracle failures": self.oracle_failures, "rejections (max tries)": f"{self.rejections} ({self.max_tries})",
+            "largest witnesses": ", ".join(f"#{w.index} d={w.distance:.4g}" for w in self.witnesses[:5]) or "none"})
 
     def summary(self, max_witnesses: int = 50) -> dict:
         """JSON-ready description (witnesses truncated to ``max_witnesses``)."""
@@ -124,47 +147,58 @@ class Estimate:
             "system_violations": self.system_violations, "oracle_failures": self.oracle_failures,
             "failure_messages": list(self.failure_messages[:10]), "n_witnesses": len(self.witnesses),
             "filter_overrides": self.filter_overrides, "edge_overrides": self.edge_overrides,
-            "witnesses": [dataclasses.asdict(w) for w in self.witnesses[:max_witnesses]],
+            "witnesses": [w.summary() for w in self.witnesses[:max_witnesses]],
         }
 
 
-def scenario_size(n=None, eps=None, beta=None, allow_large: bool = False) -> tuple[int, float, float]:
-    """(N, eps, beta) from either N alone (eps follows at beta, default 1e-6) or (eps, beta); N above
-    ``MAX_SAMPLES`` is refused unless ``allow_large``."""
-    if n is not None and eps is not None:
-        raise ReachsafeError("give either the number of samples or eps (with beta), not both")
-    beta = 1e-6 if beta is None else beta
-    if n is not None:
-        n, eps = check_positive_int("number of samples", n), eps_for(n, beta)
-    else:
-        eps = 0.01 if eps is None else eps
-        n = sample_count(eps, beta)
-    if n > MAX_SAMPLES and not allow_large:
-        count = f"{n}" if n < 10 ** 12 else f"about {float(n):.1e}"
-        raise ReachsafeError(f"{count} samples (eps {eps:g}, beta {beta:g}) exceed the limit of {MAX_SAMPLES}; ask "
-                             "for them explicitly (allow_large, --allow-large-n) if you mean it")
-    return n, float(eps), float(beta)
+@dataclasses.dataclass(frozen=True)
+class Iid:
+    """Algorithm 1's sampling: N independent (e, u) pairs, each controller drawn for the untightened spec."""
+
+    suffix = ""
+
+    def parts(self, execute, n: int) -> list:
+        """The executed samples, as ``Part``s: ``execute(indices, d)`` draws, runs and scores samples."""
+        return [execute(np.arange(n), 0.0)]
 
 
-def guarantee_warnings(n: int, eps: float, beta: float) -> list[str]:
-    """Sentences for a void (eps >= 1) or weak (eps > 0.1) guarantee of Proposition 3."""
-    if eps >= 1:
-        return [f"eps = {eps:.3g} >= 1: with N = {n} samples at beta = {beta:g} Proposition 3 guarantees nothing; "
-                f"N >= {sample_count(0.1, beta)} gives eps = 0.1"]
-    if eps > 0.1:
-        return [f"eps = {eps:.3g}: with N = {n} samples the guarantee is weak (more than 10 % of (e, u) pairs may "
-                "exceed the estimate)"]
-    return []
+@dataclasses.dataclass(frozen=True)
+class RunningMax:
+    """The running-max variant described after Algorithm 1: sample i+1 draws its controller from
+    U_phi(e; d_(i)), d_(i) the largest distance so far, so every violation it finds raises the estimate.
+
+    Samples are drawn ``block`` at a time; a block is cut after the first sample that raises the running max and
+    the rest is redrawn with the new max, so the result equals a one-by-one loop and does not depend on
+    ``block``.
+    """
+
+    block: int = 256
+    suffix = "_informative"
+
+    def __post_init__(self):
+        check_positive_int("the running max's block", self.block)
+
+    def parts(self, execute, n: int) -> list:
+        parts, start, running = [], 0, 0.0
+        while start < n:
+            part = execute(np.arange(start, start + self.block), running)
+            d_block = np.where(np.asarray(part.draws.accepted), part.scores.distance, 0.0)
+            keep = min(n - start, self.block)
+            raised = np.flatnonzero(d_block[:keep] > running)
+            if raised.size:
+                keep = int(raised[0]) + 1
+                running = float(d_block[raised[0]])
+            parts.append(part.take(keep))
+            start += keep
+        return parts
 
 
 @dataclasses.dataclass(frozen=True)
 class Scores:
-    """Per-sample scores of a batch (arrays of shape (N,)): the SPEC distance (eq. ``dist_fn:proposed``), the
-    sup-norm output distance, whether the system satisfied phi(e), its first violation time and the model
-    trajectory's robustness."""
+    """Per-sample scores of a batch (arrays of shape (N,)): the distance's d_i, whether the system satisfied
+    phi(e), its first violation time and the model trajectory's robustness."""
 
-    spec_distance: np.ndarray
-    sup_distance: np.ndarray
+    distance: np.ndarray
     system_ok: np.ndarray
     violation_time: np.ndarray
     model_robustness: np.ndarray
@@ -177,17 +211,12 @@ class Scores:
         return Scores(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(Scores)))
 
 
-@jax.jit
-def _scores(envs, y_model, y_system):
+@functools.partial(jax.jit, static_argnums=0)
+def _scores(distance, envs, y_model, y_system):
     def one(env, ym, ys):
-        return (spec_distance(env.spec, ym, ys), output_distance(ym, ys, env.spec.output_periods),
-                env.spec.satisfied(ys), env.spec.first_violation(ys), env.spec.robustness(ym))
+        return (distance(env.spec, ym, ys), env.spec.satisfied(ys), env.spec.first_violation(ys),
+                env.spec.robustness(ym))
     return jax.vmap(one)(envs, y_model, y_system)
-
-
-@jax.jit
-def _score_one(spec, y_model, y_system):
-    return spec_distance(spec, y_model, y_system), spec.satisfied(y_system)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -205,9 +234,12 @@ class Part:
         return Part(self.indices[:k], draws, run, self.scores.take(k))
 
 
-def _execute(problem: Problem, oracle, seed, indices, d, feasible, checkpoint: Checkpoint | None = None) -> Part:
+def _execute(problem: Problem, oracle, seed, indices, d, distance: Distance,
+             checkpoint: Checkpoint | None = None) -> Part:
     """Draw samples ``indices``, run them on the system (skipping those a checkpoint has, bound to this run's
-    ``run_identity`` by the public estimator that called it, once per run), and score them."""
+    ``run_identity`` by the public estimator that called it, once per run), and score them (once, all together,
+    when the batch has run)."""
+    feasible = distance.feasible
     draws = draw(problem, seed, indices, d, feasible=feasible)
     if problem.feedback:
         scheme, params = (problem.candidates if feasible else problem.scheme), draws.params
@@ -234,11 +266,8 @@ def _execute(problem: Problem, oracle, seed, indices, d, feasible, checkpoint: C
     on_result = None
     if checkpoint is not None:
         def on_result(i, outputs, failure):
-            y_system = np.full(draws.model_outputs.shape[1:], np.nan) if outputs is None else outputs
-            spec = jax.tree_util.tree_map(lambda leaf: leaf[i], draws.envs.spec)
-            distance, ok = _score_one(spec, draws.model_outputs[i], jnp.asarray(y_system))
             checkpoint.append(index=indices[i], d=d, x0=x0s[i], scenario=batch.scenario(i), seed=seed,
-                              outputs=outputs, failure=failure, distance=float(distance), violation=not bool(ok))
+                              outputs=outputs, failure=failure)
 
     run = oracle.run(batch, problem.horizon, n_outputs, todo, on_result)
     if resumed:
@@ -247,8 +276,8 @@ def _execute(problem: Problem, oracle, seed, indices, d, feasible, checkpoint: C
             outputs[i] = np.nan if y is None else y
             failures[i] = failure
         run = OracleRun(outputs, tuple(failures))
-    scores = Scores(*(np.asarray(s) for s in _scores(draws.envs, draws.model_outputs, jnp.asarray(run.outputs))))
-    return Part(np.asarray(indices), draws, run, scores)
+    scores = _scores(distance, draws.envs, draws.model_outputs, jnp.asarray(run.outputs))
+    return Part(np.asarray(indices), draws, run, Scores(*(np.asarray(s) for s in scores)))
 
 
 def run_identity(problem: Problem, oracle) -> dict:
@@ -264,15 +293,56 @@ def run_identity(problem: Problem, oracle) -> dict:
             "reachsafe version": reachsafe_identity()}
 
 
-def _estimate(metric, problem, system, seed, n, eps, beta, d_schedule=None, checkpoint=None) -> Estimate:
-    oracle = as_oracle(system)
+def estimate(problem: Problem, system, *, distance: Distance = SpecDistance(), sampler=Iid(), size=Scenario(),
+             seed: int = 0, executor=None, checkpoint: Checkpoint | None = None) -> Estimate:
+    """A simulation-metric estimate by scenario optimisation (Algorithm 1 and its variants).
+
+    Parameters
+    ----------
+    problem : Problem
+        The model, its controller classes, the environment distribution and the horizon.
+    system : System, callable, Simulator or Oracle
+        The system: a JAX ``System`` (vectorised) or a black box (``reachsafe.oracles``).
+    distance : Distance
+        How a sample is scored and which controllers it draws: ``SpecDistance()`` (d^b, the default),
+        ``SsmDistance()`` (d^a), ``SsmDistance(feasible_only=True)`` (d^a2), or your own.
+    sampler : Iid or RunningMax
+        Independent samples (Algorithm 1) or the running-max variant.
+    size : Scenario or int
+        ``Scenario(eps, beta)`` (N from eq. (13)), or N (eps then follows at beta = 1e-6).
+    seed : int
+        Sample i is drawn from ``fold_in(seed, i)``: the same seed gives the same samples on every path.
+    executor : optional
+        Where a black-box system runs (``reachsafe.executors``: ``Workers(n)``, a Dask client); ignored for a
+        JAX ``System`` or an ``Oracle``.
+    checkpoint : Checkpoint, optional
+        Record of finished executions: an interrupted run resumes from it to the same result.
+
+    Returns
+    -------
+    Estimate
+        The value max_i d_i, its guarantee (eps, beta), per-sample arrays and the witnesses.
+
+    Raises
+    ------
+    ReachsafeError
+        On a bad size, seed or system, a checkpoint made for something else, or ``RunningMax`` with a distance
+        that does not draw from U_phi(e).
+
+    Examples
+    --------
+    >>> import reachsafe as rs                                             # doctest: +SKIP
+    >>> d_b = rs.estimate(problem, system, size=rs.Scenario(eps=0.01, beta=1e-6), seed=2020)
+    >>> d_a = rs.estimate(problem, system, distance=rs.SsmDistance(), size=500)
+    """
+    size = Scenario.of(size)
+    if isinstance(sampler, RunningMax) and not distance.feasible:
+        raise ReachsafeError(f"the running max draws controllers from U_phi(e; d); {type(distance).__name__} "
+                             f"({distance.name}) draws from the controller class: use Iid()")
+    oracle = as_oracle(system) if executor is None else as_oracle(system, executor=executor)
     if checkpoint is not None:
         checkpoint.bind(run_identity(problem, oracle))
-    feasible = metric != "ssm"
-    if d_schedule is None:
-        parts = [_execute(problem, oracle, seed, np.arange(n), 0.0, feasible, checkpoint)]
-    else:
-        parts = d_schedule(lambda idx, d: _execute(problem, oracle, seed, idx, d, True, checkpoint))
+    parts = sampler.parts(lambda idx, d: _execute(problem, oracle, seed, idx, d, distance, checkpoint), size.n)
     indices = np.concatenate([p.indices for p in parts])
     accepted = np.concatenate([np.asarray(p.draws.accepted) for p in parts])
     tries = np.concatenate([np.asarray(p.draws.tries) for p in parts])
@@ -282,91 +352,72 @@ def _estimate(metric, problem, system, seed, n, eps, beta, d_schedule=None, chec
     drawn_for = np.concatenate([np.full(len(p.indices), float(p.draws.d)) for p in parts])
     failures = sum((p.run.failures for p in parts), ())
     s = Scores.concatenate([p.scores for p in parts])
+    y_model = np.concatenate([np.asarray(p.draws.model_outputs) for p in parts])
+    y_system = np.concatenate([p.run.outputs for p in parts])
 
     failed = np.array([f is not None for f in failures]) & accepted
-    if metric.startswith("ssm"):
-        distances = np.where(accepted, np.where(failed, np.inf, s.sup_distance), 0.0)
-    else:
-        distances = np.where(accepted, s.spec_distance, 0.0)
-    violations = accepted & ~s.system_ok
-    if metric.startswith("spec"):
-        order = [i for i in np.argsort(-distances, kind="stable") if violations[i]]
-    else:
-        order = list(np.argsort(-distances, kind="stable")[:10])
+    distances = np.where(accepted, s.distance, 0.0)
+    violating = accepted & ~s.system_ok
     witnesses = tuple(Witness(index=int(indices[i]), x0=tuple(float(v) for v in x0s[i]),
                               distance=float(distances[i]), violation_time=int(s.violation_time[i]),
                               model_robustness=float(s.model_robustness[i]), oracle_failure=failures[i],
                               scenario={k: np.asarray(v[i]).tolist() for k, v in scenarios.items()},
-                              drawn_for=float(drawn_for[i]))
-                      for i in order)
-    filtered, at_edge = 0, 0
-    scheme = problem.candidates if feasible else problem.scheme
-    if isinstance(scheme, FilteredNominal):  # all parts at once: one compilation for N samples
-        nominal = np.concatenate([np.asarray(p.draws.params) for p in parts])
-        controls = np.concatenate([np.asarray(p.draws.model_controls) for p in parts])
-        hit, edge = safety_filter_overrides(scheme.safety_filter, problem.horizon, jnp.asarray(x0s),
-                                            jnp.asarray(nominal), jnp.asarray(controls))
-        filtered = int(np.count_nonzero(np.asarray(hit)[accepted]))
-        at_edge = int(np.count_nonzero(np.asarray(edge)[accepted]))
-        if at_edge > EDGE_SHARE * filtered:
-            warnings.warn(f"{at_edge} of {filtered} safety-filter overrides were caused by the grid's domain edge "
-                          "(values off the grid are -inf), not by the spec: extend the grid", GridEdgeWarning,
-                          stacklevel=3)
+                              drawn_for=float(drawn_for[i]), model_outputs=y_model[i], system_outputs=y_system[i])
+                      for i in distance.witnesses(distances, violating))
+    filtered, at_edge = _overrides(problem.candidates if distance.feasible else problem.scheme, problem.horizon,
+                                   parts, x0s, accepted)
     return Estimate(
-        metric=metric, value=float(distances.max(initial=0.0)), n_samples=int(n), eps=eps, beta=beta,
-        seed=int(seed), distances=distances, null_controllers=int(np.count_nonzero(~accepted)),
-        rejections=int(np.sum(np.maximum(tries - accepted, 0))), max_tries=int(tries.max(initial=0)),
-        system_violations=int(np.count_nonzero(violations)), oracle_failures=int(np.count_nonzero(failed)),
+        metric=distance.name + sampler.suffix, value=float(distances.max(initial=0.0)), n_samples=size.n,
+        eps=size.eps, beta=size.beta, seed=int(seed), distances=distances,
+        null_controllers=int(np.count_nonzero(~accepted)), rejections=int(np.sum(np.maximum(tries - accepted, 0))),
+        max_tries=int(tries.max(initial=0)), system_violations=int(np.count_nonzero(violating)),
+        oracle_failures=int(np.count_nonzero(failed)),
         failure_messages=tuple(f for f, a in zip(failures, accepted) if f is not None and a),
         witnesses=witnesses, filter_overrides=filtered, edge_overrides=at_edge,
-        system_final=np.concatenate([p.run.outputs[:, -1] for p in parts]))
+        system_final=y_system[:, -1], accepted=accepted, violating=violating,
+        failed=failed, drawn_for=drawn_for)
+
+
+def _overrides(scheme, horizon, parts, x0s, accepted) -> tuple[int, int]:
+    """The scheme's overrides of its nominal control over the accepted samples (all parts at once: one
+    compilation for N samples), with a warning when the grid's edge caused many of them."""
+    params = jax.tree_util.tree_map(lambda *leaves: jnp.concatenate(leaves), *[p.draws.params for p in parts])
+    controls = jnp.concatenate([jnp.asarray(p.draws.model_controls) for p in parts])
+    found = scheme.overrides(horizon, jnp.asarray(x0s), params, controls)
+    if found is None:
+        return 0, 0
+    filtered, at_edge = (int(np.count_nonzero(np.asarray(mask)[accepted])) for mask in found)
+    if at_edge > EDGE_SHARE * filtered:
+        warnings.warn(f"{at_edge} of {filtered} safety-filter overrides were caused by the grid's domain edge "
+                      "(values off the grid are -inf), not by the spec: extend the grid", GridEdgeWarning,
+                      stacklevel=3)
+    return filtered, at_edge
 
 
 def estimate_ssm(problem: Problem, system, *, n=None, eps=None, beta=None, seed: int = 0,
                  feasible_only: bool = False, checkpoint: Checkpoint | None = None) -> Estimate:
     """Standard simulation metric: d^a with controllers from Pi, or d^a2 with ``feasible_only`` (controllers
-    from U_phi(e), null controllers giving 0). Distances are sup-norm output distances; a failed execution
-    makes its distance (and so the estimate) inf: it is unknown, not small."""
-    n, eps, beta = scenario_size(n, eps, beta)
-    return _estimate("ssm_feasible" if feasible_only else "ssm", problem, system, seed, n, eps, beta,
-                     checkpoint=checkpoint)
+    from U_phi(e), null controllers giving 0): ``estimate`` with ``SsmDistance(feasible_only)``. Distances are
+    sup-norm output distances (eq. (7)); a failed execution makes its distance (and so the estimate) inf: it is
+    unknown, not small."""
+    return estimate(problem, system, distance=SsmDistance(feasible_only), size=Scenario(eps, beta, n=n), seed=seed,
+                    checkpoint=checkpoint)
 
 
 def estimate_spec(problem: Problem, system, *, n=None, eps=None, beta=None, seed: int = 0,
                   checkpoint: Checkpoint | None = None) -> Estimate:
-    """SPEC d^b by Algorithm 1: N environments, one controller from U_phi(e_i) each (or the null controller),
-    d_i from eq. ``dist_fn:proposed``, estimate max_i d_i. A failed execution counts as a violation, which
-    gives it the largest distance it could have (the model trajectory's robustness)."""
-    n, eps, beta = scenario_size(n, eps, beta)
-    return _estimate("spec", problem, system, seed, n, eps, beta, checkpoint=checkpoint)
+    """SPEC d^b by Algorithm 1 (``estimate`` with its defaults): N environments, one controller from U_phi(e_i)
+    each (or the null controller), d_i from eq. (10), estimate max_i d_i. A failed execution counts as a
+    violation, which gives it the largest distance it could have (the model trajectory's robustness)."""
+    return estimate(problem, system, size=Scenario(eps, beta, n=n), seed=seed, checkpoint=checkpoint)
 
 
 def estimate_spec_informative(problem: Problem, system, *, n=None, eps=None, beta=None,
                               seed: int = 0, checkpoint: Checkpoint | None = None) -> Estimate:
-    """The running-max variant of Algorithm 1: sample i+1 draws its controller from U_phi(e; d_(i)), where
-    d_(i) is the largest distance so far, so every violation it finds raises the estimate.
-
-    Samples are drawn in blocks; a block is cut after the first sample that raises the running max and the
-    rest is redrawn with the new max, so the result equals a one-by-one loop."""
-    n, eps, beta = scenario_size(n, eps, beta)
-
-    def schedule(execute):
-        parts, start, running = [], 0, 0.0
-        while start < n:
-            idx = np.arange(start, start + INFORMATIVE_BLOCK)
-            part = execute(idx, running)
-            d_block = np.where(np.asarray(part.draws.accepted), part.scores.spec_distance, 0.0)
-            keep = min(n - start, INFORMATIVE_BLOCK)
-            raised = np.flatnonzero(d_block[:keep] > running)
-            if raised.size:
-                keep = int(raised[0]) + 1
-                running = float(d_block[raised[0]])
-            parts.append(part.take(keep))
-            start += keep
-        return parts
-
-    return _estimate("spec_informative", problem, system, seed, n, eps, beta, d_schedule=schedule,
-                     checkpoint=checkpoint)
+    """The running-max variant of Algorithm 1 (``estimate`` with ``sampler=RunningMax()``): sample i+1 draws its
+    controller from U_phi(e; d_(i)), where d_(i) is the largest distance so far."""
+    return estimate(problem, system, sampler=RunningMax(), size=Scenario(eps, beta, n=n), seed=seed,
+                    checkpoint=checkpoint)
 
 
 def exceedance(problem: Problem, system, threshold: float, *, n: int, seed: int,
@@ -386,7 +437,7 @@ def violations(problem: Problem, system, d: float, *, n: int, seed: int,
     oracle = as_oracle(system)
     if checkpoint is not None:
         checkpoint.bind(run_identity(problem, oracle))
-    part = _execute(problem, oracle, seed, np.arange(n), float(d), True, checkpoint)
+    part = _execute(problem, oracle, seed, np.arange(n), float(d), SpecDistance(), checkpoint)
     accepted = np.asarray(part.draws.accepted)
     failed = np.array([f is not None for f in part.run.failures]) & accepted
     violating = accepted & (~part.scores.system_ok | failed)
@@ -397,5 +448,6 @@ def violations(problem: Problem, system, d: float, *, n: int, seed: int,
 def replay(problem: Problem, system, estimate: Estimate, index: int, d: float = 0.0):
     """Re-run sample ``index`` of ``estimate``: returns (model outputs, system outputs, accepted), each for one
     sample, (H+1, n_y). ``d`` is the tightening it was drawn under (0 except for the running-max variant)."""
-    part = _execute(problem, as_oracle(system), estimate.seed, np.array([index]), d, estimate.metric != "ssm")
+    distance = SsmDistance() if estimate.metric == "ssm" else SpecDistance()
+    part = _execute(problem, as_oracle(system), estimate.seed, np.array([index]), d, distance)
     return np.asarray(part.draws.model_outputs[0]), part.run.outputs[0], bool(part.draws.accepted[0])

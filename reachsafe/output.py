@@ -71,15 +71,20 @@ def save_image(path, rgb) -> None:
         raise ReachsafeError(f"cannot write {str(path)!r}: {err.strerror}") from None
 
 
-def write_study(study, result, out_dir) -> Path:
-    """``results.json``, the case's ``figure.png`` and ``area-curve.png`` of a study run into ``out_dir``;
-    results.json is written last, so it exists only when everything is complete."""
-    from reachsafe.plotting import area_curve_figure
+def write_study(study, result, out_dir, max_witnesses: int = 100) -> Path:
+    """``results.json``, the case's ``figure.png`` and ``area-curve.png`` of a study run into ``out_dir``, the
+    trajectories of SPEC's first ``max_witnesses`` witnesses (``witnesses.npz``) and ``report.html``;
+    results.json is written before the report and after everything else, so it exists only when the results
+    are complete."""
+    from reachsafe.plotting import area_curve_figure, convergence_figure
+    from reachsafe.report import TRAJECTORIES, write_report
     out_dir = prepare_folder(out_dir)
     if study.figure is not None:
         save_figure(study.figure(study, result), out_dir / "figure.png")
     if result.area_curve:
         save_figure(area_curve_figure(result), out_dir / "area-curve.png")
+    if result.falsification is not None and "d_b" in result.estimates:
+        save_figure(convergence_figure(result), out_dir / "falsification.png")
     for name, content in result.files.items():
         path = out_dir / name
         prepare_folder(path.parent)
@@ -87,5 +92,25 @@ def write_study(study, result, out_dir) -> Path:
             save_image(path, content)
         else:
             save_figure(content, path)
-    write_json(out_dir / "results.json", result.to_json())
+    spec = result.estimates.get("d_b")
+    shown = [] if spec is None else [w for w in spec.witnesses[:max_witnesses] if w.model_outputs is not None]
+    if shown:
+        try:
+            np.savez_compressed(out_dir / TRAJECTORIES, index=np.array([w.index for w in shown]),
+                                model=np.stack([w.model_outputs for w in shown]),
+                                system=np.stack([w.system_outputs for w in shown]))
+        except OSError as err:
+            raise ReachsafeError(f"cannot write {str(out_dir / TRAJECTORIES)!r}: {err.strerror}") from None
+    write_json(out_dir / "results.json", result.to_json(max_witnesses))
+    write_report(out_dir)
+    return out_dir
+
+
+def write_identification(report: dict, figure, out_dir) -> Path:
+    """An identification's ``figure.png``, ``report.json`` and ``report.html`` in ``out_dir``."""
+    from reachsafe.report import write_report
+    out_dir = prepare_folder(out_dir)
+    save_figure(figure, out_dir / "figure.png", dpi=120)
+    write_json(out_dir / "report.json", report)
+    write_report(out_dir)
     return out_dir

@@ -80,6 +80,29 @@ def area_curve_figure(result):
     return fig
 
 
+def convergence_figure(result):
+    """The largest distance found against system executions: the falsifier's best d^f (its trace) beside
+    Algorithm 1's i.i.d. samples at the same budget (the running maximum of the d_i of d^b's samples, one
+    execution per sample with a controller). ``result`` is a ``StudyResult`` with a falsification."""
+    fig, (ax,) = figure_grid(1, 6.0, 4.2)
+    trace = result.falsification.trace
+    executions = [0] + [t["executions"] for t in trace]
+    ax.step(executions, [0.0] + [t["d_f"] for t in trace], where="post", color="C3",
+            label=f"falsifier ({result.falsification.method}): d_f = {result.falsification.value:.3f}")
+    spec = result.estimates["d_b"]
+    sampled = np.maximum.accumulate(spec.distances[spec.accepted]) if spec.accepted.any() else np.zeros(0)
+    budget = max(executions[-1], 1)
+    shown = sampled[:budget]
+    ax.step(np.arange(1, len(shown) + 1), shown, where="post", color="C2",
+            label=f"i.i.d. samples (Algorithm 1): {shown[-1] if len(shown) else 0.0:.3f} after {len(shown)}")
+    ax.axhline(spec.value, color="C2", ls=":", lw=1, label=f"d_b over all N = {spec.n_samples}: {spec.value:.3f}")
+    ax.set(xlabel="system executions", ylabel="largest SPEC distance found", xlim=(0, budget),
+           title=f"{result.name}: worst pair found against executions")
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    return fig
+
+
 def identification_figure(report: dict, details: dict):
     """What the model gets wrong and what fixes it (``reachsafe.identification.identify_log``): (left) the
     held-out window the base model predicts worst in the spec's output, measured against base and extended

@@ -41,6 +41,7 @@ class Resolver:
         self.system, self.grid_spec, self.spec, self.horizon = system, grid_spec, spec, horizon
         self.grid = grid_spec.to_hj()
         self.region = box_mask(grid_spec, *region)
+        self.region_box = tuple(tuple(float(v) for v in corner) for corner in region)  # (lo, hi) of X0
         self.progress, self.accuracy = progress, check_accuracy(accuracy)
         self._target = margin_on_grid(spec, system, self.grid)  # the spec is checked here, not at the solve
         self._tubes: dict[float, ValueTube] = {}

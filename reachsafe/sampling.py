@@ -1,4 +1,4 @@
-"""Sampling of (environment, controller) pairs from the joint space D (paper, eq. ``domain``).
+"""Sampling of (environment, controller) pairs from the joint space D (paper, eq. (12)).
 
 Environments e ~ p(e); a controller u ~ p(u | e) over U_phi(e) (or U_phi(e; d)) by rejection sampling on the
 model with a limit on the number of tries; the null controller when the scheme knows U_phi(e) is empty or

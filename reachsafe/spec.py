@@ -7,7 +7,7 @@ as the paper states.
 
 The *margin* of an output y at time t is ``min(h(y, A(t)), -h(y, R(t)))`` and the *robustness* of a
 trajectory is its minimum over t. A trajectory satisfies the tightened specification phi(e; d)
-(avoid sets inflated, reach sets contracted by d, eq. ``spec:modified``) exactly when its robustness is at
+(avoid sets inflated, reach sets contracted by d, eq. (8)) exactly when its robustness is at
 least d: for any set K and point y outside K + B(d), dist(y, K + B(d)) = dist(y, K) - d, and y lies in
 R - B(d) iff dist(y, R^c) >= d.
 
@@ -186,7 +186,7 @@ def _check_distance(d) -> float:
 
 @struct.dataclass
 class Spec:
-    """A reach-avoid specification phi(e) over t = 0..H (paper, eq. ``spec:unmodified``).
+    """A reach-avoid specification phi(e) over t = 0..H (paper, eq. (1)).
 
     Attributes:
         avoid: the avoid set A (``Empty()`` for none).
@@ -235,7 +235,7 @@ class Spec:
         return self.avoid_active.shape[-1] - 1
 
     def tighten(self, d) -> "Spec":
-        """phi(e; d): avoid set inflated and reach set contracted by ``d`` (eq. ``spec:modified``)."""
+        """phi(e; d): avoid set inflated and reach set contracted by ``d`` (eq. (8))."""
         return self.replace(avoid=inflate(self.avoid, d), reach=contract(self.reach, d))
 
     def margin(self, y, t):
@@ -269,7 +269,7 @@ class Spec:
 
 
 def spec_distance(spec: Spec, y_model, y_system):
-    """The paper's distance function (eq. ``dist_fn:proposed``) between one model and one system trajectory:
+    """The paper's distance function (eq. (10)) between one model and one system trajectory:
     the robustness of the model trajectory if the system trajectory violates phi(e), else 0.
 
     A system trajectory with NaN outputs counts as violating, so an unknown outcome can only raise the distance.
@@ -280,7 +280,7 @@ def spec_distance(spec: Spec, y_model, y_system):
 
 def output_distance(y_model, y_system, periods=None):
     """Sup-norm output distance max_t ||y_S(t) - y_M(t)||_2 of the standard simulation metric
-    (eq. ``sim_metric:naive``); NaN if either trajectory has NaN outputs. Outputs with a period p > 0 in
+    (eq. (7)); NaN if either trajectory has NaN outputs. Outputs with a period p > 0 in
     ``periods`` (``Spec.output_periods``) use the wrapped difference, in [-p/2, p/2)."""
     difference = y_system - y_model
     if periods is not None and periods.shape[0]:

@@ -19,23 +19,25 @@ import tqdm
 from reachsafe.checkpoint import Checkpoint
 from reachsafe.levelset import area_fraction, contained
 from reachsafe.errors import MAX_SEED, ReachsafeError, check_positive_int, check_seed
-from reachsafe.falsify import Falsification, boundary_points, falsify as search_worst, search_size, witness_points
-from reachsafe.metric import (EDGE_SHARE, Estimate, estimate_spec, estimate_spec_informative, estimate_ssm, exceedance,
-                              guarantee_warnings, scenario_size)
+from reachsafe.falsify import Falsification, falsify as search_worst, search_size, starts_for
+from reachsafe.distances import SpecDistance, SsmDistance
+from reachsafe.metric import EDGE_SHARE, Estimate, Iid, RunningMax, estimate, exceedance
 from reachsafe.oracles import JaxOracle, as_oracle
 from reachsafe.output import jsonable
 from reachsafe.registry import Registry
 from reachsafe.resolve import solve_concurrently
+from reachsafe.safe_sets import check_safe_sets
 from reachsafe.sampling import Problem
+from reachsafe.scenario import Scenario, guarantee_warnings
 
 METRICS = {
-    "d_a": ("ssm_d_a", lambda p, s, **kw: estimate_ssm(p, s, **kw)),
-    "d_a2": ("ssm_d_a2", lambda p, s, **kw: estimate_ssm(p, s, feasible_only=True, **kw)),
-    "d_b": ("spec_d_b", lambda p, s, **kw: estimate_spec(p, s, **kw)),
-    "d_b_informative": ("spec_d_b_informative", lambda p, s, **kw: estimate_spec_informative(p, s, **kw)),
+    "d_a": ("ssm_d_a", SsmDistance(), Iid()),
+    "d_a2": ("ssm_d_a2", SsmDistance(feasible_only=True), Iid()),
+    "d_b": ("spec_d_b", SpecDistance(), Iid()),
+    "d_b_informative": ("spec_d_b_informative", SpecDistance(), RunningMax()),
 }
-"""Metric name -> (timing stage, estimator): d^a and d^a2 (SSM, eq. ``sim_metric:naive``), d^b (SPEC, Algorithm
-1) and its running-max variant."""
+"""Metric name -> (timing stage, distance, sampler) of ``reachsafe.estimate``: d^a and d^a2 (SSM, eq. (7)), d^b
+(SPEC, Algorithm 1) and its running-max variant."""
 CURVE_POINTS = 101
 FALSIFY_STARTS = 5
 """SPEC witnesses (largest distance first) a study's falsification starts from, and as many initial states on
@@ -52,9 +54,10 @@ class Study:
             for problems whose safety filter needs the model's tube).
         system: the system S: a JAX ``System``, a callable, a ``Simulator`` or an ``Oracle``.
         metrics: which of ``METRICS`` to estimate.
-        model_sets: E_spec(d) of the model: an object with ``safe_set(d)``, ``region``, ``area_curve(ds)``
-            (a ``Resolver`` or a case's own); None when the case has no safe sets.
-        system_sets: the system's own safe set E_S (``safe_set(0)``), where its dynamics are known.
+        model_sets: E_spec(d) of the model, a ``SafeSets`` (a ``Resolver`` or a case's own); None when the case
+            has no safe sets.
+        system_sets: the system's own safe set E_S (``safe_set(0)``, a ``SafeSets``), where its dynamics are
+            known.
         safe_sets_at: the metrics at whose value E_spec(d) is computed (besides d = 0).
         guarantee_check: count fresh samples above d^b (Proposition 3, compare with eps).
         settings: JSON-ready description of the case (written to results and checkpoints).
@@ -88,6 +91,9 @@ class Study:
             raise ReachsafeError(f"study {self.name!r}: safe sets at {missing} need those metrics estimated")
         if self.guarantee_check and "d_b" not in self.metrics:
             raise ReachsafeError(f"study {self.name!r}: the guarantee check needs d_b")
+        for role in ("model_sets", "system_sets"):
+            if getattr(self, role) is not None:
+                check_safe_sets(getattr(self, role), f"study {self.name!r}: {role}")
 
     def get_problem(self) -> Problem:
         return self.problem() if callable(self.problem) else self.problem
@@ -99,24 +105,40 @@ class StudyContext:
     checkpoints of the run, so that further estimates (another system, another perception) resume and
     parallelise like the main ones."""
 
-    n: int
-    eps: float
-    beta: float
+    size: Scenario
     seed: int
     problem: Problem
     oracle_options: dict
     checkpoint: Callable
+    falsification: Falsification | None = None
+    """The run's search for the worst pair of its own problem (``run_study(falsify=...)``), or None."""
     timings: dict = dataclasses.field(default_factory=dict)
     """Seconds per extra stage (merged into the result's timings)."""
     files: dict = dataclasses.field(default_factory=dict)
     """Files the study writes besides results.json: relative path -> a matplotlib Figure or an RGB image."""
 
-    def estimate_spec(self, name: str, system) -> Estimate:
-        """d^b of ``system`` with this run's N and seed (the same scenarios), checkpointed as ``name``."""
+    @property
+    def n(self) -> int:
+        return self.size.n
+
+    def estimate(self, name: str, system, problem: Problem | None = None, distance=SpecDistance()) -> Estimate:
+        """``distance`` (d^b by default) of ``system`` for ``problem`` (this run's by default) with this run's size
+        and seed (the same scenarios), on this run's workers, checkpointed as ``name``."""
         oracle = as_oracle(system, **self.oracle_options)
-        estimate = estimate_spec(self.problem, oracle, n=self.n, seed=self.seed,
-                                 checkpoint=self.checkpoint(name, self.seed, oracle))
-        return dataclasses.replace(estimate, eps=self.eps, beta=self.beta)
+        return estimate(self.problem if problem is None else problem, oracle, distance=distance, size=self.size,
+                        seed=self.seed, checkpoint=self.checkpoint(name, self.seed, oracle))
+
+    def falsify(self, name: str, system, problem: Problem, *, d: float = 0.0, starts=None, seed: int | None = None):
+        """A search like the run's own falsification (its budget and method) of ``system`` for ``problem`` over
+        U_phi(e; d), on this run's workers, checkpointed as ``name``; None where the run was not asked to
+        falsify."""
+        if self.falsification is None:
+            return None
+        oracle = as_oracle(system, **self.oracle_options)
+        seed = self.seed if seed is None else seed
+        return search_worst(problem, oracle, budget=self.falsification.budget,
+                            method=self.falsification.method,
+                            seed=seed, d=d, starts=starts, checkpoint=self.checkpoint(name, seed, oracle))
 
     @contextlib.contextmanager
     def stage(self, name: str):
@@ -175,6 +197,26 @@ class StudyResult:
     def __getitem__(self, metric: str) -> float:
         return self.distances[metric]
 
+    def headline(self) -> dict:
+        """The numbers a person reads first: the distances, the areas and leaks of the sets, the counts."""
+        rows = {**{m: d for m, d in self.distances.items()}, **{f"area {k}": v for k, v in self.areas.items()},
+                **{f"leak {k}": v for k, v in self.leaks.items()}}
+        for name, est in self.estimates.items():
+            rows[f"{name} violations / null controllers / failures"] = (
+                f"{est.system_violations} / {est.null_controllers} / {est.oracle_failures}")
+        return rows
+
+    def __repr__(self) -> str:
+        numbers = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                            for k, v in self.headline().items() if not k.startswith("area") and "/" not in k)
+        return (f"StudyResult({self.name!r}, N={self.n_samples}, eps={self.eps:.3g}, beta={self.beta:.3g}, "
+                f"seed={self.seed}, {numbers}, areas={ {k: round(v, 4) for k, v in self.areas.items()} })")
+
+    def _repr_html_(self) -> str:
+        from reachsafe.report import html_table
+        return html_table(f"{self.name}: N = {self.n_samples}, eps = {self.eps:.3g}, beta = {self.beta:.3g}, "
+                          f"seed {self.seed}", self.headline())
+
     def warnings(self) -> list[str]:
         """Conditions under which the numbers mean less than they seem to."""
         notes = guarantee_warnings(self.n_samples, self.eps, self.beta)
@@ -192,7 +234,8 @@ class StudyResult:
                   for est in self.estimates.values()}
         spec = self.estimates.get("d_b")
         return jsonable({
-            "study": self.name, **self.settings, "eps": self.eps, "beta": self.beta, "n_samples": self.n_samples,
+            "study": self.name, **self.settings, "settings": self.settings, "eps": self.eps, "beta": self.beta,
+            "n_samples": self.n_samples,
             "seed": self.seed, **self.distances, "area": self.areas, "leak": self.leaks, "contained": self.contained,
             "guarantee": self.guarantee, "area_curve": {k: np.asarray(v).tolist() for k, v in self.area_curve.items()},
             "shift_check": self.shift_check, **self.references, "counts": counts,
@@ -209,7 +252,7 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
     containment, the guarantee check and the area curve.
 
     Args:
-        n, eps, beta: the scenario size: N, or (eps, beta) with N = N(eps, beta) (eq. ``num_samples``).
+        n, eps, beta: the scenario size: N, or (eps, beta) with N = N(eps, beta) (eq. (13)).
         seed: every sample i uses ``fold_in(PRNGKey(seed), i)``; the guarantee check uses seed + 1.
         executor: where a black-box system runs (``reachsafe.executors.Workers`` or any Executor).
         sample_timeout: seconds after which a black-box execution is a failure.
@@ -222,7 +265,8 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
             case, not a sampled estimate.
         falsify_method: "cma" or "cross_entropy".
     """
-    n, eps, beta = scenario_size(n, eps, beta, allow_large)
+    size = Scenario(eps, beta, n=n, allow_large=allow_large)
+    n, eps, beta = size.n, size.eps, size.beta
     seed = check_seed(seed)
     timings, clock = {}, time.perf_counter()
     if falsify is not None:
@@ -257,9 +301,9 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
 
     estimates: dict[str, Estimate] = {}
     for name in study.metrics:
-        stage, estimator = METRICS[name]
-        estimates[name] = estimator(problem, oracle, n=n, seed=seed, checkpoint=checkpoint(name, seed))
-        estimates[name] = dataclasses.replace(estimates[name], eps=eps, beta=beta)
+        stage, distance, sampler = METRICS[name]
+        estimates[name] = estimate(problem, oracle, distance=distance, sampler=sampler, size=size, seed=seed,
+                                   checkpoint=checkpoint(name, seed))
         lap(stage)
     guarantee = None
     if study.guarantee_check:
@@ -272,12 +316,7 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
     distances = {name: est.value for name, est in estimates.items()}
     falsification = None
     if falsify is not None:
-        starts = witness_points(problem, estimates["d_b"], FALSIFY_STARTS)
-        if study.model_sets is not None and hasattr(study.model_sets, "grid_spec") and len(starts):
-            n_env = problem.environments.search_size()
-            edge = boundary_points(problem, study.model_sets, estimates["d_b"].value, FALSIFY_STARTS,
-                                   starts[0, n_env:])
-            starts = starts if edge is None else np.concatenate([starts, edge])
+        starts = starts_for(problem, estimates["d_b"], study.model_sets, FALSIFY_STARTS)
         falsification = search_worst(problem, oracle, budget=falsify, method=falsify_method, seed=seed,
                                      starts=starts, checkpoint=checkpoint("falsification", seed))
         distances["d_f"] = falsification.value
@@ -309,7 +348,7 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
     references = study.references(study) if study.references else {}
     extras, files = {}, {}
     if study.extras:
-        context = StudyContext(n, eps, beta, seed, problem, options, checkpoint)
+        context = StudyContext(size, seed, problem, options, checkpoint, falsification)
         extras = study.extras(study, estimates, context)
         lap("extras")
         timings.update(context.timings)  # the extra stages by name; "extras" keeps only the rest

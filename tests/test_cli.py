@@ -3,7 +3,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import ROOT
+from conftest import ROOT, check_report_in_browser
 
 from reachsafe import cli
 
@@ -31,6 +31,9 @@ def test_quadrotor_command_writes_results_and_figure(tmp_path, coarse_grid_file)
     assert r["leak"]["E_spec_d_b"] < r["leak"]["E_spec_0"]
     assert r["witnesses"] and all(w["distance"] > 0 for w in r["witnesses"])
     assert (out / "figure.png").stat().st_size > 10_000
+    seen = check_report_in_browser(out)  # report.html: figures, headline, one card per witness
+    assert len(seen["cards"]) == len(r["witnesses"]) > 0 and len(seen["images"]) >= 2
+    assert cli.main(["report", str(out)]) == 0 and (out / "report.html").stat().st_size > 100_000
 
 
 def test_falsify_adds_the_worst_pair_and_its_certified_set(tmp_path, coarse_grid_file):
@@ -46,6 +49,7 @@ def test_falsify_adds_the_worst_pair_and_its_certified_set(tmp_path, coarse_grid
     assert r["d_f"] > r["d_b"] and r["timings"]["falsification"] > 0
     assert r["area"]["E_spec_d_f"] < r["area"]["E_spec_d_b"] and r["leak"]["E_spec_d_f"] <= r["leak"]["E_spec_d_b"]
     assert f["best"]["violation_time"] >= 0 and len(f["best"]["system_outputs"]) == 101
+    assert (out / "falsification.png").stat().st_size > 10_000  # best d against executions, beside i.i.d. samples
     code = cli.main(["quadrotor", "--case", "optimistic", "--grid", str(coarse_grid_file), "--samples", "200",
                      "--out", str(tmp_path / "plain"), "--quiet"])
     assert code == 0  # without --falsify: the same estimates, nothing of the search
@@ -103,6 +107,7 @@ def test_identify_example_writes_a_report(tmp_path):
     assert set(report["baseline"]) >= {"one_step_rmse", "multi_step_sup_error"}
     assert report["safe_set_area"]["extended"]["E_spec_d"] > report["safe_set_area"]["base"]["E_spec_d"]
     assert "cause: " in result.stdout and (out / "figure.png").stat().st_size > 10_000
+    check_report_in_browser(out)
 
 
 @pytest.mark.parametrize("content, message", [
@@ -140,6 +145,14 @@ def test_black_box_run_on_workers_resumes_and_refuses_other_settings(tmp_path, c
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "was made with other settings (differing: seed)" in err[0]
     assert (out / "area-curve.png").stat().st_size > 10_000
+
+
+def test_report_of_a_folder_without_results_is_one_sentence(tmp_path, capsys):
+    assert cli.main(["report", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "holds neither results.json (a study) nor report.json (identify)" in err[0]
+    (tmp_path / "results.json").write_text("{not json")
+    assert cli.main(["report", str(tmp_path)]) == 2 and "cannot read" in capsys.readouterr().err
 
 
 def test_output_folder_is_checked_before_computing(tmp_path, capsys):

@@ -91,7 +91,7 @@ def test_interrupted_run_resumes_to_the_identical_result(tmp_path, reference):
     assert_same(resumed, reference)
     assert len(counting.calls) == N - resumed.null_controllers - 15  # finished samples were not run again
     record = rs.Checkpoint(tmp_path / "spec.jsonl", settings).records[(0, 0.0)]
-    assert set(record) >= {"index", "x0", "seed", "distance", "violation", "failure", "outputs"}
+    assert set(record) >= {"index", "x0", "seed", "failure", "outputs"}
     with pytest.raises(rs.ReachsafeError, match="other settings"):
         rs.Checkpoint(tmp_path / "spec.jsonl", {**settings, "n": N + 1})
 
@@ -221,6 +221,31 @@ def test_library_modules_never_import_a_case_study():
                 [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
             offenders += [f"{relative}: {n}" for n in names if n.startswith("reachsafe.cases")]
     assert offenders == []
+
+
+def test_no_two_modules_import_each_other():
+    """Dependencies point one way: no module imports a module that imports it back (a package importing its own
+    submodules is not a cycle; a submodule importing its package is)."""
+    import ast
+    from conftest import ROOT
+    modules = {}
+    for path in (ROOT / "reachsafe").rglob("*.py"):
+        parts = path.relative_to(ROOT).with_suffix("").parts
+        modules[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    imported = {}
+    for name, path in modules.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        found = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                base = package.split(".")[:len(package.split(".")) - max(node.level - 1, 0)] if node.level else []
+                module = ".".join(base + ([node.module] if node.module else []))
+                found |= {module, *(f"{module}.{a.name}" for a in node.names)}
+            elif isinstance(node, ast.Import):
+                found |= {a.name for a in node.names}
+        imported[name] = {m for m in found if m in modules and m != name}
+    mutual = sorted(f"{a} <-> {b}" for a in imported for b in imported[a] if a < b and a in imported[b])
+    assert mutual == []
 
 
 def test_bad_executor_and_timeout_are_rejected():

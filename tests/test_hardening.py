@@ -12,7 +12,7 @@ import pytest
 from conftest import problem
 
 import reachsafe as rs
-from reachsafe import cli, metric
+from reachsafe import cli, scenario
 from reachsafe.cases import quadrotor as q
 from reachsafe.identification import from_columns, identify_log, noise_levels, read_log, summary
 
@@ -131,14 +131,14 @@ def test_short_trajectories_are_refused_or_evaluated_on_shorter_windows(thrust_l
 
 def test_void_and_weak_guarantees_are_said_and_recorded():
     assert rs.eps_for(2964, 1e-320) == pytest.approx(2 * (736.8 + 1) / 2964, rel=1e-3)  # no overflow to inf
-    assert "guarantees nothing" in metric.guarantee_warnings(5, rs.eps_for(5, 1e-6), 1e-6)[0]
-    assert "weak" in metric.guarantee_warnings(200, rs.eps_for(200, 1e-6), 1e-6)[0]
-    assert metric.guarantee_warnings(2964, 0.01, 1e-6) == []
+    assert "guarantees nothing" in scenario.guarantee_warnings(5, rs.eps_for(5, 1e-6), 1e-6)[0]
+    assert "weak" in scenario.guarantee_warnings(200, rs.eps_for(200, 1e-6), 1e-6)[0]
+    assert scenario.guarantee_warnings(2964, 0.01, 1e-6) == []
     with pytest.raises(rs.ReachsafeError, match="exceed the limit of 1000000"):
-        metric.scenario_size(eps=1e-300)
+        scenario.scenario_size(eps=1e-300)
     with pytest.raises(rs.ReachsafeError, match="more samples than can be counted"):
         rs.sample_count(5e-324, 1e-6)
-    assert metric.scenario_size(n=2_000_000, allow_large=True)[0] == 2_000_000
+    assert scenario.scenario_size(n=2_000_000, allow_large=True)[0] == 2_000_000
 
 
 def test_failure_messages_name_the_sample_index_in_every_variant():

@@ -100,6 +100,8 @@ def test_report_on_held_out_flights():
     assert report["whiteness"]["residual_to_noise"] == pytest.approx(1.0, abs=0.1)
     assert report["extended"]["multi_step_sup_error"] < report["baseline"]["multi_step_sup_error"]
     assert report["gain"]["ssm_distance"] > 0 and report["flights"] == {"fit": 24, "held_out": 8}
+    from reachsafe.identification import summary  # shown as its sentence in a terminal, a table in Jupyter
+    assert repr(report) == summary(report) and "quadratic_drag" in report._repr_html_()
 
 
 def test_a_user_registered_effect_is_found():

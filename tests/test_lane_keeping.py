@@ -6,17 +6,21 @@ import json
 import math
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import check_report_in_browser
 
+import reachsafe as rs
 from reachsafe import cli
 from reachsafe.errors import ReachsafeError
-from reachsafe.cases.lane_keeping import (BaselineDetector, Camera, FixedDetector, HybridLQR, LaneSimulator,
+from reachsafe.cases.lane_keeping import (X0_BOX, BaselineDetector, Camera, FixedDetector, HybridLQR, LaneSimulator,
                                           TrajectorySets, lane_problem, lane_spec, marking_offsets)
 from reachsafe.cases.lane_keeping.model import model_trajectories
 from reachsafe.cases.lane_keeping.world import World
 from reachsafe.executors import Workers
 from reachsafe.metric import estimate_spec
+from reachsafe.falsify import witness_points
 from reachsafe.oracles import CallableOracle, Policy
 
 COARSE_GRID = Path(__file__).parent.parent / "grids" / "lane_keeping_viability_coarse.toml"
@@ -139,6 +143,7 @@ def test_model_under_the_controller_stays_in_the_lane():
     assert np.allclose(states[2, :, 0], 0.0) and np.all(states[:, -1, 2] > 2.7)
     sets = TrajectorySets(problem.model, problem.scheme, lane_spec(), points=21)
     areas = sets.area_curve([0.0, 0.1, 0.3, 0.5])
+    assert isinstance(sets, rs.SafeSets) and sets.area(0.3) == areas[2]
     # at d = 0.5 the contracted lane is the centre line: only the node x0 = 0, theta0 = 0 stays exactly on it
     assert areas[0] > 0.9 and np.all(np.diff(areas) <= 0) and areas[-1] == pytest.approx(1 / 21 ** 2)
 
@@ -169,6 +174,23 @@ def test_same_seed_same_distances_with_one_and_two_workers():
     assert inline.system_violations == parallel.system_violations
 
 
+def test_falsification_searches_the_lane_scenarios_from_a_witness():
+    """The scenarios declare a search space (x0, theta0, the car's offset; one controller): the search starts
+    from SPEC's witness and can only match or beat it; what it finds is a scenario of the distribution's box."""
+    problem = lane_problem()
+    envs = problem.environments
+    z = np.random.default_rng(0).uniform(size=(5, 4))
+    assert np.allclose([np.asarray(envs.unit(envs.at(jnp.asarray(p)))) for p in z], z, atol=1e-12)
+    system = LaneSimulator("baseline")
+    estimate = estimate_spec(problem, system, n=3, seed=8)
+    found = rs.falsify(problem, system, budget=6, seed=1, starts=witness_points(problem, estimate, 1))
+    assert 0 < found.executions <= 6 and found.violations >= 1
+    assert found.value >= estimate.witnesses[0].distance - 1e-9 and found.best.distance == found.value
+    lo, hi = np.array(X0_BOX)
+    x0, theta0 = found.best.x0[0], found.best.x0[3]
+    assert lo[0] <= x0 <= hi[0] and lo[1] <= theta0 <= hi[1] and set(found.best.scenario) == {"x_e", "y_e"}
+
+
 def test_simulator_refuses_a_controller_output_of_the_wrong_shape():
     simulator = LaneSimulator("ground-truth")
     state = simulator.open()
@@ -184,23 +206,27 @@ def test_simulator_refuses_a_controller_output_of_the_wrong_shape():
 def test_cli_small_run_writes_results(tmp_path, capsys):
     out = tmp_path / "lane"
     code = cli.main(["lane-keeping", "--samples", "4", "--seed", "8", "--out", str(out), "--grid", str(COARSE_GRID),
-                     "--witness-frames", "1", "--quiet"])
+                     "--witness-frames", "1", "--quiet", "--falsify", "4"])
     assert code == 0
     r = json.loads((out / "results.json").read_text())
     for key in ("n_samples", "eps", "beta", "d_b", "safe", "violating", "cause", "d_b_ground_truth_perception",
                 "area", "fixed", "witnesses", "timings", "failure_rule"):
         assert key in r, key
-    # recounted from the per-sample records the run stored (its checkpoints), not from the counts' own sums
+    # recounted from the system outputs the run stored (its checkpoints), by the spec, not from the counts' sums
+    spec = lane_spec()
+
     def records(name):
-        lines = (out / "checkpoint" / f"{name}.jsonl").read_text().splitlines()[1:]
-        return {json.loads(line)["index"]: json.loads(line)["violation"] for line in lines}
+        lines = [json.loads(line) for line in (out / "checkpoint" / f"{name}.jsonl").read_text().splitlines()[1:]]
+        return {r["index"]: r["outputs"] is None or not bool(spec.satisfied(np.asarray(r["outputs"]))) for r in lines}
     baseline, truth = records("d_b"), records("spec_ground_truth")
     violating = {i for i, v in baseline.items() if v}
     assert r["n_samples"] == 4 and r["violating"] == len(violating) == 2  # seed 8: samples 0 and 1 leave the lane
     assert r["safe"] == len(baseline) - len(violating) and r["model_unsafe"] == 4 - len(baseline)
     assert r["cause"] == {"perception": len({i for i in violating if not truth.get(i)}),
                           "dynamics": len({i for i in violating if truth.get(i)})}
-    assert set(r["area"]) == {"E_spec_0", "E_spec_d_b", "viability_0", "viability_d_b"}
+    assert set(r["area"]) == {"E_spec_0", "E_spec_d_b", "viability_0", "viability_d_b", "E_spec_d_f"}
+    assert r["falsification"]["executions"] <= 4 and r["d_f"] >= 0  # the search over the lane scenarios
+    assert r["area"]["E_spec_d_f"] <= r["area"]["E_spec_d_b"]
     assert r["area"]["E_spec_d_b"] <= r["area"]["E_spec_0"] and r["area"]["viability_d_b"] <= r["area"]["viability_0"]
     assert {"d_b", "safe", "violating", "area"} <= set(r["fixed"])
     assert len(r["witnesses"]) == 1  # --witness-frames 1, and there are violations to show
@@ -210,6 +236,9 @@ def test_cli_small_run_writes_results(tmp_path, capsys):
         assert (out / w["frame"]).is_file()
     assert (out / "figure.png").is_file()
     assert set(r["timings"]) >= {"spec_d_b", "spec_ground_truth", "spec_fixed", "viability_kernel"}
+    figures = [p for p in out.glob("*.png") if p.name != "report-screenshot.png"]
+    seen = check_report_in_browser(out)  # the witness card shows its camera frame: one image more than the figures
+    assert len(seen["cards"]) == 1 and len(seen["images"]) == len(figures) + 1
 
 
 @pytest.mark.parametrize("args, message", [

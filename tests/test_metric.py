@@ -1,3 +1,6 @@
+import dataclasses
+
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import problem
@@ -118,11 +121,11 @@ def test_wrong_oracle_output_shape_is_a_failure():
         rs.estimate_spec(problem(12.0), lambda x0, policy, horizon: np.zeros(3), n=5, seed=0)
 
 
-def test_informative_variant_is_independent_of_block_size(monkeypatch):
+def test_informative_variant_is_independent_of_block_size():
     p = problem(13.2)
     reference = rs.estimate_spec_informative(p, SYSTEM, n=400, seed=3)
-    monkeypatch.setattr(metric, "INFORMATIVE_BLOCK", 7)
-    small_blocks = rs.estimate_spec_informative(p, SYSTEM, n=400, seed=3)
+    small_blocks = rs.estimate(p, SYSTEM, sampler=rs.RunningMax(block=7), size=400, seed=3)
+    assert small_blocks.metric == reference.metric == "spec_informative"
     np.testing.assert_array_equal(reference.distances, small_blocks.distances)
     # each violation raises the running max, so violating distances increase with the sample index
     violating = [w for w in sorted(reference.witnesses, key=lambda w: w.index)]
@@ -144,3 +147,53 @@ def test_replay_reproduces_a_witness():
     w = est.witnesses[0]
     y_model, y_system, accepted = metric.replay(p, SYSTEM, est, w.index)
     assert accepted and np.min(y_system) <= 0.5 and np.min(y_model) - 0.5 == pytest.approx(w.distance)
+
+
+@dataclasses.dataclass(frozen=True)
+class TerminalSpec(rs.Distance):
+    """SPEC on the terminal step only: the model's terminal robustness where the system ends unsafe."""
+
+    name = "terminal_spec"
+
+    def __call__(self, spec, y_model, y_system):
+        end = spec.horizon
+        return jnp.where(spec.margin(y_system[-1], end) >= 0, 0.0, spec.margin(y_model[-1], end))
+
+
+def test_estimate_composes_a_distance_of_ones_own_checked_by_brute_force():
+    """A new distance plugged into ``estimate`` scores every sample as a loop over replays says it should."""
+    p = problem(13.2)
+    est = rs.estimate(p, SYSTEM, distance=TerminalSpec(), size=40, seed=5)
+    assert est.metric == "terminal_spec" and est.n_samples == 40
+    by_hand = []
+    for i in range(40):
+        y_model, y_system, accepted = metric.replay(p, SYSTEM, est, i)
+        spec = p.environments.spec
+        unsafe = not float(spec.margin(jnp.asarray(y_system[-1]), q.HORIZON)) >= 0
+        by_hand.append(float(spec.margin(jnp.asarray(y_model[-1]), q.HORIZON)) if accepted and unsafe else 0.0)
+    np.testing.assert_array_equal(est.distances, by_hand)
+    assert est.value == max(by_hand) > 0
+
+
+def test_estimate_reports_per_sample_masks_and_the_size_it_was_given():
+    p = problem(13.2)
+    est = rs.estimate(p, SYSTEM, size=rs.Scenario(n=300, beta=1e-3), seed=1)
+    assert (est.n_samples, est.beta) == (300, 1e-3) and est.eps == pytest.approx(rs.eps_for(300, 1e-3))
+    assert est.accepted.shape == est.violating.shape == est.failed.shape == (300,)
+    assert np.count_nonzero(est.violating) == est.system_violations > 0
+    assert np.count_nonzero(~est.accepted) == est.null_controllers and not est.failed.any()
+    assert sorted(w.index for w in est.witnesses) == np.flatnonzero(est.violating).tolist()
+    assert np.all(est.distances[~est.violating] == 0.0) and np.all(est.distances[est.violating] > 0)
+    assert est.filter_overrides > 0  # asked of the controller scheme (a safety filter), not of the metric
+    same = rs.estimate_spec(p, SYSTEM, n=300, beta=1e-3, seed=1)
+    np.testing.assert_array_equal(same.distances, est.distances)
+    assert rs.Scenario(eps=0.01, beta=1e-6).n == 2964
+
+
+def test_estimate_refuses_a_running_max_over_the_controller_class_and_a_bad_size():
+    with pytest.raises(rs.ReachsafeError, match="running max"):
+        rs.estimate(problem(13.2), SYSTEM, distance=rs.SsmDistance(), sampler=rs.RunningMax(), size=10)
+    with pytest.raises(rs.ReachsafeError, match="size must be"):
+        rs.estimate(problem(13.2), SYSTEM, size=10.5)
+    with pytest.raises(rs.ReachsafeError, match="block must be a positive integer, got 0"):
+        rs.RunningMax(block=0)

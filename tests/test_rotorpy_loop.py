@@ -5,6 +5,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from conftest import check_report_in_browser
 
 from reachsafe import cli
 from reachsafe.cases.quadrotor import VerticalFlight
@@ -12,6 +13,7 @@ from reachsafe.cases.quadrotor.extended_model import ExtendedQuadrotorDynamics
 from reachsafe.cases.rotorpy_loop import RotorPyVertical, record_flights, rotorpy_loop_study
 from reachsafe.grids import GridSpec
 from reachsafe.identification import Fit, Identifier, TrajectoryData, identify_log
+from reachsafe.output import write_study
 from reachsafe.study import run_study
 
 TRUE_EFFECTS = {"actuator_lag": "rotor_speed", "linear_drag": "rotor_drag"}
@@ -84,7 +86,7 @@ def test_extended_dynamics_keep_u_as_the_control_whatever_the_form():
 def test_the_loop_runs_end_to_end_on_rotorpy(tmp_path):
     grid = GridSpec(lo=(0.0, -5.0), hi=(3.0, 6.0), shape=(31, 31), names=("z", "v_z"))
     study = rotorpy_loop_study("crazyflie", flights=8, flight_seconds=2.0, empirical=8, grid=grid)
-    result = run_study(study, n=8, seed=3, checkpoint_dir=tmp_path)
+    result = run_study(study, n=8, seed=3, checkpoint_dir=tmp_path, falsify=16)
     out = result.to_json()
     assert {e["name"] for e in out["effects"]} == set(TRUE_EFFECTS)
     for side in ("base", "extended"):
@@ -93,10 +95,21 @@ def test_the_loop_runs_end_to_end_on_rotorpy(tmp_path):
         assert 0.0 <= out[side]["area"]["E_spec_d_b"] <= out[side]["area"]["E_spec_0"] <= 1.0
         assert out[side]["empirical_check"]["executed"] > 0
     assert out["extended"]["grid"] == "31 x 31 x 17"
+    for side in ("base", "extended"):  # both models falsified, and both certified sets checked twice
+        found = out[side]
+        assert found["E_spec_d_f_at"] == max(found["d_b"], found["d_f"]) and found["d_f"] >= 0
+        assert 0 <= found["area"]["E_spec_d_f"] <= found["area"]["E_spec_d_b"] + 1e-12
+        assert 0 < found["falsifier_in_E_spec_d_f"]["executions"] <= 16
+        assert found["empirical_check_E_spec_d_f"]["executed"] > 0
+    assert out["base"]["d_f"] == out["d_f"] and out["extended"]["falsification"]["executions"] <= 16
     assert set(out["gain"]) == {"d_b", "area_E_spec_d_b", "empirical_failures", "empirical_failures_in_E_spec_0"}
     assert {"identification", "extended_level_sets", "extended_d_b", "empirical_check_extended"} <= set(
         result.timings)
     assert "rotorpy-loop.png" in result.files
+    folder = write_study(study, result, tmp_path / "out")  # report.html, checked as a person would see it
+    seen = check_report_in_browser(folder)
+    figures = [p for p in folder.glob("*.png") if p.name != "report-screenshot.png"]
+    assert len(seen["images"]) == len(figures) >= 2 and any("extended" in row for row in seen["rows"])
 
 
 def test_the_loop_command_refuses_bad_options(capsys, tmp_path):

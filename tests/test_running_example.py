@@ -94,3 +94,19 @@ def test_study_reports_fractions():
     assert result.extras["max_rejections"] >= 0 and set(a) == {"E_spec_0", "E_spec_d_a", "E_spec_d_b", "E_S"}
     r = result.to_json()
     assert r["closed_loop_on_system"]["d_b"] == 0.0 and r["leak"]["E_spec_d_b"] == 0.0
+    assert "d_b=0" in repr(result) and "area E_spec_d_b" in result._repr_html_()  # terminal and Jupyter
+    assert "spec_informative" not in repr(result.estimates["d_b"]) and "spec=0" in repr(result.estimates["d_b"])
+    for sets in (study.model_sets, study.system_sets):  # the SafeSets protocol, whole
+        assert isinstance(sets, rs.SafeSets) and sets.area(0.1) == sets.area_curve([0.1])[0]
+
+
+def test_a_study_refuses_safe_sets_that_lack_a_part():
+    class MaskOnly:
+        region = np.ones(5, dtype=bool)
+
+        def safe_set(self, d=0.0):
+            return self.region
+
+    with pytest.raises(rs.ReachsafeError, match=r"model_sets \(MaskOnly\) lacks area, area_curve"):
+        rs.Study(name="incomplete", problem=rex.running_example_problem(), system=None, metrics=("d_b",),
+                 safe_sets_at=("d_b",), guarantee_check=False, model_sets=MaskOnly())

@@ -24,16 +24,16 @@ from reachsafe.errors import ReachsafeError, check_finite
 from reachsafe.identification.evaluation import (PREFIX, WINDOW, one_step_errors, prediction_errors, samples,
                                                  whiteness)
 from reachsafe.identification.greybox import Effect, GreyBoxModel
-from reachsafe.identification import lsq
 from reachsafe.identification.identify import FORM_EVIDENCE, Fit, Identifier, TrajectoryData
 from reachsafe.identification.logs import FlightLog, from_columns, read_log, read_logs
+from reachsafe.identification.lsq import MAX_ITERATIONS
 from reachsafe.identification.quality import find_glitches, noise_levels, refuse
 from reachsafe.registry import Registry
 from reachsafe.identification.selection import BIC_THRESHOLD, MIN_REDUCTION, bootstrap, select
 
 WHITENESS_LIMIT = 0.3
 UNCONVERGED_RETRY = 3
-"""A selected fit that ran out of iterations is continued for this many times ``lsq.MAX_ITERATIONS`` more; if
+"""A selected fit that ran out of iterations is continued for this many times ``MAX_ITERATIONS`` more; if
 it still has not converged, no effect is named from it (``not_converged`` in the report)."""
 RESIDUAL_LIMIT = 4.0
 """Residual power, in units of the noise power, above which the named effects leave structure unexplained
@@ -163,7 +163,7 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
     chosen = select(identifier, data, sigma, base, intervals=intervals)
     fit, evidence = chosen.fit, chosen.evidence
     if not fit.converged:  # one more try from where it stopped, then nothing is named from it
-        fit = identifier.fit(data, sigma, fit.active, warm=fit, iterations=UNCONVERGED_RETRY * lsq.MAX_ITERATIONS)
+        fit = identifier.fit(data, sigma, fit.active, warm=fit, iterations=UNCONVERGED_RETRY * MAX_ITERATIONS)
         chosen = dataclasses.replace(chosen, fit=fit)
     named = chosen.named if fit.converged else ()
     catalog = model.catalog
@@ -195,7 +195,7 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
     def reduction(before, after):
         return 1.0 - after / before if before > 0 else 0.0
 
-    report = {
+    report = Report({
         "model": model.name, **model.describe(), "output": model.output, "dt": log.dt,
         "flights": {"fit": len(set(train.flights)), "held_out": len(set(test.flights))},
         "windows": {"fit": len(data.u), "seconds": window}, "reading": dict(log.reading),
@@ -216,7 +216,7 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
                  "multi_step_rmse": reduction(baseline["multi_step_rmse"], extended["multi_step_rmse"]),
                  "ssm_distance": reduction(baseline["ssm_distance"], extended["ssm_distance"])},
         "fits_tried": chosen.tried, "bic_threshold": BIC_THRESHOLD, "min_reduction": MIN_REDUCTION,
-    }
+    })
     if safe_sets is not None:
         report["safe_set_area"] = safe_sets(identifier, fit, baseline["ssm_distance"], extended["ssm_distance"],
                                             grid_points)
@@ -224,6 +224,24 @@ def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25,
     return report, {"identifier": identifier, "fit": fit, "baseline": base_detail, "extended": extended_detail,
                     "training_baseline": one_step_errors(identifier, base, train), "dt": log.dt,
                     "states": tuple(model.states), "controls": tuple(model.controls), "output": model.output}
+
+
+class Report(dict):
+    """The JSON-ready identification report (a dict), shown as its summary sentence in a terminal and as a table
+    of the named effects in Jupyter."""
+
+    def __repr__(self) -> str:
+        return summary(self)
+
+    def _repr_html_(self) -> str:
+        from reachsafe.report import html_table
+        effects = {e["name"] + (f" [{e['form']}]" if "form" in e else ""): ", ".join(
+            f"{p} = {v:.4g} [{e['ci95'][p][0]:.4g}, {e['ci95'][p][1]:.4g}]" for p, v in e["coefficients"].items())
+            for e in self["effects"]}
+        gain = self["gain"]
+        return html_table(f"identify {self['model']}: {summary(self)}", {
+            **(effects or {"named effects": "none"}), "held-out multi-step RMSE gain": f"{gain['multi_step_rmse']:.1%}",
+            "held-out SSM distance gain": f"{gain['ssm_distance']:.1%}", "unexplained": self["unexplained"]})
 
 
 def summary(report: dict) -> str:

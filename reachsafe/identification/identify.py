@@ -24,9 +24,8 @@ import numpy as np
 
 from reachsafe.errors import ReachsafeError
 from reachsafe.identification.greybox import Effect, GreyBoxModel
-from reachsafe.identification import lsq
 from reachsafe.identification.logs import FlightLog
-from reachsafe.identification.lsq import levenberg_marquardt
+from reachsafe.identification.lsq import MAX_ITERATIONS, levenberg_marquardt
 from reachsafe.runtime import require_x64
 from reachsafe.systems import rk4
 
@@ -363,12 +362,12 @@ class Identifier:
         ``warm`` supplies starting values for the effects it has active (and the initial states, if it has one
         per trajectory of ``data``); effects new to it start from each of their starting rows and forms (a
         profile over their nonlinear parameters) and the best fit is kept. ``initial_states_only`` keeps
-        ``warm``'s parameters; ``iterations`` caps the Levenberg-Marquardt steps (default ``lsq.MAX_ITERATIONS``;
+        ``warm``'s parameters; ``iterations`` caps the Levenberg-Marquardt steps (default ``MAX_ITERATIONS``;
         1: a screening step);
         ``screen`` gives every start that many steps and converges only the best of each combination of forms;
         ``forms`` ({name: form index}) holds new effects to one of their forms."""
         active = tuple(active)
-        iterations = lsq.MAX_ITERATIONS if iterations is None else iterations
+        iterations = MAX_ITERATIONS if iterations is None else iterations
         fitted = () if initial_states_only else active
         catalog = {e.name: e for e in self.effects}
         n, _, n_x = data.x.shape

@@ -4,6 +4,7 @@ paper's Figure 6, and a camera frame with the markings the detector took."""
 import math
 
 import numpy as np
+from matplotlib.lines import Line2D
 
 from reachsafe.sampling import draw
 
@@ -19,7 +20,7 @@ def x0_plane_figure(study, result):
     draws = draw(study.get_problem(), result.seed, np.arange(result.n_samples))
     x0 = np.asarray(draws.envs.x0)
     accepted = np.asarray(draws.accepted)
-    violating = np.isin(np.arange(len(x0)), [w.index for w in result.estimates["d_b"].witnesses])
+    violating = result.estimates["d_b"].violating
     fig, ax = plt.subplots(figsize=(6.4, 5.0), layout="constrained")
     xs, ts = sets.axes
     ax.contourf(xs, np.degrees(ts), sets.robustness.T, levels=[0.0, max(d_b, 1e-9), np.inf],
@@ -31,11 +32,17 @@ def x0_plane_figure(study, result):
               (~accepted, "0.5", "model unsafe (null controller)")]
     for mask, colour, label in groups:
         ax.scatter(x0[mask, 0], np.degrees(x0[mask, 3]), s=4, c=colour, label=f"{label} ({int(mask.sum())})")
+    handles, labels = ax.get_legend_handles_labels()
+    worst = result.falsification.best if result.falsification is not None else None
+    if worst is not None and worst.distance > 0:
+        ax.plot(worst.x0[0], np.degrees(worst.x0[3]), marker="*", ms=14, color="#e34a33", mec="k", ls="")
+        handles.append(Line2D([], [], marker="*", ms=5, color="#e34a33", mec="k", ls=""))  # legend: x3 below
+        labels.append(f"worst pair found, d_f = {worst.distance:.3f} m")
     ax.set_xlabel("x0 (m)")
     ax.set_ylabel("theta0 (degrees)")
     ax.set_title(f"E_spec(0) (black line) and E_spec(d_b = {d_b:.3f} m) (green), N = {result.n_samples}",
                  fontsize=10)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, fontsize=8, markerscale=3)
+    ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, fontsize=8, markerscale=3)
     return fig
 
 

@@ -3,7 +3,7 @@ controller that runs on M and on S, the environments, and E_spec(d) of the deter
 
 State (x, y, v, theta): lateral deviation from the lane centre (positive to the right), position along the
 road, speed and heading (positive turned to the right); controls (a, omega) with a in {-a_bar, 0, a_bar} and
-the steering angle omega in [-pi/4, pi/4] (eq. ``bicyle_model``):
+the steering angle omega in [-pi/4, pi/4] (eq. (15)):
 
     x' = v sin(theta),  y' = v cos(theta),  v' = a,  theta' = (v / l) tan(omega).
 
@@ -115,6 +115,16 @@ class HybridLQR(ControlScheme):
     def draw(self, key, env, d):
         return jnp.zeros(0)  # deterministic: nothing to draw
 
+    def search_size(self, knots: int | None = None) -> int:
+        """One controller: ``reachsafe.falsify`` searches the environments only."""
+        return 0
+
+    def params_at(self, z, knots: int | None = None):
+        return jnp.zeros(0)
+
+    def unit(self, params, knots: int | None = None):
+        return jnp.zeros(0)
+
     def mode(self, x):
         """1..4 as in the paper's figure."""
         lane = x[4] > 0.5 if x.shape[0] > 4 else jnp.asarray(True)
@@ -164,6 +174,24 @@ class LaneScenarios(EnvironmentDistribution):
         offset = jax.random.uniform(k1, (2,), minval=self.car_lo, maxval=self.car_hi)
         return Environment(x0=jnp.stack([x, 0.0, 0.0, theta]), spec=self.spec,
                            params={"x_e": x + offset[0], "y_e": offset[1]})
+
+    def search_size(self) -> int:
+        """Coordinates of ``reachsafe.falsify``'s search space: x0, theta0 and the car's offset (x, y)."""
+        return 4
+
+    def at(self, z) -> Environment:
+        """The environment at point ``z`` of the unit cube (x0 and theta0 over X0, the offset over its box)."""
+        x, theta = self.x0_lo + z[:2] * (self.x0_hi - self.x0_lo)
+        offset = self.car_lo + z[2:] * (self.car_hi - self.car_lo)
+        return Environment(x0=jnp.stack([x, 0.0, 0.0, theta]), spec=self.spec,
+                           params={"x_e": x + offset[0], "y_e": offset[1]})
+
+    def unit(self, env: Environment):
+        """The point of the unit cube of ``env`` (inverse of ``at``)."""
+        x, theta = env.x0[0], env.x0[3]
+        start = (jnp.stack([x, theta]) - self.x0_lo) / (self.x0_hi - self.x0_lo)
+        offset = (jnp.stack([env.params["x_e"] - x, env.params["y_e"]]) - self.car_lo) / (self.car_hi - self.car_lo)
+        return jnp.concatenate([start, offset])
 
 
 class TrajectorySets:

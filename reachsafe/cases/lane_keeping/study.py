@@ -60,21 +60,23 @@ def lane_keeping_study(camera: Camera = Camera(), *, physics_substeps: int = 3, 
             viability.tube(0.0)
         baseline = estimates["d_b"]
         with context.stage("spec_ground_truth"):
-            truth = context.estimate_spec("spec_ground_truth", systems["ground-truth"])
+            truth = context.estimate("spec_ground_truth", systems["ground-truth"])
         with context.stage("spec_fixed"):
-            fixed = context.estimate_spec("spec_fixed", systems["fixed"])
+            fixed = context.estimate("spec_fixed", systems["fixed"])
         with context.stage("witness_replays"):
             return _report(baseline, truth, fixed, context)
 
     def _report(baseline, truth, fixed, context):
         draws = draw(problem, context.seed, np.arange(context.n))
-        failed_truth = {w.index for w in truth.witnesses}
+        failed_truth = truth.violating
         result = {"paper": PAPER, **_counts(baseline, failed_truth), "d_b_ground_truth_perception": truth.value,
                   "ground_truth_perception": _counts(truth, failed_truth),
                   "area": _areas(sets, viability, baseline.value),
                   "fixed": {"d_b": fixed.value, **_counts(fixed, failed_truth), "area": _areas(sets, viability,
                                                                                                 fixed.value)},
                   "failure_rule": _rule(draws, baseline)}
+        if context.falsification is not None:  # E_spec(max(d_b, d_f)): the set certified against the worst pair too
+            result["area"]["E_spec_d_f"] = sets.area(max(baseline.value, context.falsification.value))
         local = systems["baseline"]
         state = local.open()
         witnesses, traces = [], []
@@ -86,7 +88,7 @@ def lane_keeping_study(camera: Camera = Camera(), *, physics_substeps: int = 3, 
                                                   trace.observations[when][3], camera, trace.states[when])
             witnesses.append({"index": w.index, "x0": w.x0[0], "theta0": w.x0[3], "x_e": w.scenario["x_e"],
                               "y_e": w.scenario["y_e"], "distance": w.distance, "violation_time": w.violation_time,
-                              "cause": "dynamics" if w.index in failed_truth else "perception", "frame": path,
+                              "cause": "dynamics" if failed_truth[w.index] else "perception", "frame": path,
                               "frame_time": when, "frame_shows": why})
             traces.append(trace)
         if witnesses:
@@ -117,14 +119,17 @@ def _policy(problem):
 
 
 def _counts(estimate, failed_truth) -> dict:
-    violating = [w.index for w in estimate.witnesses]
-    dynamics = sum(i in failed_truth for i in violating)
+    """The outcomes of an estimate's samples; a violation's cause is "dynamics" where ``failed_truth`` (the
+    ground-truth-perception run's violation mask) says the car fails with perfect perception too."""
+    violating = estimate.violating
+    n_violating = int(np.count_nonzero(violating))
+    dynamics = int(np.count_nonzero(violating & failed_truth))
     travelled = estimate.system_final[:, 1]
-    safe = np.isfinite(travelled) & ~np.isin(np.arange(estimate.n_samples), violating)
-    return {"safe": estimate.n_samples - estimate.null_controllers - len(violating), "violating": len(violating),
+    safe = np.isfinite(travelled) & ~violating
+    return {"safe": estimate.n_samples - estimate.null_controllers - n_violating, "violating": n_violating,
             "safe_but_stopped": int(np.count_nonzero(safe & (travelled < STOPPED))),
             "model_unsafe": estimate.null_controllers, "oracle_failures": estimate.oracle_failures,
-            "cause": {"perception": len(violating) - dynamics, "dynamics": dynamics}}
+            "cause": {"perception": n_violating - dynamics, "dynamics": dynamics}}
 
 
 def _areas(sets, viability, d) -> dict:
@@ -138,7 +143,7 @@ def _rule(draws, estimate) -> dict:
     accepted = np.asarray(draws.accepted)
     x0 = np.asarray(draws.envs.x0)
     params = {k: np.asarray(v) for k, v in draws.envs.params.items()}
-    violating = np.isin(np.arange(accepted.size), [w.index for w in estimate.witnesses])
+    violating = estimate.violating
     heading = np.degrees(x0[:, 3])  # the road is symmetric: |theta0| lets a shallow tree say "turned either way"
     features = {"x0 (m)": x0[:, 0], "theta0 (deg)": heading, "|theta0| (deg)": np.abs(heading),
                 "x_e - x0 (m)": params["x_e"] - x0[:, 0], "y_e - y0 (m)": params["y_e"]}
@@ -169,11 +174,10 @@ def _figure6_sample(problem, draws, estimate, simulator, state):
     scenarios with model robustness above d^b and the largest |theta0| (the ones that swing most), simulated
     until one leaves the contracted set; None if none does."""
     x0s = np.asarray(draws.envs.x0)
-    violating = {w.index for w in estimate.witnesses}
     model = np.asarray(draws.model_outputs)  # (x, y) of the model, drawn with the scenarios
     robustness = np.asarray(jax.vmap(problem.environments.spec.robustness)(draws.model_outputs))
     candidates = [i for i in np.argsort(-np.abs(x0s[:, 3]), kind="stable") if bool(np.asarray(draws.accepted)[i])
-                  and int(i) not in violating and robustness[i] >= estimate.value]
+                  and not estimate.violating[i] and robustness[i] >= estimate.value]
     best = None
     for i in candidates[:FIGURE6_TRIES]:
         scenario = {name: float(np.asarray(v)[i]) for name, v in draws.envs.params.items()}

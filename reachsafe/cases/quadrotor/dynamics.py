@@ -1,4 +1,4 @@
-"""Vertical quadrotor dynamics (paper, eq. ``quad:model``): the JAX model/system, a plain Python simulator of
+"""Vertical quadrotor dynamics (paper, eq. (14)): the JAX model/system, a plain Python simulator of
 the same physics, and the closed-form safe set used as an independent reference."""
 
 import dataclasses

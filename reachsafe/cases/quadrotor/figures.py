@@ -22,7 +22,6 @@ def quadrotor_figure(study, result):
     """Figure 2/3: zero level sets of V_H over X0 for the system and the tightened models, the walls, and the
     initial states of the SPEC witnesses (system violations); beside it the model and system altitude of the
     largest witness, and, with a falsification, of the worst pair it found (its x0 a star)."""
-    from .study import X0_HI, X0_LO
     sets, truth = study.model_sets, study.system_sets
     z, v = sets.grid_spec.axes()
     witnesses = result.estimates["d_b"].witnesses
@@ -34,7 +33,7 @@ def quadrotor_figure(study, result):
     ax.axvspan(SAFE_Z[1], z[-1], color="0.85")
     for wall in SAFE_Z:
         ax.axvline(wall, color="k", lw=1.2)
-    (zl, vl), (zh, vh) = X0_LO, X0_HI
+    (zl, vl), (zh, vh) = sets.region_box
     ax.plot([zl, zh, zh, zl, zl], [vl, vl, vh, vh, vl], color="0.4", ls="--", lw=0.8)
     handles = []
     for key, label, colour, style in SETS:

@@ -22,6 +22,7 @@ from reachsafe.spec import Box, Complement, Spec
 from reachsafe.study import Study
 
 from .dynamics import SAFE_Z, VerticalQuadrotor, closed_form_safe_mask
+from .figures import quadrotor_figure
 
 X0_LO, X0_HI = (0.5, -3.0), (2.5, 4.0)
 HORIZON = 100
@@ -70,7 +71,6 @@ def quadrotor_study(case: str, grid_spec: GridSpec = DEFAULT_GRID, *, system=Non
         closed_form = closed_form_safe_mask(grid_spec, K_SYSTEM) & model_sets.region
         return {"area_E_S_closed_form": area_fraction(closed_form, model_sets.region)}
 
-    from .figures import quadrotor_figure
     return Study(
         name=f"quadrotor-{case}", problem=lambda: quadrotor_problem(model, model_sets, feedback),
         system=true_system if system is None else system, model_sets=model_sets, system_sets=system_sets,

@@ -47,10 +47,16 @@ def _summary(result) -> str:
 
     def row(name, s):
         c, c0 = s["empirical_check"], s["empirical_check_E_spec_0"]
-        return (f"  {name}: d_a {s['d_a']:.3f}, d_a2 {s['d_a2']:.3f}, d_b {s['d_b']:.3f}; area E_spec(0) "
+        text = (f"  {name}: d_a {s['d_a']:.3f}, d_a2 {s['d_a2']:.3f}, d_b {s['d_b']:.3f}; area E_spec(0) "
                 f"{s['area']['E_spec_0']:.3f}, E_spec(d_b) {s['area']['E_spec_d_b']:.3f}; RotorPy failures in "
                 f"E_spec(0) {c0['violations']} of {c0['executed']}, in E_spec(d_b) {c['violations']} of "
                 f"{c['executed']}")
+        if "d_f" in s:
+            f, r = s["empirical_check_E_spec_d_f"], s["falsifier_in_E_spec_d_f"]
+            text += (f"\n            d_f {s['d_f']:.3f}: area E_spec(max(d_b, d_f)) {s['area']['E_spec_d_f']:.3f}, "
+                     f"RotorPy failures in it {f['violations']} of {f['executed']}, falsifier restarted inside "
+                     f"it: {r['violations']} violations in {r['executions']} executions")
+        return text
     return (f"RotorPy {result.settings['params']} (N = {result.n_samples}): identified {named or 'nothing'}\n"
             f"{row('base    ', b)}\n{row('extended', x)}\n"
             f"  gain: d_b {100 * g['d_b']:+.0f} %, area of E_spec(d_b) {100 * g['area_E_spec_d_b']:+.0f} %; "

@@ -11,9 +11,10 @@ COLOURS = ("tab:orange", "tab:blue")
 LABELS = ("base model", "extended model")
 
 
-def loop_figure(sides, grid, params):
+def loop_figure(sides, grid, params, worst=(None, None)):
     """``sides``: for the base and the extended model, (E_spec(0) mask, E_spec(d_b) mask, d_b, check from
-    E_spec(0), check from E_spec(d_b)) over the (z, v_z) grid."""
+    E_spec(0), check from E_spec(d_b)) over the (z, v_z) grid; ``worst``: for each, the falsification's worst
+    pair (a ``FalsificationWitness`` with a violation) or None, its x0 drawn as a star."""
     z, v = grid.axes()
     fig, axes = figure_grid(2, width=6.0)
     titles = ("from $E_{spec}(0)$ under $U_\\phi(e)$", "from $E_{spec}(d^b)$ under $U_\\phi(e; d^b)$")
@@ -37,6 +38,11 @@ def loop_figure(sides, grid, params):
             handles[k].append(Line2D([], [], color=colour, lw=1.8, marker="x", ms=5,
                                      label=f"{name}: {what}; RotorPy failures {check['violations']} of "
                                            f"{check['executed']}"))
+    for pair, colour, name in zip(worst, COLOURS, LABELS):
+        if pair is not None and pair.distance > 0:
+            axes[1].plot(*pair.x0[:2], marker="*", ms=14, color=colour, mec="k", zorder=6)
+            handles[1].append(Line2D([], [], color=colour, ls="", marker="*", ms=10, mec="k",
+                                     label=f"{name}: worst pair found, $d^f$ = {pair.distance:.3f} m"))
     for ax, h in zip(axes, handles):
         ax.legend(handles=h, loc="lower left", fontsize=7.5, framealpha=0.9)
     fig.tight_layout()

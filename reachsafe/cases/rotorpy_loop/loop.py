@@ -23,7 +23,9 @@ from flax import struct
 
 from reachsafe.grids import GridSpec
 from reachsafe.levelset import ACCURACY
-from reachsafe.metric import estimate_spec, estimate_ssm, violations
+from reachsafe.distances import SpecDistance, SsmDistance
+from reachsafe.falsify import boundary_points, search_size, starts_for
+from reachsafe.metric import violations
 from reachsafe.oracles import as_oracle
 from reachsafe.resolve import Resolver, solve_concurrently
 from reachsafe.sampling import EnvironmentDistribution, Environment, Problem, UniformInitialStates
@@ -90,6 +92,26 @@ def empirical_check(side: Side, system, d: float, n: int, seed: int, context, na
     return {"states": int(len(states)), **check, "violating_x0": [x0[:2] for x0 in check["violating_x0"]]}
 
 
+def certified_check(side: Side, system, found, n: int, context, name: str) -> dict:
+    """E_spec(max(d^b, d^f)) of ``side`` (``found``: its d^b and its ``Falsification``) and two checks of it on
+    the system: the falsifier restarted inside it (environments and controllers of U_phi(e; d) only, from the
+    nodes on its boundary with the worst pair's controller), and ``n`` states drawn from its grid nodes."""
+    d_b, falsification = found
+    d = max(d_b, falsification.value)
+    solve_concurrently([(side.sets, d)])
+    starts = None
+    if falsification.best is not None:
+        n_env = search_size(side.problem)[0]
+        starts = boundary_points(side.problem, side.sets, d, 5, np.array(falsification.best.point)[n_env:])
+    restart = context.falsify(f"falsification_restart_{name}", system, side.problem, d=d, starts=starts,
+                              seed=context.seed + 2)
+    check = empirical_check(side, system, d, n, context.seed + 1, context, f"empirical_{name}_d_f")
+    return {"d_f": falsification.value, "E_spec_d_f_at": d, "area": side.sets.area(d),
+            "falsifier_in_E_spec_d_f": {"executions": restart.executions, "violations": restart.violations,
+                                        "oracle_failures": restart.oracle_failures, "d_f": restart.value},
+            "empirical_failures_in_E_spec_d_f": check["violations"], "empirical_check_E_spec_d_f": check}
+
+
 def extended_side(details, constants: VehicleConstants, grid2: GridSpec, accuracy: str) -> Side:
     """The extended model from the identified fit, its level sets (on ``grid2``, and with a lag a thrust axis
     with hover as a node) and sampling problem."""
@@ -128,15 +150,11 @@ def loop_extras(params: str, flights: int, flight_seconds: float, empirical: int
             report, details = identify_log(log, VerticalFlight(k=constants.k, g=-GRAVITY), seed=context.seed)
         with context.stage("extended_level_sets"):
             extended = extended_side(details, constants, grid, accuracy)
-        oracle = as_oracle(system, **context.oracle_options)
         ext = {}
-        for metric, estimator in (("d_a", lambda **kw: estimate_ssm(extended.problem, oracle, **kw)),
-                                  ("d_a2", lambda **kw: estimate_ssm(extended.problem, oracle, feasible_only=True,
-                                                                     **kw)),
-                                  ("d_b", lambda **kw: estimate_spec(extended.problem, oracle, **kw))):
+        for metric, distance in (("d_a", SsmDistance()), ("d_a2", SsmDistance(feasible_only=True)),
+                                 ("d_b", SpecDistance())):
             with context.stage(f"extended_{metric}"):
-                ext[metric] = estimator(n=context.n, seed=context.seed,
-                                        checkpoint=context.checkpoint(f"extended_{metric}", context.seed, oracle))
+                ext[metric] = context.estimate(f"extended_{metric}", system, extended.problem, distance)
         ext_d_b = ext["d_b"].value
         with context.stage("extended_resolve"):
             solve_concurrently([(extended.sets, ext_d_b)])
@@ -145,6 +163,16 @@ def loop_extras(params: str, flights: int, flight_seconds: float, empirical: int
                                         "empirical_extended")
             ext_check_0 = empirical_check(extended, system, 0.0, empirical, context.seed + 1, context,
                                           "empirical_extended_0")
+
+        falsified = {}
+        if context.falsification is not None:
+            with context.stage("falsification_extended"):
+                ext_f = context.falsify("falsification_extended", system, extended.problem,
+                                        starts=starts_for(extended.problem, ext["d_b"], extended.sets))
+            for name, one, d, found in (("base", base, d_b, context.falsification), ("extended", extended, ext_d_b,
+                                                                                      ext_f)):
+                with context.stage(f"falsification_check_{name}"):
+                    falsified[name] = certified_check(one, system, (d, found), empirical, context, name)
 
         def side(values, areas, check, check_0, estimates_):
             return {**values, "area": areas, "empirical_failures_in_E_spec_d_b": check["violations"],
@@ -157,6 +185,13 @@ def loop_extras(params: str, flights: int, flight_seconds: float, empirical: int
         ext_out = side({m: ext[m].value for m in ("d_a", "d_a2", "d_b")}, extended.areas(ext_d_b), ext_check,
                        ext_check_0, ext)
         ext_out["grid"] = " x ".join(str(s) for s in extended.sets.grid_spec.shape)
+        for out, name in ((base_out, "base"), (ext_out, "extended")):
+            if name in falsified:
+                found = falsified[name]
+                out["area"]["E_spec_d_f"] = found.pop("area")
+                out.update(found)
+        if falsified:
+            ext_out["falsification"] = ext_f.summary()
 
         def relative(before, after):
             return (after - before) / before if before else (0.0 if after == before else float("inf"))
@@ -167,7 +202,8 @@ def loop_extras(params: str, flights: int, flight_seconds: float, empirical: int
                 "empirical_failures_in_E_spec_0": relative(base_check_0["violations"], ext_check_0["violations"])}
         context.files["rotorpy-loop.png"] = loop_figure(
             [(base.plane_mask(0.0), base.plane_mask(d_b), d_b, base_check_0, base_check),
-             (extended.plane_mask(0.0), extended.plane_mask(ext_d_b), ext_d_b, ext_check_0, ext_check)], grid, params)
+             (extended.plane_mask(0.0), extended.plane_mask(ext_d_b), ext_d_b, ext_check_0, ext_check)], grid, params,
+            (context.falsification.best, ext_f.best) if falsified else (None, None))
         return {"vehicle": {"params": params, **dataclasses.asdict(constants)}, "base": base_out,
                 "extended": ext_out, "effects": report["effects"], "gain": gain,
                 "identification": {k: report[k] for k in ("rejected", "shape_only", "unexplained", "whiteness",

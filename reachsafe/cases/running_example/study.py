@@ -23,7 +23,7 @@ import numpy as np
 from flax import struct
 
 from reachsafe.controllers import ControlScheme
-from reachsafe.metric import estimate_spec, estimate_ssm
+from reachsafe.distances import SsmDistance
 from reachsafe.sampling import Environment, EnvironmentDistribution, Problem
 from reachsafe.spec import Ball, Spec
 from reachsafe.study import Study
@@ -141,8 +141,11 @@ class TargetSets:
     def safe_set(self, d: float = 0.0) -> np.ndarray:
         return np.any(self.errors < self.gamma - d, axis=1)
 
+    def area(self, d: float = 0.0) -> float:
+        return float(np.mean(self.safe_set(d)))
+
     def area_curve(self, ds) -> np.ndarray:
-        return np.array([float(np.mean(self.safe_set(d))) for d in np.asarray(ds)])
+        return np.array([self.area(d) for d in np.asarray(ds)])
 
 
 def running_example_study(*, B_system=B_SYSTEM, n_targets: int = 801, n_q: int = 400) -> Study:
@@ -155,14 +158,14 @@ def running_example_study(*, B_system=B_SYSTEM, n_targets: int = 801, n_q: int =
     err_m, err_s = terminal_errors(problem, system, targets, qs)
 
     def extras(study, estimates, context):
-        n, seed = context.n, context.seed
         feedback = running_example_problem(feedback=True)
         d_a, d_b = estimates["d_a"], estimates["d_b"]
         return {"max_rejections": d_b.max_tries - 1, "rejections": d_b.rejections,
                 "null_controllers": d_b.null_controllers, "system_violations": d_b.system_violations,
                 "reach_radius_for_model": {"d_a": GAMMA - d_a.value, "d_b": GAMMA - d_b.value},
-                "closed_loop_on_system": {"d_a": estimate_ssm(feedback, system, n=n, seed=seed).value,
-                                          "d_b": estimate_spec(feedback, system, n=n, seed=seed).value}}
+                "closed_loop_on_system": {
+                    "d_a": context.estimate("closed_loop_d_a", system, feedback, SsmDistance()).value,
+                    "d_b": context.estimate("closed_loop_d_b", system, feedback).value}}
 
     from reachsafe.plotting import area_curve_figure
     return Study(name="running-example", problem=problem, system=system, metrics=("d_a", "d_b"),

@@ -1,0 +1,284 @@
+"""One page per run: ``report.html``, written next to ``results.json`` (a study) or ``report.json`` (``identify``).
+
+The page is a single self-contained file: images are embedded (data URIs), styles are inline, there is no
+script and nothing is fetched, so it opens offline on any laptop and can be mailed as it is. It is built from
+the run's folder alone (``reachsafe report DIR`` rebuilds it), never from state in memory:
+
+- a study: the headline numbers (distances, areas, leaks, counts, the guarantee), warnings, the figures, the
+  failure rule, a witness gallery (one card per witness of ``results.json``, largest distance first, each
+  linkable as ``report.html#witness-<index>``, with the model's and the system's outputs from
+  ``witnesses.npz`` and, for lane keeping, the camera frame), then the case's own numbers, settings and
+  timings;
+- an identification: the summary sentence, the named effects with their 95 % intervals, the candidates not
+  named and why, the held-out comparison and the gain, the figure.
+"""
+
+import base64
+import html
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from reachsafe.errors import ReachsafeError
+
+TRAJECTORIES = "witnesses.npz"
+"""Per-witness model and system outputs a study writes for its report: ``index`` (k,), ``model`` and
+``system`` (k, H+1, n_y)."""
+
+HEADLINE = ("d_a", "d_a2", "d_b", "d_b_informative", "d_f")
+"""Distances shown first, in this order, where the run has them."""
+
+SHOWN_ELSEWHERE = {"study", "settings", "eps", "beta", "n_samples", "seed", *HEADLINE, "area", "leak", "contained",
+                   "guarantee", "area_curve", "counts", "witnesses", "falsification", "warnings", "timings",
+                   "failure_rule", "shift_check"}
+
+STYLE = """
+body{font:14px/1.45 system-ui,sans-serif;margin:0 auto;max-width:1180px;padding:16px 24px;color:#222}
+h1{font-size:22px;margin:8px 0}h2{font-size:17px;margin:22px 0 8px;border-bottom:1px solid #ddd}
+table{border-collapse:collapse;margin:6px 0}td,th{padding:2px 10px;border-bottom:1px solid #eee;text-align:left;
+vertical-align:top}th{background:#f6f6f6}td.n{text-align:right;font-variant-numeric:tabular-nums}
+.warn{background:#fff4e5;border-left:4px solid #f0a020;padding:6px 10px;margin:6px 0}
+.figs img{max-width:100%;margin:6px 0;border:1px solid #eee}
+.gallery{display:grid;grid-template-columns:repeat(auto-fill,minmax(340px,1fr));gap:12px}
+.card{border:1px solid #ddd;border-radius:6px;padding:8px 10px}.card:target{border-color:#d33;box-shadow:0 0 6px #d33}
+.card h3{font-size:15px;margin:2px 0 6px}.card img{max-width:100%}.muted{color:#777}
+"""
+
+
+def write_report(folder) -> Path:
+    """Write ``folder/report.html`` from the run's files (``results.json`` or ``report.json`` and the images);
+    returns its path."""
+    folder = Path(folder)
+    if (folder / "results.json").is_file():
+        page = study_page(_read_json(folder / "results.json"), folder)
+    elif (folder / "report.json").is_file():
+        page = identification_page(_read_json(folder / "report.json"), folder)
+    else:
+        raise ReachsafeError(f"{str(folder)!r} holds neither results.json (a study) nor report.json (identify): "
+                             "nothing to report")
+    path = folder / "report.html"
+    try:
+        path.write_text(page, encoding="utf-8")
+    except OSError as err:
+        raise ReachsafeError(f"cannot write {str(path)!r}: {err.strerror}") from None
+    return path
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ReachsafeError(f"cannot read {str(path)!r}: {err}") from None
+
+
+def study_page(r: dict, folder: Path) -> str:
+    """The report of a study's ``results.json`` ``r`` (images and ``witnesses.npz`` from ``folder``)."""
+    name = r.get("study", "study")
+    lead = (f"N = {r.get('n_samples')} scenarios, eps = {_number(r.get('eps'))}, beta = {_number(r.get('beta'))}, "
+            f"seed {r.get('seed')}: with confidence 1 - beta at most a fraction eps of (environment, controller) "
+            "pairs drawn as Algorithm 1 draws them has a distance above d_b (Proposition 3).")
+    parts = [f"<h1>reachsafe: {_e(name)}</h1>", f"<p>{_e(lead)}</p>", "<h2>Headline</h2>", _headline(r)]
+    parts += [f'<div class="warn">{_e(w)}</div>' for w in r.get("warnings", [])]
+    parts += ["<h2>Figures</h2>", _figures(folder)]
+    witnesses = r.get("witnesses") or []
+    total = ((r.get("counts") or {}).get("spec") or {}).get("n_witnesses", len(witnesses))
+    parts.append(f"<h2>Witnesses ({len(witnesses)}{f' of {total}' if total > len(witnesses) else ''})</h2>")
+    rule = r.get("failure_rule")
+    if isinstance(rule, dict) and rule.get("sentence"):
+        parts.append(f"<p><b>Failure rule.</b> {_e(rule['sentence'])}</p>")
+    parts.append("<p class='muted'>Samples whose system run violated phi(e), largest distance first: the "
+                 "distance is the model trajectory's robustness (eq. (10)). Model (blue) and system (red) "
+                 "outputs against the step.</p>" if witnesses else "<p>No witness: no sampled system run "
+                 "violated the spec.</p>")
+    parts.append(_gallery(witnesses, _trajectories(folder), folder))
+    others = {k: v for k, v in r.items() if k not in SHOWN_ELSEWHERE and k not in (r.get("settings") or {})}
+    if others:
+        parts += ["<h2>The case's own numbers</h2>", _table(others)]
+    if r.get("falsification"):
+        parts += ["<h2>Falsification</h2>", _table({k: v for k, v in r["falsification"].items() if k != "trace"})]
+    if r.get("settings"):
+        parts += ["<h2>Settings</h2>", _table(r["settings"])]
+    if r.get("timings"):
+        parts += ["<h2>Timings (s)</h2>", _table(r["timings"])]
+    return _page(name, parts)
+
+
+def identification_page(report: dict, folder: Path) -> str:
+    """The report of ``identify``'s ``report.json`` (the figure from ``folder``)."""
+    from reachsafe.identification import summary
+    parts = [f"<h1>reachsafe identify: {_e(report.get('model', 'model'))}</h1>", f"<p>{_e(summary(report))}</p>",
+             "<h2>Named effects</h2>"]
+    rows = []
+    for e in report.get("effects", []):
+        for p, v in e["coefficients"].items():
+            lo, hi = e["ci95"][p]
+            rows.append([e["name"], e.get("form", ""), p, _number(v), f"[{_number(lo)}, {_number(hi)}]",
+                         e["units"].get(p, "")])
+    parts.append(_rows(["effect", "form", "coefficient", "value", "95 % interval", "units"], rows)
+                 if rows else "<p>None: the base model explains the data.</p>")
+    not_named = [[kind, r.get("name", ", ".join(r.get("effects", []))), r.get("reason") or r.get("status")
+                  or ", ".join(r.get("shapes", []))]
+                 for kind in ("rejected", "shape_only", "unresolved", "confounded", "not_converged")
+                 for r in report.get(kind, [])]
+    not_named += [["diverged", name, "its simulation diverged from every start"] for name in report.get("diverged",
+                                                                                                       [])]
+    if not_named:
+        parts += ["<h2>Not named, and why</h2>", _rows(["kind", "candidate", "reason"], not_named)]
+    held_out = [[metric, _number(report["baseline"].get(metric)), _number(report["extended"].get(metric)),
+                 _percent(report["gain"].get(metric))]
+                for metric in ("multi_step_sup_error", "multi_step_rmse", "ssm_distance")]
+    held_out += [[f"one_step_rmse {s}", _number(report["baseline"]["one_step_rmse"][s]),
+                  _number(report["extended"]["one_step_rmse"][s]), _percent(report["gain"]["one_step_rmse"][s])]
+                 for s in report["baseline"]["one_step_rmse"]]
+    parts += ["<h2>Held-out flights: base model against the extended one</h2>",
+              _rows(["error", "base", "extended", "reduction"], held_out), "<h2>Figures</h2>", _figures(folder)]
+    rest = {k: report[k] for k in ("flights", "windows", "reading", "noise_std", "whiteness", "safe_set_area",
+                                   "notes", "seconds") if k in report}
+    parts += ["<h2>Data and checks</h2>", _table(rest)]
+    return _page(f"identify {report.get('model', '')}", parts)
+
+
+def html_table(caption: str, values: dict) -> str:
+    """A compact captioned table (the rich display of results in Jupyter)."""
+    return f"<table><caption style='text-align:left'><b>{_e(caption)}</b></caption>" + _table(values)[7:]
+
+
+def _headline(r: dict) -> str:
+    rows = [[f"{m}", _number(r[m])] for m in HEADLINE if m in r]
+    for kind in ("area", "leak"):
+        rows += [[f"{kind} {k}", _number(v)] for k, v in (r.get(kind) or {}).items()]
+    for metric, c in (r.get("counts") or {}).items():
+        rows.append([f"{metric}: violations / null controllers / failures",
+                     f"{c.get('system_violations')} / {c.get('null_controllers')} / {c.get('oracle_failures')}"])
+    if r.get("guarantee"):
+        g = r["guarantee"]
+        rows.append(["fresh samples above d_b (Proposition 3)", f"{_number(g['exceed_fraction'])} "
+                     f"of {g['fresh_samples']} (eps {_number(g['eps'])})"])
+    return _rows(["", "value"], rows)
+
+
+def _figures(folder: Path) -> str:
+    images = sorted(folder.glob("*.png"), key=lambda p: (p.name != "figure.png", p.name))
+    return "<div class='figs'>" + "".join(f"<figure><img alt='{_e(p.name)}' src='{_data_uri(p)}'>"
+                                          f"<figcaption class='muted'>{_e(p.name)}</figcaption></figure>"
+                                          for p in images) + "</div>"
+
+
+def _trajectories(folder: Path) -> dict:
+    path = folder / TRAJECTORIES
+    if not path.is_file():
+        return {}
+    with np.load(path) as data:
+        return {int(i): (m, s) for i, m, s in zip(data["index"], data["model"], data["system"])}
+
+
+def _gallery(witnesses: list, trajectories: dict, folder: Path) -> str:
+    cards = []
+    for w in sorted(witnesses, key=lambda w: -_float(w.get("distance"))):
+        index = w.get("index")
+        shown = {k: v for k, v in w.items() if k not in ("index", "frame") and v not in (None, {}, [])}
+        card = [f"<section class='card' id='witness-{index}'><h3><a href='#witness-{index}'>Witness {index}</a>"
+                f" &middot; d = {_number(w.get('distance'))}</h3>", _table(shown)]
+        if index in trajectories:
+            card.append(_svg(*trajectories[index]))
+        frame = w.get("frame")
+        if frame and (folder / frame).is_file():
+            card.append(f"<img alt='camera frame of witness {index}' src='{_data_uri(folder / frame)}'>")
+        cards.append("".join(card) + "</section>")
+    return "<div class='gallery'>" + "".join(cards) + "</div>"
+
+
+def _svg(model: np.ndarray, system: np.ndarray, width: int = 320, height: int = 120) -> str:
+    """The model's (blue) and the system's (red) outputs against the step, one panel per output."""
+    panels = []
+    for k in range(model.shape[-1]):
+        ys = np.concatenate([model[:, k], system[:, k]])
+        ys = ys[np.isfinite(ys)]
+        lo, hi = (float(ys.min()), float(ys.max())) if ys.size else (0.0, 1.0)
+        hi = hi if hi > lo else lo + 1.0
+        steps = max(model.shape[0] - 1, 1)
+
+        def line(values, colour):
+            x = 4 + (width - 8) * np.arange(len(values)) / steps
+            y = height - 14 - (height - 22) * (np.asarray(values) - lo) / (hi - lo)
+            points = " ".join(f"{a:.1f},{b:.1f}" for a, b in zip(x, y) if math.isfinite(b))
+            return f"<polyline fill='none' stroke='{colour}' stroke-width='1.6' points='{points}'/>"
+
+        panels.append(f"<svg width='{width}' height='{height}' role='img' aria-label='output {k}'>"
+                      f"<rect width='{width}' height='{height}' fill='#fafafa'/>{line(model[:, k], '#2b6cb0')}"
+                      f"{line(system[:, k], '#c53030')}<text x='4' y='{height - 2}' font-size='10' fill='#555'>"
+                      f"output {k}: {lo:.3g} to {hi:.3g} over {steps} steps</text></svg>")
+    return "".join(panels)
+
+
+def _table(values: dict) -> str:
+    return _rows(["", ""], [[k, _cell(v)] for k, v in values.items()], show_header=False)
+
+
+def _cell(v):
+    if isinstance(v, dict):
+        return _Html(_table(v)) if len(v) <= 24 else f"{len(v)} entries"
+    if isinstance(v, list):
+        if len(v) > 12:
+            return f"{len(v)} values"
+        if v and all(isinstance(x, dict) for x in v):
+            return _Html("".join(_table(x) for x in v))
+        return ", ".join(str(_cell(x)) if not isinstance(x, (dict, list)) else json.dumps(x) for x in v)
+    return _number(v)
+
+
+class _Html(str):
+    """Already-escaped markup."""
+
+
+def _rows(header, rows, show_header: bool = True) -> str:
+    head = "<tr>" + "".join(f"<th>{_e(h)}</th>" for h in header) + "</tr>" if show_header else ""
+    body = "".join("<tr>" + "".join(f"<td class='n'>{_e(c)}</td>" if _numeric(c) else
+                                     f"<td>{c if isinstance(c, _Html) else _e(c)}</td>" for c in row) + "</tr>"
+                   for row in rows)
+    return f"<table>{head}{body}</table>"
+
+
+def _numeric(c) -> bool:
+    try:
+        float(str(c).replace(" ", ""))
+        return True
+    except ValueError:
+        return False
+
+
+def _number(v) -> str:
+    if isinstance(v, bool) or v is None:
+        return str(v)
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return f"{float(v):.4g}"
+    return str(v)
+
+
+def _percent(v) -> str:
+    return f"{100 * float(v):+.1f} %" if isinstance(v, (int, float)) else str(v)
+
+
+def _float(v) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return -math.inf
+
+
+def _data_uri(path: Path) -> str:
+    return "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode("ascii")
+
+
+def _e(text) -> str:
+    return html.escape(str(text), quote=True)
+
+
+def _page(title: str, parts: list) -> str:
+    return (f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{_e(title)}</title>"
+            "<meta name='viewport' content='width=device-width, initial-scale=1'>"
+            f"<style>{STYLE}</style></head><body>" + "\n".join(parts) + "</body></html>\n")
