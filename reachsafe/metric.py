@@ -131,8 +131,8 @@ class Estimate:
                 f"witnesses={len(self.witnesses)})")
 
     def _repr_html_(self) -> str:
-        from reachsafe.report import html_table
-        return html_table(f"{self.metric} = {self.value:.6g}", {
+        from reachsafe.html import captioned_table
+        return captioned_table(f"{self.metric} = {self.value:.6g}", {
             "N, eps, beta": f"{self.n_samples}, {self.eps:.3g}, {self.beta:.3g}", "seed": self.seed,
             "system violations": self.system_violations, "null controllers": self.null_controllers,
             "oracle failures": self.oracle_failures, "rejections (max tries)": f"{self.rejections} ({self.max_tries})",

@@ -14,7 +14,6 @@ the run's folder alone (``reachsafe report DIR`` rebuilds it), never from state 
 """
 
 import base64
-import html
 import json
 import math
 from pathlib import Path
@@ -22,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from reachsafe.errors import ReachsafeError
+from reachsafe.html import escape, number, table, table_of
 
 TRAJECTORIES = "witnesses.npz"
 """Per-witness model and system outputs a study writes for its report: ``index`` (k,), ``model`` and
@@ -76,18 +76,18 @@ def _read_json(path: Path) -> dict:
 def study_page(r: dict, folder: Path) -> str:
     """The report of a study's ``results.json`` ``r`` (images and ``witnesses.npz`` from ``folder``)."""
     name = r.get("study", "study")
-    lead = (f"N = {r.get('n_samples')} scenarios, eps = {_number(r.get('eps'))}, beta = {_number(r.get('beta'))}, "
+    lead = (f"N = {r.get('n_samples')} scenarios, eps = {number(r.get('eps'))}, beta = {number(r.get('beta'))}, "
             f"seed {r.get('seed')}: with confidence 1 - beta at most a fraction eps of (environment, controller) "
             "pairs drawn as Algorithm 1 draws them has a distance above d_b (Proposition 3).")
-    parts = [f"<h1>reachsafe: {_e(name)}</h1>", f"<p>{_e(lead)}</p>", "<h2>Headline</h2>", _headline(r)]
-    parts += [f'<div class="warn">{_e(w)}</div>' for w in r.get("warnings", [])]
+    parts = [f"<h1>reachsafe: {escape(name)}</h1>", f"<p>{escape(lead)}</p>", "<h2>Headline</h2>", _headline(r)]
+    parts += [f'<div class="warn">{escape(w)}</div>' for w in r.get("warnings", [])]
     parts += ["<h2>Figures</h2>", _figures(folder)]
     witnesses = r.get("witnesses") or []
     total = ((r.get("counts") or {}).get("spec") or {}).get("n_witnesses", len(witnesses))
     parts.append(f"<h2>Witnesses ({len(witnesses)}{f' of {total}' if total > len(witnesses) else ''})</h2>")
     rule = r.get("failure_rule")
     if isinstance(rule, dict) and rule.get("sentence"):
-        parts.append(f"<p><b>Failure rule.</b> {_e(rule['sentence'])}</p>")
+        parts.append(f"<p><b>Failure rule.</b> {escape(rule['sentence'])}</p>")
     parts.append("<p class='muted'>Samples whose system run violated phi(e), largest distance first: the "
                  "distance is the model trajectory's robustness (eq. (10)). Model (blue) and system (red) "
                  "outputs against the step.</p>" if witnesses else "<p>No witness: no sampled system run "
@@ -95,28 +95,28 @@ def study_page(r: dict, folder: Path) -> str:
     parts.append(_gallery(witnesses, _trajectories(folder), folder))
     others = {k: v for k, v in r.items() if k not in SHOWN_ELSEWHERE and k not in (r.get("settings") or {})}
     if others:
-        parts += ["<h2>The case's own numbers</h2>", _table(others)]
+        parts += ["<h2>The case's own numbers</h2>", table(others)]
     if r.get("falsification"):
-        parts += ["<h2>Falsification</h2>", _table({k: v for k, v in r["falsification"].items() if k != "trace"})]
+        parts += ["<h2>Falsification</h2>", table({k: v for k, v in r["falsification"].items() if k != "trace"})]
     if r.get("settings"):
-        parts += ["<h2>Settings</h2>", _table(r["settings"])]
+        parts += ["<h2>Settings</h2>", table(r["settings"])]
     if r.get("timings"):
-        parts += ["<h2>Timings (s)</h2>", _table(r["timings"])]
+        parts += ["<h2>Timings (s)</h2>", table(r["timings"])]
     return _page(name, parts)
 
 
 def identification_page(report: dict, folder: Path) -> str:
     """The report of ``identify``'s ``report.json`` (the figure from ``folder``)."""
     from reachsafe.identification import summary
-    parts = [f"<h1>reachsafe identify: {_e(report.get('model', 'model'))}</h1>", f"<p>{_e(summary(report))}</p>",
-             "<h2>Named effects</h2>"]
+    parts = [f"<h1>reachsafe identify: {escape(report.get('model', 'model'))}</h1>",
+             f"<p>{escape(summary(report))}</p>", "<h2>Named effects</h2>"]
     rows = []
     for e in report.get("effects", []):
         for p, v in e["coefficients"].items():
             lo, hi = e["ci95"][p]
-            rows.append([e["name"], e.get("form", ""), p, _number(v), f"[{_number(lo)}, {_number(hi)}]",
+            rows.append([e["name"], e.get("form", ""), p, number(v), f"[{number(lo)}, {number(hi)}]",
                          e["units"].get(p, "")])
-    parts.append(_rows(["effect", "form", "coefficient", "value", "95 % interval", "units"], rows)
+    parts.append(table_of(["effect", "form", "coefficient", "value", "95 % interval", "units"], rows)
                  if rows else "<p>None: the base model explains the data.</p>")
     not_named = [[kind, r.get("name", ", ".join(r.get("effects", []))), r.get("reason") or r.get("status")
                   or ", ".join(r.get("shapes", []))]
@@ -125,44 +125,39 @@ def identification_page(report: dict, folder: Path) -> str:
     not_named += [["diverged", name, "its simulation diverged from every start"] for name in report.get("diverged",
                                                                                                        [])]
     if not_named:
-        parts += ["<h2>Not named, and why</h2>", _rows(["kind", "candidate", "reason"], not_named)]
-    held_out = [[metric, _number(report["baseline"].get(metric)), _number(report["extended"].get(metric)),
+        parts += ["<h2>Not named, and why</h2>", table_of(["kind", "candidate", "reason"], not_named)]
+    held_out = [[metric, number(report["baseline"].get(metric)), number(report["extended"].get(metric)),
                  _percent(report["gain"].get(metric))]
                 for metric in ("multi_step_sup_error", "multi_step_rmse", "ssm_distance")]
-    held_out += [[f"one_step_rmse {s}", _number(report["baseline"]["one_step_rmse"][s]),
-                  _number(report["extended"]["one_step_rmse"][s]), _percent(report["gain"]["one_step_rmse"][s])]
+    held_out += [[f"one_step_rmse {s}", number(report["baseline"]["one_step_rmse"][s]),
+                  number(report["extended"]["one_step_rmse"][s]), _percent(report["gain"]["one_step_rmse"][s])]
                  for s in report["baseline"]["one_step_rmse"]]
     parts += ["<h2>Held-out flights: base model against the extended one</h2>",
-              _rows(["error", "base", "extended", "reduction"], held_out), "<h2>Figures</h2>", _figures(folder)]
+              table_of(["error", "base", "extended", "reduction"], held_out), "<h2>Figures</h2>", _figures(folder)]
     rest = {k: report[k] for k in ("flights", "windows", "reading", "noise_std", "whiteness", "safe_set_area",
                                    "notes", "seconds") if k in report}
-    parts += ["<h2>Data and checks</h2>", _table(rest)]
+    parts += ["<h2>Data and checks</h2>", table(rest)]
     return _page(f"identify {report.get('model', '')}", parts)
 
 
-def html_table(caption: str, values: dict) -> str:
-    """A compact captioned table (the rich display of results in Jupyter)."""
-    return f"<table><caption style='text-align:left'><b>{_e(caption)}</b></caption>" + _table(values)[7:]
-
-
 def _headline(r: dict) -> str:
-    rows = [[f"{m}", _number(r[m])] for m in HEADLINE if m in r]
+    rows = [[f"{m}", number(r[m])] for m in HEADLINE if m in r]
     for kind in ("area", "leak"):
-        rows += [[f"{kind} {k}", _number(v)] for k, v in (r.get(kind) or {}).items()]
+        rows += [[f"{kind} {k}", number(v)] for k, v in (r.get(kind) or {}).items()]
     for metric, c in (r.get("counts") or {}).items():
         rows.append([f"{metric}: violations / null controllers / failures",
                      f"{c.get('system_violations')} / {c.get('null_controllers')} / {c.get('oracle_failures')}"])
     if r.get("guarantee"):
         g = r["guarantee"]
-        rows.append(["fresh samples above d_b (Proposition 3)", f"{_number(g['exceed_fraction'])} "
-                     f"of {g['fresh_samples']} (eps {_number(g['eps'])})"])
-    return _rows(["", "value"], rows)
+        rows.append(["fresh samples above d_b (Proposition 3)", f"{number(g['exceed_fraction'])} "
+                     f"of {g['fresh_samples']} (eps {number(g['eps'])})"])
+    return table_of(["", "value"], rows)
 
 
 def _figures(folder: Path) -> str:
     images = sorted(folder.glob("*.png"), key=lambda p: (p.name != "figure.png", p.name))
-    return "<div class='figs'>" + "".join(f"<figure><img alt='{_e(p.name)}' src='{_data_uri(p)}'>"
-                                          f"<figcaption class='muted'>{_e(p.name)}</figcaption></figure>"
+    return "<div class='figs'>" + "".join(f"<figure><img alt='{escape(p.name)}' src='{_data_uri(p)}'>"
+                                          f"<figcaption class='muted'>{escape(p.name)}</figcaption></figure>"
                                           for p in images) + "</div>"
 
 
@@ -180,7 +175,7 @@ def _gallery(witnesses: list, trajectories: dict, folder: Path) -> str:
         index = w.get("index")
         shown = {k: v for k, v in w.items() if k not in ("index", "frame") and v not in (None, {}, [])}
         card = [f"<section class='card' id='witness-{index}'><h3><a href='#witness-{index}'>Witness {index}</a>"
-                f" &middot; d = {_number(w.get('distance'))}</h3>", _table(shown)]
+                f" &middot; d = {number(w.get('distance'))}</h3>", table(shown)]
         if index in trajectories:
             card.append(_svg(*trajectories[index]))
         frame = w.get("frame")
@@ -213,52 +208,6 @@ def _svg(model: np.ndarray, system: np.ndarray, width: int = 320, height: int = 
     return "".join(panels)
 
 
-def _table(values: dict) -> str:
-    return _rows(["", ""], [[k, _cell(v)] for k, v in values.items()], show_header=False)
-
-
-def _cell(v):
-    if isinstance(v, dict):
-        return _Html(_table(v)) if len(v) <= 24 else f"{len(v)} entries"
-    if isinstance(v, list):
-        if len(v) > 12:
-            return f"{len(v)} values"
-        if v and all(isinstance(x, dict) for x in v):
-            return _Html("".join(_table(x) for x in v))
-        return ", ".join(str(_cell(x)) if not isinstance(x, (dict, list)) else json.dumps(x) for x in v)
-    return _number(v)
-
-
-class _Html(str):
-    """Already-escaped markup."""
-
-
-def _rows(header, rows, show_header: bool = True) -> str:
-    head = "<tr>" + "".join(f"<th>{_e(h)}</th>" for h in header) + "</tr>" if show_header else ""
-    body = "".join("<tr>" + "".join(f"<td class='n'>{_e(c)}</td>" if _numeric(c) else
-                                     f"<td>{c if isinstance(c, _Html) else _e(c)}</td>" for c in row) + "</tr>"
-                   for row in rows)
-    return f"<table>{head}{body}</table>"
-
-
-def _numeric(c) -> bool:
-    try:
-        float(str(c).replace(" ", ""))
-        return True
-    except ValueError:
-        return False
-
-
-def _number(v) -> str:
-    if isinstance(v, bool) or v is None:
-        return str(v)
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        return f"{float(v):.4g}"
-    return str(v)
-
-
 def _percent(v) -> str:
     return f"{100 * float(v):+.1f} %" if isinstance(v, (int, float)) else str(v)
 
@@ -274,11 +223,7 @@ def _data_uri(path: Path) -> str:
     return "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode("ascii")
 
 
-def _e(text) -> str:
-    return html.escape(str(text), quote=True)
-
-
 def _page(title: str, parts: list) -> str:
-    return (f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{_e(title)}</title>"
+    return (f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{escape(title)}</title>"
             "<meta name='viewport' content='width=device-width, initial-scale=1'>"
             f"<style>{STYLE}</style></head><body>" + "\n".join(parts) + "</body></html>\n")

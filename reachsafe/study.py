@@ -213,8 +213,8 @@ class StudyResult:
                 f"seed={self.seed}, {numbers}, areas={ {k: round(v, 4) for k, v in self.areas.items()} })")
 
     def _repr_html_(self) -> str:
-        from reachsafe.report import html_table
-        return html_table(f"{self.name}: N = {self.n_samples}, eps = {self.eps:.3g}, beta = {self.beta:.3g}, "
+        from reachsafe.html import captioned_table
+        return captioned_table(f"{self.name}: N = {self.n_samples}, eps = {self.eps:.3g}, beta = {self.beta:.3g}, "
                           f"seed {self.seed}", self.headline())
 
     def warnings(self) -> list[str]:

@@ -234,12 +234,12 @@ class Report(dict):
         return summary(self)
 
     def _repr_html_(self) -> str:
-        from reachsafe.report import html_table
+        from reachsafe.html import captioned_table
         effects = {e["name"] + (f" [{e['form']}]" if "form" in e else ""): ", ".join(
             f"{p} = {v:.4g} [{e['ci95'][p][0]:.4g}, {e['ci95'][p][1]:.4g}]" for p, v in e["coefficients"].items())
             for e in self["effects"]}
         gain = self["gain"]
-        return html_table(f"identify {self['model']}: {summary(self)}", {
+        return captioned_table(f"identify {self['model']}: {summary(self)}", {
             **(effects or {"named effects": "none"}), "held-out multi-step RMSE gain": f"{gain['multi_step_rmse']:.1%}",
             "held-out SSM distance gain": f"{gain['ssm_distance']:.1%}", "unexplained": self["unexplained"]})
 
