@@ -73,6 +73,20 @@ def test_the_same_seed_gives_the_same_search_on_every_execution_path():
         assert [t["executions"] for t in looped.trace] == [t["executions"] for t in vectorised.trace]
 
 
+def test_a_search_on_worker_processes_after_an_estimate_gives_the_same_result():
+    """Worker processes first build the model's cached dynamics inside a traced controller call (the estimate);
+    the search's controllers trace anew on the same workers. That once leaked the first trace's arrays
+    (UnexpectedTracerError in every worker, the run stopped); now the same d^f as in this process."""
+    p = problem(13.2)
+    here = rs.falsify(p, q.PythonQuadrotor(12.0), budget=20, seed=3)
+    with rs.Workers.processes(2) as workers:
+        oracle = rs.CallableOracle(q.PythonQuadrotor(12.0), executor=workers)
+        assert rs.estimate_spec(p, oracle, n=20, seed=0).oracle_failures == 0
+        found = rs.falsify(p, oracle, budget=20, seed=3)
+    assert found.oracle_failures == 0 and found.executions == here.executions
+    assert found.value == pytest.approx(here.value, abs=1e-9)
+
+
 def test_an_interrupted_search_resumes_from_its_checkpoint(tmp_path):
     """Every execution is checkpointed (one line each): a second search with the same settings runs nothing
     again (the file is unchanged) and gives the same result; another search is refused."""

@@ -269,8 +269,9 @@ class _SteeringDynamics(hj.ControlAndDisturbanceAffineDynamics):
 @functools.cache
 def steering_model(wheelbase: float = WHEELBASE, accel: float = ACCEL, v_max: float = V_MAX) -> DiscretizedSystem:
     """(x, theta, v) under any steering law (``_SteeringDynamics``), output x; one instance per parameter value
-    (hj compiles per dynamics instance)."""
-    return DiscretizedSystem(_SteeringDynamics(wheelbase, accel, v_max), DT, output_dims=(0,))
+    (hj compiles per dynamics instance); built concretely even from inside a trace (see the quadrotor's)."""
+    with jax.ensure_compile_time_eval():
+        return DiscretizedSystem(_SteeringDynamics(wheelbase, accel, v_max), DT, output_dims=(0,))
 
 
 VIABILITY_GRID = GridSpec(lo=(-0.75, -1.4, -0.8), hi=(0.75, 1.4, 3.2), shape=(61, 57, 41),

@@ -5,6 +5,7 @@ import dataclasses
 import functools
 
 import hj_reachability as hj
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -35,8 +36,12 @@ class _QuadrotorDynamics(hj.ControlAndDisturbanceAffineDynamics):
 
 @functools.cache
 def _quadrotor_dynamics(k: float, g: float) -> _QuadrotorDynamics:
-    # hj_reachability hashes dynamics by identity: one instance per parameter value avoids recompiles.
-    return _QuadrotorDynamics(k, g)
+    # hj_reachability hashes dynamics by identity: one instance per parameter value avoids recompiles. Its
+    # control space is built concretely even when the first call comes from inside a traced function (a worker
+    # process's first controller call): a cached instance holding that trace's values would leak them into
+    # every later trace (UnexpectedTracerError).
+    with jax.ensure_compile_time_eval():
+        return _QuadrotorDynamics(k, g)
 
 
 @dataclasses.dataclass(frozen=True)
