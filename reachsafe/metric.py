@@ -123,6 +123,8 @@ class Estimate:
     violating: np.ndarray | None = dataclasses.field(default=None, repr=False)
     failed: np.ndarray | None = dataclasses.field(default=None, repr=False)
     drawn_for: np.ndarray | None = dataclasses.field(default=None, repr=False)
+    feasible: bool = True
+    """Whether its controllers were drawn from U_phi(e) (the distance's ``feasible``) or from Pi."""
 
     def __repr__(self) -> str:
         return (f"Estimate({self.metric}={self.value:.6g}, N={self.n_samples}, eps={self.eps:.3g}, "
@@ -375,7 +377,7 @@ def estimate(problem: Problem, system, *, distance: Distance = SpecDistance(), s
         failure_messages=tuple(f for f, a in zip(failures, accepted) if f is not None and a),
         witnesses=witnesses, filter_overrides=filtered, edge_overrides=at_edge,
         system_final=y_system[:, -1], accepted=accepted, violating=violating,
-        failed=failed, drawn_for=drawn_for)
+        failed=failed, drawn_for=drawn_for, feasible=distance.feasible)
 
 
 def _overrides(scheme, horizon, parts, x0s, accepted) -> tuple[int, int]:
@@ -448,6 +450,6 @@ def violations(problem: Problem, system, d: float, *, n: int, seed: int,
 def replay(problem: Problem, system, estimate: Estimate, index: int, d: float = 0.0):
     """Re-run sample ``index`` of ``estimate``: returns (model outputs, system outputs, accepted), each for one
     sample, (H+1, n_y). ``d`` is the tightening it was drawn under (0 except for the running-max variant)."""
-    distance = SsmDistance() if estimate.metric == "ssm" else SpecDistance()
-    part = _execute(problem, as_oracle(system), estimate.seed, np.array([index]), d, distance)
+    drawn_like = SpecDistance() if estimate.feasible else SsmDistance()  # only which controllers it drew matters
+    part = _execute(problem, as_oracle(system), estimate.seed, np.array([index]), d, drawn_like)
     return np.asarray(part.draws.model_outputs[0]), part.run.outputs[0], bool(part.draws.accepted[0])

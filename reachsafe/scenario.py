@@ -138,10 +138,6 @@ class Scenario:
             raise ReachsafeError(f"the size must be a Scenario or a number of samples, got {size!r}")
         return cls(n=size)
 
-    def warnings(self) -> list[str]:
-        """Sentences for a void (eps >= 1) or weak (eps > 0.1) guarantee."""
-        return guarantee_warnings(self.n, self.eps, self.beta)
-
 
 def guarantee_warnings(n: int, eps: float, beta: float) -> list[str]:
     """Sentences for a void (eps >= 1) or weak (eps > 0.1) guarantee of Proposition 3."""

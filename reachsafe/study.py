@@ -199,7 +199,7 @@ class StudyResult:
 
     def headline(self) -> dict:
         """The numbers a person reads first: the distances, the areas and leaks of the sets, the counts."""
-        rows = {**{m: d for m, d in self.distances.items()}, **{f"area {k}": v for k, v in self.areas.items()},
+        rows = {**self.distances, **{f"area {k}": v for k, v in self.areas.items()},
                 **{f"leak {k}": v for k, v in self.leaks.items()}}
         for name, est in self.estimates.items():
             rows[f"{name} violations / null controllers / failures"] = (
@@ -215,7 +215,7 @@ class StudyResult:
     def _repr_html_(self) -> str:
         from reachsafe.html import captioned_table
         return captioned_table(f"{self.name}: N = {self.n_samples}, eps = {self.eps:.3g}, beta = {self.beta:.3g}, "
-                          f"seed {self.seed}", self.headline())
+                               f"seed {self.seed}", self.headline())
 
     def warnings(self) -> list[str]:
         """Conditions under which the numbers mean less than they seem to."""
