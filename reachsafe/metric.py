@@ -338,6 +338,11 @@ def estimate(problem: Problem, system, *, distance: Distance = SpecDistance(), s
     >>> d_a = rs.estimate(problem, system, distance=rs.SsmDistance(), size=500)
     """
     size = Scenario.of(size)
+    if not isinstance(distance, Distance):
+        raise ReachsafeError(f"the distance must be a reachsafe Distance (SpecDistance(), SsmDistance() or a "
+                             f"subclass), got {distance!r}")
+    if not isinstance(sampler, (Iid, RunningMax)):
+        raise ReachsafeError(f"the sampler must be Iid() or RunningMax(), got {sampler!r}")
     if isinstance(sampler, RunningMax) and not distance.feasible:
         raise ReachsafeError(f"the running max draws controllers from U_phi(e; d); {type(distance).__name__} "
                              f"({distance.name}) draws from the controller class: use Iid()")
@@ -359,6 +364,10 @@ def estimate(problem: Problem, system, *, distance: Distance = SpecDistance(), s
 
     failed = np.array([f is not None for f in failures]) & accepted
     distances = np.where(accepted, s.distance, 0.0)
+    if np.isnan(distances).any():  # never a number that reads as small: say which samples
+        bad = indices[np.isnan(distances)]
+        raise ReachsafeError(f"distance {distance.name!r} is NaN for {bad.size} sample(s), e.g. {bad[:5].tolist()}: "
+                             "a distance must be a number (SSM gives inf for an unknown outcome)")
     violating = accepted & ~s.system_ok
     witnesses = tuple(Witness(index=int(indices[i]), x0=tuple(float(v) for v in x0s[i]),
                               distance=float(distances[i]), violation_time=int(s.violation_time[i]),

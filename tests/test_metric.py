@@ -197,3 +197,20 @@ def test_estimate_refuses_a_running_max_over_the_controller_class_and_a_bad_size
         rs.estimate(problem(13.2), SYSTEM, size=10.5)
     with pytest.raises(rs.ReachsafeError, match="block must be a positive integer, got 0"):
         rs.RunningMax(block=0)
+    with pytest.raises(rs.ReachsafeError, match="must be a reachsafe Distance"):
+        rs.estimate(problem(13.2), SYSTEM, distance="spec", size=10)
+    with pytest.raises(rs.ReachsafeError, match="sampler must be"):
+        rs.estimate(problem(13.2), SYSTEM, sampler="iid", size=10)
+
+
+@dataclasses.dataclass(frozen=True)
+class Undefined(rs.Distance):
+    name = "undefined"
+
+    def __call__(self, spec, y_model, y_system):
+        return jnp.nan
+
+
+def test_a_nan_distance_is_refused_never_read_as_small():
+    with pytest.raises(rs.ReachsafeError, match="'undefined' is NaN for .* sample"):
+        rs.estimate(problem(13.2), SYSTEM, distance=Undefined(), size=10)
