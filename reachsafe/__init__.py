@@ -8,8 +8,8 @@ arrays, for JAX's 64-bit mode (required) and the persistent compilation cache (`
 from reachsafe.controllers import ControlScheme, FilteredNominal, OpenLoopUniform, Replay
 from reachsafe.errors import HarnessError, ReachsafeError, SystemFailure
 from reachsafe.grids import GridSpec, load_grid
-from reachsafe.levelset import (ValueTube, area_fraction, box_mask, contained, safe_mask, solve_tube,
-                                solver_compilations)
+from reachsafe.levelset import (SolverSettings, ValueTube, area_fraction, box_mask, contained, safe_mask,
+                                solve_tube, solver_compilations)
 from reachsafe.distances import Distance, SpecDistance, SsmDistance
 from reachsafe.metric import (Estimate, Iid, RunningMax, Witness, estimate, estimate_spec, estimate_spec_informative,
                               estimate_ssm, exceedance)
@@ -34,10 +34,10 @@ __all__ = [
     "DiscretizedSystem", "Distance", "Empty", "Environment", "EnvironmentDistribution", "Estimate", "Falsification",
     "FilteredNominal", "GridSpec", "HarnessError", "Iid", "JaxOracle", "LinearSystem", "Moving", "OpenLoopUniform",
     "Oracle", "Policy", "Problem", "ReachsafeError", "Replay", "Resolver", "RunningMax", "SafeSets", "SafetyFilter",
-    "Scenario", "Set", "Simulator", "Spec", "SpecDistance", "SsmDistance", "Study", "StudyResult", "System",
-    "SystemFailure", "UniformInitialStates", "Union", "ValueTube", "Whole", "Witness", "Workers", "area_curve_figure",
-    "area_fraction", "as_oracle", "box_mask", "configure", "contained", "contract", "draw", "eps_for", "estimate",
-    "estimate_spec", "estimate_spec_informative", "estimate_ssm", "exceedance", "falsify", "inflate", "load_grid",
-    "output_distance", "register_case", "rk4", "rollout", "run_study", "safe_mask", "sample_count", "slice_figure",
-    "solve_tube", "solver_compilations", "spec_distance",
+    "Scenario", "Set", "Simulator", "SolverSettings", "Spec", "SpecDistance", "SsmDistance", "Study", "StudyResult",
+    "System", "SystemFailure", "UniformInitialStates", "Union", "ValueTube", "Whole", "Witness", "Workers",
+    "area_curve_figure", "area_fraction", "as_oracle", "box_mask", "configure", "contained", "contract", "draw",
+    "eps_for", "estimate", "estimate_spec", "estimate_spec_informative", "estimate_ssm", "exceedance", "falsify",
+    "inflate", "load_grid", "output_distance", "register_case", "rk4", "rollout", "run_study", "safe_mask",
+    "sample_count", "slice_figure", "solve_tube", "solver_compilations", "spec_distance",
 ]

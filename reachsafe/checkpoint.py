@@ -25,7 +25,35 @@ FORMAT = 3
 class Checkpoint:
     """An append-only record of finished samples at ``path`` for an estimate with ``settings`` (a JSON-ready
     dict: metric, seed, N and whatever defines the study). The estimator ``bind``s it to the identity of what it
-    runs before it reads or writes a sample."""
+    runs (model, spec, controllers, environments, system, reachsafe's code) before it reads or writes a sample,
+    so a resume can never reuse the outputs of something else.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file (created at the first sample; an existing one is read and resumed).
+    settings : dict
+        What the run is, beyond what ``bind`` checks.
+
+    Raises
+    ------
+    ReachsafeError
+        A file that cannot be read or written, is not a checkpoint, was written by another version of
+        reachsafe, or was made with other settings or for another model, spec, controller or system (naming
+        what differs).
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "spec.jsonl"        # problem, system: Problem's example
+    >>> first = estimate(problem, system, size=50, seed=0, checkpoint=Checkpoint(path, {"run": "doc"}))
+    >>> again = estimate(problem, system, size=50, seed=0, checkpoint=Checkpoint(path, {"run": "doc"}))
+    >>> again.value == first.value
+    True
+    >>> estimate(problem, system, size=50, seed=1, checkpoint=Checkpoint(path, {"run": "doc"}))
+    Traceback (most recent call last):
+    reachsafe.errors.ReachsafeError: checkpoint ... was made ...
+    """
 
     def __init__(self, path, settings: dict):
         self.path, self.settings = Path(path), jsonable(settings)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from reachsafe.errors import ReachsafeError, check_finite, check_positive_int, check_seed
 from reachsafe.falsify import METHODS
-from reachsafe.levelset import ACCURACIES, ACCURACY
+from reachsafe.levelset import ACCURACIES, SolverSettings
 from reachsafe.scenario import MAX_SAMPLES, scenario_size
 from reachsafe.output import prepare_folder, write_identification, write_study
 from reachsafe.report import write_report
@@ -40,8 +40,8 @@ def _add_common(p, seed):
     p.add_argument("--scheduler", metavar="ADDRESS", help="run black-box executions on an existing Dask cluster")
     p.add_argument("--sample-timeout", type=float, metavar="S",
                    help="record a black-box execution that takes longer than S seconds as a failure")
-    p.add_argument("--accuracy", default=ACCURACY, choices=ACCURACIES,
-                   help=f"hj_reachability solver accuracy (default {ACCURACY})")
+    p.add_argument("--accuracy", default=SolverSettings.accuracy, choices=ACCURACIES,
+                   help=f"hj_reachability solver accuracy (default {SolverSettings.accuracy})")
     p.add_argument("--allow-large-n", action="store_true", help=f"accept more than {MAX_SAMPLES} scenarios")
     p.add_argument("--falsify", type=int, metavar="BUDGET",
                    help="also search for the worst (environment, controller) pair with BUDGET system executions: "

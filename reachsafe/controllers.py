@@ -17,7 +17,24 @@ from reachsafe.safety_filter import SafetyFilter, overrides as safety_filter_ove
 
 
 class ControlScheme(abc.ABC):
-    """A control scheme Pi with a distribution over it, conditioned on the environment."""
+    """A control scheme Pi with a distribution over it, conditioned on the environment.
+
+    Subclass it (a flax ``struct.dataclass``, so that it is a pytree) with ``draw(key, env, d)`` (one
+    controller's parameters) and ``control(params, x, t, d)``; ``available`` and ``overrides`` are optional.
+
+    Examples
+    --------
+    >>> from flax import struct
+    >>> @struct.dataclass
+    ... class ConstantGain(ControlScheme):          # u = -k x, k ~ Uniform(0, 2)
+    ...     def draw(self, key, env, d):
+    ...         return jax.random.uniform(key, (), minval=0.0, maxval=2.0)
+    ...     def control(self, params, x, t, d):
+    ...         return -params * x
+    >>> scheme = ConstantGain()
+    >>> scheme.control(scheme.draw(jax.random.PRNGKey(0), None, 0.0), jnp.ones(1), 0, 0.0).shape
+    (1,)
+    """
 
     @abc.abstractmethod
     def draw(self, key, env, d):
@@ -44,7 +61,20 @@ class ControlScheme(abc.ABC):
 @struct.dataclass
 class OpenLoopUniform(ControlScheme):
     """Control sequences with i.i.d. uniform entries in the box [lo, hi] at each step (the whole control
-    space, as the standard simulation metric samples it). Parameters: the sequence (H, n_u)."""
+    space, as the standard simulation metric samples it). A controller's parameters: the sequence (H, n_u).
+
+    Parameters
+    ----------
+    lo, hi : arrays (n_u,)
+    horizon : int
+        H.
+
+    Examples
+    --------
+    >>> nominal = OpenLoopUniform(lo=jnp.zeros(1), hi=jnp.ones(1), horizon=10)
+    >>> nominal.draw(jax.random.PRNGKey(0), None, 0.0).shape, nominal.search_size(knots=5)
+    ((10, 1), 5)
+    """
 
     lo: jax.Array
     hi: jax.Array
@@ -89,7 +119,18 @@ def _knots(knots: int | None, horizon: int) -> int:
 
 @struct.dataclass
 class Replay(ControlScheme):
-    """Open-loop replay of a recorded control sequence (H, n_u); it draws nothing."""
+    """Open-loop replay of a recorded control sequence (H, n_u); it draws nothing.
+
+    Raises
+    ------
+    NotImplementedError
+        ``draw``: a replay has nothing to draw.
+
+    Examples
+    --------
+    >>> Replay().control(jnp.array([[0.2], [0.7]]), jnp.zeros(2), 1, 0.0)
+    Array([0.7], dtype=float64)
+    """
 
     def draw(self, key, env, d):
         raise NotImplementedError("Replay schemes replay recorded sequences and draw nothing")
@@ -104,7 +145,25 @@ class FilteredNominal(ControlScheme):
     U_phi(e) for an unrestricted scheme Pi = U (paper, Section 7.1). Parameters: ``(nominal (H, n_u), d)``.
 
     Run on a system it acts on that system's own state (feedback): the filter's decisions follow what the
-    system does, not what the model predicted."""
+    system does, not what the model predicted.
+
+    Parameters
+    ----------
+    safety_filter : SafetyFilter
+    nominal : OpenLoopUniform
+
+    Raises
+    ------
+    ReachsafeError
+        Nominal controls of another shape than the model's control space.
+
+    Examples
+    --------
+    >>> nominal = OpenLoopUniform(lo=jnp.zeros(1), hi=jnp.ones(1), horizon=10)
+    >>> filtered = FilteredNominal(SafetyFilter(sets.tube(0.0), model), nominal)   # Resolver's example
+    >>> round(filtered.largest_tightening(), 3)
+    1.491
+    """
 
     safety_filter: SafetyFilter
     nominal: OpenLoopUniform

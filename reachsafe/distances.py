@@ -37,6 +37,25 @@ class Distance:
     Subclasses are frozen dataclasses (hashable: the scoring is compiled once per distance) and define
     ``__call__(spec, y_model, y_system)``: the scalar distance of one sample, a JAX function of the spec phi(e)
     and both output trajectories, (H+1, n_y) each; a failed execution's outputs are NaN.
+
+    Raises
+    ------
+    NotImplementedError
+        A subclass without ``__call__``.
+
+    Examples
+    --------
+    SPEC on the final output only (README, "A metric of your own"):
+
+    >>> import dataclasses
+    >>> @dataclasses.dataclass(frozen=True)
+    ... class TerminalSpec(Distance):
+    ...     name = "terminal_spec"
+    ...     def __call__(self, spec, y_model, y_system):
+    ...         return jnp.where(spec.margin(y_system[-1], spec.horizon) >= 0, 0.0,
+    ...                          spec.margin(y_model[-1], spec.horizon))
+    >>> estimate(problem, system, distance=TerminalSpec(), size=200, seed=0).metric   # Problem's example
+    'terminal_spec'
     """
 
     name = "distance"

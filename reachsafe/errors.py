@@ -5,17 +5,38 @@ from numbers import Integral, Real
 
 
 class ReachsafeError(ValueError):
-    """Bad input to reachsafe: one sentence naming the bad value. The CLI turns it into exit code 2."""
+    """Bad input to reachsafe: one sentence naming the bad value. The CLI turns it into exit code 2.
+
+    Examples
+    --------
+    >>> try:
+    ...     Scenario(eps=2.0)
+    ... except ReachsafeError as err:
+    ...     print(err)
+    eps must lie in the open interval (0, 1), got 2.0
+    """
 
 
 class HarnessError(ReachsafeError):
     """The code around the system failed -- reachsafe's controller, or a simulator wrapper that fails the same
-    way on every sample -- not the system: the run stops instead of counting it as the system's violations."""
+    way on every sample -- not the system: the run stops instead of counting it as the system's violations.
+
+    Examples
+    --------
+    >>> issubclass(HarnessError, ReachsafeError)
+    True
+    """
 
 
 class SystemFailure(Exception):
     """Raise it from a simulator to record a failure of the system itself (a crash of the vehicle, a diverged
-    physics step): counted as a violation, never taken for a harness bug."""
+    physics step): counted as a violation, never taken for a harness bug.
+
+    Examples
+    --------
+    >>> def flaky(x0, policy, horizon):
+    ...     raise SystemFailure("the vehicle hit the ground")   # recorded for this sample, the run goes on
+    """
 
 
 def shown(value, limit: int = 60) -> str:

@@ -22,14 +22,41 @@ from reachsafe.runtime import configure
 
 
 class Workers:
-    """An executor plus how to share data with its workers and how to restart it.
+    """An executor plus how to share data with its workers and how to restart it; make one with ``threads``,
+    ``processes``, ``local_cluster`` or ``connect``, and use it as a context manager.
 
-    Args:
-        executor: any ``concurrent.futures.Executor``.
-        size: how many tasks it runs at once (used to size chunks of work).
-        factory: builds a fresh executor after a worker died (None: the executor cannot be restarted).
-        client: a ``distributed.Client`` when the executor is Dask's (data is then scattered to workers).
-        owned: close the executor (and cluster) on ``close``.
+    Parameters
+    ----------
+    executor : concurrent.futures.Executor
+    size : int
+        How many tasks it runs at once (used to size chunks of work).
+    factory : callable, optional
+        Builds a fresh executor after a worker died (None: the executor cannot be restarted).
+    client : distributed.Client, optional
+        The client when the executor is Dask's (data is then scattered to workers).
+    cluster : optional
+        The Dask cluster it started, closed with it.
+    owned : bool
+        Close the executor (and cluster) on ``close``.
+    local_processes : bool
+        Its workers are processes of this machine (shared data goes through files).
+
+    Raises
+    ------
+    ReachsafeError
+        A non-positive number of workers; Dask missing for ``local_cluster`` or ``connect``.
+
+    Examples
+    --------
+    >>> def real(x0, policy, horizon):          # Problem's example's system, as a plain Python simulator
+    ...     xs = [np.asarray(x0, dtype=float)]
+    ...     for t in range(horizon):
+    ...         xs.append(xs[-1] + 0.13 * policy(xs[-1], t))
+    ...     return np.array(xs)
+    >>> with Workers.threads(2) as workers:
+    ...     looped = estimate(problem, CallableOracle(real, executor=workers), size=50, seed=0)
+    >>> looped.value == estimate(problem, system, size=50, seed=0).value     # the same on every path
+    True
     """
 
     def __init__(self, executor, size: int, factory=None, client=None, cluster=None, owned=False,

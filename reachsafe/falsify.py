@@ -80,15 +80,28 @@ class FalsificationWitness:
 class Falsification:
     """What a search found.
 
-    Attributes:
-        value: d^f, the largest SPEC distance of a pair in D found (0 if the system never violated phi(e)).
-        best: the pair behind it (or, with no violation, the one closest to violating); None if no candidate
-            had a controller in U_phi(e; d).
-        method, seed, budget, d, knots: how the search ran (d: the tightening of U_phi(e; d) searched).
-        executions: system executions used; evaluations: candidates scored (model rejections included).
-        violations: executed pairs whose system run violated phi(e); oracle_failures: executions that failed
-            (counted as violations, as in SPEC).
-        trace: per generation: executions so far, the best distance so far and the generation's best surrogate.
+    Attributes
+    ----------
+    value
+        d^f, the largest SPEC distance of a pair in D found (0 if the system never violated phi(e)).
+    best
+        The pair behind it (or, with no violation, the one closest to violating); None if no candidate
+        had a controller in U_phi(e; d).
+    method, seed, budget, d, knots
+        How the search ran (d: the tightening of U_phi(e; d) searched).
+    executions
+        System executions used; evaluations: candidates scored (model rejections included).
+    violations
+        Executed pairs whose system run violated phi(e); oracle_failures: executions that failed
+        (counted as violations, as in SPEC).
+    trace
+        Per generation: executions so far, the best distance so far and the generation's best surrogate.
+
+    Examples
+    --------
+    >>> found = falsify(problem, system, budget=60, seed=0)   # Problem's example
+    >>> round(found.value, 4), found.executions, found.best.violation_time
+    (0.0936, 60, 9)
     """
 
     value: float
@@ -340,21 +353,52 @@ def falsify(problem: Problem, system, *, budget: int, method: str = "cma", popul
             checkpoint: Checkpoint | None = None) -> Falsification:
     """Search D for the pair with the largest SPEC distance (module docstring).
 
-    Args:
-        problem: the sampling problem; its environment distribution and feasible control scheme must declare
-            a search space (``search_size``).
-        system: as for ``estimate_spec`` (a JAX ``System``, a callable, a ``Simulator`` or an ``Oracle``).
-        budget: system executions at most.
-        method: "cma" (CMA-ES) or "cross_entropy".
-        population: candidates per generation (default: CMA-ES's 4 + 3 ln D, at least 8).
-        seed: the search's seed; the same seed gives the same search on every executor.
-        d: search U_phi(e; d) (0: the class Algorithm 1 samples).
-        knots: knots of each nominal signal (held constant between them; None: one per step). The search then
-            runs over a subset of the class, so what it finds is still a pair of D, in a space where a search
-            converges within a few hundred executions.
-        starts: search points (K, D) to start from (``witness_points``, ``point_of``): the first generation
-            holds them, and the search distribution is centred on the best.
-        checkpoint: resume a search that was interrupted (bound to the problem, the system and these settings).
+    Parameters
+    ----------
+    problem
+        The sampling problem; its environment distribution and feasible control scheme must declare
+        a search space (``search_size``).
+    system
+        As for ``estimate_spec`` (a JAX ``System``, a callable, a ``Simulator`` or an ``Oracle``).
+    budget
+        System executions at most.
+    method
+        "cma" (CMA-ES) or "cross_entropy".
+    population
+        Candidates per generation (default: CMA-ES's 4 + 3 ln D, at least 8).
+    seed
+        The search's seed; the same seed gives the same search on every executor.
+    d
+        Search U_phi(e; d) (0: the class Algorithm 1 samples).
+    knots
+        Knots of each nominal signal (held constant between them; None: one per step). The search then
+        runs over a subset of the class, so what it finds is still a pair of D, in a space where a search
+        converges within a few hundred executions.
+    starts
+        Search points (K, D) to start from (``witness_points``, ``point_of``): the first generation
+        holds them, and the search distribution is centred on the best.
+    checkpoint
+        Resume a search that was interrupted (bound to the problem, the system and these settings).
+
+    Returns
+    -------
+    Falsification
+        d^f (``value``), a lower bound on the worst-case distance over the class: no d below it can make
+        E_spec(d) hold only controllers that are safe on the system. It carries no probability; report it next
+        to d^b, never mixed with it.
+
+    Raises
+    ------
+    ReachsafeError
+        A non-positive budget, an unknown method, a problem whose environments or controllers declare no search
+        space, starts of the wrong shape, a checkpoint made for another search.
+
+    Examples
+    --------
+    >>> found = falsify(problem, system, budget=60, seed=0)   # Problem's example
+    >>> d_b = estimate(problem, system, size=60, seed=0)      # the same number of executions, sampled
+    >>> found.value > d_b.value
+    True
     """
     require_x64("falsification")
     budget = check_positive_int("falsification budget", budget)

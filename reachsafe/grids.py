@@ -21,11 +21,31 @@ pads the domain by extrapolation, so values within a WENO5 stencil (3 cells) of 
 class GridSpec:
     """A uniform Cartesian grid: box ``[lo, hi]`` with ``shape`` nodes, endpoints included.
 
-    Attributes:
-        lo, hi: domain corners, one float per state dimension.
-        shape: number of nodes per dimension (at least 5, for the WENO5 stencil).
-        periodic: indices of periodic dimensions.
-        names: state names, for plots and messages.
+    Parameters
+    ----------
+    lo, hi : tuples of float
+        Domain corners, one per state dimension.
+    shape : tuple of int
+        Nodes per dimension (at least 5, for the WENO5 stencil).
+    periodic : tuple of int
+        Indices of periodic dimensions.
+    names : tuple of str
+        State names, for plots and messages.
+
+    Raises
+    ------
+    ReachsafeError
+        Mismatched lengths, NaN or infinite corners, lo >= hi, fewer than 5 nodes, more than 4,000,000 nodes,
+        bad periodic dimensions.
+
+    Examples
+    --------
+    >>> grid = GridSpec(lo=(0.0, -np.pi), hi=(3.0, np.pi), shape=(31, 24), periodic=(1,), names=("z", "theta"))
+    >>> grid.axes()[0][:3]
+    array([0. , 0.1, 0.2])
+    >>> GridSpec(lo=(0.0,), hi=(0.0,), shape=(11,))
+    Traceback (most recent call last):
+    reachsafe.errors.ReachsafeError: grid dimension 0 has lo 0.0 >= hi 0.0
     """
 
     lo: tuple[float, ...]
@@ -97,10 +117,32 @@ class GridSpec:
 
 
 def load_grid(path) -> GridSpec:
-    """Read a grid definition file (TOML with keys ``lo``, ``hi``, ``shape``, optional ``periodic``, ``names``).
+    r"""Read a grid definition file (TOML with keys ``lo``, ``hi``, ``shape``, optional ``periodic``, ``names``).
 
     A grid's values off its (non-periodic) domain count as unsafe (-inf): the safety filter treats the domain
-    edge as a wall, so the domain should reach well beyond the states of interest."""
+    edge as a wall, so the domain should reach well beyond the states of interest.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    GridSpec
+
+    Raises
+    ------
+    ReachsafeError
+        An unreadable file, not TOML, unknown or missing keys, wrong types, any ``GridSpec`` error.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "grid.toml"
+    >>> _ = path.write_text('lo = [0.0, -5.0]\nhi = [3.0, 6.0]\nshape = [101, 101]\nnames = ["z", "vz"]\n')
+    >>> load_grid(path).shape
+    (101, 101)
+    """
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8-sig"))

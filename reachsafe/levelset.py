@@ -17,6 +17,7 @@ time, seconds since the start of the horizon, in the solve exactly as in ``Syste
 backward from 0 to -H T; ``solve_tube`` shifts it).
 """
 
+import dataclasses
 import functools
 import json
 import threading
@@ -36,20 +37,69 @@ from reachsafe.runtime import require_x64
 from reachsafe.spec import Spec
 from reachsafe.systems import System
 
-ACCURACY = "very_high"
-"""Default hj_reachability preset: WENO5 in space, third-order TVD Runge-Kutta in time."""
 ACCURACIES = ("low", "medium", "high", "very_high")
+"""hj_reachability's presets, from first order in space and time to WENO5 with third-order TVD Runge-Kutta."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SolverSettings:
+    """How the level-set solves run (hj_reachability's ``SolverSettings.with_accuracy``): one object passed to
+    ``solve_tube``, ``Resolver`` and every case study.
+
+    Parameters
+    ----------
+    accuracy : str
+        hj_reachability's preset (``ACCURACIES``); the default, ``very_high``, is WENO5 in space and
+        third-order TVD Runge-Kutta in time.
+    cfl_number : float
+        The Courant number in (0, 1] by which hj chooses its internal time steps (hj's default 0.75).
+
+    Raises
+    ------
+    ReachsafeError
+        An unknown preset or a CFL number outside (0, 1].
+
+    Examples
+    --------
+    >>> SolverSettings().accuracy
+    'very_high'
+    >>> SolverSettings(accuracy="fast")
+    Traceback (most recent call last):
+    reachsafe.errors.ReachsafeError: accuracy must be one of low, medium, high, very_high, got 'fast'
+    """
+
+    accuracy: str = "very_high"
+    cfl_number: float = 0.75
+
+    def __post_init__(self):
+        if self.accuracy not in ACCURACIES:
+            raise ReachsafeError(f"accuracy must be one of {', '.join(ACCURACIES)}, got {self.accuracy!r}")
+        if isinstance(self.cfl_number, bool) or not isinstance(self.cfl_number, (int, float)) or \
+                not 0 < self.cfl_number <= 1:
+            raise ReachsafeError(f"the CFL number must lie in (0, 1], got {self.cfl_number!r}")
+
+    def hj(self, **kwargs) -> hj.SolverSettings:
+        """hj_reachability's settings for these (``kwargs``: hj's other fields, e.g. the postprocessor)."""
+        return hj.SolverSettings.with_accuracy(self.accuracy, CFL_number=float(self.cfl_number), **kwargs)
 
 
 @struct.dataclass
 class ValueTube:
-    """Value slices V[j] (j steps to go, j = 0..H) on a grid, with their spatial gradients.
+    """Value slices V[j] (j steps to go, j = 0..H) on a grid, with their spatial gradients (``solve_tube``).
 
-    Attributes:
-        grid: the ``hj.Grid``.
-        values: array (H+1, *grid.shape).
-        gradients: array (H+1, *grid.shape, n_x).
-        dt: sample period T of the control steps.
+    Parameters
+    ----------
+    grid : hj_reachability.Grid
+    values : array (H+1, *grid.shape)
+    gradients : array (H+1, *grid.shape, n_x)
+    dt : float
+        Sample period T of the control steps.
+
+    Examples
+    --------
+    >>> tube = sets.tube(0.0)   # sets: Resolver's example
+    >>> tube.horizon, tube.values.shape, tube.gradients.shape, tube.dt
+    (10, (11, 41, 41), (11, 41, 41, 2), 0.01)
     """
 
     grid: hj.Grid
@@ -191,20 +241,26 @@ def _listen_for_compilations() -> None:
 def solver_compilations() -> int:
     """How many XLA compilations the hj solves of this process have needed so far (``jax.monitoring`` compile
     events raised inside ``solve_tube``'s call of ``hj.solve``): a re-solve that reuses the compiled solver
-    leaves it unchanged."""
+    leaves it unchanged.
+
+    Returns
+    -------
+    int
+
+    Examples
+    --------
+    >>> before = solver_compilations()
+    >>> _ = sets.tube(0.35)   # a re-solve at a new d (sets: Resolver's example)
+    >>> solver_compilations() - before
+    0
+    """
     return _COMPILATIONS["count"]
 
 
-def check_accuracy(accuracy: str) -> str:
-    if accuracy not in ACCURACIES:
-        raise ReachsafeError(f"accuracy must be one of {', '.join(ACCURACIES)}, got {accuracy!r}")
-    return accuracy
-
-
 def solve_tube(system: System, grid: hj.Grid, target, horizon: int, progress: bool = False,
-               accuracy: str = ACCURACY) -> ValueTube:
+               solver: SolverSettings = SolverSettings()) -> ValueTube:
     """Value tube of the spec whose margin on the grid is ``target`` (``margin_on_grid``) for
-    ``system.dynamics`` over ``horizon`` steps of ``system.dt``.
+    ``system.dynamics`` over ``horizon`` steps of ``system.dt`` (``Resolver`` calls it for every d).
 
     A time-invariant margin (``grid.shape``) gives the backward reachable tube of {l < 0} (hj's
     ``backwards_reachable_tube``: the margin is checked continuously). A time-varying one ((H+1, *grid.shape):
@@ -214,7 +270,36 @@ def solve_tube(system: System, grid: hj.Grid, target, horizon: int, progress: bo
     applies (+inf) are capped just above the largest finite one.
 
     The hj solver is jitted with the dynamics as a static argument hashed by identity: calls with the same
-    system and grid but a new ``target`` reuse the compiled solver. ``accuracy`` is hj's preset (``ACCURACIES``)."""
+    system and grid but a new ``target`` reuse the compiled solver.
+
+    Parameters
+    ----------
+    system : System
+        Its ``dynamics`` (control-affine, no disturbance) are solved.
+    grid : hj_reachability.Grid
+    target : array
+        The margin on the grid: ``grid.shape`` (time-invariant) or (H+1, *grid.shape).
+    horizon : int
+    progress : bool
+    solver : SolverSettings
+
+    Returns
+    -------
+    ValueTube
+
+    Raises
+    ------
+    ReachsafeError
+        Non-finite values from the solve, a spec of another horizon, a spec that constrains nothing.
+
+    Examples
+    --------
+    >>> from reachsafe.levelset import margin_on_grid
+    >>> target = margin_on_grid(sets.spec, model, sets.grid)   # sets, model: Resolver's example
+    >>> before = solver_compilations()
+    >>> solve_tube(model, sets.grid, target, 10).values.shape, solver_compilations() - before
+    ((11, 41, 41), 0)
+    """
     require_x64("a level-set solve")
     _listen_for_compilations()
     target = jnp.asarray(target, dtype=float)
@@ -222,12 +307,11 @@ def solve_tube(system: System, grid: hj.Grid, target, horizon: int, progress: bo
     _SOLVING.active = True
     try:
         if target.ndim == grid.ndim:
-            settings = hj.SolverSettings.with_accuracy(
-                check_accuracy(accuracy), hamiltonian_postprocessor=hj.solver.backwards_reachable_tube)
+            settings = solver.hj(hamiltonian_postprocessor=hj.solver.backwards_reachable_tube)
             times = -system.dt * jnp.arange(horizon + 1, dtype=float)
             values = hj.solve(settings, dynamics, grid, times, target, progress_bar=progress)
         else:
-            values = _solve_stepwise(dynamics, grid, target, horizon, system.dt, check_accuracy(accuracy))
+            values = _solve_stepwise(dynamics, grid, target, horizon, system.dt, solver)
     finally:
         _SOLVING.active = False
     if not bool(jnp.all(jnp.isfinite(values))):
@@ -235,7 +319,7 @@ def solve_tube(system: System, grid: hj.Grid, target, horizon: int, progress: bo
     return ValueTube(grid=grid, values=values, gradients=_gradients(grid, values), dt=system.dt)
 
 
-def _solve_stepwise(dynamics, grid, margins, horizon: int, dt: float, accuracy: str):
+def _solve_stepwise(dynamics, grid, margins, horizon: int, dt: float, solver: SolverSettings):
     """V_j = min(S(V_{j-1}), l_{H-j}) for j = 1..H from V_0 = l_H (see ``solve_tube``)."""
     if margins.shape[0] != horizon + 1:
         raise ReachsafeError(f"the spec has {margins.shape[0] - 1} steps, the level sets {horizon}")
@@ -243,7 +327,7 @@ def _solve_stepwise(dynamics, grid, margins, horizon: int, dt: float, accuracy: 
     if finite.size == 0:
         raise ReachsafeError("the spec constrains nothing on the grid: no avoid or reach set applies anywhere")
     margins = jnp.clip(margins, float(finite.min()) - 1.0, float(finite.max()) + 1.0)
-    settings = hj.SolverSettings.with_accuracy(accuracy)
+    settings = solver.hj()
     values = [margins[horizon]]
     for j in range(1, horizon + 1):
         step = hj.solve(settings, dynamics, grid, jnp.array([-(j - 1) * dt, -j * dt]), values[-1], progress_bar=False)
@@ -257,7 +341,22 @@ def _gradients(grid, values):
 
 
 def box_mask(grid_spec: GridSpec, lo, hi) -> np.ndarray:
-    """Boolean mask of the grid nodes inside the box [lo, hi] (e.g. X0); in periodic dimensions the box wraps."""
+    """Boolean mask of the grid nodes inside the box [lo, hi] (e.g. X0); in periodic dimensions the box wraps.
+
+    Parameters
+    ----------
+    grid_spec : GridSpec
+    lo, hi : sequences of float
+
+    Returns
+    -------
+    array of bool, ``grid_spec.shape``
+
+    Examples
+    --------
+    >>> box_mask(GridSpec(lo=(0.0,), hi=(1.0,), shape=(5,)), (0.25,), (0.75,))
+    array([False,  True,  True,  True, False])
+    """
     mesh = np.stack(np.meshgrid(*grid_spec.axes(), indexing="ij"), -1)
     lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
     tol = 1e-9 * np.maximum(1.0, np.abs(mesh))
@@ -270,16 +369,62 @@ def box_mask(grid_spec: GridSpec, lo, hi) -> np.ndarray:
 
 
 def safe_mask(tube: ValueTube, region: np.ndarray) -> np.ndarray:
-    """E = {x0 in region : V_H(x0) >= 0} as a grid mask."""
+    """E = {x0 in region : V_H(x0) >= 0} as a grid mask.
+
+    Parameters
+    ----------
+    tube : ValueTube
+    region : array of bool
+        X0's nodes (``box_mask``).
+
+    Returns
+    -------
+    array of bool
+
+    Examples
+    --------
+    >>> int(safe_mask(sets.tube(0.0), sets.region).sum()), int(sets.region.sum())   # Resolver's example
+    (542, 575)
+    """
     return np.asarray(tube.values[-1] >= 0) & region
 
 
 def area_fraction(mask: np.ndarray, region: np.ndarray) -> float:
-    """Fraction of the region's grid nodes that lie in ``mask``."""
+    """Fraction of the region's grid nodes that lie in ``mask``.
+
+    Parameters
+    ----------
+    mask, region : arrays of bool
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> area_fraction(np.array([True, False, True, True]), np.array([True, True, True, False]))
+    0.6666666666666666
+    """
     return float(np.count_nonzero(mask & region) / np.count_nonzero(region))
 
 
 def contained(inner: np.ndarray, outer: np.ndarray, cells: int = 1) -> bool:
-    """True iff every node of ``inner`` lies within ``cells`` grid cells (Chebyshev) of a node of ``outer``."""
+    """True iff every node of ``inner`` lies within ``cells`` grid cells (Chebyshev) of a node of ``outer``.
+
+    Parameters
+    ----------
+    inner, outer : arrays of bool of one shape
+    cells : int
+        The tolerance, in grid cells.
+
+    Returns
+    -------
+    bool
+
+    Examples
+    --------
+    >>> contained(sets.safe_set(0.2), sets.safe_set(0.0))   # tightening only shrinks E_spec (Resolver's example)
+    True
+    """
     structure = np.ones((2 * cells + 1,) * inner.ndim, dtype=bool)
     return bool(np.all(~inner | ndimage.binary_dilation(outer, structure=structure)))

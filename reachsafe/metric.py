@@ -45,8 +45,37 @@ class GridEdgeWarning(UserWarning):
 class Witness:
     """A sample that contributes to an estimate: where to look to see why the system fails.
 
-    ``index`` with the estimate's ``seed`` and ``drawn_for`` (the tightening its controller was drawn for: 0
-    except in the running-max variant) reproduces the sample (``reachsafe.sampling.draw``, ``replay``)."""
+    ``index`` with the estimate's ``seed`` and ``drawn_for`` reproduces the sample (``reachsafe.sampling.draw``,
+    ``replay``).
+
+    Parameters
+    ----------
+    index : int
+        The sample's index i (its key is ``fold_in(PRNGKey(seed), i)``).
+    x0 : tuple
+        Its initial state.
+    distance : float
+        Its d_i.
+    violation_time : int
+        The first step at which the system violated phi(e) (-1: none).
+    model_robustness : float
+        The model trajectory's robustness.
+    oracle_failure : str, optional
+        Why the execution failed, if it did.
+    scenario : dict
+        The environment's scenario parameters.
+    drawn_for : float
+        The tightening its controller was drawn for (0 except in the running-max variant).
+    model_outputs, system_outputs : arrays (H+1, n_y), optional
+        Both trajectories (NaN where the execution failed).
+
+    Examples
+    --------
+    >>> d_b = estimate(problem, system, size=200, seed=0)   # problem, system: Problem's example
+    >>> worst = d_b.witnesses[0]
+    >>> worst.index, worst.violation_time, round(worst.distance, 4), worst.system_outputs.shape
+    (126, 9, 0.0955, (11, 1))
+    """
 
     index: int
     x0: tuple
@@ -100,6 +129,14 @@ class Estimate:
     system_final : (N, n_y) array
         The system's outputs at t = H (NaN where it was not executed or failed), to see what "safe" meant (a car
         that stopped in its lane satisfies a lane spec).
+
+    Examples
+    --------
+    >>> d_b = estimate(problem, system, size=200, seed=0)   # Problem's example
+    >>> d_b
+    Estimate(spec=0.0954808, N=200, eps=0.148, beta=1e-06, seed=0, violations=10, null_controllers=0, ...)
+    >>> int(d_b.violating.sum()), float(d_b.distances.max()) == d_b.value
+    (10, True)
     """
 
     metric: str
@@ -155,7 +192,14 @@ class Estimate:
 
 @dataclasses.dataclass(frozen=True)
 class Iid:
-    """Algorithm 1's sampling: N independent (e, u) pairs, each controller drawn for the untightened spec."""
+    """Algorithm 1's sampling: N independent (e, u) pairs, each controller drawn for the untightened spec
+    (``estimate``'s default sampler).
+
+    Examples
+    --------
+    >>> estimate(problem, system, sampler=Iid(), size=200, seed=0).metric   # Problem's example
+    'spec'
+    """
 
     suffix = ""
 
@@ -172,6 +216,17 @@ class RunningMax:
     Samples are drawn ``block`` at a time; a block is cut after the first sample that raises the running max and
     the rest is redrawn with the new max, so the result equals a one-by-one loop and does not depend on
     ``block``.
+
+    Parameters
+    ----------
+    block : int
+        Samples drawn at once (a positive integer; the result does not depend on it).
+
+    Examples
+    --------
+    >>> running = estimate(problem, system, sampler=RunningMax(block=64), size=200, seed=0)   # Problem's example
+    >>> running.metric, round(running.value, 4)
+    ('spec_informative', 0.0955)
     """
 
     block: int = 256
@@ -333,9 +388,13 @@ def estimate(problem: Problem, system, *, distance: Distance = SpecDistance(), s
 
     Examples
     --------
-    >>> import reachsafe as rs                                             # doctest: +SKIP
-    >>> d_b = rs.estimate(problem, system, size=rs.Scenario(eps=0.01, beta=1e-6), seed=2020)
-    >>> d_a = rs.estimate(problem, system, distance=rs.SsmDistance(), size=500)
+    With ``problem`` and ``system`` of ``Problem``'s example:
+
+    >>> d_b = estimate(problem, system, size=Scenario(eps=0.05, beta=1e-6), seed=2020)
+    >>> d_b.n_samples, round(d_b.value, 4)
+    (593, 0.0609)
+    >>> round(estimate(problem, system, distance=SsmDistance(), size=500).value, 4)
+    0.1722
     """
     size = Scenario.of(size)
     if not isinstance(distance, Distance):
@@ -408,9 +467,30 @@ def _overrides(scheme, horizon, parts, x0s, accepted) -> tuple[int, int]:
 def estimate_ssm(problem: Problem, system, *, n=None, eps=None, beta=None, seed: int = 0,
                  feasible_only: bool = False, checkpoint: Checkpoint | None = None) -> Estimate:
     """Standard simulation metric: d^a with controllers from Pi, or d^a2 with ``feasible_only`` (controllers
-    from U_phi(e), null controllers giving 0): ``estimate`` with ``SsmDistance(feasible_only)``. Distances are
-    sup-norm output distances (eq. (7)); a failed execution makes its distance (and so the estimate) inf: it is
-    unknown, not small."""
+    from U_phi(e), null controllers giving 0): ``estimate`` with ``SsmDistance(feasible_only)``.
+
+    Parameters
+    ----------
+    problem : Problem
+    system : System, callable, Simulator or Oracle
+    n, eps, beta
+        The size: N samples, or the N of eq. (13) for the guarantee (eps, beta) (``Scenario``).
+    seed : int
+    feasible_only : bool
+        d^a2 instead of d^a.
+    checkpoint : Checkpoint, optional
+
+    Returns
+    -------
+    Estimate
+        Distances are sup-norm output distances (eq. (7)); a failed execution makes its distance (and so the
+        estimate) inf: it is unknown, not small.
+
+    Examples
+    --------
+    >>> round(estimate_ssm(problem, system, n=200, seed=0).value, 4)   # Problem's example
+    0.1434
+    """
     return estimate(problem, system, distance=SsmDistance(feasible_only), size=Scenario(eps, beta, n=n), seed=seed,
                     checkpoint=checkpoint)
 
@@ -418,15 +498,55 @@ def estimate_ssm(problem: Problem, system, *, n=None, eps=None, beta=None, seed:
 def estimate_spec(problem: Problem, system, *, n=None, eps=None, beta=None, seed: int = 0,
                   checkpoint: Checkpoint | None = None) -> Estimate:
     """SPEC d^b by Algorithm 1 (``estimate`` with its defaults): N environments, one controller from U_phi(e_i)
-    each (or the null controller), d_i from eq. (10), estimate max_i d_i. A failed execution counts as a
-    violation, which gives it the largest distance it could have (the model trajectory's robustness)."""
+    each (or the null controller), d_i from eq. (10), estimate max_i d_i.
+
+    Parameters
+    ----------
+    problem : Problem
+    system : System, callable, Simulator or Oracle
+    n, eps, beta
+        The size: N samples, or the N of eq. (13) for the guarantee (eps, beta) (``Scenario``).
+    seed : int
+    checkpoint : Checkpoint, optional
+
+    Returns
+    -------
+    Estimate
+        A failed execution counts as a violation, which gives it the largest distance it could have (the model
+        trajectory's robustness).
+
+    Examples
+    --------
+    >>> d_b = estimate_spec(problem, system, n=200, seed=0)   # Problem's example
+    >>> round(d_b.value, 4), d_b.system_violations, round(d_b.eps, 3)
+    (0.0955, 10, 0.148)
+    """
     return estimate(problem, system, size=Scenario(eps, beta, n=n), seed=seed, checkpoint=checkpoint)
 
 
 def estimate_spec_informative(problem: Problem, system, *, n=None, eps=None, beta=None,
                               seed: int = 0, checkpoint: Checkpoint | None = None) -> Estimate:
     """The running-max variant of Algorithm 1 (``estimate`` with ``sampler=RunningMax()``): sample i+1 draws its
-    controller from U_phi(e; d_(i)), where d_(i) is the largest distance so far."""
+    controller from U_phi(e; d_(i)), where d_(i) is the largest distance so far.
+
+    Parameters
+    ----------
+    problem : Problem
+    system : System, callable, Simulator or Oracle
+    n, eps, beta
+        The size (``Scenario``).
+    seed : int
+    checkpoint : Checkpoint, optional
+
+    Returns
+    -------
+    Estimate
+
+    Examples
+    --------
+    >>> round(estimate_spec_informative(problem, system, n=200, seed=0).value, 4)   # Problem's example
+    0.0955
+    """
     return estimate(problem, system, sampler=RunningMax(), size=Scenario(eps, beta, n=n), seed=seed,
                     checkpoint=checkpoint)
 
@@ -434,7 +554,29 @@ def estimate_spec_informative(problem: Problem, system, *, n=None, eps=None, bet
 def exceedance(problem: Problem, system, threshold: float, *, n: int, seed: int,
                checkpoint: Checkpoint | None = None) -> float:
     """Empirical check of Proposition 3: the fraction of n fresh, independent (e, u) samples from D whose
-    SPEC distance exceeds ``threshold`` (compare with eps)."""
+    SPEC distance exceeds ``threshold`` (compare with eps).
+
+    Parameters
+    ----------
+    problem : Problem
+    system : System, callable, Simulator or Oracle
+    threshold : float
+        Usually an estimate's d^b.
+    n : int
+    seed : int
+        A seed other than the estimate's (fresh samples).
+    checkpoint : Checkpoint, optional
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> d_b = estimate_spec(problem, system, n=200, seed=0)   # Problem's example
+    >>> exceedance(problem, system, d_b.value, n=400, seed=1) <= d_b.eps
+    True
+    """
     fresh = estimate_spec(problem, system, n=n, seed=seed, checkpoint=checkpoint)
     return float(np.mean(fresh.distances > threshold))
 

@@ -51,7 +51,29 @@ class OracleRun:
 @dataclasses.dataclass(frozen=True)
 class Batch:
     """What an oracle executes: controller i is ``scheme`` with the i-th entry of ``params`` for the spec
-    tightened by ``d``, from ``x0s[i]`` in scenario ``scenarios`` (dict of arrays with leading axis N)."""
+    tightened by ``d``, from ``x0s[i]`` in scenario ``scenarios`` (dict of arrays with leading axis N).
+
+    Parameters
+    ----------
+    scheme : ControlScheme
+    params : pytree of arrays with leading axis N
+    d : float
+    x0s : array (N, n_x)
+    scenarios : dict of arrays (N, ...)
+    indices : array (N,)
+        Sample indices, for messages and checkpoints.
+    periodic : tuple of (dimension, lo, hi)
+        The model's periodic state coordinates: policies wrap observations into them.
+    horizon : int, optional
+        H: the steps 0..H-1 at which a policy may be called (None: not checked).
+
+    Examples
+    --------
+    >>> nominal = OpenLoopUniform(lo=-jnp.ones(1), hi=jnp.ones(1), horizon=3)
+    >>> batch = Batch(nominal, jnp.zeros((2, 3, 1)), 0.0, np.zeros((2, 2)), {}, np.arange(2), horizon=3)
+    >>> batch.policy(1)(np.zeros(2), 0)
+    array([0.])
+    """
 
     scheme: ControlScheme
     params: object
@@ -74,6 +96,17 @@ class Batch:
 
 
 class Oracle(abc.ABC):
+    """The system under test, as the estimators call it: ``run`` executes a ``Batch`` of controllers.
+
+    Make one with ``as_oracle`` (a JAX ``System`` becomes a ``JaxOracle``, a callable or ``Simulator`` a
+    ``CallableOracle``); subclass it only for a new way of executing whole batches.
+
+    Examples
+    --------
+    >>> type(as_oracle(LinearSystem(jnp.eye(1), jnp.eye(1), 0.1))).__name__
+    'JaxOracle'
+    """
+
     @abc.abstractmethod
     def run(self, batch: Batch, horizon: int, n_outputs: int, todo, on_result=None) -> OracleRun:
         """Execute the samples at the positions ``todo`` of ``batch`` (the others need no execution: null
@@ -83,12 +116,40 @@ class Oracle(abc.ABC):
 
 @dataclasses.dataclass(frozen=True)
 class Policy:
-    """One controller as plain data: the scheme, one sample's parameters (NumPy arrays), the tightening d and
-    the periodic coordinates of the model's state.
+    """One controller as plain data: ``policy(observation, t) -> u`` (NumPy, (n_u,)).
 
-    ``policy(observation, t) -> u`` (NumPy, (n_u,)). It holds no closures, so it pickles to process pools and
-    Dask workers; a perception-in-the-loop simulator calls it with its own estimate of the state. Angles in
-    the observation are wrapped into the model's range first (a simulator may let a heading grow)."""
+    It holds no closures, so it pickles to process pools and Dask workers; a perception-in-the-loop simulator
+    calls it with its own estimate of the state. Angles in the observation are wrapped into the model's range
+    first (a simulator may let a heading grow).
+
+    Parameters
+    ----------
+    scheme : ControlScheme
+    params : pytree of NumPy arrays
+        One sample's controller parameters.
+    d : float
+        The tightening of the spec the controller keeps (for a safety filter).
+    periodic : tuple of (dimension, lo, hi)
+        The model's periodic state coordinates.
+    horizon : int, optional
+        H: calls at t outside 0..H-1 are refused.
+
+    Raises
+    ------
+    HarnessError
+        A call at a step outside 0..H-1, or a controller that fails on the observation: reachsafe's side of the
+        loop, never counted as the system's violation.
+
+    Examples
+    --------
+    >>> policy = Policy(OpenLoopUniform(lo=-jnp.ones(1), hi=jnp.ones(1), horizon=2), np.array([[0.5], [-0.5]]),
+    ...                 0.0, horizon=2)
+    >>> policy(np.zeros(2), 1)
+    array([-0.5])
+    >>> policy(np.zeros(2), 2)
+    Traceback (most recent call last):
+    reachsafe.errors.HarnessError: the policy was called at step t = 2, outside 0..1: ...
+    """
 
     scheme: ControlScheme
     params: object
@@ -120,7 +181,18 @@ def _control(scheme, params, x, t, d):
 
 @dataclasses.dataclass(frozen=True)
 class JaxOracle(Oracle):
-    """A JAX-traceable system, run on the whole batch at once (it does not see scenario parameters)."""
+    """A JAX-traceable system, run on the whole batch at once (it does not see scenario parameters);
+    non-finite outputs are failures.
+
+    Parameters
+    ----------
+    system : System
+
+    Examples
+    --------
+    >>> JaxOracle(LinearSystem(jnp.eye(2), jnp.eye(2), 0.1)).system.dt
+    0.1
+    """
 
     system: System
 
@@ -148,7 +220,21 @@ def _run_batch(system, horizon, scheme, params, d, x0s):
 class Simulator(abc.ABC):
     """A black-box system whose workers hold state that cannot be pickled (a physics client, a simulator
     instance). ``open()`` runs once per worker (thread or process) and its result is passed to every ``run``
-    on that worker; the ``Simulator`` itself must pickle."""
+    on that worker; the ``Simulator`` itself must pickle. Raise ``SystemFailure`` from ``run`` for a failure of
+    the system itself (any other exception is a failure too, and one on every sample stops the run as a
+    ``HarnessError``).
+
+    Examples
+    --------
+    >>> class Drifting(Simulator):
+    ...     def open(self):
+    ...         return {"runs": 0}                      # e.g. a physics client, one per worker
+    ...     def run(self, state, x0, policy, horizon, **scenario):
+    ...         state["runs"] += 1
+    ...         return np.array([x0 + 0.1 * t for t in range(horizon + 1)])
+    >>> Drifting().run(Drifting().open(), np.zeros(1), None, 2)[:, 0]
+    array([0. , 0.1, 0.2])
+    """
 
     def open(self):
         """Create this worker's state (default: none)."""
@@ -169,16 +255,37 @@ class _Function(Simulator):
 
 @dataclasses.dataclass(frozen=True)
 class CallableOracle(Oracle):
-    """A black-box system: a callable ``fn(x0, policy, horizon, **scenario)`` or a ``Simulator``.
+    """A black-box system: a callable ``fn(x0, policy, horizon, **scenario) -> outputs (H+1, n_y)`` or a
+    ``Simulator``. A call that raises, times out, returns the wrong shape or non-finite numbers is an oracle
+    failure and counts as a violation.
 
-    Args:
-        fn: the system.
-        executor: None (the calling thread), a ``Workers``, or any ``concurrent.futures.Executor`` (a thread or
-            process pool, ``distributed.Client(...).get_executor()``).
-        workers: shorthand for ``executor=Workers.threads(workers)``.
-        sample_timeout: seconds after which one execution is recorded as a failure (None: no limit).
-        chunk: samples per task (default: about eight tasks per worker, at most 16 samples each).
-        progress: show a progress bar (samples done, rate, time left).
+    Parameters
+    ----------
+    fn : callable or Simulator
+        The system.
+    executor : optional
+        None (the calling thread), a ``Workers``, or any ``concurrent.futures.Executor`` (a thread or process
+        pool, ``distributed.Client(...).get_executor()``).
+    workers : int
+        Shorthand for ``executor=Workers.threads(workers)``.
+    sample_timeout : float, optional
+        Seconds after which one execution is recorded as a failure (None: no limit).
+    chunk : int, optional
+        Samples per task (default: about eight tasks per worker, at most 16 samples each).
+    progress : bool
+        Show a progress bar (samples done, rate, time left).
+
+    Raises
+    ------
+    ReachsafeError
+        ``fn`` neither callable nor a ``Simulator``, a non-positive ``sample_timeout``.
+
+    Examples
+    --------
+    >>> def real(x0, policy, horizon):
+    ...     return np.array([x0[:1] + 0.1 * float(policy(x0, t)[0]) * t for t in range(horizon)] + [x0[:1]])
+    >>> CallableOracle(real, sample_timeout=5.0).simulator.fn is real
+    True
     """
 
     fn: Callable | Simulator
@@ -413,8 +520,33 @@ def _with_timeout(call, seconds):
 
 
 def as_oracle(system, **options) -> Oracle:
-    """An ``Oracle`` for a JAX ``System``, a Python callable or ``Simulator`` (``options`` go to
-    ``CallableOracle``), or an ``Oracle`` (returned as is)."""
+    """An ``Oracle`` for a JAX ``System``, a Python callable or ``Simulator``, or an ``Oracle``.
+
+    Parameters
+    ----------
+    system : System, callable, Simulator or Oracle
+    **options
+        ``CallableOracle``'s options for a callable or ``Simulator`` (``executor``, ``sample_timeout``, ...).
+
+    Returns
+    -------
+    Oracle
+        A ``JaxOracle`` for a ``System``, a ``CallableOracle`` for a callable or ``Simulator``, an ``Oracle`` as
+        it is.
+
+    Raises
+    ------
+    ReachsafeError
+        Anything else.
+
+    Examples
+    --------
+    >>> as_oracle(lambda x0, policy, horizon: np.zeros((horizon + 1, 1)), sample_timeout=2.0).sample_timeout
+    2.0
+    >>> as_oracle(42)
+    Traceback (most recent call last):
+    reachsafe.errors.ReachsafeError: the system must be a reachsafe System, an Oracle, a Simulator or a callable, ...
+    """
     if isinstance(system, Oracle):
         return system
     if isinstance(system, System):

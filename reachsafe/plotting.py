@@ -20,7 +20,32 @@ def slice_figure(sets, distances, dims=(0, 1), at=None, witnesses=(), trajectori
     state; default: the middle of the region); the spec's failure set (grey), the region X0 (dashed), the
     initial states of ``witnesses`` and the ``trajectories`` (arrays (T, n_x)), projected on the slice. For a
     spec whose sets move, the failure set drawn is the one at t = 0.
-    ``sets`` is a ``reachsafe.Resolver``."""
+
+    Parameters
+    ----------
+    sets : Resolver
+    distances : dict
+        Label -> d.
+    dims : (int, int)
+    at : array (n_x,), optional
+    witnesses : sequence of Witness
+    trajectories : sequence of arrays (T, n_x)
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+
+    Raises
+    ------
+    ReachsafeError
+        ``dims`` that are not two different dimensions of the grid.
+
+    Examples
+    --------
+    >>> figure = slice_figure(sets, {"0": 0.0, "0.2": 0.2})   # sets: Resolver's example
+    >>> figure.savefig(tempfile.mkdtemp() + "/slice.png")     # doctest: +SKIP
+    """
     grid = sets.grid_spec
     axes = grid.axes()
     i, j = dims
@@ -63,7 +88,20 @@ def slice_figure(sets, distances, dims=(0, 1), at=None, witnesses=(), trajectori
 
 def area_curve_figure(result):
     """Certified area of E_spec(d) against d (fraction of X0), with each estimated metric marked: how much of
-    the environment set each distance leaves. ``result`` is a ``reachsafe.study.StudyResult``."""
+    the environment set each distance leaves.
+
+    Parameters
+    ----------
+    result : StudyResult
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+
+    Examples
+    --------
+    >>> figure = area_curve_figure(run_study(study, n=200))   # study: Study's example     # doctest: +SKIP
+    """
     fig, (ax,) = figure_grid(1, 6.0, 4.2)
     curve = result.area_curve
     ax.plot(curve["d"], curve["area"], color="blue", label=r"$E_{spec}(d)$ (model)")

@@ -11,7 +11,30 @@ class Registry(dict):
         self.kind = kind
 
     def register(self, entry):
-        """Add ``entry`` under ``entry.name``; returns it."""
+        """Add ``entry`` under ``entry.name`` (``register_case``: a ``CaseEntry``, so that ``reachsafe NAME`` runs
+        it; ``register_model``: a grey-box ``ModelEntry`` for ``reachsafe identify --model NAME``).
+
+        Parameters
+        ----------
+        entry
+            Anything with a ``name``.
+
+        Returns
+        -------
+        entry
+
+        Raises
+        ------
+        ReachsafeError
+            The name is taken.
+
+        Examples
+        --------
+        >>> from reachsafe.cases.quadrotor import VerticalQuadrotor   # registers the quadrotor case
+        >>> register_case(CaseEntry("quadrotor", "taken", None))
+        Traceback (most recent call last):
+        reachsafe.errors.ReachsafeError: a case named 'quadrotor' is already registered
+        """
         if entry.name in self:
             article = "an" if self.kind[0] in "aeiou" else "a"
             raise ReachsafeError(f"{article} {self.kind} named {entry.name!r} is already registered")

@@ -11,7 +11,7 @@ import numpy as np
 
 from reachsafe.errors import ReachsafeError
 from reachsafe.grids import GridSpec
-from reachsafe.levelset import (ACCURACY, ValueTube, area_fraction, box_mask, check_accuracy, check_model,
+from reachsafe.levelset import (SolverSettings, ValueTube, area_fraction, box_mask, check_model,
                                 margin_on_grid, safe_mask, solve_tube)
 from reachsafe.runtime import require_x64
 from reachsafe.spec import Spec
@@ -19,20 +19,47 @@ from reachsafe.systems import System
 
 
 class Resolver:
-    """Level sets of ``system`` for ``spec`` tightened by any d >= 0, cached per d.
+    """Level sets of ``system`` for ``spec`` tightened by any d >= 0, cached per d: E_spec(d) of eq. (6), the
+    re-solve with avoid sets inflated by d (a ``SafeSets``).
 
-    Args:
-        system: the model (or, in experiments, the system with known dynamics).
-        grid_spec: the grid; it must cover the region of interest ``[lo, hi]`` (X0) with margin.
-        spec: the spec phi (time-invariant, or with moving sets and reach/avoid windows).
-        horizon: H control steps of ``system.dt``.
-        region: (lo, hi) of X0, where areas are measured.
-        progress: show hj_reachability's progress bar.
-        accuracy: hj_reachability's solver preset (``reachsafe.levelset.ACCURACIES``).
+    Parameters
+    ----------
+    system : System
+        The model (or, in experiments, the system with known dynamics); it needs ``dynamics``.
+    grid_spec : GridSpec
+        The grid; it must cover the region of interest ``[lo, hi]`` (X0) with margin.
+    spec : Spec
+        phi (time-invariant, or with moving sets and reach/avoid windows).
+    horizon : int
+        H control steps of ``system.dt``.
+    region : (lo, hi)
+        The box X0, where areas are measured.
+    progress : bool
+        Show hj_reachability's progress bar.
+    solver : SolverSettings
+        How its solves run.
+
+    Raises
+    ------
+    ReachsafeError
+        A grid that does not cover the region, a model without level-set dynamics or whose periodic
+        coordinates differ from the grid's, a spec of another horizon, NaN margins.
+
+    Examples
+    --------
+    The level sets the other examples use (a vertical quadrotor z'' = 12 u - 9.8 between walls at 0.5 and 3.5):
+
+    >>> from reachsafe.cases.quadrotor import VerticalQuadrotor
+    >>> model = VerticalQuadrotor(k=12.0)
+    >>> walls = Union((Box(jnp.array([-jnp.inf]), jnp.array([0.5])), Box(jnp.array([3.5]), jnp.array([jnp.inf]))))
+    >>> grid = GridSpec(lo=(-0.5, -8.0), hi=(4.5, 8.0), shape=(41, 41), names=("z", "vz"))
+    >>> sets = Resolver(model, grid, Spec.make(10, avoid=walls), 10, region=((0.6, -5.0), (3.4, 5.0)))
+    >>> round(sets.area(0.0), 3), round(sets.area(0.2), 3), sets.safe_set(0.2).shape
+    (0.943, 0.83, (41, 41))
     """
 
     def __init__(self, system: System, grid_spec: GridSpec, spec: Spec, horizon: int, region, progress=False,
-                 accuracy: str = ACCURACY):
+                 solver: SolverSettings = SolverSettings()):
         require_x64("level sets")
         grid_spec.check_covers(*region)
         check_model(system, grid_spec)
@@ -42,7 +69,7 @@ class Resolver:
         self.grid = grid_spec.to_hj()
         self.region = box_mask(grid_spec, *region)
         self.region_box = tuple(tuple(float(v) for v in corner) for corner in region)  # (lo, hi) of X0
-        self.progress, self.accuracy = progress, check_accuracy(accuracy)
+        self.progress, self.solver = progress, solver
         self._target = margin_on_grid(spec, system, self.grid)  # the spec is checked here, not at the solve
         self._tubes: dict[float, ValueTube] = {}
 
@@ -51,7 +78,7 @@ class Resolver:
         d = float(d)
         if d not in self._tubes:
             target = self._target if d == 0.0 else margin_on_grid(self.spec.tighten(d), self.system, self.grid)
-            self._tubes[d] = solve_tube(self.system, self.grid, target, self.horizon, self.progress, self.accuracy)
+            self._tubes[d] = solve_tube(self.system, self.grid, target, self.horizon, self.progress, self.solver)
         return self._tubes[d]
 
     def safe_set(self, d: float = 0.0) -> np.ndarray:

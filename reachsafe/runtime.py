@@ -24,14 +24,24 @@ DEFAULT_CACHE = Path.home() / ".cache" / "reachsafe" / "jax"
 
 
 def configure(*, cache=True, plotting: str | None = None) -> None:
-    """Set up JAX (64-bit mode, the compilation cache) and, if asked, matplotlib for reachsafe.
+    """Set up JAX (64-bit mode, the compilation cache) and, if asked, matplotlib for reachsafe: call it once,
+    before making JAX arrays (importing reachsafe changes nothing in the process).
 
-    Args:
-        cache: where JAX keeps compiled programs: True for ``$REACHSAFE_JAX_CACHE`` or, where that is unset,
-            ``~/.cache/reachsafe/jax`` (an empty ``$REACHSAFE_JAX_CACHE`` switches it off); a folder; or
-            None/False for no cache.
-        plotting: a matplotlib backend to select (``"Agg"``: figures written to files, no display); None
-            leaves matplotlib as it is.
+    Parameters
+    ----------
+    cache : bool, str or Path
+        Where JAX keeps compiled programs: True for ``$REACHSAFE_JAX_CACHE`` or, where that is unset,
+        ``~/.cache/reachsafe/jax`` (an empty ``$REACHSAFE_JAX_CACHE`` switches it off); a folder; or None/False
+        for no cache.
+    plotting : str, optional
+        A matplotlib backend to select (``"Agg"``: figures written to files, no display); None leaves
+        matplotlib as it is.
+
+    Examples
+    --------
+    >>> configure()
+    >>> jax.numpy.zeros(1).dtype
+    dtype('float64')
     """
     jax.config.update("jax_enable_x64", True)
     if cache is True:

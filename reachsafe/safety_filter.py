@@ -19,12 +19,26 @@ from reachsafe.systems import System, rollout
 
 @struct.dataclass
 class SafetyFilter:
-    """One-step look-ahead least-restrictive filter on the model's value tube.
+    """One-step look-ahead least-restrictive filter on the model's value tube: ``filter(x, t, u_nominal, d)``
+    keeps the nominal control where the model's next state stays d-robustly safe by ``margin``, and takes the
+    value's optimal control u* otherwise.
 
-    Attributes:
-        tube: value tube of the model for the spec, H+1 slices.
-        model: the abstraction M whose ``step`` predicts x+ and whose ``dynamics`` gives u*.
-        margin: look-ahead threshold on V (same units as the spec's signed distances).
+    Parameters
+    ----------
+    tube : ValueTube
+        Value tube of the model for the spec, H+1 slices.
+    model : System
+        The abstraction M whose ``step`` predicts x+ and whose ``dynamics`` gives u*.
+    margin : float
+        Look-ahead threshold on V (same units as the spec's signed distances).
+
+    Examples
+    --------
+    >>> safety_filter = SafetyFilter(sets.tube(0.0), model)   # sets, model: Resolver's example
+    >>> safety_filter(jnp.array([0.8, -3.0]), 0, jnp.array([0.0]), 0.0)   # falling at the floor: full thrust
+    Array([1.], dtype=float64)
+    >>> safety_filter(jnp.array([2.0, 0.0]), 0, jnp.array([0.3]), 0.0)    # mid-air: the nominal stands
+    Array([0.3], dtype=float64)
     """
 
     tube: ValueTube

@@ -23,9 +23,24 @@ from reachsafe.systems import System, rollout
 
 @struct.dataclass
 class Environment:
-    """A reach-avoid scenario e = (x0, A(.), R(.)) (paper, Section 2): an initial state, its spec, and scenario
-    parameters ``params`` (a dict of named arrays, e.g. the initial position of another car) that the system
-    oracle receives as keyword arguments; the model does not see them."""
+    """A reach-avoid scenario e = (x0, A(.), R(.)) (paper, Section 2).
+
+    Parameters
+    ----------
+    x0 : array (n_x,)
+        The initial state.
+    spec : Spec
+        phi(e).
+    params : dict of arrays
+        Scenario parameters (e.g. the initial position of another car) that the system oracle receives as
+        keyword arguments; the model does not see them.
+
+    Examples
+    --------
+    >>> e = Environment(jnp.array([0.5]), Spec.make(2), {"lead_car": jnp.asarray(3.0)})
+    >>> e.spec.horizon, float(e.params["lead_car"])
+    (2, 3.0)
+    """
 
     x0: jax.Array
     spec: Spec
@@ -33,7 +48,18 @@ class Environment:
 
 
 class EnvironmentDistribution(abc.ABC):
-    """p(e), the distribution of environments."""
+    """p(e), the distribution of environments: ``sample(key) -> Environment``, JAX-traceable. For
+    ``reachsafe.falsify`` a distribution also declares a search space: ``search_size()`` coordinates of the unit
+    cube, ``at(z)`` the environment at a point, ``unit(env)`` its inverse.
+
+    Examples
+    --------
+    >>> class Fixed(EnvironmentDistribution):
+    ...     def sample(self, key):
+    ...         return Environment(jnp.array([0.5]), Spec.make(2))
+    >>> Fixed().sample(jax.random.PRNGKey(0)).x0
+    Array([0.5], dtype=float64)
+    """
 
     @abc.abstractmethod
     def sample(self, key) -> Environment:
@@ -42,7 +68,21 @@ class EnvironmentDistribution(abc.ABC):
 
 @struct.dataclass
 class UniformInitialStates(EnvironmentDistribution):
-    """x0 ~ Uniform([lo, hi]) with one fixed spec and no scenario parameters."""
+    """x0 ~ Uniform([lo, hi]) with one fixed spec and no scenario parameters.
+
+    Parameters
+    ----------
+    lo, hi : arrays (n_x,)
+        The box of initial states (lo = hi on a coordinate fixes it).
+    spec : Spec
+
+    Examples
+    --------
+    >>> p = UniformInitialStates(jnp.array([0.0, 1.0]), jnp.array([1.0, 1.0]), Spec.make(2))
+    >>> x0 = p.sample(jax.random.PRNGKey(0)).x0
+    >>> bool(0.0 <= x0[0] <= 1.0), float(x0[1]), p.search_size()
+    (True, 1.0, 2)
+    """
 
     lo: jax.Array
     hi: jax.Array
@@ -70,16 +110,42 @@ class UniformInitialStates(EnvironmentDistribution):
 class Problem:
     """What Algorithm 1 needs besides the system: the abstraction and the distributions.
 
-    Attributes:
-        model: the abstraction M (a JAX ``System``).
-        environments: p(e).
-        scheme: the control scheme Pi with p(u | e); the standard metric d^a samples it unconditionally.
-        feasible_scheme: how candidates for U_phi(e) are drawn before the model check (default ``scheme``);
-            e.g. a safety-filtered random signal when Pi is the whole control space.
-        horizon: H, the number of control steps.
-        feedback: run a feedback controller on the system's own state (default); False replays the model's
-            control sequence open loop (the paper leaves the choice open).
-        max_tries: rejection-sampling limit per environment.
+    Parameters
+    ----------
+    model : System
+        The abstraction M (a JAX ``System``).
+    environments : EnvironmentDistribution
+        p(e).
+    scheme : ControlScheme
+        The control scheme Pi with p(u | e); the standard metric d^a samples it unconditionally.
+    horizon : int
+        H, the number of control steps.
+    feasible_scheme : ControlScheme, optional
+        How candidates for U_phi(e) are drawn before the model check (default ``scheme``); e.g. a
+        safety-filtered random signal when Pi is the whole control space.
+    feedback : bool
+        Run a feedback controller on the system's own state (default); False replays the model's control
+        sequence open loop (the paper leaves the choice open).
+    max_tries : int
+        Rejection-sampling limit per environment.
+
+    Raises
+    ------
+    ReachsafeError
+        A horizon or ``max_tries`` that is not a positive integer, a model that is not a ``System``.
+
+    Examples
+    --------
+    The problem the other public examples use: a 1-D integrator x' = u, |u| <= 1, that must stay above 0 for
+    1 s, modelled with 30 % less control authority than the system has.
+
+    >>> model = LinearSystem(jnp.eye(1), jnp.array([[0.1]]), 0.1)
+    >>> system = LinearSystem(jnp.eye(1), jnp.array([[0.13]]), 0.1)
+    >>> spec = Spec.make(10, avoid=Box(jnp.array([-jnp.inf]), jnp.array([0.0])))
+    >>> problem = Problem(model, UniformInitialStates(jnp.array([0.2]), jnp.array([1.0]), spec),
+    ...                   OpenLoopUniform(lo=-jnp.ones(1), hi=jnp.ones(1), horizon=10), horizon=10)
+    >>> round(estimate(problem, system, size=200, seed=0).value, 4)
+    0.0955
     """
 
     model: System
@@ -136,10 +202,31 @@ def _sample_keys(seed, indices):
 
 
 def draw(problem: Problem, seed: int, indices, d=0.0, *, feasible: bool = True) -> Draws:
-    """Draw the (e, u) pairs of the given sample indices.
+    """Draw the (e, u) pairs of the given sample indices (sample i's key is ``fold_in(PRNGKey(seed), i)``, so a
+    sample does not depend on N, on the batch or on the path).
 
-    With ``feasible`` the controller is drawn from U_phi(e; d) by rejection on the model (paper, Section 6);
-    otherwise it is one unconditional draw from Pi (``problem.scheme``)."""
+    Parameters
+    ----------
+    problem : Problem
+    seed : int
+    indices : array of int
+    d : float
+        The tightening: controllers are drawn from U_phi(e; d).
+    feasible : bool
+        Draw from U_phi(e; d) by rejection on the model (paper, Section 6); False: one unconditional draw from
+        Pi (``problem.scheme``).
+
+    Returns
+    -------
+    Draws
+        Environments, controller parameters, ``accepted`` (False: the null controller) and the model's outputs.
+
+    Examples
+    --------
+    >>> draws = draw(problem, 0, np.arange(4))   # Problem's example
+    >>> draws.model_outputs.shape, bool(draws.accepted.all())
+    ((4, 11, 1), True)
+    """
     require_x64("drawing samples")
     env_keys, ctrl_keys = sample_keys(seed, indices)
     envs = _environments(problem.environments, env_keys)

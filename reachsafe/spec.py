@@ -33,7 +33,20 @@ from reachsafe.errors import ReachsafeError, check_finite
 
 
 class Set(abc.ABC):
-    """A subset of the output space, possibly moving with time, given by its signed distance function."""
+    """A subset of the output space, possibly moving with time, given by its signed distance function.
+
+    Subclass it with ``signed_distance(y, t)`` (positive outside, negative inside; jittable) and, for a set that
+    moves, ``time_varying`` True. reachsafe's sets: ``Box``, ``Ball``, ``Complement``, ``Union``, ``Empty``,
+    ``Whole``, ``Moving``, and ``inflate`` / ``contract`` of any of them.
+
+    Examples
+    --------
+    >>> class HalfPlane(Set):                      # y_0 >= 1
+    ...     def signed_distance(self, y, t=0):
+    ...         return 1.0 - y[0]
+    >>> float(HalfPlane().signed_distance(jnp.array([3.0])))
+    -2.0
+    """
 
     @abc.abstractmethod
     def signed_distance(self, y, t=0):
@@ -48,7 +61,19 @@ class Set(abc.ABC):
 
 @struct.dataclass
 class Box(Set):
-    """The axis-aligned box ``lo <= y <= hi`` (exact Euclidean signed distance)."""
+    """The axis-aligned box ``lo <= y <= hi`` (exact Euclidean signed distance).
+
+    Parameters
+    ----------
+    lo, hi : array (n_y,)
+        Its corners (an infinite entry leaves that side open).
+
+    Examples
+    --------
+    >>> box = Box(jnp.array([0.0, 0.0]), jnp.array([1.0, 1.0]))
+    >>> float(box.signed_distance(jnp.array([4.0, 5.0]))), float(box.signed_distance(jnp.array([0.5, 0.25])))
+    (5.0, -0.25)
+    """
 
     lo: jax.Array
     hi: jax.Array
@@ -61,7 +86,18 @@ class Box(Set):
 
 @struct.dataclass
 class Ball(Set):
-    """The Euclidean ball ``||y - center|| < radius``."""
+    """The Euclidean ball ``||y - center|| < radius``.
+
+    Parameters
+    ----------
+    center : array (n_y,)
+    radius : float or array ()
+
+    Examples
+    --------
+    >>> float(Ball(jnp.zeros(2), jnp.asarray(0.8)).signed_distance(jnp.array([3.0, 4.0])))
+    4.2
+    """
 
     center: jax.Array
     radius: jax.Array
@@ -72,7 +108,18 @@ class Ball(Set):
 
 @struct.dataclass
 class Complement(Set):
-    """The complement of ``inner``: h(y, K^c) = -h(y, K) (exact)."""
+    """The complement of ``inner``: h(y, K^c) = -h(y, K) (exact); e.g. "stay inside the box" as an avoid set.
+
+    Parameters
+    ----------
+    inner : Set
+
+    Examples
+    --------
+    >>> outside = Complement(Box(jnp.zeros(1), jnp.ones(1)))
+    >>> float(outside.signed_distance(jnp.array([0.25])))
+    0.25
+    """
 
     inner: Set
 
@@ -87,7 +134,18 @@ class Complement(Set):
 @struct.dataclass
 class Union(Set):
     """The union of ``members``: min of their signed distances, exact outside the union and an upper bound
-    inside it (which only makes the inside look shallower)."""
+    inside it (which only makes the inside look shallower).
+
+    Parameters
+    ----------
+    members : tuple of Set
+
+    Examples
+    --------
+    >>> walls = Union((Box(jnp.array([-jnp.inf]), jnp.array([0.5])), Box(jnp.array([3.5]), jnp.array([jnp.inf]))))
+    >>> float(walls.signed_distance(jnp.array([1.0])))
+    0.5
+    """
 
     members: tuple
 
@@ -101,7 +159,13 @@ class Union(Set):
 
 @struct.dataclass
 class Empty(Set):
-    """The empty set: h = +inf everywhere."""
+    """The empty set: h = +inf everywhere (``Spec.make``'s avoid set when none is given).
+
+    Examples
+    --------
+    >>> float(Empty().signed_distance(jnp.zeros(2)))
+    inf
+    """
 
     def signed_distance(self, y, t=0):
         return jnp.asarray(jnp.inf)
@@ -109,7 +173,13 @@ class Empty(Set):
 
 @struct.dataclass
 class Whole(Set):
-    """The whole output space: h = -inf everywhere."""
+    """The whole output space: h = -inf everywhere (``Spec.make``'s reach set when none is given).
+
+    Examples
+    --------
+    >>> float(Whole().signed_distance(jnp.zeros(2)))
+    -inf
+    """
 
     def signed_distance(self, y, t=0):
         return jnp.asarray(-jnp.inf)
@@ -147,8 +217,21 @@ class Contracted(Set):
 
 @struct.dataclass
 class Moving(Set):
-    """``inner`` translated by ``velocity`` per step: K(t) = inner + t * velocity (a moving obstacle or target;
-    ``velocity`` in output units per control step)."""
+    """``inner`` translated by ``velocity`` per step: K(t) = inner + t * velocity (a moving obstacle or target).
+
+    Parameters
+    ----------
+    inner : Set
+        The set at t = 0.
+    velocity : array (n_y,)
+        Output units per control step.
+
+    Examples
+    --------
+    >>> obstacle = Moving(Ball(jnp.zeros(2), jnp.asarray(0.4)), jnp.array([0.03, 0.0]))
+    >>> float(obstacle.signed_distance(jnp.array([0.3, 0.0]), t=10)), obstacle.time_varying
+    (-0.4, True)
+    """
 
     inner: Set
     velocity: jax.Array
@@ -168,12 +251,56 @@ class Moving(Set):
 
 
 def inflate(avoid: Set, d) -> Set:
-    """A ⊕ d, the avoid set inflated by the distance ``d >= 0`` (paper, Section 5.1)."""
+    """A ⊕ d, the avoid set inflated by the distance ``d >= 0`` (paper, Section 5.1).
+
+    Parameters
+    ----------
+    avoid : Set
+    d : float
+        A finite distance >= 0.
+
+    Returns
+    -------
+    Set
+        Its signed distance is h - d, exact outside A ⊕ d (where satisfaction is decided).
+
+    Raises
+    ------
+    ReachsafeError
+        ``d`` negative, NaN or infinite.
+
+    Examples
+    --------
+    >>> float(inflate(Ball(jnp.zeros(1), jnp.asarray(1.0)), 0.5).signed_distance(jnp.array([2.0])))
+    0.5
+    """
     return Inflated(avoid, jnp.asarray(_check_distance(d)))
 
 
 def contract(reach: Set, d) -> Set:
-    """R ⊖ d, the reach set contracted by the distance ``d >= 0`` (paper, Section 5.1)."""
+    """R ⊖ d, the reach set contracted by the distance ``d >= 0`` (paper, Section 5.1).
+
+    Parameters
+    ----------
+    reach : Set
+    d : float
+        A finite distance >= 0.
+
+    Returns
+    -------
+    Set
+        R ⊖ d = {y : y + B(d) in R}: its signed distance is h + d, exact inside it.
+
+    Raises
+    ------
+    ReachsafeError
+        ``d`` negative, NaN or infinite.
+
+    Examples
+    --------
+    >>> float(contract(Box(jnp.zeros(1), jnp.ones(1)), 0.25).signed_distance(jnp.array([0.5])))
+    -0.25
+    """
     return Contracted(reach, jnp.asarray(_check_distance(d)))
 
 
@@ -186,15 +313,34 @@ def _check_distance(d) -> float:
 
 @struct.dataclass
 class Spec:
-    """A reach-avoid specification phi(e) over t = 0..H (paper, eq. (1)).
+    """A reach-avoid specification phi(e) over t = 0..H (paper, eq. (1)); build one with ``Spec.make``.
 
-    Attributes:
-        avoid: the avoid set A (``Empty()`` for none).
-        reach: the reach set R (``Whole()`` for none).
-        avoid_active: bool array (H+1,): times at which A applies (A(t) is empty elsewhere).
-        reach_active: bool array (H+1,): times at which R applies (R(t) is the whole space elsewhere).
-        output_periods: (n_y,) the period of each output that is an angle, 0 for the others (output distances
-            use the wrapped difference); empty when no output is periodic.
+    Parameters
+    ----------
+    avoid : Set
+        The avoid set A (``Empty()`` for none).
+    reach : Set
+        The reach set R (``Whole()`` for none).
+    avoid_active : bool array (H+1,)
+        Times at which A applies (A(t) is empty elsewhere).
+    reach_active : bool array (H+1,)
+        Times at which R applies (R(t) is the whole space elsewhere).
+    output_periods : array (n_y,)
+        The period of each output that is an angle, 0 for the others (output distances use the wrapped
+        difference); empty when no output is periodic.
+
+    Raises
+    ------
+    ReachsafeError
+        From ``make``: a horizon that is not a positive integer, times outside 0..H, a negative period.
+
+    Examples
+    --------
+    >>> spec = Spec.make(3, avoid=Union((Box(jnp.array([-jnp.inf]), jnp.array([0.5])),
+    ...                                  Box(jnp.array([3.5]), jnp.array([jnp.inf])))))
+    >>> ys = jnp.array([[1.0], [0.8], [0.7], [0.9]])
+    >>> round(float(spec.robustness(ys)), 6), bool(spec.satisfied(ys, d=0.3)), int(spec.first_violation(ys))
+    (0.2, False, -1)
     """
 
     avoid: Set
@@ -206,8 +352,13 @@ class Spec:
     @classmethod
     def make(cls, horizon: int, avoid: Set | None = None, reach: Set | None = None,
              avoid_times=None, reach_times=None, output_periods=None) -> "Spec":
-        """Build a spec; ``avoid_times`` / ``reach_times`` list the times at which each set applies
-        (default: all of 0..H); ``output_periods`` gives the period of each output (0: not periodic)."""
+        """Build a spec of ``horizon`` steps; ``avoid_times`` / ``reach_times`` list the times at which each set
+        applies (default: all of 0..H); ``output_periods`` gives the period of each output (0: not periodic).
+
+        Raises
+        ------
+        ReachsafeError
+            A horizon that is not a positive integer, times outside 0..H, a negative or non-finite period."""
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
             raise ReachsafeError(f"horizon must be a positive integer, got {horizon!r}")
 
@@ -272,16 +423,46 @@ def spec_distance(spec: Spec, y_model, y_system):
     """The paper's distance function (eq. (10)) between one model and one system trajectory:
     the robustness of the model trajectory if the system trajectory violates phi(e), else 0.
 
-    A system trajectory with NaN outputs counts as violating, so an unknown outcome can only raise the distance.
-    Both trajectories have shape (H+1, n_y).
+    Parameters
+    ----------
+    spec : Spec
+    y_model, y_system : arrays (H+1, n_y)
+        The outputs of the model and of the system from the same environment under the same controller.
+
+    Returns
+    -------
+    jax.Array ()
+        The distance; a system trajectory with NaN outputs counts as violating, so an unknown outcome can only
+        make it larger.
+
+    Examples
+    --------
+    >>> spec = Spec.make(1, avoid=Box(jnp.array([-jnp.inf]), jnp.array([0.5])))
+    >>> float(spec_distance(spec, jnp.array([[1.0], [0.75]]), jnp.array([[1.0], [0.25]])))
+    0.25
     """
     return jnp.where(spec.satisfied(y_system), 0.0, spec.robustness(y_model))
 
 
 def output_distance(y_model, y_system, periods=None):
-    """Sup-norm output distance max_t ||y_S(t) - y_M(t)||_2 of the standard simulation metric
-    (eq. (7)); NaN if either trajectory has NaN outputs. Outputs with a period p > 0 in
-    ``periods`` (``Spec.output_periods``) use the wrapped difference, in [-p/2, p/2)."""
+    """Sup-norm output distance max_t ||y_S(t) - y_M(t)||_2 of the standard simulation metric (eq. (7)).
+
+    Parameters
+    ----------
+    y_model, y_system : arrays (H+1, n_y)
+    periods : array (n_y,), optional
+        Outputs with a period p > 0 (``Spec.output_periods``) use the wrapped difference, in [-p/2, p/2).
+
+    Returns
+    -------
+    jax.Array ()
+        The distance; NaN if either trajectory has NaN outputs.
+
+    Examples
+    --------
+    >>> float(output_distance(jnp.array([[0.0], [3.0]]), jnp.array([[0.5], [-3.0]]), jnp.array([6.2])))
+    0.5
+    """
     difference = y_system - y_model
     if periods is not None and periods.shape[0]:
         wrapped = jnp.mod(difference + periods / 2, jnp.where(periods > 0, periods, 1.0)) - periods / 2

@@ -46,26 +46,58 @@ the boundary of E_spec(d^b) (with the largest witness's controller)."""
 
 @dataclasses.dataclass(frozen=True)
 class Study:
-    """A case study.
+    """A case study: the model's level sets, the problem, the system and what to estimate; ``run_study`` runs it
+    (and ``reachsafe <case>`` on the command line, through a ``CaseEntry``).
 
-    Attributes:
-        name: for messages and file names.
-        problem: the sampling problem, or a function returning it (called after the level sets are solved,
-            for problems whose safety filter needs the model's tube).
-        system: the system S: a JAX ``System``, a callable, a ``Simulator`` or an ``Oracle``.
-        metrics: which of ``METRICS`` to estimate.
-        model_sets: E_spec(d) of the model, a ``SafeSets`` (a ``Resolver`` or a case's own); None when the case
-            has no safe sets.
-        system_sets: the system's own safe set E_S (``safe_set(0)``, a ``SafeSets``), where its dynamics are
-            known.
-        safe_sets_at: the metrics at whose value E_spec(d) is computed (besides d = 0).
-        guarantee_check: count fresh samples above d^b (Proposition 3, compare with eps).
-        settings: JSON-ready description of the case (written to results and checkpoints).
-        references: ``fn(study) -> dict`` of numbers from independent references (closed forms).
-        extras: ``fn(study, estimates, context) -> dict`` of further case-specific results; ``context`` (a
-            ``StudyContext``) runs more estimates on the same workers, with checkpoints.
-        figure: ``fn(study, result) -> matplotlib Figure`` for the case's own figure.
-        shift_exact: V^d = V^0 - d holds for the case's sets, so the area curve comes from one solve.
+    Parameters
+    ----------
+    name
+        For messages and file names.
+    problem
+        The sampling problem, or a function returning it (called after the level sets are solved,
+        for problems whose safety filter needs the model's tube).
+    system
+        The system S: a JAX ``System``, a callable, a ``Simulator`` or an ``Oracle``.
+    metrics
+        Which of ``METRICS`` to estimate.
+    model_sets
+        E_spec(d) of the model, a ``SafeSets`` (a ``Resolver`` or a case's own); None when the case
+        has no safe sets.
+    system_sets
+        The system's own safe set E_S (``safe_set(0)``, a ``SafeSets``), where its dynamics are
+        known.
+    safe_sets_at
+        The metrics at whose value E_spec(d) is computed (besides d = 0).
+    guarantee_check
+        Count fresh samples above d^b (Proposition 3, compare with eps).
+    settings
+        JSON-ready description of the case (written to results and checkpoints).
+    references
+        ``fn(study) -> dict`` of numbers from independent references (closed forms).
+    extras
+        ``fn(study, estimates, context) -> dict`` of further case-specific results; ``context`` (a
+        ``StudyContext``) runs more estimates on the same workers, with checkpoints.
+    figure
+        ``fn(study, result) -> matplotlib Figure`` for the case's own figure.
+    shift_exact
+        V^d = V^0 - d holds for the case's sets, so the area curve comes from one solve.
+
+    Raises
+    ------
+    ReachsafeError
+        An unknown metric, safe sets at a metric not estimated, a guarantee check without d_b, model sets that
+        lack a part of ``SafeSets``.
+
+    Examples
+    --------
+    >>> from reachsafe.cases.quadrotor import VerticalQuadrotor   # sets, model: Resolver's example
+    >>> nominal = OpenLoopUniform(lo=jnp.zeros(1), hi=jnp.ones(1), horizon=10)
+    >>> problem = Problem(model, UniformInitialStates(jnp.array([0.6, -5.0]), jnp.array([3.4, 5.0]), sets.spec),
+    ...                   nominal, 10, feasible_scheme=FilteredNominal(SafetyFilter(sets.tube(0.0), model), nominal))
+    >>> study = Study("weaker", problem, VerticalQuadrotor(k=10.8), metrics=("d_a", "d_b"), model_sets=sets,
+    ...               safe_sets_at=("d_b",), guarantee_check=False)
+    >>> study.metrics
+    ('d_a', 'd_b')
     """
 
     name: str
@@ -154,23 +186,51 @@ class StudyContext:
 class StudyResult:
     """Everything a study computed, with its provenance.
 
-    Attributes:
-        name, settings: the study.
-        n_samples, eps, beta, seed: the scenario size, its guarantee and the seed.
-        estimates: metric name -> ``Estimate``.
-        distances: metric name -> estimated value; "E_spec_0" and every E_spec(d) use these.
-        areas: set name (``E_S``, ``E_spec_0``, ``E_spec_<metric>``) -> fraction of X0.
-        leaks: fraction of X0 a set calls safe but E_S does not contain (where E_S is known).
-        contained: ``<set>_in_E_S`` -> containment within one grid cell.
-        guarantee: fresh samples above d^b (Proposition 3), or None.
-        area_curve: {"d": (K,), "area": (K,)}: area of E_spec(d) against d (from one solve where exact).
-        shift_check: metric -> disagreement between the one-solve shortcut and the re-solve at its value.
-        references, extras: case-specific numbers.
-        timings: seconds per stage.
-        masks: set name -> grid mask over X0 (not in JSON; for figures).
-        files: relative path -> Figure or RGB image, written next to results.json (not in JSON).
-        falsification: the search for the worst pair, where asked for (``run_study(falsify=...)``): its d_f is
-            in ``distances`` and E_spec(max(d_b, d_f)) is the set ``E_spec_d_f``.
+    Attributes
+    ----------
+    name, settings
+        The study.
+    n_samples, eps, beta, seed
+        The scenario size, its guarantee and the seed.
+    estimates
+        Metric name -> ``Estimate``.
+    distances
+        Metric name -> estimated value; "E_spec_0" and every E_spec(d) use these.
+    areas
+        Set name (``E_S``, ``E_spec_0``, ``E_spec_<metric>``) -> fraction of X0.
+    leaks
+        Fraction of X0 a set calls safe but E_S does not contain (where E_S is known).
+    contained
+        ``<set>_in_E_S`` -> containment within one grid cell.
+    guarantee
+        Fresh samples above d^b (Proposition 3), or None.
+    area_curve
+        {"d": (K,), "area": (K,)}: area of E_spec(d) against d (from one solve where exact).
+    shift_check
+        Metric -> disagreement between the one-solve shortcut and the re-solve at its value.
+    references, extras
+        Case-specific numbers.
+    timings
+        Seconds per stage.
+    masks
+        Set name -> grid mask over X0 (not in JSON; for figures).
+    files
+        Relative path -> Figure or RGB image, written next to results.json (not in JSON).
+    falsification
+        The search for the worst pair, where asked for (``run_study(falsify=...)``): its d_f is
+        in ``distances`` and E_spec(max(d_b, d_f)) is the set ``E_spec_d_f``.
+
+    Examples
+    --------
+    >>> from reachsafe.cases.quadrotor import VerticalQuadrotor   # sets, model: Resolver's example
+    >>> nominal = OpenLoopUniform(lo=jnp.zeros(1), hi=jnp.ones(1), horizon=10)
+    >>> problem = Problem(model, UniformInitialStates(jnp.array([0.6, -5.0]), jnp.array([3.4, 5.0]), sets.spec),
+    ...                   nominal, 10, feasible_scheme=FilteredNominal(SafetyFilter(sets.tube(0.0), model), nominal))
+    >>> study = Study("weaker", problem, VerticalQuadrotor(k=10.8), metrics=("d_a", "d_b"), model_sets=sets,
+    ...               safe_sets_at=("d_b",), guarantee_check=False)
+    >>> result = run_study(study, n=200, seed=0)
+    >>> sorted(result.distances), sorted(result.areas), result.to_json()["n_samples"]
+    (['d_a', 'd_b'], ['E_spec_0', 'E_spec_d_b'], 200)
     """
 
     name: str
@@ -251,19 +311,51 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
     """Run ``study``: its level sets, every metric (same seed for all), E_spec(d) at each estimate, leaks,
     containment, the guarantee check and the area curve.
 
-    Args:
-        n, eps, beta: the scenario size: N, or (eps, beta) with N = N(eps, beta) (eq. (13)).
-        seed: every sample i uses ``fold_in(PRNGKey(seed), i)``; the guarantee check uses seed + 1.
-        executor: where a black-box system runs (``reachsafe.executors.Workers`` or any Executor).
-        sample_timeout: seconds after which a black-box execution is a failure.
-        checkpoint_dir: folder of per-metric checkpoints (black-box systems): a rerun resumes from them.
-        progress: progress bars.
-        allow_large: accept N above ``reachsafe.metric.MAX_SAMPLES``.
-        falsify: a budget of system executions for a search of the worst pair (``reachsafe.falsify``, started
-            from SPEC's largest witnesses and from the boundary of E_spec(d^b)): adds d_f, E_spec(max(d_b, d_f))
-            with its area and leak, and the search's witness and trace. d_f is a lower bound on the worst
-            case, not a sampled estimate.
-        falsify_method: "cma" or "cross_entropy".
+    Parameters
+    ----------
+    n, eps, beta
+        The scenario size: N, or (eps, beta) with N = N(eps, beta) (eq. (13)).
+    seed
+        Every sample i uses ``fold_in(PRNGKey(seed), i)``; the guarantee check uses seed + 1.
+    executor
+        Where a black-box system runs (``reachsafe.executors.Workers`` or any Executor).
+    sample_timeout
+        Seconds after which a black-box execution is a failure.
+    checkpoint_dir
+        Folder of per-metric checkpoints (black-box systems): a rerun resumes from them.
+    progress
+        Progress bars.
+    allow_large
+        Accept N above ``reachsafe.metric.MAX_SAMPLES``.
+    falsify
+        A budget of system executions for a search of the worst pair (``reachsafe.falsify``, started
+        from SPEC's largest witnesses and from the boundary of E_spec(d^b)): adds d_f, E_spec(max(d_b, d_f))
+        with its area and leak, and the search's witness and trace. d_f is a lower bound on the worst
+        case, not a sampled estimate.
+    falsify_method
+        "cma" or "cross_entropy".
+
+    Returns
+    -------
+    StudyResult
+
+    Raises
+    ------
+    ReachsafeError
+        A bad size or seed, falsification without d_b, a non-finite distance where a set is solved at it, any
+        error of the estimators.
+
+    Examples
+    --------
+    >>> from reachsafe.cases.quadrotor import VerticalQuadrotor   # sets, model: Resolver's example
+    >>> nominal = OpenLoopUniform(lo=jnp.zeros(1), hi=jnp.ones(1), horizon=10)
+    >>> problem = Problem(model, UniformInitialStates(jnp.array([0.6, -5.0]), jnp.array([3.4, 5.0]), sets.spec),
+    ...                   nominal, 10, feasible_scheme=FilteredNominal(SafetyFilter(sets.tube(0.0), model), nominal))
+    >>> study = Study("weaker", problem, VerticalQuadrotor(k=10.8), metrics=("d_a", "d_b"), model_sets=sets,
+    ...               safe_sets_at=("d_b",), guarantee_check=False)
+    >>> result = run_study(study, n=200, seed=0)
+    >>> result.areas["E_spec_d_b"] <= result.areas["E_spec_0"]    # a tightened spec only shrinks the set
+    True
     """
     size = Scenario(eps, beta, n=n, allow_large=allow_large)
     n, eps, beta = size.n, size.eps, size.beta
@@ -365,14 +457,29 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
 class CaseEntry:
     """A case study as a command: ``reachsafe <name> [its arguments] [the common ones]``.
 
-    Attributes:
-        name: the subcommand.
-        help: one line for ``reachsafe --help``.
-        build: ``fn(args) -> Study`` from the parsed arguments (the common ones included: ``args.accuracy``).
-        add_arguments: ``fn(parser)`` adding the case's own arguments.
-        default_seed: the seed the case's reported numbers use.
-        out_name: ``fn(args) -> str``, the default folder under ``results/``.
-        summary: ``fn(result) -> str``, the lines printed after a run.
+    Parameters
+    ----------
+    name
+        The subcommand.
+    help
+        One line for ``reachsafe --help``.
+    build
+        ``fn(args) -> Study`` from the parsed arguments (the common ones included:
+        ``args.accuracy``, hj's preset for ``SolverSettings``).
+    add_arguments
+        ``fn(parser)`` adding the case's own arguments.
+    default_seed
+        The seed the case's reported numbers use.
+    out_name
+        ``fn(args) -> str``, the default folder under ``results/``.
+    summary
+        ``fn(result) -> str``, the lines printed after a run.
+
+    Examples
+    --------
+    >>> entry = CaseEntry("my-case", "my own study", build=lambda args: None)   # build: fn(args) -> Study
+    >>> entry.default_seed, entry.name
+    (0, 'my-case')
     """
 
     name: str

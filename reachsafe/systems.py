@@ -18,9 +18,30 @@ from reachsafe.errors import ReachsafeError, check_finite
 
 
 class System(abc.ABC):
-    """A discrete-time system x(t+1) = step(x(t), u(t), t), y(t) = output(x(t)).
+    """A discrete-time system x(t+1) = step(x(t), u(t), t), y(t) = output(x(t)), JAX-traceable: the abstraction
+    M, or a system under test that runs vectorised.
 
-    ``periodic`` lists ``(dimension, lo, hi)`` of state coordinates that are angles: they wrap into [lo, hi)."""
+    Subclass it with ``step`` and ``output`` (and ``dynamics``, the continuous-time control-affine vector
+    field, for level-set solves); ``dt`` is the control period, ``periodic`` lists ``(dimension, lo, hi)`` of
+    state coordinates that are angles: they wrap into [lo, hi).
+
+    Raises
+    ------
+    ReachsafeError
+        ``dynamics`` of a system that has none, at a level-set solve.
+
+    Examples
+    --------
+    >>> @jax.tree_util.register_static
+    ... class Doubler(System):
+    ...     dt = 1.0
+    ...     def step(self, x, u, t):
+    ...         return 2.0 * x + u
+    ...     def output(self, x):
+    ...         return x
+    >>> rollout(Doubler(), lambda x, t: jnp.ones(1), jnp.zeros(1), 3)[0][:, 0]
+    Array([0., 1., 3., 7.], dtype=float64)
+    """
 
     dt: float
     periodic: tuple = ()
@@ -43,7 +64,25 @@ def rk4(f, state, time, h):
     """One classical Runge-Kutta step of x' = f(x, t) from ``state`` at ``time`` over ``h``.
 
     Plain arithmetic, so the same function integrates NumPy arrays (synthesisers, batch simulators) and JAX
-    arrays (models, identification); every integrator in reachsafe is this one."""
+    arrays (models, identification); every integrator in reachsafe is this one.
+
+    Parameters
+    ----------
+    f : callable
+        ``f(state, time) -> derivative``.
+    state : array
+    time, h : float
+
+    Returns
+    -------
+    array
+        The state at ``time + h``.
+
+    Examples
+    --------
+    >>> float(rk4(lambda x, t: -x, np.array(1.0), 0.0, 0.1))   # exp(-0.1) = 0.904837418...
+    0.9048375
+    """
     k1 = f(state, time)
     k2 = f(state + 0.5 * h * k1, time + 0.5 * h)
     k3 = f(state + 0.5 * h * k2, time + 0.5 * h)
@@ -54,7 +93,25 @@ def rk4(f, state, time, h):
 def rollout(system: System, policy, x0, horizon: int):
     """Closed-loop trajectory of ``system`` from ``x0`` under ``policy(x, t) -> u`` (JAX-traceable).
 
-    Returns ``(states, controls)`` of shapes (H+1, n_x) and (H, n_u).
+    Parameters
+    ----------
+    system : System
+    policy : callable
+        ``policy(x, t) -> u`` (n_u,), traceable.
+    x0 : array (n_x,)
+    horizon : int
+        H.
+
+    Returns
+    -------
+    states, controls : arrays (H+1, n_x), (H, n_u)
+
+    Examples
+    --------
+    >>> xs, us = rollout(LinearSystem(jnp.eye(1), jnp.array([[0.1]]), 0.1), lambda x, t: -jnp.ones(1),
+    ...                  jnp.ones(1), 3)
+    >>> xs[:, 0], us.shape
+    (Array([1. , 0.9, 0.8, 0.7], dtype=float64), (3, 1))
     """
     def advance(x, t):
         u = policy(x, t)
@@ -71,7 +128,36 @@ class DiscretizedSystem(System):
 
     Time is forward time: step t runs over [t T, (t + 1) T], as the level sets see it. ``periodic`` lists
     ``(dimension, lo, hi)`` of angles that wrap into [lo, hi) after every step (match the grid's periodic
-    dimensions). The disturbance is 0 (level sets reject models with a disturbance)."""
+    dimensions). The disturbance is 0 (level sets reject models with a disturbance).
+
+    Parameters
+    ----------
+    vector_field : hj_reachability.Dynamics
+        The continuous-time model (control-affine for level sets), e.g. a
+        ``hj.ControlAndDisturbanceAffineDynamics`` subclass.
+    dt : float
+        The control period T.
+    output_dims : tuple of int
+        The state coordinates that are the output y.
+    substeps : int
+        RK4 steps per period.
+    periodic : tuple of (dimension, lo, hi)
+
+    Raises
+    ------
+    ReachsafeError
+        A vector field that is not an hj ``Dynamics``, a non-positive ``dt``, bad output dimensions, substeps or
+        periodic coordinates.
+
+    Examples
+    --------
+    README's "Use it with your own system" has a Dubins car; the model of the quadrotor case is one:
+
+    >>> from reachsafe.cases.quadrotor import VerticalQuadrotor
+    >>> model = DiscretizedSystem(VerticalQuadrotor(k=9.0).dynamics, 0.05, output_dims=(0,))
+    >>> np.round(np.asarray(model.step(jnp.array([1.0, 0.0]), jnp.array([1.0]), 0)), 4)
+    array([ 0.999, -0.04 ])
+    """
 
     vector_field: hj.Dynamics
     dt: float
@@ -125,7 +211,25 @@ class DiscretizedSystem(System):
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class LinearSystem(System):
-    """x(t+1) = A x(t) + B u(t), y = x (the paper's running example, Section 4). Hashed by identity."""
+    """x(t+1) = A x(t) + B u(t), y = x (the paper's running example, Section 4). Hashed by identity.
+
+    Parameters
+    ----------
+    A : array (n, n)
+    B : array (n, m)
+    dt : float
+        The step's length in seconds.
+
+    Raises
+    ------
+    ReachsafeError
+        Matrices of the wrong shapes or with non-finite entries.
+
+    Examples
+    --------
+    >>> LinearSystem(jnp.eye(2), jnp.ones((2, 1))).step(jnp.zeros(2), jnp.ones(1), 0)
+    Array([1., 1.], dtype=float64)
+    """
 
     A: jax.Array
     B: jax.Array

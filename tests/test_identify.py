@@ -104,6 +104,30 @@ def test_report_on_held_out_flights():
     assert repr(report) == summary(report) and "quadratic_drag" in report._repr_html_()
 
 
+def test_effect_selector_is_an_estimator_whose_hyperparameters_decide():
+    """``EffectSelector``: hyperparameters in the constructor, ``fit`` returns the selector with its learned
+    ``effects_``; the defaults give identify_log's report to the bit, and a threshold no effect can pass names
+    nothing (the same log, only the setting changed), which the report records under ``settings``."""
+    from reachsafe.identification import EffectSelector, SelectionSettings, identify_log
+    log = synthesize_flights(n_flights=16, seed=8, extra_acceleration=lambda z, v, t: -0.08 * v * np.abs(v))
+    selector = EffectSelector(MODEL, seed=1)
+    assert selector.fit(log) is selector
+    assert selector.effects_ == ("quadratic_drag",) and selector.rejected_ == ()
+    report, _ = identify_log(log, MODEL, seed=1)
+    assert report["effects"] == selector.report_["effects"] and report["settings"] == vars(SelectionSettings())
+    strict = EffectSelector(MODEL, seed=1, bic_threshold=1e9).fit(log)
+    assert strict.effects_ == () and strict.report_["settings"]["bic_threshold"] == 1e9
+    assert strict.get_params()["bic_threshold"] == 1e9 and "bic_threshold=1000000000.0" in repr(strict)
+    for bad, message in (({"bic_treshold": 3}, "unknown selection setting.*bic_treshold"),
+                         ({"threads": 0}, "threads must be an integer >= 1, got 0"),
+                         ({"form_evidence": float("nan")}, "form_evidence must be a finite number"),
+                         ({"held_out": 1.5}, "held_out must lie in")):
+        with pytest.raises(rs.ReachsafeError, match=message):
+            EffectSelector(MODEL, **bad)
+    with pytest.raises(rs.ReachsafeError, match="unknown effect"):
+        EffectSelector(MODEL, ["cubic_drag"])
+
+
 def test_a_user_registered_effect_is_found():
     """A user's own hypothesis, cubic drag -c v^3, registered next to the catalog, wins over the catalog's."""
     from reachsafe.cases.quadrotor import register_effect, unregister_effect

@@ -30,28 +30,91 @@ from reachsafe.runtime import require_x64
 from reachsafe.systems import rk4
 
 SUBSTEPS = 1
-CONFOUNDED_CORRELATION = 0.99
-"""|correlation| of two fitted coefficients at or above which the data do not tell them apart."""
-FORM_EVIDENCE = 6.0
-"""BIC units by which an effect's second (or later) form must beat the fits tried before it: forms that the
-data cannot tell apart keep the first, the catalog's default ("strong" evidence on the Kass-Raftery scale)."""
-FORM_MIN_REDUCTION = 0.02
-"""Relative residual drop a form with more parameters than the default needs as well (as an effect does to be
-named): with tens of thousands of residuals a few BIC units are bought by any extra freedom that absorbs
-another effect's shape mismatch (a two-stage lag fitted as a lag with its own spin-down constant, 0.2 % apart)."""
 HIDDEN_PRIOR = 0.5
 """Prior standard deviation of a window's hidden initial state around the model's ``hidden_start`` (units of
 the hidden state: for the quadrotor's thrust state, half of full thrust): negligible against a window's
 samples when the hidden state is observable, and what fixes it when no active effect uses it."""
-SCREEN_START_STEPS = 2
-"""Levenberg-Marquardt steps every start gets before only the best of each kind is converged, when a fit has
-more than two starts."""
-SCREEN_WINDOWS = 24
-"""Windows a screen fits at most (evenly spread over the log, so over its flights): a ranking of starts or
-candidates needs far fewer samples than an estimate, and the converged fits use every window."""
 FREE_COLUMNS = (4, 8)
 """Jacobian widths compiled: a fit of q parameters uses the smallest that holds q (or one column per entry of
 the parameter vector), so one compilation serves most fits."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SelectionSettings:
+    """The hyperparameters of effect selection (``EffectSelector`` takes them as keyword arguments), with the
+    values every number of the README was made with.
+
+    Attributes:
+        bic_threshold: minimum BIC drop to name an effect ("very strong" evidence on the Kass-Raftery scale).
+        min_reduction: minimum relative drop of the residual sum of squares to name an effect. With tens of
+            thousands of residuals BIC alone names effects of negligible size that absorb the shape mismatch
+            of an effect already named (a catalog form never matches the true physics exactly); this floor
+            keeps the report to effects that matter.
+        confounded_bic: BIC units within which two explanations count as indistinguishable ("strong" evidence
+            is needed to prefer one).
+        confounded_correlation: |correlation| of two fitted coefficients at or above which the data do not
+            tell them apart.
+        form_evidence: BIC units by which an effect's second (or later) form must beat the fits tried before
+            it: forms that the data cannot tell apart keep the first, the catalog's default.
+        form_min_reduction: relative residual drop a form with more parameters than the default needs as
+            well: with tens of thousands of residuals a few BIC units are bought by any extra freedom that
+            absorbs another effect's shape mismatch (a two-stage lag fitted as a lag with its own spin-down
+            constant, 0.2 % apart).
+        screen_steps: Levenberg-Marquardt steps of the screen that ranks the candidates of a selection step.
+        screen_start_steps: steps every start of a fit gets before only the best of each kind is converged,
+            when a fit has more than two starts.
+        screen_windows: windows a screen fits at most (evenly spread over the log, so over its flights): a
+            ranking needs far fewer samples than an estimate, and the converged fits use every window.
+        screened: candidates fitted to convergence per step, the best by the screen (the others cannot win: a
+            screen that starts from the current fit only falls short of the full fit's drop by a small part).
+        threads: fits run at once (XLA runs without the GIL; the result does not depend on it).
+        exhaustive_catalog: catalogs of at most this many candidates get the exhaustive check: every set of
+            effects up to the size selected is screened from a cold start, so no set, in no form, is missed
+            because the path did not pass it.
+        revisits: rounds of choosing every named effect's form again at most (each round that changes a form
+            searches again).
+        whiteness_limit: lag-1 autocorrelation of the normalised residuals above which structure is left
+            unexplained (white noise gives about 0, a smooth unmodelled drift nearly 1).
+        residual_limit: residual power, in units of the noise power, above which the named effects leave
+            structure unexplained (a good model leaves about 1).
+        unconverged_retry: a selected fit that ran out of iterations is continued for this many times
+            ``MAX_ITERATIONS`` more; if it still has not converged, no effect is named from it.
+    """
+
+    bic_threshold: float = 10.0
+    min_reduction: float = 0.02
+    confounded_bic: float = 6.0
+    confounded_correlation: float = 0.99
+    form_evidence: float = 6.0
+    form_min_reduction: float = 0.02
+    screen_steps: int = 2
+    screen_start_steps: int = 2
+    screen_windows: int = 24
+    screened: int = 2
+    threads: int = 2
+    exhaustive_catalog: int = 10
+    revisits: int = 3
+    whiteness_limit: float = 0.3
+    residual_limit: float = 4.0
+    unconverged_retry: int = 3
+
+    def __post_init__(self):
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            integer = field.type == "int" or field.type is int
+            if isinstance(value, bool) or not isinstance(value, int if integer else (int, float)) or \
+                    not math.isfinite(value) or value < (1 if integer and field.name != "exhaustive_catalog" else 0):
+                kind = "an integer >= 1" if integer else "a finite number >= 0"
+                raise ReachsafeError(f"selection setting {field.name} must be {kind}, got {value!r}")
+
+    def needed(self, richer: "Fit", poorer: "Fit") -> bool:
+        """True iff the richer model is worth its extra effect: BIC and effect-size criteria both met."""
+        return (poorer.bic - richer.bic >= self.bic_threshold) and (1.0 - richer.rss / poorer.rss >=
+                                                                    self.min_reduction)
+
+    def screen_rows(self, n: int) -> np.ndarray:
+        """The windows (of ``n``) a screen fits: at most ``screen_windows``, evenly spread."""
+        return np.unique(np.linspace(0, n - 1, min(self.screen_windows, n)).round().astype(int))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,11 +164,6 @@ class TrajectoryData:
 
 
 CONVERGED = ("converged", "stalled", "no descent")
-
-
-def screen_rows(n: int) -> np.ndarray:
-    """The windows (of ``n``) a screen fits: at most ``SCREEN_WINDOWS``, evenly spread."""
-    return np.unique(np.linspace(0, n - 1, min(SCREEN_WINDOWS, n)).round().astype(int))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,14 +244,17 @@ class Identifier:
     Args:
         model: the ``GreyBoxModel``.
         effects: names of candidate effects (default: the model's whole catalog).
+        settings: the ``SelectionSettings`` its form choices and screens follow (default: the defaults).
 
     ``candidates`` are the names of the candidate effects; ``effects`` the candidates and, with ``shapes``,
     their flexible ``shape``s after them (``Effect.shape``: fitted only in the selection's shape check, never
     named; ``flexible()`` is that identifier, kept apart so that ordinary fits do not carry the extra terms).
     """
 
-    def __init__(self, model: GreyBoxModel, effects=None, shapes: bool = False, constrained: bool = True):
+    def __init__(self, model: GreyBoxModel, effects=None, shapes: bool = False, constrained: bool = True,
+                 settings: SelectionSettings | None = None):
         require_x64("identification")
+        self.settings = SelectionSettings() if settings is None else settings
         catalog = model.catalog
         names = tuple(catalog) if effects is None else tuple(effects)
         unknown = [n for n in names if n not in catalog]
@@ -218,13 +279,14 @@ class Identifier:
     def flexible(self) -> "Identifier":
         """The same candidates with their flexible shapes (made once)."""
         if self._flexible is None:
-            self._flexible = Identifier(self.model, self.candidates, shapes=True, constrained=self.constrained)
+            self._flexible = Identifier(self.model, self.candidates, shapes=True, constrained=self.constrained,
+                                        settings=self.settings)
         return self._flexible
 
     def unconstrained(self) -> "Identifier":
         """The same candidates searched over their whole search ranges, physical or not (to tell what the data
         ask for beyond the physical ranges)."""
-        return Identifier(self.model, self.candidates, constrained=False)
+        return Identifier(self.model, self.candidates, constrained=False, settings=self.settings)
 
     def widen(self, fit: Fit) -> Fit:
         """``fit`` as a fit of ``flexible()`` (the shapes' entries at their starting values)."""
@@ -332,19 +394,19 @@ class Identifier:
 
 
     def form_wins(self, data: TrajectoryData, sigma, default: Fit, other: Fit) -> bool:
-        """Does ``other``, a fit with a non-default form, clearly beat ``default``, by ``FORM_EVIDENCE`` BIC units
-        (its extra parameters counted; one with more parameters also by ``FORM_MIN_REDUCTION``), with every
+        """Does ``other``, a fit with a non-default form, clearly beat ``default``, by ``settings.form_evidence`` BIC
+        units (its extra parameters counted; one with more parameters also by ``form_min_reduction``), with every
         parameter it adds resolved (no correlation of
-        ``CONFOUNDED_CORRELATION`` or more with another coefficient: a thrust offset and a gain error near hover
+        ``confounded_correlation`` or more with another coefficient: a thrust offset and a gain error near hover
         are one number to the data, and the default form then stands)?"""
-        if default.bic - other.bic <= FORM_EVIDENCE:
+        if default.bic - other.bic <= self.settings.form_evidence:
             return False
         if other.n_params == default.n_params:
             return True
-        if 1.0 - other.rss / default.rss < FORM_MIN_REDUCTION:
+        if 1.0 - other.rss / default.rss < self.settings.form_min_reduction:
             return False
         rho = np.abs(self.correlation(data, sigma, other) - np.eye(other.n_params))
-        return not np.any(rho >= CONFOUNDED_CORRELATION)
+        return not np.any(rho >= self.settings.confounded_correlation)
 
     def _as_fit(self, active, fitted, data, sigma, best) -> Fit:
         """The ``Fit`` of a start ``best`` = (start theta, fitted values q, initial states, rss)."""
@@ -378,15 +440,17 @@ class Identifier:
         problems = {}
         x0_start = warm.x0 if warm is not None and len(warm.x0) == n else self.start(data)
         new = [a for a in fitted if a not in known]
-        rows = (lambda a: catalog[a].initial[:1]) if iterations <= SCREEN_START_STEPS and screen is None else \
+        brief = self.settings.screen_start_steps
+        rows = (lambda a: catalog[a].initial[:1]) if iterations <= brief and screen is None else \
             (lambda a: catalog[a].initial)  # a screen starts each form from its first row only
         forms = forms or {}
         starts = [[(row, form) for row in rows(a) for form in range(max(1, len(catalog[a].forms)))
                    if forms.get(a, form) == form] for a in new]
         combos = list(itertools.product(*starts))
-        if screen is None and iterations > SCREEN_START_STEPS and len(combos) > 2:
-            screen = SCREEN_START_STEPS  # many starts: screen them all, converge the best of each kind
-        sample = screen_rows(n) if screen is not None else np.arange(n)  # the windows the starts are fitted on
+        if screen is None and iterations > brief and len(combos) > 2:
+            screen = brief  # many starts: screen them all, converge the best of each kind
+        # the windows the starts are fitted on
+        sample = self.settings.screen_rows(n) if screen is not None else np.arange(n)
         part = "sample" if len(sample) < n else "all"
         on = {"all": data, "sample": data.pick(sample)} if part == "sample" else {"all": data}
 

@@ -1,16 +1,17 @@
 """Which effects the data need: stepwise BIC selection with backward checks and swap moves, intervals, and
 what the data cannot tell apart.
 
-Each named effect needs a BIC drop of at least ``BIC_THRESHOLD`` and a residual reduction of at least
-``MIN_REDUCTION``. Fits are constrained to each effect's physical range (``Effect.fit_bounds``: a drag
-cannot go negative to make room for another effect), and a fit at a bound of its search range inside that
-range is not named (``Effect.implausible``). Selection does not depend on its path: forward steps add the
-best candidate, backward checks drop what is no longer needed, and swap moves replace a named effect by
+Each named effect needs a BIC drop of at least ``bic_threshold`` and a residual reduction of at least
+``min_reduction`` (the identifier's ``SelectionSettings`` hold every hyperparameter named here). Fits are
+constrained to each effect's physical range (``Effect.fit_bounds``: a drag cannot go negative to make room for
+another effect), and a fit at a bound of its search range inside that range is not named
+(``Effect.implausible``). Selection does not depend on its path: forward steps add the best candidate,
+backward checks drop what is no longer needed, and swap moves replace a named effect by
 another where that fits better; every set of effects is visited once; and when the search ends every named
 effect's form is chosen again with the others as named (a form taken early may only have stood in for an
 effect named later), and a changed form restarts the search; so does a set of effects, of at most the size
 selected, that fits better when every effect of it starts cold in each of its forms (the exhaustive check, for
-catalogs of up to ``EXHAUSTIVE_CATALOG`` candidates). Once an effect is named, a step at
+catalogs of up to ``exhaustive_catalog`` candidates). Once an effect is named, a step at
 which the data ask for a new effect with an unphysical sign (fitted over its whole search range it is
 outside its physical range and clearly better than the best physical candidate) ends selection: a physical
 runner-up would only stand in for it. A candidate that the data ask for only outside its physical range (an
@@ -23,7 +24,7 @@ be needed when the other named effects take their flexible ``shape`` (``Effect.s
 of their form): one that is not only soaks up a shape mismatch, and is reported under ``shape_only``. An
 effect whose 95 % interval contains its null value (``Effect.null``) is not resolved by the data and is not
 named (``unresolved``). Where replacing a named effect by another changes the BIC by less than
-``CONFOUNDED_BIC``, or the estimates of two named effects are correlated by ``CONFOUNDED_CORRELATION`` or
+``confounded_bic``, or the estimates of two named effects are correlated by ``confounded_correlation`` or
 more (a thrust-gain error and a bias near hover), the data cannot tell them apart: both are reported
 together as ``confounded``, with the excitation that would separate them, and neither is named (the extended
 model keeps what was selected: its predictions are as good).
@@ -37,36 +38,7 @@ import math
 import numpy as np
 from scipy import stats
 
-from reachsafe.identification.identify import CONFOUNDED_CORRELATION, Fit, Identifier, TrajectoryData, screen_rows
-BIC_THRESHOLD = 10.0
-"""Minimum BIC drop to name an effect ("very strong" evidence on the Kass-Raftery scale)."""
-MIN_REDUCTION = 0.02
-"""Minimum relative drop of the residual sum of squares to name an effect. With tens of thousands of residuals
-BIC alone names effects of negligible size that absorb the shape mismatch of an effect already named (a
-catalog form never matches the true physics exactly); this floor keeps the report to effects that matter."""
-
-
-CONFOUNDED_BIC = 6.0
-"""BIC units within which two explanations count as indistinguishable ("strong" evidence on the Kass-Raftery
-scale is needed to prefer one)."""
-SCREEN_STEPS = 2
-"""Levenberg-Marquardt steps of the screen that ranks the candidates of a selection step."""
-THREADS = 2
-"""Fits run at once in a selection step (one per core of a small machine; the result does not depend on it)."""
-EXHAUSTIVE_CATALOG = 10
-"""Catalogs of at most this many candidates get the exhaustive check: every set of effects up to the size
-selected is screened from a cold start (the best converged), so no set, in no form, is missed because the path
-did not pass it."""
-REVISITS = 3
-"""Rounds of choosing every named effect's form again at most (each round that changes a form searches again)."""
-SCREENED = 2
-"""Candidates fitted to convergence per step: the best by the screen (the others cannot win: a screen that
-starts from the current fit only falls short of the full fit's drop by a small part of it)."""
-
-
-def needed(richer: Fit, poorer: Fit) -> bool:
-    """True iff the richer model is worth its extra effect: BIC and effect-size criteria both met."""
-    return (poorer.bic - richer.bic >= BIC_THRESHOLD) and (1.0 - richer.rss / poorer.rss >= MIN_REDUCTION)
+from reachsafe.identification.identify import Fit, Identifier, TrajectoryData
 
 
 def implausible(identifier: Identifier, fit: Fit) -> str | None:
@@ -82,28 +54,29 @@ def implausible(identifier: Identifier, fit: Fit) -> str | None:
 
 
 def extensions_of(identifier: Identifier, data: TrajectoryData, sigma, current: Fit, options):
-    """Fits of ``current`` with each of ``options`` added: all screened by ``SCREEN_STEPS`` steps from the
-    current fit, the ``SCREENED`` best then fitted to convergence. Returns (full fits by name, fits made,
+    """Fits of ``current`` with each of ``options`` added: all screened by ``screen_steps`` steps from the
+    current fit, the ``screened`` best then fitted to convergence. Returns (full fits by name, fits made,
     screened fits by name)."""
     return _screened(identifier, data, sigma, {name: (current.active + (name,), current) for name in options})
 
 
 def _screened(identifier: Identifier, data: TrajectoryData, sigma, moves: dict):
-    """Fits of ``moves`` (key -> (active effects, warm fit)): all screened, the ``SCREENED`` best converged.
+    """Fits of ``moves`` (key -> (active effects, warm fit)): all screened, the ``screened`` best converged.
     Returns (converged fits by key, fits made, screened fits by key)."""
-    rows = screen_rows(len(data.x))
+    settings = identifier.settings
+    rows = settings.screen_rows(len(data.x))
     sample = data.pick(rows)
 
     def screen(key):
         active, warm = moves[key]
         return identifier.fit(sample, sigma, active, warm=dataclasses.replace(warm, x0=warm.x0[rows]),
-                              iterations=SCREEN_STEPS)
-    with concurrent.futures.ThreadPoolExecutor(THREADS) as pool:  # XLA runs without the GIL: two fits at once
+                              iterations=settings.screen_steps)
+    with concurrent.futures.ThreadPoolExecutor(settings.threads) as pool:  # XLA runs without the GIL
         screened = dict(zip(moves, pool.map(screen, moves)))
-    with concurrent.futures.ThreadPoolExecutor(THREADS) as pool:
-        best = sorted(screened, key=lambda key: screened[key].bic)[:SCREENED]
+    with concurrent.futures.ThreadPoolExecutor(settings.threads) as pool:
+        best = sorted(screened, key=lambda key: screened[key].bic)[:settings.screened]
         fits = dict(zip(best, pool.map(lambda key: identifier.fit(
-            data, sigma, moves[key][0], warm=moves[key][1], screen=SCREEN_STEPS), best)))
+            data, sigma, moves[key][0], warm=moves[key][1], screen=settings.screen_steps), best)))
     return fits, len(screened) + len(fits), screened
 
 
@@ -118,7 +91,7 @@ def needed_beyond_shapes(identifier: Identifier, data: TrajectoryData, sigma, ac
     with_it = flex.fit(data, sigma, tuple(active) + shapes + (name,), warm=flexible)
     if not (math.isfinite(flexible.rss) and math.isfinite(with_it.rss)):
         return True, flexible, with_it, made  # no flexible fit to compare with: the effect stands on its evidence
-    return needed(with_it, flexible), flexible, with_it, made
+    return identifier.settings.needed(with_it, flexible), flexible, with_it, made
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,6 +127,8 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
     """Select the effects the data need (module docstring). ``base``: the fit without effects, if already made;
     ``intervals(fit) -> {name: {param: [lo, hi]}}``: 95 % intervals (default: ``sandwich``)."""
     intervals_given = intervals
+    settings = identifier.settings
+    needed = settings.needed
     interval_of, memo = intervals or (lambda fit: sandwich(identifier, data, sigma, fit)), {}
 
     def intervals(fit: Fit) -> dict:
@@ -224,7 +199,7 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
         best converged; the best if it beats ``fit``, else ``fit``."""
         nonlocal tried
         size = len(fit.active)
-        if len(identifier.candidates) > EXHAUSTIVE_CATALOG or not size:
+        if len(identifier.candidates) > settings.exhaustive_catalog or not size:
             return fit
         if size not in exhaustive_of:
             moves = {names: (names, empty) for k in range(1, size + 1)
@@ -280,7 +255,7 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
             return current
 
     current = search(current)
-    for _ in range(REVISITS):  # until the forms stand and no unseen set does better (either restarts the search)
+    for _ in range(settings.revisits):  # until the forms stand and no unseen set does better (either searches again)
         moved = revisit(current)
         if key(moved) == key(current):
             moved = exhaustive(current)
@@ -338,7 +313,7 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
         for (a, b), rho in correlations(identifier, data, sigma, current).items():
             ea, eb = a.split(".")[0], b.split(".")[0]
             taken = {n for g in confounded for n in g["effects"]}
-            if ea != eb and abs(rho) >= CONFOUNDED_CORRELATION and ea not in taken and eb not in taken:
+            if ea != eb and abs(rho) >= settings.confounded_correlation and ea not in taken and eb not in taken:
                 group((ea, eb), f"their estimates are correlated {rho:+.4f}: the data fix one combination of "
                       f"{a} and {b}, not each", {n: identifier.coefficients(current, n) for n in (ea, eb)}, (ea, eb))
     for name, (partner, joint) in lost.items():
@@ -352,7 +327,7 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
         taken = {n for g in confounded for n in g["effects"]}
         if out in taken or name in taken or implausible(identifier, f) is not None:
             continue
-        if f.bic - current.bic < CONFOUNDED_BIC and needed(f, without(current, out)):
+        if f.bic - current.bic < settings.confounded_bic and needed(f, without(current, out)):
             group((out, name), f"replacing {out} by {name} changes the BIC by only {f.bic - current.bic:.1f}",
                   {out: identifier.coefficients(current, out), name: identifier.coefficients(f, name)}, (out,))
     shape_only = {n: v for n, v in shape_only.items() if n not in {m for g in confounded for m in g["effects"]}}
@@ -384,7 +359,7 @@ def forms_of(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit, name
     better than the refit."""
     others = dataclasses.replace(fit, active=tuple(a for a in fit.active if a != name))
     i = identifier.index(name)
-    with concurrent.futures.ThreadPoolExecutor(THREADS) as pool:
+    with concurrent.futures.ThreadPoolExecutor(identifier.settings.threads) as pool:
         fits = list(pool.map(lambda j: identifier.fit(data, sigma, fit.active, warm=others, forms={name: j}),
                              range(len(identifier.effects[i].forms))))
     own = identifier.form_index(fit.theta, i)
@@ -405,11 +380,12 @@ def choose_form(identifier: Identifier, data: TrajectoryData, sigma, fits: list)
 
 def _confounded_with(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit, name: str, value: bool = False):
     """The effect of ``fit`` (other than ``name``) whose estimates are correlated with ``name``'s by
-    ``CONFOUNDED_CORRELATION`` or more, or None (with ``value``: that correlation)."""
+    ``confounded_correlation`` or more, or None (with ``value``: that correlation)."""
     best = (None, 0.0)
     for (a, b), rho in correlations(identifier, data, sigma, fit).items():
         ea, eb = a.split(".")[0], b.split(".")[0]
-        if name in (ea, eb) and ea != eb and abs(rho) >= CONFOUNDED_CORRELATION and abs(rho) > abs(best[1]):
+        strong = abs(rho) >= identifier.settings.confounded_correlation
+        if name in (ea, eb) and ea != eb and strong and abs(rho) > abs(best[1]):
             best = (eb if ea == name else ea, rho)
     return best[1] if value else best[0]
 
@@ -431,7 +407,7 @@ def _pinned(identifier: Identifier, fit: Fit, name: str) -> bool:
 
 def _wants_unphysical(identifier: Identifier, data: TrajectoryData, sigma, current: Fit, options, best: Fit) -> bool:
     """True iff, fitted over its whole search range, some new effect of ``options`` (those whose physical fit is
-    pinned at a bound of their physical range) is clearly better (by ``BIC_THRESHOLD``) than the best physical
+    pinned at a bound of their physical range) is clearly better (by ``bic_threshold``) than the best physical
     step ``best`` and is itself outside its physical range. (Only the new effect counts:
     a joint fit that would push an effect already named out of its range is what the constraints are for.)"""
     if not options:
@@ -442,7 +418,8 @@ def _wants_unphysical(identifier: Identifier, data: TrajectoryData, sigma, curre
         i = wide.index(name)
         effect = wide.effects[i]
         values = f.theta[wide.slices[i]][:len(effect.params)]
-        if f.bic < best.bic - BIC_THRESHOLD and effect.implausible(list(values), wide.form_index(f.theta, i)):
+        clearly = f.bic < best.bic - identifier.settings.bic_threshold
+        if clearly and effect.implausible(list(values), wide.form_index(f.theta, i)):
             return True
     return False
 
@@ -457,7 +434,7 @@ def _rejected(identifier: Identifier, data: TrajectoryData, sigma, current: Fit,
     rejected, flexible = {}, None
     for name, f in fits.items():
         reason = implausible(wide, f)
-        if reason is None or not needed(f, current):
+        if reason is None or not identifier.settings.needed(f, current):
             continue
         if identifier.shapes(current.active):  # missing structure only if the flexible shapes leave it
             still, flexible, _, made = needed_beyond_shapes(identifier, data, sigma, current.active, name, current,

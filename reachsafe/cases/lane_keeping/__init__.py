@@ -6,6 +6,7 @@ from pathlib import Path
 
 from reachsafe.errors import ReachsafeError, check_finite
 from reachsafe.grids import load_grid
+from reachsafe.levelset import SolverSettings
 from reachsafe.study import CaseEntry, register_case
 
 from .model import (DT, ENV_CAR_BOX, VIABILITY_GRID, X0_BOX, Bicycle, HybridLQR, LaneScenarios, TrajectorySets,
@@ -57,8 +58,8 @@ def _build(args):
     x0_box = check_box("X0", (args.x0_box[:2], args.x0_box[2:]))
     car_box = check_box("the environment car's box", (args.env_car_box[:2], args.env_car_box[2:]))
     grid = VIABILITY_GRID if args.grid is None else load_grid(args.grid)
-    return lane_keeping_study(camera, x0_box=x0_box, car_box=car_box, viability_grid=grid, accuracy=args.accuracy,
-                              witness_frames=args.witness_frames)
+    return lane_keeping_study(camera, x0_box=x0_box, car_box=car_box, viability_grid=grid,
+                              solver=SolverSettings(args.accuracy), witness_frames=args.witness_frames)
 
 
 def _summary(result) -> str:

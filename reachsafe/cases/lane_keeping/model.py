@@ -24,7 +24,7 @@ from flax import struct
 from reachsafe.controllers import ControlScheme
 from reachsafe.errors import ReachsafeError, check_finite
 from reachsafe.grids import GridSpec
-from reachsafe.levelset import ACCURACY, area_fraction
+from reachsafe.levelset import SolverSettings, area_fraction
 from reachsafe.resolve import Resolver
 from reachsafe.sampling import Environment, EnvironmentDistribution
 from reachsafe.spec import Box, Spec
@@ -279,11 +279,11 @@ VIABILITY_GRID = GridSpec(lo=(-0.75, -1.4, -0.8), hi=(0.75, 1.4, 3.2), shape=(61
 """Covers X0 (at v = 0, a node) and the lane |x| <= 0.5 with 0.25 m of margin; v up to v_max + 0.4 m/s."""
 
 
-def viability_sets(grid_spec: GridSpec = VIABILITY_GRID, accuracy: str = ACCURACY,
+def viability_sets(grid_spec: GridSpec = VIABILITY_GRID, solver: SolverSettings = SolverSettings(),
                    x0_box=X0_BOX) -> Resolver:
     """The viability kernel of the lane |x| <= 0.5 - d over H for the bicycle model with free steering (what
     any steering controller could keep in the lane; level-set module), over X0 at v = 0."""
     (lo, hi) = check_box("X0", x0_box)
     spec = Spec.make(HORIZON, reach=Box(jnp.array([-HALF_WIDTH_SPEC]), jnp.array([HALF_WIDTH_SPEC])))
     return Resolver(steering_model(), grid_spec, spec, HORIZON, ((lo[0], lo[1], 0.0), (hi[0], hi[1], 0.0)),
-                    accuracy=accuracy)
+                    solver=solver)

@@ -14,7 +14,7 @@ import jax
 import numpy as np
 
 from reachsafe.explain import decision_rule
-from reachsafe.levelset import ACCURACY
+from reachsafe.levelset import SolverSettings
 from reachsafe.oracles import Policy
 from reachsafe.sampling import Problem, draw
 from reachsafe.study import Study
@@ -45,7 +45,7 @@ def lane_problem(x0_box=X0_BOX, car_box=ENV_CAR_BOX) -> Problem:
 
 
 def lane_keeping_study(camera: Camera = Camera(), *, physics_substeps: int = 3, x0_box=X0_BOX, car_box=ENV_CAR_BOX,
-                       points: int = 81, viability_grid=VIABILITY_GRID, accuracy: str = ACCURACY,
+                       points: int = 81, viability_grid=VIABILITY_GRID, solver: SolverSettings = SolverSettings(),
                        witness_frames: int = WITNESS_FRAMES) -> Study:
     """d^b of the car with the baseline detector, E_spec(d) of the controller on an (x0, theta0) grid of
     ``points`` per axis, the viability kernel on ``viability_grid``, and (extras) the ground-truth and fixed
@@ -53,7 +53,7 @@ def lane_keeping_study(camera: Camera = Camera(), *, physics_substeps: int = 3, 
     problem = lane_problem(x0_box, car_box)
     systems = {name: LaneSimulator(name, camera, physics_substeps) for name in ("baseline", "ground-truth", "fixed")}
     sets = TrajectorySets(problem.model, problem.scheme, problem.environments.spec, HORIZON, points, x0_box)
-    viability = viability_sets(viability_grid, accuracy, x0_box)
+    viability = viability_sets(viability_grid, solver, x0_box)
 
     def extras(study, estimates, context):
         with context.stage("viability_kernel"):
@@ -111,7 +111,7 @@ def lane_keeping_study(camera: Camera = Camera(), *, physics_substeps: int = 3, 
                   systems["baseline"].compass_noise, "x0_box": x0_box, "env_car_box": car_box, "v_max": V_MAX,
                   "accel": ACCEL, "wheelbase": WHEELBASE, "lqr": {"Q": LQR_Q, "R": LQR_R}, "horizon": HORIZON,
                   "grid_points": points, "viability_grid": dataclasses.asdict(viability_grid),
-                  "accuracy": accuracy})
+                  **dataclasses.asdict(solver)})
 
 
 def _policy(problem):

@@ -4,6 +4,7 @@ logs what the model of it gets wrong."""
 from pathlib import Path
 
 from reachsafe.grids import load_grid
+from reachsafe.levelset import SolverSettings
 from reachsafe.identification import ModelEntry, register_model
 from reachsafe.study import CaseEntry, register_case
 
@@ -31,7 +32,7 @@ def _arguments(parser):
 
 def _build(args):
     grid = DEFAULT_GRID if args.grid is None else load_grid(args.grid)
-    return quadrotor_study(args.case, grid, feedback=not args.open_loop, accuracy=args.accuracy,
+    return quadrotor_study(args.case, grid, feedback=not args.open_loop, solver=SolverSettings(args.accuracy),
                            system=PythonQuadrotor(K_SYSTEM) if args.black_box else None)
 
 

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 from reachsafe.controllers import FilteredNominal, OpenLoopUniform
 from reachsafe.errors import ReachsafeError
 from reachsafe.grids import GridSpec
-from reachsafe.levelset import ACCURACY, area_fraction
+from reachsafe.levelset import SolverSettings, area_fraction
 from reachsafe.resolve import Resolver
 from reachsafe.safety_filter import SafetyFilter
 from reachsafe.sampling import Problem, UniformInitialStates
@@ -53,7 +53,7 @@ def quadrotor_problem(model, resolver: Resolver, feedback: bool = True, margin: 
 
 
 def quadrotor_study(case: str, grid_spec: GridSpec = DEFAULT_GRID, *, system=None, feedback: bool = True,
-                    accuracy: str = ACCURACY) -> Study:
+                    solver: SolverSettings = SolverSettings()) -> Study:
     """Figure 2 (``conservative``) or 3 (``optimistic``): d^a, d^a2, d^b and its running max, E_spec(d) at each,
     the ground truth E_S of the system (its dynamics are known here), the leaks and the guarantee check.
 
@@ -64,8 +64,8 @@ def quadrotor_study(case: str, grid_spec: GridSpec = DEFAULT_GRID, *, system=Non
     true_system = VerticalQuadrotor(k=K_SYSTEM)
     model = VerticalQuadrotor(k=CASES[case] * K_SYSTEM)
     spec = quadrotor_spec(HORIZON)
-    model_sets = Resolver(model, grid_spec, spec, HORIZON, (X0_LO, X0_HI), accuracy=accuracy)
-    system_sets = Resolver(true_system, grid_spec, spec, HORIZON, (X0_LO, X0_HI), accuracy=accuracy)
+    model_sets = Resolver(model, grid_spec, spec, HORIZON, (X0_LO, X0_HI), solver=solver)
+    system_sets = Resolver(true_system, grid_spec, spec, HORIZON, (X0_LO, X0_HI), solver=solver)
 
     def references(study):
         closed_form = closed_form_safe_mask(grid_spec, K_SYSTEM) & model_sets.region
@@ -75,5 +75,5 @@ def quadrotor_study(case: str, grid_spec: GridSpec = DEFAULT_GRID, *, system=Non
         name=f"quadrotor-{case}", problem=lambda: quadrotor_problem(model, model_sets, feedback),
         system=true_system if system is None else system, model_sets=model_sets, system_sets=system_sets,
         settings={"case": case, "k_system": K_SYSTEM, "k_model": model.k, "feedback": feedback,
-                  "filter_margin": FILTER_MARGIN, "accuracy": accuracy, "grid": dataclasses.asdict(grid_spec)},
+                  "filter_margin": FILTER_MARGIN, **dataclasses.asdict(solver), "grid": dataclasses.asdict(grid_spec)},
         references=references, figure=quadrotor_figure)

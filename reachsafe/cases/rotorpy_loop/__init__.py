@@ -5,6 +5,7 @@ from pathlib import Path
 
 from reachsafe.errors import ReachsafeError, check_positive_int
 from reachsafe.grids import load_grid
+from reachsafe.levelset import SolverSettings
 from reachsafe.study import CaseEntry, register_case
 
 from .loop import DEFAULT_SEED, EMPIRICAL_STATES, FLIGHT_SECONDS, FLIGHTS, GRID, rotorpy_loop_study
@@ -36,7 +37,7 @@ def _build(args):
     if grid.ndim != 2:
         raise ReachsafeError(f"--grid must be a grid over (z, v_z), got {grid.ndim} dimensions")
     return rotorpy_loop_study(args.params, flights=args.flights, flight_seconds=args.flight_seconds,
-                              empirical=args.empirical, grid=grid, accuracy=args.accuracy)
+                              empirical=args.empirical, grid=grid, solver=SolverSettings(args.accuracy))
 
 
 def _summary(result) -> str:

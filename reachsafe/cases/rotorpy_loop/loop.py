@@ -22,7 +22,7 @@ import numpy as np
 from flax import struct
 
 from reachsafe.grids import GridSpec
-from reachsafe.levelset import ACCURACY
+from reachsafe.levelset import SolverSettings
 from reachsafe.distances import SpecDistance, SsmDistance
 from reachsafe.falsify import boundary_points, search_size, starts_for
 from reachsafe.metric import violations
@@ -112,7 +112,7 @@ def certified_check(side: Side, system, found, n: int, context, name: str) -> di
             "empirical_failures_in_E_spec_d_f": check["violations"], "empirical_check_E_spec_d_f": check}
 
 
-def extended_side(details, constants: VehicleConstants, grid2: GridSpec, accuracy: str) -> Side:
+def extended_side(details, constants: VehicleConstants, grid2: GridSpec, solver: SolverSettings) -> Side:
     """The extended model from the identified fit, its level sets (on ``grid2``, and with a lag a thrust axis
     with hover as a node) and sampling problem."""
     dynamics = ExtendedQuadrotorDynamics(details["identifier"], details["fit"])
@@ -127,12 +127,13 @@ def extended_side(details, constants: VehicleConstants, grid2: GridSpec, accurac
     else:
         grid, region = grid2, (X0_LO, X0_HI)
         environments = UniformInitialStates(jnp.array(X0_LO), jnp.array(X0_HI), spec)
-    sets = Resolver(model, grid, spec, HORIZON, region, accuracy=accuracy)
+    sets = Resolver(model, grid, spec, HORIZON, region, solver=solver)
     solve_concurrently([(sets, 0.0)])
     return Side(model, sets, quadrotor_problem(model, sets, environments=environments))
 
 
-def loop_extras(params: str, flights: int, flight_seconds: float, empirical: int, grid: GridSpec, accuracy: str):
+def loop_extras(params: str, flights: int, flight_seconds: float, empirical: int, grid: GridSpec,
+                solver: SolverSettings):
     system = RotorPyVertical(params)
     constants = system.constants
 
@@ -149,7 +150,7 @@ def loop_extras(params: str, flights: int, flight_seconds: float, empirical: int
         with context.stage("identification"):
             report, details = identify_log(log, VerticalFlight(k=constants.k, g=-GRAVITY), seed=context.seed)
         with context.stage("extended_level_sets"):
-            extended = extended_side(details, constants, grid, accuracy)
+            extended = extended_side(details, constants, grid, solver)
         ext = {}
         for metric, distance in (("d_a", SsmDistance()), ("d_a2", SsmDistance(feasible_only=True)),
                                  ("d_b", SpecDistance())):
@@ -212,17 +213,18 @@ def loop_extras(params: str, flights: int, flight_seconds: float, empirical: int
 
 
 def rotorpy_loop_study(params: str = "crazyflie", *, flights: int = FLIGHTS, flight_seconds: float = FLIGHT_SECONDS,
-                       empirical: int = EMPIRICAL_STATES, grid: GridSpec = GRID, accuracy: str = ACCURACY) -> Study:
+                       empirical: int = EMPIRICAL_STATES, grid: GridSpec = GRID,
+                       solver: SolverSettings = SolverSettings()) -> Study:
     """The loop as a ``Study`` (see the module): run it with ``run_study`` or ``reachsafe rotorpy-loop``; the
     base model's results are the study's own, the rest its ``extras``. ``grid``: the (z, v_z) grid of both
     models' level sets."""
     system = RotorPyVertical(params)
     constants = system.constants
     model = VerticalQuadrotor(k=constants.k, g=-GRAVITY, dt=DT)
-    sets = Resolver(model, grid, quadrotor_spec(HORIZON), HORIZON, (X0_LO, X0_HI), accuracy=accuracy)
+    sets = Resolver(model, grid, quadrotor_spec(HORIZON), HORIZON, (X0_LO, X0_HI), solver=solver)
     return Study(name="rotorpy-loop", problem=lambda: quadrotor_problem(model, sets), system=system,
                  metrics=("d_a", "d_a2", "d_b"), model_sets=sets, safe_sets_at=("d_b",), guarantee_check=False,
                  settings={"params": params, "k_model": constants.k, "g_model": -GRAVITY, "flights": flights,
-                           "flight_seconds": flight_seconds, "empirical_states": empirical, "accuracy": accuracy,
-                           "grid": dataclasses.asdict(grid)},
-                 extras=loop_extras(params, flights, flight_seconds, empirical, grid, accuracy))
+                           "flight_seconds": flight_seconds, "empirical_states": empirical,
+                           **dataclasses.asdict(solver), "grid": dataclasses.asdict(grid)},
+                 extras=loop_extras(params, flights, flight_seconds, empirical, grid, solver))

@@ -14,7 +14,7 @@ import importlib
 import numpy as np
 
 from reachsafe.errors import ReachsafeError
-from reachsafe.identification.identify import FORM_EVIDENCE
+from reachsafe.identification.identify import SelectionSettings
 from reachsafe.identification.logs import FlightLog
 from reachsafe.oracles import Simulator
 
@@ -248,12 +248,14 @@ def judge(report: dict, constants: VehicleConstants, protocol: Protocol) -> dict
     resolve counts in its true form when that is one of the tied forms (its coefficient is then that form's).
     Returns the named effects (form, or the tied forms joined by " ~ "), relative coefficient errors and the
     verdict."""
+    tie = report.get("settings", {}).get("form_evidence", SelectionSettings.form_evidence)
+
     def in_true_form(effect):
         form = TRUE_EFFECTS[effect["name"]][0]
         if effect.get("form") == form:
             return effect["coefficients"]
         tied = effect.get("other_forms", {}).get(form)
-        if not effect.get("form_resolved", True) and tied and tied["bic_difference"] < FORM_EVIDENCE:
+        if not effect.get("form_resolved", True) and tied and tied["bic_difference"] < tie:
             return tied["coefficients"]
         return None
     named = {e["name"]: e for e in report["effects"]}
@@ -269,6 +271,6 @@ def judge(report: dict, constants: VehicleConstants, protocol: Protocol) -> dict
     else:
         verdict = "pass"
     forms = {n: e.get("form") if e.get("form_resolved", True) else " ~ ".join(
-        [e["form"]] + [f for f, v in e["other_forms"].items() if v["bic_difference"] < FORM_EVIDENCE])
+        [e["form"]] + [f for f, v in e["other_forms"].items() if v["bic_difference"] < tie])
         for n, e in named.items()}
     return {"named": forms, "errors": errors, "verdict": verdict}
