@@ -112,6 +112,26 @@ def _pairs(items, what: str, example: str) -> dict:
     return pairs
 
 
+def _settings(items) -> dict:
+    """``--setting NAME=VALUE`` as ``SelectionSettings`` keywords, each value of its field's type."""
+    import dataclasses
+
+    from reachsafe.identification import SelectionSettings
+    types = {f.name: f.type for f in dataclasses.fields(SelectionSettings)}
+    settings = {}
+    for name, value in _pairs(items, "--setting", "bic_threshold=20").items():
+        if name not in types:
+            raise ReachsafeError(f"--setting {name!r} is not a selection setting (reachsafe.identification."
+                                 "SelectionSettings: bic_threshold, min_reduction, form_evidence, ...)")
+        try:
+            settings[name] = types[name](value)
+        except ValueError:
+            raise ReachsafeError(f"--setting {name} must be {'an integer' if types[name] is int else 'a number'}, "
+                                 f"got {value!r}") from None
+    SelectionSettings(**settings)  # a bad value is refused before any log is read
+    return settings
+
+
 def _identify(args) -> None:
     from reachsafe.identification import MODELS, identify_log, read_logs, summary
     from reachsafe.identification.expressions import assignment
@@ -140,6 +160,7 @@ def _identify(args) -> None:
     for name, value in (("--window", args.window), ("--horizon", args.horizon), ("--tolerance", args.tolerance)):
         if value is not None and not check_finite(name, value) > 0:
             raise ReachsafeError(f"{name} must be positive, got {value!r}")
+    settings = _settings(args.setting)
     out = prepare_folder(args.out or Path("results") / "identify")
     log = read_logs(args.data, model, column_map=columns or None, keep=args.keep, tolerance=args.tolerance)
     level = "off" if args.no_safe_sets else args.safe_sets
@@ -148,7 +169,7 @@ def _identify(args) -> None:
     report, details = identify_log(log, model, n_boot=args.boot, seed=check_seed(args.seed), safe_sets=safe_sets,
                                    grid_points=points, refuse_glitches=args.refuse_glitches,
                                    source=", ".join(str(p) for p in args.data), window=args.window,
-                                   horizon=args.horizon)
+                                   horizon=args.horizon, **settings)
     write_identification(report, (entry.figure or identification_figure)(report, details), out)
     if not args.quiet:
         print(summary(report))
@@ -191,6 +212,9 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--horizon", type=float,
                    help="seconds of the held-out prediction windows (default: the model's spec horizon, 1 s for "
                    "quadrotor-vertical)")
+    i.add_argument("--setting", action="append", metavar="NAME=VALUE",
+                   help="a selection hyperparameter (SelectionSettings), e.g. --setting bic_threshold=20 (repeatable; "
+                   "recorded in report.json's settings)")
     i.add_argument("--boot", type=int, default=0,
                    help="bootstrap resamples over flights for the intervals (default 0: the sandwich covariance)")
     i.add_argument("--safe-sets", choices=("off", *SAFE_SET_GRIDS), default="coarse",

@@ -150,10 +150,11 @@ def test_random_command_line_values_get_one_sentence(monkeypatch, capsys, tmp_pa
 
 @FUZZ
 @given(options=st.lists(st.tuples(st.sampled_from(["--param", "--column", "--boot", "--grid-points", "--seed",
-                                                   "--model"]),
+                                                   "--model", "--setting"]),
                                   st.sampled_from(["k=19.17", "k=abc", "mass=2", "k", "=", "vz=climb", "z=",
                                                    "0", "-3", "5", "1e9", "nan", "quadrotor-vertical", "boat",
-                                                   "100000000000000000000"])), max_size=4))
+                                                   "100000000000000000000", "bic_threshold=20", "threads=0",
+                                                   "screened=two", "bic_threshold=nan", "bogus=1"])), max_size=4))
 def test_random_identify_options_get_one_sentence(monkeypatch, capsys, tmp_path, clean_log, options):
     def stop(*args, **kwargs):
         raise Reached

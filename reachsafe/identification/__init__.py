@@ -169,7 +169,8 @@ class EffectSelector:
         known = {f.name for f in dataclasses.fields(SelectionSettings)}
         unknown = sorted(set(settings) - known)
         if unknown:
-            raise ReachsafeError(f"unknown selection setting(s) {unknown}; the settings are {sorted(known)}")
+            raise ReachsafeError(f"unknown selection setting(s) {unknown} (SelectionSettings: bic_threshold, "
+                                 "min_reduction, form_evidence, ...)")
         self.model, self.candidates, self.held_out, self.window = model, candidates, held_out, window
         self.horizon, self.n_boot, self.seed, self.refuse_glitches = horizon, n_boot, seed, refuse_glitches
         self.settings = SelectionSettings(**settings)
