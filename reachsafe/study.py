@@ -18,7 +18,7 @@ import tqdm
 
 from reachsafe.checkpoint import Checkpoint
 from reachsafe.levelset import area_fraction, contained
-from reachsafe.errors import MAX_SEED, ReachsafeError, check_positive_int, check_seed
+from reachsafe.errors import MAX_SEED, HarnessError, ReachsafeError, check_positive_int, check_seed
 from reachsafe.falsify import Falsification, falsify as search_worst, search_size, starts_for
 from reachsafe.distances import SpecDistance, SsmDistance
 from reachsafe.metric import EDGE_SHARE, Estimate, Iid, RunningMax, estimate, exceedance
@@ -81,6 +81,9 @@ class Study:
         ``fn(study, result) -> matplotlib Figure`` for the case's own figure.
     shift_exact
         V^d = V^0 - d holds for the case's sets, so the area curve comes from one solve.
+    replaces
+        Keys of results.json that ``extras`` replace on purpose (lane keeping's ``area``, a superset, and its
+        ``witnesses`` with camera frames); any other key an extra shares with the results is an error.
 
     Raises
     ------
@@ -113,6 +116,7 @@ class Study:
     extras: Callable | None = None
     figure: Callable | None = None
     shift_exact: bool = True
+    replaces: tuple = ()
 
     def __post_init__(self):
         unknown = [m for m in (*self.metrics, *self.safe_sets_at) if m not in METRICS]
@@ -253,6 +257,8 @@ class StudyResult:
     masks: dict = dataclasses.field(repr=False, default_factory=dict)
     files: dict = dataclasses.field(repr=False, default_factory=dict)
     falsification: Falsification | None = None
+    replaced: tuple = ()
+    """Keys of the results that ``extras`` replace on purpose (``Study.replaces``)."""
 
     def __getitem__(self, metric: str) -> float:
         return self.distances[metric]
@@ -293,16 +299,34 @@ class StudyResult:
         counts = {est.metric: {k: v for k, v in est.summary().items() if k not in ("witnesses", "metric")}
                   for est in self.estimates.values()}
         spec = self.estimates.get("d_b")
-        return jsonable({
-            "study": self.name, **self.settings, "settings": self.settings, "eps": self.eps, "beta": self.beta,
-            "n_samples": self.n_samples,
-            "seed": self.seed, **self.distances, "area": self.areas, "leak": self.leaks, "contained": self.contained,
-            "guarantee": self.guarantee, "area_curve": {k: np.asarray(v).tolist() for k, v in self.area_curve.items()},
-            "shift_check": self.shift_check, **self.references, "counts": counts,
-            "witnesses": [] if spec is None else spec.summary(max_witnesses=max_witnesses)["witnesses"],
-            **({} if self.falsification is None else {"falsification": self.falsification.summary()}),
-            **self.extras, "warnings": self.warnings(), "timings": self.timings,
-        })
+        return jsonable(merged(
+            ("the results", {"study": self.name, "settings": self.settings, "eps": self.eps, "beta": self.beta,
+                             "n_samples": self.n_samples, "seed": self.seed}),
+            ("the settings", self.settings), ("the distances", self.distances),
+            ("the results", {"area": self.areas, "leak": self.leaks, "contained": self.contained,
+                             "guarantee": self.guarantee,
+                             "area_curve": {k: np.asarray(v).tolist() for k, v in self.area_curve.items()},
+                             "shift_check": self.shift_check}),
+            ("the references", self.references),
+            ("the results", {"counts": counts, "witnesses": [] if spec is None else spec.summary(
+                max_witnesses=max_witnesses)["witnesses"],
+                **({} if self.falsification is None else {"falsification": self.falsification.summary()})}),
+            ("the case's own results", self.extras),
+            ("the results", {"warnings": self.warnings(), "timings": self.timings}), replaced=self.replaced))
+
+
+def merged(*parts, replaced=()) -> dict:
+    """One dict of the ``(source, dict)`` parts, in order; a key two parts share is an error naming both (a case's
+    setting, reference or result must never silently replace another number of results.json), except the keys
+    ``replaced`` on purpose, which the case's own results replace."""
+    out, owner = {}, {}
+    for source, part in parts:
+        for key, value in part.items():
+            if key in out and not (key in replaced and source == "the case's own results"):
+                raise HarnessError(f"results.json key {key!r} comes from both {owner[key]} and {source}: rename "
+                                   "one (no number may replace another)")
+            out[key], owner[key] = value, source
+    return out
 
 
 def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, executor=None, sample_timeout=None,
@@ -450,7 +474,8 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
     return StudyResult(name=study.name, settings=study.settings, n_samples=n, eps=eps, beta=beta, seed=seed,
                        estimates=estimates, distances=distances, areas=areas, leaks=leaks, contained=inside,
                        guarantee=guarantee, area_curve=curve, shift_check=shift_check, references=references,
-                       extras=extras, timings=timings, masks=masks, files=files, falsification=falsification)
+                       extras=extras, timings=timings, masks=masks, files=files, falsification=falsification,
+                       replaced=study.replaces)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -213,3 +213,17 @@ def test_the_controller_failing_is_a_harness_error_not_a_violation():
             rs.estimate_spec(problem(13.2), rs.CallableOracle(wrong_observation, executor=executor), n=20, seed=0)
         if executor is not None:
             executor.close()
+
+
+def test_a_results_key_two_parts_share_is_refused_unless_replaced_on_purpose():
+    """results.json is merged from the settings, the distances, the references and a case's own results: a key
+    they share used to be silently overwritten by the later part; now it is an error naming both sources, unless
+    the case declares that it replaces it (``Study.replaces``)."""
+    from reachsafe.study import merged
+    with pytest.raises(rs.HarnessError, match="'d_b' comes from both the distances and the case's own results"):
+        merged(("the distances", {"d_b": 0.266}), ("the case's own results", {"d_b": 0.1}))
+    assert merged(("the results", {"area": {"E_spec_0": 0.8}}),
+                  ("the case's own results", {"area": {"E_spec_0": 0.8, "viability": 0.9}}),
+                  replaced=("area",)) == {"area": {"E_spec_0": 0.8, "viability": 0.9}}
+    with pytest.raises(rs.HarnessError, match="'seed' comes from both the results and the settings"):
+        merged(("the results", {"seed": 1}), ("the settings", {"seed": 2}), replaced=("seed",))

@@ -106,6 +106,7 @@ def lane_keeping_study(camera: Camera = Camera(), *, physics_substeps: int = 3, 
     return Study(
         name="lane-keeping", problem=problem, system=systems["baseline"], metrics=("d_b",), model_sets=sets,
         safe_sets_at=("d_b",), guarantee_check=False, shift_exact=False, extras=extras, figure=x0_plane_figure,
+        replaces=("area", "witnesses"),
         settings={"perception": "baseline", "camera": dataclasses.asdict(camera),
                   "physics_hz": round(physics_substeps / problem.model.dt, 1), "compass_noise_rad":
                   systems["baseline"].compass_noise, "x0_box": x0_box, "env_car_box": car_box, "v_max": V_MAX,
