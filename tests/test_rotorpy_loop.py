@@ -97,9 +97,13 @@ def test_the_loop_runs_end_to_end_on_rotorpy(tmp_path):
     assert out["extended"]["grid"] == "31 x 31 x 17"
     for side in ("base", "extended"):  # both models falsified, and both certified sets checked twice
         found = out[side]
-        assert found["E_spec_d_f_at"] == max(found["d_b"], found["d_f"]) and found["d_f"] >= 0
+        assert found["E_spec_d_f_at"] == max(found["d_b"], found["d_f"], found["d_f_restarted"]) >= found["d_b"]
         assert 0 <= found["area"]["E_spec_d_f"] <= found["area"]["E_spec_d_b"] + 1e-12
         assert 0 < found["falsifier_in_E_spec_d_f"]["executions"] <= 16
+        rounds = found["certification"]  # each round that found a violation searched again at its distance
+        assert rounds[0]["d"] == max(found["d_b"], found["d_f"]) and 1 <= len(rounds) <= 3
+        assert all(b["d"] == a["d_f"] > a["d"] and a["violations"] for a, b in zip(rounds, rounds[1:]))
+        assert found["certified"] == (rounds[-1]["violations"] == 0)
         assert found["empirical_check_E_spec_d_f"]["executed"] > 0
     assert out["base"]["d_f"] == out["d_f"] and out["extended"]["falsification"]["executions"] <= 16
     assert set(out["gain"]) == {"d_b", "area_E_spec_d_b", "empirical_failures", "empirical_failures_in_E_spec_0"}

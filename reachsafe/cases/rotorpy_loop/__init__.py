@@ -53,10 +53,12 @@ def _summary(result) -> str:
                 f"E_spec(0) {c0['violations']} of {c0['executed']}, in E_spec(d_b) {c['violations']} of "
                 f"{c['executed']}")
         if "d_f" in s:
-            f, r = s["empirical_check_E_spec_d_f"], s["falsifier_in_E_spec_d_f"]
-            text += (f"\n            d_f {s['d_f']:.3f}: area E_spec(max(d_b, d_f)) {s['area']['E_spec_d_f']:.3f}, "
-                     f"RotorPy failures in it {f['violations']} of {f['executed']}, falsifier restarted inside "
-                     f"it: {r['violations']} violations in {r['executions']} executions")
+            f = s["empirical_check_E_spec_d_f"]
+            rounds = "; ".join(f"in E_spec({r['d']:.3f}) {r['violations']} violations in {r['executions']} "
+                               f"executions (worst {r['d_f']:.3f})" for r in s["certification"])
+            text += (f"\n            d_f {s['d_f']:.3f}; falsifier restarted {rounds}: E_spec({s['E_spec_d_f_at']:.3f})"
+                     f" {'certified' if s['certified'] else 'NOT certified'}, area {s['area']['E_spec_d_f']:.3f}, "
+                     f"RotorPy failures from random starts in it {f['violations']} of {f['executed']}")
         return text
     return (f"RotorPy {result.settings['params']} (N = {result.n_samples}): identified {named or 'nothing'}\n"
             f"{row('base    ', b)}\n{row('extended', x)}\n"

@@ -92,23 +92,40 @@ def empirical_check(side: Side, system, d: float, n: int, seed: int, context, na
     return {"states": int(len(states)), **check, "violating_x0": [x0[:2] for x0 in check["violating_x0"]]}
 
 
+CERTIFY_ROUNDS = 3
+"""Rounds of certification by falsification at most (``certified_check``)."""
+
+
 def certified_check(side: Side, system, found, n: int, context, name: str) -> dict:
-    """E_spec(max(d^b, d^f)) of ``side`` (``found``: its d^b and its ``Falsification``) and two checks of it on
-    the system: the falsifier restarted inside it (environments and controllers of U_phi(e; d) only, from the
-    nodes on its boundary with the worst pair's controller), and ``n`` states drawn from its grid nodes."""
+    """E_spec(d) of ``side`` certified against the falsifier, from d = max(d^b, d^f) (``found``: its d^b and its
+    ``Falsification``): the falsifier is restarted inside E_spec(d) (environments and controllers of U_phi(e; d)
+    only, from the nodes on its boundary with the worst pair's controller). A violation there is a pair of the
+    class at a distance above d, so d rises to the largest found and the set is solved and searched again, at
+    most ``CERTIFY_ROUNDS`` times; ``certified`` says whether the last search found no violation. Then ``n``
+    states drawn from the final set's grid nodes are run on the system."""
     d_b, falsification = found
-    d = max(d_b, falsification.value)
-    solve_concurrently([(side.sets, d)])
-    starts = None
-    if falsification.best is not None:
-        n_env = search_size(side.problem)[0]
-        starts = boundary_points(side.problem, side.sets, d, 5, np.array(falsification.best.point)[n_env:])
-    restart = context.falsify(f"falsification_restart_{name}", system, side.problem, d=d, starts=starts,
-                              seed=context.seed + 2)
+    d, best, rounds = max(d_b, falsification.value), falsification.best, []
+    for k in range(CERTIFY_ROUNDS):
+        solve_concurrently([(side.sets, d)])
+        starts = None
+        if best is not None:
+            n_env = search_size(side.problem)[0]
+            starts = boundary_points(side.problem, side.sets, d, 5, np.array(best.point)[n_env:])
+        restart = context.falsify(f"falsification_restart_{name}" + (f"_{k}" if k else ""), system, side.problem,
+                                  d=d, starts=starts, seed=context.seed + 2 + k)
+        rounds.append({"d": d, "area": side.sets.area(d), "executions": restart.executions,
+                       "violations": restart.violations, "oracle_failures": restart.oracle_failures,
+                       "d_f": restart.value})
+        if not restart.violations or restart.value <= d:
+            break
+        d, best = restart.value, restart.best
+    certified = rounds[-1]["violations"] == 0
+    solve_concurrently([(side.sets, d)])  # the set at the largest distance found (searched unless not certified)
     check = empirical_check(side, system, d, n, context.seed + 1, context, f"empirical_{name}_d_f")
-    return {"d_f": falsification.value, "E_spec_d_f_at": d, "area": side.sets.area(d),
-            "falsifier_in_E_spec_d_f": {"executions": restart.executions, "violations": restart.violations,
-                                        "oracle_failures": restart.oracle_failures, "d_f": restart.value},
+    return {"d_f": falsification.value, "d_f_restarted": max(r["d_f"] for r in rounds), "E_spec_d_f_at": d,
+            "area": side.sets.area(d), "certified": certified, "certification": rounds,
+            "falsifier_in_E_spec_d_f": {k: rounds[0][k] for k in ("executions", "violations", "oracle_failures",
+                                                                  "d_f")},
             "empirical_failures_in_E_spec_d_f": check["violations"], "empirical_check_E_spec_d_f": check}
 
 
