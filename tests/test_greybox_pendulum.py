@@ -79,3 +79,46 @@ def test_hidden_damping_is_named_with_its_size():
 def test_the_pendulum_itself_names_nothing():
     report, _ = identify_log(pendulum_logs(damping=0.0, seed=1), Pendulum(), n_boot=3)
     assert report["effects"] == [] and not report["unexplained"]
+
+
+def test_the_identified_pendulum_gets_level_sets_through_the_generic_extended_model():
+    """``to_dynamics`` turns the pendulum's grey-box model and a fit into level-set dynamics: with no effect it is
+    the base pendulum, with the fitted viscous friction the damped one, each giving the same value tube as a
+    hand-written hj model of that pendulum (and the two tubes differ)."""
+    import hj_reachability as hj
+
+    from reachsafe.identification import Fit, Identifier
+    from reachsafe.identification.dynamics import to_dynamics
+
+    class Damped(hj.ControlAndDisturbanceAffineDynamics):
+        def __init__(self, c):
+            self.c = c
+            super().__init__("max", "min", hj.sets.Box(-jnp.ones(1), jnp.ones(1)),
+                             hj.sets.Box(jnp.zeros(1), jnp.zeros(1)))
+
+        def open_loop_dynamics(self, x, t):
+            return jnp.array([x[1], -G_OVER_L * jnp.sin(x[0]) - self.c * x[1]])
+
+        def control_jacobian(self, x, t):
+            return jnp.array([[0.0], [GAIN]])
+
+        def disturbance_jacobian(self, x, t):
+            return jnp.zeros((2, 1))
+
+    identifier = Identifier(Pendulum())
+    grid = rs.GridSpec(lo=(-2.0, -6.0), hi=(2.0, 6.0), shape=(41, 41), names=("theta", "omega"))
+    spec = rs.Spec.make(20, avoid=rs.Complement(rs.Box(jnp.array([-1.0]), jnp.array([1.0]))))
+    probes = np.random.default_rng(0).uniform(-1, 1, (16, 2))
+    areas = []
+    for c in (0.0, 0.5):
+        theta = identifier._initial_theta()
+        theta[identifier.slices[identifier.index("viscous_friction")]] = c
+        fit = Fit(("viscous_friction",) if c else (), theta, probes, 1.0, 1, 1)
+        generic = to_dynamics(identifier, fit)
+        assert generic.affine and generic.states == ("theta", "omega")
+        tubes = [rs.Resolver(rs.DiscretizedSystem(d, 0.05, output_dims=(0,)), grid, spec, 20,
+                             ((-0.95, -5.0), (0.95, 5.0))).tube(0.0) for d in (generic, Damped(c))]
+        np.testing.assert_allclose(tubes[0].values, tubes[1].values, atol=1e-9)
+        areas.append(rs.area_fraction(rs.safe_mask(tubes[0], rs.box_mask(grid, (-0.95, -5.0), (0.95, 5.0))),
+                                      rs.box_mask(grid, (-0.95, -5.0), (0.95, 5.0))))
+    assert 0 < areas[0] < 1 and areas[0] != areas[1]

@@ -168,6 +168,52 @@ def test_the_extended_dynamics_are_the_grey_box_model_for_every_effect_and_form(
     assert compared == 3 * 8  # six effects besides the lag, two of them in two forms
 
 
+@pytest.mark.parametrize("lag_form", [None, 0, 1, 2],
+                         ids=["no lag", "command lag", "rotor-speed lag", "asymmetric lag"])
+def test_the_generic_extended_model_solves_the_same_hamiltonian_as_the_hand_written_one(lag_form):
+    """``to_dynamics`` (from VerticalFlight.derivative alone) against ExtendedQuadrotorDynamics for every catalog
+    effect in every form, alone and behind each lag form: the same vector field, the same affinity except for the
+    rotor-speed lag (the hand-written model is affine in sqrt(u), the generic one maximises over its control grid,
+    whose corners hold the same bang-bang optimum), and the same maximum of the Hamiltonian p . f(x, u*)."""
+    from reachsafe.identification.dynamics import to_dynamics
+    model = VerticalFlight(k=12.0, g=-9.81)
+    identifier = Identifier(model)
+    rng = np.random.default_rng(1)
+    compared = 0
+    for effect in identifier.effects:
+        if effect.hidden or effect.name not in identifier.candidates:
+            continue
+        for form in _forms(effect):
+            theta = identifier._initial_theta()
+            lo, hi = np.array(effect.fit_bounds(True)).T
+            values = rng.uniform(np.maximum(lo, -2.0), np.minimum(hi, 2.0))
+            theta[identifier.slices[identifier.index(effect.name)]] = np.r_[values, [form] * (effect.size -
+                                                                                              len(effect.params))]
+            active = (effect.name,)
+            if lag_form is not None:
+                theta[identifier.slices[identifier.index("actuator_lag")]] = (0.07, 0.03, lag_form)
+                active += ("actuator_lag",)
+            n = 3 if lag_form is not None else 2
+            probes = np.column_stack([rng.uniform(0.05, 2.5, 8), rng.uniform(-3, 3, 8), rng.uniform(0.05, 1, 8)])
+            fit = Fit(active, theta, probes, 1.0, 1, len(values))
+            hand, generic = ExtendedQuadrotorDynamics(identifier, fit), to_dynamics(identifier, fit)
+            assert generic.n == n and generic.affine == (hand.affine and lag_form != 1), (effect.name, form)
+            for state in probes[:3, :n]:
+                u, gradient = np.array([rng.uniform()]), rng.standard_normal(n)
+                np.testing.assert_allclose(generic(state, u, np.zeros(1), 0.0), hand(state, u, np.zeros(1), 0.0),
+                                           rtol=1e-9, atol=1e-9)
+                controls = [float(d.optimal_control(state, 0.0, gradient)[0]) for d in (generic, hand)]
+                best = [float(gradient @ d(state, np.array([c]), np.zeros(1), 0.0))
+                        for d, c in zip((generic, hand), controls)]
+                # the grey-box rotor-speed lag keeps sqrt(1e-6) of a zero command (``root``), the hand-written
+                # model's sqrt(u) is exactly 0 there: at u* = 0 they differ by 2e-3 sqrt(w) / tau at most
+                floor = 2.02e-3 * np.sqrt(state[2]) / 0.07 * abs(gradient[2]) if lag_form == 1 else 1e-9
+                assert controls[0] == pytest.approx(controls[1], abs=1 / 64 + 1e-12), (effect.name, form, lag_form)
+                assert best[0] == pytest.approx(best[1], rel=1e-9, abs=floor), (effect.name, form, lag_form)
+                compared += 1
+    assert compared == 3 * 8
+
+
 def test_a_checkpoint_of_an_extended_estimate_is_keyed_by_the_identified_fit():
     """The RotorPy loop's extended estimates depend on the fit: the model's digest (a checkpoint's "model")
     changes with the fitted coefficients, and not with a copy of the same fit."""

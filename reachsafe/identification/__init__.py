@@ -3,7 +3,8 @@ causes it, the extended model, and the gain.
 
 Modules: ``logs`` (reading and validating logs), ``greybox`` (models and their effect catalogs),
 ``identify`` (output-error fits), ``lsq`` (the least-squares solver), ``selection`` (BIC selection,
-bootstrap), ``evaluation`` (held-out prediction, whiteness). A case package registers its models with
+bootstrap), ``evaluation`` (held-out prediction, whiteness), ``dynamics`` (the extended model as level-set
+dynamics, ``to_dynamics``). A case package registers its models with
 ``register_model`` so that ``reachsafe identify --model NAME`` finds them.
 
 Remaining structure is reported as ``unexplained`` when the lag-1 autocorrelation of the normalised output

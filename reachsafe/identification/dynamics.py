@@ -1,0 +1,143 @@
+"""The extended model as level-set dynamics, from any grey-box model: its own ``derivative`` with a fit's effects.
+
+``to_dynamics(identifier, fit)`` is what "extend the model" means for a model reachsafe has never seen: hj
+dynamics of the measured states (and, where a fitted effect acts through them, the hidden states) under the
+grey-box model's vector field with the fitted effects switched on. Where the field is affine in the control
+(checked numerically at the fit's own window states, over the control box) it is split into drift and control
+Jacobian, exactly (secants over the box: an affine function has no other), and hj's bang-bang optimum and
+dissipation apply; otherwise the Hamiltonian is maximised over a grid of ``CONTROL_POINTS`` controls per axis
+(which holds the box's corners, so a field monotone in each control, such as a rotor's sqrt(u), gets its exact
+optimum).
+"""
+
+import itertools
+
+import hj_reachability as hj
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from reachsafe.errors import ReachsafeError
+
+CONTROL_POINTS = 65
+"""Controls per axis of the grid the Hamiltonian is maximised over where the field is not affine in them."""
+AFFINE_TOLERANCE = 1e-9
+"""Relative deviation from the secant model above which a field counts as not affine in its control."""
+
+
+class GreyBoxDynamics(hj.ControlAndDisturbanceAffineDynamics):
+    """hj dynamics of ``identifier.model`` with the effects of ``fit`` (``to_dynamics``).
+
+    ``states`` names the state dimensions (the measured states, then the hidden ones where a fitted effect is
+    hidden); ``affine`` whether the control enters affinely; the time is forward time plus ``flight_time`` (for
+    effects that depend on time in flight)."""
+
+    def __init__(self, identifier, fit, flight_time: float = 0.0, control_points: int = CONTROL_POINTS):
+        model = identifier.model
+        lo = jnp.array([b[0] for b in model.control_bounds], dtype=float)
+        hi = jnp.array([b[1] for b in model.control_bounds], dtype=float)
+        self.identifier, self.fit, self.flight_time = identifier, fit, float(flight_time)
+        self._theta, self._active = jnp.asarray(fit.theta), identifier.active_mask(fit.active)
+        hidden = any(identifier.effects[identifier.index(name)].hidden for name in fit.active)
+        self.n_measured = len(model.states)
+        self.n = self.n_measured + (model.n_hidden if hidden else 0)
+        self.states = tuple(model.states) + tuple(f"hidden_{i}" for i in range(self.n - self.n_measured))
+        self._lo, self._span = lo, hi - lo
+        axes = [np.linspace(float(a), float(b), control_points) for a, b in zip(lo, hi)]
+        self._candidates = jnp.array(list(itertools.product(*axes)))
+        super().__init__("max", "min", hj.sets.Box(lo, hi), hj.sets.Box(jnp.zeros(1), jnp.zeros(1)))
+        probes = np.asarray(fit.x0, dtype=float)[:64, :self.n] if len(fit.x0) else np.zeros((1, self.n))
+        self.affine = self._is_affine(jnp.asarray(probes))
+
+    def field(self, state, control, time):
+        """d state / dt under ``control`` at forward time ``time``: the grey-box model's ``derivative``."""
+        model = self.identifier.model
+        full = state if self.n == self.n_measured + model.n_hidden else jnp.concatenate(
+            [state, jnp.zeros(model.n_hidden)])  # no fitted effect uses the hidden states: they stay out
+        ds = model.derivative(full, control, self.flight_time + time, self._theta, self._active,
+                              self.identifier.effects, self.identifier.slices)
+        return ds[:self.n]
+
+    def _secants(self, state, time):
+        """f at the box's lower corner and the secant slope along each control axis (exact when affine)."""
+        f0 = self.field(state, self._lo, time)
+        corners = self._lo + jnp.diag(self._span)
+        slopes = jax.vmap(lambda u: self.field(state, u, time))(corners) - f0
+        return f0, (slopes / self._span[:, None]).T
+
+    def _is_affine(self, probes) -> bool:
+        def deviation(state, u):
+            f0, jacobian = self._secants(state, 0.0)
+            exact = self.field(state, u, 0.0)
+            return jnp.max(jnp.abs(exact - f0 - jacobian @ (u - self._lo)) / (1.0 + jnp.abs(exact)))
+        picks = self._candidates[np.unique(np.linspace(0, len(self._candidates) - 1, 9).round().astype(int))]
+        worst = jax.vmap(lambda s: jax.vmap(lambda u: deviation(s, u))(picks))(probes)
+        if not bool(jnp.all(jnp.isfinite(worst))):
+            raise ReachsafeError("the fitted model's vector field is not finite at the fit's own window states")
+        return bool(jnp.max(worst) <= AFFINE_TOLERANCE)
+
+    def __call__(self, state, control, disturbance, time):
+        if self.affine:
+            return super().__call__(state, control, disturbance, time)
+        return self.field(state, control, time)
+
+    def open_loop_dynamics(self, state, time):
+        f0, jacobian = self._secants(state, time)
+        return f0 - jacobian @ self._lo
+
+    def control_jacobian(self, state, time):
+        return self._secants(state, time)[1]
+
+    def disturbance_jacobian(self, state, time):
+        return jnp.zeros((self.n, 1))
+
+    def optimal_control_and_disturbance(self, state, time, grad_value):
+        if self.affine:
+            return super().optimal_control_and_disturbance(state, time, grad_value)
+        values = jax.vmap(lambda u: grad_value @ self.field(state, u, time))(self._candidates)
+        return self._candidates[jnp.argmax(values)], jnp.zeros(1)
+
+    def partial_max_magnitudes(self, state, time, value, grad_value_box):
+        if self.affine:
+            return super().partial_max_magnitudes(state, time, value, grad_value_box)
+        return jnp.max(jax.vmap(lambda u: jnp.abs(self.field(state, u, time)))(self._candidates), axis=0)
+
+
+def to_dynamics(identifier, fit, flight_time: float = 0.0, control_points: int = CONTROL_POINTS) -> GreyBoxDynamics:
+    """Level-set dynamics of the grey-box model of ``identifier`` extended by the effects of ``fit``.
+
+    Parameters
+    ----------
+    identifier : Identifier
+        The fitter the fit came from (its model, candidate effects and parameter layout).
+    fit : Fit
+        The selected fit (``EffectSelector.fit_``); its window initial states are where affinity is checked.
+    flight_time : float
+        Time in flight at the start of the horizon, for effects that depend on it.
+    control_points : int
+        Controls per axis of the grid over which a Hamiltonian that is not affine in the control is maximised.
+
+    Returns
+    -------
+    GreyBoxDynamics
+        hj dynamics; wrap it as ``reachsafe.DiscretizedSystem(dynamics, dt, output_dims=(model.output,))`` for
+        ``reachsafe.Resolver`` (the hidden states, where a fitted effect uses them, are the last dimensions).
+
+    Raises
+    ------
+    ReachsafeError
+        A vector field that is not finite at the fit's window states.
+
+    Examples
+    --------
+    >>> from reachsafe.cases.quadrotor import VerticalFlight
+    >>> from reachsafe.identification import Fit, Identifier
+    >>> identifier = Identifier(VerticalFlight(k=12.0))
+    >>> theta = identifier._initial_theta()
+    >>> theta[identifier.slices[identifier.index("quadratic_drag")]][0] = 0.1      # -0.1 v |v|
+    >>> fit = Fit(("quadratic_drag",), theta, np.array([[1.0, 0.5, 0.8]]), 1.0, 1, 1)
+    >>> dynamics = to_dynamics(identifier, fit)
+    >>> dynamics.affine, dynamics.states, dynamics.open_loop_dynamics(jnp.array([1.0, 2.0]), 0.0)
+    (True, ('z', 'vz'), Array([  2. , -10.2], dtype=float64))
+    """
+    return GreyBoxDynamics(identifier, fit, flight_time, control_points)
