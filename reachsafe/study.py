@@ -95,9 +95,9 @@ class Study:
     --------
     >>> from reachsafe.cases.quadrotor import VerticalQuadrotor   # sets, model: Resolver's example
     >>> nominal = OpenLoopUniform(lo=jnp.zeros(1), hi=jnp.ones(1), horizon=10)
-    >>> problem = Problem(model, UniformInitialStates(jnp.array([0.6, -5.0]), jnp.array([3.4, 5.0]), sets.spec),
+    >>> falling = Problem(model, UniformInitialStates(jnp.array([0.6, -5.0]), jnp.array([3.4, 5.0]), sets.spec),
     ...                   nominal, 10, feasible_scheme=FilteredNominal(SafetyFilter(sets.tube(0.0), model), nominal))
-    >>> study = Study("weaker", problem, VerticalQuadrotor(k=10.8), metrics=("d_a", "d_b"), model_sets=sets,
+    >>> study = Study("weaker", falling, VerticalQuadrotor(k=10.8), metrics=("d_a", "d_b"), model_sets=sets,
     ...               safe_sets_at=("d_b",), guarantee_check=False)
     >>> study.metrics
     ('d_a', 'd_b')
@@ -226,13 +226,7 @@ class StudyResult:
 
     Examples
     --------
-    >>> from reachsafe.cases.quadrotor import VerticalQuadrotor   # sets, model: Resolver's example
-    >>> nominal = OpenLoopUniform(lo=jnp.zeros(1), hi=jnp.ones(1), horizon=10)
-    >>> problem = Problem(model, UniformInitialStates(jnp.array([0.6, -5.0]), jnp.array([3.4, 5.0]), sets.spec),
-    ...                   nominal, 10, feasible_scheme=FilteredNominal(SafetyFilter(sets.tube(0.0), model), nominal))
-    >>> study = Study("weaker", problem, VerticalQuadrotor(k=10.8), metrics=("d_a", "d_b"), model_sets=sets,
-    ...               safe_sets_at=("d_b",), guarantee_check=False)
-    >>> result = run_study(study, n=200, seed=0)
+    >>> result = run_study(study, n=200, seed=0)   # study: Study's example
     >>> sorted(result.distances), sorted(result.areas), result.to_json()["n_samples"]
     (['d_a', 'd_b'], ['E_spec_0', 'E_spec_d_b'], 200)
     """
@@ -371,13 +365,7 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
 
     Examples
     --------
-    >>> from reachsafe.cases.quadrotor import VerticalQuadrotor   # sets, model: Resolver's example
-    >>> nominal = OpenLoopUniform(lo=jnp.zeros(1), hi=jnp.ones(1), horizon=10)
-    >>> problem = Problem(model, UniformInitialStates(jnp.array([0.6, -5.0]), jnp.array([3.4, 5.0]), sets.spec),
-    ...                   nominal, 10, feasible_scheme=FilteredNominal(SafetyFilter(sets.tube(0.0), model), nominal))
-    >>> study = Study("weaker", problem, VerticalQuadrotor(k=10.8), metrics=("d_a", "d_b"), model_sets=sets,
-    ...               safe_sets_at=("d_b",), guarantee_check=False)
-    >>> result = run_study(study, n=200, seed=0)
+    >>> result = run_study(study, n=200, seed=0)   # study: Study's example
     >>> result.areas["E_spec_d_b"] <= result.areas["E_spec_0"]    # a tightened spec only shrinks the set
     True
     """

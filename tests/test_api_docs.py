@@ -51,10 +51,10 @@ def test_a_public_name_has_a_numpydoc_docstring(name):
 
 
 def example_problem() -> dict:
-    """The names ``Problem``'s and ``Resolver``'s examples define, which the other examples use (run from their
-    docstrings)."""
+    """The names ``Problem``'s, ``Resolver``'s and ``Study``'s examples define, which the other examples use (run
+    from their docstrings)."""
     namespace = {**vars(rs), "jax": jax, "jnp": jnp, "np": np}
-    for obj in (rs.Problem, rs.Resolver):
+    for obj in (rs.Problem, rs.Resolver, rs.Study):
         (test,) = doctest.DocTestFinder(recurse=False).find(obj, obj.__name__, globs=namespace)
         for example in test.examples:
             exec(compile(example.source, obj.__name__, "exec"), namespace)
