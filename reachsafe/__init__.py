@@ -26,7 +26,7 @@ from reachsafe.safety_filter import SafetyFilter
 from reachsafe.sampling import Environment, EnvironmentDistribution, Problem, UniformInitialStates, draw
 from reachsafe.spec import (Ball, Box, Complement, Empty, Moving, Set, Spec, Union, Whole, contract, inflate,
                             output_distance, spec_distance)
-from reachsafe.study import CaseEntry, Study, StudyResult, register_case, run_study
+from reachsafe.study import CaseEntry, Stage, StageOutput, Study, StudyContext, StudyResult, register_case, run_study
 from reachsafe.systems import DiscretizedSystem, LinearSystem, System, rk4, rollout
 
 __all__ = [
@@ -34,7 +34,8 @@ __all__ = [
     "DiscretizedSystem", "Distance", "Empty", "Environment", "EnvironmentDistribution", "Estimate", "Falsification",
     "FilteredNominal", "GridSpec", "HarnessError", "Iid", "JaxOracle", "LinearSystem", "Moving", "OpenLoopUniform",
     "Oracle", "Policy", "Problem", "ReachsafeError", "Replay", "Resolver", "RunningMax", "SafeSets", "SafetyFilter",
-    "Scenario", "Set", "Simulator", "SolverSettings", "Spec", "SpecDistance", "SsmDistance", "Study", "StudyResult",
+    "Scenario", "Set", "Simulator", "SolverSettings", "Spec", "SpecDistance", "SsmDistance", "Stage", "StageOutput",
+    "Study", "StudyContext", "StudyResult",
     "System", "SystemFailure", "UniformInitialStates", "Union", "ValueTube", "Whole", "Witness", "Workers",
     "area_curve_figure", "area_fraction", "as_oracle", "box_mask", "configure", "contained", "contract", "draw",
     "eps_for", "estimate", "estimate_spec", "estimate_spec_informative", "estimate_ssm", "exceedance", "falsify",

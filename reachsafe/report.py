@@ -82,7 +82,8 @@ def study_page(r: dict, folder: Path) -> str:
     parts = [f"<h1>reachsafe: {escape(name)}</h1>", f"<p>{escape(lead)}</p>", "<h2>Headline</h2>", _headline(r)]
     parts += [f'<div class="warn">{escape(w)}</div>' for w in r.get("warnings", [])]
     parts += ["<h2>Figures</h2>", _figures(folder)]
-    witnesses = r.get("witnesses") or []
+    notes = _witness_notes(r)
+    witnesses = [{**w, **notes.get(w.get("index"), {})} for w in r.get("witnesses") or []]
     total = ((r.get("counts") or {}).get("spec") or {}).get("n_witnesses", len(witnesses))
     parts.append(f"<h2>Witnesses ({len(witnesses)}{f' of {total}' if total > len(witnesses) else ''})</h2>")
     rule = r.get("failure_rule")
@@ -93,7 +94,7 @@ def study_page(r: dict, folder: Path) -> str:
                  "outputs against the step.</p>" if witnesses else "<p>No witness: no sampled system run "
                  "violated the spec.</p>")
     parts.append(_gallery(witnesses, _trajectories(folder), folder))
-    others = {k: v for k, v in r.items() if k not in SHOWN_ELSEWHERE and k not in (r.get("settings") or {})}
+    others = {k: _stage_numbers(v) for k, v in r.items() if k not in SHOWN_ELSEWHERE}
     if others:
         parts += ["<h2>The case's own numbers</h2>", table(others)]
     if r.get("falsification"):
@@ -159,6 +160,31 @@ def _figures(folder: Path) -> str:
     return "<div class='figs'>" + "".join(f"<figure><img alt='{escape(p.name)}' src='{_data_uri(p)}'>"
                                           f"<figcaption class='muted'>{escape(p.name)}</figcaption></figure>"
                                           for p in images) + "</div>"
+
+
+NESTED_DETAIL = {"witnesses", "settings", "area_curve", "counts", "shift_check", "timings", "warnings"}
+"""What a stage's table leaves out: the witnesses (on their cards) and, of a nested study, what is not a number
+a person compares."""
+
+
+def _stage_numbers(output):
+    if not isinstance(output, dict):
+        return output
+    hidden = NESTED_DETAIL if "study" in output else {"witnesses"}
+    return {k: v for k, v in output.items() if k not in hidden}
+
+
+def _witness_notes(r: dict) -> dict:
+    """Witness index -> what the study's stages say about it: the entries of a stage's ``witnesses`` list of
+    dicts with an ``index`` (lane keeping's camera frame and cause); a nested study's witnesses are its own."""
+    notes = {}
+    for name, output in r.items():
+        if (name != "witnesses" and isinstance(output, dict) and "study" not in output
+                and isinstance(output.get("witnesses"), list)):
+            for note in output["witnesses"]:
+                if isinstance(note, dict) and "index" in note:
+                    notes.setdefault(note["index"], {}).update(note)
+    return notes
 
 
 def _trajectories(folder: Path) -> dict:

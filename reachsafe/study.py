@@ -2,23 +2,25 @@
 where the ground truth is known, the guarantee check and timings, in one typed result.
 
 A ``Study`` describes a case (the sampling problem, the system oracle, the safe sets of the model and, when
-the system's dynamics are known, of the system, which metrics to estimate); ``run_study`` runs it and returns
-a frozen ``StudyResult`` with ``to_json()``. Case packages register a ``CaseEntry`` so that the command line
-offers them (``reachsafe <case> ...``) without any change to ``reachsafe.cli``.
+the system's dynamics are known, of the system, which metrics to estimate, and the case's own ``Stage``s);
+``run_study`` runs it — level sets, estimates, guarantee check, falsification, safe sets, then each stage in
+order — and returns a frozen ``StudyResult`` with ``to_json()``, in which every stage's output sits under the
+stage's own name. Case packages register a ``CaseEntry`` so that the command line offers them
+(``reachsafe <case> ...``) without any change to ``reachsafe.cli``.
 """
 
-import contextlib
 import dataclasses
 import math
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import tqdm
 
 from reachsafe.checkpoint import Checkpoint
 from reachsafe.levelset import area_fraction, contained
-from reachsafe.errors import MAX_SEED, HarnessError, ReachsafeError, check_positive_int, check_seed
+from reachsafe.errors import MAX_SEED, ReachsafeError, check_positive_int, check_seed
 from reachsafe.falsify import Falsification, falsify as search_worst, search_size, starts_for
 from reachsafe.distances import SpecDistance, SsmDistance
 from reachsafe.metric import EDGE_SHARE, Estimate, Iid, RunningMax, estimate, exceedance
@@ -44,10 +46,77 @@ FALSIFY_STARTS = 5
 the boundary of E_spec(d^b) (with the largest witness's controller)."""
 
 
+RESULT_KEYS = frozenset({"study", "settings", "eps", "beta", "n_samples", "seed", "d_f", "area", "leak", "contained",
+                         "guarantee", "area_curve", "shift_check", "counts", "witnesses", "falsification", "warnings",
+                         "timings"})
+"""The keys of results.json that ``run_study`` itself writes (with the metric names): no stage may take them."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Stage:
+    """A step of a case study after the study's own ones (level sets, estimates, guarantee check, falsification,
+    safe sets), run in order by ``run_study``, which times it as ``timings[name]``.
+
+    Parameters
+    ----------
+    name
+        An identifier; results.json holds the stage's output under it, so no number of a stage can replace
+        another (a name ``run_study`` writes itself, a metric's or another stage's is refused).
+    run
+        ``fn(context) -> output``: ``context`` is the run's ``StudyContext`` (the estimates, the outputs of the
+        stages before it by name, the workers and checkpoints, ``context.run`` for a study of its own). The
+        output is JSON-ready, or has ``to_json()`` (a ``StageOutput``, a nested ``StudyResult``); later stages
+        get it as returned. A JSON output may annotate witnesses: a ``witnesses`` list of dicts with an
+        ``index`` adds their entries to that witness's card in report.html.
+
+    Raises
+    ------
+    ReachsafeError
+        A name that is not an identifier.
+
+    Examples
+    --------
+    >>> twice = Stage("twice", lambda context: {"d_b": 2 * context.estimates["d_b"].value})
+    >>> twice.name
+    'twice'
+    """
+
+    name: str
+    run: Callable
+
+    def __post_init__(self):
+        if not (isinstance(self.name, str) and self.name.isidentifier()):
+            raise ReachsafeError(f"a stage's name must be an identifier, got {self.name!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class StageOutput:
+    """A stage's output when later stages need more than its JSON.
+
+    Attributes
+    ----------
+    json
+        What results.json holds under the stage's name.
+    data
+        What the stages after it get (``context.outputs[name].data``): any object.
+
+    Examples
+    --------
+    >>> StageOutput({"n": 3}, data=[1, 2, 3]).to_json()
+    {'n': 3}
+    """
+
+    json: dict
+    data: object = None
+
+    def to_json(self) -> dict:
+        return self.json
+
+
 @dataclasses.dataclass(frozen=True)
 class Study:
-    """A case study: the model's level sets, the problem, the system and what to estimate; ``run_study`` runs it
-    (and ``reachsafe <case>`` on the command line, through a ``CaseEntry``).
+    """A case study: the model's level sets, the problem, the system, what to estimate and the case's own stages;
+    ``run_study`` runs it (and ``reachsafe <case>`` on the command line, through a ``CaseEntry``).
 
     Parameters
     ----------
@@ -72,24 +141,20 @@ class Study:
         Count fresh samples above d^b (Proposition 3, compare with eps).
     settings
         JSON-ready description of the case (written to results and checkpoints).
-    references
-        ``fn(study) -> dict`` of numbers from independent references (closed forms).
-    extras
-        ``fn(study, estimates, context) -> dict`` of further case-specific results; ``context`` (a
-        ``StudyContext``) runs more estimates on the same workers, with checkpoints.
+    stages
+        The case's own ``Stage``s, run in order after the study's own steps: independent references,
+        further estimates (another system, another perception) on the same workers, a study of their own
+        (``context.run``), replays, comparisons, figures.
     figure
         ``fn(study, result) -> matplotlib Figure`` for the case's own figure.
     shift_exact
         V^d = V^0 - d holds for the case's sets, so the area curve comes from one solve.
-    replaces
-        Keys of results.json that ``extras`` replace on purpose (lane keeping's ``area``, a superset, and its
-        ``witnesses`` with camera frames); any other key an extra shares with the results is an error.
 
     Raises
     ------
     ReachsafeError
         An unknown metric, safe sets at a metric not estimated, a guarantee check without d_b, model sets that
-        lack a part of ``SafeSets``.
+        lack a part of ``SafeSets``, a stage whose name is taken.
 
     Examples
     --------
@@ -112,11 +177,9 @@ class Study:
     safe_sets_at: tuple = ("d_a2", "d_b", "d_b_informative")
     guarantee_check: bool = True
     settings: dict = dataclasses.field(default_factory=dict)
-    references: Callable | None = None
-    extras: Callable | None = None
+    stages: tuple = ()
     figure: Callable | None = None
     shift_exact: bool = True
-    replaces: tuple = ()
 
     def __post_init__(self):
         unknown = [m for m in (*self.metrics, *self.safe_sets_at) if m not in METRICS]
@@ -130,6 +193,14 @@ class Study:
         for role in ("model_sets", "system_sets"):
             if getattr(self, role) is not None:
                 check_safe_sets(getattr(self, role), f"study {self.name!r}: {role}")
+        taken = set(RESULT_KEYS) | set(METRICS)
+        for stage in self.stages:
+            if not isinstance(stage, Stage):
+                raise ReachsafeError(f"study {self.name!r}: stages must be Stage objects, got {stage!r}")
+            if stage.name in taken:
+                raise ReachsafeError(f"study {self.name!r}: a stage may not be named {stage.name!r}, a key "
+                                     "results.json already has (run_study's own, a metric's or an earlier stage's)")
+            taken.add(stage.name)
 
     def get_problem(self) -> Problem:
         return self.problem() if callable(self.problem) else self.problem
@@ -137,30 +208,66 @@ class Study:
 
 @dataclasses.dataclass(frozen=True)
 class StudyContext:
-    """What a study's ``extras`` may use: the run's scenario size and seed, its problem, and the workers and
-    checkpoints of the run, so that further estimates (another system, another perception) resume and
-    parallelise like the main ones."""
+    """What a study's stages are given: the run's study, scenario size, seed and problem, its estimates, the
+    outputs of the stages run so far, and its workers and checkpoints, so that further estimates (another
+    system, another perception), searches and whole studies resume and parallelise like the main ones.
 
+    Attributes
+    ----------
+    study, size, seed, problem
+        The run's.
+    estimates
+        Metric name -> the study's own ``Estimate``.
+    falsification
+        The run's search for the worst pair of its own problem (``run_study(falsify=...)``), or None.
+    outputs
+        Stage name -> output, for the stages run before this one.
+    files
+        Files the study writes besides results.json: relative path -> a matplotlib Figure or an RGB image.
+    options
+        How the run executes a black box: executor, sample timeout, progress bars.
+    checkpoint_dir, falsify_method
+        The run's checkpoint folder (or None) and search method.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> stage = Stage("counted", lambda context: {"n": context.n, "seed": context.seed})
+    >>> run_study(dataclasses.replace(study, stages=(stage,)), n=50, seed=1).stages["counted"]  # Study's example
+    {'n': 50, 'seed': 1}
+    """
+
+    study: Study
     size: Scenario
     seed: int
     problem: Problem
-    oracle_options: dict
-    checkpoint: Callable
-    falsification: Falsification | None = None
-    """The run's search for the worst pair of its own problem (``run_study(falsify=...)``), or None."""
-    timings: dict = dataclasses.field(default_factory=dict)
-    """Seconds per extra stage (merged into the result's timings)."""
+    estimates: dict
+    falsification: Falsification | None
+    options: dict
+    checkpoint_dir: Path | None = None
+    falsify_method: str = "cma"
+    outputs: dict = dataclasses.field(default_factory=dict)
     files: dict = dataclasses.field(default_factory=dict)
-    """Files the study writes besides results.json: relative path -> a matplotlib Figure or an RGB image."""
 
     @property
     def n(self) -> int:
         return self.size.n
 
+    def checkpoint(self, name: str, seed: int, oracle) -> Checkpoint | None:
+        """The checkpoint of the run's execution ``name`` (keyed by the study's settings and name, ``name``, the
+        seed and N), or None where the run keeps none or ``oracle`` is a JAX system (seconds, vectorised)."""
+        if self.checkpoint_dir is None or isinstance(oracle, JaxOracle):
+            return None
+        return Checkpoint(self.checkpoint_dir / f"{name}.jsonl", {**self.study.settings, "study": self.study.name,
+                                                                 "estimate": name, "seed": seed, "n": self.n})
+
+    def oracle(self, system):
+        return as_oracle(system, **self.options)
+
     def estimate(self, name: str, system, problem: Problem | None = None, distance=SpecDistance()) -> Estimate:
         """``distance`` (d^b by default) of ``system`` for ``problem`` (this run's by default) with this run's size
         and seed (the same scenarios), on this run's workers, checkpointed as ``name``."""
-        oracle = as_oracle(system, **self.oracle_options)
+        oracle = self.oracle(system)
         return estimate(self.problem if problem is None else problem, oracle, distance=distance, size=self.size,
                         seed=self.seed, checkpoint=self.checkpoint(name, self.seed, oracle))
 
@@ -170,20 +277,22 @@ class StudyContext:
         falsify."""
         if self.falsification is None:
             return None
-        oracle = as_oracle(system, **self.oracle_options)
+        oracle = self.oracle(system)
         seed = self.seed if seed is None else seed
-        return search_worst(problem, oracle, budget=self.falsification.budget,
-                            method=self.falsification.method,
+        return search_worst(problem, oracle, budget=self.falsification.budget, method=self.falsify_method,
                             seed=seed, d=d, starts=starts, checkpoint=self.checkpoint(name, seed, oracle))
 
-    @contextlib.contextmanager
-    def stage(self, name: str):
-        """Time the enclosed block as the stage ``name`` of ``timings``."""
-        start = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.timings[name] = round(time.perf_counter() - start, 3)
+    def run(self, study: Study) -> "StudyResult":
+        """``study`` run like this one (same size, seed, workers and falsification budget), its checkpoints in a
+        folder of its own name; its files join this run's under that folder."""
+        result = run_study(study, size=self.size, seed=self.seed, executor=self.options["executor"],
+                           sample_timeout=self.options["sample_timeout"],
+                           checkpoint_dir=None if self.checkpoint_dir is None else self.checkpoint_dir / study.name,
+                           progress=self.options["progress"],
+                           falsify=None if self.falsification is None else self.falsification.budget,
+                           falsify_method=self.falsify_method)
+        self.files.update({f"{study.name}/{path}": file for path, file in result.files.items()})
+        return result
 
 
 @dataclasses.dataclass(frozen=True)
@@ -212,10 +321,10 @@ class StudyResult:
         {"d": (K,), "area": (K,)}: area of E_spec(d) against d (from one solve where exact).
     shift_check
         Metric -> disagreement between the one-solve shortcut and the re-solve at its value.
-    references, extras
-        Case-specific numbers.
+    stages
+        Stage name -> its output, as the stage returned it (results.json: its JSON under the same name).
     timings
-        Seconds per stage.
+        Seconds per step: the study's own and one per stage.
     masks
         Set name -> grid mask over X0 (not in JSON; for figures).
     files
@@ -245,14 +354,11 @@ class StudyResult:
     guarantee: dict | None
     area_curve: dict
     shift_check: dict
-    references: dict
-    extras: dict
+    stages: dict
     timings: dict
     masks: dict = dataclasses.field(repr=False, default_factory=dict)
     files: dict = dataclasses.field(repr=False, default_factory=dict)
     falsification: Falsification | None = None
-    replaced: tuple = ()
-    """Keys of the results that ``extras`` replace on purpose (``Study.replaces``)."""
 
     def __getitem__(self, metric: str) -> float:
         return self.distances[metric]
@@ -286,53 +392,42 @@ class StudyResult:
             if est.edge_overrides > EDGE_SHARE * est.filter_overrides:
                 notes.append(f"{name}: {est.edge_overrides} of {est.filter_overrides} safety-filter overrides were "
                              "caused by the grid's domain edge, not the spec: extend the grid")
+        for name, output in self.stages.items():
+            if isinstance(output, StudyResult):
+                notes += [f"{name}: {note}" for note in output.warnings()]
         return notes
 
     def to_json(self, max_witnesses: int = 100) -> dict:
-        """JSON-ready results (non-finite floats as strings)."""
+        """JSON-ready results (non-finite floats as strings): the study's own keys (``RESULT_KEYS``), the
+        distances by metric, and each stage's output under its name."""
         counts = {est.metric: {k: v for k, v in est.summary().items() if k not in ("witnesses", "metric")}
                   for est in self.estimates.values()}
         spec = self.estimates.get("d_b")
-        return jsonable(merged(
-            ("the results", {"study": self.name, "settings": self.settings, "eps": self.eps, "beta": self.beta,
-                             "n_samples": self.n_samples, "seed": self.seed}),
-            ("the settings", self.settings), ("the distances", self.distances),
-            ("the results", {"area": self.areas, "leak": self.leaks, "contained": self.contained,
-                             "guarantee": self.guarantee,
-                             "area_curve": {k: np.asarray(v).tolist() for k, v in self.area_curve.items()},
-                             "shift_check": self.shift_check}),
-            ("the references", self.references),
-            ("the results", {"counts": counts, "witnesses": [] if spec is None else spec.summary(
-                max_witnesses=max_witnesses)["witnesses"],
-                **({} if self.falsification is None else {"falsification": self.falsification.summary()})}),
-            ("the case's own results", self.extras),
-            ("the results", {"warnings": self.warnings(), "timings": self.timings}), replaced=self.replaced))
+        return jsonable({
+            "study": self.name, "settings": self.settings, "eps": self.eps, "beta": self.beta,
+            "n_samples": self.n_samples, "seed": self.seed, **self.distances, "area": self.areas, "leak": self.leaks,
+            "contained": self.contained, "guarantee": self.guarantee,
+            "area_curve": {k: np.asarray(v).tolist() for k, v in self.area_curve.items()},
+            "shift_check": self.shift_check, "counts": counts,
+            "witnesses": [] if spec is None else spec.summary(max_witnesses=max_witnesses)["witnesses"],
+            **({} if self.falsification is None else {"falsification": self.falsification.summary()}),
+            **{name: output.to_json() if hasattr(output, "to_json") else output
+               for name, output in self.stages.items()},
+            "warnings": self.warnings(), "timings": self.timings})
 
 
-def merged(*parts, replaced=()) -> dict:
-    """One dict of the ``(source, dict)`` parts, in order; a key two parts share is an error naming both (a case's
-    setting, reference or result must never silently replace another number of results.json), except the keys
-    ``replaced`` on purpose, which the case's own results replace."""
-    out, owner = {}, {}
-    for source, part in parts:
-        for key, value in part.items():
-            if key in out and not (key in replaced and source == "the case's own results"):
-                raise HarnessError(f"results.json key {key!r} comes from both {owner[key]} and {source}: rename "
-                                   "one (no number may replace another)")
-            out[key], owner[key] = value, source
-    return out
-
-
-def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, executor=None, sample_timeout=None,
-              checkpoint_dir=None, progress: bool = False, allow_large: bool = False, falsify: int | None = None,
-              falsify_method: str = "cma") -> StudyResult:
+def run_study(study: Study, *, n=None, eps=None, beta=None, size: Scenario | None = None, seed: int = 0,
+              executor=None, sample_timeout=None, checkpoint_dir=None, progress: bool = False,
+              allow_large: bool = False, falsify: int | None = None, falsify_method: str = "cma") -> StudyResult:
     """Run ``study``: its level sets, every metric (same seed for all), E_spec(d) at each estimate, leaks,
-    containment, the guarantee check and the area curve.
+    containment, the guarantee check and the area curve, then the study's stages in order.
 
     Parameters
     ----------
     n, eps, beta
         The scenario size: N, or (eps, beta) with N = N(eps, beta) (eq. (13)).
+    size
+        The scenario size as a ``Scenario``, in place of n, eps and beta.
     seed
         Every sample i uses ``fold_in(PRNGKey(seed), i)``; the guarantee check uses seed + 1.
     executor
@@ -340,7 +435,8 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
     sample_timeout
         Seconds after which a black-box execution is a failure.
     checkpoint_dir
-        Folder of per-metric checkpoints (black-box systems): a rerun resumes from them.
+        Folder of per-metric checkpoints (black-box systems; the stages' executions too, through their
+        ``StudyContext``): a rerun resumes from them.
     progress
         Progress bars.
     allow_large
@@ -361,7 +457,7 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
     ------
     ReachsafeError
         A bad size or seed, falsification without d_b, a non-finite distance where a set is solved at it, any
-        error of the estimators.
+        error of the estimators or the stages.
 
     Examples
     --------
@@ -369,7 +465,10 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
     >>> result.areas["E_spec_d_b"] <= result.areas["E_spec_0"]    # a tightened spec only shrinks the set
     True
     """
-    size = Scenario(eps, beta, n=n, allow_large=allow_large)
+    if size is None:
+        size = Scenario(eps, beta, n=n, allow_large=allow_large)
+    elif not isinstance(size, Scenario) or (n, eps, beta) != (None, None, None):
+        raise ReachsafeError(f"give the size as n, eps and beta or as a Scenario, not {size!r} with them")
     n, eps, beta = size.n, size.eps, size.beta
     seed = check_seed(seed)
     timings, clock = {}, time.perf_counter()
@@ -377,16 +476,16 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
         check_positive_int("falsification budget", falsify)
         if "d_b" not in study.metrics:
             raise ReachsafeError(f"study {study.name!r}: falsification starts from SPEC's witnesses and needs d_b")
-    stages = tqdm.tqdm(total=len(study.metrics) + 3 + bool(study.extras) + (falsify is not None), desc=study.name,
-                       disable=not progress, leave=False)
+    bar = tqdm.tqdm(total=len(study.metrics) + 3 + len(study.stages) + (falsify is not None), desc=study.name,
+                    disable=not progress, leave=False)
 
-    def lap(stage):
+    def lap(step):
         nonlocal clock
         now = time.perf_counter()
-        timings[stage] = round(now - clock, 3)
+        timings[step] = round(now - clock, 3)
         clock = now
-        stages.set_postfix_str(stage)
-        stages.update()
+        bar.set_postfix_str(step)
+        bar.update()
 
     solve_concurrently([(s, 0.0) for s in (study.model_sets, study.system_sets) if s is not None])
     problem = study.get_problem()
@@ -395,25 +494,21 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
     lap("level_sets")
 
     options = {"executor": executor, "sample_timeout": sample_timeout, "progress": progress}
-    oracle = as_oracle(study.system, **options)
-
-    def checkpoint(name, run_seed, used=oracle):
-        if checkpoint_dir is None or isinstance(used, JaxOracle):
-            return None
-        return Checkpoint(checkpoint_dir / f"{name}.jsonl",
-                          {**study.settings, "study": study.name, "estimate": name, "seed": run_seed, "n": n})
-
     estimates: dict[str, Estimate] = {}
+    context = StudyContext(study, size, seed, problem, estimates, None, options,
+                           None if checkpoint_dir is None else Path(checkpoint_dir), falsify_method)
+    oracle = context.oracle(study.system)
     for name in study.metrics:
-        stage, distance, sampler = METRICS[name]
+        step, distance, sampler = METRICS[name]
         estimates[name] = estimate(problem, oracle, distance=distance, sampler=sampler, size=size, seed=seed,
-                                   checkpoint=checkpoint(name, seed))
-        lap(stage)
+                                   checkpoint=context.checkpoint(name, seed, oracle))
+        lap(step)
     guarantee = None
     if study.guarantee_check:
         d_b = estimates["d_b"].value
         fresh = (seed + 1) % (MAX_SEED + 1)
-        fraction = exceedance(problem, oracle, d_b, n=n, seed=fresh, checkpoint=checkpoint("guarantee", fresh))
+        fraction = exceedance(problem, oracle, d_b, n=n, seed=fresh,
+                              checkpoint=context.checkpoint("guarantee", fresh, oracle))
         guarantee = {"fresh_samples": n, "fresh_seed": fresh, "exceed_fraction": fraction, "eps": eps}
     lap("guarantee_check")
 
@@ -422,8 +517,9 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
     if falsify is not None:
         starts = starts_for(problem, estimates["d_b"], study.model_sets, FALSIFY_STARTS)
         falsification = search_worst(problem, oracle, budget=falsify, method=falsify_method, seed=seed,
-                                     starts=starts, checkpoint=checkpoint("falsification", seed))
+                                     starts=starts, checkpoint=context.checkpoint("falsification", seed, oracle))
         distances["d_f"] = falsification.value
+        context = dataclasses.replace(context, falsification=falsification)
         lap("falsification")
     masks, areas, leaks, inside, shift_check, curve = {}, {}, {}, {}, {}, {}
     sets = study.model_sets
@@ -449,21 +545,14 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, seed: int = 0, execu
             leaks = {key: area_fraction(mask & ~masks["E_S"], region) for key, mask in masks.items() if key != "E_S"}
             inside = {f"{key}_in_E_S": contained(mask, masks["E_S"]) for key, mask in masks.items() if key != "E_S"}
     lap("resolve")
-    references = study.references(study) if study.references else {}
-    extras, files = {}, {}
-    if study.extras:
-        context = StudyContext(size, seed, problem, options, checkpoint, falsification)
-        extras = study.extras(study, estimates, context)
-        lap("extras")
-        timings.update(context.timings)  # the extra stages by name; "extras" keeps only the rest
-        timings["extras"] = round(max(0.0, timings["extras"] - sum(context.timings.values())), 3)
-        files = context.files
-    stages.close()
+    for stage in study.stages:
+        context.outputs[stage.name] = stage.run(context)
+        lap(stage.name)
+    bar.close()
     return StudyResult(name=study.name, settings=study.settings, n_samples=n, eps=eps, beta=beta, seed=seed,
                        estimates=estimates, distances=distances, areas=areas, leaks=leaks, contained=inside,
-                       guarantee=guarantee, area_curve=curve, shift_check=shift_check, references=references,
-                       extras=extras, timings=timings, masks=masks, files=files, falsification=falsification,
-                       replaced=study.replaces)
+                       guarantee=guarantee, area_curve=curve, shift_check=shift_check, stages=dict(context.outputs),
+                       timings=timings, masks=masks, files=context.files, falsification=falsification)
 
 
 @dataclasses.dataclass(frozen=True)

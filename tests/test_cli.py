@@ -7,7 +7,7 @@ from conftest import ROOT, check_report_in_browser
 
 from reachsafe import cli
 
-REQUIRED = {"case", "k_system", "k_model", "eps", "beta", "n_samples", "d_a", "d_a2", "d_b", "area",
+REQUIRED = {"settings", "references", "eps", "beta", "n_samples", "d_a", "d_a2", "d_b", "area",
             "contained", "witnesses", "timings", "leak", "guarantee", "d_b_informative"}
 
 
@@ -22,7 +22,7 @@ def test_quadrotor_command_writes_results_and_figure(tmp_path, coarse_grid_file)
     assert set(r["contained"]) >= {"E_spec_0_in_E_S", "E_spec_d_b_in_E_S", "E_spec_d_a2_in_E_S"}
     assert set(r["leak"]) >= {"E_spec_0", "E_spec_d_b"} and set(r["guarantee"]) >= {"fresh_samples",
                                                                                      "exceed_fraction"}
-    assert r["n_samples"] == 400 and r["k_model"] == pytest.approx(13.2)
+    assert r["n_samples"] == 400 and r["settings"]["k_model"] == pytest.approx(13.2)
     assert r["d_b"] > 0 and r["d_a2"] > r["d_b"] and not r["contained"]["E_spec_0_in_E_S"]
     assert r["area"]["E_spec_d_b"] > r["area"]["E_spec_d_a2"]
     assert set(r["shift_check"]) == {"d_a2", "d_b", "d_b_informative"}

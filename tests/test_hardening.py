@@ -215,15 +215,19 @@ def test_the_controller_failing_is_a_harness_error_not_a_violation():
             executor.close()
 
 
-def test_a_results_key_two_parts_share_is_refused_unless_replaced_on_purpose():
-    """results.json is merged from the settings, the distances, the references and a case's own results: a key
-    they share used to be silently overwritten by the later part; now it is an error naming both sources, unless
-    the case declares that it replaces it (``Study.replaces``)."""
-    from reachsafe.study import merged
-    with pytest.raises(rs.HarnessError, match="'d_b' comes from both the distances and the case's own results"):
-        merged(("the distances", {"d_b": 0.266}), ("the case's own results", {"d_b": 0.1}))
-    assert merged(("the results", {"area": {"E_spec_0": 0.8}}),
-                  ("the case's own results", {"area": {"E_spec_0": 0.8, "viability": 0.9}}),
-                  replaced=("area",)) == {"area": {"E_spec_0": 0.8, "viability": 0.9}}
-    with pytest.raises(rs.HarnessError, match="'seed' comes from both the results and the settings"):
-        merged(("the results", {"seed": 1}), ("the settings", {"seed": 2}), replaced=("seed",))
+def test_no_stage_can_replace_a_number_of_results_json():
+    """Each stage's output sits under the stage's own name; a name results.json already has (run_study's own keys,
+    a metric's, another stage's) is refused when the study is made, so no number can silently replace another
+    (results.json used to be merged flat from the settings, the distances, the references and a case's extras)."""
+    quadrotor, system = problem(13.2), q.VerticalQuadrotor(k=12.0)
+    keep = rs.Stage("keep", lambda context: {"d_b": 2 * context.estimates["d_b"].value})
+    for taken in ("area", "d_b", "d_f", "settings", "keep"):
+        with pytest.raises(rs.ReachsafeError, match=f"may not be named '{taken}'"):
+            rs.Study("tiny", quadrotor, system, metrics=("d_b",), safe_sets_at=(), guarantee_check=False,
+                     stages=(keep, rs.Stage(taken, lambda context: {})))
+    with pytest.raises(rs.ReachsafeError, match="must be an identifier"):
+        rs.Stage("two words", lambda context: {})
+    study = rs.Study("tiny", quadrotor, system, metrics=("d_b",), safe_sets_at=(), guarantee_check=False,
+                     settings={"seed": "a setting"}, stages=(keep,))
+    r = rs.run_study(study, n=20, seed=4).to_json()
+    assert r["seed"] == 4 and r["settings"]["seed"] == "a setting" and r["keep"]["d_b"] == 2 * r["d_b"]

@@ -209,8 +209,8 @@ def test_cli_small_run_writes_results(tmp_path, capsys):
                      "--witness-frames", "1", "--quiet", "--falsify", "4"])
     assert code == 0
     r = json.loads((out / "results.json").read_text())
-    for key in ("n_samples", "eps", "beta", "d_b", "safe", "violating", "cause", "d_b_ground_truth_perception",
-                "area", "fixed", "witnesses", "timings", "failure_rule"):
+    for key in ("n_samples", "eps", "beta", "d_b", "baseline", "ground_truth_perception", "area", "viability_kernel",
+                "fixed", "witnesses", "witness_frames", "timings", "failure_rule", "references"):
         assert key in r, key
     # recounted from the system outputs the run stored (its checkpoints), by the spec, not from the counts' sums
     spec = lane_spec()
@@ -220,25 +220,27 @@ def test_cli_small_run_writes_results(tmp_path, capsys):
         return {r["index"]: r["outputs"] is None or not bool(spec.satisfied(np.asarray(r["outputs"]))) for r in lines}
     baseline, truth = records("d_b"), records("spec_ground_truth")
     violating = {i for i, v in baseline.items() if v}
-    assert r["n_samples"] == 4 and r["violating"] == len(violating) == 2  # seed 8: samples 0 and 1 leave the lane
-    assert r["safe"] == len(baseline) - len(violating) and r["model_unsafe"] == 4 - len(baseline)
-    assert r["cause"] == {"perception": len({i for i in violating if not truth.get(i)}),
+    b = r["baseline"]
+    assert r["n_samples"] == 4 and b["violating"] == len(violating) == 2  # seed 8: samples 0 and 1 leave the lane
+    assert b["safe"] == len(baseline) - len(violating) and b["model_unsafe"] == 4 - len(baseline)
+    assert b["cause"] == {"perception": len({i for i in violating if not truth.get(i)}),
                           "dynamics": len({i for i in violating if truth.get(i)})}
-    assert set(r["area"]) == {"E_spec_0", "E_spec_d_b", "viability_0", "viability_d_b", "E_spec_d_f"}
+    assert r["ground_truth_perception"]["violating"] == len({i for i in violating if truth.get(i)})
+    assert set(r["area"]) == {"E_spec_0", "E_spec_d_b", "E_spec_d_f"}
     assert r["falsification"]["executions"] <= 4 and r["d_f"] >= 0  # the search over the lane scenarios
-    assert r["area"]["E_spec_d_f"] <= r["area"]["E_spec_d_b"]
-    assert r["area"]["E_spec_d_b"] <= r["area"]["E_spec_0"] and r["area"]["viability_d_b"] <= r["area"]["viability_0"]
+    assert r["area"]["E_spec_d_f"] <= r["area"]["E_spec_d_b"] <= r["area"]["E_spec_0"]
+    assert r["viability_kernel"]["area_d_b"] <= r["viability_kernel"]["area_0"]
     assert {"d_b", "safe", "violating", "area"} <= set(r["fixed"])
-    assert len(r["witnesses"]) == 1  # --witness-frames 1, and there are violations to show
-    for w in r["witnesses"]:
+    assert len(r["witnesses"]) == 2 and len(r["witness_frames"]["witnesses"]) == 1  # --witness-frames 1
+    for w in r["witness_frames"]["witnesses"]:
         assert {"index", "x0", "theta0", "x_e", "y_e", "distance", "violation_time", "cause", "frame"} <= set(w)
         assert w["index"] in violating and w["cause"] == ("dynamics" if truth.get(w["index"]) else "perception")
         assert (out / w["frame"]).is_file()
     assert (out / "figure.png").is_file()
-    assert set(r["timings"]) >= {"spec_d_b", "spec_ground_truth", "spec_fixed", "viability_kernel"}
+    assert set(r["timings"]) >= {"spec_d_b", "ground_truth_perception", "fixed", "viability_kernel", "witness_frames"}
     figures = [p for p in out.glob("*.png") if p.name != "report-screenshot.png"]
-    seen = check_report_in_browser(out)  # the witness card shows its camera frame: one image more than the figures
-    assert len(seen["cards"]) == 1 and len(seen["images"]) == len(figures) + 1
+    seen = check_report_in_browser(out)  # the replayed witness's card shows its camera frame: one image more
+    assert len(seen["cards"]) == 2 and len(seen["images"]) == len(figures) + 1
 
 
 @pytest.mark.parametrize("args, message", [

@@ -88,27 +88,27 @@ def test_the_loop_runs_end_to_end_on_rotorpy(tmp_path):
     study = rotorpy_loop_study("crazyflie", flights=8, flight_seconds=2.0, empirical=8, grid=grid)
     result = run_study(study, n=8, seed=3, checkpoint_dir=tmp_path, falsify=16)
     out = result.to_json()
-    assert {e["name"] for e in out["effects"]} == set(TRUE_EFFECTS)
-    for side in ("base", "extended"):
-        assert set(out[side]) >= {"d_a", "d_a2", "d_b", "area", "empirical_failures_in_E_spec_d_b",
-                                  "empirical_failures_in_E_spec_0"}
-        assert 0.0 <= out[side]["area"]["E_spec_d_b"] <= out[side]["area"]["E_spec_0"] <= 1.0
-        assert out[side]["empirical_check"]["executed"] > 0
-    assert out["extended"]["grid"] == "31 x 31 x 17"
-    for side in ("base", "extended"):  # both models falsified, and both certified sets checked twice
-        found = out[side]
-        assert found["E_spec_d_f_at"] == max(found["d_b"], found["d_f"], found["d_f_restarted"]) >= found["d_b"]
-        assert 0 <= found["area"]["E_spec_d_f"] <= found["area"]["E_spec_d_b"] + 1e-12
-        assert 0 < found["falsifier_in_E_spec_d_f"]["executions"] <= 16
-        rounds = found["certification"]  # each round that found a violation searched again at its distance
-        assert rounds[0]["d"] == max(found["d_b"], found["d_f"]) and 1 <= len(rounds) <= 3
+    assert {e["name"] for e in out["identification"]["effects"]} == set(TRUE_EFFECTS)
+    extended = out["extended"]  # the extended model's study, laid out as the base model's (the top level)
+    assert extended["study"] == "rotorpy-loop-extended" and extended["settings"]["grid"]["shape"] == [31, 31, 17]
+    assert extended["settings"]["effects"] == out["identification"]["effects"]  # its checkpoints' key
+    for side in (out, extended):
+        assert 0.0 <= side["area"]["E_spec_d_b"] <= side["area"]["E_spec_0"] <= 1.0
+        assert side["empirical_check"]["E_spec_d_b"]["executed"] > 0 and side["empirical_check"]["E_spec_0"]["states"]
+        found = side["certification"]  # both models falsified, and both certified sets checked twice
+        assert found["d"] == max(side["d_b"], side["d_f"], found["d_f_restarted"]) >= side["d_b"]
+        assert 0 <= found["area"] <= side["area"]["E_spec_d_b"] + 1e-12
+        assert side["area"]["E_spec_d_f"] <= side["area"]["E_spec_d_b"]
+        rounds = found["rounds"]  # each round that found a violation searched again at its distance
+        assert rounds[0]["d"] == max(side["d_b"], side["d_f"]) and 1 <= len(rounds) <= 3
+        assert 0 < rounds[0]["executions"] <= 16 and side["falsification"]["executions"] <= 16
         assert all(b["d"] == a["d_f"] > a["d"] and a["violations"] for a, b in zip(rounds, rounds[1:]))
         assert found["certified"] == (rounds[-1]["violations"] == 0)
-        assert found["empirical_check_E_spec_d_f"]["executed"] > 0
-    assert out["base"]["d_f"] == out["d_f"] and out["extended"]["falsification"]["executions"] <= 16
+        assert found["empirical_check"]["executed"] > 0
     assert set(out["gain"]) == {"d_b", "area_E_spec_d_b", "empirical_failures", "empirical_failures_in_E_spec_0"}
-    assert {"identification", "extended_level_sets", "extended_d_b", "empirical_check_extended"} <= set(
-        result.timings)
+    assert {"identification", "extended", "empirical_check", "certification", "gain"} <= set(result.timings)
+    assert {"level_sets", "spec_d_b", "empirical_check"} <= set(extended["timings"])
+    assert (tmp_path / "rotorpy-loop-extended" / "d_b.jsonl").is_file()  # the extended study's own checkpoints
     assert "rotorpy-loop.png" in result.files
     folder = write_study(study, result, tmp_path / "out")  # report.html, checked as a person would see it
     seen = check_report_in_browser(folder)

@@ -91,9 +91,11 @@ def test_study_reports_fractions():
     assert result["d_b"] == 0.0 and a["E_spec_d_b"] > a["E_spec_d_a"]
     assert a["E_spec_d_b"] <= a["E_S"] + 1e-12  # E_spec(0) is inside E_S here
     assert np.all(np.diff(result.area_curve["area"]) <= 0)  # E_spec(d) shrinks with d
-    assert result.extras["max_rejections"] >= 0 and set(a) == {"E_spec_0", "E_spec_d_a", "E_spec_d_b", "E_S"}
+    assert set(a) == {"E_spec_0", "E_spec_d_a", "E_spec_d_b", "E_S"}
     r = result.to_json()
     assert r["closed_loop_on_system"]["d_b"] == 0.0 and r["leak"]["E_spec_d_b"] == 0.0
+    assert r["reach_radius_for_model"]["d_b"] == rex.GAMMA - result["d_b"]  # each stage's output under its name
+    assert set(r["timings"]) >= {"level_sets", "spec_d_b", "reach_radius_for_model", "closed_loop_on_system"}
     assert "d_b=0" in repr(result) and "area E_spec_d_b" in result._repr_html_()  # terminal and Jupyter
     assert "spec_informative" not in repr(result.estimates["d_b"]) and "spec=0" in repr(result.estimates["d_b"])
     for sets in (study.model_sets, study.system_sets):  # the SafeSets protocol, whole

@@ -63,16 +63,17 @@ def _build(args):
 
 
 def _summary(result) -> str:
-    e, f = result.extras, result.extras["fixed"]
-    a, fa = e["area"], f["area"]
+    stages = result.stages
+    b, f, v = stages["baseline"], stages["fixed"], stages["viability_kernel"]
+    a, fa = result.areas, f["area"]
     return (f"lane keeping (N = {result.n_samples}): baseline detector d_b = {result['d_b']:.3f} m, "
-            f"{e['safe']} safe / {e['violating']} violating / {e['model_unsafe']} model-unsafe "
-            f"(paper: 2519 / 445, d_b = 0.34 m); {e['safe_but_stopped']} of the safe ones stopped (lane lost)\n"
-            f"  causes: perception {e['cause']['perception']}, dynamics {e['cause']['dynamics']}; "
-            f"d_b with ground-truth perception {e['d_b_ground_truth_perception']:.3f} m\n"
-            f"  {e['failure_rule']['sentence']}\n"
+            f"{b['safe']} safe / {b['violating']} violating / {b['model_unsafe']} model-unsafe "
+            f"(paper: 2519 / 445, d_b = 0.34 m); {b['safe_but_stopped']} of the safe ones stopped (lane lost)\n"
+            f"  causes: perception {b['cause']['perception']}, dynamics {b['cause']['dynamics']}; "
+            f"d_b with ground-truth perception {stages['ground_truth_perception'].json['d_b']:.3f} m\n"
+            f"  {stages['failure_rule'].json['sentence']}\n"
             f"  area of X0: E_spec(0) {a['E_spec_0']:.3f}, E_spec(d_b) {a['E_spec_d_b']:.3f}, viability kernel "
-            f"{a['viability_0']:.3f} -> {a['viability_d_b']:.3f} at d_b\n"
+            f"{v['area_0']:.3f} -> {v['area_d_b']:.3f} at d_b\n"
             f"  fixed detector: d_b = {f['d_b']:.3f} m, {f['violating']} violating, {f['safe_but_stopped']} stopped, "
             f"E_spec(d_b) {fa['E_spec_d_b']:.3f}; "
             f"total {sum(result.timings.values()):.0f} s")

@@ -17,7 +17,7 @@ from reachsafe.explain import decision_rule
 from reachsafe.levelset import SolverSettings
 from reachsafe.oracles import Policy
 from reachsafe.sampling import Problem, draw
-from reachsafe.study import Study
+from reachsafe.study import Stage, StageOutput, Study
 
 from .figures import annotated_frame, figure6_figure, x0_plane_figure
 from .model import (ACCEL, ENV_CAR_BOX, HALF_WIDTH_SPEC, HORIZON, LQR_Q, LQR_R, V_MAX, VIABILITY_GRID, WHEELBASE,
@@ -48,65 +48,53 @@ def lane_keeping_study(camera: Camera = Camera(), *, physics_substeps: int = 3, 
                        points: int = 81, viability_grid=VIABILITY_GRID, solver: SolverSettings = SolverSettings(),
                        witness_frames: int = WITNESS_FRAMES) -> Study:
     """d^b of the car with the baseline detector, E_spec(d) of the controller on an (x0, theta0) grid of
-    ``points`` per axis, the viability kernel on ``viability_grid``, and (extras) the ground-truth and fixed
+    ``points`` per axis, the viability kernel on ``viability_grid``, and (stages) the ground-truth and fixed
     perception runs, causes, the failure rule, witness frames and Figure 6."""
     problem = lane_problem(x0_box, car_box)
     systems = {name: LaneSimulator(name, camera, physics_substeps) for name in ("baseline", "ground-truth", "fixed")}
     sets = TrajectorySets(problem.model, problem.scheme, problem.environments.spec, HORIZON, points, x0_box)
     viability = viability_sets(viability_grid, solver, x0_box)
 
-    def extras(study, estimates, context):
-        with context.stage("viability_kernel"):
-            viability.tube(0.0)
-        baseline = estimates["d_b"]
-        with context.stage("spec_ground_truth"):
-            truth = context.estimate("spec_ground_truth", systems["ground-truth"])
-        with context.stage("spec_fixed"):
-            fixed = context.estimate("spec_fixed", systems["fixed"])
-        with context.stage("witness_replays"):
-            return _report(baseline, truth, fixed, context)
+    def viability_stage(context):
+        viability.tube(0.0)
+        curve = viability.area_curve([0.0, context.estimates["d_b"].value])
+        return {"area_0": float(curve[0]), "area_d_b": float(curve[1])}
 
-    def _report(baseline, truth, fixed, context):
+    def ground_truth_stage(context):
+        truth = context.estimate("spec_ground_truth", systems["ground-truth"])
+        return StageOutput({"d_b": truth.value, **_counts(truth, truth.violating)}, data=truth)
+
+    def fixed_stage(context):
+        fixed = context.estimate("spec_fixed", systems["fixed"])
+        failed_truth = context.outputs["ground_truth_perception"].data.violating
+        return {"d_b": fixed.value, **_counts(fixed, failed_truth), "area": _areas(sets, viability, fixed.value)}
+
+    def baseline_stage(context):
+        return _counts(context.estimates["d_b"], context.outputs["ground_truth_perception"].data.violating)
+
+    def rule_stage(context):
         draws = draw(problem, context.seed, np.arange(context.n))
-        failed_truth = truth.violating
-        result = {"paper": PAPER, **_counts(baseline, failed_truth), "d_b_ground_truth_perception": truth.value,
-                  "ground_truth_perception": _counts(truth, failed_truth),
-                  "area": _areas(sets, viability, baseline.value),
-                  "fixed": {"d_b": fixed.value, **_counts(fixed, failed_truth), "area": _areas(sets, viability,
-                                                                                                fixed.value)},
-                  "failure_rule": _rule(draws, baseline)}
-        if context.falsification is not None:  # E_spec(max(d_b, d_f)): the set certified against the worst pair too
-            result["area"]["E_spec_d_f"] = sets.area(max(baseline.value, context.falsification.value))
-        local = systems["baseline"]
-        state = local.open()
-        witnesses, traces = [], []
-        for w in baseline.witnesses[:witness_frames]:
-            trace = local.trace(state, np.array(w.x0), _policy(problem), HORIZON, **w.scenario, keep_frames=True)
-            frame, when, why = _wrong_frame(trace, w.violation_time)
-            path = f"frames/witness-{w.index:05d}.png"
-            context.files[path] = annotated_frame(trace.frames[frame], trace.detections[frame],
-                                                  trace.observations[when][3], camera, trace.states[when])
-            witnesses.append({"index": w.index, "x0": w.x0[0], "theta0": w.x0[3], "x_e": w.scenario["x_e"],
-                              "y_e": w.scenario["y_e"], "distance": w.distance, "violation_time": w.violation_time,
-                              "cause": "dynamics" if failed_truth[w.index] else "perception", "frame": path,
-                              "frame_time": when, "frame_shows": why})
-            traces.append(trace)
-        if witnesses:
-            context.files["failed-frame.png"] = context.files[witnesses[0]["frame"]]
-        result["witnesses"] = witnesses
-        if traces:
-            result["per_scenario_seconds"] = {k: float(np.mean([t.seconds[k] for t in traces])) for k in STAGES}
-        figure6 = _figure6_sample(problem, draws, baseline, local, state)
-        if figure6 is not None:
-            context.files["figure-6.png"] = figure6_figure(*figure6, baseline.value)
-            result["figure_6_sample"] = figure6[0]
-        state[0].close()
-        return result
+        return StageOutput(_rule(draws, context.estimates["d_b"]), data=draws)
+
+    def frames_stage(context):
+        return _witness_frames(problem, context.estimates["d_b"], context.outputs["ground_truth_perception"].data,
+                               systems["baseline"], camera, witness_frames, context.files)
+
+    def figure6_stage(context):
+        baseline = context.estimates["d_b"]
+        sample = _figure6_sample(problem, context.outputs["failure_rule"].data, baseline, systems["baseline"])
+        if sample is None:
+            return {"sample": None}
+        context.files["figure-6.png"] = figure6_figure(*sample, baseline.value)
+        return {"sample": sample[0]}
 
     return Study(
         name="lane-keeping", problem=problem, system=systems["baseline"], metrics=("d_b",), model_sets=sets,
-        safe_sets_at=("d_b",), guarantee_check=False, shift_exact=False, extras=extras, figure=x0_plane_figure,
-        replaces=("area", "witnesses"),
+        safe_sets_at=("d_b",), guarantee_check=False, shift_exact=False, figure=x0_plane_figure,
+        stages=(Stage("references", lambda context: {"paper": PAPER}), Stage("viability_kernel", viability_stage),
+                Stage("ground_truth_perception", ground_truth_stage), Stage("fixed", fixed_stage),
+                Stage("baseline", baseline_stage), Stage("failure_rule", rule_stage),
+                Stage("witness_frames", frames_stage), Stage("figure_6", figure6_stage)),
         settings={"perception": "baseline", "camera": dataclasses.asdict(camera),
                   "physics_hz": round(physics_substeps / problem.model.dt, 1), "compass_noise_rad":
                   systems["baseline"].compass_noise, "x0_box": x0_box, "env_car_box": car_box, "v_max": V_MAX,
@@ -154,6 +142,33 @@ def _rule(draws, estimate) -> dict:
     return dataclasses.asdict(rule)
 
 
+def _witness_frames(problem, baseline, truth, simulator, camera, count, files) -> dict:
+    """The ``count`` largest witnesses of ``baseline`` replayed with the camera: each one's cause ("dynamics"
+    where the car fails with ground-truth perception too, the ``truth`` estimate), the frame at which perception
+    went wrong (written to ``files``) and the seconds a scenario spends per simulator stage."""
+    state = simulator.open()
+    witnesses, traces = [], []
+    try:
+        for w in baseline.witnesses[:count]:
+            trace = simulator.trace(state, np.array(w.x0), _policy(problem), HORIZON, **w.scenario,
+                                    keep_frames=True)
+            frame, when, why = _wrong_frame(trace, w.violation_time)
+            path = f"frames/witness-{w.index:05d}.png"
+            files[path] = annotated_frame(trace.frames[frame], trace.detections[frame], trace.observations[when][3],
+                                          camera, trace.states[when])
+            witnesses.append({"index": w.index, "x0": w.x0[0], "theta0": w.x0[3], "x_e": w.scenario["x_e"],
+                              "y_e": w.scenario["y_e"], "distance": w.distance, "violation_time": w.violation_time,
+                              "cause": "dynamics" if truth.violating[w.index] else "perception", "frame": path,
+                              "frame_time": when, "frame_shows": why})
+            traces.append(trace)
+    finally:
+        state[0].close()
+    if witnesses:
+        files["failed-frame.png"] = files[witnesses[0]["frame"]]
+    seconds = {k: float(np.mean([t.seconds[k] for t in traces])) for k in STAGES} if traces else None
+    return {"witnesses": witnesses, "per_scenario_seconds": seconds}
+
+
 def _wrong_frame(trace, violation_time):
     """The camera frame at which perception went wrong: the first whose estimate misses the true offset by more
     than ``WRONG`` (or that lost the lane), else the last frame before the violation."""
@@ -169,7 +184,7 @@ def _wrong_frame(trace, violation_time):
     return k, trace.frame_times[k], "the last frame before the violation (no perception error above 0.25 m)"
 
 
-def _figure6_sample(problem, draws, estimate, simulator, state):
+def _figure6_sample(problem, draws, estimate, simulator):
     """The paper's Figure 6: a scenario whose model trajectory satisfies the contracted spec phi(e; d^b) and
     whose system trajectory leaves the contracted reach set but stays in the lane. Candidates: the safe
     scenarios with model robustness above d^b and the largest |theta0| (the ones that swing most), simulated
@@ -179,13 +194,16 @@ def _figure6_sample(problem, draws, estimate, simulator, state):
     robustness = np.asarray(jax.vmap(problem.environments.spec.robustness)(draws.model_outputs))
     candidates = [i for i in np.argsort(-np.abs(x0s[:, 3]), kind="stable") if bool(np.asarray(draws.accepted)[i])
                   and not estimate.violating[i] and robustness[i] >= estimate.value]
-    best = None
-    for i in candidates[:FIGURE6_TRIES]:
-        scenario = {name: float(np.asarray(v)[i]) for name, v in draws.envs.params.items()}
-        states = simulator.trace(state, x0s[i], _policy(problem), HORIZON, **scenario).states
-        excursion = np.max(np.abs(states[:, 0]))
-        if excursion < HALF_WIDTH_SPEC and (best is None or excursion > best[0]):
-            best = (excursion, int(i), model[i], states)
+    best, state = None, simulator.open()
+    try:
+        for i in candidates[:FIGURE6_TRIES]:
+            scenario = {name: float(np.asarray(v)[i]) for name, v in draws.envs.params.items()}
+            states = simulator.trace(state, x0s[i], _policy(problem), HORIZON, **scenario).states
+            excursion = np.max(np.abs(states[:, 0]))
+            if excursion < HALF_WIDTH_SPEC and (best is None or excursion > best[0]):
+                best = (excursion, int(i), model[i], states)
+    finally:
+        state[0].close()
     if best is None or best[0] <= HALF_WIDTH_SPEC - estimate.value:
         return None
     return best[1], best[2], best[3]

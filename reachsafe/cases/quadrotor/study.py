@@ -19,7 +19,7 @@ from reachsafe.resolve import Resolver
 from reachsafe.safety_filter import SafetyFilter
 from reachsafe.sampling import Problem, UniformInitialStates
 from reachsafe.spec import Box, Complement, Spec
-from reachsafe.study import Study
+from reachsafe.study import Stage, Study
 
 from .dynamics import SAFE_Z, VerticalQuadrotor, closed_form_safe_mask
 from .figures import quadrotor_figure
@@ -67,7 +67,7 @@ def quadrotor_study(case: str, grid_spec: GridSpec = DEFAULT_GRID, *, system=Non
     model_sets = Resolver(model, grid_spec, spec, HORIZON, (X0_LO, X0_HI), solver=solver)
     system_sets = Resolver(true_system, grid_spec, spec, HORIZON, (X0_LO, X0_HI), solver=solver)
 
-    def references(study):
+    def references(context):
         closed_form = closed_form_safe_mask(grid_spec, K_SYSTEM) & model_sets.region
         return {"area_E_S_closed_form": area_fraction(closed_form, model_sets.region)}
 
@@ -76,4 +76,4 @@ def quadrotor_study(case: str, grid_spec: GridSpec = DEFAULT_GRID, *, system=Non
         system=true_system if system is None else system, model_sets=model_sets, system_sets=system_sets,
         settings={"case": case, "k_system": K_SYSTEM, "k_model": model.k, "feedback": feedback,
                   "filter_margin": FILTER_MARGIN, **dataclasses.asdict(solver), "grid": dataclasses.asdict(grid_spec)},
-        references=references, figure=quadrotor_figure)
+        stages=(Stage("references", references),), figure=quadrotor_figure)

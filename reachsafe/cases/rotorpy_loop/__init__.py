@@ -41,27 +41,28 @@ def _build(args):
 
 
 def _summary(result) -> str:
-    e = result.extras
-    b, x, g = e["base"], e["extended"], e["gain"]
+    extended, g = result.stages["extended"], result.stages["gain"]
     named = ", ".join(f"{f['name']}" + (f" [{f['form']}]" if "form" in f else "") + " (" +
-                      ", ".join(f"{k} = {v:.4g}" for k, v in f["coefficients"].items()) + ")" for f in e["effects"])
+                      ", ".join(f"{k} = {v:.4g}" for k, v in f["coefficients"].items()) + ")"
+                      for f in result.stages["identification"].json["effects"])
 
-    def row(name, s):
-        c, c0 = s["empirical_check"], s["empirical_check_E_spec_0"]
-        text = (f"  {name}: d_a {s['d_a']:.3f}, d_a2 {s['d_a2']:.3f}, d_b {s['d_b']:.3f}; area E_spec(0) "
-                f"{s['area']['E_spec_0']:.3f}, E_spec(d_b) {s['area']['E_spec_d_b']:.3f}; RotorPy failures in "
+    def row(name, side):
+        c, c0 = side.stages["empirical_check"]["E_spec_d_b"], side.stages["empirical_check"]["E_spec_0"]
+        text = (f"  {name}: d_a {side['d_a']:.3f}, d_a2 {side['d_a2']:.3f}, d_b {side['d_b']:.3f}; area E_spec(0) "
+                f"{side.areas['E_spec_0']:.3f}, E_spec(d_b) {side.areas['E_spec_d_b']:.3f}; RotorPy failures in "
                 f"E_spec(0) {c0['violations']} of {c0['executed']}, in E_spec(d_b) {c['violations']} of "
                 f"{c['executed']}")
-        if "d_f" in s:
-            f = s["empirical_check_E_spec_d_f"]
+        found = side.stages["certification"]
+        if found is not None:
+            f = found["empirical_check"]
             rounds = "; ".join(f"in E_spec({r['d']:.3f}) {r['violations']} violations in {r['executions']} "
-                               f"executions (worst {r['d_f']:.3f})" for r in s["certification"])
-            text += (f"\n            d_f {s['d_f']:.3f}; falsifier restarted {rounds}: E_spec({s['E_spec_d_f_at']:.3f})"
-                     f" {'certified' if s['certified'] else 'NOT certified'}, area {s['area']['E_spec_d_f']:.3f}, "
+                               f"executions (worst {r['d_f']:.3f})" for r in found["rounds"])
+            text += (f"\n            d_f {side['d_f']:.3f}; falsifier restarted {rounds}: E_spec({found['d']:.3f}) "
+                     f"{'certified' if found['certified'] else 'NOT certified'}, area {found['area']:.3f}, "
                      f"RotorPy failures from random starts in it {f['violations']} of {f['executed']}")
         return text
     return (f"RotorPy {result.settings['params']} (N = {result.n_samples}): identified {named or 'nothing'}\n"
-            f"{row('base    ', b)}\n{row('extended', x)}\n"
+            f"{row('base    ', result)}\n{row('extended', extended)}\n"
             f"  gain: d_b {100 * g['d_b']:+.0f} %, area of E_spec(d_b) {100 * g['area_E_spec_d_b']:+.0f} %; "
             f"total {sum(result.timings.values()):.0f} s")
 

@@ -14,7 +14,7 @@ __all__ = ["A", "B_MODEL", "B_SYSTEM", "GAMMA", "HORIZON", "LQRScheme", "Q_RANGE
 def _summary(result) -> str:
     a = result.areas
     return (f"running example (N = {result.n_samples}): d_a = {result['d_a']:.3f}, d_b = {result['d_b']:.3f}, "
-            f"max tries {result.extras['max_rejections'] + 1}; targets safe: E_spec(d_a) {a['E_spec_d_a']:.3f}, "
+            f"max tries {result.estimates['d_b'].max_tries}; targets safe: E_spec(d_a) {a['E_spec_d_a']:.3f}, "
             f"E_spec(d_b) {a['E_spec_d_b']:.3f}, system {a['E_S']:.3f}")
 
 

@@ -26,7 +26,7 @@ from reachsafe.controllers import ControlScheme
 from reachsafe.distances import SsmDistance
 from reachsafe.sampling import Environment, EnvironmentDistribution, Problem
 from reachsafe.spec import Ball, Spec
-from reachsafe.study import Study
+from reachsafe.study import Stage, Study
 from reachsafe.systems import LinearSystem, rollout
 
 A = np.array([[2.0, 0.0], [0.0, 0.1]])
@@ -149,23 +149,21 @@ class TargetSets:
 
 
 def running_example_study(*, B_system=B_SYSTEM, n_targets: int = 801, n_q: int = 400) -> Study:
-    """d^a and d^b of the running example with E_spec(d) over a target grid, and (extras) the same metrics with
-    the LQR run as feedback on S's own state, for comparison."""
+    """d^a and d^b of the running example with E_spec(d) over a target grid, the model's reach radius gamma - d
+    at each, and (a stage) the same metrics with the LQR run as feedback on S's own state, for comparison."""
     system = LinearSystem(A, B_system)
     problem = running_example_problem()
     targets = np.linspace(*TARGET_RANGE, n_targets)
     qs = np.geomspace(*Q_RANGE, n_q)
     err_m, err_s = terminal_errors(problem, system, targets, qs)
 
-    def extras(study, estimates, context):
+    def reach_radius(context):
+        return {metric: GAMMA - context.estimates[metric].value for metric in ("d_a", "d_b")}
+
+    def closed_loop(context):
         feedback = running_example_problem(feedback=True)
-        d_a, d_b = estimates["d_a"], estimates["d_b"]
-        return {"max_rejections": d_b.max_tries - 1, "rejections": d_b.rejections,
-                "null_controllers": d_b.null_controllers, "system_violations": d_b.system_violations,
-                "reach_radius_for_model": {"d_a": GAMMA - d_a.value, "d_b": GAMMA - d_b.value},
-                "closed_loop_on_system": {
-                    "d_a": context.estimate("closed_loop_d_a", system, feedback, SsmDistance()).value,
-                    "d_b": context.estimate("closed_loop_d_b", system, feedback).value}}
+        return {"d_a": context.estimate("closed_loop_d_a", system, feedback, SsmDistance()).value,
+                "d_b": context.estimate("closed_loop_d_b", system, feedback).value}
 
     from reachsafe.plotting import area_curve_figure
     return Study(name="running-example", problem=problem, system=system, metrics=("d_a", "d_b"),
@@ -174,4 +172,5 @@ def running_example_study(*, B_system=B_SYSTEM, n_targets: int = 801, n_q: int =
                  settings={"horizon": HORIZON, "gamma": GAMMA, "q_distribution": "uniform on [0.1, 100]",
                            "controller_on_system": "open-loop replay", "B_system": np.asarray(B_system).tolist(),
                            "fraction_grid": {"targets": n_targets, "q_values": n_q}},
-                 extras=extras, figure=lambda study, result: area_curve_figure(result))
+                 stages=(Stage("reach_radius_for_model", reach_radius), Stage("closed_loop_on_system", closed_loop)),
+                 figure=lambda study, result: area_curve_figure(result))
