@@ -91,9 +91,9 @@ class OpenLoopUniform(ControlScheme):
         held constant between ``knots`` knots spread over the horizon (default: one per step)."""
         return _knots(knots, self.horizon) * int(self.lo.size)
 
-    def params_at(self, z, knots: int | None = None):
+    def params_at(self, z, knots: int | None = None, env=None):
         """The control sequence at point ``z`` of the unit cube: each knot mapped onto [lo, hi] and held over
-        its share of the steps."""
+        its share of the steps (for any environment ``env``)."""
         k = _knots(knots, self.horizon)
         values = self.lo + jnp.reshape(z, (k,) + self.lo.shape) * (self.hi - self.lo)
         return values[(jnp.arange(self.horizon) * k) // self.horizon]
@@ -196,8 +196,8 @@ class FilteredNominal(ControlScheme):
         """The nominal signal's search space (``reachsafe.falsify``): every filtered signal is in U_phi(e)."""
         return self.nominal.search_size(knots)
 
-    def params_at(self, z, knots: int | None = None):
-        return self.nominal.params_at(z, knots)
+    def params_at(self, z, knots: int | None = None, env=None):
+        return self.nominal.params_at(z, knots, env)
 
     def unit(self, params, knots: int | None = None):
         return self.nominal.unit(params, knots)

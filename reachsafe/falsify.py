@@ -13,8 +13,10 @@ d below it can make E_spec(d) contain only controllers that are safe on the syst
 estimate and carries no probability: report it next to d^b, never mixed with it.
 
 The search runs in the unit cube of a search space that the environment distribution and the control scheme
-declare (``search_size``, ``at``/``params_at`` and their inverses ``unit``): CMA-ES (the ``cma`` package,
-bounded to the cube, restarts with a doubled population when it converges) or the cross-entropy method.
+declare (``search_size``, ``at``/``params_at`` and their inverses ``unit``; ``params_at(z, knots, env)`` is
+given the environment, for schemes whose controllers are designed for it, such as an LQR for e's target):
+CMA-ES (the ``cma`` package, bounded to the cube, restarts with a doubled population when it converges) or the
+cross-entropy method.
 Both are seeded, rank candidates only, and count their budget in system executions: a candidate that the
 model already rejects (u not in U_phi(e; d)) costs no execution. Black-box systems run each population on
 the run's executor, and every execution is checkpointed, so a search that is interrupted resumes and gives
@@ -238,7 +240,7 @@ def _scheme(problem: Problem):
 def _candidates(model, horizon, environments, scheme, points, d, n_env, knots, span):
     def one(z):
         env = environments.at(z[:n_env])
-        params = scheme.params_at(z[n_env:-1] if span else z[n_env:], knots)
+        params = scheme.params_at(z[n_env:-1] if span else z[n_env:], knots, env)
         if span:
             params, scheme_run = (params, d + z[-1] * span), Tightened(scheme)
         else:

@@ -112,3 +112,36 @@ def test_a_study_refuses_safe_sets_that_lack_a_part():
     with pytest.raises(rs.ReachsafeError, match=r"model_sets \(MaskOnly\) lacks area, area_curve"):
         rs.Study(name="incomplete", problem=rex.running_example_problem(), system=None, metrics=("d_b",),
                  safe_sets_at=("d_b",), guarantee_check=False, model_sets=MaskOnly())
+
+
+@pytest.mark.parametrize("b, method, budget", [(0.8, "cma", 400), (1.1, "cma", 400), (1.1, "cross_entropy", 1000)],
+                         ids=["short of far targets", "overshoot", "overshoot, cross-entropy"])
+def test_the_falsifier_finds_the_worst_pair_a_brute_force_search_finds(b, method, budget):
+    """Issue 19: the running example's class has two numbers, the target x1* and the weight q, so its worst pair
+    is found by brute force on a dense grid; the search's d^f must come within 5 % of it (from below or, between
+    grid nodes, slightly above), and its witness must be what it says: the model inside the ball by d^f, the
+    system outside, recomputed from the witness's (x1*, q). With S's B = [0.8, 0] the system falls short of far
+    targets, with [1.1, 0] it overshoots (the cross-entropy method needs more executions there: with 400 its
+    seed 0 settles on a lesser ridge, d^f 0.098)."""
+    system = rs.LinearSystem(rex.A, np.array([[b], [0.0]]))
+    p = rex.running_example_problem()
+    targets, qs = np.linspace(-4, 4, 801), np.linspace(0.1, 100, 400)
+    err_m, err_s = rex.terminal_errors(p, system, targets, qs)
+    robustness = rex.GAMMA - err_m
+    worst = np.max(np.where((err_s >= rex.GAMMA) & (robustness > 0), robustness, 0.0))
+    found = rs.falsify(p, system, budget=budget, method=method, seed=0)
+    assert worst > 0.1 and found.value == pytest.approx(worst, rel=0.05) and found.executions <= budget
+    target, q = rex.TARGET_RANGE[0] + 8.0 * found.best.point[0], 0.1 + 99.9 * found.best.point[1]
+    (m,), (s,) = rex.terminal_errors(p, system, [target], [q])
+    assert rex.GAMMA - m[0] == pytest.approx(found.value, abs=1e-9) and s[0] >= rex.GAMMA
+
+
+def test_the_paper_s_running_example_has_no_violating_pair_and_the_search_invents_none():
+    """With the paper's S (B = [1, 0]) no (x1*, q) pair on the dense grid keeps the model in the ball while S
+    leaves it, and a study with falsification reports d^f = 0 with its budget (``--falsify`` on the case)."""
+    p = rex.running_example_problem()
+    err_m, err_s = rex.terminal_errors(p, SYSTEM, np.linspace(-4, 4, 801), np.linspace(0.1, 100, 400))
+    assert not np.any((err_s >= rex.GAMMA) & (err_m < rex.GAMMA))
+    result = rs.run_study(rex.running_example_study(n_targets=161, n_q=60), n=200, falsify=300)
+    assert result["d_f"] == 0.0 and result.falsification.executions == 300 and result.falsification.violations == 0
+    assert result.areas["E_spec_d_f"] == result.areas["E_spec_d_b"]

@@ -119,7 +119,7 @@ class HybridLQR(ControlScheme):
         """One controller: ``reachsafe.falsify`` searches the environments only."""
         return 0
 
-    def params_at(self, z, knots: int | None = None):
+    def params_at(self, z, knots: int | None = None, env=None):
         return jnp.zeros(0)
 
     def unit(self, params, knots: int | None = None):

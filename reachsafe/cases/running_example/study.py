@@ -51,6 +51,16 @@ class TargetEnvironments(EnvironmentDistribution):
         return target_environment(jax.random.uniform(key, minval=self.lo, maxval=self.hi), self.gamma,
                                   self.horizon)
 
+    def search_size(self) -> int:
+        """One coordinate for ``reachsafe.falsify``: the target x1*, [lo, hi] as the unit interval."""
+        return 1
+
+    def at(self, z) -> Environment:
+        return target_environment(self.lo + jnp.ravel(z)[0] * (self.hi - self.lo), self.gamma, self.horizon)
+
+    def unit(self, env: Environment):
+        return jnp.reshape((env.spec.reach.center[0] - self.lo) / (self.hi - self.lo), (1,))
+
 
 def target_environment(x1_target, gamma=GAMMA, horizon=HORIZON) -> Environment:
     center = jnp.stack([x1_target, jnp.zeros_like(x1_target)])
@@ -97,6 +107,18 @@ class LQRScheme(ControlScheme):
 
     def gains(self, q, target):
         return tracking_lqr(self.A, self.B, q, target, self.horizon)
+
+    def search_size(self, knots: int | None = None) -> int:
+        """One coordinate for ``reachsafe.falsify``: the weight q, [q_lo, q_hi] as the unit interval."""
+        return 1
+
+    def params_at(self, z, knots: int | None = None, env=None):
+        """LQR(q) for ``env``'s target, q at point ``z`` of the unit interval."""
+        q = self.q_lo + jnp.ravel(z)[0] * (self.q_hi - self.q_lo)
+        return self.gains(q, env.spec.reach.center) + (q,)
+
+    def unit(self, params, knots: int | None = None):
+        return jnp.reshape((params[2] - self.q_lo) / (self.q_hi - self.q_lo), (1,))
 
     def control(self, params, x, t, d):
         K, k, _ = params
