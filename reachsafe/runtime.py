@@ -10,6 +10,12 @@ it once, before it creates any JAX array:
   programs in every run (seconds each on this kind of machine). Results do not depend on it: a cached program
   is the same program.
 - Optionally a matplotlib backend ("Agg" for writing figures without a display, as the command line does).
+
+``make_room_for_programs()`` keeps a long process alive: XLA maps the code of every compiled program into
+memory on its own, and JAX keeps every program it compiled, so a process that compiles for many shapes (a
+sweep identifying logs of different lengths and rates: about 1200 memory maps per new shape) reaches the
+kernel's limit on memory maps (``vm.max_map_count``, 65530 by default) and dies inside LLVM ("Unable to
+allocate section memory") after a few dozen logs. Identification and studies call it before they compile.
 """
 
 import os
@@ -53,6 +59,44 @@ def configure(*, cache=True, plotting: str | None = None) -> None:
     if plotting is not None:
         import matplotlib
         matplotlib.use(plotting)
+
+
+MAP_SHARE = 0.5
+"""Share of the kernel's memory-map limit above which ``make_room_for_programs`` drops JAX's compiled programs."""
+
+
+def make_room_for_programs(limit: int | None = None) -> bool:
+    """Drop JAX's in-memory compiled programs (``jax.clear_caches``) when this process holds more than
+    ``MAP_SHARE`` of ``limit`` memory maps (default the kernel's ``vm.max_map_count``), so that the programs
+    still to come can be mapped; programs are compiled again when next used (from the persistent cache where
+    ``configure`` set one). Results do not change. Where the counts cannot be read (not Linux) nothing is done.
+
+    Parameters
+    ----------
+    limit : int, optional
+        The number of memory maps a process may hold; None reads the kernel's.
+
+    Returns
+    -------
+    bool
+        Whether the programs were dropped.
+
+    Examples
+    --------
+    >>> make_room_for_programs()          # a fresh process is far below the limit
+    False
+    """
+    try:
+        if limit is None:
+            limit = int(Path("/proc/sys/vm/max_map_count").read_text())
+        with open(f"/proc/{os.getpid()}/maps", "rb") as maps:
+            held = sum(1 for _ in maps)
+    except (OSError, ValueError):
+        return False
+    if held <= MAP_SHARE * limit:
+        return False
+    jax.clear_caches()
+    return True
 
 
 def require_x64(what: str) -> None:

@@ -28,6 +28,7 @@ from reachsafe.oracles import JaxOracle, as_oracle
 from reachsafe.output import jsonable
 from reachsafe.registry import Registry
 from reachsafe.resolve import solve_concurrently
+from reachsafe.runtime import make_room_for_programs
 from reachsafe.safe_sets import check_safe_sets
 from reachsafe.sampling import Problem
 from reachsafe.scenario import Scenario, guarantee_warnings
@@ -471,6 +472,7 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, size: Scenario | Non
         raise ReachsafeError(f"give the size as n, eps and beta or as a Scenario, not {size!r} with them")
     n, eps, beta = size.n, size.eps, size.beta
     seed = check_seed(seed)
+    make_room_for_programs()
     timings, clock = {}, time.perf_counter()
     if falsify is not None:
         check_positive_int("falsification budget", falsify)

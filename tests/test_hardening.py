@@ -231,3 +231,21 @@ def test_no_stage_can_replace_a_number_of_results_json():
                      settings={"seed": "a setting"}, stages=(keep,))
     r = rs.run_study(study, n=20, seed=4).to_json()
     assert r["seed"] == 4 and r["settings"]["seed"] == "a setting" and r["keep"]["d_b"] == 2 * r["d_b"]
+
+
+def test_a_long_process_drops_its_compiled_programs_before_the_memory_map_limit():
+    """XLA maps each compiled program's code on its own and JAX keeps every program, so a sweep identifying logs
+    of many shapes in one process died inside LLVM ("Unable to allocate section memory") at the kernel's 65530
+    memory maps after 28 logs. Near the limit the programs are dropped (studies and identification check before
+    they compile), and the numbers computed again are the same."""
+    import jax
+    import jax.numpy as jnp
+
+    from reachsafe.runtime import make_room_for_programs
+    twice = jax.jit(lambda x: 2 * x)
+    twice(jnp.ones(3))
+    before = rs.estimate_spec(problem(13.2), q.VerticalQuadrotor(k=12.0), n=100, seed=0)
+    assert twice._cache_size() == 1 and not make_room_for_programs()  # a test process is far below the limit
+    assert make_room_for_programs(limit=1) and twice._cache_size() == 0
+    after = rs.estimate_spec(problem(13.2), q.VerticalQuadrotor(k=12.0), n=100, seed=0)
+    assert after.value == before.value and np.array_equal(after.distances, before.distances)

@@ -30,6 +30,7 @@ from reachsafe.identification.logs import FlightLog, from_columns, read_log, rea
 from reachsafe.identification.lsq import MAX_ITERATIONS
 from reachsafe.identification.quality import find_glitches, noise_levels, refuse
 from reachsafe.registry import Registry
+from reachsafe.runtime import make_room_for_programs
 from reachsafe.identification.selection import bootstrap, select
 
 
@@ -216,6 +217,7 @@ class EffectSelector:
             raise ReachsafeError(f"the log has states {list(log.state_names)}, the model {model.name} needs "
                                  f"{list(model.states)}")
         start = time.perf_counter()
+        make_room_for_programs()  # a process identifying many logs of other shapes keeps every program
         glitches, excluded = find_glitches(log)
         if glitches and self.refuse_glitches:
             refuse(glitches, source)
