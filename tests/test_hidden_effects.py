@@ -129,3 +129,18 @@ def test_no_hidden_effect_names_nothing_and_gains_nothing():
 def test_effect_outside_the_catalog_is_unexplained():
     report = report_for(extra_acceleration=lambda z, v, t: 0.5 * np.sin(2 * np.pi * 1.3 * t + 1.0))
     assert report["unexplained"]
+
+
+def test_correlated_estimates_the_data_fix_each_are_named_not_confounded():
+    """Two named effects are confounded only where the data fix their combination and not each: with every pair
+    of estimates counted as correlated (``confounded_correlation = 0``) a lag and a drag whose 95 % intervals are
+    both narrow stay named; only when no interval is narrow enough (``confounded_spread = 0``) are they reported
+    together and neither named. (A RotorPy log of the protocol sweep had its lag and rotor drag correlated
+    +0.998, both within 0.5 % of RotorPy's values, and was reported as naming nothing.)"""
+    log = synthesize_flights(n_flights=FLIGHTS, seed=11, extra_acceleration=lambda z, v, t: -0.1 * v * np.abs(v),
+                             lag_tau=0.06)
+    every_pair = identify_log(log, VerticalFlight(12.0), seed=0, confounded_correlation=0.0)[0]
+    assert sorted(named(every_pair)) == ["actuator_lag", "quadratic_drag"] and every_pair["confounded"] == []
+    strict = identify_log(log, VerticalFlight(12.0), seed=0, confounded_correlation=0.0, confounded_spread=0.0)[0]
+    assert named(strict) == [] and [sorted(g["effects"]) for g in strict["confounded"]] == [
+        ["actuator_lag", "quadratic_drag"]]

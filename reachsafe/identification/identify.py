@@ -52,8 +52,12 @@ class SelectionSettings:
             keeps the report to effects that matter.
         confounded_bic: BIC units within which two explanations count as indistinguishable ("strong" evidence
             is needed to prefer one).
-        confounded_correlation: |correlation| of two fitted coefficients at or above which the data do not
-            tell them apart.
+        confounded_correlation: |correlation| of two fitted coefficients at or above which the data may not
+            tell them apart: they fix one combination of the two.
+        confounded_spread: relative half-width of a 95 % interval above which a coefficient so correlated with
+            another is not fixed by the data either, and the two are confounded; where both intervals are
+            narrower the data fix each (a lag and a rotor drag, both within 0.5 % on a RotorPy log, correlate
+            +0.998).
         form_evidence: BIC units by which an effect's second (or later) form must beat the fits tried before
             it: forms that the data cannot tell apart keep the first, the catalog's default.
         form_min_reduction: relative residual drop a form with more parameters than the default needs as
@@ -85,6 +89,7 @@ class SelectionSettings:
     min_reduction: float = 0.02
     confounded_bic: float = 6.0
     confounded_correlation: float = 0.99
+    confounded_spread: float = 0.1
     form_evidence: float = 6.0
     form_min_reduction: float = 0.02
     screen_steps: int = 2

@@ -25,7 +25,8 @@ of their form): one that is not only soaks up a shape mismatch, and is reported 
 effect whose 95 % interval contains its null value (``Effect.null``) is not resolved by the data and is not
 named (``unresolved``). Where replacing a named effect by another changes the BIC by less than
 ``confounded_bic``, or the estimates of two named effects are correlated by ``confounded_correlation`` or
-more (a thrust-gain error and a bias near hover), the data cannot tell them apart: both are reported
+more and one of them is not fixed by the data for all that (its 95 % interval wider than ``confounded_spread``
+of its value: a thrust-gain error and a bias near hover), the data cannot tell them apart: both are reported
 together as ``confounded``, with the excitation that would separate them, and neither is named (the extended
 model keeps what was selected: its predictions are as good).
 """
@@ -309,11 +310,18 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
         confounded.append({"effects": list(effects), "reason": reason, "coefficients": coefficients,
                            "separate_by": "; ".join(f"{n}: {catalog[n].excitation}" for n in effects
                                                     if catalog[n].excitation), "selected": list(selected)})
-    if len(current.active) > 1:  # named effects whose estimates the data cannot separate
-        for (a, b), rho in correlations(identifier, data, sigma, current).items():
+    def spread(coefficient: str) -> float:
+        """Half the 95 % interval of "effect.param" relative to its estimate."""
+        name, param = coefficient.split(".")
+        lo, hi = intervals(current)[name][param]
+        return 0.5 * (hi - lo) / max(abs(identifier.coefficients(current, name)[param]), 1e-300)
+
+    if len(current.active) > 1:  # named effects whose estimates the data cannot separate: their combination is
+        for (a, b), rho in correlations(identifier, data, sigma, current).items():  # fixed, not each (wide)
             ea, eb = a.split(".")[0], b.split(".")[0]
             taken = {n for g in confounded for n in g["effects"]}
-            if ea != eb and abs(rho) >= settings.confounded_correlation and ea not in taken and eb not in taken:
+            if ea != eb and abs(rho) >= settings.confounded_correlation and ea not in taken and eb not in taken \
+                    and max(spread(a), spread(b)) > settings.confounded_spread:
                 group((ea, eb), f"their estimates are correlated {rho:+.4f}: the data fix one combination of "
                       f"{a} and {b}, not each", {n: identifier.coefficients(current, n) for n in (ea, eb)}, (ea, eb))
     for name, (partner, joint) in lost.items():
