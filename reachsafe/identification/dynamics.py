@@ -11,6 +11,7 @@ optimum).
 """
 
 import itertools
+import weakref
 
 import hj_reachability as hj
 import jax
@@ -23,6 +24,20 @@ CONTROL_POINTS = 65
 """Controls per axis of the grid the Hamiltonian is maximised over where the field is not affine in them."""
 AFFINE_TOLERANCE = 1e-9
 """Relative deviation from the secant model above which a field counts as not affine in its control."""
+
+
+_DERIVATIVES = weakref.WeakKeyDictionary()
+
+
+def _derivative(identifier):
+    """``identifier.model.derivative`` with its effects, compiled once per identifier and shared by every fit's
+    dynamics (the parameters and the active mask are arguments, not constants: a new fit compiles nothing)."""
+    if identifier not in _DERIVATIVES:
+        model, effects, slices = identifier.model, identifier.effects, identifier.slices
+        _DERIVATIVES[identifier] = jax.jit(
+            lambda state, control, time, theta, active: model.derivative(state, control, time, theta, active,
+                                                                         effects, slices))
+    return _DERIVATIVES[identifier]
 
 
 class GreyBoxDynamics(hj.ControlAndDisturbanceAffineDynamics):
@@ -54,9 +69,7 @@ class GreyBoxDynamics(hj.ControlAndDisturbanceAffineDynamics):
         model = self.identifier.model
         full = state if self.n == self.n_measured + model.n_hidden else jnp.concatenate(
             [state, jnp.zeros(model.n_hidden)])  # no fitted effect uses the hidden states: they stay out
-        ds = model.derivative(full, control, self.flight_time + time, self._theta, self._active,
-                              self.identifier.effects, self.identifier.slices)
-        return ds[:self.n]
+        return _derivative(self.identifier)(full, control, self.flight_time + time, self._theta, self._active)[:self.n]
 
     def _secants(self, state, time):
         """f at the box's lower corner and the secant slope along each control axis (exact when affine)."""
