@@ -3,7 +3,10 @@
 set-point changes, flights of 3-120 s cut to the sample budget, mid-flight starts with the rotors not settled,
 clock jitter up to 2 %, lost samples, 50-500 Hz, commands clipped to [0, 1]), a RotorPy log of one of two
 vehicles is recorded under it, and identified as ``reachsafe identify`` does. Nothing false may be named, and
-from 15 % excitation exactly RotorPy's rotor-speed lag and rotor drag, within 10 % (``vehicle.judge``).
+from 15 % excitation exactly RotorPy's rotor-speed lag and rotor drag, within 10 % (``protocols.judge``).
+
+The same holds for synthetic logs of each catalog effect (``protocols.CATALOG_TRUTHS``: the grey-box model itself
+with one effect on), each under a protocol of its own.
 
 The seed is not one the code was written or debugged on: the sweep's 160 was, and so was 4096, whose
 protocol 4 (two flights of 4.2 s at 471 Hz) found that a short log gave one fit window (its sandwich
@@ -14,7 +17,10 @@ import numpy as np
 import pytest
 
 from reachsafe.cases.quadrotor import VerticalFlight
-from reachsafe.cases.rotorpy_loop.vehicle import RotorPyVertical, draw_protocol, judge, record
+from reachsafe.cases.quadrotor.protocols import CATALOG_TRUTHS, GreyBoxTruth, Protocol, draw_protocol, judge
+from reachsafe.cases.quadrotor.protocols import record as record_truth
+from reachsafe.cases.rotorpy_loop.vehicle import RotorPyVertical, record, true_effects
+from reachsafe.errors import ReachsafeError
 from reachsafe.identification import from_columns, identify_log
 
 SEED = 8191
@@ -31,5 +37,42 @@ def test_a_protocol_nobody_tuned_on_names_exactly_what_rotorpy_has(index):
     constants = RotorPyVertical(vehicle).constants
     model = VerticalFlight(k=constants.k, g=-9.81)
     report, _ = identify_log(from_columns(record(vehicle, protocol, seed=SEED + index), model), model)
-    verdict = judge(report, constants, protocol)
+    verdict = judge(report, true_effects(constants), protocol)
     assert verdict["verdict"] == "pass", (protocol, verdict)
+
+
+CATALOG = list(CATALOG_TRUTHS.items())
+CATALOG_PROTOCOLS = [draw_protocol(np.random.default_rng([SEED, 100 + j]), samples=4000) for j in range(len(CATALOG))]
+SYNTHETIC = VerticalFlight(k=12.0, g=-9.81)
+
+
+def identified(truth, protocol, seed):
+    log = from_columns(record_truth(GreyBoxTruth(SYNTHETIC, truth), protocol, seed=seed), SYNTHETIC)
+    return identify_log(log, SYNTHETIC)[0]
+
+
+@pytest.mark.parametrize("index", range(len(CATALOG)), ids=[name for name, _ in CATALOG])
+def test_synthetic_logs_of_each_catalog_effect_under_a_protocol_nobody_tuned_on(index):
+    name, truth = CATALOG[index]
+    protocol = truth.protocol(CATALOG_PROTOCOLS[index])
+    verdict = judge(identified(truth.effects, protocol, SEED + index), truth.effects, protocol, truth.probes)
+    assert verdict["verdict"] == "pass", (name, protocol, verdict)
+
+
+def test_a_battery_sag_is_counted_in_time_in_flight_across_the_windows_of_a_long_flight():
+    """Multiple shooting cuts these 20-s flights into windows of about 2.5 s: time in flight must go on from
+    the flight's start in each (until this release it restarted at every window, and a sag of 0.4 % a second
+    was named as a gravity bias and a drag)."""
+    truth = {"thrust_decay": (None, {"rate": 0.004})}
+    protocol = Protocol(flights=2, duration=20.0, rate=100.0, jitter=0.01, excitation=0.2)
+    report = identified(truth, protocol, 3)
+    verdict = judge(report, truth, protocol)
+    assert verdict["verdict"] == "pass", verdict
+    assert abs(verdict["errors"]["thrust_decay"]) < 0.05
+
+
+def test_a_synthetic_truth_refuses_a_parameter_or_form_its_effect_does_not_have():
+    with pytest.raises(ReachsafeError, match="'tau_up'"):
+        GreyBoxTruth(SYNTHETIC, {"actuator_lag": ("command", {"tau_up": 0.05})})
+    with pytest.raises(ReachsafeError, match="'cubic'"):
+        GreyBoxTruth(SYNTHETIC, {"linear_drag": ("cubic", {"c": 0.3})})

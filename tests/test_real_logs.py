@@ -46,6 +46,21 @@ def test_gaps_split_flights_and_short_pieces_are_counted():
     assert log.flights == (0.0, 0.0)  # two segments of one flight: held out together
 
 
+def test_time_in_flight_counts_from_the_flights_start_in_every_segment_and_window():
+    """A battery's sag depends on time in flight: after a gap, and in each multiple-shooting window, it goes on
+    from the flight's first sample (windows do not restart it)."""
+    columns = _columns(T=700)
+    columns["t"] += 100.0  # a logger's clock that does not start at 0
+    columns["t"][400:] += 0.05
+    log = from_columns(columns, MODEL)
+    assert log.origins == (100.0, 100.0)
+    windows = log.windows(1.5)
+    data = rs.identification.TrajectoryData.of(windows)
+    firsts = [t[0] - 100.0 for t in windows.t]
+    assert len(firsts) > 2 and np.allclose(data.t[:, 0], firsts) and data.t[0, 0] == 0.0
+    assert windows.subset([len(windows) - 1]).origins == (100.0,)
+
+
 def test_row_condition_splits_a_flight_and_is_counted(tmp_path):
     columns = _columns(T=300)
     columns["airborne"] = np.ones(300)

@@ -81,7 +81,7 @@ class SelectionSettings:
             unexplained (white noise gives about 0, a smooth unmodelled drift nearly 1).
         residual_limit: residual power, in units of the noise power, above which the named effects leave
             structure unexplained (a good model leaves about 1).
-        unconverged_retry: a selected fit that ran out of iterations is continued for this many times
+        unconverged_retry: a selected fit that ran out of iterations is continued for up to this many times
             ``MAX_ITERATIONS`` more; if it still has not converged, no effect is named from it.
     """
 
@@ -101,7 +101,7 @@ class SelectionSettings:
     revisits: int = 3
     whiteness_limit: float = 0.3
     residual_limit: float = 4.0
-    unconverged_retry: int = 3
+    unconverged_retry: int = 10
 
     def __post_init__(self):
         for field in dataclasses.fields(self):
@@ -124,10 +124,11 @@ class SelectionSettings:
 
 @dataclasses.dataclass(frozen=True)
 class TrajectoryData:
-    """A log as padded arrays: x (N, T, n_x) measured states, u (N, T, n_u) controls, t (N, T) time since the
-    trajectory began, mask (N, T) real samples, steps (N, T) the time from each sample to the next (0 on the
-    last sample and the padding); ``hidden0`` (N, n_h) hidden states at the first sample (default: the
-    model's ``hidden_start`` of the first control: the starting guess and prior of a fit)."""
+    """A log as padded arrays: x (N, T, n_x) measured states, u (N, T, n_u) controls, t (N, T) time in flight
+    (since the trajectory's flight began: ``FlightLog.origins``), mask (N, T) real samples, steps (N, T) the
+    time from each sample to the next (0 on the last sample and the padding); ``hidden0`` (N, n_h) hidden
+    states at the first sample (default: the model's ``hidden_start`` of the first control: the starting guess
+    and prior of a fit)."""
 
     x: np.ndarray
     u: np.ndarray
@@ -159,7 +160,7 @@ class TrajectoryData:
                 kept = np.flatnonzero(keep)
                 nearest = kept[np.clip(np.searchsorted(kept, np.arange(m)), 0, len(kept) - 1)]
                 xi = xi[nearest]
-            x[i, :m], u[i, :m], t[i, :m], mask[i, :m] = xi, log.u[i], log.t[i] - log.t[i][0], keep
+            x[i, :m], u[i, :m], t[i, :m], mask[i, :m] = xi, log.u[i], log.t[i] - log.origins[i], keep
             x[i, m:], u[i, m:], t[i, m:] = xi[-1], log.u[i][-1], t[i, m - 1]
         return cls(x, u, t, mask, log.dt)
 

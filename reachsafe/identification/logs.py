@@ -45,6 +45,9 @@ class FlightLog:
         dt: the median sample step [s] (the nominal period).
         excluded: per trajectory (T_i,) rows left out (glitches), or None.
         flights: per trajectory the flight it comes from (held-out data are whole flights); default ``ids``.
+        origins: per trajectory the time its flight began, from which time in flight (a battery's sag) is
+            counted; default: the earliest logged time of its flight's trajectories (the flight's first sample
+            kept), so a flight's windows and its segments after a gap keep counting from its start.
         reading: what reading did: rows, rows outside the condition, gaps, segments set aside, jitter.
     """
 
@@ -57,18 +60,25 @@ class FlightLog:
     control_names: tuple
     excluded: tuple | None = None
     flights: tuple | None = None
+    origins: tuple | None = None
     reading: dict = dataclasses.field(default_factory=dict, compare=False)
 
     def __post_init__(self):
         if self.flights is None:
             object.__setattr__(self, "flights", tuple(self.ids))
+        if self.origins is None:
+            began = {}
+            for flight, t in zip(self.flights, self.t):
+                began[flight] = min(began.get(flight, np.inf), float(t[0]))
+            object.__setattr__(self, "origins", tuple(began[flight] for flight in self.flights))
 
     def subset(self, indices) -> "FlightLog":
         pick = [int(i) for i in indices]
         return dataclasses.replace(self, ids=tuple(self.ids[i] for i in pick), t=tuple(self.t[i] for i in pick),
                                    x=tuple(self.x[i] for i in pick), u=tuple(self.u[i] for i in pick),
                                    excluded=None if self.excluded is None else tuple(self.excluded[i] for i in pick),
-                                   flights=tuple(self.flights[i] for i in pick))
+                                   flights=tuple(self.flights[i] for i in pick),
+                                   origins=tuple(self.origins[i] for i in pick))
 
     def of_flights(self, flights) -> "FlightLog":
         """The trajectories of the given flights."""
@@ -88,7 +98,7 @@ class FlightLog:
         its own initial state in a fit). A trajectory of length L becomes max(1, round(L / seconds)) windows of
         equal sample count, so every sample is used and a window is between 2/3 and 3/2 of ``seconds`` long
         (or the whole trajectory, if shorter)."""
-        ids, t, x, u, excluded, flights = [], [], [], [], [], []
+        ids, t, x, u, excluded, flights, origins = [], [], [], [], [], [], []
         for i, ti in enumerate(self.t):
             n = len(ti)
             pieces = max(1, int(round((ti[-1] - ti[0]) / seconds)), 1)
@@ -101,7 +111,9 @@ class FlightLog:
                 u.append(self.u[i][a:b])
                 excluded.append(None if self.excluded is None else self.excluded[i][a:b])
                 flights.append(self.flights[i])
+                origins.append(self.origins[i])
         return dataclasses.replace(self, ids=tuple(ids), t=tuple(t), x=tuple(x), u=tuple(u), flights=tuple(flights),
+                                   origins=tuple(origins),
                                    excluded=None if self.excluded is None else tuple(excluded))
 
     def to_columns(self) -> dict:

@@ -13,19 +13,15 @@ import importlib
 
 import numpy as np
 
+from reachsafe.cases.quadrotor import protocols
+from reachsafe.cases.quadrotor.protocols import Protocol
 from reachsafe.errors import ReachsafeError
-from reachsafe.identification.identify import SelectionSettings
 from reachsafe.identification.logs import FlightLog
 from reachsafe.oracles import Simulator
 
 PARAMETER_SETS = ("crazyflie", "crazyfliebrushless", "hummingbird")
 GRAVITY = 9.81
 DT = 0.01
-TRUE_EFFECTS = {"actuator_lag": ("rotor_speed", "tau", "tau"), "linear_drag": ("rotor_drag", "c", "rotor_drag")}
-"""What RotorPy's source has in vertical flight, as catalog effects: name -> (form, coefficient, the
-``VehicleConstants`` attribute that is its true value)."""
-RESOLVED_EXCITATION = 0.15
-"""Command excitation (fraction of hover) from which a log must resolve every true effect (``judge``)."""
 
 
 def quad_params(name: str) -> dict:
@@ -152,125 +148,37 @@ def record_flights(params: str = "crazyflie", *, n_flights: int = 40, duration: 
     return FlightLog(tuple(ids), tuple(ts), tuple(xs), tuple(us), DT, ("z", "vz"), ("u",))
 
 
-@dataclasses.dataclass(frozen=True)
-class Protocol:
-    """How flight logs are recorded: the experiment design and the logger, for logs on protocols that
-    identification was not written on.
+class _Flying:
+    """RotorPy's multirotor as a vehicle for ``protocols.record``: the command u becomes omega_max sqrt(u) on
+    every rotor, RotorPy is advanced by each logged step."""
 
-    Attributes:
-        flights, duration: number of flights and seconds each.
-        rate: logger and controller rate [Hz]; ``jitter``: relative clock jitter (each step uniform within
-            +-jitter of 1 / rate, passed to RotorPy as the step); ``drop``: probability that the logger loses a
-            sample (the vehicle flies on; the log has a gap).
-        excitation: amplitude of the random piecewise-constant command excitation, as a fraction of the hover
-            command, changed every ``excitation_period`` s.
-        kp, kd: PD gains of the altitude controller, u = hover (1 + kp (z_ref - z) - kd v_z) + excitation, on
-            the noisy measured state; the set point changes every ``setpoint_every`` s (a range) within
-            ``setpoints`` [m].
-        settled: True: the rotors start settled on the first command; False: at hover speed whatever the first
-            command (a log that starts mid-flight).
-        noise: std of the white noise on z [m] and v_z [m/s].
-    """
+    def __init__(self, params: str):
+        from rotorpy.vehicles.multirotor import Multirotor
+        self.system = RotorPyVertical(params)
+        self.vehicle = Multirotor(quad_params(params), control_abstraction="cmd_motor_speeds", aero=True)
+        self.hover = self.system.constants.hover
 
-    flights: int = 12
-    duration: float = 2.0
-    rate: float = 100.0
-    jitter: float = 0.0
-    drop: float = 0.0
-    excitation: float = 0.25
-    excitation_period: float = 0.1
-    kp: float = 0.6
-    kd: float = 0.4
-    setpoint_every: tuple = (0.4, 1.0)
-    setpoints: tuple = (0.5, 2.5)
-    settled: bool = True
-    noise: tuple = (0.003, 0.02)
+    def start(self, z, vz, thrust=None) -> dict:
+        return self.system.start(self.vehicle, z, vz, thrust)
+
+    def advance(self, state: dict, u: float, dt: float) -> dict:
+        command = self.vehicle.rotor_speed_max * np.sqrt(u)
+        return self.vehicle.step(state, {"cmd_motor_speeds": np.full(self.vehicle.num_rotors, command)}, dt)
+
+    @staticmethod
+    def measured(state: dict):
+        return state["x"][2], state["v"][2]
 
 
 def record(params: str, protocol: Protocol, seed: int = 0) -> dict:
     """Long-format log columns (``trajectory``, ``t`` as logged, ``z``, ``vz``, ``u`` as commanded, clipped to
-    [0, 1]) of RotorPy's vehicle flown under ``protocol``: read them with
+    [0, 1]) of RotorPy's vehicle flown under ``protocol`` (``protocols.record``): read them with
     ``reachsafe.identification.from_columns`` as any logger's output."""
-    from rotorpy.vehicles.multirotor import Multirotor
-    system = RotorPyVertical(params)
-    vehicle = Multirotor(quad_params(params), control_abstraction="cmd_motor_speeds", aero=True)
-    c, p = system.constants, protocol
-    rng = np.random.default_rng(seed)
-    steps = int(round(p.duration * p.rate))
-    rows = {"trajectory": [], "t": [], "z": [], "vz": [], "u": []}
-    for flight in range(p.flights):
-        state = system.start(vehicle, rng.uniform(*p.setpoints), 0.0)
-        target, next_target, next_excitation = rng.uniform(*p.setpoints), rng.uniform(*p.setpoint_every), 0.0
-        excitation, t, first = 0.0, 0.0, True
-        for _ in range(steps):
-            if t >= next_target:
-                target, next_target = rng.uniform(*p.setpoints), t + rng.uniform(*p.setpoint_every)
-            if t >= next_excitation - 1e-12:
-                excitation, next_excitation = rng.uniform(-1, 1) * p.excitation * c.hover, t + p.excitation_period
-            z = state["x"][2] + p.noise[0] * rng.standard_normal()
-            v = state["v"][2] + p.noise[1] * rng.standard_normal()
-            u = float(np.clip(c.hover * (1 + p.kp * (target - z) - p.kd * v) + excitation, 0.0, 1.0))
-            if rng.uniform() >= p.drop:
-                for key, value in zip(rows, (flight, t, z, v, u)):
-                    rows[key].append(value)
-            if first and p.settled:
-                state = system.start(vehicle, state["x"][2], state["v"][2], u)
-            first = False
-            dt = (1 + p.jitter * rng.uniform(-1, 1)) / p.rate
-            command = vehicle.rotor_speed_max * np.sqrt(u)
-            state = vehicle.step(state, {"cmd_motor_speeds": np.full(vehicle.num_rotors, command)}, dt)
-            t += dt
-    return {key: np.asarray(values, float) for key, values in rows.items()}
+    return protocols.record(_Flying(params), protocol, seed)
 
 
-def draw_protocol(rng, samples: int = 4000) -> Protocol:
-    """A recording protocol drawn at random over what real logs show (for tests and experiments on protocols
-    nobody tuned on): excitation 5-50 % of hover, PD gains, set points changed every 0.3-3 s, flights of 3-120 s
-    (shortened to fit ``samples`` logged samples in all, at least two flights), half of them starting
-    mid-flight with the rotors not settled, clock jitter up to 2 %, up to 1 % of samples lost by the logger,
-    50-500 Hz (log-uniform)."""
-    rate = float(np.exp(rng.uniform(np.log(50.0), np.log(500.0))))
-    seconds = samples / rate
-    duration = float(min(rng.uniform(3.0, 120.0), max(3.0, seconds / 2)))
-    return Protocol(flights=max(2, int(round(seconds / duration))), duration=duration, rate=rate,
-                    jitter=float(rng.uniform(0.0, 0.02)), drop=float(rng.choice([0.0, rng.uniform(0.0, 0.01)])),
-                    excitation=float(rng.uniform(0.05, 0.5)), excitation_period=float(rng.uniform(0.05, 0.3)),
-                    kp=float(rng.uniform(0.3, 1.2)), kd=float(rng.uniform(0.2, 0.8)),
-                    setpoint_every=(float(rng.uniform(0.3, 1.0)), float(rng.uniform(1.0, 3.0))),
-                    settled=bool(rng.uniform() < 0.5), noise=(float(rng.uniform(0.001, 0.005)),
-                                                             float(rng.uniform(0.01, 0.03))))
-
-
-def judge(report: dict, constants: VehicleConstants, protocol: Protocol) -> dict:
-    """An identification report of a RotorPy log against what RotorPy's source has (``TRUE_EFFECTS``):
-    ``verdict`` "pass" when nothing false is named and, with excitation of at least ``RESOLVED_EXCITATION``,
-    exactly the true effects are, coefficients within 10 %. An effect whose form the report says the data cannot
-    resolve counts in its true form when that is one of the tied forms (its coefficient is then that form's).
-    Returns the named effects (form, or the tied forms joined by " ~ "), relative coefficient errors and the
-    verdict."""
-    tie = report.get("settings", {}).get("form_evidence", SelectionSettings.form_evidence)
-
-    def in_true_form(effect):
-        form = TRUE_EFFECTS[effect["name"]][0]
-        if effect.get("form") == form:
-            return effect["coefficients"]
-        tied = effect.get("other_forms", {}).get(form)
-        if not effect.get("form_resolved", True) and tied and tied["bic_difference"] < tie:
-            return tied["coefficients"]
-        return None
-    named = {e["name"]: e for e in report["effects"]}
-    false = [n for n, e in named.items() if n not in TRUE_EFFECTS or in_true_form(e) is None]
-    errors = {n: in_true_form(e)[TRUE_EFFECTS[n][1]] / getattr(constants, TRUE_EFFECTS[n][2]) - 1
-              for n, e in named.items() if n not in false}
-    if false:
-        verdict = f"false: {', '.join(false)}"
-    elif protocol.excitation >= RESOLVED_EXCITATION and set(named) != set(TRUE_EFFECTS):
-        verdict = f"missing: {', '.join(sorted(set(TRUE_EFFECTS) - set(named)))}"
-    elif any(abs(e) > 0.10 for e in errors.values()):
-        verdict = "coefficient off by more than 10 %"
-    else:
-        verdict = "pass"
-    forms = {n: e.get("form") if e.get("form_resolved", True) else " ~ ".join(
-        [e["form"]] + [f for f, v in e["other_forms"].items() if v["bic_difference"] < tie])
-        for n, e in named.items()}
-    return {"named": forms, "errors": errors, "verdict": verdict}
+def true_effects(constants: VehicleConstants) -> dict:
+    """What RotorPy's source has in vertical flight, as catalog effects in their forms with their true values:
+    a first-order lag on rotor speed (tau_m) and rotor drag (n k_z omega_max / m); for ``protocols.judge``."""
+    return {"actuator_lag": ("rotor_speed", {"tau": constants.tau}),
+            "linear_drag": ("rotor_drag", {"c": constants.rotor_drag})}
