@@ -150,7 +150,8 @@ class GreyBoxModel(abc.ABC):
 
     @abc.abstractmethod
     def derivative(self, s, u, t, theta, active, effects, slices):
-        """ds/dt of the full state ``s`` (measured, then hidden) under control ``u`` at time in flight ``t``:
+        """ds/dt of the full state ``s`` (measured, then hidden) under control ``u`` at time in flight ``t`` (from
+        the flight's first logged sample, in every window and segment of it: ``FlightLog.origins``):
         ``effects`` are the candidate ``Effect``s, ``theta[slices[i]]`` the parameters of ``effects[i]`` and
         ``active[i]`` 1.0 where it is switched on, 0.0 elsewhere (JAX-traceable)."""
 
