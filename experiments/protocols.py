@@ -16,7 +16,9 @@ Each finished (protocol, truth) is kept in OUT/rows.jsonl, keyed by the protocol
 reachsafe's version and source, so a rerun of the same code resumes; OUT/table.md is the README's
 table. A row passes when, with excitation >= 15 % of hover, exactly the true effects are named (names and
 forms, or a form the report says the data cannot resolve with the true one among the tied forms) with
-coefficients within 10 %, and in every case nothing else is named (``protocols.judge``).
+coefficients within 10 %, and in every case nothing else is named; a row is "reported unresolved" when nothing
+false is named and the report says the data cannot resolve a true effect (confounded with another, or below
+the smallest size these data would name) (``protocols.judge``).
 """
 
 import argparse
@@ -104,7 +106,9 @@ def main(argv=None) -> int:
                      f"{100 * q['drop']:.2f} % | {'yes' if q['settled'] else 'no'} | {named} | {errors} | "
                      f"{row['verdict']} |")
     passed = sum(row["verdict"] == "pass" for row in rows)
-    lines.append(f"\n{passed} of {len(rows)} logs pass.")
+    reported = sum(row["verdict"].startswith("reported unresolved") for row in rows)
+    lines.append(f"\n{passed} of {len(rows)} logs pass; {reported} name nothing false and report the true effect as "
+                 f"one these data cannot resolve; {len(rows) - passed - reported} fail.")
     (args.out / "table.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0 if passed == len(rows) else 1

@@ -21,7 +21,7 @@ from reachsafe.cases.quadrotor.protocols import CATALOG_TRUTHS, GreyBoxTruth, Pr
 from reachsafe.cases.quadrotor.protocols import record as record_truth
 from reachsafe.cases.rotorpy_loop.vehicle import RotorPyVertical, record, true_effects
 from reachsafe.errors import ReachsafeError
-from reachsafe.identification import from_columns, identify_log
+from reachsafe.identification import from_columns, identify_log, summary
 
 SEED = 8191
 PROTOCOLS = [draw_protocol(np.random.default_rng([SEED, i]), samples=4000) for i in range(5)]
@@ -76,3 +76,19 @@ def test_a_synthetic_truth_refuses_a_parameter_or_form_its_effect_does_not_have(
         GreyBoxTruth(SYNTHETIC, {"actuator_lag": ("command", {"tau_up": 0.05})})
     with pytest.raises(ReachsafeError, match="'cubic'"):
         GreyBoxTruth(SYNTHETIC, {"linear_drag": ("cubic", {"c": 0.3})})
+
+
+def test_the_detection_limit_separates_a_bias_the_data_name_from_one_they_cannot_resolve():
+    """``detection_limits`` (the smallest size these data would name) agrees with selection itself: a gravity
+    bias three times the limit of the same protocol's effect-free log is named, one a third of it is not, and
+    the report says it was below the limit (so ``judge`` calls it reported, not missed)."""
+    protocol = Protocol(flights=4, duration=3.0, rate=100.0, excitation=0.2)
+    limit = identified({}, protocol, 5)["detection_limits"]["gravity_bias"]
+    assert limit["param"] == "b" and 0 < limit["smallest"] < 0.1, limit
+    strong = {"gravity_bias": (None, {"b": -3 * limit["smallest"]})}
+    assert judge(identified(strong, protocol, 5), strong, protocol)["verdict"] == "pass"
+    weak = {"gravity_bias": (None, {"b": -limit["smallest"] / 3})}
+    report = identified(weak, protocol, 5)
+    assert [e["name"] for e in report["effects"]] == []
+    assert judge(report, weak, protocol)["verdict"] == "reported unresolved: gravity_bias (below its detection limit)"
+    assert "the smallest sizes these data would name: " in summary(report)

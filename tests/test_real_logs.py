@@ -48,7 +48,8 @@ def test_gaps_split_flights_and_short_pieces_are_counted():
 
 def test_time_in_flight_counts_from_the_flights_start_in_every_segment_and_window():
     """A battery's sag depends on time in flight: after a gap, and in each multiple-shooting window, it goes on
-    from the flight's first sample (windows do not restart it)."""
+    from the flight's first sample (windows do not restart it), even where a first piece is too short to use
+    (a sag on a protocol-sweep log was named as three false effects when it restarted after such a piece)."""
     columns = _columns(T=700)
     columns["t"] += 100.0  # a logger's clock that does not start at 0
     columns["t"][400:] += 0.05
@@ -59,6 +60,9 @@ def test_time_in_flight_counts_from_the_flights_start_in_every_segment_and_windo
     firsts = [t[0] - 100.0 for t in windows.t]
     assert len(firsts) > 2 and np.allclose(data.t[:, 0], firsts) and data.t[0, 0] == 0.0
     assert windows.subset([len(windows) - 1]).origins == (100.0,)
+    columns["t"][20:] += 0.05  # a gap after 20 samples: that piece is too short to use, but the flight began there
+    log = from_columns(columns, MODEL)
+    assert log.reading["short_rows"] == 20 and log.t[0][0] > 100.0 and log.origins == (100.0, 100.0)
 
 
 def test_row_condition_splits_a_flight_and_is_counted(tmp_path):

@@ -31,7 +31,7 @@ from reachsafe.identification.lsq import MAX_ITERATIONS
 from reachsafe.identification.quality import find_glitches, noise_levels, refuse
 from reachsafe.registry import Registry
 from reachsafe.runtime import make_room_for_programs
-from reachsafe.identification.selection import bootstrap, select
+from reachsafe.identification.selection import bootstrap, detection_limits, select
 
 
 __all__ = ["PREFIX", "WINDOW", "Effect", "EffectSelector", "Fit", "FlightLog", "GreyBoxModel", "Identifier",
@@ -195,7 +195,9 @@ class EffectSelector:
 
         The JSON-ready ``report_`` has ``effects`` (most important first: name, form where the effect has several,
         coefficients, ci95, evidence = BIC rise when the effect is removed), ``unexplained``, ``rejected`` and
-        ``shape_only`` candidates, ``baseline`` and ``extended`` held-out errors and their relative ``gain``,
+        ``shape_only`` candidates, ``detection_limits`` (per candidate not named: the smallest size these data
+        would name, ``selection.detection_limits``), ``baseline`` and ``extended`` held-out errors and their
+        relative ``gain``,
         the ``settings``; with ``safe_sets`` (a ``ModelEntry.safe_sets``), the E_spec(d) areas of both models,
         each with d its held-out SSM distance (``safe_set_area``, ``grid_points`` nodes per axis). Glitch rows
         are excluded and listed under ``glitches``. ``source`` names the log in errors.
@@ -289,6 +291,7 @@ class EffectSelector:
             "confounded": confounded,
             "not_converged": [] if fit.converged else [{"effects": list(fit.active), "status": fit.status}],
             "diverged": list(chosen.diverged),
+            "detection_limits": detection_limits(identifier, data, sigma, fit),
             "unexplained": bool(chosen.rejected) or not fit.converged or not white_enough,
             "baseline": baseline, "extended": extended,
             "gain": {"one_step_rmse": {s: reduction(baseline["one_step_rmse"][s], extended["one_step_rmse"][s])
@@ -389,6 +392,10 @@ def summary(report: dict) -> str:
         text += f"; not named: {r['reason']} (the data have structure its form does not)"
     if report["unexplained"]:
         text += "; residual structure remains that no catalog effect explains (unexplained)"
+    limits = report.get("detection_limits", {})
+    if not report["effects"] and limits:
+        text += "; the smallest sizes these data would name: " + ", ".join(
+            f"{name} {v['param']} {v['smallest']:.3g} {v['unit']}" for name, v in limits.items())
     reading = report.get("reading") or {}
     if reading.get("outside_condition") or reading.get("gaps") or reading.get("short_segments"):
         text += (f"; read {reading['rows']} rows of {reading['flights']} flight(s): {reading['outside_condition']} "

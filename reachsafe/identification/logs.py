@@ -46,8 +46,9 @@ class FlightLog:
         excluded: per trajectory (T_i,) rows left out (glitches), or None.
         flights: per trajectory the flight it comes from (held-out data are whole flights); default ``ids``.
         origins: per trajectory the time its flight began, from which time in flight (a battery's sag) is
-            counted; default: the earliest logged time of its flight's trajectories (the flight's first sample
-            kept), so a flight's windows and its segments after a gap keep counting from its start.
+            counted, so a flight's windows and its segments after a gap keep counting from its start; read from
+            a file: the flight's first row that meets the row condition (a piece too short to use still counts);
+            default: the earliest logged time of its flight's trajectories.
         reading: what reading did: rows, rows outside the condition, gaps, segments set aside, jitter.
     """
 
@@ -318,6 +319,8 @@ def _segments(columns: dict, model, source: str, keep, tolerance: float, prefix:
             linked = used[1:] & used[:-1] & ~gap  # row k and row k + 1 belong to one segment
         else:
             linked = np.zeros(0, bool)
+        began = float(t[np.argmax(used)])  # time in flight counts from its first row that meets the condition,
+        # whether or not that row's segment is long enough to use
         starts = np.flatnonzero(used & ~np.r_[False, linked])
         ends = np.flatnonzero(used & ~np.r_[linked, False]) + 1
         for a, b in zip(starts, ends):
@@ -328,7 +331,7 @@ def _segments(columns: dict, model, source: str, keep, tolerance: float, prefix:
             segment = rows[a:b]
             out["segments"].append((flight, segment, t[a:b],
                                     np.stack([columns[s][segment] for s in state_names], 1),
-                                    np.stack([columns[c][segment] for c in control_names], 1)))
+                                    np.stack([columns[c][segment] for c in control_names], 1), began))
     if not out["segments"]:
         if out["short"]:
             s = out["short"][0]
@@ -366,4 +369,5 @@ def _join(pieces: list, model, source: str) -> FlightLog:
                              "at least 2 are needed")
     return FlightLog(tuple(ids), tuple(s[2] for s in segments), tuple(s[3] for s in segments),
                      tuple(s[4] for s in segments), float(np.median(steps)), tuple(model.states),
-                     tuple(model.controls), flights=tuple(flights), reading=reading)
+                     tuple(model.controls), flights=tuple(flights), origins=tuple(s[5] for s in segments),
+                     reading=reading)

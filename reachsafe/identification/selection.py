@@ -518,3 +518,42 @@ def bootstrap(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit, n_b
             draws[name].append(list(identifier.coefficients(refit, name).values()))
     return {name: {p: [float(np.percentile(np.array(v)[:, j], 2.5)), float(np.percentile(np.array(v)[:, j], 97.5))]
                    for j, p in enumerate(identifier.coefficients(fit, name))} for name, v in draws.items()}
+
+
+def detection_limits(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit) -> dict:
+    """The smallest size of each candidate effect that ``fit`` does not have which selection would name from
+    these data: the first coefficient of the effect in its default form and starting shape, at which its
+    expected (noise-free, linearised) residual reduction, profiled against the fit's coefficients and every
+    window's initial state, meets both ``bic_threshold`` and ``min_reduction``. An effect smaller than this is
+    one the data cannot resolve, not one they rule out. Only for effects whose size has a null value of 0 and
+    that are not hidden (a lag's time constant has no linearisation at 0). Returns {name: {param, smallest,
+    unit, excitation}}."""
+    settings, out = identifier.settings, {}
+    for name in identifier.candidates:
+        i = identifier.index(name)
+        effect = identifier.effects[i]
+        if name in fit.active or effect.hidden or not effect.null or effect.null[0] != 0.0:
+            continue
+        theta = fit.theta.copy()
+        block = identifier._initial_theta()[identifier.slices[i]]
+        block[0] = 0.0
+        theta[identifier.slices[i]] = block
+        added = len(effect.used(0))
+        probe = Fit(fit.active + (name,), theta, fit.x0, fit.rss, fit.n, fit.n_params + added)
+        _, jq, jx = identifier.jacobian(data, sigma, probe)
+
+        def off_states(a):
+            """``a`` (N, m, k) less its projection on each window's initial-state columns."""
+            gram = np.linalg.pinv(np.einsum("nmi,nmj->nij", jx, jx))
+            return a - np.einsum("nmi,nij->nmj", jx, gram @ np.einsum("nmi,nmj->nij", jx, a))
+        column = off_states(jq[:, :, fit.n_params:fit.n_params + 1])[..., 0]
+        if fit.n_params:
+            others = off_states(jq[:, :, :fit.n_params])
+            coupling = np.linalg.lstsq(np.einsum("nmi,nmj->ij", others, others),
+                                       np.einsum("nmi,nm->i", others, column), rcond=None)[0]
+            column = column - others @ coupling
+        information = float(np.sum(column ** 2))
+        wanted = fit.rss * max((settings.bic_threshold + added * math.log(fit.n)) / fit.n, settings.min_reduction)
+        out[name] = {"param": effect.params[0], "smallest": math.sqrt(wanted / information) if information > 0
+                     else math.inf, "unit": effect.units[0], "excitation": effect.excitation}
+    return out

@@ -116,7 +116,7 @@ class GreyBoxTruth:
     The controller believes the model's hover command, -g / k."""
 
     def __init__(self, model, effects: dict, substeps: int = 4):
-        identifier = Identifier(model, effects=tuple(effects))
+        identifier = Identifier(model, effects=tuple(effects) or None)  # no effect: the whole catalog, all off
         theta = identifier._initial_theta()
         for name, (form, values) in effects.items():
             i = identifier.index(name)
@@ -166,7 +166,10 @@ class GreyBoxTruth:
 def judge(report: dict, truth: dict, protocol: Protocol, probes: dict | None = None) -> dict:
     """An identification report against the ``truth`` it was recorded from ({name: (form or None, {parameter:
     value})}): ``verdict`` "pass" when nothing false is named and, with excitation of at least
-    ``RESOLVED_EXCITATION``, exactly the true effects are, each true coefficient within ``TOLERANCE``. An effect
+    ``RESOLVED_EXCITATION``, exactly the true effects are, each true coefficient within ``TOLERANCE``;
+    "reported unresolved" when nothing false is named and every true effect missing is one the report says
+    these data cannot resolve (in a ``confounded`` group, or smaller than its ``detection_limits`` size, where
+    the truth is that one coefficient): an honest answer, but not the effect. An effect
     whose form the report says the data cannot resolve counts in its true form when that is one of the tied
     forms (its coefficient is then that form's). ``probes`` ({name: coefficients -> array}) compares what an
     effect predicts instead of its coefficients, for effects whose parameters trade off against each other (a
@@ -190,13 +193,25 @@ def judge(report: dict, truth: dict, protocol: Protocol, probes: dict | None = N
             true = np.asarray(probes[name](values), float)
             return float(np.max(np.abs(np.asarray(probes[name](coefficients), float) / true - 1)))
         return max((coefficients[p] / v - 1 for p, v in values.items()), key=abs)
+    def unresolvable(name):
+        """Why the report says these data cannot resolve the true effect ``name``, or None."""
+        if any(name in group["effects"] for group in report.get("confounded", [])):
+            return "confounded"
+        limit, values = report.get("detection_limits", {}).get(name), truth[name][1]
+        if limit and set(values) == {limit["param"]} and abs(values[limit["param"]]) < limit["smallest"]:
+            return "below its detection limit"
+        return None
     named = {e["name"]: e for e in report["effects"]}
     false = [n for n, e in named.items() if n not in truth or in_true_form(e) is None]
     errors = {n: error(n, in_true_form(e)) for n, e in named.items() if n not in false}
+    missing = sorted(set(truth) - set(named))
+    reasons = {n: unresolvable(n) for n in missing}
     if false:
         verdict = f"false: {', '.join(false)}"
-    elif protocol.excitation >= RESOLVED_EXCITATION and set(named) != set(truth):
-        verdict = f"missing: {', '.join(sorted(set(truth) - set(named)))}"
+    elif protocol.excitation >= RESOLVED_EXCITATION and missing and all(reasons.values()):
+        verdict = "reported unresolved: " + ", ".join(f"{n} ({why})" for n, why in reasons.items())
+    elif protocol.excitation >= RESOLVED_EXCITATION and missing:
+        verdict = f"missing: {', '.join(missing)}"
     elif any(abs(e) > TOLERANCE for e in errors.values()):
         verdict = f"coefficient off by more than {TOLERANCE:.0%}"
     else:
