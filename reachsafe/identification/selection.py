@@ -528,32 +528,41 @@ def detection_limits(identifier: Identifier, data: TrajectoryData, sigma, fit: F
     one the data cannot resolve, not one they rule out. Only for effects whose size has a null value of 0 and
     that are not hidden (a lag's time constant has no linearisation at 0). Returns {name: {param, smallest,
     unit, excitation}}."""
-    settings, out = identifier.settings, {}
-    for name in identifier.candidates:
+    settings = identifier.settings
+    names = [name for name in identifier.candidates if name not in fit.active and not
+             identifier.effects[identifier.index(name)].hidden and identifier.effects[identifier.index(name)].null
+             and identifier.effects[identifier.index(name)].null[0] == 0.0]
+    if not names:
+        return {}
+    # one Jacobian with every such candidate on at size 0 (their terms add, so each column is what it would be
+    # alone), each column profiled against the fit's own coefficients and initial states only
+    theta, columns, added = fit.theta.copy(), [], {}
+    for name in names:
         i = identifier.index(name)
-        effect = identifier.effects[i]
-        if name in fit.active or effect.hidden or not effect.null or effect.null[0] != 0.0:
-            continue
-        theta = fit.theta.copy()
         block = identifier._initial_theta()[identifier.slices[i]]
         block[0] = 0.0
         theta[identifier.slices[i]] = block
-        added = len(effect.used(0))
-        probe = Fit(fit.active + (name,), theta, fit.x0, fit.rss, fit.n, fit.n_params + added)
-        _, jq, jx = identifier.jacobian(data, sigma, probe)
+        columns.append(fit.n_params + sum(added.values()))
+        added[name] = len(identifier.effects[i].used(0))
+    probe = Fit(fit.active + tuple(names), theta, fit.x0, fit.rss, fit.n, fit.n_params + sum(added.values()))
+    _, jq, jx = identifier.jacobian(data, sigma, probe)
+    gram = np.linalg.pinv(np.einsum("nmi,nmj->nij", jx, jx))
 
-        def off_states(a):
-            """``a`` (N, m, k) less its projection on each window's initial-state columns."""
-            gram = np.linalg.pinv(np.einsum("nmi,nmj->nij", jx, jx))
-            return a - np.einsum("nmi,nij->nmj", jx, gram @ np.einsum("nmi,nmj->nij", jx, a))
-        column = off_states(jq[:, :, fit.n_params:fit.n_params + 1])[..., 0]
-        if fit.n_params:
-            others = off_states(jq[:, :, :fit.n_params])
-            coupling = np.linalg.lstsq(np.einsum("nmi,nmj->ij", others, others),
-                                       np.einsum("nmi,nm->i", others, column), rcond=None)[0]
-            column = column - others @ coupling
-        information = float(np.sum(column ** 2))
-        wanted = fit.rss * max((settings.bic_threshold + added * math.log(fit.n)) / fit.n, settings.min_reduction)
+    def off_states(a):
+        """``a`` (N, m, k) less its projection on each window's initial-state columns."""
+        return a - np.einsum("nmi,nij->nmj", jx, gram @ np.einsum("nmi,nmj->nij", jx, a))
+    sizes = off_states(jq[:, :, columns])
+    if fit.n_params:
+        others = off_states(jq[:, :, :fit.n_params])
+        coupling = np.linalg.lstsq(np.einsum("nmi,nmj->ij", others, others),
+                                   np.einsum("nmi,nmk->ik", others, sizes), rcond=None)[0]
+        sizes = sizes - others @ coupling
+    out = {}
+    for k, name in enumerate(names):
+        effect = identifier.effects[identifier.index(name)]
+        information = float(np.sum(sizes[..., k] ** 2))
+        wanted = fit.rss * max((settings.bic_threshold + added[name] * math.log(fit.n)) / fit.n,
+                               settings.min_reduction)
         out[name] = {"param": effect.params[0], "smallest": math.sqrt(wanted / information) if information > 0
                      else math.inf, "unit": effect.units[0], "excitation": effect.excitation}
     return out

@@ -86,11 +86,13 @@ class RotorPyVertical(Simulator):
                 "q": np.array([0.0, 0.0, 0.0, 1.0]), "w": np.zeros(3), "wind": np.zeros(3),
                 "rotor_speeds": np.full(vehicle.num_rotors, w_max * np.sqrt(thrust))}
 
-    def step(self, vehicle, state: dict, u: float) -> dict:
+    def step(self, vehicle, state: dict, u: float, dt: float | None = None) -> dict:
+        """RotorPy advanced by ``dt`` (default the system's step) under the thrust command u."""
         if not np.isfinite(u):
             raise ReachsafeError(f"the controller returned a non-finite thrust {u!r}")
         command = vehicle.rotor_speed_max * np.sqrt(np.clip(u, 0.0, 1.0))
-        return vehicle.step(state, {"cmd_motor_speeds": np.full(vehicle.num_rotors, command)}, self.dt)
+        return vehicle.step(state, {"cmd_motor_speeds": np.full(vehicle.num_rotors, command)},
+                            self.dt if dt is None else dt)
 
     @staticmethod
     def thrust_state(vehicle, state) -> float:
@@ -162,8 +164,7 @@ class _Flying:
         return self.system.start(self.vehicle, z, vz, thrust)
 
     def advance(self, state: dict, u: float, dt: float) -> dict:
-        command = self.vehicle.rotor_speed_max * np.sqrt(u)
-        return self.vehicle.step(state, {"cmd_motor_speeds": np.full(self.vehicle.num_rotors, command)}, dt)
+        return self.system.step(self.vehicle, state, u, dt)
 
     @staticmethod
     def measured(state: dict):
