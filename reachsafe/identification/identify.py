@@ -231,12 +231,13 @@ def _simulator(model: GreyBoxModel, effects: tuple):
         return jnp.concatenate([(states[:, :n_x].reshape(-1) - xm_i) * wt_i, prior])
 
     def linearised_one(theta, directions, active, x0_i, *rest):
-        """Residuals and their Jacobians along the columns of ``directions`` (the free parameters) and x0."""
+        """Residuals and their Jacobians along the columns of ``directions`` (the free parameters) and x0, in one
+        simulation (the residuals ride along as the forward pass's auxiliary output)."""
         def along(c, x0):
-            return residual_one(theta + directions @ c, active, x0, *rest)
-        c0 = jnp.zeros(directions.shape[1])
-        jq, jx = jax.jacfwd(along, (0, 1))(c0, x0_i)
-        return along(c0, x0_i), jq, jx
+            r = residual_one(theta + directions @ c, active, x0, *rest)
+            return r, r
+        (jq, jx), r = jax.jacfwd(along, (0, 1), has_aux=True)(jnp.zeros(directions.shape[1]), x0_i)
+        return r, jq, jx
 
     axes = (None, None, 0, 0, 0, 0, 0, 0, 0)
     residuals = jax.jit(jax.vmap(residual_one, in_axes=axes))
