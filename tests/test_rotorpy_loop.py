@@ -8,11 +8,13 @@ import pytest
 from conftest import check_report_in_browser
 
 from reachsafe import cli
+from reachsafe.errors import ReachsafeError
 from reachsafe.cases.quadrotor import VerticalFlight
 from reachsafe.cases.quadrotor.extended_model import ExtendedQuadrotorDynamics
 from reachsafe.cases.rotorpy_loop import RotorPyVertical, record_flights, rotorpy_loop_study
 from reachsafe.grids import GridSpec
 from reachsafe.identification import Fit, Identifier, TrajectoryData, identify_log
+from reachsafe.identification.dynamics import to_dynamics
 from reachsafe.output import write_study
 from reachsafe.study import run_study
 
@@ -72,6 +74,10 @@ def test_extended_dynamics_keep_u_as_the_control_whatever_the_form():
     np.testing.assert_allclose(lagged(state, np.array([u]), np.zeros(1), 0.0), expected, rtol=1e-9)
     assert float(lagged.optimal_control(state, 0.0, np.array([0.0, 0.0, 1.0]))[0]) == 1.0
     assert float(lagged.optimal_control(state, 0.0, np.array([0.0, 0.0, -1.0]))[0]) == 0.0
+    generic = to_dynamics(identifier, dataclasses.replace(fit, x0=np.array([[1.0, 0.5, 0.4], [0.3, -1.0, 0.8]])))
+    assert generic.separable and not generic.affine  # affine in a monotone map of u: the same corners
+    for p in (1.0, -1.0):
+        assert float(generic.optimal_control(state, 0.0, np.array([0.0, 0.0, p]))[0]) == (1.0 if p > 0 else 0.0)
 
     drag_only = Fit(("linear_drag",), fit.theta, fit.x0, 1.0, 1, 1)
     direct = ExtendedQuadrotorDynamics(identifier, drag_only)
@@ -81,6 +87,32 @@ def test_extended_dynamics_keep_u_as_the_control_whatever_the_form():
     grid = np.linspace(0, 1, 2001)
     values = [float(gradient @ direct(state2, np.array([g]), None, 0.0)) for g in grid]
     assert float(gradient @ direct(state2, np.array([best]), None, 0.0)) >= max(values) - 1e-3
+
+
+def test_the_generic_extended_model_has_the_hand_written_level_sets_for_the_rotor_speed_lag():
+    """The RotorPy loop's extended model (rotor-speed lag and rotor drag, RotorPy's constants) from
+    ``to_dynamics`` against the hand-written model the loop solves (affine in sqrt(u)), on a coarse 3-D grid of
+    the loop's spec: the same value function to solver precision and the same safe set. They differ by the
+    grey-box model's sqrt floor at a zero command and hj's dissipation bound built from it, about 0.1 % of the
+    thrust rate."""
+    from reachsafe.cases.quadrotor import X0_HI, X0_LO, quadrotor_spec
+    from reachsafe.resolve import Resolver
+    from reachsafe.systems import DiscretizedSystem
+    system = RotorPyVertical("crazyflie")
+    identifier = Identifier(VerticalFlight(k=system.constants.k, g=-9.81))
+    hover = system.constants.hover
+    fit = dataclasses.replace(true_fit(identifier, system, 1), x0=np.array([[1.0, 0.5, hover], [2.0, -1.0, 0.6]]))
+    grid = GridSpec(lo=(0.0, -5.0, hover - 0.32), hi=(3.0, 6.0, hover + 0.32), shape=(25, 25, 9),
+                    names=("z", "v_z", "w"))
+    region = ((*X0_LO, hover - 1e-6), (*X0_HI, hover + 1e-6))
+    values = []
+    for dynamics in (to_dynamics(identifier, fit), ExtendedQuadrotorDynamics(identifier, fit)):
+        sets = Resolver(DiscretizedSystem(dynamics, 0.01, output_dims=(0,), substeps=2), grid,
+                        quadrotor_spec(40), 40, region)
+        values.append((np.asarray(sets.tube(0.0).values[-1]), sets.safe_set(0.0)))
+    (generic, generic_safe), (hand, hand_safe) = values
+    assert np.max(np.abs(generic - hand)) <= 5e-4 * np.max(np.abs(hand))  # measured: 3.0e-4
+    assert np.array_equal(generic_safe, hand_safe) and generic_safe.any() and not generic_safe.all()
 
 
 def test_the_loop_runs_end_to_end_on_rotorpy(tmp_path):
@@ -130,8 +162,8 @@ def _forms(effect):
 @pytest.mark.parametrize("lag_form", [None, 0, 1, 2],
                          ids=["no lag", "command lag", "rotor-speed lag", "asymmetric lag"])
 def test_the_extended_dynamics_are_the_grey_box_model_for_every_effect_and_form(lag_form):
-    """ExtendedQuadrotorDynamics (what the level sets solve) against VerticalFlight.derivative (what the fit
-    simulated), for every catalog effect in every form, alone and behind each lag form, at random states,
+    """ExtendedQuadrotorDynamics (what the loop's level sets solve) against VerticalFlight.derivative (what the
+    fit simulated), for every catalog effect in every form, alone and behind each lag form, at random states,
     commands, times and coefficients: the same vector field."""
     model = VerticalFlight(k=12.0, g=-9.81)
     identifier = Identifier(model)
@@ -172,10 +204,9 @@ def test_the_extended_dynamics_are_the_grey_box_model_for_every_effect_and_form(
                          ids=["no lag", "command lag", "rotor-speed lag", "asymmetric lag"])
 def test_the_generic_extended_model_solves_the_same_hamiltonian_as_the_hand_written_one(lag_form):
     """``to_dynamics`` (from VerticalFlight.derivative alone) against ExtendedQuadrotorDynamics for every catalog
-    effect in every form, alone and behind each lag form: the same vector field, the same affinity except for the
-    rotor-speed lag (the hand-written model is affine in sqrt(u), the generic one maximises over its control grid,
-    whose corners hold the same bang-bang optimum), and the same maximum of the Hamiltonian p . f(x, u*)."""
-    from reachsafe.identification.dynamics import to_dynamics
+    effect in every form, alone and behind each lag form: the same vector field; the same split (the
+    hand-written model is affine in sqrt(u) for the rotor-speed lag, the generic one finds it affine in a
+    monotone map of u); the same maximum of the Hamiltonian p . f(x, u*); and the same dissipation bound."""
     model = VerticalFlight(k=12.0, g=-9.81)
     identifier = Identifier(model)
     rng = np.random.default_rng(1)
@@ -198,6 +229,7 @@ def test_the_generic_extended_model_solves_the_same_hamiltonian_as_the_hand_writ
             fit = Fit(active, theta, probes, 1.0, 1, len(values))
             hand, generic = ExtendedQuadrotorDynamics(identifier, fit), to_dynamics(identifier, fit)
             assert generic.n == n and generic.affine == (hand.affine and lag_form != 1), (effect.name, form)
+            assert generic.separable == hand.affine, (effect.name, form, lag_form)
             for state in probes[:3, :n]:
                 u, gradient = np.array([rng.uniform()]), rng.standard_normal(n)
                 np.testing.assert_allclose(generic(state, u, np.zeros(1), 0.0), hand(state, u, np.zeros(1), 0.0),
@@ -210,6 +242,9 @@ def test_the_generic_extended_model_solves_the_same_hamiltonian_as_the_hand_writ
                 floor = 2.02e-3 * np.sqrt(state[2]) / 0.07 * abs(gradient[2]) if lag_form == 1 else 1e-9
                 assert controls[0] == pytest.approx(controls[1], abs=1 / 64 + 1e-12), (effect.name, form, lag_form)
                 assert best[0] == pytest.approx(best[1], rel=1e-9, abs=floor), (effect.name, form, lag_form)
+                bounds = [np.asarray(d.partial_max_magnitudes(state, 0.0, 0.0, None)) for d in (generic, hand)]
+                slack = 4.1e-3 * np.sqrt(state[2]) / 0.07 if lag_form == 1 else 1e-9
+                np.testing.assert_allclose(bounds[0], bounds[1], rtol=1e-9, atol=slack)
                 compared += 1
     assert compared == 3 * 8
 
@@ -220,9 +255,11 @@ def test_a_checkpoint_of_an_extended_estimate_is_keyed_by_the_identified_fit():
     from reachsafe.fingerprint import fingerprint
     system = RotorPyVertical("crazyflie")
     identifier = Identifier(VerticalFlight(k=system.constants.k, g=-9.81))
-    fit = true_fit(identifier, system, 1)
+    fit = dataclasses.replace(true_fit(identifier, system, 1), x0=np.array([[1.0, 0.5, 0.6]]))
     other = Fit(fit.active, fit.theta * np.where(np.arange(fit.theta.size) == identifier.slices[
         identifier.index("linear_drag")].start, 1.01, 1.0), fit.x0, 1.0, 1, 2)
+    with pytest.raises(ReachsafeError, match="one column per state"):
+        to_dynamics(identifier, dataclasses.replace(fit, x0=np.zeros((1, 2))))
     same = fingerprint(ExtendedQuadrotorDynamics(identifier, fit))
     assert same == fingerprint(ExtendedQuadrotorDynamics(identifier, Fit(*dataclasses.astuple(fit))))
     assert same != fingerprint(ExtendedQuadrotorDynamics(identifier, other))

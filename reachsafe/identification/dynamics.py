@@ -5,9 +5,11 @@ dynamics of the measured states (and, where a fitted effect acts through them, t
 grey-box model's vector field with the fitted effects switched on. Where the field is affine in the control
 (checked numerically at the fit's own window states, over the control box) it is split into drift and control
 Jacobian, exactly (secants over the box: an affine function has no other), and hj's bang-bang optimum and
-dissipation apply; otherwise the Hamiltonian is maximised over a grid of ``CONTROL_POINTS`` controls per axis
-(which holds the box's corners, so a field monotone in each control, such as a rotor's sqrt(u), gets its exact
-optimum).
+dissipation apply. Where it is affine in a monotone map of each control instead, f(x, u) = f(x, lo) +
+sum_j G_j(x) c_j(u_j) with c_j rising from 0 at the box's lower bound to 1 at its upper one, the same for every
+state (a rotor-speed lag, affine in sqrt(u)), the Hamiltonian p . f is monotone in each c_j: its optimum is the
+same bang-bang corner, and hj's dissipation bound is |f(x, lo)| + sum_j |G_j(x)| (``separable``). Otherwise the
+Hamiltonian is maximised over a grid of ``CONTROL_POINTS`` controls per axis (which holds the box's corners).
 """
 
 import itertools
@@ -44,8 +46,10 @@ class GreyBoxDynamics(hj.ControlAndDisturbanceAffineDynamics):
     """hj dynamics of ``identifier.model`` with the effects of ``fit`` (``to_dynamics``).
 
     ``states`` names the state dimensions (the measured states, then the hidden ones where a fitted effect is
-    hidden); ``affine`` whether the control enters affinely; the time is forward time plus ``flight_time`` (for
-    effects that depend on time in flight)."""
+    hidden); ``affine`` whether the control enters affinely, ``separable`` whether it enters affinely or through
+    a monotone map of each control (then ``open_loop_dynamics`` is f(x, lo) and ``control_jacobian`` the columns
+    G_j = f(x, lo + span_j e_j) - f(x, lo), the field's change from each control's lower bound to its upper); the
+    time is forward time plus ``flight_time`` (for effects that depend on time in flight)."""
 
     def __init__(self, identifier, fit, flight_time: float = 0.0, control_points: int = CONTROL_POINTS):
         model = identifier.model
@@ -62,7 +66,11 @@ class GreyBoxDynamics(hj.ControlAndDisturbanceAffineDynamics):
         self._candidates = jnp.array(list(itertools.product(*axes)))
         super().__init__("max", "min", hj.sets.Box(lo, hi), hj.sets.Box(jnp.zeros(1), jnp.zeros(1)))
         probes = np.asarray(fit.x0, dtype=float)[:64, :self.n] if len(fit.x0) else np.zeros((1, self.n))
+        if probes.ndim != 2 or probes.shape[1] != self.n:
+            raise ReachsafeError(f"the fit's window initial states have shape {np.shape(fit.x0)}; the extended "
+                                 f"model needs one column per state of {list(self.states)}")
         self.affine = self._is_affine(jnp.asarray(probes))
+        self.separable = self.affine or self._is_separable(jnp.asarray(probes), control_points)
 
     def field(self, state, control, time):
         """d state / dt under ``control`` at forward time ``time``: the grey-box model's ``derivative``."""
@@ -89,6 +97,40 @@ class GreyBoxDynamics(hj.ControlAndDisturbanceAffineDynamics):
             raise ReachsafeError("the fitted model's vector field is not finite at the fit's own window states")
         return bool(jnp.max(worst) <= AFFINE_TOLERANCE)
 
+    def _is_separable(self, probes, points: int) -> bool:
+        """Is the field affine in a monotone map of each control (module docstring)? Each axis's profile c_j is
+        fitted at its ``points`` grid values over the probe states; it must rise from 0 to 1, reproduce the
+        field along the axis at every probe, and the axes' changes must add up at the corners and at the
+        probes' picks of the control grid (within ``AFFINE_TOLERANCE``)."""
+        n_u, lows = len(self._lo), self._lo
+        f_lo = jax.vmap(lambda s: self.field(s, lows, 0.0))(probes)
+        profiles, columns = [], []
+        for j in range(n_u):
+            values = self._lo[j] + self._span[j] * jnp.linspace(0.0, 1.0, points)
+            along = jax.vmap(lambda v: lows.at[j].set(v))(values)
+            change = jax.vmap(lambda s, f0: jax.vmap(lambda u: self.field(s, u, 0.0))(along) - f0)(probes, f_lo)
+            column = change[:, -1]  # (S, n): G_j at each probe
+            scale = jnp.sum(column ** 2)
+            if not bool(jnp.isfinite(scale)) or float(scale) == 0.0:
+                return False  # the field does not change along this control (or is not finite): no bang-bang
+            profile = jnp.einsum("skn,sn->k", change, column) / scale
+            fitted = profile[None, :, None] * column[:, None, :]
+            if float(jnp.max(jnp.abs(change - fitted) / (1.0 + jnp.abs(change + f_lo[:, None])))) > AFFINE_TOLERANCE \
+                    or not bool(jnp.all(jnp.diff(profile) >= -AFFINE_TOLERANCE)):
+                return False
+            profiles.append(profile)
+            columns.append(column)
+        corners = [jnp.asarray(index) for index in itertools.product(*[(0, points - 1)] * n_u)]
+        spread = np.unique(np.linspace(0, points ** n_u - 1, 9).round().astype(int))
+        picks = corners + [jnp.asarray(np.unravel_index(k, (points,) * n_u)) for k in spread]
+        for index in picks:
+            u = self._lo + self._span * index / (points - 1)
+            exact = jax.vmap(lambda s: self.field(s, u, 0.0))(probes)
+            predicted = f_lo + sum(profiles[j][index[j]] * columns[j] for j in range(n_u))
+            if float(jnp.max(jnp.abs(exact - predicted) / (1.0 + jnp.abs(exact)))) > AFFINE_TOLERANCE:
+                return False
+        return True
+
     def __call__(self, state, control, disturbance, time):
         if self.affine:
             return super().__call__(state, control, disturbance, time)
@@ -96,16 +138,17 @@ class GreyBoxDynamics(hj.ControlAndDisturbanceAffineDynamics):
 
     def open_loop_dynamics(self, state, time):
         f0, jacobian = self._secants(state, time)
-        return f0 - jacobian @ self._lo
+        return f0 - jacobian @ self._lo if self.affine else f0
 
     def control_jacobian(self, state, time):
-        return self._secants(state, time)[1]
+        f0, jacobian = self._secants(state, time)
+        return jacobian if self.affine else jacobian * self._span[None, :]
 
     def disturbance_jacobian(self, state, time):
         return jnp.zeros((self.n, 1))
 
     def optimal_control_and_disturbance(self, state, time, grad_value):
-        if self.affine:
+        if self.separable:  # hj's corner of the box in u is the corner in the monotone map c
             return super().optimal_control_and_disturbance(state, time, grad_value)
         values = jax.vmap(lambda u: grad_value @ self.field(state, u, time))(self._candidates)
         return self._candidates[jnp.argmax(values)], jnp.zeros(1)
@@ -113,6 +156,9 @@ class GreyBoxDynamics(hj.ControlAndDisturbanceAffineDynamics):
     def partial_max_magnitudes(self, state, time, value, grad_value_box):
         if self.affine:
             return super().partial_max_magnitudes(state, time, value, grad_value_box)
+        if self.separable:  # |f(x, lo)| + sum_j |G_j(x)|: c_j spans [0, 1]
+            columns = self.control_jacobian(state, time)
+            return jnp.abs(self.open_loop_dynamics(state, time)) + jnp.sum(jnp.abs(columns), axis=1)
         return jnp.max(jax.vmap(lambda u: jnp.abs(self.field(state, u, time)))(self._candidates), axis=0)
 
 
@@ -139,7 +185,8 @@ def to_dynamics(identifier, fit, flight_time: float = 0.0, control_points: int =
     Raises
     ------
     ReachsafeError
-        A vector field that is not finite at the fit's window states.
+        A vector field that is not finite at the fit's window states, or window states without a column per
+        state of the dynamics.
 
     Examples
     --------
