@@ -7,10 +7,13 @@ changes, flights of 3-120 s, mid-flight starts, clock jitter, lost samples, 50-5
   rotor speed (tau_m) and rotor drag (n k_z omega_max / m);
 - ``--truths catalog``: synthetic logs of each catalog effect (``protocols.CATALOG_TRUTHS``: the grey-box
   model itself with one effect switched on, both non-default lag forms included; a ground effect's protocol
-  hovers low, 0.1-0.8 m, and is judged by the extra thrust it predicts at 0.15-0.4 m).
+  hovers low, 0.1-0.8 m, and is judged by the extra thrust it predicts at 0.15-0.4 m, moved into the heights
+  the log flew: the report's ``state_range``).
 
-    python experiments/protocols.py [--truths rotorpy catalog] [--protocols 20] [--samples 6000] [--seed 160]
-        [--out results/protocols]
+    python experiments/protocols.py [--truths rotorpy catalog] [--effects NAME ...] [--protocols 20]
+        [--samples 6000] [--seed 160] [--out results/protocols]
+
+``--effects`` keeps only those of the catalog truths.
 
 Each finished (protocol, truth) is kept in OUT/rows.jsonl, keyed by the protocol, seed, sample count and
 reachsafe's version and source, so a rerun of the same code resumes; OUT/table.md is the README's
@@ -39,8 +42,9 @@ from reachsafe.runtime import configure
 VEHICLES = ("crazyflie", "crazyfliebrushless")
 
 
-def subjects(truths) -> list:
-    """(label, model, record(protocol, seed) -> log columns, truth, probes, the protocol as recorded) per truth."""
+def subjects(truths, effects=None) -> list:
+    """(label, model, record(protocol, seed) -> log columns, truth, probes, the protocol as recorded) per truth
+    (of the catalog's, those named in ``effects``; default all)."""
     out = []
     if "rotorpy" in truths:
         for name in VEHICLES:
@@ -51,6 +55,8 @@ def subjects(truths) -> list:
     if "catalog" in truths:
         model = VerticalFlight(k=12.0, g=-9.81)
         for name, truth in p.CATALOG_TRUTHS.items():
+            if effects is not None and name not in effects:
+                continue
             out.append((name, model, lambda protocol, seed, truth=truth: p.record(
                 p.GreyBoxTruth(model, truth.effects), protocol, seed), truth.effects, truth.probes, truth.protocol))
     return out
@@ -60,6 +66,8 @@ def main(argv=None) -> int:
     configure(plotting="Agg")
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--truths", nargs="+", choices=("rotorpy", "catalog"), default=["rotorpy"])
+    parser.add_argument("--effects", nargs="+", choices=tuple(p.CATALOG_TRUTHS), default=None,
+                        help="only these catalog truths")
     parser.add_argument("--protocols", type=int, default=20)
     parser.add_argument("--samples", type=int, default=6000, help="logged samples per log (all flights)")
     parser.add_argument("--seed", type=int, default=160)
@@ -76,7 +84,7 @@ def main(argv=None) -> int:
     protocols = [p.draw_protocol(rng, args.samples) for _ in range(args.protocols)]
     rows = []
     for i, drawn in enumerate(protocols):
-        for label, model, record, truth, probes, as_recorded in subjects(args.truths):
+        for label, model, record, truth, probes, as_recorded in subjects(args.truths, args.effects):
             protocol = as_recorded(drawn)
             key = json.dumps([dataclasses.asdict(protocol), args.seed, args.samples, reachsafe_identity()])
             if (i, label, key) in done:
@@ -88,7 +96,8 @@ def main(argv=None) -> int:
             report, _ = identify_log(log, model)
             row = {"protocol_index": i, "vehicle": label, "key": key, "protocol": dataclasses.asdict(protocol),
                    "truth": list(truth), **p.judge(report, truth, protocol, probes), "reading": report["reading"],
-                   "unexplained": report["unexplained"], "gain": report["gain"]["multi_step_rmse"],
+                   "state_range": report["state_range"], "unexplained": report["unexplained"],
+                   "gain": report["gain"]["multi_step_rmse"],
                    "seconds": {"record": round(recorded, 1), "identify": report["seconds"]}}
             with rows_path.open("a") as f:
                 f.write(json.dumps(row) + "\n")

@@ -92,3 +92,17 @@ def test_the_detection_limit_separates_a_bias_the_data_name_from_one_they_cannot
     assert [e["name"] for e in report["effects"]] == []
     assert judge(report, weak, protocol)["verdict"] == "reported unresolved: gravity_bias (below its detection limit)"
     assert "the smallest sizes these data would name: " in summary(report)
+
+
+def test_a_ground_effect_is_judged_at_the_heights_its_log_flew():
+    """What a ground effect predicts is compared at 0.15-0.4 m moved into the report's ``state_range``: a fit
+    (the sweep's protocol 3, its coefficients rounded) 11.5 % too high at 0.15 m, where its log never flew, and
+    within 6.1 % from 0.2 m up passes on that log and fails on one that flew down to 0.1 m."""
+    name, truth = "ground_effect", CATALOG_TRUTHS["ground_effect"]
+    fitted = {"name": name, "coefficients": {"a": 1.21, "h": 0.048, "p": 1.84}}
+    protocol = Protocol(flights=2, duration=10.0, rate=100.0, excitation=0.2)
+    for lowest, verdict in ((0.2, "pass"), (0.1, "coefficient off by more than 10%")):
+        report = {"effects": [fitted], "state_range": {"z": [lowest, 0.8], "vz": [-0.5, 0.5]}}
+        judged = judge(report, truth.effects, protocol, truth.probes)
+        assert judged["verdict"] == verdict, (lowest, judged)
+    assert judged["errors"][name] == pytest.approx(0.1151, abs=1e-4)

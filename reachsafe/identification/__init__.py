@@ -195,12 +195,13 @@ class EffectSelector:
 
         The JSON-ready ``report_`` has ``effects`` (most important first: name, form where the effect has several,
         coefficients, ci95, evidence = BIC rise when the effect is removed), ``unexplained``, ``rejected`` and
-        ``shape_only`` candidates, ``detection_limits`` (per candidate not named: the smallest size these data
-        would name, ``selection.detection_limits``), ``baseline`` and ``extended`` held-out errors and their
-        relative ``gain``,
-        the ``settings``; with ``safe_sets`` (a ``ModelEntry.safe_sets``), the E_spec(d) areas of both models,
-        each with d its held-out SSM distance (``safe_set_area``, ``grid_points`` nodes per axis). Glitch rows
-        are excluded and listed under ``glitches``. ``source`` names the log in errors.
+        ``shape_only`` candidates, ``state_range`` (per measured state the 1st and 99th percentiles of the fit
+        windows' samples: where the fit rests on data), ``detection_limits`` (per candidate not named: the
+        smallest size these data would name, ``selection.detection_limits``), ``baseline`` and ``extended``
+        held-out errors and their relative ``gain``, the ``settings``; with ``safe_sets`` (a
+        ``ModelEntry.safe_sets``), the E_spec(d) areas of both models, each with d its held-out SSM distance
+        (``safe_set_area``, ``grid_points`` nodes per axis). Glitch rows are excluded and listed under
+        ``glitches``. ``source`` names the log in errors.
 
         Fits are made on the fit flights cut into windows, each with its own initial state (hidden states
         included); held-out errors are measured on rollouts of ``horizon`` seconds at whatever rate the log has.
@@ -268,6 +269,9 @@ class EffectSelector:
         u_all = np.concatenate(train.u)
         controls = {c: [float(np.percentile(u_all[:, j], 1)), float(np.percentile(u_all[:, j], 99))]
                     for j, c in enumerate(model.controls)}
+        flown = data.x[data.mask]  # the fit's measured states: where the extended model rests on data
+        state_range = {s: [float(np.percentile(flown[:, j], 1)), float(np.percentile(flown[:, j], 99))]
+                       for j, s in enumerate(log.state_names)}
         confounded = [{**group, "ci95": {name: chosen.intervals[name] for name in group["selected"]},
                        "control_range": controls} for group in chosen.confounded]
         white = whiteness(identifier, fit, data, sigma)
@@ -282,7 +286,8 @@ class EffectSelector:
         report = Report({
             "model": model.name, **model.describe(), "output": model.output, "dt": log.dt,
             "flights": {"fit": len(set(train.flights)), "held_out": len(set(test.flights))},
-            "windows": {"fit": len(data.u), "seconds": window}, "reading": dict(log.reading),
+            "windows": {"fit": len(data.u), "seconds": window}, "state_range": state_range,
+            "reading": dict(log.reading),
             "noise_std": dict(zip(log.state_names, sigma.tolist())), "notes": list(noise.notes),
             "glitches": glitches, "effects": effects, "whiteness": white,
             "rejected": [{"name": name, **r} for name, r in chosen.rejected.items()],

@@ -171,9 +171,10 @@ def judge(report: dict, truth: dict, protocol: Protocol, probes: dict | None = N
     these data cannot resolve (in a ``confounded`` group, or smaller than its ``detection_limits`` size, where
     the truth is that one coefficient): an honest answer, but not the effect. An effect
     whose form the report says the data cannot resolve counts in its true form when that is one of the tied
-    forms (its coefficient is then that form's). ``probes`` ({name: coefficients -> array}) compares what an
-    effect predicts instead of its coefficients, for effects whose parameters trade off against each other (a
-    ground effect's height scale and exponent). Returns the named effects (form, or the tied forms joined by
+    forms (its coefficient is then that form's). ``probes`` ({name: (coefficients, report) -> array}) compares
+    what an effect predicts instead of its coefficients, for effects whose parameters trade off against each
+    other (a ground effect's height scale and exponent), where the report's ``state_range`` says the log flew:
+    outside it the data say nothing. Returns the named effects (form, or the tied forms joined by
     " ~ "), relative errors (the largest per effect) and the verdict."""
     tie = report.get("settings", {}).get("form_evidence", SelectionSettings.form_evidence)
     probes = probes or {}
@@ -190,8 +191,8 @@ def judge(report: dict, truth: dict, protocol: Protocol, probes: dict | None = N
     def error(name, coefficients):
         values = truth[name][1]
         if name in probes:
-            true = np.asarray(probes[name](values), float)
-            return float(np.max(np.abs(np.asarray(probes[name](coefficients), float) / true - 1)))
+            true = np.asarray(probes[name](values, report), float)
+            return float(np.max(np.abs(np.asarray(probes[name](coefficients, report), float) / true - 1)))
         return max((coefficients[p] / v - 1 for p, v in values.items()), key=abs)
     def unresolvable(name):
         """Why the report says these data cannot resolve the true effect ``name``, or None."""
@@ -237,6 +238,14 @@ class CatalogTruth:
 
 
 _HEIGHTS = np.array([0.15, 0.2, 0.3, 0.4])
+
+
+def _flown_heights(report: dict) -> np.ndarray:
+    """``_HEIGHTS`` moved into the heights the log's fit windows flew (the report's ``state_range`` of z)."""
+    lo, hi = report["state_range"]["z"]
+    return np.unique(np.clip(_HEIGHTS, lo, hi))
+
+
 CATALOG_TRUTHS = {
     "thrust_gain": CatalogTruth({"thrust_gain": ("linear", {"delta_k": -0.9})}),  # motors 7.5 % weak
     "gravity_bias": CatalogTruth({"gravity_bias": (None, {"b": -0.35})}),  # an unmodelled 3.6 % payload
@@ -247,8 +256,9 @@ CATALOG_TRUTHS = {
     "thrust_decay": CatalogTruth({"thrust_decay": (None, {"rate": 0.004})}),  # battery sag, 0.4 % a second
     # 12.5 % more thrust at 0.1 m, 5.6 % at 0.2 m: shows only near the floor, so the set points are low there;
     # its height scale and exponent trade off, so what it predicts is compared, at heights inside the set
-    # points' range (at its edge, 0.1 m, a log has few samples)
+    # points' range (at its edge, 0.1 m, a log has few samples) that the log flew
     "ground_effect": CatalogTruth({"ground_effect": (None, {"a": 0.5, "h": 0.1, "p": 2.0})}, setpoints=(0.1, 0.8),
-                                  probes={"ground_effect": lambda c: c["a"] * (1 + _HEIGHTS / c["h"]) ** -c["p"]}),
+                                  probes={"ground_effect": lambda c, report: c["a"] * (
+                                      1 + _flown_heights(report) / c["h"]) ** -c["p"]}),
 }
 """One synthetic truth per catalog effect (both non-default lag forms: the rotor-speed form is RotorPy's own)."""
