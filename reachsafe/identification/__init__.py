@@ -266,12 +266,12 @@ class EffectSelector:
                     "evidence": evidence[name], "units": dict(zip(catalog[name].params, catalog[name].units)),
                     "description": catalog[name].description}
         effects = sorted((described(name) for name in named), key=lambda e: -e["evidence"]["bic_drop"])
-        u_all = np.concatenate(train.u)
-        controls = {c: [float(np.percentile(u_all[:, j], 1)), float(np.percentile(u_all[:, j], 99))]
-                    for j, c in enumerate(model.controls)}
-        flown = data.x[data.mask]  # the fit's measured states: where the extended model rests on data
-        state_range = {s: [float(np.percentile(flown[:, j], 1)), float(np.percentile(flown[:, j], 99))]
-                       for j, s in enumerate(log.state_names)}
+        def central_range(samples, names):
+            """Per column of ``samples`` (k, len(names)), its 1st and 99th percentiles."""
+            return {name: [float(np.percentile(samples[:, j], 1)), float(np.percentile(samples[:, j], 99))]
+                    for j, name in enumerate(names)}
+        controls = central_range(np.concatenate(train.u), model.controls)
+        state_range = central_range(data.x[data.mask], log.state_names)  # where the fit rests on data
         confounded = [{**group, "ci95": {name: chosen.intervals[name] for name in group["selected"]},
                        "control_range": controls} for group in chosen.confounded]
         white = whiteness(identifier, fit, data, sigma)

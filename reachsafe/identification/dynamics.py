@@ -141,7 +141,7 @@ class GreyBoxDynamics(hj.ControlAndDisturbanceAffineDynamics):
         return f0 - jacobian @ self._lo if self.affine else f0
 
     def control_jacobian(self, state, time):
-        f0, jacobian = self._secants(state, time)
+        jacobian = self._secants(state, time)[1]
         return jacobian if self.affine else jacobian * self._span[None, :]
 
     def disturbance_jacobian(self, state, time):
@@ -157,8 +157,8 @@ class GreyBoxDynamics(hj.ControlAndDisturbanceAffineDynamics):
         if self.affine:
             return super().partial_max_magnitudes(state, time, value, grad_value_box)
         if self.separable:  # |f(x, lo)| + sum_j |G_j(x)|: c_j spans [0, 1]
-            columns = self.control_jacobian(state, time)
-            return jnp.abs(self.open_loop_dynamics(state, time)) + jnp.sum(jnp.abs(columns), axis=1)
+            f0, jacobian = self._secants(state, time)  # one evaluation of the secants for both terms
+            return jnp.abs(f0) + jnp.abs(jacobian) @ self._span
         return jnp.max(jax.vmap(lambda u: jnp.abs(self.field(state, u, time)))(self._candidates), axis=0)
 
 

@@ -529,9 +529,9 @@ def detection_limits(identifier: Identifier, data: TrajectoryData, sigma, fit: F
     that are not hidden (a lag's time constant has no linearisation at 0). Returns {name: {param, smallest,
     unit, excitation}}."""
     settings = identifier.settings
-    names = [name for name in identifier.candidates if name not in fit.active and not
-             identifier.effects[identifier.index(name)].hidden and identifier.effects[identifier.index(name)].null
-             and identifier.effects[identifier.index(name)].null[0] == 0.0]
+    catalog = {e.name: e for e in identifier.effects}
+    names = [name for name in identifier.candidates if name not in fit.active and not catalog[name].hidden
+             and catalog[name].null and catalog[name].null[0] == 0.0]
     if not names:
         return {}
     # one Jacobian with every such candidate on at size 0 (their terms add, so each column is what it would be
