@@ -3,6 +3,7 @@ forms, its logs name exactly the effects its source has, and the whole loop runs
 
 import dataclasses
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import check_report_in_browser
@@ -113,6 +114,22 @@ def test_the_generic_extended_model_has_the_hand_written_level_sets_for_the_roto
     (generic, generic_safe), (hand, hand_safe) = values
     assert np.max(np.abs(generic - hand)) <= 5e-4 * np.max(np.abs(hand))  # measured: 3.0e-4
     assert np.array_equal(generic_safe, hand_safe) and generic_safe.any() and not generic_safe.all()
+
+
+def test_a_field_that_is_nan_at_some_command_is_never_taken_for_separable():
+    """The rotor-speed lag is separable; the same field with a NaN at one command of the control grid (not one
+    the affinity check probes) is not, so hj never takes its bang-bang corner on a field it cannot evaluate."""
+    from reachsafe.identification.dynamics import GreyBoxDynamics
+    system = RotorPyVertical("crazyflie")
+    identifier = Identifier(VerticalFlight(k=system.constants.k, g=-9.81))
+    fit = dataclasses.replace(true_fit(identifier, system, 1), x0=np.array([[1.0, 0.5, 0.5], [2.0, -1.0, 0.6]]))
+
+    class Broken(GreyBoxDynamics):
+        def field(self, state, control, time):
+            f = super().field(state, control, time)
+            return jnp.where(jnp.abs(control[0] - 1 / 64) < 1e-12, jnp.nan, f)
+    assert GreyBoxDynamics(identifier, fit).separable
+    assert not Broken(identifier, fit).separable
 
 
 def test_the_loop_runs_end_to_end_on_rotorpy(tmp_path):

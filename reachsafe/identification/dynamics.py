@@ -115,8 +115,8 @@ class GreyBoxDynamics(hj.ControlAndDisturbanceAffineDynamics):
                 return False  # the field does not change along this control (or is not finite): no bang-bang
             profile = jnp.einsum("skn,sn->k", change, column) / scale
             fitted = profile[None, :, None] * column[:, None, :]
-            if float(jnp.max(jnp.abs(change - fitted) / (1.0 + jnp.abs(change + f_lo[:, None])))) > AFFINE_TOLERANCE \
-                    or not bool(jnp.all(jnp.diff(profile) >= -AFFINE_TOLERANCE)):
+            if not float(jnp.max(jnp.abs(change - fitted) / (1.0 + jnp.abs(change + f_lo[:, None])))) <= \
+                    AFFINE_TOLERANCE or not bool(jnp.all(jnp.diff(profile) >= -AFFINE_TOLERANCE)):  # NaN: not
                 return False
             profiles.append(profile)
             columns.append(column)
@@ -127,8 +127,8 @@ class GreyBoxDynamics(hj.ControlAndDisturbanceAffineDynamics):
             u = self._lo + self._span * index / (points - 1)
             exact = jax.vmap(lambda s: self.field(s, u, 0.0))(probes)
             predicted = f_lo + sum(profiles[j][index[j]] * columns[j] for j in range(n_u))
-            if float(jnp.max(jnp.abs(exact - predicted) / (1.0 + jnp.abs(exact)))) > AFFINE_TOLERANCE:
-                return False
+            if not float(jnp.max(jnp.abs(exact - predicted) / (1.0 + jnp.abs(exact)))) <= AFFINE_TOLERANCE:
+                return False  # a NaN anywhere is not separable
         return True
 
     def __call__(self, state, control, disturbance, time):
