@@ -11,9 +11,10 @@ changes, flights of 3-120 s, mid-flight starts, clock jitter, lost samples, 50-5
   the log flew: the report's ``state_range``).
 
     python experiments/protocols.py [--truths rotorpy catalog] [--effects NAME ...] [--protocols 20]
-        [--samples 6000] [--seed 160] [--out results/protocols]
+        [--indices I ...] [--samples 6000] [--seed 160] [--out results/protocols]
 
-``--effects`` keeps only those of the catalog truths.
+``--effects`` keeps only those of the catalog truths, ``--indices`` only those of the drawn protocols (the
+others are still drawn, so protocol i is the same with or without it).
 
 Each finished (protocol, truth) is kept in OUT/rows.jsonl, keyed by the protocol, seed, sample count and
 reachsafe's version and source, so a rerun of the same code resumes; OUT/table.md is the README's
@@ -69,6 +70,7 @@ def main(argv=None) -> int:
     parser.add_argument("--effects", nargs="+", choices=tuple(p.CATALOG_TRUTHS), default=None,
                         help="only these catalog truths")
     parser.add_argument("--protocols", type=int, default=20)
+    parser.add_argument("--indices", type=int, nargs="+", default=None, help="only these protocols (0-based)")
     parser.add_argument("--samples", type=int, default=6000, help="logged samples per log (all flights)")
     parser.add_argument("--seed", type=int, default=160)
     parser.add_argument("--out", type=Path, default=Path("results") / "protocols")
@@ -84,6 +86,8 @@ def main(argv=None) -> int:
     protocols = [p.draw_protocol(rng, args.samples) for _ in range(args.protocols)]
     rows = []
     for i, drawn in enumerate(protocols):
+        if args.indices is not None and i not in args.indices:
+            continue
         for label, model, record, truth, probes, as_recorded in subjects(args.truths, args.effects):
             protocol = as_recorded(drawn)
             key = json.dumps([dataclasses.asdict(protocol), args.seed, args.samples, reachsafe_identity()])

@@ -7,11 +7,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import check_report_in_browser
+from hand_written_quadrotor import HandWrittenQuadrotorDynamics
 
 from reachsafe import cli
 from reachsafe.errors import ReachsafeError
 from reachsafe.cases.quadrotor import VerticalFlight
-from reachsafe.cases.quadrotor.extended_model import ExtendedQuadrotorDynamics
 from reachsafe.cases.rotorpy_loop import RotorPyVertical, record_flights, rotorpy_loop_study
 from reachsafe.grids import GridSpec
 from reachsafe.identification import Fit, Identifier, TrajectoryData, identify_log
@@ -62,27 +62,25 @@ def test_rotorpy_logs_name_exactly_the_effects_its_source_has(params):
 
 
 def test_extended_dynamics_keep_u_as_the_control_whatever_the_form():
-    """With a rotor-speed lag the solver works in c = sqrt(u) (affine) and hands back u = c^2; without a lag,
-    rotor drag is not affine in u and the optimal control is the best of a fine set of commands."""
+    """With a rotor-speed lag the field is affine in sqrt(u), a monotone map of u: the optimum is the same corner
+    of [0, 1] in u; without a lag, rotor drag is affine in no map of u and the optimal control is the best of a
+    fine set of commands."""
     system = RotorPyVertical("crazyflie")
     model = VerticalFlight(k=system.constants.k, g=-9.81)
     identifier = Identifier(model)
-    fit = true_fit(identifier, system, 1)
-    lagged = ExtendedQuadrotorDynamics(identifier, fit)
+    fit = dataclasses.replace(true_fit(identifier, system, 1), x0=np.array([[1.0, 0.5, 0.4], [0.3, -1.0, 0.8]]))
+    lagged = to_dynamics(identifier, fit)
+    assert lagged.separable and not lagged.affine and lagged.states == ("z", "vz", "hidden_0")
     state, u = np.array([1.0, 0.5, 0.4]), 0.7
     expected = model.derivative(state, np.array([u]), 0.0, fit.theta, identifier.active_mask(fit.active),
                                 identifier.effects, identifier.slices)
     np.testing.assert_allclose(lagged(state, np.array([u]), np.zeros(1), 0.0), expected, rtol=1e-9)
     assert float(lagged.optimal_control(state, 0.0, np.array([0.0, 0.0, 1.0]))[0]) == 1.0
     assert float(lagged.optimal_control(state, 0.0, np.array([0.0, 0.0, -1.0]))[0]) == 0.0
-    generic = to_dynamics(identifier, dataclasses.replace(fit, x0=np.array([[1.0, 0.5, 0.4], [0.3, -1.0, 0.8]])))
-    assert generic.separable and not generic.affine  # affine in a monotone map of u: the same corners
-    for p in (1.0, -1.0):
-        assert float(generic.optimal_control(state, 0.0, np.array([0.0, 0.0, p]))[0]) == (1.0 if p > 0 else 0.0)
 
     drag_only = Fit(("linear_drag",), fit.theta, fit.x0, 1.0, 1, 1)
-    direct = ExtendedQuadrotorDynamics(identifier, drag_only)
-    assert not direct.affine
+    direct = to_dynamics(identifier, drag_only)
+    assert not direct.affine and not direct.separable
     state2, gradient = np.array([1.0, 80.0]), np.array([0.0, 1.0])  # a fast climb: drag can beat thrust
     best = float(direct.optimal_control(state2, 0.0, gradient)[0])
     grid = np.linspace(0, 1, 2001)
@@ -92,10 +90,8 @@ def test_extended_dynamics_keep_u_as_the_control_whatever_the_form():
 
 def test_the_generic_extended_model_has_the_hand_written_level_sets_for_the_rotor_speed_lag():
     """The RotorPy loop's extended model (rotor-speed lag and rotor drag, RotorPy's constants) from
-    ``to_dynamics`` against the hand-written model the loop solves (affine in sqrt(u)), on a coarse 3-D grid of
-    the loop's spec: the same value function to solver precision and the same safe set. They differ by the
-    grey-box model's sqrt floor at a zero command and hj's dissipation bound built from it, about 0.1 % of the
-    thrust rate."""
+    ``to_dynamics`` against the hand-written model it replaced (affine in sqrt(u)), on a coarse 3-D grid of the
+    loop's spec: the same value function to solver precision and the same safe set."""
     from reachsafe.cases.quadrotor import X0_HI, X0_LO, quadrotor_spec
     from reachsafe.resolve import Resolver
     from reachsafe.systems import DiscretizedSystem
@@ -107,13 +103,26 @@ def test_the_generic_extended_model_has_the_hand_written_level_sets_for_the_roto
                     names=("z", "v_z", "w"))
     region = ((*X0_LO, hover - 1e-6), (*X0_HI, hover + 1e-6))
     values = []
-    for dynamics in (to_dynamics(identifier, fit), ExtendedQuadrotorDynamics(identifier, fit)):
+    for dynamics in (to_dynamics(identifier, fit), HandWrittenQuadrotorDynamics(identifier, fit)):
         sets = Resolver(DiscretizedSystem(dynamics, 0.01, output_dims=(0,), substeps=2), grid,
                         quadrotor_spec(40), 40, region)
         values.append((np.asarray(sets.tube(0.0).values[-1]), sets.safe_set(0.0)))
     (generic, generic_safe), (hand, hand_safe) = values
-    assert np.max(np.abs(generic - hand)) <= 5e-4 * np.max(np.abs(hand))  # measured: 3.0e-4
+    assert np.max(np.abs(generic - hand)) <= 1e-10 * np.max(np.abs(hand))  # measured: 4e-14
     assert np.array_equal(generic_safe, hand_safe) and generic_safe.any() and not generic_safe.all()
+
+
+def test_a_zero_command_spins_the_rotors_down_towards_zero():
+    """The rotor-speed lag's command is sqrt(u) exactly: under u = 0 the thrust state decays as w' = -2 w / tau
+    (RotorPy's omega' = -omega / tau_m), with no floor on the command (a floor of sqrt(1e-6) once held the
+    rotors at 1e-3 of full speed and moved the loop's bang-bang switches). The floor stays on the state w."""
+    from reachsafe.cases.quadrotor.greybox import lag_rate
+    tau = 0.072
+    for w in (0.05, 0.5, 0.9):
+        assert float(lag_rate(w, 0.0, tau, tau, 1.0)) == pytest.approx(-2.0 * w / tau, rel=1e-14)
+        assert float(lag_rate(w, w, tau, tau, 1.0)) == 0.0
+    assert np.isfinite(float(lag_rate(0.0, 0.0, tau, tau, 1.0)))  # the state's floor: no NaN at w = 0
+    assert float(lag_rate(0.5, -0.1, tau, tau, 1.0)) == pytest.approx(-2.0 * 0.5 / tau, rel=1e-14)  # u < 0: 0
 
 
 def test_a_field_that_is_nan_at_some_command_is_never_taken_for_separable():
@@ -179,9 +188,9 @@ def _forms(effect):
 @pytest.mark.parametrize("lag_form", [None, 0, 1, 2],
                          ids=["no lag", "command lag", "rotor-speed lag", "asymmetric lag"])
 def test_the_extended_dynamics_are_the_grey_box_model_for_every_effect_and_form(lag_form):
-    """ExtendedQuadrotorDynamics (what the loop's level sets solve) against VerticalFlight.derivative (what the
-    fit simulated), for every catalog effect in every form, alone and behind each lag form, at random states,
-    commands, times and coefficients: the same vector field."""
+    """``to_dynamics`` (what the loop's level sets solve, split into drift and control Jacobian where affine)
+    against VerticalFlight.derivative (what the fit simulated), for every catalog effect in every form, alone and
+    behind each lag form, at random states, commands, times and coefficients: the same vector field."""
     model = VerticalFlight(k=12.0, g=-9.81)
     identifier = Identifier(model)
     rng = np.random.default_rng(0)
@@ -200,9 +209,10 @@ def test_the_extended_dynamics_are_the_grey_box_model_for_every_effect_and_form(
                 lag = identifier.slices[identifier.index("actuator_lag")]
                 theta[lag] = (0.07, 0.03, lag_form)
                 active += ("actuator_lag",)
-            fit = Fit(active, theta, np.zeros((1, 3)), 1.0, 1, len(values))
+            probes = np.column_stack([rng.uniform(0.05, 2.5, 8), rng.uniform(-3, 3, 8), rng.uniform(0.05, 1, 8)])
+            fit = Fit(active, theta, probes, 1.0, 1, len(values))  # window states: where affinity is checked
             flight_time = float(rng.uniform(0.0, 5.0))
-            dynamics = ExtendedQuadrotorDynamics(identifier, fit, flight_time=flight_time)
+            dynamics = to_dynamics(identifier, fit, flight_time=flight_time)
             for _ in range(3):
                 state = np.array([rng.uniform(0.05, 2.5), rng.uniform(-3.0, 3.0), rng.uniform(0.05, 1.0)])
                 u, t = rng.uniform(0.0, 1.0), float(rng.uniform(0.0, 1.0))
@@ -220,7 +230,7 @@ def test_the_extended_dynamics_are_the_grey_box_model_for_every_effect_and_form(
 @pytest.mark.parametrize("lag_form", [None, 0, 1, 2],
                          ids=["no lag", "command lag", "rotor-speed lag", "asymmetric lag"])
 def test_the_generic_extended_model_solves_the_same_hamiltonian_as_the_hand_written_one(lag_form):
-    """``to_dynamics`` (from VerticalFlight.derivative alone) against ExtendedQuadrotorDynamics for every catalog
+    """``to_dynamics`` (from VerticalFlight.derivative alone) against the hand-written model for every catalog
     effect in every form, alone and behind each lag form: the same vector field; the same split (the
     hand-written model is affine in sqrt(u) for the rotor-speed lag, the generic one finds it affine in a
     monotone map of u); the same maximum of the Hamiltonian p . f(x, u*); and the same dissipation bound."""
@@ -244,7 +254,7 @@ def test_the_generic_extended_model_solves_the_same_hamiltonian_as_the_hand_writ
             n = 3 if lag_form is not None else 2
             probes = np.column_stack([rng.uniform(0.05, 2.5, 8), rng.uniform(-3, 3, 8), rng.uniform(0.05, 1, 8)])
             fit = Fit(active, theta, probes, 1.0, 1, len(values))
-            hand, generic = ExtendedQuadrotorDynamics(identifier, fit), to_dynamics(identifier, fit)
+            hand, generic = HandWrittenQuadrotorDynamics(identifier, fit), to_dynamics(identifier, fit)
             assert generic.n == n and generic.affine == (hand.affine and lag_form != 1), (effect.name, form)
             assert generic.separable == hand.affine, (effect.name, form, lag_form)
             for state in probes[:3, :n]:
@@ -254,14 +264,10 @@ def test_the_generic_extended_model_solves_the_same_hamiltonian_as_the_hand_writ
                 controls = [float(d.optimal_control(state, 0.0, gradient)[0]) for d in (generic, hand)]
                 best = [float(gradient @ d(state, np.array([c]), np.zeros(1), 0.0))
                         for d, c in zip((generic, hand), controls)]
-                # the grey-box rotor-speed lag keeps sqrt(1e-6) of a zero command (``root``), the hand-written
-                # model's sqrt(u) is exactly 0 there: at u* = 0 they differ by 2e-3 sqrt(w) / tau at most
-                floor = 2.02e-3 * np.sqrt(state[2]) / 0.07 * abs(gradient[2]) if lag_form == 1 else 1e-9
                 assert controls[0] == pytest.approx(controls[1], abs=1 / 64 + 1e-12), (effect.name, form, lag_form)
-                assert best[0] == pytest.approx(best[1], rel=1e-9, abs=floor), (effect.name, form, lag_form)
+                assert best[0] == pytest.approx(best[1], rel=1e-9, abs=1e-9), (effect.name, form, lag_form)
                 bounds = [np.asarray(d.partial_max_magnitudes(state, 0.0, 0.0, None)) for d in (generic, hand)]
-                slack = 4.1e-3 * np.sqrt(state[2]) / 0.07 if lag_form == 1 else 1e-9
-                np.testing.assert_allclose(bounds[0], bounds[1], rtol=1e-9, atol=slack)
+                np.testing.assert_allclose(bounds[0], bounds[1], rtol=1e-9, atol=1e-9)
                 compared += 1
     assert compared == 3 * 8
 
@@ -277,6 +283,6 @@ def test_a_checkpoint_of_an_extended_estimate_is_keyed_by_the_identified_fit():
         identifier.index("linear_drag")].start, 1.01, 1.0), fit.x0, 1.0, 1, 2)
     with pytest.raises(ReachsafeError, match="one column per state"):
         to_dynamics(identifier, dataclasses.replace(fit, x0=np.zeros((1, 2))))
-    same = fingerprint(ExtendedQuadrotorDynamics(identifier, fit))
-    assert same == fingerprint(ExtendedQuadrotorDynamics(identifier, Fit(*dataclasses.astuple(fit))))
-    assert same != fingerprint(ExtendedQuadrotorDynamics(identifier, other))
+    same = fingerprint(to_dynamics(identifier, fit))
+    assert same == fingerprint(to_dynamics(identifier, Fit(*dataclasses.astuple(fit))))
+    assert same != fingerprint(to_dynamics(identifier, other))

@@ -85,15 +85,18 @@ class VerticalFlight(GreyBoxModel):
 
 
 def root(x):
-    """sqrt with a finite slope at 0 (a thrust state can touch 0 under a zero command)."""
+    """sqrt with a finite slope at 0, for a state the fit differentiates (a thrust state can touch 0 under a
+    zero command)."""
     return jnp.sqrt(jnp.maximum(x, 1e-6))
 
 
 def lag_rate(w, u, tau, tau_down, form):
     """dw/dt of the lagged thrust w: form 0 lags the command, form 1 the rotor speed, form 2 the command with
-    tau_down where it falls (see the module)."""
+    tau_down where it falls (see the module). The command's rotor speed is the exact sqrt(u): u is data, never
+    differentiated, and a zero command spins the rotors down toward 0."""
     command = (u - w) / jnp.where((form > 1.5) & (u < w), tau_down, tau)
-    return jnp.where((form > 0.5) & (form < 1.5), 2.0 * root(w) * (root(u) - root(w)) / tau, command)
+    speed = jnp.sqrt(jnp.maximum(u, 0.0))
+    return jnp.where((form > 0.5) & (form < 1.5), 2.0 * root(w) * (speed - root(w)) / tau, command)
 
 
 def _drag(p, vz, thrust):

@@ -9,7 +9,7 @@ from states drawn from the grid nodes of E_spec(d^b) under controllers drawn fro
 safety filter for the spec tightened by d^b) and count violations (Proposition 3 says they are rare); the
 same from E_spec(0) under U_phi(e), the set a user would certify without SPEC.
 (b) Closed-loop flight logs recorded from RotorPy (``vehicle.record_flights``), identified.
-(c) The extended model built from what identification names (``ExtendedQuadrotorDynamics``: with a lag, a
+(c) The extended model built from what identification names (``to_dynamics`` of the grey-box model: with a lag, a
 3-D state (z, v_z, w) whose thrust state w the system reports from its rotor speeds, starting at hover), and
 (a) again with it: a study of its own (``extended_study``), run as a stage of the base model's.
 (d) The gain, base to extended.
@@ -37,8 +37,8 @@ from reachsafe.systems import DiscretizedSystem
 
 from reachsafe.cases.quadrotor import (HORIZON, X0_HI, X0_LO, VerticalFlight, VerticalQuadrotor,
                                        quadrotor_problem, quadrotor_spec)
-from reachsafe.cases.quadrotor.extended_model import ExtendedQuadrotorDynamics
 from reachsafe.identification import identify_log
+from reachsafe.identification.dynamics import to_dynamics
 
 from .vehicle import DT, GRAVITY, RotorPyVertical, VehicleConstants, record_flights
 
@@ -143,10 +143,10 @@ def extended_study(details, settings: dict, system, constants: VehicleConstants,
     """The extended model from the identified fit (``details`` of ``identify_log``) as a study of its own: its
     level sets on ``grid2`` (with a lag, a thrust axis with hover as a node), the same metrics and stages as
     the base model's. Its checkpoints are keyed by the named effects with their coefficients."""
-    dynamics = ExtendedQuadrotorDynamics(details["identifier"], details["fit"])
+    dynamics = to_dynamics(details["identifier"], details["fit"])
     model = DiscretizedSystem(dynamics, DT, output_dims=(0,), substeps=2)
     spec = quadrotor_spec(HORIZON)
-    if dynamics.lag:
+    if dynamics.n == 3:  # the lag's thrust state
         w0 = constants.hover
         grid = GridSpec(lo=(*grid2.lo, w0 - LAG_STEP * LAG_CELLS), hi=(*grid2.hi, w0 + LAG_STEP * LAG_CELLS),
                         shape=(*grid2.shape, 2 * LAG_CELLS + 1), names=(*grid2.names, "w"))
