@@ -75,6 +75,8 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=160)
     parser.add_argument("--out", type=Path, default=Path("results") / "protocols")
     args = parser.parse_args(argv)
+    if args.indices is not None and not all(0 <= i < args.protocols for i in args.indices):
+        parser.error(f"--indices {args.indices}: each must be in 0..{args.protocols - 1} (of --protocols)")
     args.out.mkdir(parents=True, exist_ok=True)
     rows_path = args.out / "rows.jsonl"
     done = {}

@@ -33,7 +33,7 @@ def safe_set_gain(identifier, fit, d_base: float, d_extended: float, points: int
     base = Resolver(VerticalQuadrotor(k=model.k, g=model.g, dt=dt), grid2, spec, horizon, (X0_LO, X0_HI))
     dynamics = to_dynamics(identifier, fit)
     extended_system = DiscretizedSystem(dynamics, dt, output_dims=(0,), substeps=2)
-    if dynamics.n == 3:  # the lag's thrust state
+    if dynamics.n > dynamics.n_measured:  # a hidden state (the lag's thrust w)
         grid = GridSpec(lo=(0.0, -5.0, -0.35), hi=(3.0, 6.0, 1.35), shape=(points, points, lag_points),
                         names=("z", "v_z", "w"))
         hover = grid.axes()[2][np.argmin(np.abs(grid.axes()[2] + model.g / model.k))]

@@ -146,7 +146,7 @@ def extended_study(details, settings: dict, system, constants: VehicleConstants,
     dynamics = to_dynamics(details["identifier"], details["fit"])
     model = DiscretizedSystem(dynamics, DT, output_dims=(0,), substeps=2)
     spec = quadrotor_spec(HORIZON)
-    if dynamics.n == 3:  # the lag's thrust state
+    if dynamics.n > dynamics.n_measured:  # a hidden state (the lag's thrust w)
         w0 = constants.hover
         grid = GridSpec(lo=(*grid2.lo, w0 - LAG_STEP * LAG_CELLS), hi=(*grid2.hi, w0 + LAG_STEP * LAG_CELLS),
                         shape=(*grid2.shape, 2 * LAG_CELLS + 1), names=(*grid2.names, "w"))
