@@ -26,7 +26,8 @@ class HandWrittenQuadrotorDynamics(hj.ControlAndDisturbanceAffineDynamics):
         self.theta = jnp.asarray(fit.theta)
         self.lag = "actuator_lag" in fit.active
         lag = fit.theta[identifier.slices[identifier.index("actuator_lag")]] if self.lag else None
-        self.tau, self.lag_params = (float(lag[0]), jnp.asarray(lag)) if self.lag else (None, None)
+        self.tau = float(lag[0]) if self.lag else None
+        self.lag_params = (*jnp.asarray(lag), fit.forms.get("actuator_lag", 0)) if self.lag else None
         lag_form = identifier.form(fit, "actuator_lag") if self.lag else None
         self.rotor_lag = lag_form == "rotor_speed"
         rotor_drag = "linear_drag" in fit.active and identifier.form(fit, "linear_drag") == "rotor_drag"
@@ -65,7 +66,8 @@ class HandWrittenQuadrotorDynamics(hj.ControlAndDisturbanceAffineDynamics):
         a = self.model.k * thrust + self.model.g
         for effect, sl in zip(self.identifier.effects, self.identifier.slices):
             if effect.name in self.fit.active and not effect.hidden:
-                a = a + effect.term(self.theta[sl], state[0], state[1], thrust, t_flight, self.model.k)
+                form = (self.fit.forms.get(effect.name, 0),) if effect.forms else ()
+                a = a + effect.term(self.theta[sl], state[0], state[1], thrust, t_flight, self.model.k, *form)
         return a
 
     def open_loop_dynamics(self, state, time):

@@ -35,12 +35,9 @@ class Pendulum(GreyBoxModel):
                    lambda p, th, om, u: p[0] * u, "the actuator gain is b + delta_b"),
         )}
 
-    def derivative(self, s, u, t, theta, active, effects, slices):
+    def derivative(self, s, u, t, effects):
         th, om = s
-        a = -G_OVER_L * jnp.sin(th) + GAIN * u[0]
-        for e, sl, on in zip(effects, slices, active):
-            a = a + on * e.term(theta[sl], th, om, u[0])
-        return jnp.stack([om, a])
+        return jnp.stack([om, effects.add_terms(-G_OVER_L * jnp.sin(th) + GAIN * u[0], th, om, u[0])])
 
 
 def pendulum_logs(damping: float, n: int = 16, steps: int = 200, dt: float = 0.02, seed: int = 0) -> FlightLog:

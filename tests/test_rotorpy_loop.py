@@ -29,9 +29,10 @@ vanish without rotation.)"""
 def true_fit(identifier: Identifier, system: RotorPyVertical, n: int) -> Fit:
     c = system.constants
     theta = identifier._initial_theta()
-    for name, values in (("actuator_lag", (c.tau, c.tau, 1.0)), ("linear_drag", (c.rotor_drag, 1.0))):
+    for name, values in (("actuator_lag", (c.tau, c.tau)), ("linear_drag", (c.rotor_drag,))):
         theta[identifier.slices[identifier.index(name)]] = values
-    return Fit(tuple(TRUE_EFFECTS), theta, np.zeros((n, 2)), 1.0, 1, 2)
+    forms = {name: identifier.effects[identifier.index(name)].forms.index(form) for name, form in TRUE_EFFECTS.items()}
+    return Fit(tuple(TRUE_EFFECTS), theta, np.zeros((n, 2)), 1.0, 1, 2, forms=forms)
 
 
 def test_the_catalog_forms_with_rotorpy_constants_reproduce_rotorpy():
@@ -72,13 +73,12 @@ def test_extended_dynamics_keep_u_as_the_control_whatever_the_form():
     lagged = to_dynamics(identifier, fit)
     assert lagged.separable and not lagged.affine and lagged.states == ("z", "vz", "hidden_0")
     state, u = np.array([1.0, 0.5, 0.4]), 0.7
-    expected = model.derivative(state, np.array([u]), 0.0, fit.theta, identifier.active_mask(fit.active),
-                                identifier.effects, identifier.slices)
+    expected = model.derivative(state, np.array([u]), 0.0, identifier.values(fit))
     np.testing.assert_allclose(lagged(state, np.array([u]), np.zeros(1), 0.0), expected, rtol=1e-9)
     assert float(lagged.optimal_control(state, 0.0, np.array([0.0, 0.0, 1.0]))[0]) == 1.0
     assert float(lagged.optimal_control(state, 0.0, np.array([0.0, 0.0, -1.0]))[0]) == 0.0
 
-    drag_only = Fit(("linear_drag",), fit.theta, fit.x0, 1.0, 1, 1)
+    drag_only = dataclasses.replace(fit, active=("linear_drag",), n_params=1)
     direct = to_dynamics(identifier, drag_only)
     assert not direct.affine and not direct.separable
     state2, gradient = np.array([1.0, 80.0]), np.array([0.0, 1.0])  # a fast climb: drag can beat thrust
@@ -119,10 +119,10 @@ def test_a_zero_command_spins_the_rotors_down_towards_zero():
     from reachsafe.cases.quadrotor.greybox import lag_rate
     tau = 0.072
     for w in (0.05, 0.5, 0.9):
-        assert float(lag_rate(w, 0.0, tau, tau, 1.0)) == pytest.approx(-2.0 * w / tau, rel=1e-14)
-        assert float(lag_rate(w, w, tau, tau, 1.0)) == 0.0
-    assert np.isfinite(float(lag_rate(0.0, 0.0, tau, tau, 1.0)))  # the state's floor: no NaN at w = 0
-    assert float(lag_rate(0.5, -0.1, tau, tau, 1.0)) == pytest.approx(-2.0 * 0.5 / tau, rel=1e-14)  # u < 0: 0
+        assert float(lag_rate(w, 0.0, tau, tau, 1)) == pytest.approx(-2.0 * w / tau, rel=1e-14)
+        assert float(lag_rate(w, w, tau, tau, 1)) == 0.0
+    assert np.isfinite(float(lag_rate(0.0, 0.0, tau, tau, 1)))  # the state's floor: no NaN at w = 0
+    assert float(lag_rate(0.5, -0.1, tau, tau, 1)) == pytest.approx(-2.0 * 0.5 / tau, rel=1e-14)  # u < 0: 0
 
 
 def test_a_field_that_is_nan_at_some_command_is_never_taken_for_separable():
@@ -203,22 +203,20 @@ def test_the_extended_dynamics_are_the_grey_box_model_for_every_effect_and_form(
             sl = identifier.slices[identifier.index(effect.name)]
             lo, hi = np.array(effect.fit_bounds(True)).T
             values = rng.uniform(np.maximum(lo, -2.0), np.minimum(hi, 2.0))
-            theta[sl] = np.r_[values, [form] * (effect.size - len(effect.params))]
-            active = (effect.name,)
+            theta[sl] = values
+            active, forms = (effect.name,), ({effect.name: form} if effect.forms else {})
             if lag_form is not None:
-                lag = identifier.slices[identifier.index("actuator_lag")]
-                theta[lag] = (0.07, 0.03, lag_form)
-                active += ("actuator_lag",)
+                theta[identifier.slices[identifier.index("actuator_lag")]] = (0.07, 0.03)
+                active, forms = active + ("actuator_lag",), {**forms, "actuator_lag": lag_form}
             probes = np.column_stack([rng.uniform(0.05, 2.5, 8), rng.uniform(-3, 3, 8), rng.uniform(0.05, 1, 8)])
-            fit = Fit(active, theta, probes, 1.0, 1, len(values))  # window states: where affinity is checked
+            fit = Fit(active, theta, probes, 1.0, 1, len(values), forms=forms)  # probes: where affinity is checked
             flight_time = float(rng.uniform(0.0, 5.0))
             dynamics = to_dynamics(identifier, fit, flight_time=flight_time)
             for _ in range(3):
                 state = np.array([rng.uniform(0.05, 2.5), rng.uniform(-3.0, 3.0), rng.uniform(0.05, 1.0)])
                 u, t = rng.uniform(0.0, 1.0), float(rng.uniform(0.0, 1.0))
-                expected = np.asarray(model.derivative(state, np.array([u]), flight_time + t, theta,
-                                                       identifier.active_mask(active), identifier.effects,
-                                                       identifier.slices))
+                expected = np.asarray(model.derivative(state, np.array([u]), flight_time + t,
+                                                       identifier.values(fit)))
                 n = 3 if lag_form is not None else 2
                 got = np.asarray(dynamics(state[:n], np.array([u]), np.zeros(1), t))
                 np.testing.assert_allclose(got, expected[:n], rtol=1e-9, atol=1e-9,
@@ -245,15 +243,14 @@ def test_the_generic_extended_model_solves_the_same_hamiltonian_as_the_hand_writ
             theta = identifier._initial_theta()
             lo, hi = np.array(effect.fit_bounds(True)).T
             values = rng.uniform(np.maximum(lo, -2.0), np.minimum(hi, 2.0))
-            theta[identifier.slices[identifier.index(effect.name)]] = np.r_[values, [form] * (effect.size -
-                                                                                              len(effect.params))]
-            active = (effect.name,)
+            theta[identifier.slices[identifier.index(effect.name)]] = values
+            active, forms = (effect.name,), ({effect.name: form} if effect.forms else {})
             if lag_form is not None:
-                theta[identifier.slices[identifier.index("actuator_lag")]] = (0.07, 0.03, lag_form)
-                active += ("actuator_lag",)
+                theta[identifier.slices[identifier.index("actuator_lag")]] = (0.07, 0.03)
+                active, forms = active + ("actuator_lag",), {**forms, "actuator_lag": lag_form}
             n = 3 if lag_form is not None else 2
             probes = np.column_stack([rng.uniform(0.05, 2.5, 8), rng.uniform(-3, 3, 8), rng.uniform(0.05, 1, 8)])
-            fit = Fit(active, theta, probes, 1.0, 1, len(values))
+            fit = Fit(active, theta, probes, 1.0, 1, len(values), forms=forms)
             hand, generic = HandWrittenQuadrotorDynamics(identifier, fit), to_dynamics(identifier, fit)
             assert generic.n == n and generic.affine == (hand.affine and lag_form != 1), (effect.name, form)
             assert generic.separable == hand.affine, (effect.name, form, lag_form)
@@ -279,10 +276,12 @@ def test_a_checkpoint_of_an_extended_estimate_is_keyed_by_the_identified_fit():
     system = RotorPyVertical("crazyflie")
     identifier = Identifier(VerticalFlight(k=system.constants.k, g=-9.81))
     fit = dataclasses.replace(true_fit(identifier, system, 1), x0=np.array([[1.0, 0.5, 0.6]]))
-    other = Fit(fit.active, fit.theta * np.where(np.arange(fit.theta.size) == identifier.slices[
-        identifier.index("linear_drag")].start, 1.01, 1.0), fit.x0, 1.0, 1, 2)
+    other = dataclasses.replace(fit, theta=fit.theta * np.where(np.arange(fit.theta.size) == identifier.slices[
+        identifier.index("linear_drag")].start, 1.01, 1.0))
+    command_lag = dataclasses.replace(fit, forms={**fit.forms, "actuator_lag": 0})  # the same numbers, another form
     with pytest.raises(ReachsafeError, match="one column per state"):
         to_dynamics(identifier, dataclasses.replace(fit, x0=np.zeros((1, 2))))
     same = fingerprint(to_dynamics(identifier, fit))
     assert same == fingerprint(to_dynamics(identifier, Fit(*dataclasses.astuple(fit))))
     assert same != fingerprint(to_dynamics(identifier, other))
+    assert same != fingerprint(to_dynamics(identifier, command_lag))

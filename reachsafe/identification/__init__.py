@@ -24,7 +24,7 @@ import numpy as np
 from reachsafe.errors import ReachsafeError, check_finite
 from reachsafe.identification.evaluation import (PREFIX, WINDOW, one_step_errors, prediction_errors, samples,
                                                  whiteness)
-from reachsafe.identification.greybox import Effect, GreyBoxModel
+from reachsafe.identification.greybox import Effect, EffectValues, GreyBoxModel
 from reachsafe.identification.identify import Fit, Identifier, SelectionSettings, TrajectoryData
 from reachsafe.identification.logs import FlightLog, from_columns, read_log, read_logs
 from reachsafe.identification.lsq import MAX_ITERATIONS
@@ -34,9 +34,9 @@ from reachsafe.runtime import make_room_for_programs
 from reachsafe.identification.selection import bootstrap, detection_limits, select
 
 
-__all__ = ["PREFIX", "WINDOW", "Effect", "EffectSelector", "Fit", "FlightLog", "GreyBoxModel", "Identifier",
-           "ModelEntry", "MODELS", "SelectionSettings", "TrajectoryData", "from_columns", "identify_log",
-           "noise_levels", "read_log", "read_logs", "register_model", "summary"]
+__all__ = ["PREFIX", "WINDOW", "Effect", "EffectSelector", "EffectValues", "Fit", "FlightLog", "GreyBoxModel",
+           "Identifier", "ModelEntry", "MODELS", "SelectionSettings", "TrajectoryData", "from_columns",
+           "identify_log", "noise_levels", "read_log", "read_logs", "register_model", "summary"]
 
 
 @dataclasses.dataclass(frozen=True)

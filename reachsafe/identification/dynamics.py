@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from reachsafe.errors import ReachsafeError
+from reachsafe.identification.greybox import EffectValues
 
 CONTROL_POINTS = 65
 """Controls per axis of the grid the Hamiltonian is maximised over where the field is not affine in them."""
@@ -33,12 +34,13 @@ _DERIVATIVES = weakref.WeakKeyDictionary()
 
 def _derivative(identifier):
     """``identifier.model.derivative`` with its effects, compiled once per identifier and shared by every fit's
-    dynamics (the parameters and the active mask are arguments, not constants: a new fit compiles nothing)."""
+    dynamics (the parameters, the active mask and the forms are arguments, not constants: a new fit compiles
+    nothing)."""
     if identifier not in _DERIVATIVES:
         model, effects, slices = identifier.model, identifier.effects, identifier.slices
         _DERIVATIVES[identifier] = jax.jit(
-            lambda state, control, time, theta, active: model.derivative(state, control, time, theta, active,
-                                                                         effects, slices))
+            lambda state, control, time, theta, active, forms: model.derivative(
+                state, control, time, EffectValues(effects, slices, theta, active, forms)))
     return _DERIVATIVES[identifier]
 
 
@@ -57,6 +59,7 @@ class GreyBoxDynamics(hj.ControlAndDisturbanceAffineDynamics):
         hi = jnp.array([b[1] for b in model.control_bounds], dtype=float)
         self.identifier, self.fit, self.flight_time = identifier, fit, float(flight_time)
         self._theta, self._active = jnp.asarray(fit.theta), identifier.active_mask(fit.active)
+        self._forms = identifier.form_vector(fit.forms)
         hidden = any(identifier.effects[identifier.index(name)].hidden for name in fit.active)
         self.n_measured = len(model.states)
         self.n = self.n_measured + (model.n_hidden if hidden else 0)
@@ -77,7 +80,8 @@ class GreyBoxDynamics(hj.ControlAndDisturbanceAffineDynamics):
         model = self.identifier.model
         full = state if self.n == self.n_measured + model.n_hidden else jnp.concatenate(
             [state, jnp.zeros(model.n_hidden)])  # no fitted effect uses the hidden states: they stay out
-        return _derivative(self.identifier)(full, control, self.flight_time + time, self._theta, self._active)[:self.n]
+        return _derivative(self.identifier)(full, control, self.flight_time + time, self._theta, self._active,
+                                            self._forms)[:self.n]
 
     def _secants(self, state, time):
         """f at the box's lower corner and the secant slope along each control axis (exact when affine)."""

@@ -3,7 +3,8 @@
 A ``GreyBoxModel`` declares its measured states (all fitted, by output error), its controls, which state is
 the specification's output, any hidden states that effects add (an actuator's internal state), and its
 catalog of ``Effect``s. ``derivative`` is the continuous-time vector field of the full state (measured, then
-hidden) with the active effects switched on; everything else (fit, selection, bootstrap, held-out
+hidden) with the active effects switched on (``EffectValues``: which are on, their parameters and forms);
+everything else (fit, selection, bootstrap, held-out
 evaluation) is generic (``reachsafe.identification``).
 """
 
@@ -25,17 +26,19 @@ class Effect:
         name: its name in reports.
         params: parameter names; ``initial`` starting values (several rows: starts of a profile over the
             nonlinear ones, the best fit wins); ``bounds`` (lo, hi) per parameter; ``units`` per parameter.
-        term: the effect's contribution, with a signature its model defines (None for an effect that acts
-            through a hidden state).
+        term: the effect's contribution ``term(p, *args)``, p its parameters and ``args`` what its model passes
+            (``EffectValues.add_terms``); an effect with forms gets its form's index last, ``term(p, *args,
+            form)`` (a traced integer: one compiled simulator serves every form). None for an effect that acts
+            through a hidden state.
         description: what it means physically.
         hidden: True if the effect acts through the model's hidden state (e.g. a first-order lag).
         physical: (lo, hi) per parameter that its physics allows (drag >= 0, a time constant > 0), None for
             the search bounds. A fit outside it, or at a search bound, does not name the effect: it is
             evidence of structure the catalog's form does not have (``reachsafe.identification.selection``).
         forms: names of alternative functional forms of the same physical effect (e.g. a lag on the command
-            or on rotor speed), the data choose: every fit tries each and keeps the best. The form's index
-            is then one more entry of the effect's parameter vector, after its parameters (``term`` and the
-            model's ``derivative`` read it there); it is not fitted and not a coefficient.
+            or on rotor speed), the data choose: every fit tries each and keeps the best. The form is a
+            discrete choice of the fit (``Fit.forms``), never a parameter: ``term`` gets its index, and the
+            model's ``derivative`` reads it with ``EffectValues.form``.
         shape: a more flexible version of this effect's shape (a smooth basis: extra terms that are added on
             top of its form when selection checks whether a further effect is only soaking up the shape
             mismatch of this one); never named itself.
@@ -99,11 +102,6 @@ class Effect:
                 return f"the 95 % interval of {name}, [{lo:.4g}, {hi:.4g}], contains {null:g} (no effect)"
         return None
 
-    @property
-    def size(self) -> int:
-        """Entries of the parameter vector: the parameters, and the form's index if the effect has forms."""
-        return len(self.params) + (1 if self.forms else 0)
-
     def implausible(self, values, form: int = 0) -> str | None:
         """Why fitted ``values`` (one per parameter) cannot be this effect, or None: outside the range its
         physics allows, or within 0.1 % of the search range from a search bound that lies inside that range
@@ -149,11 +147,11 @@ class GreyBoxModel(abc.ABC):
         """Candidate effects by name."""
 
     @abc.abstractmethod
-    def derivative(self, s, u, t, theta, active, effects, slices):
+    def derivative(self, s, u, t, effects: "EffectValues"):
         """ds/dt of the full state ``s`` (measured, then hidden) under control ``u`` at time in flight ``t`` (from
-        the flight's first logged sample, in every window and segment of it: ``FlightLog.origins``):
-        ``effects`` are the candidate ``Effect``s, ``theta[slices[i]]`` the parameters of ``effects[i]`` and
-        ``active[i]`` 1.0 where it is switched on, 0.0 elsewhere (JAX-traceable)."""
+        the flight's first logged sample, in every window and segment of it: ``FlightLog.origins``), with the
+        candidate effects as ``effects`` has them: which are on, their parameters and their forms
+        (JAX-traceable)."""
 
     def hidden_start(self, u0):
         """Hidden states at the start of a log from its first control (default: zeros)."""
@@ -162,6 +160,47 @@ class GreyBoxModel(abc.ABC):
     def describe(self) -> dict:
         """Parameters of the base model, for reports."""
         return {}
+
+
+@dataclasses.dataclass(frozen=True)
+class EffectValues:
+    """The candidate effects as a model's ``derivative`` sees them: ``effects`` (the ``Effect``s, in the fit's
+    order), ``theta`` all their parameters (``slices[i]``: those of ``effects[i]``), ``active`` 1.0 per effect
+    switched on, 0.0 elsewhere, and ``forms`` each effect's form index (0 for one form); the last three may be
+    traced."""
+
+    effects: tuple
+    slices: tuple
+    theta: object
+    active: object
+    forms: object
+
+    def on(self, i: int):
+        """Is ``effects[i]`` switched on (a traced bool)?"""
+        return self.active[i] > 0
+
+    def params(self, i: int):
+        """The parameters of ``effects[i]``."""
+        return self.theta[self.slices[i]]
+
+    def form(self, i: int):
+        """The index of ``effects[i]``'s form (a traced integer; 0 for an effect with one form)."""
+        return self.forms[i]
+
+    @property
+    def hidden(self) -> tuple:
+        """Indices of the effects that act through a hidden state."""
+        return tuple(i for i, e in enumerate(self.effects) if e.hidden)
+
+    def add_terms(self, total, *args):
+        """``total`` plus the ``term(p, *args)`` of every switched-on effect that has one, in order, each as a
+        real branch (``switched``), shaped like ``total``."""
+        for i, e in enumerate(self.effects):
+            if not e.hidden:
+                extra = (self.forms[i],) if e.forms else ()
+                total = total + switched(self.active[i], lambda e=e, i=i, extra=extra: e.term(
+                    self.params(i), *args, *extra), total)
+        return total
 
 
 def switched(on, term, like):

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from reachsafe.errors import ReachsafeError
-from reachsafe.identification.greybox import Effect, GreyBoxModel
+from reachsafe.identification.greybox import Effect, EffectValues, GreyBoxModel
 from reachsafe.identification.logs import FlightLog
 from reachsafe.identification.lsq import MAX_ITERATIONS, levenberg_marquardt
 from reachsafe.runtime import require_x64
@@ -175,9 +175,10 @@ CONVERGED = ("converged", "stalled", "no descent")
 @dataclasses.dataclass(frozen=True)
 class Fit:
     """A fitted model: active effect names, the full parameter vector, per-trajectory initial states (N, n_x +
-    n_h: measured, then hidden), weighted residual sum of squares ``rss`` over ``n`` residuals, its BIC, and
-    the ``status`` its optimiser stopped with (``converged`` unless it ran out of iterations; ``diverged``, with
-    rss = +inf, where every start's simulation did)."""
+    n_h: measured, then hidden), weighted residual sum of squares ``rss`` over ``n`` residuals, its BIC, the
+    ``status`` its optimiser stopped with (``converged`` unless it ran out of iterations; ``diverged``, with
+    rss = +inf, where every start's simulation did), and ``forms``: the form index of each active effect that
+    has several (``Effect.forms``; an effect not in it is in its first form)."""
 
     active: tuple
     theta: np.ndarray
@@ -186,6 +187,7 @@ class Fit:
     n: int
     n_params: int
     status: str = "converged"
+    forms: dict = dataclasses.field(default_factory=dict)
 
     @property
     def converged(self) -> bool:
@@ -199,47 +201,48 @@ class Fit:
 
 @functools.cache
 def _simulator(model: GreyBoxModel, effects: tuple):
-    """Jitted simulation of the model with every candidate effect (switched on by ``active``), RK4 with
-    SUBSTEPS per sample under zero-order hold, each sample advanced by its own step. ``simulate(theta, active,
-    s0, u, t, steps)`` returns the full states (N, T, n_x + n_h) at the sample times from full initial states
-    s0 (N, n_x + n_h); also jitted residuals and Jacobians for the fit."""
+    """Jitted simulation of the model with every candidate effect (switched on by ``active``, each in its form of
+    ``forms``), RK4 with SUBSTEPS per sample under zero-order hold, each sample advanced by its own step.
+    ``simulate(theta, active, forms, s0, u, t, steps)`` returns the full states (N, T, n_x + n_h) at the sample
+    times from full initial states s0 (N, n_x + n_h); also jitted residuals and Jacobians for the fit."""
     slices, start = [], 0
     for e in effects:
-        slices.append(slice(start, start + e.size))
-        start += e.size
+        slices.append(slice(start, start + len(e.params)))
+        start += len(e.params)
     slices = tuple(slices)
     n_x = len(model.states)
 
     @jax.jit
-    def simulate(theta, active, s0, u, t, steps):
+    def simulate(theta, active, forms, s0, u, t, steps):
+        values = EffectValues(effects, slices, theta, active, forms)
+
         def one(s0_i, u_i, t_i, steps_i):
             def advance(s, inputs):
                 u_t, t_t, dt = inputs
                 h = dt / SUBSTEPS
                 new = s
                 for j in range(SUBSTEPS):
-                    new = rk4(lambda state, time: model.derivative(state, u_t, time, theta, active, effects, slices),
-                              new, t_t + j * h, h)
+                    new = rk4(lambda state, time: model.derivative(state, u_t, time, values), new, t_t + j * h, h)
                 return new, s
             _, states = jax.lax.scan(advance, s0_i, (u_i, t_i, steps_i))
             return states
         return jax.vmap(one)(s0, u, t, steps)
 
-    def residual_one(theta, active, s0_i, h0_i, u_i, t_i, steps_i, xm_i, wt_i):
-        states = simulate(theta, active, s0_i[None], u_i[None], t_i[None], steps_i[None])[0]
+    def residual_one(theta, active, forms, s0_i, h0_i, u_i, t_i, steps_i, xm_i, wt_i):
+        states = simulate(theta, active, forms, s0_i[None], u_i[None], t_i[None], steps_i[None])[0]
         prior = (s0_i[n_x:] - h0_i) / HIDDEN_PRIOR
         return jnp.concatenate([(states[:, :n_x].reshape(-1) - xm_i) * wt_i, prior])
 
-    def linearised_one(theta, directions, active, x0_i, *rest):
+    def linearised_one(theta, directions, active, forms, x0_i, *rest):
         """Residuals and their Jacobians along the columns of ``directions`` (the free parameters) and x0, in one
         simulation (the residuals ride along as the forward pass's auxiliary output)."""
         def along(c, x0):
-            r = residual_one(theta + directions @ c, active, x0, *rest)
+            r = residual_one(theta + directions @ c, active, forms, x0, *rest)
             return r, r
         (jq, jx), r = jax.jacfwd(along, (0, 1), has_aux=True)(jnp.zeros(directions.shape[1]), x0_i)
         return r, jq, jx
 
-    axes = (None, None, 0, 0, 0, 0, 0, 0, 0)
+    axes = (None, None, None, 0, 0, 0, 0, 0, 0, 0)
     residuals = jax.jit(jax.vmap(residual_one, in_axes=axes))
     linearised = jax.jit(jax.vmap(linearised_one, in_axes=(None,) + axes))
     return simulate, slices, residuals, linearised
@@ -273,7 +276,7 @@ class Identifier:
         extra = tuple(e.shape for e in candidates if e.shape is not None) if shapes else ()
         self.effects: tuple[Effect, ...] = candidates + extra
         self.simulate, self.slices, self._residuals, self._linearised = _simulator(model, self.effects)
-        self.size = sum(e.size for e in self.effects)
+        self.size = sum(len(e.params) for e in self.effects)
         self._flexible = self if shapes else None
 
     def index(self, name: str) -> int:
@@ -305,10 +308,18 @@ class Identifier:
     def active_mask(self, active):
         return jnp.array([1.0 if e.name in active else 0.0 for e in self.effects])
 
+    def form_vector(self, forms: dict):
+        """Each effect's form index (``Fit.forms``; 0 for the others), as the simulator takes them."""
+        return jnp.array([forms.get(e.name, 0) for e in self.effects], jnp.int32)
+
+    def values(self, fit: Fit) -> EffectValues:
+        """The effects as ``fit`` has them, as the model's ``derivative`` takes them."""
+        return EffectValues(self.effects, self.slices, jnp.asarray(fit.theta), self.active_mask(fit.active),
+                            self.form_vector(fit.forms))
+
     def _initial_theta(self):
-        """The full parameter vector at every effect's first starting values (and first form)."""
-        return np.concatenate([np.r_[np.asarray(e.initial[0], float), [0.0] * (e.size - len(e.params))]
-                               for e in self.effects])
+        """The full parameter vector at every effect's first starting values."""
+        return np.concatenate([np.asarray(e.initial[0], float) for e in self.effects])
 
     def hidden0(self, data: TrajectoryData) -> np.ndarray:
         return np.asarray(self.model.hidden_start(data.u[:, 0])) if data.hidden0 is None else data.hidden0
@@ -323,35 +334,31 @@ class Identifier:
         """Simulated (N, T, n_x + n_h) states of ``data``'s trajectories under ``fit`` from ``x0`` (default: the
         fit's initial states; measured states only take the hidden ones from ``data``)."""
         s0 = self.start(data, fit.x0 if x0 is None else x0)
-        return np.asarray(self.simulate(jnp.asarray(fit.theta), self.active_mask(fit.active), jnp.asarray(s0),
+        return np.asarray(self.simulate(jnp.asarray(fit.theta), self.active_mask(fit.active),
+                                        self.form_vector(fit.forms), jnp.asarray(s0),
                                         jnp.asarray(data.u), jnp.asarray(data.t), jnp.asarray(data.steps)))
-
-    def form_index(self, theta, i: int) -> int:
-        """The index of the form in which ``theta`` holds the effect at position ``i`` (0 for one form)."""
-        e = self.effects[i]
-        return int(round(theta[self.slices[i]][-1])) if e.forms else 0
 
     def coefficients(self, fit: Fit, name: str) -> dict:
         """The fitted values of the parameters that effect ``name`` uses in its fitted form."""
         i = self.index(name)
         e, values = self.effects[i], fit.theta[self.slices[i]]
-        return {e.params[j]: float(values[j]) for j in e.used(self.form_index(fit.theta, i))}
+        return {e.params[j]: float(values[j]) for j in e.used(fit.forms.get(name, 0))}
 
     def form(self, fit: Fit, name: str) -> str | None:
         """The name of the form of effect ``name`` that ``fit`` uses (None for an effect with one form)."""
-        i = self.index(name)
-        return self.effects[i].forms[self.form_index(fit.theta, i)] if self.effects[i].forms else None
+        forms = self.effects[self.index(name)].forms
+        return forms[fit.forms.get(name, 0)] if forms else None
 
-    def _problem(self, data: TrajectoryData, sigma, active, fitted, theta):
-        """What a fit of the ``fitted`` parameters with the ``active`` effects on needs (each effect in the form
-        ``theta`` holds): the free entries of the parameter vector, their bounds, the active mask, the data
-        arrays and the Jacobian directions."""
+    def _problem(self, data: TrajectoryData, sigma, active, fitted, forms: dict):
+        """What a fit of the ``fitted`` parameters with the ``active`` effects on, in their ``forms``, needs: the
+        free entries of the parameter vector, their bounds, the active mask, the form vector, the data arrays and
+        the Jacobian directions."""
         free, lo, hi = [], [], []
         for a in fitted:
             i = self.index(a)
             e = self.effects[i]
             bounds = e.fit_bounds(self.constrained)
-            for j in e.used(self.form_index(theta, i)):
+            for j in e.used(forms.get(a, 0)):
                 free.append(self.slices[i].start + j)
                 lo.append(bounds[j][0])
                 hi.append(bounds[j][1])
@@ -363,13 +370,13 @@ class Identifier:
         width = min([w for w in FREE_COLUMNS if w >= len(free)] + [self.size])
         directions = np.zeros((self.size, max(width, len(free))))
         directions[free, np.arange(len(free))] = 1.0
-        return free, lo, hi, self.active_mask(active), tail, jnp.asarray(directions)
+        return free, lo, hi, self.active_mask(active), self.form_vector(forms), tail, jnp.asarray(directions)
 
     def jacobian(self, data: TrajectoryData, sigma, fit: Fit):
         """Weighted residuals (N, m) of ``fit`` and their Jacobians (N, m, n_q) in its fitted coefficients and
         (N, m, n_x + n_h) in each trajectory's initial state (the m residuals end with the hidden-state prior)."""
-        free, _, _, mask, tail, directions = self._problem(data, sigma, fit.active, fit.active, fit.theta)
-        r, jq, jx = (np.asarray(a) for a in self._linearised(fit.theta, directions, mask, fit.x0, *tail))
+        free, _, _, mask, forms, tail, directions = self._problem(data, sigma, fit.active, fit.active, fit.forms)
+        r, jq, jx = (np.asarray(a) for a in self._linearised(fit.theta, directions, mask, forms, fit.x0, *tail))
         return r, jq[:, :, :len(free)], jx
 
     def covariance(self, data: TrajectoryData, sigma, fit: Fit, columns=None) -> np.ndarray:
@@ -416,12 +423,14 @@ class Identifier:
         return not np.any(rho >= self.settings.confounded_correlation)
 
     def _as_fit(self, active, fitted, data, sigma, best) -> Fit:
-        """The ``Fit`` of a start ``best`` = (start theta, fitted values q, initial states, rss)."""
-        start, q, x0, rss, status = best
-        free = self._problem(data, sigma, active, fitted, start)[0]
+        """The ``Fit`` of a start ``best`` = ((start theta, forms), fitted values q, initial states, rss,
+        status)."""
+        (start, forms), q, x0, rss, status = best
+        free = self._problem(data, sigma, active, fitted, forms)[0]
         theta = start.copy()
         theta[free] = q
-        return Fit(tuple(active), theta, x0, rss, int(data.x.shape[2] * data.mask.sum()), len(free), status)
+        return Fit(tuple(active), theta, x0, rss, int(data.x.shape[2] * data.mask.sum()), len(free), status,
+                   dict(forms))
 
     def fit(self, data: TrajectoryData, sigma, active=(), warm: Fit | None = None,
             initial_states_only: bool = False, iterations: int | None = None, screen: int | None = None,
@@ -444,6 +453,8 @@ class Identifier:
         known = () if warm is None else warm.active
         for name in known:
             base[self.slices[self.index(name)]] = warm.theta[self.slices[self.index(name)]]
+        base_forms = {name: form for name, form in ({} if warm is None else warm.forms).items()
+                      if name in known and name in active}
         problems = {}
         x0_start = warm.x0 if warm is not None and len(warm.x0) == n else self.start(data)
         new = [a for a in fitted if a not in known]
@@ -461,38 +472,41 @@ class Identifier:
         part = "sample" if len(sample) < n else "all"
         on = {"all": data, "sample": data.pick(sample)} if part == "sample" else {"all": data}
 
-        def problem(start, part="all"):
-            """The fit problem of ``start``'s forms on ``part`` of the data (made once per combination)."""
-            key = (part,) + tuple(self.form_index(start, self.index(a)) for a in fitted)
+        def problem(forms, part="all"):
+            """The fit problem in ``forms`` on ``part`` of the data (made once per combination)."""
+            key = (part,) + tuple(sorted(forms.items()))
             if key not in problems:
-                problems[key] = self._problem(on[part], sigma, active, fitted, start)
+                problems[key] = self._problem(on[part], sigma, active, fitted, forms)
             return problems[key]
 
         def lm(start, q, x0, steps, part="all"):
-            free, lo, hi, mask, tail, directions = problem(start, part)
+            theta0, forms = start
+            free, lo, hi, mask, form_vector, tail, directions = problem(forms, part)
 
             def at(q):
-                theta = start.copy()
+                theta = theta0.copy()
                 theta[free] = q
                 return theta
 
             def cost(q, x0):
                 with np.errstate(over="ignore", invalid="ignore"):  # a diverging start is skipped, not an error
-                    return float(np.sum(np.asarray(self._residuals(at(q), mask, x0, *tail)) ** 2))
+                    return float(np.sum(np.asarray(self._residuals(at(q), mask, form_vector, x0, *tail)) ** 2))
             return levenberg_marquardt(
-                cost, lambda q, x0: tuple(np.asarray(a) for a in self._linearised(at(q), directions, mask, x0, *tail)),
-                q, x0, lo, hi, steps)
+                cost, lambda q, x0: tuple(np.asarray(a) for a in self._linearised(
+                    at(q), directions, mask, form_vector, x0, *tail)), q, x0, lo, hi, steps)
 
         best, scores = {}, {}  # the best start of each combination of forms of the new effects, by BIC (forms with
         # more parameters pay for them)
         n_obs = n_x * float(on[part].mask.sum())
         for combo in combos:
-            start = base.copy()
+            theta, forms = base.copy(), dict(base_forms)
             for name, (row, form) in zip(new, combo):
-                sl = self.slices[self.index(name)]
-                start[sl] = np.r_[row, [form] * (catalog[name].size - len(row))]
-            free, lo, hi = problem(start)[:3]
-            q, x0, rss, status = lm(start, np.clip(start[free], lo, hi), x0_start[sample],
+                theta[self.slices[self.index(name)]] = row
+                if catalog[name].forms:
+                    forms[name] = form
+            start = (theta, forms)
+            free, lo, hi = problem(forms)[:3]
+            q, x0, rss, status = lm(start, np.clip(theta[free], lo, hi), x0_start[sample],
                                     iterations if screen is None else screen, part)
             if not np.isfinite(rss):
                 continue  # a start whose simulation diverges is skipped, never kept
@@ -512,6 +526,7 @@ class Identifier:
         if default is None or (other is not None and self.form_wins(data, sigma, default, other)):
             default = other  # the data must clearly prefer another form to the default one
         if default is None:  # every start diverged: a fit that loses to every other (BIC +inf), never named
-            free = problem(base)[0]
-            return Fit(active, base, x0_start, math.inf, int(n_x * data.mask.sum()), len(free), "diverged")
+            free = problem(base_forms)[0]
+            return Fit(active, base, x0_start, math.inf, int(n_x * data.mask.sum()), len(free), "diverged",
+                       dict(base_forms))
         return default

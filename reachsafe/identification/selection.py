@@ -47,8 +47,8 @@ def implausible(identifier: Identifier, fit: Fit) -> str | None:
     for name in fit.active:
         i = identifier.index(name)
         effect = identifier.effects[i]
-        values = fit.theta[identifier.slices[i]][:len(effect.params)]
-        reason = effect.implausible(list(values), identifier.form_index(fit.theta, i))
+        values = fit.theta[identifier.slices[i]]
+        reason = effect.implausible(list(values), fit.forms.get(name, 0))
         if reason is not None:
             return f"{name}: {reason}"
     return None
@@ -142,8 +142,7 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
 
     def key(fit: Fit, names=None) -> frozenset:
         """The set of effects of ``fit`` (or its ``names``) with the form each is in: what a fit is made for."""
-        return frozenset((n, identifier.form_index(fit.theta, identifier.index(n)))
-                         for n in (fit.active if names is None else names))
+        return frozenset((n, fit.forms.get(n, 0)) for n in (fit.active if names is None else names))
 
     def without(fit: Fit, name: str) -> Fit:
         """``fit`` refitted without ``name`` (made once per set of effects in their forms)."""
@@ -356,8 +355,7 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
             fits = in_each_form(current, name)
             forms[name] = {effect.forms[j]: {"bic_difference": f.bic - current.bic,
                                              "coefficients": identifier.coefficients(f, name)}
-                           for j, f in enumerate(fits) if j != identifier.form_index(current.theta,
-                                                                                    identifier.index(name))}
+                           for j, f in enumerate(fits) if j != current.forms.get(name, 0)}
     return Selection(current, evidence, final, tried, rejected, shape_only, unresolved, confounded, diverged, forms)
 
 
@@ -370,7 +368,7 @@ def forms_of(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit, name
     with concurrent.futures.ThreadPoolExecutor(identifier.settings.threads) as pool:
         fits = list(pool.map(lambda j: identifier.fit(data, sigma, fit.active, warm=others, forms={name: j}),
                              range(len(identifier.effects[i].forms))))
-    own = identifier.form_index(fit.theta, i)
+    own = fit.forms.get(name, 0)
     if fit.rss <= fits[own].rss:
         fits[own] = fit
     return fits
@@ -404,7 +402,7 @@ def _pinned(identifier: Identifier, fit: Fit, name: str) -> bool:
     effect = identifier.effects[i]
     values = fit.theta[identifier.slices[i]]
     bounds = effect.fit_bounds(identifier.constrained)
-    for j in effect.used(identifier.form_index(fit.theta, i)):
+    for j in effect.used(fit.forms.get(name, 0)):
         lo, hi = bounds[j]
         physical = effect.physical[j] if effect.physical is not None else (-np.inf, np.inf)
         near = 1e-3 * (hi - lo)
@@ -425,9 +423,9 @@ def _wants_unphysical(identifier: Identifier, data: TrajectoryData, sigma, curre
     for name, f in fits.items():
         i = wide.index(name)
         effect = wide.effects[i]
-        values = f.theta[wide.slices[i]][:len(effect.params)]
+        values = f.theta[wide.slices[i]]
         clearly = f.bic < best.bic - identifier.settings.bic_threshold
-        if clearly and effect.implausible(list(values), wide.form_index(f.theta, i)):
+        if clearly and effect.implausible(list(values), f.forms.get(name, 0)):
             return True
     return False
 
@@ -512,7 +510,7 @@ def bootstrap(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit, n_b
     draws = {name: [] for name in fit.active}
     for _ in range(n_boot):
         pick = rng.integers(0, len(data.u), len(data.u))
-        warm = Fit(fit.active, fit.theta, fit.x0[pick], fit.rss, fit.n, fit.n_params)
+        warm = dataclasses.replace(fit, x0=fit.x0[pick])
         refit = identifier.fit(data.pick(pick), sigma, fit.active, warm=warm)
         for name in fit.active:
             draws[name].append(list(identifier.coefficients(refit, name).values()))
@@ -544,7 +542,8 @@ def detection_limits(identifier: Identifier, data: TrajectoryData, sigma, fit: F
         theta[identifier.slices[i]] = block
         columns.append(fit.n_params + sum(added.values()))
         added[name] = len(identifier.effects[i].used(0))
-    probe = Fit(fit.active + tuple(names), theta, fit.x0, fit.rss, fit.n, fit.n_params + sum(added.values()))
+    probe = dataclasses.replace(fit, active=fit.active + tuple(names), theta=theta,
+                                n_params=fit.n_params + sum(added.values()))
     _, jq, jx = identifier.jacobian(data, sigma, probe)
     gram = np.linalg.pinv(np.einsum("nmi,nmj->nij", jx, jx))
 

@@ -1,7 +1,8 @@
 """The vertical quadrotor as a grey-box model: the base model z' = v_z, v_z' = k u + g and a catalog of named
 physical effects, the hypotheses about what it is missing.
 
-Each effect but the lag adds a term ``term(p, z, vz, thrust, t, k)`` to v_z'; ``actuator_lag`` instead
+Each effect but the lag adds a term ``term(p, z, vz, thrust, t, k)`` to v_z' (``term(..., form)`` for one with
+forms); ``actuator_lag`` instead
 filters the command through the hidden thrust state w (normalised like u), and the thrust follows w. Two
 effects have further forms, chosen by the data, for how multirotors work (thrust k_eta omega^2 per rotor,
 omega_c = omega_max sqrt(u)):
@@ -63,17 +64,15 @@ class VerticalFlight(GreyBoxModel):
     def catalog(self) -> dict:
         return dict(CATALOG)
 
-    def derivative(self, s, u, t, theta, active, effects, slices):
+    def derivative(self, s, u, t, effects):
         z, v, w = s
-        lag = [i for i, e in enumerate(effects) if e.hidden]
-        lag_on = active[lag[0]] > 0 if lag else False
-        tau, tau_down, form = theta[slices[lag[0]]] if lag else (1.0, 1.0, 0.0)
+        lag = effects.hidden
+        lag_on = effects.on(lag[0]) if lag else False
+        tau, tau_down = effects.params(lag[0]) if lag else (1.0, 1.0)
         thrust = jnp.where(lag_on, w, u[0])
-        a = self.k * thrust + self.g
-        for e, sl, on in zip(effects, slices, active):
-            if not e.hidden:
-                a = a + switched(on, lambda e=e, sl=sl: e.term(theta[sl], z, v, thrust, t, self.k), a)
-        rate = switched(lag_on, lambda: lag_rate(w, u[0], tau, tau_down, form), w) if lag else jnp.zeros_like(w)
+        a = effects.add_terms(self.k * thrust + self.g, z, v, thrust, t, self.k)
+        rate = switched(lag_on, lambda: lag_rate(w, u[0], tau, tau_down, effects.form(lag[0])), w) if lag else \
+            jnp.zeros_like(w)
         return jnp.stack([v, a, rate])
 
     def hidden_start(self, u0):
@@ -94,13 +93,13 @@ def lag_rate(w, u, tau, tau_down, form):
     """dw/dt of the lagged thrust w: form 0 lags the command, form 1 the rotor speed, form 2 the command with
     tau_down where it falls (see the module). The command's rotor speed is the exact sqrt(u): u is data, never
     differentiated, and a zero command spins the rotors down toward 0."""
-    command = (u - w) / jnp.where((form > 1.5) & (u < w), tau_down, tau)
+    command = (u - w) / jnp.where((form == 2) & (u < w), tau_down, tau)
     speed = jnp.sqrt(jnp.maximum(u, 0.0))
-    return jnp.where((form > 0.5) & (form < 1.5), 2.0 * root(w) * (speed - root(w)) / tau, command)
+    return jnp.where(form == 1, 2.0 * root(w) * (speed - root(w)) / tau, command)
 
 
-def _drag(p, vz, thrust):
-    return -p[0] * vz * jnp.where(p[1] > 0.5, root(thrust), 1.0)
+def _drag(p, vz, thrust, form):
+    return -p[0] * vz * jnp.where(form == 1, root(thrust), 1.0)
 
 
 def _shape(name, params, description, term):
@@ -118,7 +117,7 @@ DECAY_SHAPE = _shape("thrust_decay", ("r2", "r3"), "k u (r2 (t/3)^2 + r3 (t/3)^3
 
 for _effect in (
     Effect("thrust_gain", ("delta_k", "offset"), ((0.0, 0.0),), ((-20.0, 20.0), (-0.5, 0.5)), ("m/s^2", "1"),
-           lambda p, z, vz, thrust, t, k: p[0] * thrust + jnp.where(p[2] > 0.5, k * p[1], 0.0),
+           lambda p, z, vz, thrust, t, k, form: p[0] * thrust + jnp.where(form == 1, k * p[1], 0.0),
            "the thrust map is wrong: true gain k + delta_k (linear), or a thrust curve with an offset, "
            "k (u + offset) + delta_k u (offset: what a motor's thrust ~ omega^2 with omega affine in the "
            "command gives near its operating range)", physical=((-INF, INF), (-INF, INF)), null=(0.0, None),
@@ -129,7 +128,7 @@ for _effect in (
            "a constant acceleration offset (mass or gravity error, a trim bias)", physical=((-INF, INF),),
            null=(0.0,), excitation="thrust commands over a wider range (a bias does not change with u)"),
     Effect("linear_drag", ("c",), ((0.0,),), ((-5.0, 5.0),), ("1/s",),
-           lambda p, z, vz, thrust, t, k: _drag(p, vz, thrust),
+           lambda p, z, vz, thrust, t, k, form: _drag(p, vz, thrust, form),
            "drag proportional to v_z: acceleration -c v_z (constant), or the rotors' H-force -c sqrt(u) v_z "
            "proportional to rotor speed (rotor_drag, c at full rotor speed)", physical=((0.0, INF),),
            forms=("constant", "rotor_drag"), shape=DRAG_SHAPE, null=(0.0,),

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from reachsafe.errors import ReachsafeError
+from reachsafe.identification.greybox import EffectValues
 from reachsafe.identification.identify import Identifier, SelectionSettings
 
 RESOLVED_EXCITATION = 0.15
@@ -117,7 +118,7 @@ class GreyBoxTruth:
 
     def __init__(self, model, effects: dict, substeps: int = 4):
         identifier = Identifier(model, effects=tuple(effects) or None)  # no effect: the whole catalog, all off
-        theta = identifier._initial_theta()
+        theta, forms = identifier._initial_theta(), {}
         for name, (form, values) in effects.items():
             i = identifier.index(name)
             effect = identifier.effects[i]
@@ -129,13 +130,14 @@ class GreyBoxTruth:
             for param, value in values.items():
                 block[effect.params.index(param)] = value
             if effect.forms:
-                block[-1] = effect.forms.index(form or effect.forms[0])
+                forms[name] = effect.forms.index(form or effect.forms[0])
             theta[identifier.slices[i]] = block
         self.model, self.effects, self.hover = model, dict(effects), -model.g / model.k
-        theta, active = jnp.asarray(theta), identifier.active_mask(tuple(effects))
+        values = EffectValues(identifier.effects, identifier.slices, jnp.asarray(theta),
+                              identifier.active_mask(tuple(effects)), identifier.form_vector(forms))
 
         def f(state, u, t):
-            return model.derivative(state, u, t, theta, active, identifier.effects, identifier.slices)
+            return model.derivative(state, u, t, values)
 
         def advance(state, u, t, dt):
             h, u = dt / substeps, jnp.reshape(u, (1,))
