@@ -269,7 +269,8 @@ class CallableOracle(Oracle):
     workers : int
         Shorthand for ``executor=Workers.threads(workers)``.
     sample_timeout : float, optional
-        Seconds after which one execution is recorded as a failure (None: no limit).
+        Seconds after which one execution is recorded as a failure (None: no limit); its clock starts once the
+        controller is compiled.
     chunk : int, optional
         Samples per task (default: about eight tasks per worker, at most 16 samples each).
     progress : bool
@@ -476,6 +477,7 @@ def _execute(simulator, key, policy, x0, scenario, horizon, n_outputs, timeout, 
         if timeout is None:
             y = call()
         else:
+            _warm(policy, x0)
             y = _with_timeout(call, timeout)
         y = np.asarray(y, dtype=float)
     except _Timeout:
@@ -497,6 +499,16 @@ def _execute(simulator, key, policy, x0, scenario, horizon, n_outputs, timeout, 
 
 class _Timeout(Exception):
     pass
+
+
+def _warm(policy, x0):
+    """Call ``policy`` once on ``x0`` before a sample's clock starts: the controller's first call in a worker
+    compiles it (seconds on a loaded machine), which is reachsafe's time, not the oracle's. A simulator that
+    observes something other than the state compiles it in its own first call instead."""
+    try:
+        policy(np.array(x0, dtype=float), 0)
+    except HarnessError:
+        pass
 
 
 def _with_timeout(call, seconds):

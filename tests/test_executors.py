@@ -2,6 +2,7 @@
 every kind (timeouts, dead workers) recorded, never safe."""
 
 import dataclasses
+import multiprocessing
 import os
 import pickle
 import time
@@ -133,6 +134,38 @@ def test_hung_calls_and_dead_workers_are_recorded_failures(reference):
     # a failure is a violation: its distance is the model's robustness, never below the true one
     assert np.all(estimate.distances[~normal] >= reference.distances[~normal])
     assert accepted.any()
+
+
+@struct.dataclass
+class SlowToCompile(rs.ControlScheme):
+    """``inner``'s controllers, whose first call in a worker process takes 2 s more: ``control`` sleeps while it
+    is traced there (once per process), as a large controller's compilation does on a loaded machine."""
+
+    inner: rs.ControlScheme
+
+    def draw(self, key, env, d):
+        return self.inner.draw(key, env, d)
+
+    def control(self, params, x, t, d):
+        if multiprocessing.parent_process() is not None:
+            time.sleep(2.0)  # at trace time only
+        return self.inner.control(params, x, t, d)
+
+    def available(self, env, d):
+        return self.inner.available(env, d)
+
+
+def test_a_sample_timeout_does_not_count_the_controllers_compilation(reference):
+    """The controller is compiled before a sample's clock starts: a 1-s timeout with a controller that takes 2 s
+    to compile fails no sample (each worker's first sample would time out if its clock counted reachsafe's
+    compilation), and every result is the reference's."""
+    base = problem(13.2)
+    slow = dataclasses.replace(base, scheme=SlowToCompile(base.scheme), feasible_scheme=SlowToCompile(base.candidates))
+    with rs.Workers.processes(2) as workers:
+        estimate = rs.estimate_spec(slow, rs.CallableOracle(q.PythonQuadrotor(12.0), executor=workers,
+                                                            sample_timeout=1.0), n=N, seed=SEED)
+    assert estimate.oracle_failures == 0, estimate.failure_messages
+    assert_same(estimate, reference)
 
 
 @dataclasses.dataclass(frozen=True)
