@@ -18,6 +18,9 @@ import reachsafe as rs
 from reachsafe.cases import quadrotor as q
 
 N, SEED = 40, 4
+HANG_BELOW, KILL_ABOVE = 0.55, 2.47
+"""Altitudes of x0 below which a misbehaving system hangs and above which it kills its worker: one sample each of
+the draw of ``SEED`` (every failure costs a new process pool)."""
 
 
 @pytest.fixture(scope="module")
@@ -110,13 +113,13 @@ def test_a_line_cut_short_by_a_crash_is_run_again(tmp_path, reference):
 
 @dataclasses.dataclass(frozen=True)
 class Misbehaving:
-    """Hangs on x0 with z < 0.55 and kills its worker process on x0 with z > 2.47 (one sample each of the test's
-    draw: every failure costs a new pool); otherwise the quadrotor."""
+    """Hangs on x0 with z < HANG_BELOW and kills its worker process on x0 with z > KILL_ABOVE; otherwise the
+    quadrotor."""
 
     def __call__(self, x0, policy, horizon):
-        if x0[0] < 0.55:
+        if x0[0] < HANG_BELOW:
             time.sleep(30)
-        if x0[0] > 2.47:
+        if x0[0] > KILL_ABOVE:
             os._exit(3)
         return q.PythonQuadrotor(12.0)(x0, policy, horizon)
 
@@ -127,7 +130,7 @@ def test_hung_calls_and_dead_workers_are_recorded_failures(reference):
                                                                      sample_timeout=1.0, chunk=4), n=N, seed=SEED)
     x0 = np.asarray(rs.draw(problem(13.2), SEED, np.arange(N)).envs.x0)
     accepted = reference.distances > 0
-    hung, killed = (x0[:, 0] < 0.55), (x0[:, 0] > 2.47)
+    hung, killed = (x0[:, 0] < HANG_BELOW), (x0[:, 0] > KILL_ABOVE)
     assert hung.sum() == killed.sum() == 1
     messages = " ".join(estimate.failure_messages)
     assert estimate.oracle_failures >= 2 and "did not return within 1 s" in messages and "failed twice" in messages
@@ -172,13 +175,12 @@ def test_a_sample_timeout_does_not_count_the_controllers_compilation(reference):
 
 @dataclasses.dataclass(frozen=True)
 class Hanging:
-    """Writes its process id to ``folder`` and hangs (forever) on x0 with z < 0.55 (one sample of the test's draw);
-    otherwise the quadrotor."""
+    """Writes its process id to ``folder`` and hangs (forever) on x0 with z < HANG_BELOW; otherwise the quadrotor."""
 
     folder: str
 
     def __call__(self, x0, policy, horizon):
-        if x0[0] < 0.55:
+        if x0[0] < HANG_BELOW:
             (Path(self.folder) / f"{os.getpid()}-{time.monotonic_ns()}").write_text("")
             while True:
                 time.sleep(0.05)
@@ -206,7 +208,7 @@ def test_a_hung_sample_ends_its_worker_process(tmp_path, reference):
         np.testing.assert_array_equal(again.distances, reference.distances[:8])
         assert hung and not any(_alive(pid) for pid in hung)
     x0 = np.asarray(rs.draw(problem(13.2), SEED, np.arange(N)).envs.x0)
-    normal = x0[:, 0] >= 0.55
+    normal = x0[:, 0] >= HANG_BELOW
     np.testing.assert_array_equal(estimate.distances[normal], reference.distances[normal])
     assert "did not return within 3 s" in " ".join(estimate.failure_messages)
 
