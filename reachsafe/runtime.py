@@ -8,7 +8,8 @@ it once, before it creates any JAX array:
   (``require_x64``) rather than give float32 answers.
 - A persistent compilation cache: the identification's fits and the level-set solvers compile the same
   programs in every run (seconds each on this kind of machine). Results do not depend on it: a cached program
-  is the same program.
+  is the same program. The identification also keeps its traced programs there (``reachsafe.programs``), so
+  that a new process neither compiles nor traces them again.
 - Optionally a matplotlib backend ("Agg" for writing figures without a display, as the command line does).
 
 ``make_room_for_programs()`` keeps a long process alive: XLA maps the code of every compiled program into

@@ -26,6 +26,7 @@ from reachsafe.errors import ReachsafeError
 from reachsafe.identification.greybox import Effect, EffectValues, GreyBoxModel
 from reachsafe.identification.logs import FlightLog
 from reachsafe.identification.lsq import MAX_ITERATIONS, levenberg_marquardt
+from reachsafe.programs import StoredProgram, describe
 from reachsafe.runtime import require_x64
 from reachsafe.systems import rk4
 
@@ -242,10 +243,26 @@ def _simulator(model: GreyBoxModel, effects: tuple):
         (jq, jx), r = jax.jacfwd(along, (0, 1), has_aux=True)(jnp.zeros(directions.shape[1]), x0_i)
         return r, jq, jx
 
+    def description():
+        """The model's derivative and its tangent, as JAX sees them: all the programs are made of besides
+        reachsafe's own code (``StoredProgram``)."""
+        def derivative(theta, active, forms, s, u, t):
+            return model.derivative(s, u, t, EffectValues(effects, slices, theta, active, forms))
+
+        def tangent(theta, active, forms, s, u, t, d_theta, d_s):
+            return jax.jvp(lambda q, x: derivative(q, active, forms, x, u, t), (theta, s), (d_theta, d_s))
+        size, n_s = slices[-1].stop if slices else 0, n_x + model.n_hidden
+        q, x, u = jnp.zeros(size), jnp.zeros(n_s), jnp.zeros(len(model.controls))
+        active, forms = jnp.zeros(len(effects)), jnp.zeros(len(effects), jnp.int32)
+        parts = [describe(jax.make_jaxpr(derivative)(q, active, forms, x, u, 0.0)),
+                 describe(jax.make_jaxpr(tangent)(q, active, forms, x, u, 0.0, q, x))]
+        return None if None in parts else "\n".join(parts)
+
     axes = (None, None, None, 0, 0, 0, 0, 0, 0, 0)
-    residuals = jax.jit(jax.vmap(residual_one, in_axes=axes))
-    linearised = jax.jit(jax.vmap(linearised_one, in_axes=(None,) + axes))
-    return simulate, slices, residuals, linearised
+    stored = functools.partial(StoredProgram, description=functools.cache(description))
+    residuals = stored(jax.jit(jax.vmap(residual_one, in_axes=axes)), "residuals")
+    linearised = stored(jax.jit(jax.vmap(linearised_one, in_axes=(None,) + axes)), "linearised")
+    return stored(simulate, "simulate"), slices, residuals, linearised
 
 
 class Identifier:

@@ -1,0 +1,122 @@
+"""Traced programs kept across processes.
+
+JAX's persistent compilation cache (``configure``) spares a new process XLA's compilation, not the tracing
+that comes before it: running the Python that builds each program and JAX's transformations of it (``vmap``,
+``jacfwd``, ``scan``), again for every shape. For an identification's fits that is about a second per shape
+and the larger part of a fresh process's time. A ``StoredProgram`` exports each shape's traced program
+(``jax.export``: StableHLO) into the compilation cache's folder, and a later process loads it there instead of
+tracing it again; XLA then compiles it (or finds it in the compilation cache) as usual. Results do not depend
+on it: a stored program is the program the function traces to.
+
+A stored program is keyed by everything it is made from: a description of the function's own code that is
+complete (``describe``: every operation and constant of a jaxpr), the source of reachsafe (where the
+transformations are written), the JAX and jaxlib versions, the platform, the program's name, and the shapes
+and dtypes of its arguments. A function whose jaxpr cannot describe it completely (a host callback, a custom
+batching rule: code JAX calls that the jaxpr does not show) is never stored, and where the function cannot be
+exported, or no compilation cache is set, it is traced as usual.
+"""
+
+import functools
+import hashlib
+import os
+import threading
+from pathlib import Path
+
+import jax
+import jax.extend.core as jex
+import jaxlib
+import numpy as np
+from jax import export
+
+FOLDER = "reachsafe-programs"
+"""The stored programs' folder, inside JAX's compilation cache folder."""
+OPAQUE = ("callback", "custom_vmap", "custom_batching")
+"""Primitives whose behaviour is code the jaxpr does not show (a name containing any of these)."""
+
+
+def describe(closed) -> str | None:
+    """A complete description of the ``ClosedJaxpr`` ``closed``: its text with a digest of every constant (of
+    the nested jaxprs too), or None where it contains a primitive that runs code it does not show (``OPAQUE``)."""
+    digests = []
+
+    def visit(value) -> bool:
+        """Record the constants under ``value``; True where it is opaque."""
+        if isinstance(value, (tuple, list)):
+            return any([visit(v) for v in value])
+        if isinstance(value, jex.ClosedJaxpr):
+            digests.extend(hashlib.sha256(np.ascontiguousarray(np.asarray(c)).tobytes()).hexdigest()
+                           for c in value.consts)
+            value = value.jaxpr
+        if not isinstance(value, jex.Jaxpr):
+            return False
+        return any([any(word in eqn.primitive.name for word in OPAQUE) or visit(list(eqn.params.values()))
+                    for eqn in value.eqns])
+    return None if visit(closed) else f"{closed}\n{digests}"
+
+
+def folder() -> Path | None:
+    """Where programs are stored: ``FOLDER`` in JAX's compilation cache folder (None where none is set)."""
+    cache = jax.config.jax_compilation_cache_dir
+    return Path(cache) / FOLDER if cache else None
+
+
+@functools.cache
+def _reachsafe_source() -> str:
+    """A digest of every source file of the reachsafe package."""
+    digest = hashlib.sha256()
+    for path in sorted(Path(__file__).resolve().parent.rglob("*.py")):
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+class StoredProgram:
+    """``function`` (jittable, array arguments only), traced once per argument shape for all processes.
+
+    Args:
+        function: the function (a ``jax.jit`` of it, or a plain one).
+        name: what it computes, part of the key (two programs made from one description need two names).
+        description: called at each shape not seen before in this process (cache it): ``describe`` of a jaxpr
+            that holds all of the code the function is built from outside reachsafe (None: never stored).
+    """
+
+    def __init__(self, function, name: str, description):
+        self.function, self.name, self.description = function, name, description
+        self._programs = {}
+
+    def __call__(self, *args):
+        avals = tuple((tuple(np.shape(a)), str(a.dtype), bool(getattr(a, "weak_type", False))) for a in args)
+        program = self._programs.get(avals)
+        if program is None:
+            program = self._programs.setdefault(avals, self._load(avals, args))
+        return program(*args)
+
+    def _key(self) -> str | None:
+        description = self.description()
+        if description is None:
+            return None
+        return "\n".join([description, _reachsafe_source(), jax.__version__, jaxlib.__version__,
+                          jax.default_backend(), str(jax.config.jax_enable_x64), self.name])
+
+    def _load(self, avals, args):
+        """The exported program for arguments shaped ``avals``, loaded or exported and stored; ``function``
+        itself where there is no cache folder or the program cannot be stored."""
+        store = folder()
+        key = self._key() if store else None
+        if key is None:
+            return self.function
+        path = store / hashlib.sha256(f"{key}\n{avals}".encode()).hexdigest()
+        try:
+            exported = export.deserialize(bytearray(path.read_bytes()))
+        except Exception:  # noqa: BLE001 -- none stored (or unreadable): export it
+            try:
+                exported = export.export(jax.jit(self.function))(*args)
+            except Exception:  # noqa: BLE001 -- not exportable: traced as usual (and a real error raised there)
+                return self.function
+            partial = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}")
+            try:
+                store.mkdir(parents=True, exist_ok=True)
+                partial.write_bytes(exported.serialize())
+                partial.replace(path)  # atomic: another process reads the whole program or none
+            except OSError:  # a folder that cannot be written: the program is used, not stored
+                partial.unlink(missing_ok=True)
+        return jax.jit(exported.call)

@@ -1,0 +1,91 @@
+"""Stored programs: a later process loads the traced program instead of tracing it, gets the same numbers, and
+nothing is stored that its key does not describe completely."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from reachsafe import programs
+from reachsafe.programs import StoredProgram, describe
+
+
+@pytest.fixture
+def store(tmp_path, monkeypatch):
+    monkeypatch.setattr(programs, "folder", lambda: tmp_path)
+    return tmp_path
+
+
+def scaled(gain, traced):
+    """A jitted ``x -> sin(gain x)`` summed per row, and its description; ``traced`` counts its tracings."""
+    def f(x):
+        traced.append(x.shape)
+        return jnp.sum(jnp.sin(gain * x), axis=-1)
+    return jax.jit(f), lambda: describe(jax.make_jaxpr(lambda x: jnp.sin(gain * x))(jnp.zeros(3)))
+
+
+def test_a_new_process_loads_the_program_instead_of_tracing_it(store):
+    x = np.linspace(0.0, 1.0, 12).reshape(4, 3)
+    traced = []
+    function, description = scaled(1.5, traced)
+    first = StoredProgram(function, "sum", description)(x)
+    assert len(traced) == 1 and len(list(store.iterdir())) == 1
+    traced_later = []
+    function_later, description_later = scaled(1.5, traced_later)  # what a new process makes of the same code
+    later = StoredProgram(function_later, "sum", description_later)
+    again = later(x)
+    assert not traced_later  # loaded, not traced
+    np.testing.assert_array_equal(np.asarray(again), np.asarray(first))
+    np.testing.assert_allclose(np.asarray(again), np.sin(1.5 * x).sum(axis=1), rtol=1e-15)
+    later(x[:2])  # another shape is another program
+    assert traced_later == [(2, 3)] and len(list(store.iterdir())) == 2
+
+
+def test_a_changed_constant_or_name_is_another_program(store):
+    x = np.ones((2, 3))
+    traced = []
+    one, described_one = scaled(1.5, traced)
+    other, described_other = scaled(2.5, traced)
+    StoredProgram(one, "sum", described_one)(x)
+    changed = StoredProgram(other, "sum", described_other)(x)
+    np.testing.assert_allclose(np.asarray(changed), 3 * np.sin(2.5))  # not the stored program of gain 1.5
+    StoredProgram(one, "another sum", described_one)(x)
+    assert len(list(store.iterdir())) == 3
+
+
+def test_a_constant_array_is_part_of_the_description():
+    table = np.arange(3.0)
+    first = describe(jax.make_jaxpr(lambda x: x * jnp.asarray(table))(jnp.zeros(3)))
+    table[1] = 7.0
+    assert describe(jax.make_jaxpr(lambda x: x * jnp.asarray(table))(jnp.zeros(3))) != first
+
+
+def test_code_the_jaxpr_does_not_show_is_never_stored(store):
+    def host(x):
+        return jax.pure_callback(np.cos, jax.ShapeDtypeStruct(x.shape, x.dtype), x)
+    assert describe(jax.make_jaxpr(host)(jnp.zeros(3))) is None
+    stored = StoredProgram(jax.jit(host), "host", lambda: describe(jax.make_jaxpr(host)(jnp.zeros(3))))
+    np.testing.assert_allclose(np.asarray(stored(np.zeros(3))), 1.0)
+    assert not list(store.iterdir())
+
+
+def test_an_unreadable_program_is_traced_again_and_replaced(store):
+    x = np.ones((2, 3))
+    traced = []
+    function, description = scaled(1.5, traced)
+    StoredProgram(function, "sum", description)(x)
+    (path,) = store.iterdir()
+    path.write_bytes(b"not a program")
+    np.testing.assert_allclose(np.asarray(StoredProgram(function, "sum", description)(x)), 3 * np.sin(1.5))
+    assert path.read_bytes() != b"not a program"
+    later = StoredProgram(function, "sum", description)
+    np.testing.assert_allclose(np.asarray(later(x)), 3 * np.sin(1.5))
+
+
+def test_without_a_cache_folder_the_function_is_called(monkeypatch):
+    monkeypatch.setattr(programs, "folder", lambda: None)
+    traced = []
+    function, description = scaled(1.5, traced)
+    np.testing.assert_allclose(np.asarray(StoredProgram(function, "sum", description)(np.ones((2, 3)))),
+                               3 * np.sin(1.5))
+    assert len(traced) == 1
