@@ -91,7 +91,10 @@ class StoredProgram:
         return program(*args)
 
     def _key(self) -> str | None:
-        description = self.description()
+        try:
+            description = self.description()
+        except Exception:  # noqa: BLE001 -- no description, nothing stored: the function is traced as usual
+            description = None
         if description is None:
             return None
         return "\n".join([description, _reachsafe_source(), jax.__version__, jaxlib.__version__,

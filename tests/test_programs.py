@@ -89,3 +89,12 @@ def test_without_a_cache_folder_the_function_is_called(monkeypatch):
     np.testing.assert_allclose(np.asarray(StoredProgram(function, "sum", description)(np.ones((2, 3)))),
                                3 * np.sin(1.5))
     assert len(traced) == 1
+
+
+def test_a_description_that_fails_stores_nothing(store):
+    def fails():
+        raise ValueError("no jaxpr")
+    traced = []
+    function, _ = scaled(1.5, traced)
+    np.testing.assert_allclose(np.asarray(StoredProgram(function, "sum", fails)(np.ones((2, 3)))), 3 * np.sin(1.5))
+    assert not list(store.iterdir())
