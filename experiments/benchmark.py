@@ -11,7 +11,9 @@
    selection + sandwich intervals + held-out evaluation, without the safe sets; and the identify command, with
    its default (coarse) safe-set stage, on 40 flights, on 10 flights x 60 s at 250 Hz (150,000 samples) and
    on the five real Crazyflie logs of tests/data; each in a fresh process, with an empty and with a warm
-   compilation cache.
+   compilation cache. Then, side by side with the compilation cache warm, identify_log on the 100 flights in
+   fresh processes that load their traced programs (``reachsafe.programs``) and that trace them (as before
+   the stored programs), alternately, three of each.
 5. Executors: a CPU-bound pure-Python black box (the quadrotor plus about 50 ms of GIL-holding work per
    sample), SPEC with N = 64, on 1 and 2 threads and on a Dask LocalCluster of 1 and 2 single-threaded worker
    processes (clusters started and warmed up before timing); all give the same d^b.
@@ -88,6 +90,21 @@ print(seconds, report["fits_tried"], ",".join(e["name"] for e in report["effects
 """
 
 
+TRACED_OR_STORED = """
+import sys, time
+import numpy as np
+from reachsafe import configure, programs
+from reachsafe.cases.quadrotor import VerticalFlight, synthesize_flights
+from reachsafe.identification import identify_log
+configure()
+if sys.argv[1] == "traced":
+    programs.folder = lambda: None
+drag = lambda z, v, t: -0.1 * v * np.abs(v)
+log = synthesize_flights(n_flights=100, duration=3.0, seed=0, lag_tau=0.05, extra_acceleration=drag)
+start = time.perf_counter()
+report, _ = identify_log(log, VerticalFlight(12.0))
+print(time.perf_counter() - start, ",".join(e["name"] for e in report["effects"]))
+"""
 REAL_LOGS = Path(__file__).resolve().parent.parent / "tests" / "data" / "crazyswarm2-tools"
 
 
@@ -104,6 +121,19 @@ def identification():
             print(f"   {label}: identify_log on 100 flights x 300 samples {seconds:.1f} s ({fits} fits, named "
                   f"{names}); `reachsafe identify` (coarse safe sets) on 40 flights {command:.1f} s, on 10 "
                   f"flights x 60 s at 250 Hz {long:.1f} s, on the five real Crazyflie logs {real:.1f} s")
+        times, names = {"stored": [], "traced": []}, set()
+        for _ in range(3):
+            for mode in times:
+                out = subprocess.run([sys.executable, "-c", TRACED_OR_STORED, mode],
+                                     env={**os.environ, "REACHSAFE_JAX_CACHE": cache},
+                                     capture_output=True, text=True, check=True).stdout.split()
+                times[mode].append(float(out[0]))
+                names.add(out[1])
+        stored, traced = (float(np.median(times[mode])) for mode in ("stored", "traced"))
+        print(f"   compilation cache warm, identify_log on the 100 flights, median of 3 fresh processes each: traced "
+              f"programs loaded {stored:.1f} s ({', '.join(f'{t:.1f}' for t in times['stored'])}), traced again "
+              f"{traced:.1f} s ({', '.join(f'{t:.1f}' for t in times['traced'])}): {stored / traced:.2f}x "
+              f"(named {' / '.join(sorted(names))})")
 
 
 @dataclasses.dataclass(frozen=True)

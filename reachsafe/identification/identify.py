@@ -205,7 +205,8 @@ def _simulator(model: GreyBoxModel, effects: tuple):
     """Jitted simulation of the model with every candidate effect (switched on by ``active``, each in its form of
     ``forms``), RK4 with SUBSTEPS per sample under zero-order hold, each sample advanced by its own step.
     ``simulate(theta, active, forms, s0, u, t, steps)`` returns the full states (N, T, n_x + n_h) at the sample
-    times from full initial states s0 (N, n_x + n_h); also jitted residuals and Jacobians for the fit."""
+    times from full initial states s0 (N, n_x + n_h); also jitted residuals and Jacobians for the fit. All three
+    are ``StoredProgram``s: a later process loads each shape's traced program instead of tracing it again."""
     slices, start = [], 0
     for e in effects:
         slices.append(slice(start, start + len(e.params)))
