@@ -13,7 +13,8 @@
    on the five real Crazyflie logs of tests/data; each in a fresh process, with an empty and with a warm
    compilation cache. Then, side by side with the compilation cache warm, identify_log on the 100 flights in
    fresh processes that load their traced programs (``reachsafe.programs``) and that trace them (as before
-   the stored programs), alternately, three of each.
+   the stored programs), alternately, three of each, after one unmeasured tracing process (it compiles the
+   programs tracing makes, which the compilation cache does not hold yet).
 5. Executors: a CPU-bound pure-Python black box (the quadrotor plus about 50 ms of GIL-holding work per
    sample), SPEC with N = 64, on 1 and 2 threads and on a Dask LocalCluster of 1 and 2 single-threaded worker
    processes (clusters started and warmed up before timing); all give the same d^b.
@@ -122,12 +123,13 @@ def identification():
                   f"{names}); `reachsafe identify` (coarse safe sets) on 40 flights {command:.1f} s, on 10 "
                   f"flights x 60 s at 250 Hz {long:.1f} s, on the five real Crazyflie logs {real:.1f} s")
         times, names = {"stored": [], "traced": []}, set()
-        for _ in range(3):
-            for mode in times:
+        for repeat in range(4):  # the first traced process compiles what the stored programs' runs did not
+            for mode in times if repeat else ("traced",):
                 out = subprocess.run([sys.executable, "-c", TRACED_OR_STORED, mode],
                                      env={**os.environ, "REACHSAFE_JAX_CACHE": cache},
                                      capture_output=True, text=True, check=True).stdout.split()
-                times[mode].append(float(out[0]))
+                if repeat:
+                    times[mode].append(float(out[0]))
                 names.add(out[1])
         stored, traced = (float(np.median(times[mode])) for mode in ("stored", "traced"))
         print(f"   compilation cache warm, identify_log on the 100 flights, median of 3 fresh processes each: traced "

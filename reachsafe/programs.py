@@ -113,12 +113,13 @@ class StoredProgram:
         except Exception:  # noqa: BLE001 -- none stored (or unreadable): export it
             try:
                 exported = export.export(jax.jit(self.function))(*args)
+                program = exported.serialize()
             except Exception:  # noqa: BLE001 -- not exportable: traced as usual (and a real error raised there)
                 return self.function
             partial = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}")
             try:
                 store.mkdir(parents=True, exist_ok=True)
-                partial.write_bytes(exported.serialize())
+                partial.write_bytes(program)
                 partial.replace(path)  # atomic: another process reads the whole program or none
             except OSError:  # a folder that cannot be written: the program is used, not stored
                 partial.unlink(missing_ok=True)
