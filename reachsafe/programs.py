@@ -9,14 +9,13 @@ tracing it again; XLA then compiles it (or finds it in the compilation cache) as
 on it: a stored program is the program the function traces to.
 
 A stored program is keyed by everything it is made from: a description of the function's own code that is
-complete (``describe``: every operation and constant of a jaxpr), the source of reachsafe (where the
+complete (``jaxpr_description``: every operation and constant of a jaxpr), the source of reachsafe (where the
 transformations are written), the JAX and jaxlib versions, the platform, the program's name, and the shapes
 and dtypes of its arguments. A function whose jaxpr cannot describe it completely (a host callback, a custom
 batching rule: code JAX calls that the jaxpr does not show) is never stored, and where the function cannot be
 exported, or no compilation cache is set, it is traced as usual.
 """
 
-import functools
 import hashlib
 import os
 import threading
@@ -28,13 +27,15 @@ import jaxlib
 import numpy as np
 from jax import export
 
+from reachsafe.fingerprint import reachsafe_identity
+
 FOLDER = "reachsafe-programs"
 """The stored programs' folder, inside JAX's compilation cache folder."""
 OPAQUE = ("callback", "custom_vmap", "custom_batching")
 """Primitives whose behaviour is code the jaxpr does not show (a name containing any of these)."""
 
 
-def describe(closed) -> str | None:
+def jaxpr_description(closed) -> str | None:
     """A complete description of the ``ClosedJaxpr`` ``closed``: its text with a digest of every constant (of
     the nested jaxprs too), or None where it contains a primitive that runs code it does not show (``OPAQUE``)."""
     digests = []
@@ -60,22 +61,13 @@ def folder() -> Path | None:
     return Path(cache) / FOLDER if cache else None
 
 
-@functools.cache
-def _reachsafe_source() -> str:
-    """A digest of every source file of the reachsafe package."""
-    digest = hashlib.sha256()
-    for path in sorted(Path(__file__).resolve().parent.rglob("*.py")):
-        digest.update(path.read_bytes())
-    return digest.hexdigest()
-
-
 class StoredProgram:
     """``function`` (jittable, array arguments only), traced once per argument shape for all processes.
 
     Args:
         function: the function (a ``jax.jit`` of it, or a plain one).
         name: what it computes, part of the key (two programs made from one description need two names).
-        description: called at each shape not seen before in this process (cache it): ``describe`` of a jaxpr
+        description: called at each shape not seen before in this process (cache it): ``jaxpr_description`` of a jaxpr
             that holds all of the code the function is built from outside reachsafe (None: never stored).
     """
 
@@ -97,7 +89,7 @@ class StoredProgram:
             description = None
         if description is None:
             return None
-        return "\n".join([description, _reachsafe_source(), jax.__version__, jaxlib.__version__,
+        return "\n".join([description, reachsafe_identity(), jax.__version__, jaxlib.__version__,
                           jax.default_backend(), str(jax.config.jax_enable_x64), self.name])
 
     def _load(self, avals, args):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from reachsafe import programs
-from reachsafe.programs import StoredProgram, describe
+from reachsafe.programs import StoredProgram, jaxpr_description
 
 
 @pytest.fixture
@@ -21,7 +21,7 @@ def scaled(gain, traced):
     def f(x):
         traced.append(x.shape)
         return jnp.sum(jnp.sin(gain * x), axis=-1)
-    return jax.jit(f), lambda: describe(jax.make_jaxpr(lambda x: jnp.sin(gain * x))(jnp.zeros(3)))
+    return jax.jit(f), lambda: jaxpr_description(jax.make_jaxpr(lambda x: jnp.sin(gain * x))(jnp.zeros(3)))
 
 
 def test_a_new_process_loads_the_program_instead_of_tracing_it(store):
@@ -55,16 +55,16 @@ def test_a_changed_constant_or_name_is_another_program(store):
 
 def test_a_constant_array_is_part_of_the_description():
     table = np.arange(3.0)
-    first = describe(jax.make_jaxpr(lambda x: x * jnp.asarray(table))(jnp.zeros(3)))
+    first = jaxpr_description(jax.make_jaxpr(lambda x: x * jnp.asarray(table))(jnp.zeros(3)))
     table[1] = 7.0
-    assert describe(jax.make_jaxpr(lambda x: x * jnp.asarray(table))(jnp.zeros(3))) != first
+    assert jaxpr_description(jax.make_jaxpr(lambda x: x * jnp.asarray(table))(jnp.zeros(3))) != first
 
 
 def test_code_the_jaxpr_does_not_show_is_never_stored(store):
     def host(x):
         return jax.pure_callback(np.cos, jax.ShapeDtypeStruct(x.shape, x.dtype), x)
-    assert describe(jax.make_jaxpr(host)(jnp.zeros(3))) is None
-    stored = StoredProgram(jax.jit(host), "host", lambda: describe(jax.make_jaxpr(host)(jnp.zeros(3))))
+    assert jaxpr_description(jax.make_jaxpr(host)(jnp.zeros(3))) is None
+    stored = StoredProgram(jax.jit(host), "host", lambda: jaxpr_description(jax.make_jaxpr(host)(jnp.zeros(3))))
     np.testing.assert_allclose(np.asarray(stored(np.zeros(3))), 1.0)
     assert not list(store.iterdir())
 

@@ -26,7 +26,7 @@ from reachsafe.errors import ReachsafeError
 from reachsafe.identification.greybox import Effect, EffectValues, GreyBoxModel
 from reachsafe.identification.logs import FlightLog
 from reachsafe.identification.lsq import MAX_ITERATIONS, levenberg_marquardt
-from reachsafe.programs import StoredProgram, describe
+from reachsafe.programs import StoredProgram, jaxpr_description
 from reachsafe.runtime import require_x64
 from reachsafe.systems import rk4
 
@@ -255,8 +255,8 @@ def _simulator(model: GreyBoxModel, effects: tuple):
         size, n_s = slices[-1].stop if slices else 0, n_x + model.n_hidden
         q, x, u = jnp.zeros(size), jnp.zeros(n_s), jnp.zeros(len(model.controls))
         active, forms = jnp.zeros(len(effects)), jnp.zeros(len(effects), jnp.int32)
-        parts = [describe(jax.make_jaxpr(derivative)(q, active, forms, x, u, 0.0)),
-                 describe(jax.make_jaxpr(tangent)(q, active, forms, x, u, 0.0, q, x))]
+        parts = [jaxpr_description(jax.make_jaxpr(derivative)(q, active, forms, x, u, 0.0)),
+                 jaxpr_description(jax.make_jaxpr(tangent)(q, active, forms, x, u, 0.0, q, x))]
         return None if None in parts else "\n".join(parts)
 
     axes = (None, None, None, 0, 0, 0, 0, 0, 0, 0)
