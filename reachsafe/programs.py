@@ -76,7 +76,7 @@ class StoredProgram:
         self._programs = {}
 
     def __call__(self, *args):
-        avals = tuple((tuple(np.shape(a)), str(a.dtype), bool(getattr(a, "weak_type", False))) for a in args)
+        avals = tuple((np.shape(a), a.dtype, getattr(a, "weak_type", False)) for a in args)
         program = self._programs.get(avals)
         if program is None:
             program = self._programs.setdefault(avals, self._load(avals, args))
@@ -99,7 +99,8 @@ class StoredProgram:
         key = self._key() if store else None
         if key is None:
             return self.function
-        path = store / hashlib.sha256(f"{key}\n{avals}".encode()).hexdigest()
+        shapes = tuple((tuple(shape), str(dtype), bool(weak)) for shape, dtype, weak in avals)
+        path = store / hashlib.sha256(f"{key}\n{shapes}".encode()).hexdigest()
         try:
             exported = export.deserialize(bytearray(path.read_bytes()))
         except Exception:  # noqa: BLE001 -- none stored (or unreadable): export it

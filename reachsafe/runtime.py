@@ -10,6 +10,10 @@ it once, before it creates any JAX array:
   programs in every run (seconds each on this kind of machine). Results do not depend on it: a cached program
   is the same program. The identification also keeps its traced programs there (``reachsafe.programs``), so
   that a new process neither compiles nor traces them again.
+- XLA:CPU compiles a small loop whole (``SMALL_LOOP_BYTES``): a simulation's time steps, the identification's
+  fits and the level-set solver's steps run as one kernel per loop instead of one per operation and step, two
+  to three times faster for the fits on this kind of machine. Results do not depend on it beyond the last bit
+  of a float64 (a kernel may order its floating-point operations differently).
 - Optionally a matplotlib backend ("Agg" for writing figures without a display, as the command line does).
 
 ``make_room_for_programs()`` keeps a long process alive: XLA maps the code of every compiled program into
@@ -28,6 +32,11 @@ from reachsafe.errors import ReachsafeError
 
 CACHE_VARIABLE = "REACHSAFE_JAX_CACHE"
 DEFAULT_CACHE = Path.home() / ".cache" / "reachsafe" / "jax"
+SMALL_LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold"
+SMALL_LOOP_BYTES = 10 ** 8
+"""XLA:CPU compiles a while loop that accesses fewer bytes than this into one kernel (its default, a few
+kilobytes, leaves every loop of the identification to one kernel launch per operation and time step, where
+the launches cost more than the arithmetic). A hoisted loop runs on one thread; the fits run two at a time."""
 
 
 def configure(*, cache=True, plotting: str | None = None) -> None:
@@ -51,6 +60,7 @@ def configure(*, cache=True, plotting: str | None = None) -> None:
     dtype('float64')
     """
     jax.config.update("jax_enable_x64", True)
+    compile_small_loops_whole()
     if cache is True:
         cache = os.environ.get(CACHE_VARIABLE, str(DEFAULT_CACHE))
     if cache:
@@ -60,6 +70,24 @@ def configure(*, cache=True, plotting: str | None = None) -> None:
     if plotting is not None:
         import matplotlib
         matplotlib.use(plotting)
+
+
+def compile_small_loops_whole() -> bool:
+    """Ask XLA:CPU to compile every loop that accesses fewer than ``SMALL_LOOP_BYTES`` into one kernel, through
+    ``XLA_FLAGS`` (the option has no other way in). XLA reads it when JAX starts its backend, so this only takes
+    effect before the first JAX computation; a threshold already in ``XLA_FLAGS`` is the user's and stays.
+    Returns whether it set the option."""
+    from jax._src import xla_bridge
+    flags = os.environ.get("XLA_FLAGS", "")
+    if SMALL_LOOP_OPTION in flags or xla_bridge.backends_are_initialized():
+        return False
+    option, extra = f"{SMALL_LOOP_OPTION}={SMALL_LOOP_BYTES}", "--xla_backend_extra_options="
+    if extra in flags:  # the user's own extra options: ours joins their list
+        flags = flags.replace(extra, f"{extra}{option},", 1)
+    else:
+        flags = f"{flags} {extra}{option}".strip()
+    os.environ["XLA_FLAGS"] = flags
+    return True
 
 
 MAP_SHARE = 0.5

@@ -324,11 +324,11 @@ class Identifier:
         return dataclasses.replace(fit, theta=theta)
 
     def active_mask(self, active):
-        return jnp.array([1.0 if e.name in active else 0.0 for e in self.effects])
+        return jnp.asarray(np.array([1.0 if e.name in active else 0.0 for e in self.effects]))
 
     def form_vector(self, forms: dict):
         """Each effect's form index (``Fit.forms``; 0 for the others), as the simulator takes them."""
-        return jnp.array([forms.get(e.name, 0) for e in self.effects], jnp.int32)
+        return jnp.asarray(np.array([forms.get(e.name, 0) for e in self.effects], np.int32))
 
     def values(self, fit: Fit) -> EffectValues:
         """The effects as ``fit`` has them, as the model's ``derivative`` takes them."""

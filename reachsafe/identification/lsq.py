@@ -30,10 +30,10 @@ def levenberg_marquardt(cost, linearised, q, x0, lo, hi, iterations: int = MAX_I
     history = [value]
     for _ in range(iterations):
         r, jq, jx = linearised(q, x0)
-        jq = jq[:, :, :nq]
-        A, B = np.einsum("nmi,nmj->ij", jq, jq), np.einsum("nmi,nmj->nij", jq, jx)
-        D = np.einsum("nmi,nmj->nij", jx, jx)
-        gq, gx = np.einsum("nmi,nm->i", jq, r), np.einsum("nmi,nm->ni", jx, r)
+        jq = np.ascontiguousarray(jq[:, :, :nq])
+        jqT, jxT = jq.transpose(0, 2, 1), jx.transpose(0, 2, 1)  # matrix products (BLAS), not einsum: these
+        A, B, D = np.sum(jqT @ jq, axis=0), jqT @ jx, jxT @ jx  # are most of a step's time outside the simulation
+        gq, gx = np.sum(jqT @ r[:, :, None], axis=0)[:, 0], (jxT @ r[:, :, None])[:, :, 0]
         while True:
             Dd = D + damping * np.eye(n_x) * np.einsum("nii->ni", D)[:, :, None]
             Dinv = np.linalg.inv(Dd)
