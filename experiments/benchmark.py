@@ -14,7 +14,9 @@
    compilation cache. Then, side by side with the compilation cache warm, identify_log on the 100 flights in
    fresh processes that load their traced programs (``reachsafe.programs``) and that trace them (as before
    the stored programs), alternately, three of each, after one unmeasured tracing process (it compiles the
-   programs tracing makes, which the compilation cache does not hold yet).
+   programs tracing makes, which the compilation cache does not hold yet); and the same against fresh processes
+   whose XLA runs every loop as one kernel per operation and step (XLA:CPU's default, which ``configure``
+   changes: ``reachsafe.runtime.SMALL_LOOP_BYTES``).
 5. Executors: a CPU-bound pure-Python black box (the quadrotor plus about 50 ms of GIL-holding work per
    sample), SPEC with N = 64, on 1 and 2 threads and on a Dask LocalCluster of 1 and 2 single-threaded worker
    processes (clusters started and warmed up before timing); all give the same d^b.
@@ -106,6 +108,8 @@ start = time.perf_counter()
 report, _ = identify_log(log, VerticalFlight(12.0))
 print(time.perf_counter() - start, ",".join(e["name"] for e in report["effects"]))
 """
+PER_OPERATION = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=0"
+"""XLA:CPU's own default: every loop runs one kernel per operation and step (``reachsafe.runtime``)."""
 REAL_LOGS = Path(__file__).resolve().parent.parent / "tests" / "data" / "crazyswarm2-tools"
 
 
@@ -122,20 +126,25 @@ def identification():
             print(f"   {label}: identify_log on 100 flights x 300 samples {seconds:.1f} s ({fits} fits, named "
                   f"{names}); `reachsafe identify` (coarse safe sets) on 40 flights {command:.1f} s, on 10 "
                   f"flights x 60 s at 250 Hz {long:.1f} s, on the five real Crazyflie logs {real:.1f} s")
-        times, names = {"stored": [], "traced": []}, set()
-        for repeat in range(4):  # the first traced process compiles what the stored programs' runs did not
-            for mode in times if repeat else ("traced",):
+        modes = {"stored": {}, "traced": {}, "per-operation": {"XLA_FLAGS": PER_OPERATION}}
+        times, names = {mode: [] for mode in modes}, set()
+        for repeat in range(4):  # the first round of the other modes compiles what the stored runs did not
+            for mode in modes if repeat else ("traced", "per-operation"):
                 out = subprocess.run([sys.executable, "-c", TRACED_OR_STORED, mode],
-                                     env={**os.environ, "REACHSAFE_JAX_CACHE": cache},
+                                     env={**os.environ, "REACHSAFE_JAX_CACHE": cache, **modes[mode]},
                                      capture_output=True, text=True, check=True).stdout.split()
                 if repeat:
                     times[mode].append(float(out[0]))
                 names.add(out[1])
-        stored, traced = (float(np.median(times[mode])) for mode in ("stored", "traced"))
-        print(f"   compilation cache warm, identify_log on the 100 flights, median of 3 fresh processes each: traced "
-              f"programs loaded {stored:.1f} s ({', '.join(f'{t:.1f}' for t in times['stored'])}), traced again "
-              f"{traced:.1f} s ({', '.join(f'{t:.1f}' for t in times['traced'])}): {stored / traced:.2f}x "
-              f"(named {' / '.join(sorted(names))})")
+        median = {mode: float(np.median(t)) for mode, t in times.items()}
+        runs = {mode: ", ".join(f"{t:.1f}" for t in times[mode]) for mode in modes}
+        print(f"   compilation cache warm, identify_log on the 100 flights, median of 3 fresh processes each "
+              f"(named {' / '.join(sorted(names))}):\n"
+              f"     traced programs loaded {median['stored']:.1f} s ({runs['stored']}), traced again "
+              f"{median['traced']:.1f} s ({runs['traced']}): {median['stored'] / median['traced']:.2f}x\n"
+              f"     small loops compiled whole {median['stored']:.1f} s, one kernel per operation "
+              f"{median['per-operation']:.1f} s ({runs['per-operation']}): "
+              f"{median['stored'] / median['per-operation']:.2f}x")
 
 
 @dataclasses.dataclass(frozen=True)
