@@ -77,9 +77,13 @@ def compile_small_loops_whole() -> bool:
     ``XLA_FLAGS`` (the option has no other way in). XLA reads it when JAX starts its backend, so this only takes
     effect before the first JAX computation; a threshold already in ``XLA_FLAGS`` is the user's and stays.
     Returns whether it set the option."""
-    from jax._src import xla_bridge
+    try:  # JAX's own (private) answer; without it the variable is set, and read only if JAX has not started
+        from jax._src.xla_bridge import backends_are_initialized as started
+    except ImportError:
+        def started():
+            return False
     flags = os.environ.get("XLA_FLAGS", "")
-    if SMALL_LOOP_OPTION in flags or xla_bridge.backends_are_initialized():
+    if SMALL_LOOP_OPTION in flags or started():
         return False
     option, extra = f"{SMALL_LOOP_OPTION}={SMALL_LOOP_BYTES}", "--xla_backend_extra_options="
     if extra in flags:  # the user's own extra options: ours joins their list
