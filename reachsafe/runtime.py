@@ -10,9 +10,9 @@ it once, before it creates any JAX array:
   programs in every run (seconds each on this kind of machine). Results do not depend on it: a cached program
   is the same program. The identification also keeps its traced programs there (``reachsafe.programs``), so
   that a new process neither compiles nor traces them again.
-- XLA:CPU compiles a small loop whole (``SMALL_LOOP_BYTES``): a simulation's time steps, the identification's
-  fits and the level-set solver's steps run as one kernel per loop instead of one per operation and step, two
-  to three times faster for the fits on this kind of machine. Results do not depend on it beyond the last bit
+- XLA:CPU compiles a small loop whole (``SMALL_LOOP_BYTES``): a simulation's time steps (the identification's
+  fits) run as one kernel per loop instead of one kernel launch per operation and step (an identification in
+  0.77x the time side by side, ``experiments/benchmark.py``). Results do not depend on it beyond the last bits
   of a float64 (a kernel may order its floating-point operations differently).
 - Optionally a matplotlib backend ("Agg" for writing figures without a display, as the command line does).
 
@@ -34,9 +34,9 @@ CACHE_VARIABLE = "REACHSAFE_JAX_CACHE"
 DEFAULT_CACHE = Path.home() / ".cache" / "reachsafe" / "jax"
 SMALL_LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold"
 SMALL_LOOP_BYTES = 10 ** 8
-"""XLA:CPU compiles a while loop that accesses fewer bytes than this into one kernel (its default, a few
-kilobytes, leaves every loop of the identification to one kernel launch per operation and time step, where
-the launches cost more than the arithmetic). A hoisted loop runs on one thread; the fits run two at a time."""
+"""XLA:CPU compiles a while loop that accesses fewer bytes than this into one kernel (its default is far smaller
+and leaves every loop of the identification to one kernel launch per operation and time step, where the
+launches cost more than the arithmetic). A loop so compiled runs on one thread; the fits run two at a time."""
 
 
 def configure(*, cache=True, plotting: str | None = None) -> None:
