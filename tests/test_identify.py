@@ -243,3 +243,18 @@ def test_selection_finds_the_best_set_a_brute_force_search_finds():
     assert best.bic >= chosen.fit.bic - 1.0
     assert {n: identifier.form(best, n) for n in best.active} == {n: identifier.form(chosen.fit, n)
                                                                    for n in chosen.fit.active}
+
+
+def test_the_report_does_not_depend_on_how_many_fits_run_at_once():
+    """Fits, and a fit's starts, run ``threads`` at a time, and the base model's held-out errors while selection
+    runs: the report is the same to the bit on one thread as on three (a lag has several forms, so its fits
+    have several starts)."""
+    from reachsafe.identification import identify_log
+    drag = lambda z, v, t: -0.1 * v * np.abs(v)  # noqa: E731
+    log = synthesize_flights(n_flights=16, seed=9, lag_tau=0.05, extra_acceleration=drag)
+    one, _ = identify_log(log, MODEL, threads=1)
+    three, _ = identify_log(log, MODEL, threads=3)
+    for report in (one, three):
+        report.pop("seconds"), report["settings"].pop("threads")
+    assert [e["name"] for e in one["effects"]] == ["actuator_lag", "quadratic_drag"]
+    assert one == three

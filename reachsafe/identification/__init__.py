@@ -15,6 +15,7 @@ fitted coefficients are outside the range its physics allows or at a bound of th
 (``quality``) are excluded from fits and evaluation and listed in the report.
 """
 
+import concurrent.futures
 import dataclasses
 import time
 from collections.abc import Callable
@@ -242,7 +243,10 @@ class EffectSelector:
                                  "simulation diverges (non-finite states) from every window's start; check the "
                                  "model's parameters and the log's units")
         intervals = (lambda f: bootstrap(identifier, data, sigma, f, self.n_boot, self.seed)) if self.n_boot else None
-        chosen = select(identifier, data, sigma, base, intervals=intervals)
+        with concurrent.futures.ThreadPoolExecutor(1) as pool:  # the base model's errors while selection runs
+            held_out_base = pool.submit(prediction_errors, identifier, base, test, sigma, horizon_samples)
+            training_base = pool.submit(one_step_errors, identifier, base, train)
+            chosen = select(identifier, data, sigma, base, intervals=intervals)
         fit, evidence = chosen.fit, chosen.evidence
         if not fit.converged:  # one more try from where it stopped, then nothing is named from it
             fit = identifier.fit(data, sigma, fit.active, warm=fit,
@@ -275,7 +279,7 @@ class EffectSelector:
         confounded = [{**group, "ci95": {name: chosen.intervals[name] for name in group["selected"]},
                        "control_range": controls} for group in chosen.confounded]
         white = whiteness(identifier, fit, data, sigma)
-        baseline, base_detail = prediction_errors(identifier, base, test, sigma, horizon_samples)
+        baseline, base_detail = held_out_base.result()
         extended, extended_detail = prediction_errors(identifier, fit, test, sigma, horizon_samples)
 
         def reduction(before, after):
@@ -316,7 +320,7 @@ class EffectSelector:
         self.effects_ = tuple(e["name"] for e in effects)
         self.rejected_ = tuple(chosen.rejected)
         self.details_ = {"identifier": identifier, "fit": fit, "baseline": base_detail, "extended": extended_detail,
-                         "training_baseline": one_step_errors(identifier, base, train), "dt": log.dt,
+                         "training_baseline": training_base.result(), "dt": log.dt,
                          "states": tuple(model.states), "controls": tuple(model.controls), "output": model.output}
         return self
 

@@ -13,6 +13,7 @@ hidden initial states carry a weak prior (``HIDDEN_PRIOR``) at the model's ``hid
 decides them when no active effect uses them.
 """
 
+import concurrent.futures
 import dataclasses
 import functools
 import itertools
@@ -35,10 +36,18 @@ HIDDEN_PRIOR = 0.5
 """Prior standard deviation of a window's hidden initial state around the model's ``hidden_start`` (units of
 the hidden state: for the quadrotor's thrust state, half of full thrust): negligible against a window's
 samples when the hidden state is observable, and what fixes it when no active effect uses it."""
+KEPT = 4
+"""Picks of a log's trajectories and their arrays on the device kept with it (``TrajectoryData._kept``)."""
 FREE_COLUMNS = (4, 8)
 """Jacobian widths compiled: a fit of q parameters uses the smallest that holds q (or one column per entry of
 the parameter vector), so one compilation serves most fits."""
 
+
+
+def device_arrays(*arrays) -> tuple:
+    """NumPy arrays on JAX's device as they are (``jax.device_put``: ``jnp.asarray`` compiles a small program for
+    each new shape, a fresh process's first call to every one of them)."""
+    return tuple(jax.device_put(np.asarray(a)) for a in arrays)
 
 @dataclasses.dataclass(frozen=True)
 class SelectionSettings:
@@ -165,9 +174,33 @@ class TrajectoryData:
             x[i, m:], u[i, m:], t[i, m:] = xi[-1], log.u[i][-1], t[i, m - 1]
         return cls(x, u, t, mask, log.dt)
 
+    def _kept(self, kind: str, key, make):
+        """``make()``, kept with the log under ``key`` (the last ``KEPT`` of each ``kind``): the data do not change
+        (the dataclass is frozen, and nothing writes into its arrays)."""
+        kept = self.__dict__.setdefault(f"_{kind}", {})  # a frozen dataclass can hold a cache in its __dict__
+        if key not in kept:
+            if len(kept) >= KEPT:
+                kept.pop(next(iter(kept)))
+            kept[key] = make()
+        return kept[key]
+
     def pick(self, rows) -> "TrajectoryData":
-        return TrajectoryData(self.x[rows], self.u[rows], self.t[rows], self.mask[rows], self.dt,
-                              None if self.hidden0 is None else self.hidden0[rows], self.steps[rows])
+        """The trajectories ``rows`` (the same object for the rows of a recent pick: a selection's screens use one
+        pick, and what is kept with it is made once)."""
+        rows = np.asarray(rows)
+        return self._kept("picked", (rows.dtype.str, rows.shape, rows.tobytes()), lambda: TrajectoryData(
+            self.x[rows], self.u[rows], self.t[rows], self.mask[rows], self.dt,
+            None if self.hidden0 is None else self.hidden0[rows], self.steps[rows]))
+
+    def on_device(self, hidden0, sigma) -> tuple:
+        """The arrays a fit's programs take, on JAX's device: the hidden initial states ``hidden0`` (N, n_h), u, t,
+        steps, the measured states (N, T n_x) and their weights (mask / ``sigma``), made once per ``hidden0`` and
+        ``sigma``."""
+        hidden0, sigma = np.asarray(hidden0, float), np.asarray(sigma, float)
+        n, T, n_x = self.x.shape
+        return self._kept("on_device", tuple((a.shape, a.tobytes()) for a in (hidden0, sigma)), lambda: device_arrays(
+            hidden0, self.u, self.t, self.steps, self.x.reshape(n, T * n_x),
+            (self.mask[..., None] / sigma).reshape(n, T * n_x)))
 
 
 CONVERGED = ("converged", "stalled", "no descent")
@@ -253,8 +286,8 @@ def _simulator(model: GreyBoxModel, effects: tuple):
         def tangent(theta, active, forms, s, u, t, d_theta, d_s):
             return jax.jvp(lambda q, x: derivative(q, active, forms, x, u, t), (theta, s), (d_theta, d_s))
         size, n_s = slices[-1].stop if slices else 0, n_x + model.n_hidden
-        q, x, u = jnp.zeros(size), jnp.zeros(n_s), jnp.zeros(len(model.controls))
-        active, forms = jnp.zeros(len(effects)), jnp.zeros(len(effects), jnp.int32)
+        q, x, u = np.zeros(size), np.zeros(n_s), np.zeros(len(model.controls))  # numpy: no eager JAX programs
+        active, forms = np.zeros(len(effects)), np.zeros(len(effects), np.int32)
         parts = [jaxpr_description(jax.make_jaxpr(derivative)(q, active, forms, x, u, 0.0)),
                  jaxpr_description(jax.make_jaxpr(tangent)(q, active, forms, x, u, 0.0, q, x))]
         return None if None in parts else "\n".join(parts)
@@ -324,15 +357,15 @@ class Identifier:
         return dataclasses.replace(fit, theta=theta)
 
     def active_mask(self, active):
-        return jnp.asarray(np.array([1.0 if e.name in active else 0.0 for e in self.effects]))
+        return jax.device_put(np.array([1.0 if e.name in active else 0.0 for e in self.effects]))
 
     def form_vector(self, forms: dict):
         """Each effect's form index (``Fit.forms``; 0 for the others), as the simulator takes them."""
-        return jnp.asarray(np.array([forms.get(e.name, 0) for e in self.effects], np.int32))
+        return jax.device_put(np.array([forms.get(e.name, 0) for e in self.effects], np.int32))
 
     def values(self, fit: Fit) -> EffectValues:
         """The effects as ``fit`` has them, as the model's ``derivative`` takes them."""
-        return EffectValues(self.effects, self.slices, jnp.asarray(fit.theta), self.active_mask(fit.active),
+        return EffectValues(self.effects, self.slices, jax.device_put(fit.theta), self.active_mask(fit.active),
                             self.form_vector(fit.forms))
 
     def _initial_theta(self):
@@ -352,9 +385,8 @@ class Identifier:
         """Simulated (N, T, n_x + n_h) states of ``data``'s trajectories under ``fit`` from ``x0`` (default: the
         fit's initial states; measured states only take the hidden ones from ``data``)."""
         s0 = self.start(data, fit.x0 if x0 is None else x0)
-        return np.asarray(self.simulate(jnp.asarray(fit.theta), self.active_mask(fit.active),
-                                        self.form_vector(fit.forms), jnp.asarray(s0),
-                                        jnp.asarray(data.u), jnp.asarray(data.t), jnp.asarray(data.steps)))
+        return np.asarray(self.simulate(*device_arrays(fit.theta), self.active_mask(fit.active),
+                                        self.form_vector(fit.forms), *device_arrays(s0, data.u, data.t, data.steps)))
 
     def coefficients(self, fit: Fit, name: str) -> dict:
         """The fitted values of the parameters that effect ``name`` uses in its fitted form."""
@@ -381,14 +413,11 @@ class Identifier:
                 lo.append(bounds[j][0])
                 hi.append(bounds[j][1])
         free, lo, hi = np.array(free, int), np.array(lo, float), np.array(hi, float)
-        n, T, n_x = data.x.shape
-        weights = (data.mask[..., None] / np.asarray(sigma)).reshape(n, T * n_x)
-        tail = (jnp.asarray(self.hidden0(data)), jnp.asarray(data.u), jnp.asarray(data.t), jnp.asarray(data.steps),
-                jnp.asarray(data.x.reshape(n, T * n_x)), jnp.asarray(weights))
+        tail = data.on_device(self.hidden0(data), sigma)
         width = min([w for w in FREE_COLUMNS if w >= len(free)] + [self.size])
         directions = np.zeros((self.size, max(width, len(free))))
         directions[free, np.arange(len(free))] = 1.0
-        return free, lo, hi, self.active_mask(active), self.form_vector(forms), tail, jnp.asarray(directions)
+        return free, lo, hi, self.active_mask(active), self.form_vector(forms), tail, jax.device_put(directions)
 
     def jacobian(self, data: TrajectoryData, sigma, fit: Fit):
         """Weighted residuals (N, m) of ``fit`` and their Jacobians (N, m, n_q) in its fitted coefficients and
@@ -449,6 +478,14 @@ class Identifier:
         theta[free] = q
         return Fit(tuple(active), theta, x0, rss, int(data.x.shape[2] * data.mask.sum()), len(free), status,
                    dict(forms))
+
+    def _each(self, function, items: list) -> list:
+        """``function`` of each of ``items``, in order, ``settings.threads`` at a time (a fit's starts are
+        independent; XLA runs without the GIL)."""
+        if len(items) < 2 or self.settings.threads < 2:
+            return [function(item) for item in items]
+        with concurrent.futures.ThreadPoolExecutor(self.settings.threads) as pool:
+            return list(pool.map(function, items))
 
     def fit(self, data: TrajectoryData, sigma, active=(), warm: Fit | None = None,
             initial_states_only: bool = False, iterations: int | None = None, screen: int | None = None,
@@ -513,10 +550,7 @@ class Identifier:
                 cost, lambda q, x0: tuple(np.asarray(a) for a in self._linearised(
                     at(q), directions, mask, form_vector, x0, *tail)), q, x0, lo, hi, steps)
 
-        best, scores = {}, {}  # the best start of each combination of forms of the new effects, by BIC (forms with
-        # more parameters pay for them)
-        n_obs = n_x * float(on[part].mask.sum())
-        for combo in combos:
+        def run(combo):
             theta, forms = base.copy(), dict(base_forms)
             for name, (row, form) in zip(new, combo):
                 theta[self.slices[self.index(name)]] = row
@@ -524,12 +558,19 @@ class Identifier:
                     forms[name] = form
             start = (theta, forms)
             free, lo, hi = problem(forms)[:3]
-            q, x0, rss, status = lm(start, np.clip(theta[free], lo, hi), x0_start[sample],
-                                    iterations if screen is None else screen, part)
+            return start, lm(start, np.clip(theta[free], lo, hi), x0_start[sample],
+                             iterations if screen is None else screen, part)
+        for combo in combos:  # every problem made before the starts run at once
+            forms = dict(base_forms, **{name: form for name, (_, form) in zip(new, combo) if catalog[name].forms})
+            problem(forms), problem(forms, part)
+        best, scores = {}, {}  # the best start of each combination of forms of the new effects, by BIC (forms with
+        # more parameters pay for them)
+        n_obs = n_x * float(on[part].mask.sum())
+        for combo, (start, (q, x0, rss, status)) in zip(combos, self._each(run, combos)):
             if not np.isfinite(rss):
                 continue  # a start whose simulation diverges is skipped, never kept
             forms_of = tuple(form for _, form in combo)
-            score = n_obs * np.log(max(rss, 1e-300)) + len(free) * np.log(n_obs)
+            score = n_obs * np.log(max(rss, 1e-300)) + len(problem(start[1])[0]) * np.log(n_obs)
             if score < scores.get(forms_of, np.inf):
                 best[forms_of], scores[forms_of] = (start, q, x0, rss, status), score
         if screen is not None:  # converge the best screened start of each combination of forms, on every window
@@ -537,7 +578,7 @@ class Identifier:
                 x0 = x0_start.copy()
                 x0[sample] = b[2]  # the screened windows start where their screen left them
                 return b[0], *lm(b[0], b[1], x0, iterations)
-            best = {forms_of: converged(b) for forms_of, b in best.items()}
+            best = dict(zip(best, self._each(converged, list(best.values()))))
         fits = {forms_of: self._as_fit(active, fitted, data, sigma, b) for forms_of, b in best.items()}
         default = fits.pop((0,) * len(new), None)
         other = min(fits.values(), key=lambda f: f.bic) if fits else None

@@ -61,24 +61,30 @@ def extensions_of(identifier: Identifier, data: TrajectoryData, sigma, current: 
     return _screened(identifier, data, sigma, {name: (current.active + (name,), current) for name in options})
 
 
-def _screened(identifier: Identifier, data: TrajectoryData, sigma, moves: dict):
+def _screened(identifier: Identifier, data: TrajectoryData, sigma, moves: dict, made=None):
     """Fits of ``moves`` (key -> (active effects, warm fit)): all screened, the ``screened`` best converged.
-    Returns (converged fits by key, fits made, screened fits by key)."""
+    ``made``: (screened, converged) fits by key that were already made for some of the moves (the same effects
+    from the same warm fit: the same fits), not made again. Returns (converged fits by key, fits made, screened
+    fits by key)."""
     settings = identifier.settings
     rows = settings.screen_rows(len(data.x))
     sample = data.pick(rows)
+    known, converged = made or ({}, {})
 
     def screen(key):
         active, warm = moves[key]
         return identifier.fit(sample, sigma, active, warm=dataclasses.replace(warm, x0=warm.x0[rows]),
                               iterations=settings.screen_steps)
+    new = [key for key in moves if key not in known]
     with concurrent.futures.ThreadPoolExecutor(settings.threads) as pool:  # XLA runs without the GIL
-        screened = dict(zip(moves, pool.map(screen, moves)))
+        screened = dict(zip(new, pool.map(screen, new)))
+    screened = {key: known[key] if key in known else screened[key] for key in moves}
+    best = sorted(screened, key=lambda key: screened[key].bic)[:settings.screened]
+    new_best = [key for key in best if key not in converged]
     with concurrent.futures.ThreadPoolExecutor(settings.threads) as pool:
-        best = sorted(screened, key=lambda key: screened[key].bic)[:settings.screened]
-        fits = dict(zip(best, pool.map(lambda key: identifier.fit(
-            data, sigma, moves[key][0], warm=moves[key][1], screen=settings.screen_steps), best)))
-    return fits, len(screened) + len(fits), screened
+        fits = dict(zip(new_best, pool.map(lambda key: identifier.fit(
+            data, sigma, moves[key][0], warm=moves[key][1], screen=settings.screen_steps), new_best)))
+    return {key: converged[key] if key in converged else fits[key] for key in best}, len(new) + len(new_best), screened
 
 
 def needed_beyond_shapes(identifier: Identifier, data: TrajectoryData, sigma, active, name: str, warm: Fit,
@@ -204,7 +210,9 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
         if size not in exhaustive_of:
             moves = {names: (names, empty) for k in range(1, size + 1)
                      for names in itertools.combinations(identifier.candidates, k)}
-            fits, made, _ = _screened(identifier, data, sigma, moves)
+            first = extended.get(key(empty))  # the first step made the single effects' fits from the same start
+            known = tuple({(name,): f for name, f in fits.items()} for fits in (first[2], first[0])) if first else None
+            fits, made, _ = _screened(identifier, data, sigma, moves, known)
             tried += made
             exhaustive_of[size] = fits
         best = better(exhaustive_of[size].values())
