@@ -16,7 +16,8 @@
    the stored programs), alternately, three of each, after one unmeasured tracing process (it compiles the
    programs tracing makes, which the compilation cache does not hold yet); and the same against fresh processes
    whose XLA runs every loop as one kernel per operation and step (XLA:CPU's default, which ``configure``
-   changes: ``reachsafe.runtime.SMALL_LOOP_BYTES``).
+   changes: ``reachsafe.runtime.SMALL_LOOP_BYTES``), and against fresh processes that run one fit at a time
+   (``threads=1``: no fits, starts or evaluations at once; the same report).
 5. Executors: a CPU-bound pure-Python black box (the quadrotor plus about 50 ms of GIL-holding work per
    sample), SPEC with N = 64, on 1 and 2 threads and on a Dask LocalCluster of 1 and 2 single-threaded worker
    processes (clusters started and warmed up before timing); all give the same d^b.
@@ -105,7 +106,7 @@ if sys.argv[1] == "traced":
 drag = lambda z, v, t: -0.1 * v * np.abs(v)
 log = synthesize_flights(n_flights=100, duration=3.0, seed=0, lag_tau=0.05, extra_acceleration=drag)
 start = time.perf_counter()
-report, _ = identify_log(log, VerticalFlight(12.0))
+report, _ = identify_log(log, VerticalFlight(12.0), **({"threads": 1} if sys.argv[1] == "one-thread" else {}))
 print(time.perf_counter() - start, ",".join(e["name"] for e in report["effects"]))
 """
 PER_OPERATION = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=0"
@@ -126,10 +127,10 @@ def identification():
             print(f"   {label}: identify_log on 100 flights x 300 samples {seconds:.1f} s ({fits} fits, named "
                   f"{names}); `reachsafe identify` (coarse safe sets) on 40 flights {command:.1f} s, on 10 "
                   f"flights x 60 s at 250 Hz {long:.1f} s, on the five real Crazyflie logs {real:.1f} s")
-        modes = {"stored": {}, "traced": {}, "per-operation": {"XLA_FLAGS": PER_OPERATION}}
+        modes = {"stored": {}, "traced": {}, "per-operation": {"XLA_FLAGS": PER_OPERATION}, "one-thread": {}}
         times, names = {mode: [] for mode in modes}, set()
         for repeat in range(4):  # the first round of the other modes compiles what the stored runs did not
-            for mode in modes if repeat else ("traced", "per-operation"):
+            for mode in modes if repeat else ("traced", "per-operation"):  # one-thread loads what stored does
                 out = subprocess.run([sys.executable, "-c", TRACED_OR_STORED, mode],
                                      env={**os.environ, "REACHSAFE_JAX_CACHE": cache, **modes[mode]},
                                      capture_output=True, text=True, check=True).stdout.split()
@@ -144,7 +145,9 @@ def identification():
               f"{median['traced']:.1f} s ({runs['traced']}): {median['stored'] / median['traced']:.2f}x\n"
               f"     small loops compiled whole {median['stored']:.1f} s, one kernel per operation "
               f"{median['per-operation']:.1f} s ({runs['per-operation']}): "
-              f"{median['stored'] / median['per-operation']:.2f}x")
+              f"{median['stored'] / median['per-operation']:.2f}x\n"
+              f"     two fits at a time {median['stored']:.1f} s, one at a time {median['one-thread']:.1f} s "
+              f"({runs['one-thread']}): {median['stored'] / median['one-thread']:.2f}x")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -18,6 +18,7 @@ import dataclasses
 import functools
 import itertools
 import math
+import threading
 
 import jax
 import jax.numpy as jnp
@@ -38,6 +39,7 @@ the hidden state: for the quadrotor's thrust state, half of full thrust): neglig
 samples when the hidden state is observable, and what fixes it when no active effect uses it."""
 KEPT = 4
 """Picks of a log's trajectories and their arrays on the device kept with it (``TrajectoryData._kept``)."""
+_KEPT_LOCK = threading.Lock()
 FREE_COLUMNS = (4, 8)
 """Jacobian widths compiled: a fit of q parameters uses the smallest that holds q (or one column per entry of
 the parameter vector), so one compilation serves most fits."""
@@ -177,12 +179,13 @@ class TrajectoryData:
     def _kept(self, kind: str, key, make):
         """``make()``, kept with the log under ``key`` (the last ``KEPT`` of each ``kind``): the data do not change
         (the dataclass is frozen, and nothing writes into its arrays)."""
-        kept = self.__dict__.setdefault(f"_{kind}", {})  # a frozen dataclass can hold a cache in its __dict__
-        if key not in kept:
-            if len(kept) >= KEPT:
-                kept.pop(next(iter(kept)))
-            kept[key] = make()
-        return kept[key]
+        with _KEPT_LOCK:  # fits run in threads
+            kept = self.__dict__.setdefault(f"_{kind}", {})  # a frozen dataclass can hold a cache in its __dict__
+            if key not in kept:
+                if len(kept) >= KEPT:
+                    kept.pop(next(iter(kept)))
+                kept[key] = make()
+            return kept[key]
 
     def pick(self, rows) -> "TrajectoryData":
         """The trajectories ``rows`` (the same object for the rows of a recent pick: a selection's screens use one
