@@ -15,7 +15,6 @@ fitted coefficients are outside the range its physics allows or at a bound of th
 (``quality``) are excluded from fits and evaluation and listed in the report.
 """
 
-import concurrent.futures
 import dataclasses
 import time
 from collections.abc import Callable
@@ -26,7 +25,7 @@ from reachsafe.errors import ReachsafeError, check_finite
 from reachsafe.identification.evaluation import (PREFIX, WINDOW, one_step_errors, prediction_errors, samples,
                                                  whiteness)
 from reachsafe.identification.greybox import Effect, EffectValues, GreyBoxModel
-from reachsafe.identification.identify import Fit, Identifier, SelectionSettings, TrajectoryData
+from reachsafe.identification.identify import Fit, Identifier, SelectionSettings, TrajectoryData, at_once
 from reachsafe.identification.logs import FlightLog, from_columns, read_log, read_logs
 from reachsafe.identification.lsq import MAX_ITERATIONS
 from reachsafe.identification.quality import find_glitches, noise_levels, refuse
@@ -243,10 +242,10 @@ class EffectSelector:
                                  "simulation diverges (non-finite states) from every window's start; check the "
                                  "model's parameters and the log's units")
         intervals = (lambda f: bootstrap(identifier, data, sigma, f, self.n_boot, self.seed)) if self.n_boot else None
-        with concurrent.futures.ThreadPoolExecutor(1) as pool:  # the base model's errors while selection runs
-            held_out_base = pool.submit(prediction_errors, identifier, base, test, sigma, horizon_samples)
-            training_base = pool.submit(one_step_errors, identifier, base, train)
-            chosen = select(identifier, data, sigma, base, intervals=intervals)
+        chosen, (baseline, base_detail), training_base = at_once(lambda call: call(), [  # the base model's errors
+            lambda: select(identifier, data, sigma, base, intervals=intervals),  # while selection runs
+            lambda: prediction_errors(identifier, base, test, sigma, horizon_samples),
+            lambda: one_step_errors(identifier, base, train)], settings.threads)
         fit, evidence = chosen.fit, chosen.evidence
         if not fit.converged:  # one more try from where it stopped, then nothing is named from it
             fit = identifier.fit(data, sigma, fit.active, warm=fit,
@@ -278,9 +277,10 @@ class EffectSelector:
         state_range = central_range(data.x[data.mask], log.state_names)  # where the fit rests on data
         confounded = [{**group, "ci95": {name: chosen.intervals[name] for name in group["selected"]},
                        "control_range": controls} for group in chosen.confounded]
-        white = whiteness(identifier, fit, data, sigma)
-        baseline, base_detail = held_out_base.result()
-        extended, extended_detail = prediction_errors(identifier, fit, test, sigma, horizon_samples)
+        white, (extended, extended_detail), limits = at_once(lambda call: call(), [
+            lambda: whiteness(identifier, fit, data, sigma),
+            lambda: prediction_errors(identifier, fit, test, sigma, horizon_samples),
+            lambda: detection_limits(identifier, data, sigma, fit)], settings.threads)
 
         def reduction(before, after):
             return 1.0 - after / before if before > 0 else 0.0
@@ -300,7 +300,7 @@ class EffectSelector:
             "confounded": confounded,
             "not_converged": [] if fit.converged else [{"effects": list(fit.active), "status": fit.status}],
             "diverged": list(chosen.diverged),
-            "detection_limits": detection_limits(identifier, data, sigma, fit),
+            "detection_limits": limits,
             "unexplained": bool(chosen.rejected) or not fit.converged or not white_enough,
             "baseline": baseline, "extended": extended,
             "gain": {"one_step_rmse": {s: reduction(baseline["one_step_rmse"][s], extended["one_step_rmse"][s])
@@ -320,7 +320,7 @@ class EffectSelector:
         self.effects_ = tuple(e["name"] for e in effects)
         self.rejected_ = tuple(chosen.rejected)
         self.details_ = {"identifier": identifier, "fit": fit, "baseline": base_detail, "extended": extended_detail,
-                         "training_baseline": training_base.result(), "dt": log.dt,
+                         "training_baseline": training_base, "dt": log.dt,
                          "states": tuple(model.states), "controls": tuple(model.controls), "output": model.output}
         return self
 

@@ -51,6 +51,17 @@ def device_arrays(*arrays) -> tuple:
     each new shape, a fresh process's first call to every one of them)."""
     return tuple(jax.device_put(np.asarray(a)) for a in arrays)
 
+
+def at_once(function, items, threads: int) -> list:
+    """``function`` of each of ``items``, in order, ``threads`` at a time (one: in turn, in this thread). Fits
+    and evaluations are independent of each other and XLA runs without the GIL; the results do not depend on
+    ``threads``."""
+    items = list(items)
+    if len(items) < 2 or threads < 2:
+        return [function(item) for item in items]
+    with concurrent.futures.ThreadPoolExecutor(threads) as pool:
+        return list(pool.map(function, items))
+
 @dataclasses.dataclass(frozen=True)
 class SelectionSettings:
     """The hyperparameters of effect selection (``EffectSelector`` takes them as keyword arguments), with the
@@ -83,7 +94,9 @@ class SelectionSettings:
             ranking needs far fewer samples than an estimate, and the converged fits use every window.
         screened: candidates fitted to convergence per step, the best by the screen (the others cannot win: a
             screen that starts from the current fit only falls short of the full fit's drop by a small part).
-        threads: fits run at once (XLA runs without the GIL; the result does not depend on it).
+        threads: fits run this many at a time, and so do a fit's starts within it and the held-out
+            evaluations beside selection (1: everything in turn; XLA runs without the GIL; the result does not
+            depend on it).
         exhaustive_catalog: catalogs of at most this many candidates get the exhaustive check: every set of
             effects up to the size selected is screened from a cold start, so no set, in no form, is missed
             because the path did not pass it.
@@ -482,14 +495,6 @@ class Identifier:
         return Fit(tuple(active), theta, x0, rss, int(data.x.shape[2] * data.mask.sum()), len(free), status,
                    dict(forms))
 
-    def _each(self, function, items: list) -> list:
-        """``function`` of each of ``items``, in order, ``settings.threads`` at a time (a fit's starts are
-        independent; XLA runs without the GIL)."""
-        if len(items) < 2 or self.settings.threads < 2:
-            return [function(item) for item in items]
-        with concurrent.futures.ThreadPoolExecutor(self.settings.threads) as pool:
-            return list(pool.map(function, items))
-
     def fit(self, data: TrajectoryData, sigma, active=(), warm: Fit | None = None,
             initial_states_only: bool = False, iterations: int | None = None, screen: int | None = None,
             forms: dict | None = None) -> Fit:
@@ -569,7 +574,7 @@ class Identifier:
         best, scores = {}, {}  # the best start of each combination of forms of the new effects, by BIC (forms with
         # more parameters pay for them)
         n_obs = n_x * float(on[part].mask.sum())
-        for combo, (start, (q, x0, rss, status)) in zip(combos, self._each(run, combos)):
+        for combo, (start, (q, x0, rss, status)) in zip(combos, at_once(run, combos, self.settings.threads)):
             if not np.isfinite(rss):
                 continue  # a start whose simulation diverges is skipped, never kept
             forms_of = tuple(form for _, form in combo)
@@ -581,7 +586,7 @@ class Identifier:
                 x0 = x0_start.copy()
                 x0[sample] = b[2]  # the screened windows start where their screen left them
                 return b[0], *lm(b[0], b[1], x0, iterations)
-            best = dict(zip(best, self._each(converged, list(best.values()))))
+            best = dict(zip(best, at_once(converged, list(best.values()), self.settings.threads)))
         fits = {forms_of: self._as_fit(active, fitted, data, sigma, b) for forms_of, b in best.items()}
         default = fits.pop((0,) * len(new), None)
         other = min(fits.values(), key=lambda f: f.bic) if fits else None

@@ -31,7 +31,6 @@ together as ``confounded``, with the excitation that would separate them, and ne
 model keeps what was selected: its predictions are as good).
 """
 
-import concurrent.futures
 import dataclasses
 import itertools
 import math
@@ -39,7 +38,7 @@ import math
 import numpy as np
 from scipy import stats
 
-from reachsafe.identification.identify import Fit, Identifier, TrajectoryData
+from reachsafe.identification.identify import Fit, Identifier, TrajectoryData, at_once
 
 
 def implausible(identifier: Identifier, fit: Fit) -> str | None:
@@ -76,14 +75,12 @@ def _screened(identifier: Identifier, data: TrajectoryData, sigma, moves: dict, 
         return identifier.fit(sample, sigma, active, warm=dataclasses.replace(warm, x0=warm.x0[rows]),
                               iterations=settings.screen_steps)
     new = [key for key in moves if key not in known]
-    with concurrent.futures.ThreadPoolExecutor(settings.threads) as pool:  # XLA runs without the GIL
-        screened = dict(zip(new, pool.map(screen, new)))
+    screened = dict(zip(new, at_once(screen, new, settings.threads)))
     screened = {key: known[key] if key in known else screened[key] for key in moves}
     best = sorted(screened, key=lambda key: screened[key].bic)[:settings.screened]
     new_best = [key for key in best if key not in converged]
-    with concurrent.futures.ThreadPoolExecutor(settings.threads) as pool:
-        fits = dict(zip(new_best, pool.map(lambda key: identifier.fit(
-            data, sigma, moves[key][0], warm=moves[key][1], screen=settings.screen_steps), new_best)))
+    fits = dict(zip(new_best, at_once(lambda key: identifier.fit(
+        data, sigma, moves[key][0], warm=moves[key][1], screen=settings.screen_steps), new_best, settings.threads)))
     return {key: converged[key] if key in converged else fits[key] for key in best}, len(new) + len(new_best), screened
 
 
@@ -373,9 +370,8 @@ def forms_of(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit, name
     better than the refit."""
     others = dataclasses.replace(fit, active=tuple(a for a in fit.active if a != name))
     i = identifier.index(name)
-    with concurrent.futures.ThreadPoolExecutor(identifier.settings.threads) as pool:
-        fits = list(pool.map(lambda j: identifier.fit(data, sigma, fit.active, warm=others, forms={name: j}),
-                             range(len(identifier.effects[i].forms))))
+    fits = at_once(lambda j: identifier.fit(data, sigma, fit.active, warm=others, forms={name: j}),
+                   range(len(identifier.effects[i].forms)), identifier.settings.threads)
     own = fit.forms.get(name, 0)
     if fit.rss <= fits[own].rss:
         fits[own] = fit
