@@ -45,7 +45,6 @@ FREE_COLUMNS = (4, 8)
 the parameter vector), so one compilation serves most fits."""
 
 
-
 def device_arrays(*arrays) -> tuple:
     """NumPy arrays on JAX's device as they are (``jax.device_put``: ``jnp.asarray`` compiles a small program for
     each new shape, a fresh process's first call to every one of them)."""
@@ -61,6 +60,7 @@ def at_once(function, items, threads: int) -> list:
         return [function(item) for item in items]
     with concurrent.futures.ThreadPoolExecutor(threads) as pool:
         return list(pool.map(function, items))
+
 
 @dataclasses.dataclass(frozen=True)
 class SelectionSettings:
@@ -558,23 +558,26 @@ class Identifier:
                 cost, lambda q, x0: tuple(np.asarray(a) for a in self._linearised(
                     at(q), directions, mask, form_vector, x0, *tail)), q, x0, lo, hi, steps)
 
-        def run(combo):
-            theta, forms = base.copy(), dict(base_forms)
+        def start_of(combo):
+            """The full parameter vector and forms a combination of the new effects' starts begins from."""
+            theta, start_forms = base.copy(), dict(base_forms)
             for name, (row, form) in zip(new, combo):
                 theta[self.slices[self.index(name)]] = row
                 if catalog[name].forms:
-                    forms[name] = form
-            start = (theta, forms)
-            free, lo, hi = problem(forms)[:3]
-            return start, lm(start, np.clip(theta[free], lo, hi), x0_start[sample],
-                             iterations if screen is None else screen, part)
-        for combo in combos:  # every problem made before the starts run at once
-            forms = dict(base_forms, **{name: form for name, (_, form) in zip(new, combo) if catalog[name].forms})
-            problem(forms), problem(forms, part)
+                    start_forms[name] = form
+            return theta, start_forms
+        points = [start_of(combo) for combo in combos]
+        for _, start_forms in points:  # every problem made before the starts run at once
+            problem(start_forms), problem(start_forms, part)
+
+        def run(start):
+            free, lo, hi = problem(start[1])[:3]
+            return lm(start, np.clip(start[0][free], lo, hi), x0_start[sample],
+                      iterations if screen is None else screen, part)
         best, scores = {}, {}  # the best start of each combination of forms of the new effects, by BIC (forms with
         # more parameters pay for them)
         n_obs = n_x * float(on[part].mask.sum())
-        for combo, (start, (q, x0, rss, status)) in zip(combos, at_once(run, combos, self.settings.threads)):
+        for combo, start, (q, x0, rss, status) in zip(combos, points, at_once(run, points, self.settings.threads)):
             if not np.isfinite(rss):
                 continue  # a start whose simulation diverges is skipped, never kept
             forms_of = tuple(form for _, form in combo)
