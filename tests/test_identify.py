@@ -258,3 +258,29 @@ def test_the_report_does_not_depend_on_how_many_fits_run_at_once():
         report.pop("seconds"), report["settings"].pop("threads")
     assert [e["name"] for e in one["effects"]] == ["actuator_lag", "quadratic_drag"]
     assert one == three
+
+
+def test_a_fit_continued_after_selection_reports_its_own_intervals(monkeypatch):
+    """A selected fit that ran out of iterations is continued before its evidence and intervals are computed:
+    where the continuation converges, the effects are named with the coefficients of the continued fit and
+    intervals centred on them (sandwich intervals are symmetric), not the intervals of the half-finished fit.
+    Here every fit of selection stops after one step; only the continuation runs the real optimiser."""
+    from reachsafe.identification import identify, identify_log
+    from reachsafe.identification.lsq import MAX_ITERATIONS
+    log = synthesize_flights(n_flights=24, seed=5, lag_tau=0.08, extra_acceleration=lambda z, v, t: -0.3 * v)
+    full, _ = identify_log(log, MODEL)
+    optimise = identify.levenberg_marquardt
+
+    def short(cost, linearised, q, x0, lo, hi, iterations=MAX_ITERATIONS):
+        if iterations > MAX_ITERATIONS:  # the continuation
+            return optimise(cost, linearised, q, x0, lo, hi, iterations)
+        return (*optimise(cost, linearised, q, x0, lo, hi, 1)[:3], "iteration limit")
+    monkeypatch.setattr(identify, "levenberg_marquardt", short)
+    report, _ = identify_log(log, MODEL)
+    assert report["not_converged"] == [] and report["effects"]
+    assert {e["name"] for e in report["effects"]} <= {e["name"] for e in full["effects"]}
+    for effect in report["effects"]:
+        reference = next(e for e in full["effects"] if e["name"] == effect["name"])
+        for p, value in effect["coefficients"].items():
+            assert sum(effect["ci95"][p]) / 2 == pytest.approx(value, rel=1e-9, abs=1e-12)
+            assert value == pytest.approx(reference["coefficients"][p], rel=1e-2)

@@ -27,7 +27,6 @@ from reachsafe.identification.evaluation import (PREFIX, WINDOW, one_step_errors
 from reachsafe.identification.greybox import Effect, EffectValues, GreyBoxModel
 from reachsafe.identification.identify import Fit, Identifier, SelectionSettings, TrajectoryData, at_once
 from reachsafe.identification.logs import FlightLog, from_columns, read_log, read_logs
-from reachsafe.identification.lsq import MAX_ITERATIONS
 from reachsafe.identification.quality import find_glitches, noise_levels, refuse
 from reachsafe.registry import Registry
 from reachsafe.runtime import make_room_for_programs
@@ -247,10 +246,6 @@ class EffectSelector:
             lambda: prediction_errors(identifier, base, test, sigma, horizon_samples),
             lambda: one_step_errors(identifier, base, train)], settings.threads)
         fit, evidence = chosen.fit, chosen.evidence
-        if not fit.converged:  # one more try from where it stopped, then nothing is named from it
-            fit = identifier.fit(data, sigma, fit.active, warm=fit,
-                                 iterations=settings.unconverged_retry * MAX_ITERATIONS)
-            chosen = dataclasses.replace(chosen, fit=fit)
         named = chosen.named if fit.converged else ()
         catalog = model.catalog
 

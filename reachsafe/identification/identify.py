@@ -107,7 +107,8 @@ class SelectionSettings:
         residual_limit: residual power, in units of the noise power, above which the named effects leave
             structure unexplained (a good model leaves about 1).
         unconverged_retry: a selected fit that ran out of iterations is continued for up to this many times
-            ``MAX_ITERATIONS`` more; if it still has not converged, no effect is named from it.
+            ``MAX_ITERATIONS`` more, before its evidence and intervals are computed; if it still has not
+            converged, no effect is named from it.
     """
 
     bic_threshold: float = 10.0

@@ -39,6 +39,7 @@ import numpy as np
 from scipy import stats
 
 from reachsafe.identification.identify import Fit, Identifier, TrajectoryData, at_once
+from reachsafe.identification.lsq import MAX_ITERATIONS
 
 
 def implausible(identifier: Identifier, fit: Fit) -> str | None:
@@ -270,6 +271,10 @@ def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None
         current = search(moved)
     shape_only, unresolved, lost = {}, {}, {}
     while True:  # the evidence of every named effect, from refits without it; an effect that fails is dropped
+        if not current.converged:  # continued first: evidence and intervals are those of the fit named
+            current = identifier.fit(data, sigma, current.active, warm=current,
+                                     iterations=settings.unconverged_retry * MAX_ITERATIONS)
+            tried += 1
         evidence, weakest = {}, None
         for name in current.active:
             others = tuple(a for a in current.active if a != name)
