@@ -284,3 +284,19 @@ def test_a_fit_continued_after_selection_reports_its_own_intervals(monkeypatch):
         for p, value in effect["coefficients"].items():
             assert sum(effect["ci95"][p]) / 2 == pytest.approx(value, rel=1e-9, abs=1e-12)
             assert value == pytest.approx(reference["coefficients"][p], rel=1e-2)
+
+
+def test_a_form_is_refused_only_for_its_own_unresolved_parameter():
+    """The form test looks at the parameters the form adds: an asymmetric lag whose spin-down constant the data
+    fix is taken even when a gain error and a bias in the same fit are one number to the data (they correlate
+    -0.99 or more, and their intervals are wide), which used to keep the command form."""
+    log = synthesize_flights(n_flights=16, seed=12, lag_tau=0.03, lag_tau_down=0.08)
+    data, sigma = TrajectoryData.of(log.windows(3.0)), noise_levels(log).sigma
+    identifier = Identifier(MODEL)
+    active = ("actuator_lag", "gravity_bias", "thrust_gain")
+    command, asymmetric = (identifier.fit(data, sigma, active, forms={"actuator_lag": j}) for j in (0, 2))
+    rho = identifier.correlation(data, sigma, asymmetric)
+    names = [f"{n}.{q}" for n in asymmetric.active for q in identifier.coefficients(asymmetric, n)]
+    assert abs(rho[names.index("gravity_bias.b"), names.index("thrust_gain.delta_k")]) >= 0.99
+    assert identifier.coefficients(asymmetric, "actuator_lag")["tau_down"] == pytest.approx(0.08, rel=0.1)
+    assert identifier.form_wins(data, sigma, command, asymmetric)

@@ -23,6 +23,7 @@ import threading
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy import stats
 
 from reachsafe.errors import ReachsafeError
 from reachsafe.identification.greybox import Effect, EffectValues, GreyBoxModel
@@ -62,6 +63,13 @@ def at_once(function, items, threads: int) -> list:
         return list(pool.map(function, items))
 
 
+
+def quantile95(clusters: int) -> float:
+    """The two-sided 95 % quantile for a cluster-robust interval over ``clusters`` windows: Student's t with
+    clusters - 1 degrees of freedom (normal quantiles under-cover with few clusters: 80 % for 6 windows,
+    measured in tests/test_identify.py)."""
+    return float(stats.t.ppf(0.975, max(clusters - 1, 1)))
+
 @dataclasses.dataclass(frozen=True)
 class SelectionSettings:
     """The hyperparameters of effect selection (``EffectSelector`` takes them as keyword arguments), with the
@@ -80,7 +88,7 @@ class SelectionSettings:
         confounded_spread: relative half-width of a 95 % interval above which a coefficient so correlated with
             another is not fixed by the data either, and the two are confounded; where both intervals are
             narrower the data fix each (a lag and a rotor drag, both within 0.5 % on a RotorPy log, correlate
-            +0.998).
+            +0.998). The same rule decides whether a form's added parameter is resolved (``form_wins``).
         form_evidence: BIC units by which an effect's second (or later) form must beat the fits tried before
             it: forms that the data cannot tell apart keep the first, the catalog's default.
         form_min_reduction: relative residual drop a form with more parameters than the default needs as
@@ -474,17 +482,35 @@ class Identifier:
     def form_wins(self, data: TrajectoryData, sigma, default: Fit, other: Fit) -> bool:
         """Does ``other``, a fit with a non-default form, clearly beat ``default``, by ``settings.form_evidence`` BIC
         units (its extra parameters counted; one with more parameters also by ``form_min_reduction``), with every
-        parameter it adds resolved (no correlation of
-        ``confounded_correlation`` or more with another coefficient: a thrust offset and a gain error near hover
-        are one number to the data, and the default form then stands)?"""
+        parameter it adds resolved (no correlation of ``confounded_correlation`` or more with another coefficient:
+        a thrust offset and a gain error near hover are one number to the data, and the default form then
+        stands)? Only the added parameters' correlations count, and coefficients whose correlations are not
+        correlations at all (above 1: an effect whose shape the data leave unresolved makes the covariance
+        singular) are held at their fitted values instead (``covariance``'s ``columns``)."""
         if default.bic - other.bic <= self.settings.form_evidence:
             return False
         if other.n_params == default.n_params:
             return True
         if 1.0 - other.rss / default.rss < self.settings.form_min_reduction:
             return False
-        rho = np.abs(self.correlation(data, sigma, other) - np.eye(other.n_params))
-        return not np.any(rho >= self.settings.confounded_correlation)
+        names = [(n, q) for n in other.active for q in self.coefficients(other, n)]
+        added = [j for j, (n, q) in enumerate(names) if n in default.active and q not in self.coefficients(default, n)]
+
+        def correlated(columns=None):
+            """The covariance of ``columns`` (the others held) and its correlations."""
+            cov = self.covariance(data, sigma, other, columns)
+            scale = np.sqrt(np.maximum(np.diag(cov), 1e-300))
+            return cov, cov / np.outer(scale, scale)
+        cov, rho = correlated()
+        valid = [j for j in range(len(names)) if j in added or np.all(np.abs(rho[j]) <= 1.0 + 1e-9)]
+        if len(valid) < len(names):
+            (cov, rho), added = correlated(valid), [valid.index(j) for j in added]
+            names = [names[j] for j in valid]
+        values = np.array([self.coefficients(other, n)[q] for n, q in names])
+        spread = quantile95(len(data.x)) * np.sqrt(np.maximum(np.diag(cov), 0.0)) / np.maximum(np.abs(values), 1e-300)
+        wide = spread > self.settings.confounded_spread  # as for two effects: correlated and not fixed for all that
+        rho = np.abs(rho - np.eye(len(rho))) >= self.settings.confounded_correlation
+        return not any(rho[j, k] and (wide[j] or wide[k]) for j in added for k in range(len(names)))
 
     def _as_fit(self, active, fitted, data, sigma, best) -> Fit:
         """The ``Fit`` of a start ``best`` = ((start theta, forms), fitted values q, initial states, rss,

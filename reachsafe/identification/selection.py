@@ -36,9 +36,8 @@ import itertools
 import math
 
 import numpy as np
-from scipy import stats
 
-from reachsafe.identification.identify import Fit, Identifier, TrajectoryData, at_once
+from reachsafe.identification.identify import Fit, Identifier, TrajectoryData, at_once, quantile95
 from reachsafe.identification.lsq import MAX_ITERATIONS
 
 
@@ -460,13 +459,6 @@ def _rejected(identifier: Identifier, data: TrajectoryData, sigma, current: Fit,
         rejected[name] = {"reason": reason, "coefficients": wide.coefficients(f, name),
                           "bic_drop": current.bic - f.bic, "residual_reduction": 1.0 - f.rss / current.rss}
     return rejected, tried
-
-
-def quantile95(clusters: int) -> float:
-    """The two-sided 95 % quantile for a cluster-robust interval over ``clusters`` windows: Student's t with
-    clusters - 1 degrees of freedom (normal quantiles under-cover with few clusters: 80 % for 6 windows,
-    measured in tests/test_identify.py)."""
-    return float(stats.t.ppf(0.975, max(clusters - 1, 1)))
 
 
 def sandwich(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit) -> dict:
