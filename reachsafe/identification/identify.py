@@ -63,6 +63,11 @@ def at_once(function, items, threads: int) -> list:
         return list(pool.map(function, items))
 
 
+def normalised(cov: np.ndarray) -> np.ndarray:
+    """The correlation matrix of the covariance ``cov`` (a variance of 0 divides by 1e-150)."""
+    scale = np.sqrt(np.maximum(np.diag(cov), 1e-300))
+    return cov / np.outer(scale, scale)
+
 
 def quantile95(clusters: int) -> float:
     """The two-sided 95 % quantile for a cluster-robust interval over ``clusters`` windows: Student's t with
@@ -474,9 +479,7 @@ class Identifier:
 
     def correlation(self, data: TrajectoryData, sigma, fit: Fit) -> np.ndarray:
         """The correlation matrix of the fitted coefficients (``covariance`` normalised)."""
-        cov = self.covariance(data, sigma, fit)
-        scale = np.sqrt(np.maximum(np.diag(cov), 1e-300))
-        return cov / np.outer(scale, scale)
+        return normalised(self.covariance(data, sigma, fit))
 
 
     def form_wins(self, data: TrajectoryData, sigma, default: Fit, other: Fit) -> bool:
@@ -495,17 +498,13 @@ class Identifier:
             return False
         names = [(n, q) for n in other.active for q in self.coefficients(other, n)]
         added = [j for j, (n, q) in enumerate(names) if n in default.active and q not in self.coefficients(default, n)]
-
-        def correlated(columns=None):
-            """The covariance of ``columns`` (the others held) and its correlations."""
-            cov = self.covariance(data, sigma, other, columns)
-            scale = np.sqrt(np.maximum(np.diag(cov), 1e-300))
-            return cov, cov / np.outer(scale, scale)
-        cov, rho = correlated()
+        cov = self.covariance(data, sigma, other)
+        rho = normalised(cov)
         valid = [j for j in range(len(names)) if j in added or np.all(np.abs(rho[j]) <= 1.0 + 1e-9)]
-        if len(valid) < len(names):
-            (cov, rho), added = correlated(valid), [valid.index(j) for j in added]
-            names = [names[j] for j in valid]
+        if len(valid) < len(names):  # the others held at their fitted values
+            cov, added, names = self.covariance(data, sigma, other, valid), [valid.index(j) for j in added], \
+                [names[j] for j in valid]
+            rho = normalised(cov)
         values = np.array([self.coefficients(other, n)[q] for n, q in names])
         spread = quantile95(len(data.x)) * np.sqrt(np.maximum(np.diag(cov), 0.0)) / np.maximum(np.abs(values), 1e-300)
         wide = spread > self.settings.confounded_spread  # as for two effects: correlated and not fixed for all that
