@@ -7,6 +7,7 @@ during a run leaves a valid checkpoint, says how to resume and exits with status
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 from reachsafe.errors import ReachsafeError, check_finite, check_positive_int, check_seed
@@ -14,6 +15,7 @@ from reachsafe.falsify import METHODS
 from reachsafe.levelset import ACCURACIES, SolverSettings
 from reachsafe.scenario import MAX_SAMPLES, scenario_size
 from reachsafe.output import prepare_folder, write_identification, write_study
+from reachsafe.provenance import provenance
 from reachsafe.report import write_report
 from reachsafe.runtime import configure
 
@@ -95,7 +97,7 @@ def _run_case(entry, args) -> None:
     finally:
         if workers is not None:
             workers.close()
-    write_study(study, result, out)
+    write_study(study, result, out, provenance=provenance(time.perf_counter() - args.started, args.argv))
     for warning in result.warnings():
         sys.stderr.write(f"reachsafe: warning: {warning}\n")
     if not args.quiet and entry.summary is not None:
@@ -170,7 +172,8 @@ def _identify(args) -> None:
                                    grid_points=points, refuse_glitches=args.refuse_glitches,
                                    source=", ".join(str(p) for p in args.data), window=args.window,
                                    horizon=args.horizon, **settings)
-    write_identification(report, (entry.figure or identification_figure)(report, details), out)
+    write_identification(report, (entry.figure or identification_figure)(report, details), out,
+                         provenance=provenance(time.perf_counter() - args.started, args.argv))
     if not args.quiet:
         print(summary(report))
 
@@ -236,7 +239,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    started = time.perf_counter()
     args = build_parser().parse_args(argv)
+    args.started, args.argv = started, sys.argv if argv is None else ["reachsafe", *argv]
     configure(plotting="Agg")
     try:
         args.run(args)

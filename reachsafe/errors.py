@@ -45,6 +45,31 @@ def shown(value, limit: int = 60) -> str:
     return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
+def brief(err: BaseException, limit: int = 160, innermost: bool = True) -> str:
+    """``err`` as a short phrase for a one-sentence message: its type and first line, cut at ``limit``
+    characters, so that no message carries the repr of a whole object or array; with ``innermost``, of the
+    innermost exception of its chain (the cause beneath a wrapper's, such as pickle's beneath Dask's).
+
+    Examples
+    --------
+    >>> try:
+    ...     try:
+    ...         raise AttributeError("Can't pickle local object 'f.<locals>.g'")
+    ...     except AttributeError as inner:
+    ...         raise TypeError(("Could not serialize object", "Obj(values=array([[0., 1., ...")) from inner
+    ... except TypeError as err:
+    ...     print(brief(err))
+    AttributeError: Can't pickle local object 'f.<locals>.g'
+    """
+    while innermost and (err.__cause__ is not None or (err.__context__ is not None and not err.__suppress_context__)):
+        err = err.__cause__ if err.__cause__ is not None else err.__context__
+    lines = str(err).splitlines()
+    text = lines[0] if lines else ""
+    if len(text) > limit:
+        text = text[:limit - 3] + "..."
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
 def check_finite(name: str, value) -> float:
     """Return ``value`` as a float, or raise if it is not a finite real number."""
     if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(value):

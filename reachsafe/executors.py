@@ -17,6 +17,8 @@ import pickle
 import tempfile
 import threading
 
+import cloudpickle
+
 from reachsafe.errors import ReachsafeError, check_positive_int
 from reachsafe.runtime import configure
 
@@ -149,8 +151,8 @@ class Workers:
     def _send(self, obj):
         if self._client is not None:  # a Dask future: as a task argument, Dask puts the object in its place
             return self._client.scatter(obj, broadcast=True, hash=True)
-        if self._local_processes:
-            blob = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+        if self._local_processes:  # cloudpickle, as Dask sends objects: a user's lambda travels by value
+            blob = cloudpickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
             fd, path = tempfile.mkstemp(prefix="reachsafe-shared-", suffix=".pkl")
             with os.fdopen(fd, "wb") as f:
                 f.write(blob)

@@ -29,7 +29,7 @@ import numpy as np
 import tqdm
 
 from reachsafe.controllers import ControlScheme
-from reachsafe.errors import HarnessError, ReachsafeError, SystemFailure, check_finite
+from reachsafe.errors import HarnessError, ReachsafeError, SystemFailure, brief, check_finite
 from reachsafe.executors import Workers, resolve
 from reachsafe.runtime import require_x64
 from reachsafe.systems import System, rollout
@@ -374,8 +374,8 @@ def _run_on(workers: Workers, simulator, key, batch, horizon, n_outputs, todo, t
     try:
         shared = share()
     except Exception as err:  # pickling for other processes failed: say so before any sample runs
-        raise ReachsafeError(f"the system or controller cannot be sent to the workers ({type(err).__name__}: "
-                             f"{err}); define the simulator at module level, or use threads") from None
+        raise ReachsafeError(f"the system or controller cannot be sent to the workers ({brief(err)}); define the "
+                             "simulator at module level, or use threads") from None
 
     def items(positions):
         return [(i, int(batch.indices[i]), jax.tree_util.tree_map(lambda leaf: np.asarray(leaf[i]), batch.params),
@@ -414,7 +414,7 @@ def _run_on(workers: Workers, simulator, key, batch, horizon, n_outputs, todo, t
             except Exception as err:
                 broken = isinstance(err, concurrent.futures.BrokenExecutor)
                 y, failure = None, (f"sample {batch.indices[i]}: the worker failed twice "
-                                    f"({type(first).__name__}: {first}; then {type(err).__name__}: {err})")
+                                    f"({brief(first, innermost=False)}; then {brief(err, innermost=False)})")
             record(i, y, failure)
     finally:
         for future in pending:
@@ -487,9 +487,9 @@ def _execute(simulator, key, policy, x0, scenario, horizon, n_outputs, timeout, 
     except HarnessError:
         raise
     except SystemFailure as err:
-        return None, f"sample {index}: the system failed: {err}"
+        return None, f"sample {index}: the system failed: {brief(err, 240, innermost=False).partition(': ')[2]}"
     except Exception as err:  # a failed execution is recorded, never taken as safe
-        return None, f"sample {index}: the oracle raised {type(err).__name__}: {err}"
+        return None, f"sample {index}: the oracle raised {brief(err, 240, innermost=False)}"
     if y.shape != (horizon + 1, n_outputs):
         return None, f"sample {index}: the oracle returned shape {y.shape}, expected {(horizon + 1, n_outputs)}"
     if not np.all(np.isfinite(y)):

@@ -71,11 +71,11 @@ def save_image(path, rgb) -> None:
         raise ReachsafeError(f"cannot write {str(path)!r}: {err.strerror}") from None
 
 
-def write_study(study, result, out_dir, max_witnesses: int = 100) -> Path:
+def write_study(study, result, out_dir, max_witnesses: int = 100, provenance: dict | None = None) -> Path:
     """``results.json``, the case's ``figure.png`` and ``area-curve.png`` of a study run into ``out_dir``, the
     trajectories of SPEC's first ``max_witnesses`` witnesses (``witnesses.npz``) and ``report.html``;
     results.json is written before the report and after everything else, so it exists only when the results
-    are complete."""
+    are complete. ``provenance`` (``reachsafe.provenance.provenance``) is recorded in it under that key."""
     from reachsafe.plotting import area_curve_figure, convergence_figure
     from reachsafe.report import TRAJECTORIES, write_report
     out_dir = prepare_folder(out_dir)
@@ -101,16 +101,18 @@ def write_study(study, result, out_dir, max_witnesses: int = 100) -> Path:
                                 system=np.stack([w.system_outputs for w in shown]))
         except OSError as err:
             raise ReachsafeError(f"cannot write {str(out_dir / TRAJECTORIES)!r}: {err.strerror}") from None
-    write_json(out_dir / "results.json", result.to_json(max_witnesses))
+    write_json(out_dir / "results.json", {**result.to_json(max_witnesses),
+                                          **({} if provenance is None else {"provenance": provenance})})
     write_report(out_dir)
     return out_dir
 
 
-def write_identification(report: dict, figure, out_dir) -> Path:
-    """An identification's ``figure.png``, ``report.json`` and ``report.html`` in ``out_dir``."""
+def write_identification(report: dict, figure, out_dir, provenance: dict | None = None) -> Path:
+    """An identification's ``figure.png``, ``report.json`` (with ``provenance`` under that key) and ``report.html``
+    in ``out_dir``."""
     from reachsafe.report import write_report
     out_dir = prepare_folder(out_dir)
     save_figure(figure, out_dir / "figure.png", dpi=120)
-    write_json(out_dir / "report.json", report)
+    write_json(out_dir / "report.json", report if provenance is None else {**report, "provenance": provenance})
     write_report(out_dir)
     return out_dir

@@ -32,7 +32,7 @@ HEADLINE = ("d_a", "d_a2", "d_b", "d_b_informative", "d_f")
 
 SHOWN_ELSEWHERE = {"study", "settings", "eps", "beta", "n_samples", "seed", *HEADLINE, "area", "leak", "contained",
                    "guarantee", "area_curve", "counts", "witnesses", "falsification", "warnings", "timings",
-                   "failure_rule", "shift_check"}
+                   "failure_rule", "shift_check", "provenance"}
 
 STYLE = """
 body{font:14px/1.45 system-ui,sans-serif;margin:0 auto;max-width:1180px;padding:16px 24px;color:#222}
@@ -103,7 +103,12 @@ def study_page(r: dict, folder: Path) -> str:
         parts += ["<h2>Settings</h2>", table(r["settings"])]
     if r.get("timings"):
         parts += ["<h2>Timings (s)</h2>", table(r["timings"])]
-    return _page(name, parts)
+    return _page(name, parts + _provenance(r))
+
+
+def _provenance(r: dict) -> list:
+    """The run's command line, code version, date, machine and wall time, where its file records them."""
+    return ["<h2>Provenance</h2>", table(r["provenance"])] if r.get("provenance") else []
 
 
 def identification_page(report: dict, folder: Path) -> str:
@@ -137,7 +142,7 @@ def identification_page(report: dict, folder: Path) -> str:
               table_of(["error", "base", "extended", "reduction"], held_out), "<h2>Figures</h2>", _figures(folder)]
     rest = {k: report[k] for k in ("flights", "windows", "reading", "noise_std", "whiteness", "safe_set_area",
                                    "notes", "seconds") if k in report}
-    parts += ["<h2>Data and checks</h2>", table(rest)]
+    parts += ["<h2>Data and checks</h2>", table(rest), *_provenance(report)]
     return _page(f"identify {report.get('model', '')}", parts)
 
 

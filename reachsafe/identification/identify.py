@@ -329,6 +329,13 @@ def _simulator(model: GreyBoxModel, effects: tuple):
     return stored(simulate, "simulate"), slices, residuals, linearised
 
 
+def _identifier_of(model, candidates: tuple, shapes: bool, constrained: bool, settings) -> "Identifier":
+    """An ``Identifier`` of ``model`` over the ``Effect``s ``candidates`` (how one is unpickled)."""
+    identifier = Identifier.__new__(Identifier)
+    identifier._build(model, candidates, shapes, constrained, settings)
+    return identifier
+
+
 class Identifier:
     """Fits the effects of a grey-box model to trajectories (output error).
 
@@ -344,16 +351,24 @@ class Identifier:
 
     def __init__(self, model: GreyBoxModel, effects=None, shapes: bool = False, constrained: bool = True,
                  settings: SelectionSettings | None = None):
-        require_x64("identification")
-        self.settings = SelectionSettings() if settings is None else settings
         catalog = model.catalog
         names = tuple(catalog) if effects is None else tuple(effects)
         unknown = [n for n in names if n not in catalog]
         if unknown:
             raise ReachsafeError(f"unknown effect(s) {unknown}; the catalog of {model.name} has {sorted(catalog)}")
+        self._build(model, tuple(catalog[n] for n in names), shapes, constrained, settings)
+
+    def __reduce__(self):
+        """Pickled as what it is made of, the candidate ``Effect``s themselves (a worker process need not have
+        them in its catalog); its compiled programs are made again where it is unpickled."""
+        return _identifier_of, (self.model, self.effects[:len(self.candidates)], self._flexible is self,
+                                self.constrained, self.settings)
+
+    def _build(self, model, candidates: tuple, shapes: bool, constrained: bool, settings) -> None:
+        require_x64("identification")
+        self.settings = SelectionSettings() if settings is None else settings
         self.model, self.constrained = model, constrained
-        candidates = tuple(catalog[n] for n in names)
-        self.candidates = names
+        self.candidates = tuple(e.name for e in candidates)
         extra = tuple(e.shape for e in candidates if e.shape is not None) if shapes else ()
         self.effects: tuple[Effect, ...] = candidates + extra
         self.simulate, self.slices, self._residuals, self._linearised = _simulator(model, self.effects)

@@ -98,8 +98,43 @@ def lag_rate(w, u, tau, tau_down, form):
     return jnp.where(form == 1, 2.0 * root(w) * (speed - root(w)) / tau, command)
 
 
-def _drag(p, vz, thrust, form):
+# The catalog's terms, named functions (not lambdas) so that a model built from them pickles for worker
+# processes by reference: term(p, z, vz, thrust, t, k[, form]) -> the added acceleration [m/s^2].
+
+def thrust_gain_term(p, z, vz, thrust, t, k, form):
+    return p[0] * thrust + jnp.where(form == 1, k * p[1], 0.0)
+
+
+def gravity_bias_term(p, z, vz, thrust, t, k):
+    return p[0] + 0.0 * z
+
+
+def linear_drag_term(p, z, vz, thrust, t, k, form):
     return -p[0] * vz * jnp.where(form == 1, root(thrust), 1.0)
+
+
+def quadratic_drag_term(p, z, vz, thrust, t, k):
+    return -p[0] * vz * jnp.abs(vz)
+
+
+def ground_effect_term(p, z, vz, thrust, t, k):
+    return p[0] * k * thrust * (1.0 + jnp.maximum(z, 0.0) / p[1]) ** -p[2]
+
+
+def thrust_decay_term(p, z, vz, thrust, t, k):
+    return -p[0] * k * thrust * t
+
+
+def ground_shape_term(p, z, vz, thrust, t, k):
+    return k * thrust * (p[0] * jnp.exp(-z / 0.1) + p[1] * jnp.exp(-z / 0.3) + p[2] * jnp.exp(-z / 0.9))
+
+
+def drag_shape_term(p, z, vz, thrust, t, k):
+    return -p[0] * jnp.tanh(vz) - p[1] * vz * jnp.exp(-vz ** 2)
+
+
+def decay_shape_term(p, z, vz, thrust, t, k):
+    return k * thrust * (p[0] * (t / 3) ** 2 + p[1] * (t / 3) ** 3)
 
 
 def _shape(name, params, description, term):
@@ -108,39 +143,38 @@ def _shape(name, params, description, term):
 
 
 GROUND_SHAPE = _shape("ground_effect", ("g1", "g2", "g3"), "thrust k u sum_j g_j exp(-z / h_j), h = 0.1, 0.3, 0.9 m",
-                      lambda p, z, vz, thrust, t, k: k * thrust * (
-                          p[0] * jnp.exp(-z / 0.1) + p[1] * jnp.exp(-z / 0.3) + p[2] * jnp.exp(-z / 0.9)))
+                      ground_shape_term)
 DRAG_SHAPE = _shape("drag", ("s1", "s2"), "odd saturating shapes in v_z: -s1 tanh(v_z) - s2 v_z exp(-v_z^2)",
-                    lambda p, z, vz, thrust, t, k: -p[0] * jnp.tanh(vz) - p[1] * vz * jnp.exp(-vz ** 2))
+                    drag_shape_term)
 DECAY_SHAPE = _shape("thrust_decay", ("r2", "r3"), "k u (r2 (t/3)^2 + r3 (t/3)^3): curvature of the drift",
-                     lambda p, z, vz, thrust, t, k: k * thrust * (p[0] * (t / 3) ** 2 + p[1] * (t / 3) ** 3))
+                     decay_shape_term)
 
 for _effect in (
     Effect("thrust_gain", ("delta_k", "offset"), ((0.0, 0.0),), ((-20.0, 20.0), (-0.5, 0.5)), ("m/s^2", "1"),
-           lambda p, z, vz, thrust, t, k, form: p[0] * thrust + jnp.where(form == 1, k * p[1], 0.0),
+           thrust_gain_term,
            "the thrust map is wrong: true gain k + delta_k (linear), or a thrust curve with an offset, "
            "k (u + offset) + delta_k u (offset: what a motor's thrust ~ omega^2 with omega affine in the "
            "command gives near its operating range)", physical=((-INF, INF), (-INF, INF)), null=(0.0, None),
            forms=("linear", "offset"), form_params=(("delta_k",), ("delta_k", "offset")),
            excitation="thrust commands over a wider range (a gain error grows with u)"),
     Effect("gravity_bias", ("b",), ((0.0,),), ((-5.0, 5.0),), ("m/s^2",),
-           lambda p, z, vz, thrust, t, k: p[0] + 0.0 * z,
+           gravity_bias_term,
            "a constant acceleration offset (mass or gravity error, a trim bias)", physical=((-INF, INF),),
            null=(0.0,), excitation="thrust commands over a wider range (a bias does not change with u)"),
     Effect("linear_drag", ("c",), ((0.0,),), ((-5.0, 5.0),), ("1/s",),
-           lambda p, z, vz, thrust, t, k, form: _drag(p, vz, thrust, form),
+           linear_drag_term,
            "drag proportional to v_z: acceleration -c v_z (constant), or the rotors' H-force -c sqrt(u) v_z "
            "proportional to rotor speed (rotor_drag, c at full rotor speed)", physical=((0.0, INF),),
            forms=("constant", "rotor_drag"), shape=DRAG_SHAPE, null=(0.0,),
            excitation="fast climbs and descents at several thrust levels"),
     Effect("quadratic_drag", ("c",), ((0.0,),), ((-2.0, 2.0),), ("1/m",),
-           lambda p, z, vz, thrust, t, k: -p[0] * vz * jnp.abs(vz),
+           quadratic_drag_term,
            "aerodynamic drag: acceleration -c v_z |v_z|", physical=((0.0, INF),), null=(0.0,),
            excitation="fast climbs and descents (quadratic drag grows with v_z^2)"),
     # p = 80 is the exponential limit of the power law within the search: reaching it is a shape, not a cut-off
     Effect("ground_effect", ("a", "h", "p"), ((0.0, 0.05, 2.0), (0.0, 2.0, 20.0)),
            ((-2.0, 2.0), (0.01, 10.0), (1.0, 80.0)), ("1", "m", "1"),
-           lambda p, z, vz, thrust, t, k: p[0] * k * thrust * (1.0 + jnp.maximum(z, 0.0) / p[1]) ** -p[2],
+           ground_effect_term,
            "extra thrust near the floor: k u a (1 + z / h)^-p (p = 2: the inverse-square decay of rotor theory, "
            "large p: an exponential decay)", physical=((0.0, INF), (0.0, INF), (1.0, 80.0)), shape=GROUND_SHAPE,
            null=(0.0, None, None), excitation="hover at several heights below one rotor diameter"),
@@ -152,7 +186,7 @@ for _effect in (
            physical=((0.0, INF), (0.0, INF)), forms=("command", "rotor_speed", "asymmetric"), null=(0.0, None),
            form_params=(("tau",), ("tau",), ("tau", "tau_down")), excitation="fast command steps"),
     Effect("thrust_decay", ("rate",), ((0.0,),), ((-1.0, 1.0),), ("1/s",),
-           lambda p, z, vz, thrust, t, k: -p[0] * k * thrust * t,
+           thrust_decay_term,
            "the thrust gain drifts during a flight (battery sag): k (1 - rate t)", physical=((0.0, INF),),
            shape=DECAY_SHAPE, null=(0.0,), excitation="longer flights at a steady command"),
 ):
