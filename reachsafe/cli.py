@@ -7,7 +7,6 @@ during a run leaves a valid checkpoint, says how to resume and exits with status
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 from reachsafe.errors import ReachsafeError, check_finite, check_positive_int, check_seed
@@ -15,7 +14,7 @@ from reachsafe.falsify import METHODS
 from reachsafe.levelset import ACCURACIES, SolverSettings
 from reachsafe.scenario import MAX_SAMPLES, scenario_size
 from reachsafe.output import prepare_folder, write_identification, write_study
-from reachsafe.provenance import provenance
+from reachsafe.provenance import Run
 from reachsafe.report import write_report
 from reachsafe.runtime import configure
 
@@ -97,11 +96,13 @@ def _run_case(entry, args) -> None:
     finally:
         if workers is not None:
             workers.close()
-    write_study(study, result, out, provenance=provenance(time.perf_counter() - args.started, args.argv))
+    printed = None if entry.summary is None else entry.summary(result)
+    write_study(study, result, out, provenance=args.provenance.finish(),
+                summary=printed)
     for warning in result.warnings():
         sys.stderr.write(f"reachsafe: warning: {warning}\n")
-    if not args.quiet and entry.summary is not None:
-        print(entry.summary(result))
+    if not args.quiet and printed is not None:
+        print(printed)
 
 
 def _pairs(items, what: str, example: str) -> dict:
@@ -173,7 +174,7 @@ def _identify(args) -> None:
                                    source=", ".join(str(p) for p in args.data), window=args.window,
                                    horizon=args.horizon, **settings)
     write_identification(report, (entry.figure or identification_figure)(report, details), out,
-                         provenance=provenance(time.perf_counter() - args.started, args.argv))
+                         provenance=args.provenance.finish())
     if not args.quiet:
         print(summary(report))
 
@@ -239,9 +240,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    started = time.perf_counter()
+    run = Run(sys.argv if argv is None else ["reachsafe", *argv])
     args = build_parser().parse_args(argv)
-    args.started, args.argv = started, sys.argv if argv is None else ["reachsafe", *argv]
+    args.provenance = run
     configure(plotting="Agg")
     try:
         args.run(args)

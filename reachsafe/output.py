@@ -71,11 +71,13 @@ def save_image(path, rgb) -> None:
         raise ReachsafeError(f"cannot write {str(path)!r}: {err.strerror}") from None
 
 
-def write_study(study, result, out_dir, max_witnesses: int = 100, provenance: dict | None = None) -> Path:
+def write_study(study, result, out_dir, max_witnesses: int = 100, provenance: dict | None = None,
+                summary: str | None = None) -> Path:
     """``results.json``, the case's ``figure.png`` and ``area-curve.png`` of a study run into ``out_dir``, the
     trajectories of SPEC's first ``max_witnesses`` witnesses (``witnesses.npz``) and ``report.html``;
     results.json is written before the report and after everything else, so it exists only when the results
-    are complete. ``provenance`` (``reachsafe.provenance.provenance``) is recorded in it under that key."""
+    are complete. ``provenance`` (``reachsafe.provenance.provenance``) and the ``summary`` the command printed
+    are recorded in it under those keys."""
     from reachsafe.plotting import area_curve_figure, convergence_figure
     from reachsafe.report import TRAJECTORIES, write_report
     out_dir = prepare_folder(out_dir)
@@ -101,8 +103,8 @@ def write_study(study, result, out_dir, max_witnesses: int = 100, provenance: di
                                 system=np.stack([w.system_outputs for w in shown]))
         except OSError as err:
             raise ReachsafeError(f"cannot write {str(out_dir / TRAJECTORIES)!r}: {err.strerror}") from None
-    write_json(out_dir / "results.json", {**result.to_json(max_witnesses),
-                                          **({} if provenance is None else {"provenance": provenance})})
+    extra = {key: value for key, value in (("summary", summary), ("provenance", provenance)) if value is not None}
+    write_json(out_dir / "results.json", {**result.to_json(max_witnesses), **extra})
     write_report(out_dir)
     return out_dir
 

@@ -8,6 +8,7 @@ import platform
 import shlex
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from reachsafe.fingerprint import reachsafe_identity
@@ -63,18 +64,24 @@ def machine() -> dict:
             "jax": jax.__version__, "devices": sorted({d.platform for d in jax.devices()})}
 
 
-def provenance(wall_seconds: float, argv=None) -> dict:
-    """The ``provenance`` record of a run that took ``wall_seconds`` and was started as ``argv`` (default: this
-    process's command line).
+class Run:
+    """A run's provenance, started when the run starts (its command line and code version are read then, so
+    that an edit made while it runs does not change them) and finished when it writes its file.
 
     Examples
     --------
-    >>> record = provenance(12.5, ["experiments/car_example.py", "--samples", "40"])
-    >>> record["command"], record["wall_seconds"]
-    ('python experiments/car_example.py --samples 40', 12.5)
-    >>> sorted(record)
-    ['code_version', 'command', 'date', 'machine', 'wall_seconds']
+    >>> run = Run(["experiments/car_example.py", "--samples", "40"])
+    >>> record = run.finish()
+    >>> record["command"], sorted(record)
+    ('python experiments/car_example.py --samples 40', ['code_version', 'command', 'date', 'machine', 'wall_seconds'])
     """
-    date = datetime.datetime.now(datetime.UTC).replace(microsecond=0).isoformat()
-    return {"command": command_line(argv), "code_version": code_version(), "date": date, "machine": machine(),
-            "wall_seconds": round(float(wall_seconds), 1)}
+
+    def __init__(self, argv=None):
+        self.command, self.code_version = command_line(argv), code_version()
+        self.started = time.perf_counter()
+
+    def finish(self) -> dict:
+        """The ``provenance`` record: command, code version, date (UTC), machine and the wall time so far."""
+        date = datetime.datetime.now(datetime.UTC).replace(microsecond=0).isoformat()
+        return {"command": self.command, "code_version": self.code_version, "date": date, "machine": machine(),
+                "wall_seconds": round(time.perf_counter() - self.started, 1)}

@@ -32,7 +32,7 @@ HEADLINE = ("d_a", "d_a2", "d_b", "d_b_informative", "d_f")
 
 SHOWN_ELSEWHERE = {"study", "settings", "eps", "beta", "n_samples", "seed", *HEADLINE, "area", "leak", "contained",
                    "guarantee", "area_curve", "counts", "witnesses", "falsification", "warnings", "timings",
-                   "failure_rule", "shift_check", "provenance"}
+                   "failure_rule", "shift_check", "summary", "provenance"}
 
 STYLE = """
 body{font:14px/1.45 system-ui,sans-serif;margin:0 auto;max-width:1180px;padding:16px 24px;color:#222}

@@ -49,7 +49,7 @@ the boundary of E_spec(d^b) (with the largest witness's controller)."""
 
 RESULT_KEYS = frozenset({"study", "settings", "eps", "beta", "n_samples", "seed", "d_f", "area", "leak", "contained",
                          "guarantee", "area_curve", "shift_check", "counts", "witnesses", "falsification", "warnings",
-                         "timings", "provenance"})
+                         "timings", "summary", "provenance"})
 """The keys of results.json that ``run_study`` itself writes (with the metric names): no stage may take them."""
 
 
