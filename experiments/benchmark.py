@@ -1,6 +1,10 @@
 """Benchmarks, measured side by side in one run on this machine.
 
-    python experiments/benchmark.py [--sizes 101 201 401]
+    python experiments/benchmark.py [--sections 1 2 3 4 5 6] [--sizes 101 201 401] [--out results/benchmark]
+
+Every measurement goes into OUT/results.json with the run's provenance (the documentation's benchmark page is
+rendered from it). The size options (``--samples``, ``--flights``, ``--repeats``, ``--executor-samples``,
+``--lane-samples``) exist so that the test suite can run the script small; the reported run uses the defaults.
 
 1. HJ solve time per grid size, compile time separated (first call minus a second, warm call).
 2. A re-solve at a new d: its time, and that it compiles nothing.
@@ -41,6 +45,8 @@ import numpy as np
 
 import reachsafe as rs
 from reachsafe.cases import quadrotor as q
+from reachsafe.output import prepare_folder, write_json
+from reachsafe.provenance import Run
 
 
 def spec_loop(problem, simulate, n, seed):
@@ -70,17 +76,19 @@ from reachsafe.cases.quadrotor import VerticalFlight, synthesize_flights
 from reachsafe.identification import identify_log
 configure()
 drag = lambda z, v, t: -0.1 * v * np.abs(v)
-log = synthesize_flights(n_flights=100, duration=3.0, seed=0, lag_tau=0.05, extra_acceleration=drag)
+flights = int(sys.argv[2])
+log = synthesize_flights(n_flights=flights, duration=3.0, seed=0, lag_tau=0.05, extra_acceleration=drag)
 start = time.perf_counter()
 report, _ = identify_log(log, VerticalFlight(12.0))
 seconds = time.perf_counter() - start
 folder = Path(tempfile.mkdtemp())
-synthesize_flights(n_flights=40, seed=21, lag_tau=0.05, extra_acceleration=drag).write_csv(folder / "flights.csv")
+synthesize_flights(n_flights=max(2, flights * 2 // 5), seed=21, lag_tau=0.05,
+                   extra_acceleration=drag).write_csv(folder / "flights.csv")
 start = time.perf_counter()
 cli.main(["identify", str(folder / "flights.csv"), "--out", str(folder / "out"), "--quiet"])
 command = time.perf_counter() - start
-synthesize_flights(n_flights=10, duration=60.0, dt=0.004, seed=22, lag_tau=0.05,
-                   extra_acceleration=drag).write_csv(folder / "long.csv")
+synthesize_flights(n_flights=max(2, flights // 10), duration=60.0 * min(1.0, flights / 100), dt=0.004, seed=22,
+                   lag_tau=0.05, extra_acceleration=drag).write_csv(folder / "long.csv")
 start = time.perf_counter()
 cli.main(["identify", str(folder / "long.csv"), "--out", str(folder / "long"), "--quiet"])
 long = time.perf_counter() - start
@@ -104,7 +112,7 @@ configure()
 if sys.argv[1] == "traced":
     programs.folder = lambda: None
 drag = lambda z, v, t: -0.1 * v * np.abs(v)
-log = synthesize_flights(n_flights=100, duration=3.0, seed=0, lag_tau=0.05, extra_acceleration=drag)
+log = synthesize_flights(n_flights=int(sys.argv[2]), duration=3.0, seed=0, lag_tau=0.05, extra_acceleration=drag)
 start = time.perf_counter()
 report, _ = identify_log(log, VerticalFlight(12.0), **({"threads": 1} if sys.argv[1] == "one-thread" else {}))
 print(time.perf_counter() - start, ",".join(e["name"] for e in report["effects"]))
@@ -114,30 +122,36 @@ PER_OPERATION = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_thres
 REAL_LOGS = Path(__file__).resolve().parent.parent / "tests" / "data" / "crazyswarm2-tools"
 
 
-def identification():
+def identification(flights: int, repeats: int) -> dict:
     """Each measurement in a fresh process, first with an empty compilation cache (a first run) and then with
     the cache it left (every later run)."""
     print("\n4. identification (hidden quadratic drag and a 50 ms lag, closed-loop logs):")
+    result = {"flights": flights, "samples_per_flight": 300, "repeats": repeats}
     with tempfile.TemporaryDirectory() as cache:
-        for label in ("empty compilation cache (first run)", "compilation cache warm (later runs)"):
-            out = subprocess.run([sys.executable, "-c", IDENTIFY, str(REAL_LOGS)],
+        for key, label in (("empty_cache", "empty compilation cache (first run)"),
+                           ("warm_cache", "compilation cache warm (later runs)")):
+            out = subprocess.run([sys.executable, "-c", IDENTIFY, str(REAL_LOGS), str(flights)],
                                  env={**os.environ, "REACHSAFE_JAX_CACHE": cache},
                                  capture_output=True, text=True, check=True).stdout.split()
             seconds, fits, names, command, long, real = float(out[0]), out[1], out[2], *map(float, out[3:6])
-            print(f"   {label}: identify_log on 100 flights x 300 samples {seconds:.1f} s ({fits} fits, named "
+            result[key] = {"identify_log": seconds, "fits": int(fits), "named": names.split(","),
+                           "command_40_flights": command, "command_150000_samples": long,
+                           "command_real_logs": real}
+            print(f"   {label}: identify_log on {flights} flights x 300 samples {seconds:.1f} s ({fits} fits, named "
                   f"{names}); `reachsafe identify` (coarse safe sets) on 40 flights {command:.1f} s, on 10 "
                   f"flights x 60 s at 250 Hz {long:.1f} s, on the five real Crazyflie logs {real:.1f} s")
         modes = {"stored": {}, "traced": {}, "per-operation": {"XLA_FLAGS": PER_OPERATION}, "one-thread": {}}
         times, names = {mode: [] for mode in modes}, set()
-        for repeat in range(4):  # the first round of the other modes compiles what the stored runs did not
+        for repeat in range(repeats + 1):  # the first round of the other modes compiles what stored did not
             for mode in modes if repeat else ("traced", "per-operation"):  # one-thread loads what stored does
-                out = subprocess.run([sys.executable, "-c", TRACED_OR_STORED, mode],
+                out = subprocess.run([sys.executable, "-c", TRACED_OR_STORED, mode, str(flights)],
                                      env={**os.environ, "REACHSAFE_JAX_CACHE": cache, **modes[mode]},
                                      capture_output=True, text=True, check=True).stdout.split()
                 if repeat:
                     times[mode].append(float(out[0]))
                 names.add(out[1])
         median = {mode: float(np.median(t)) for mode, t in times.items()}
+        result["side_by_side"] = {"named": sorted(names), "times": times, "median": median}
         runs = {mode: ", ".join(f"{t:.1f}" for t in times[mode]) for mode in modes}
         print(f"   compilation cache warm, identify_log on the 100 flights, median of 3 fresh processes each "
               f"(named {' / '.join(sorted(names))}):\n"
@@ -148,6 +162,7 @@ def identification():
               f"{median['stored'] / median['per-operation']:.2f}x\n"
               f"     two fits at a time {median['stored']:.1f} s, one at a time {median['one-thread']:.1f} s "
               f"({runs['one-thread']}): {median['stored'] / median['one-thread']:.2f}x")
+    return result
 
 
 @dataclasses.dataclass(frozen=True)
@@ -163,11 +178,11 @@ class BusyQuadrotor:
         return q.PythonQuadrotor(12.0)(x0, policy, horizon)
 
 
-def executors(problem, seed):
+def executors(problem, seed, n: int) -> dict:
     start, loops = time.perf_counter(), 2_000_000
     BusyQuadrotor(loops)(np.zeros(2), lambda x, t: np.zeros(1), 0)
     loops = int(loops * 0.05 / (time.perf_counter() - start))  # about 50 ms of work
-    busy, n = BusyQuadrotor(loops), 64
+    busy = BusyQuadrotor(loops)
     print(f"\n5. executors: CPU-bound Python oracle (~50 ms per sample + 100 policy calls), SPEC with N = {n}")
     rows, values = [], set()
     for label, make in (("1 thread", lambda: rs.Workers.threads(1)), ("2 threads", lambda: rs.Workers.threads(2)),
@@ -182,40 +197,48 @@ def executors(problem, seed):
     assert len(values) == 1, values
     for label, seconds in rows:
         print(f"   {label:<26} {seconds:6.2f} s")
+    d_b = values.pop()
     print(f"   threads 2/1: {rows[1][1] / rows[0][1]:.2f}x the time; Dask 2/1: {rows[3][1] / rows[2][1]:.2f}x "
-          f"(same d_b = {values.pop():.4f} on every executor)")
+          f"(same d_b = {d_b:.4f} on every executor)")
+    return {"n": n, "seconds": dict(rows), "d_b": d_b}
 
 
-def lane_keeping(seed=72):
+def lane_keeping(n: int, seed=72) -> dict:
     from reachsafe.cases import lane_keeping as lk
     from reachsafe.cases.lane_keeping.simulator import STAGES
 
     problem = lk.lane_problem()
     policy = rs.Policy(problem.scheme, np.zeros(0), 0.0)
-    draws = rs.draw(problem, seed, np.arange(20))
+    scenes = max(2, n // 2)
+    draws = rs.draw(problem, seed, np.arange(scenes))
     x0s = np.asarray(draws.envs.x0)
-    scenarios = [{k: float(np.asarray(v)[i]) for k, v in draws.envs.params.items()} for i in range(20)]
-    print("\n6. lane keeping, one scenario (H = 200 control steps, 6 s), mean of 20, seconds by stage")
+    scenarios = [{k: float(np.asarray(v)[i]) for k, v in draws.envs.params.items()} for i in range(scenes)]
+    print(f"\n6. lane keeping, one scenario (H = 200 control steps, 6 s), mean of {scenes}, seconds by stage")
+    result = {"scenarios": scenes, "stages": {}}
     print(f"   {'perception':<13}" + "".join(f"{s:>11}" for s in STAGES) + f"{'total':>9}")
     for perception in ("baseline", "fixed", "ground-truth"):
         simulator = lk.LaneSimulator(perception)
         state = simulator.open()
         simulator.trace(state, x0s[0], policy, problem.horizon, **scenarios[0])  # warm-up: compilation
-        traces = [simulator.trace(state, x0s[i], policy, problem.horizon, **scenarios[i]) for i in range(20)]
+        traces = [simulator.trace(state, x0s[i], policy, problem.horizon, **scenarios[i]) for i in range(scenes)]
         state[0].close()
-        means = [np.mean([t.seconds[s] for t in traces]) for s in STAGES]
+        means = [float(np.mean([t.seconds[s] for t in traces])) for s in STAGES]
+        result["stages"][perception] = dict(zip(STAGES, means))
         print(f"   {perception:<13}" + "".join(f"{m:>11.3f}" for m in means) + f"{sum(means):>9.3f}")
     runs = {}
     for substeps in (3, 4, 8, 16):
         simulator = lk.LaneSimulator("ground-truth", physics_substeps=substeps)
         state = simulator.open()
-        runs[substeps] = [simulator.run(state, x0s[i], policy, problem.horizon, **scenarios[i]) for i in range(5)]
+        runs[substeps] = [simulator.run(state, x0s[i], policy, problem.horizon, **scenarios[i])
+                          for i in range(min(5, scenes))]
         state[0].close()
     hz = {k: k / problem.model.dt for k in runs}
-    print(f"   physics step sensitivity, largest lateral difference to {hz[16]:.0f} Hz over 5 scenarios: " +
-          ", ".join(f"{hz[k]:.0f} Hz {max(np.abs(a[:, 0] - b[:, 0]).max() for a, b in zip(runs[k], runs[16])):.3f} m"
-                    for k in (3, 4, 8)))
-    n, rows, values = 40, [], []
+    differences = {hz[k]: float(max(np.abs(a[:, 0] - b[:, 0]).max() for a, b in zip(runs[k], runs[16])))
+                   for k in (3, 4, 8)}
+    print(f"   physics step sensitivity, largest lateral difference to {hz[16]:.0f} Hz over {len(runs[16])} "
+          "scenarios: " + ", ".join(f"{h:.0f} Hz {m:.3f} m" for h, m in differences.items()))
+    result["physics_step"] = {"reference_hz": hz[16], "largest_lateral_difference": differences}
+    rows, values = [], []
     for size in (1, 2):
         with rs.Workers.local_cluster(size) as workers:
             oracle = rs.CallableOracle(lk.LaneSimulator("baseline"), executor=workers)
@@ -227,6 +250,8 @@ def lane_keeping(seed=72):
     print(f"   SPEC with the camera, N = {n}: Dask 1 worker {rows[0]:.1f} s, 2 workers {rows[1]:.1f} s "
           f"({rows[1] / rows[0]:.2f}x the time, same d_i); N = 2964 at that rate: {rows[1] / n * 2964 / 60:.1f} min "
           "per perception")
+    result["spec"] = {"n": n, "seconds": {"1 worker": rows[0], "2 workers": rows[1]}}
+    return result
 
 
 def timed(fn):
@@ -236,52 +261,69 @@ def timed(fn):
 
 
 def main(argv=None):
+    run = Run()
     rs.configure(plotting="Agg")
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[101, 201, 401])
-    parser.add_argument("--samples", type=int, default=2964)
+    parser.add_argument("--samples", type=int, default=2964, help="N of section 3")
     parser.add_argument("--sections", type=int, nargs="+", default=[1, 2, 3, 4, 5, 6])
+    parser.add_argument("--flights", type=int, default=100, help="flights of 300 samples in section 4")
+    parser.add_argument("--repeats", type=int, default=3, help="fresh processes per mode in section 4")
+    parser.add_argument("--executor-samples", type=int, default=64, help="N of section 5")
+    parser.add_argument("--lane-samples", type=int, default=40, help="N of section 6's SPEC")
+    parser.add_argument("--out", type=Path, default=Path("results") / "benchmark")
     args = parser.parse_args(argv)
+    out = prepare_folder(args.out)
     print(f"machine: {platform.processor() or platform.machine()}, {platform.system()}, "
           f"python {platform.python_version()}")
-
+    results = {"sections": sorted(args.sections)}
     if 6 in args.sections:
-        lane_keeping()
+        results["lane_keeping"] = lane_keeping(args.lane_samples)
     if 4 in args.sections:
-        identification()
-    if not set(args.sections) & {1, 2, 3, 5}:
-        return
+        results["identification"] = identification(args.flights, args.repeats)
+    if set(args.sections) & {1, 2, 3, 5}:
+        results.update(level_sets_and_estimates(args))
+    write_json(out / "results.json", {**results, "provenance": run.finish()})
+
+
+def level_sets_and_estimates(args) -> dict:
+    """Sections 1, 2, 3 and 5 (they share the level sets)."""
     system, model = q.VerticalQuadrotor(k=12.0), q.VerticalQuadrotor(k=13.2)
+    reference = 201 if 201 in args.sizes or max(args.sizes) >= 201 else max(args.sizes)
     print("\n1. HJ solve of the optimistic model, H = 100 slices")
     print(f"   {'grid':>9} {'first call [s]':>15} {'warm [s]':>9} {'compile [s]':>12}")
-    resolvers = {}
-    for size in sorted(set(args.sizes) | {201}):
+    resolvers, results = {}, {"hj_solve": []}
+    for size in sorted(set(args.sizes) | {reference}):
         grid = rs.GridSpec(lo=(0.0, -5.0), hi=(3.0, 6.0), shape=(size, size))
         resolvers[size] = rs.Resolver(model, grid, q.quadrotor_spec(), q.HORIZON, (q.X0_LO, q.X0_HI))
         _, first = timed(lambda: resolvers[size].tube(0.0))
         _, second = timed(lambda: resolvers[size].tube(0.05))
+        results["hj_solve"].append({"grid": size, "first": first, "warm": second, "compile": first - second})
         print(f"   {size:>4}x{size:<4} {first:>15.2f} {second:>9.2f} {first - second:>12.2f}")
 
-    sets = resolvers[201]
+    sets = resolvers[reference]
     before = rs.solver_compilations()
     _, resolve = timed(lambda: sets.tube(0.123))
-    print(f"\n2. re-solve at a new d on 201x201: {resolve:.2f} s, "
-          f"new compilations: {rs.solver_compilations() - before}")
+    compilations = rs.solver_compilations() - before
+    results["resolve"] = {"grid": reference, "seconds": resolve, "new_compilations": compilations}
+    print(f"\n2. re-solve at a new d on {reference}x{reference}: {resolve:.2f} s, new compilations: {compilations}")
 
     problem = q.quadrotor_problem(model, sets)
     n, seed = args.samples, q.DEFAULT_SEED
-    if 3 not in args.sections:
-        executors(problem, seed)
-        return
-    _, cold = timed(lambda: rs.estimate_spec(problem, system, n=n, seed=seed))
-    vectorised, warm = timed(lambda: rs.estimate_spec(problem, system, n=n, seed=seed))
-    looped, loop_time = timed(lambda: spec_loop(problem, q.PythonQuadrotor(12.0), n, seed))
-    assert looped == vectorised.value, (looped, vectorised.value)
-    print(f"\n3. SPEC, N = {n}, H = {q.HORIZON}, 201x201 tube: d_b = {vectorised.value:.4f} on both paths")
-    print(f"   vectorised: {warm:.3f} s warm ({cold:.2f} s first call, with compile)")
-    print(f"   per-sample Python loop: {loop_time:.1f} s  ->  {loop_time / warm:.0f}x faster vectorised")
+    if 3 in args.sections:
+        _, cold = timed(lambda: rs.estimate_spec(problem, system, n=n, seed=seed))
+        vectorised, warm = timed(lambda: rs.estimate_spec(problem, system, n=n, seed=seed))
+        looped, loop_time = timed(lambda: spec_loop(problem, q.PythonQuadrotor(12.0), n, seed))
+        assert looped == vectorised.value, (looped, vectorised.value)
+        results["spec"] = {"n": n, "grid": reference, "d_b": vectorised.value, "vectorised_warm": warm,
+                           "vectorised_first": cold, "python_loop": loop_time}
+        print(f"\n3. SPEC, N = {n}, H = {q.HORIZON}, {reference}x{reference} tube: d_b = {vectorised.value:.4f} on "
+              "both paths")
+        print(f"   vectorised: {warm:.3f} s warm ({cold:.2f} s first call, with compile)")
+        print(f"   per-sample Python loop: {loop_time:.1f} s  ->  {loop_time / warm:.0f}x faster vectorised")
     if 5 in args.sections:
-        executors(problem, seed)
+        results["executors"] = executors(problem, seed, args.executor_samples)
+    return results
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ import numpy as np
 
 import reachsafe as rs
 from reachsafe.output import prepare_folder, save_figure, write_json
+from reachsafe.provenance import Run
 
 H, DT = 40, 0.05
 X0 = ((-2.2, -0.5, -np.pi / 4), (-1.4, 0.5, np.pi / 4))
@@ -82,6 +83,7 @@ def car_problem(shape):
 
 
 def main(argv=None) -> int:
+    run = Run()
     rs.configure(plotting="Agg")
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=2964)
@@ -101,7 +103,7 @@ def main(argv=None) -> int:
                "null_controllers": d_b.null_controllers, "filter_overrides": d_b.filter_overrides,
                "edge_overrides": d_b.edge_overrides, "grid": list(sets.grid_spec.shape),
                "witnesses": d_b.summary(max_witnesses=20)["witnesses"],
-               "seconds": round(time.perf_counter() - start, 1)}
+               "seconds": round(time.perf_counter() - start, 1), "provenance": run.finish()}
     fig = rs.slice_figure(sets, {"0": 0.0, "d_b": d_b.value}, dims=(0, 1), at=(0.0, 0.0, 0.0),
                           witnesses=[w for w in d_b.witnesses if abs(w.x0[2]) < 0.2],
                           title=f"car: slice at theta = 0; d_b = {d_b.value:.3f}, d_a2 = {d_a2.value:.3f}")

@@ -15,10 +15,12 @@ from reachsafe.cases.quadrotor import VerticalFlight, safe_set_gain, synthesize_
 from reachsafe.identification import identify_log, read_log, summary
 from reachsafe.output import prepare_folder, write_identification
 from reachsafe.plotting import identification_figure
+from reachsafe.provenance import Run
 from reachsafe.runtime import configure
 
 
 def main(argv=None) -> int:
+    run = Run()
     configure(plotting="Agg")
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--flights", type=int, default=40)
@@ -32,7 +34,7 @@ def main(argv=None) -> int:
     model = VerticalFlight(k=12.0)
     report, details = identify_log(read_log(out / "flights.csv", model), model, n_boot=args.boot,
                                    safe_sets=safe_set_gain, grid_points=args.grid_points)
-    write_identification(report, identification_figure(report, details), out)
+    write_identification(report, identification_figure(report, details), out, provenance=run.finish())
     print(summary(report))
     return 0
 

@@ -17,10 +17,11 @@ changes, flights of 3-120 s, mid-flight starts, clock jitter, lost samples, 50-5
 others are still drawn, so protocol i is the same with or without it).
 
 Each finished (protocol, truth) is kept in OUT/rows.jsonl, keyed by the protocol, seed, sample count and
-reachsafe's version and source, so a rerun of the same code resumes; OUT/table.md is the README's
-table. A row passes when, with excitation >= 15 % of hover, exactly the true effects are named (names and
-forms, or a form the report says the data cannot resolve with the true one among the tied forms) with
-coefficients within 10 %, and in every case nothing else is named; a row is "reported unresolved" when nothing
+reachsafe's version and source, so a rerun of the same code resumes; OUT/results.json holds every row, the
+counts and the run's provenance (the documentation's tables are rendered from it). A row passes when, with
+excitation >= 15 % of hover, exactly the true effects are named (names and forms, or a form the report says the
+data cannot resolve with the true one among the tied forms) with coefficients within 10 %, and in every case
+nothing else is named; a row is "reported unresolved" when nothing
 false is named and the report says the data cannot resolve a true effect (confounded with another, or below
 the smallest size these data would name) (``protocols.judge``).
 """
@@ -38,6 +39,8 @@ from reachsafe.cases.quadrotor import protocols as p
 from reachsafe.cases.rotorpy_loop import vehicle
 from reachsafe.fingerprint import reachsafe_identity
 from reachsafe.identification import from_columns, identify_log
+from reachsafe.output import write_json
+from reachsafe.provenance import Run
 from reachsafe.runtime import configure
 
 VEHICLES = ("crazyflie", "crazyfliebrushless")
@@ -64,6 +67,7 @@ def subjects(truths, effects=None) -> list:
 
 
 def main(argv=None) -> int:
+    run = Run()
     configure(plotting="Agg")
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--truths", nargs="+", choices=("rotorpy", "catalog"), default=["rotorpy"])
@@ -110,23 +114,15 @@ def main(argv=None) -> int:
             rows.append(row)
             print(f"protocol {i:2d} {label:18s} {row['verdict']:30s} {row['named']} "
                   f"({row['seconds']['record']:.0f} + {row['seconds']['identify']:.0f} s)", flush=True)
-    lines = ["| # | truth | rate Hz | flights x s | excitation | jitter | lost | settled | named (form) | "
-             "coefficient errors | verdict |", "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for row in rows:
-        q = row["protocol"]
-        errors = " / ".join(f"{100 * row['errors'][n]:+.1f} %" if n in row["errors"] else "-" for n in row["truth"])
-        named = ", ".join(f"{n} ({f})" if f else n for n, f in row["named"].items()) or "nothing"
-        lines.append(f"| {row['protocol_index']} | {row['vehicle']} | {q['rate']:.0f} | {q['flights']} x "
-                     f"{q['duration']:.1f} | {100 * q['excitation']:.0f} % | {100 * q['jitter']:.1f} % | "
-                     f"{100 * q['drop']:.2f} % | {'yes' if q['settled'] else 'no'} | {named} | {errors} | "
-                     f"{row['verdict']} |")
+    lines = [p.table(rows)]
     passed = sum(row["verdict"] == "pass" for row in rows)
     reported = sum(row["verdict"].startswith("reported unresolved") for row in rows)
     lines.append(f"\n{passed} of {len(rows)} logs pass; {reported} name nothing false and report the true effect as "
                  f"one these data cannot resolve; {len(rows) - passed - reported} fail.")
-    (args.out / "table.md").write_text("\n".join(lines) + "\n")
+    write_json(args.out / "results.json", {"rows": rows, "passed": passed, "reported_unresolved": reported,
+                                           "failed": len(rows) - passed - reported, "provenance": run.finish()})
     print("\n".join(lines))
-    return 0 if passed == len(rows) else 1
+    return 0 if passed + reported == len(rows) else 1  # 1: some log named a false effect or missed a true one
 
 
 if __name__ == "__main__":

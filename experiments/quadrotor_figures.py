@@ -2,8 +2,9 @@
 
     python experiments/quadrotor_figures.py [--grid PATH] [--samples N] [--out DIR]
 
-Writes DIR/{conservative,optimistic}/{results.json,figure.png,area-curve.png} through the same library calls as
-``reachsafe quadrotor``, then prints our numbers beside the paper's.
+Writes DIR/{conservative,optimistic}/{results.json,figure.png,area-curve.png,report.html} through the same
+library calls as ``reachsafe quadrotor``, then prints our numbers beside the paper's and writes them to
+DIR/paper-table.json.
 """
 
 import argparse
@@ -12,7 +13,8 @@ from pathlib import Path
 
 from reachsafe.cases import quadrotor
 from reachsafe.grids import load_grid
-from reachsafe.output import write_study
+from reachsafe.output import write_json, write_study
+from reachsafe.provenance import Run
 from reachsafe.study import run_study
 from reachsafe.runtime import configure
 
@@ -21,6 +23,7 @@ PAPER = {"conservative": {"d_a": 0.30, "d_a2": 0.5, "d_b": 0.0},
 
 
 def main(argv=None) -> int:
+    run = Run()
     configure(plotting="Agg")
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--grid", type=Path)
@@ -32,12 +35,15 @@ def main(argv=None) -> int:
     for case in ("conservative", "optimistic"):
         study = quadrotor.quadrotor_study(case, grid)
         result = run_study(study, n=args.samples, seed=quadrotor.DEFAULT_SEED)
-        write_study(study, result, args.out / case)
+        write_study(study, result, args.out / case, provenance=run.finish())
         rows.append((case, result))
     print(f"{'case':<13}{'metric':<8}{'paper':>7}{'ours':>8}")
+    table = []
     for case, result in rows:
         for key in ("d_a", "d_a2", "d_b"):
             print(f"{case:<13}{key:<8}{PAPER[case][key]:>7.2f}{result[key]:>8.3f}")
+            table.append({"case": case, "metric": key, "paper": PAPER[case][key], "ours": result[key]})
+    write_json(args.out / "paper-table.json", {"rows": table, "provenance": run.finish()})
     return 0
 
 

@@ -264,3 +264,19 @@ CATALOG_TRUTHS = {
                                       1 + _flown_heights(report) / c["h"]) ** -c["p"]}),
 }
 """One synthetic truth per catalog effect (both non-default lag forms: the rotor-speed form is RotorPy's own)."""
+
+
+def table(rows: list, subject: str = "truth") -> str:
+    """The Markdown table of judged protocol rows (``experiments/protocols.py``'s ``results.json``): the protocol
+    as recorded, what was named, each true effect's coefficient error and the verdict."""
+    lines = [f"| # | {subject} | rate Hz | flights x s | excitation | jitter | lost | settled | named (form) | "
+             "coefficient errors | verdict |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for row in rows:
+        q = row["protocol"]
+        errors = " / ".join(f"{100 * row['errors'][n]:+.1f} %" if n in row["errors"] else "-" for n in row["truth"])
+        named = ", ".join(f"{n} ({f})" if f else n for n, f in row["named"].items()) or "nothing"
+        lines.append(f"| {row['protocol_index']} | {row['vehicle']} | {q['rate']:.0f} | {q['flights']} x "
+                     f"{q['duration']:.1f} | {100 * q['excitation']:.0f} % | {100 * q['jitter']:.1f} % | "
+                     f"{100 * q['drop']:.2f} % | {'yes' if q['settled'] else 'no'} | {named} | {errors} | "
+                     f"{row['verdict']} |")
+    return "\n".join(lines)
