@@ -134,6 +134,26 @@ def provenance(run: Value) -> str:
             f"wall time {duration(p.wall_seconds)}).")
 
 
+def first_exceeding(trace, level) -> str:
+    """The executions after which a falsification's trace first exceeds ``level`` ("—" where it never does)."""
+    for point in trace:
+        if number(point["d_f"]) > number(level):
+            return str(point["executions"])
+    return "—"
+
+
+def identify_summary(run: Value) -> str:
+    """The sentence ``reachsafe identify`` prints, made from the run's report.json."""
+    from reachsafe.identification import summary
+    return summary(run.raw)
+
+
+def protocol_table(run: Value, subject: str = "truth") -> str:
+    """The table of a protocol sweep's rows (``experiments/protocols.py``)."""
+    from reachsafe.cases.quadrotor.protocols import table
+    return table(run.rows.raw, subject)
+
+
 def cli_reference() -> str:
     """The command line's help, generated from its parser: ``reachsafe --help`` and each subcommand's."""
     from reachsafe import cli
@@ -171,7 +191,8 @@ def headline_table(runs: dict, prefix: str = "") -> str:
 def environment(runs: dict) -> jinja2.Environment:
     env = jinja2.Environment(undefined=jinja2.StrictUndefined, keep_trailing_newline=True, autoescape=False)
     env.filters.update(f=fixed, g=significant, pct=percent, spct=signed_percent, duration=duration)
-    env.globals.update(r=runs, provenance=provenance, cli_reference=cli_reference,
+    env.globals.update(r=runs, provenance=provenance, cli_reference=cli_reference, first_exceeding=first_exceeding,
+                       identify_summary=identify_summary, protocol_table=protocol_table,
                        headline_table=lambda prefix="": headline_table(runs, prefix), isfinite=math.isfinite)
     return env
 
@@ -185,7 +206,7 @@ def split_front_matter(text: str) -> tuple[dict, str]:
     for line in head.splitlines():
         key, _, value = line.partition(":")
         value = value.strip()
-        meta[key.strip()] = [v.strip() for v in value[1:-1].split(",") if v.strip()] if value.startswith("[") \
+        meta[key.strip()] = [v.strip() for v in value[1:-1].split(", ") if v.strip()] if value.startswith("[") \
             else value
     return meta, body
 
@@ -223,7 +244,7 @@ def rendered_readme(runs: dict, text: str | None = None) -> str:
 CODE = re.compile(r"```.*?```|`[^`\n]*`", re.S)
 EXPRESSION = re.compile(r"\{\{.*?\}\}|\{%.*?%\}|\{#.*?#\}", re.S)
 LINK_TARGET = re.compile(r"\]\([^)]*\)|<[^>]*>")
-NUMBER = re.compile(r"(?<![\w.])[-+−]?\d[\d,]*(?:\.\d+)?(?:[eE][-+]?\d+)?(?![\w])")
+NUMBER = re.compile(r"(?<![\w.])[-+−]?(?:\d{1,3}(?:,\d{3})+|\d+)(?:\.\d+)?(?:[eE][-+]?\d+)?(?![\w])")
 
 
 def hand_typed(text: str) -> list[str]:

@@ -1,4 +1,4 @@
-"""Identification on recording protocols nobody tuned on (issue 16): logs recorded under protocols drawn at
+"""Identification on recording protocols nobody tuned on: logs recorded under protocols drawn at
 random (``reachsafe.cases.quadrotor.protocols.draw_protocol``: excitation 5-50 % of hover, PD gains, set-point
 changes, flights of 3-120 s, mid-flight starts, clock jitter, lost samples, 50-500 Hz), each identified as
 ``reachsafe identify`` does, against the truth it was recorded from:

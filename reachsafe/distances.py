@@ -45,7 +45,7 @@ class Distance:
 
     Examples
     --------
-    SPEC on the final output only (README, "A metric of your own"):
+    SPEC on the final output only (the own-system tutorial's "A metric of your own"):
 
     >>> import dataclasses
     >>> @dataclasses.dataclass(frozen=True)
@@ -93,14 +93,13 @@ class SpecDistance(Distance):
 @dataclasses.dataclass(frozen=True)
 class SsmDistance(Distance):
     """The standard simulation metric's distance (paper, eq. (7)): max_t ||y_S(t) - y_M(t)||_2, with wrapped
-    differences on periodic outputs; a failed execution's distance is inf (unknown, not small).
+    differences on periodic outputs; a failed execution's distance is inf (unknown, not small). Its witnesses
+    are the ``SSM_WITNESSES`` largest distances (every sample has one).
 
     Parameters
     ----------
     feasible_only : bool
         False: controllers from Pi (d^a); True: from U_phi(e), null controllers giving 0 (d^a2).
-
-    Its witnesses are the ``SSM_WITNESSES`` largest distances (every sample has one).
 
     Examples
     --------

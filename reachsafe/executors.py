@@ -31,7 +31,7 @@ class Workers:
     ----------
     executor : concurrent.futures.Executor
     size : int
-        How many tasks it runs at once (used to size chunks of work).
+        How many tasks it runs at once (the size of chunks of work follows from it).
     factory : callable, optional
         Builds a fresh executor after a worker died (None: the executor cannot be restarted).
     client : distributed.Client, optional

@@ -151,7 +151,7 @@ class DiscretizedSystem(System):
 
     Examples
     --------
-    README's "Use it with your own system" has a Dubins car; the model of the quadrotor case is one:
+    The own-system tutorial has a Dubins car; the model of the quadrotor case is one:
 
     >>> from reachsafe.cases.quadrotor import VerticalQuadrotor
     >>> model = DiscretizedSystem(VerticalQuadrotor(k=9.0).dynamics, 0.05, output_dims=(0,))

@@ -217,8 +217,7 @@ def test_the_controller_failing_is_a_harness_error_not_a_violation():
 
 def test_no_stage_can_replace_a_number_of_results_json():
     """Each stage's output sits under the stage's own name; a name results.json already has (run_study's own keys,
-    a metric's, another stage's) is refused when the study is made, so no number can silently replace another
-    (results.json used to be merged flat from the settings, the distances, the references and a case's extras)."""
+    a metric's, another stage's) is refused when the study is made, so no number can silently replace another."""
     quadrotor, system = problem(13.2), q.VerticalQuadrotor(k=12.0)
     keep = rs.Stage("keep", lambda context: {"d_b": 2 * context.estimates["d_b"].value})
     for taken in ("area", "d_b", "d_f", "settings", "keep"):

@@ -96,10 +96,10 @@ def test_a_ground_effect_the_catalog_form_reaches_only_in_a_limit_is_not_named_f
     """Rotor theory's ground effect 1 / (1 - (R / 4z)^2) (R = 0.12 m) is, at these heights, an inverse-square
     power law; the catalog form k u a (1 + z/h)^-p reaches it only as h -> 0 with a h^p fixed, so its fit
     crawls towards that limit and never converges inside the search box (300 more steps still gain hundreds
-    of BIC units). It used to be named from the half-finished fit; now nothing is named from it and the report
-    says why (issue 17). A form with the amplitude at a reference height has the power law as a finite limit
-    (tried on the branch ground-form: it names this law, p = 2.03; not merged, since it also moves fits that
-    screen a ground effect on other logs, and one catalog-sweep log then names a false gravity bias)."""
+    of BIC units). Nothing is named from the half-finished fit, and the report says why. (A form with the
+    amplitude at a reference height has the power law as a finite limit and names this law, but it also moves
+    fits that screen a ground effect on other logs, where one catalog-sweep log then names a false gravity
+    bias; the catalog keeps the form above.)"""
     report = report_for(thrust_factor=lambda z, t: 1 / (1 - (0.12 / (4 * z)) ** 2), setpoints=(0.1, 0.8))
     assert named(report) == [] and report["unexplained"]
     assert report["not_converged"] == [{"effects": ["ground_effect"], "status": "iteration limit"}]

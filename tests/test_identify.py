@@ -149,7 +149,7 @@ def test_a_user_registered_effect_is_found():
 def test_a_candidate_whose_fit_diverges_is_reported_not_fatal():
     """A user's effect whose simulation blows up from every start (here: always) cannot be tested by the data:
     the identification goes on without it, names what the data show, and says which candidate it could not
-    fit (it used to stop the whole run with "every start of the fit ... diverged")."""
+    fit, instead of stopping the whole run."""
     from reachsafe.cases.quadrotor import register_effect, unregister_effect
     from reachsafe.identification import Effect, identify_log, summary
     register_effect(Effect("blow_up", ("b",), ((0.0,),), ((-1.0, 1.0),), ("1",),
@@ -289,7 +289,7 @@ def test_a_fit_continued_after_selection_reports_its_own_intervals(monkeypatch):
 def test_a_form_is_refused_only_for_its_own_unresolved_parameter():
     """The form test looks at the parameters the form adds: an asymmetric lag whose spin-down constant the data
     fix is taken even when a gain error and a bias in the same fit are one number to the data (they correlate
-    -0.99 or more, and their intervals are wide), which used to keep the command form."""
+    -0.99 or more, and their intervals are wide): the command form is not kept for that."""
     log = synthesize_flights(n_flights=16, seed=12, lag_tau=0.03, lag_tau_down=0.08)
     data, sigma = TrajectoryData.of(log.windows(3.0)), noise_levels(log).sigma
     identifier = Identifier(MODEL)

@@ -273,7 +273,7 @@ def _scaled(state, k):
 @pytest.mark.parametrize("make", [_rate, lambda k: functools.partial(_scaled, k=k)], ids=["closure", "partial"])
 def test_models_that_differ_only_in_a_function_get_their_own_solves(make):
     """Two dynamics whose only attribute is a function (closures or partials of different k) are different
-    models: each gets its own solve and its own set (they used to share the first one's through vars() == {})."""
+    models: each gets its own solve and its own set (an empty vars() must not make them equal)."""
     grid = rs.GridSpec(lo=(-3.0, -3.0, -np.pi), hi=(3.0, 3.0, np.pi), shape=(21, 21, 12), periodic=(2,))
     areas = []
     for k in (0.2, 3.0):

@@ -1,5 +1,5 @@
 """No effect is named whose fitted coefficients are unphysical or sit at a bound of their search range: such a
-fit is reported as rejected, evidence of structure the catalog's forms do not have (issue 11)."""
+fit is reported as rejected, evidence of structure the catalog's forms do not have."""
 
 import numpy as np
 import pytest

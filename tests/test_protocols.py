@@ -1,4 +1,4 @@
-"""Identification on recording protocols nobody tuned on (issue 16 item 7): a seeded subset of the protocols
+"""Identification on recording protocols nobody tuned on: a seeded subset of the protocols
 ``experiments/protocols.py`` sweeps. Each protocol is drawn at random (excitation 5-50 % of hover, PD gains,
 set-point changes, flights of 3-120 s cut to the sample budget, mid-flight starts with the rotors not settled,
 clock jitter up to 2 %, lost samples, 50-500 Hz, commands clipped to [0, 1]), a RotorPy log of one of two
@@ -61,8 +61,8 @@ def test_synthetic_logs_of_each_catalog_effect_under_a_protocol_nobody_tuned_on(
 
 def test_a_battery_sag_is_counted_in_time_in_flight_across_the_windows_of_a_long_flight():
     """Multiple shooting cuts these 20-s flights into windows of about 2.5 s: time in flight must go on from
-    the flight's start in each (until this release it restarted at every window, and a sag of 0.4 % a second
-    was named as a gravity bias and a drag)."""
+    the flight's start in each (restarted at every window, a sag of 0.4 % a second is named as a gravity bias
+    and a drag)."""
     truth = {"thrust_decay": (None, {"rate": 0.004})}
     protocol = Protocol(flights=2, duration=20.0, rate=100.0, jitter=0.01, excitation=0.2)
     report = identified(truth, protocol, 3)

@@ -1,4 +1,4 @@
-"""Logs as vehicles record them (issue 16): jittered clocks, gaps, row conditions, controls in physical units,
+"""Logs as vehicles record them: jittered clocks, gaps, row conditions, controls in physical units,
 any rate, flights that start mid-manoeuvre, and the real Crazyflie logs in tests/data (MIT, see its LICENSE)."""
 
 import dataclasses

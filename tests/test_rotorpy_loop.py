@@ -1,5 +1,5 @@
 """RotorPy (a simulator nobody here wrote) as the system: its vertical flight physics is in the catalog's
-forms, its logs name exactly the effects its source has, and the whole loop runs on it (issue 11)."""
+forms, its logs name exactly the effects its source has, and the whole loop runs on it."""
 
 import dataclasses
 

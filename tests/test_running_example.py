@@ -117,7 +117,7 @@ def test_a_study_refuses_safe_sets_that_lack_a_part():
 @pytest.mark.parametrize("b, method, budget", [(0.8, "cma", 400), (1.1, "cma", 400), (1.1, "cross_entropy", 1000)],
                          ids=["short of far targets", "overshoot", "overshoot, cross-entropy"])
 def test_the_falsifier_finds_the_worst_pair_a_brute_force_search_finds(b, method, budget):
-    """Issue 19: the running example's class has two numbers, the target x1* and the weight q, so its worst pair
+    """The running example's class has two numbers, the target x1* and the weight q, so its worst pair
     is found by brute force on a dense grid; the search's d^f must come within 5 % of it (from below or, between
     grid nodes, slightly above), and its witness must be what it says: the model inside the ball by d^f, the
     system outside, recomputed from the witness's (x1*, q). With S's B = [0.8, 0] the system falls short of far

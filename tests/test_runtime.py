@@ -1,5 +1,5 @@
 """Importing reachsafe changes nothing in the process; ``reachsafe.configure()`` sets what it needs, and the
-library refuses to compute in 32-bit mode instead of giving float32 answers (issue 17); it has XLA:CPU compile
+library refuses to compute in 32-bit mode instead of giving float32 answers; it has XLA:CPU compile
 small loops whole, unless the user chose otherwise."""
 
 import json

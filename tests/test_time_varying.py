@@ -160,7 +160,7 @@ def test_an_avoid_window_only_constrains_its_steps():
 
 def test_a_set_that_does_not_move_is_the_same_set_however_it_is_written():
     """rs.Moving(S, 0) is S: the same spec class (checked continuously), the same safe set, the same
-    estimate. (It used to be solved step by step, checked only at the control instants: another set.)"""
+    estimate (not a moving spec solved step by step and checked only at the control instants: another set)."""
     from conftest import problem as quadrotor_problem
     from reachsafe.cases import quadrotor as q
     walls = q.quadrotor_spec()

@@ -78,7 +78,7 @@ def quantile95(clusters: int) -> float:
 @dataclasses.dataclass(frozen=True)
 class SelectionSettings:
     """The hyperparameters of effect selection (``EffectSelector`` takes them as keyword arguments), with the
-    values every number of the README was made with.
+    defaults every documented result uses (``report.json`` records them under ``settings``).
 
     Attributes:
         bic_threshold: minimum BIC drop to name an effect ("very strong" evidence on the Kass-Raftery scale).

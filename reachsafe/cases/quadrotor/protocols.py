@@ -1,6 +1,6 @@
 """Flight logs recorded under a protocol (the experiment design and the logger: rate, clock jitter, lost samples,
 mid-flight starts, ...), from any vehicle in vertical flight, and a verdict on what identification names from
-them: for tests and experiments on protocols identification was not written on (issue 16 item 7).
+them: for tests and experiments on protocols identification was not written on.
 
 A vehicle is anything with ``hover`` (the command the controller believes hovers), ``start(z, v_z, thrust)``
 (a state; ``thrust`` None: the rotors at hover speed), ``advance(state, u, dt)`` and ``measured(state)`` (true z,
