@@ -128,244 +128,380 @@ class Selection:
 
 def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None = None,
            intervals=None) -> Selection:
-    """Select the effects the data need (module docstring). ``base``: the fit without effects, if already made;
-    ``intervals(fit) -> {name: {param: [lo, hi]}}``: 95 % intervals (default: ``sandwich``)."""
-    intervals_given = intervals
-    settings = identifier.settings
-    needed = settings.needed
-    interval_of, memo = intervals or (lambda fit: sandwich(identifier, data, sigma, fit)), {}
+    """Select the effects the data need (module docstring): ``Search(...).run()``. ``base``: the fit without
+    effects, if already made; ``intervals(fit) -> {name: {param: [lo, hi]}}``: 95 % intervals (default:
+    ``sandwich``)."""
+    return Search(identifier, data, sigma, base, intervals).run()
 
-    def intervals(fit: Fit) -> dict:
+
+def effect_set(fit: Fit, names=None) -> frozenset:
+    """The set of effects of ``fit`` (or its ``names``) with the form each is in: what a fit is made for."""
+    return frozenset((n, fit.forms.get(n, 0)) for n in (fit.active if names is None else names))
+
+
+@dataclasses.dataclass(frozen=True)
+class Evidence:
+    """What the evidence phase leaves (``Search.evidence``): the fit whose every effect is needed, the BIC and
+    residual rise of removing each (``evidence``), the effects dropped because the others' flexible shapes
+    take them (``shape_only``) or because their interval contains their null value (``unresolved``), and
+    ``lost``: effects dropped as shape-only while a correlated effect stands in (name -> (partner, the fit with
+    both))."""
+
+    fit: Fit
+    evidence: dict
+    shape_only: dict
+    unresolved: dict
+    lost: dict
+
+
+class Search:
+    """The selection of the effects the data need, as phases over one log (module docstring).
+
+    ``run`` is the whole search: ``settle`` (forward steps, backward checks and swaps, ``forward``; then form
+    revisits, ``revisit``, and the exhaustive check, ``exhaustive``, each of which may search again), then
+    ``evidence`` (every named effect's evidence, shape and null checks, dropping what fails), ``confounding``
+    (what the data cannot tell apart), ``rejected`` (what the data ask for only outside a physical range) and
+    ``selection`` (the report's ``Selection``). Every fit is made once per set of effects in their forms
+    (``without``, ``extend``, ``swaps``, ``in_each_form``); ``tried`` counts the fits made.
+
+    Parameters
+    ----------
+    identifier : Identifier
+        The fitter (its model, candidates and ``SelectionSettings``).
+    data : TrajectoryData
+        The fit windows.
+    sigma : array
+        The noise level of each measured state.
+    base : Fit, optional
+        The fit without effects, if already made.
+    intervals : callable, optional
+        ``intervals(fit) -> {name: {param: [lo, hi]}}``, 95 % intervals (default: ``sandwich``).
+    """
+
+    def __init__(self, identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None = None,
+                 intervals=None):
+        self.identifier, self.data, self.sigma = identifier, data, sigma
+        self.settings = identifier.settings
+        self.sandwiched = intervals is None
+        self._interval_of = intervals or (lambda fit: sandwich(identifier, data, sigma, fit))
+        self.empty = identifier.fit(data, sigma) if base is None else base
+        self.tried, self.visited = 1, {frozenset()}
+        self._intervals, self._refits, self._extended, self._swaps, self._exhaustive, self._forms = \
+            {}, {}, {}, {}, {}, {}
+
+    # -- fits, each made once ------------------------------------------------------------------------
+    def intervals(self, fit: Fit) -> dict:
         key = (frozenset(fit.active), fit.rss)
-        if key not in memo:
-            memo[key] = interval_of(fit)
-        return memo[key]
-    current = identifier.fit(data, sigma) if base is None else base
-    tried, refits, visited, by_form, empty = 1, {}, {frozenset()}, {}, current
+        if key not in self._intervals:
+            self._intervals[key] = self._interval_of(fit)
+        return self._intervals[key]
 
-    def key(fit: Fit, names=None) -> frozenset:
-        """The set of effects of ``fit`` (or its ``names``) with the form each is in: what a fit is made for."""
-        return frozenset((n, fit.forms.get(n, 0)) for n in (fit.active if names is None else names))
-
-    def without(fit: Fit, name: str) -> Fit:
-        """``fit`` refitted without ``name`` (made once per set of effects in their forms)."""
-        nonlocal tried
+    def without(self, fit: Fit, name: str) -> Fit:
+        """``fit`` refitted without ``name``."""
         active = tuple(a for a in fit.active if a != name)
-        k = key(fit, active)
-        if k not in refits:
-            refits[k] = identifier.fit(data, sigma, active, warm=fit)
-            tried += 1
-        return refits[k]
+        k = effect_set(fit, active)
+        if k not in self._refits:
+            self._refits[k] = self.identifier.fit(self.data, self.sigma, active, warm=fit)
+            self.tried += 1
+        return self._refits[k]
 
-    def better(fits) -> Fit | None:
-        plausible = [f for f in fits if implausible(identifier, f) is None and key(f) not in visited]
-        return min(plausible, key=lambda f: f.bic) if plausible else None
+    def extend(self, fit: Fit) -> tuple[dict, dict]:
+        """``extensions_of`` ``fit`` by every candidate it lacks: (converged fits by name, screened fits by
+        name)."""
+        k = effect_set(fit)
+        if k not in self._extended:
+            options = [name for name in self.identifier.candidates if name not in fit.active]
+            self._extended[k] = extensions_of(self.identifier, self.data, self.sigma, fit, options) if options \
+                else ({}, 0, {})
+            self.tried += self._extended[k][1]
+        return self._extended[k][0], self._extended[k][2]
 
-    swaps_of, extended = {}, {}
-
-    def extend(fit: Fit):
-        """``extensions_of`` ``fit`` by every candidate it lacks (made once per set of effects)."""
-        nonlocal tried
-        k = key(fit)
-        if k not in extended:
-            options = [name for name in identifier.candidates if name not in fit.active]
-            extended[k] = extensions_of(identifier, data, sigma, fit, options) if options else ({}, 0, {})
-            tried += extended[k][1]
-        return extended[k][0], extended[k][2]
-
-    def swaps(fit: Fit) -> dict:
+    def swaps(self, fit: Fit) -> dict:
         """Fits with one named effect replaced by one candidate not named: (out, in) -> fit (a set whose
         extensions were already made, e.g. on the forward path, gives them without new fits)."""
-        nonlocal tried
-        k = key(fit)
-        if k not in swaps_of:
+        k = effect_set(fit)
+        if k not in self._swaps:
             moves, found = {}, {}
             for out in fit.active:
-                poorer = without(fit, out)
-                if key(poorer) in extended:
-                    found.update({(out, name): f for name, f in extended[key(poorer)][0].items()
+                poorer = self.without(fit, out)
+                if effect_set(poorer) in self._extended:
+                    found.update({(out, name): f for name, f in self._extended[effect_set(poorer)][0].items()
                                   if name not in fit.active})
                     continue
-                for name in identifier.candidates:
+                for name in self.identifier.candidates:
                     if name not in fit.active:
                         moves[(out, name)] = (poorer.active + (name,), poorer)
-            fits, made, _ = _screened(identifier, data, sigma, moves) if moves else ({}, 0, {})
-            swaps_of[k] = {**found, **fits}
-            tried += made
-        return swaps_of[k]
+            fits, made, _ = _screened(self.identifier, self.data, self.sigma, moves) if moves else ({}, 0, {})
+            self._swaps[k] = {**found, **fits}
+            self.tried += made
+        return self._swaps[k]
 
-    exhaustive_of = {}
+    def in_each_form(self, fit: Fit, name: str) -> list:
+        """``forms_of`` ``fit`` and ``name``."""
+        k = (effect_set(fit), fit.rss, name)
+        if k not in self._forms:
+            self._forms[k] = forms_of(self.identifier, self.data, self.sigma, fit, name)
+            self.tried += len(self._forms[k])
+        return self._forms[k]
 
-    def exhaustive(fit: Fit) -> Fit:
-        """The exhaustive check: every set of at most as many effects as ``fit`` has, each started cold (every
-        effect from all its starting rows and forms, so no form taken on the path carries over), screened, the
-        best converged; the best if it beats ``fit``, else ``fit``."""
-        nonlocal tried
-        size = len(fit.active)
-        if len(identifier.candidates) > settings.exhaustive_catalog or not size:
-            return fit
-        if size not in exhaustive_of:
-            moves = {names: (names, empty) for k in range(1, size + 1)
-                     for names in itertools.combinations(identifier.candidates, k)}
-            first = extended.get(key(empty))  # the first step made the single effects' fits from the same start
-            known = tuple({(name,): f for name, f in fits.items()} for fits in (first[2], first[0])) if first else None
-            fits, made, _ = _screened(identifier, data, sigma, moves, known)
-            tried += made
-            exhaustive_of[size] = fits
-        best = better(exhaustive_of[size].values())
-        return best if best is not None and best.bic < fit.bic else fit
+    def better(self, fits) -> Fit | None:
+        """The best plausible fit of ``fits`` whose set of effects was not visited yet."""
+        plausible = [f for f in fits if implausible(self.identifier, f) is None and effect_set(f) not in self.visited]
+        return min(plausible, key=lambda f: f.bic) if plausible else None
 
-    def in_each_form(fit: Fit, name: str) -> list:
-        """``forms_of`` (made once per fit and effect)."""
-        nonlocal tried
-        k = (key(fit), fit.rss, name)
-        if k not in by_form:
-            by_form[k] = forms_of(identifier, data, sigma, fit, name)
-            tried += len(by_form[k])
-        return by_form[k]
-
-    def revisit(fit: Fit) -> Fit:
-        """Every named effect's form chosen again, the others as fitted, by the rule that chose it when the
-        effect entered (``choose_form``): a form taken early, before the effects it stood in for were named, is
-        not kept for that reason alone."""
-        for name in fit.active:
-            if len(identifier.effects[identifier.index(name)].forms) > 1:
-                fit = choose_form(identifier, data, sigma, in_each_form(fit, name))
-        return fit
-
-    def search(current: Fit) -> Fit:
+    # -- the search -----------------------------------------------------------------------------------
+    def forward(self, current: Fit) -> Fit:
         """Forward steps, backward checks and swaps from ``current`` until none is needed."""
+        needed = self.settings.needed
         while True:
-            options = [name for name in identifier.candidates if name not in current.active]
-            by_name, screened = extend(current)
-            best = better(by_name.values())
-            pinned = [name for name in options if _pinned(identifier, screened[name], name)]
-            if current.active and best is not None and needed(best, current) and _wants_unphysical(
-                    identifier, data, sigma, current, pinned, best):
-                return current  # the data ask for a new effect with an unphysical sign: a plausible one would
-                # only stand in for it
+            options = [name for name in self.identifier.candidates if name not in current.active]
+            by_name, screened = self.extend(current)
+            best = self.better(by_name.values())
+            pinned = [name for name in options if _pinned(self.identifier, screened[name], name)]
             if best is not None and needed(best, current):
-                current = best
-                visited.add(key(current))
-                for name in current.active[:-1]:
-                    poorer = without(current, name)
-                    if not needed(current, poorer) and implausible(identifier, poorer) is None:
-                        current = poorer
+                if current.active and _wants_unphysical(self.identifier, self.data, self.sigma, current, pinned,
+                                                        best):
+                    return current  # the data ask for a new effect with an unphysical sign: a plausible one
+                    # would only stand in for it
+                current = self.step(best)
                 continue
-            swap = better(swaps(current).values()) if current.active else None
+            swap = self.better(self.swaps(current).values()) if current.active else None
             if swap is not None and swap.bic < current.bic:
                 current = swap
-                visited.add(key(current))
+                self.visited.add(effect_set(current))
                 continue
             return current
 
-    current = search(current)
-    for _ in range(settings.revisits):  # until the forms stand and no unseen set does better (either searches again)
-        moved = revisit(current)
-        if key(moved) == key(current):
-            moved = exhaustive(current)
-        if key(moved) == key(current):
-            break
-        visited.add(key(moved))
-        current = search(moved)
-    shape_only, unresolved, lost = {}, {}, {}
-    while True:  # the evidence of every named effect, from refits without it; an effect that fails is dropped
-        if not current.converged:  # continued first: evidence and intervals are those of the fit named
-            current = identifier.fit(data, sigma, current.active, warm=current,
-                                     iterations=settings.unconverged_retry * MAX_ITERATIONS)
-            tried += 1
+    def step(self, best: Fit) -> Fit:
+        """``best`` taken as the current fit, then each of its earlier effects dropped where no longer needed."""
+        current = best
+        self.visited.add(effect_set(current))
+        for name in current.active[:-1]:
+            poorer = self.without(current, name)
+            if not self.settings.needed(current, poorer) and implausible(self.identifier, poorer) is None:
+                current = poorer
+        return current
+
+    def revisit(self, fit: Fit) -> Fit:
+        """Every named effect's form chosen again, the others as fitted, by the rule that chose it when the effect
+        entered (``choose_form``): a form taken early, before the effects it stood in for were named, is not kept
+        for that reason alone."""
+        for name in fit.active:
+            if len(self.identifier.effects[self.identifier.index(name)].forms) > 1:
+                fit = choose_form(self.identifier, self.data, self.sigma, self.in_each_form(fit, name))
+        return fit
+
+    def exhaustive(self, fit: Fit) -> Fit:
+        """Every set of at most as many effects as ``fit`` has, each started cold (every effect from all its
+        starting rows and forms, so no form taken on the path carries over), screened, the best converged; the
+        best if it beats ``fit``, else ``fit``."""
+        size = len(fit.active)
+        if len(self.identifier.candidates) > self.settings.exhaustive_catalog or not size:
+            return fit
+        if size not in self._exhaustive:
+            moves = {names: (names, self.empty) for k in range(1, size + 1)
+                     for names in itertools.combinations(self.identifier.candidates, k)}
+            first = self._extended.get(effect_set(self.empty))  # the first step's single effects: the same fits
+            known = tuple({(name,): f for name, f in fits.items()} for fits in (first[2], first[0])) if first else None
+            fits, made, _ = _screened(self.identifier, self.data, self.sigma, moves, known)
+            self.tried += made
+            self._exhaustive[size] = fits
+        best = self.better(self._exhaustive[size].values())
+        return best if best is not None and best.bic < fit.bic else fit
+
+    def settle(self) -> Fit:
+        """The search from the empty model, then rounds of form revisits and the exhaustive check until the forms
+        stand and no unseen set does better (either searches again)."""
+        current = self.forward(self.empty)
+        for _ in range(self.settings.revisits):
+            moved = self.revisit(current)
+            if effect_set(moved) == effect_set(current):
+                moved = self.exhaustive(current)
+            if effect_set(moved) == effect_set(current):
+                break
+            self.visited.add(effect_set(moved))
+            current = self.forward(moved)
+        return current
+
+    # -- what the named effects must show ------------------------------------------------------------
+    def evidence(self, current: Fit) -> Evidence:
+        """Every named effect's evidence (the BIC and residual rise without it), its need beyond the others'
+        flexible shapes and its interval against its null value; the weakest effect that fails is dropped and
+        the rest checked again, until every one stands."""
+        shape_only, unresolved, lost = {}, {}, {}
+        while True:
+            current = self.continued(current)
+            evidence, weakest = self.weakest(current, shape_only)
+            if weakest is None:
+                weakest = self.unresolved(current, evidence, unresolved)
+            if weakest is None:
+                break
+            dropped = [name for name in current.active if name not in weakest.active][0]
+            partner = self.stand_in(current, dropped, shape_only)
+            if partner is not None:  # needed, but dropped as shape-only while a correlated effect stands in
+                lost[dropped] = (partner, current)
+            current = weakest
+        return Evidence(current, evidence, {name: v for name, v in shape_only.items() if name not in current.active},
+                        {name: v for name, v in unresolved.items() if name not in current.active}, lost)
+
+    def continued(self, fit: Fit) -> Fit:
+        """A fit that ran out of iterations, continued first: evidence and intervals are those of the fit named."""
+        if fit.converged:
+            return fit
+        self.tried += 1
+        return self.identifier.fit(self.data, self.sigma, fit.active, warm=fit,
+                                   iterations=self.settings.unconverged_retry * MAX_ITERATIONS)
+
+    def weakest(self, current: Fit, shape_only: dict) -> tuple[dict, Fit | None]:
+        """Each named effect's evidence, and the refit without the weakest effect that is not needed (by the
+        thresholds, or beyond the other effects' flexible shapes: recorded in ``shape_only``), or None."""
         evidence, weakest = {}, None
         for name in current.active:
             others = tuple(a for a in current.active if a != name)
-            poorer = without(current, name)
+            poorer = self.without(current, name)
             evidence[name] = {"bic_drop": poorer.bic - current.bic,
                               "residual_reduction": 1.0 - current.rss / poorer.rss}
-            weak = not needed(current, poorer)
-            if not weak and identifier.shapes(others):  # still needed when the others take a flexible shape?
-                still, flexible, with_it, made = needed_beyond_shapes(identifier, data, sigma, others, name, poorer)
-                tried += made
+            weak = not self.settings.needed(current, poorer)
+            if not weak and self.identifier.shapes(others):  # still needed when the others take a flexible shape?
+                still, flexible, with_it, made = needed_beyond_shapes(self.identifier, self.data, self.sigma, others,
+                                                                      name, poorer)
+                self.tried += made
                 if not still:
                     weak = True
-                    shape_only[name] = {"shapes": list(identifier.shapes(others)),
+                    shape_only[name] = {"shapes": list(self.identifier.shapes(others)),
                                         "bic_drop": flexible.bic - with_it.bic,
                                         "residual_reduction": 1.0 - with_it.rss / flexible.rss}
-            if weak and implausible(identifier, poorer) is None and (
+            if weak and implausible(self.identifier, poorer) is None and (
                     weakest is None or evidence[name]["bic_drop"] < weakest[1]):
                 weakest = (poorer, evidence[name]["bic_drop"])
-        found = null_intervals(identifier, data, sigma, current) if current.active and weakest is None else {}
-        for name in current.active if weakest is None else ():
-            reason = identifier.effects[identifier.index(name)].through_null(found[name])
+        return evidence, None if weakest is None else weakest[0]
+
+    def unresolved(self, current: Fit, evidence: dict, unresolved: dict) -> Fit | None:
+        """The refit without the weakest named effect whose 95 % interval contains its null value (recorded in
+        ``unresolved``), or None."""
+        found = null_intervals(self.identifier, self.data, self.sigma, current) if current.active else {}
+        weakest = None
+        for name in current.active:
+            reason = self.identifier.effects[self.identifier.index(name)].through_null(found[name])
             if reason is not None and (weakest is None or evidence[name]["bic_drop"] < weakest[1]):
-                weakest = (without(current, name), evidence[name]["bic_drop"])
-                unresolved[name] = {"reason": reason, "coefficients": identifier.coefficients(current, name)}
-        if weakest is None:
-            break
-        dropped = [name for name in current.active if name not in weakest[0].active][0]
-        partner = _confounded_with(identifier, data, sigma, current, dropped) if dropped in shape_only else None
-        if partner is not None and identifier.shapes((partner,)) and \
-                identifier.shapes((partner,))[0] in shape_only[dropped]["shapes"]:
-            partner = None  # the partner's own shape absorbed it: a shape mismatch of the partner, not a confound
-        resolved = partner is not None and identifier.effects[identifier.index(dropped)].through_null(
-            null_intervals(identifier, data, sigma, current)[dropped]) is None
-        if resolved:  # needed, but dropped as shape-only while a correlated effect stands in: the data fix their sum
-            lost[dropped] = (partner, current)
-        current = weakest[0]
-    shape_only = {name: v for name, v in shape_only.items() if name not in current.active}
-    unresolved = {name: v for name, v in unresolved.items() if name not in current.active}
-    confounded, catalog = [], {e.name: e for e in identifier.effects}
+                weakest = (self.without(current, name), evidence[name]["bic_drop"])
+                unresolved[name] = {"reason": reason, "coefficients": self.identifier.coefficients(current, name)}
+        return None if weakest is None else weakest[0]
 
-    def group(effects, reason, coefficients, selected):
-        confounded.append({"effects": list(effects), "reason": reason, "coefficients": coefficients,
-                           "separate_by": "; ".join(f"{n}: {catalog[n].excitation}" for n in effects
-                                                    if catalog[n].excitation), "selected": list(selected)})
-    def spread(coefficient: str) -> float:
-        """Half the 95 % interval of "effect.param" relative to its estimate."""
-        name, param = coefficient.split(".")
-        lo, hi = intervals(current)[name][param]
-        return 0.5 * (hi - lo) / max(abs(identifier.coefficients(current, name)[param]), 1e-300)
+    def stand_in(self, current: Fit, dropped: str, shape_only: dict) -> str | None:
+        """The named effect that stands in for ``dropped`` (dropped as shape-only, yet resolved in ``current``):
+        correlated with it by ``confounded_correlation`` or more, and not by its own shape; or None."""
+        if dropped not in shape_only:
+            return None
+        partner = _confounded_with(self.identifier, self.data, self.sigma, current, dropped)
+        shapes = () if partner is None else self.identifier.shapes((partner,))
+        if partner is None or (shapes and shapes[0] in shape_only[dropped]["shapes"]):
+            return None  # the partner's own shape absorbed it: a shape mismatch of the partner, not a confound
+        resolved = self.identifier.effects[self.identifier.index(dropped)].through_null(
+            null_intervals(self.identifier, self.data, self.sigma, current)[dropped]) is None
+        return partner if resolved else None
 
-    if len(current.active) > 1:  # named effects whose estimates the data cannot separate: their combination is
-        for (a, b), rho in correlations(identifier, data, sigma, current).items():  # fixed, not each (wide)
+    # -- what the data cannot tell apart, and what they ask for beyond the catalog ------------------------
+    def confounding(self, found: Evidence) -> list:
+        """Groups of named effects the data cannot tell apart: strongly correlated with one of them not fixed
+        for all that, one dropped while its correlated partner stands in for it, or interchangeable by BIC."""
+        current, groups = found.fit, []
+        if len(current.active) > 1:
+            groups += self.correlated(current, groups)
+        for name, (partner, joint) in found.lost.items():
+            taken = {n for g in groups for n in g["effects"]}
+            if partner in current.active and name not in current.active and partner not in taken and \
+                    name not in taken:
+                rho = _confounded_with(self.identifier, self.data, self.sigma, joint, name, value=True)
+                groups.append(self.group((partner, name), f"fitted together their estimates are correlated "
+                                         f"{rho:+.4f}, and {name} was dropped while {partner} stands in for it",
+                                         {partner: self.identifier.coefficients(current, partner),
+                                          name: self.identifier.coefficients(joint, name)}, (partner,)))
+        for (out, name), f in sorted(self.swaps(current).items(), key=lambda item: item[1].bic) \
+                if current.active else ():
+            taken = {n for g in groups for n in g["effects"]}
+            if out in taken or name in taken or implausible(self.identifier, f) is not None:
+                continue
+            if f.bic - current.bic < self.settings.confounded_bic and \
+                    self.settings.needed(f, self.without(current, out)):
+                groups.append(self.group((out, name), f"replacing {out} by {name} changes the BIC by only "
+                                         f"{f.bic - current.bic:.1f}",
+                                         {out: self.identifier.coefficients(current, out),
+                                          name: self.identifier.coefficients(f, name)}, (out,)))
+        return groups
+
+    def correlated(self, current: Fit, groups: list) -> list:
+        """Named effects whose estimates the data cannot separate: their combination is fixed, not each (one of
+        the two has a wide interval)."""
+        def spread(coefficient: str) -> float:
+            """Half the 95 % interval of "effect.param" relative to its estimate."""
+            name, param = coefficient.split(".")
+            lo, hi = self.intervals(current)[name][param]
+            return 0.5 * (hi - lo) / max(abs(self.identifier.coefficients(current, name)[param]), 1e-300)
+        found = []
+        for (a, b), rho in correlations(self.identifier, self.data, self.sigma, current).items():
             ea, eb = a.split(".")[0], b.split(".")[0]
-            taken = {n for g in confounded for n in g["effects"]}
-            if ea != eb and abs(rho) >= settings.confounded_correlation and ea not in taken and eb not in taken \
-                    and max(spread(a), spread(b)) > settings.confounded_spread:
-                group((ea, eb), f"their estimates are correlated {rho:+.4f}: the data fix one combination of "
-                      f"{a} and {b}, not each", {n: identifier.coefficients(current, n) for n in (ea, eb)}, (ea, eb))
-    for name, (partner, joint) in lost.items():
-        taken = {n for g in confounded for n in g["effects"]}
-        if partner in current.active and name not in current.active and partner not in taken and name not in taken:
-            rho = _confounded_with(identifier, data, sigma, joint, name, value=True)
-            group((partner, name), f"fitted together their estimates are correlated {rho:+.4f}, and {name} was "
-                  f"dropped while {partner} stands in for it", {partner: identifier.coefficients(current, partner),
-                                                               name: identifier.coefficients(joint, name)}, (partner,))
-    for (out, name), f in sorted(swaps(current).items(), key=lambda item: item[1].bic) if current.active else ():
-        taken = {n for g in confounded for n in g["effects"]}
-        if out in taken or name in taken or implausible(identifier, f) is not None:
-            continue
-        if f.bic - current.bic < settings.confounded_bic and needed(f, without(current, out)):
-            group((out, name), f"replacing {out} by {name} changes the BIC by only {f.bic - current.bic:.1f}",
-                  {out: identifier.coefficients(current, out), name: identifier.coefficients(f, name)}, (out,))
-    shape_only = {n: v for n, v in shape_only.items() if n not in {m for g in confounded for m in g["effects"]}}
-    _, screened = extend(current)
-    pinned = [name for name, f in screened.items() if _pinned(identifier, f, name) and name not in shape_only]
-    rejected, made = _rejected(identifier, data, sigma, current, pinned)
-    tried += made
-    final = intervals(current) if current.active else {}
-    if intervals_given is None:  # sandwich: an effect's size conditional on its shape
-        for name, values in (null_intervals(identifier, data, sigma, current) if current.active else {}).items():
-            final[name] = {**final[name], **values}
-    diverged = tuple(sorted({name for fits, _, screened in extended.values() for name, f in
+            taken = {n for g in groups + found for n in g["effects"]}
+            if ea != eb and abs(rho) >= self.settings.confounded_correlation and ea not in taken and \
+                    eb not in taken and max(spread(a), spread(b)) > self.settings.confounded_spread:
+                found.append(self.group((ea, eb), f"their estimates are correlated {rho:+.4f}: the data fix one "
+                                        f"combination of {a} and {b}, not each",
+                                        {n: self.identifier.coefficients(current, n) for n in (ea, eb)}, (ea, eb)))
+        return found
+
+    def group(self, effects, reason: str, coefficients: dict, selected) -> dict:
+        """A confounded group as the report has it."""
+        catalog = {e.name: e for e in self.identifier.effects}
+        return {"effects": list(effects), "reason": reason, "coefficients": coefficients,
+                "separate_by": "; ".join(f"{n}: {catalog[n].excitation}" for n in effects if catalog[n].excitation),
+                "selected": list(selected)}
+
+    def rejected(self, current: Fit, shape_only: dict) -> dict:
+        """``_rejected``: what the data ask for beyond ``current`` only outside a physical range, of the
+        candidates pinned at a bound of their physical range (not those only a shape mismatch asks for)."""
+        _, screened = self.extend(current)
+        pinned = [name for name, f in screened.items() if _pinned(self.identifier, f, name) and name not in shape_only]
+        rejected, made = _rejected(self.identifier, self.data, self.sigma, current, pinned)
+        self.tried += made
+        return rejected
+
+    # -- the result -----------------------------------------------------------------------------------
+    def final_intervals(self, current: Fit) -> dict:
+        """The named coefficients' 95 % intervals; with the sandwich, an effect's size conditional on its shape."""
+        final = self.intervals(current) if current.active else {}
+        if self.sandwiched:
+            for name, values in (null_intervals(self.identifier, self.data, self.sigma, current)
+                                 if current.active else {}).items():
+                final[name] = {**final[name], **values}
+        return final
+
+    def diverged(self, current: Fit) -> tuple:
+        """Candidates that could not be fitted (every start's simulation diverged)."""
+        return tuple(sorted({name for fits, _, screened in self._extended.values() for name, f in
                              (*fits.items(), *screened.items()) if f.status == "diverged"} - set(current.active)))
-    forms = {}
-    for name in current.active:  # how clearly the data chose each named effect's form
-        effect = identifier.effects[identifier.index(name)]
-        if len(effect.forms) > 1:
-            fits = in_each_form(current, name)
-            forms[name] = {effect.forms[j]: {"bic_difference": f.bic - current.bic,
-                                             "coefficients": identifier.coefficients(f, name)}
-                           for j, f in enumerate(fits) if j != current.forms.get(name, 0)}
-    return Selection(current, evidence, final, tried, rejected, shape_only, unresolved, confounded, diverged, forms)
+
+    def other_forms(self, current: Fit) -> dict:
+        """How clearly the data chose each named effect's form: every other form's BIC difference and
+        coefficients."""
+        forms = {}
+        for name in current.active:
+            effect = self.identifier.effects[self.identifier.index(name)]
+            if len(effect.forms) > 1:
+                fits = self.in_each_form(current, name)
+                forms[name] = {effect.forms[j]: {"bic_difference": f.bic - current.bic,
+                                                 "coefficients": self.identifier.coefficients(f, name)}
+                               for j, f in enumerate(fits) if j != current.forms.get(name, 0)}
+        return forms
+
+    def run(self) -> Selection:
+        found = self.evidence(self.settle())
+        current = found.fit
+        confounded = self.confounding(found)
+        hidden = {m for g in confounded for m in g["effects"]}
+        shape_only = {n: v for n, v in found.shape_only.items() if n not in hidden}
+        rejected = self.rejected(current, shape_only)
+        return Selection(current, found.evidence, self.final_intervals(current), self.tried, rejected, shape_only,
+                         found.unresolved, confounded, self.diverged(current), self.other_forms(current))
 
 
 def forms_of(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit, name: str) -> list:
