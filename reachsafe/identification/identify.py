@@ -526,16 +526,6 @@ class Identifier:
         rho = np.abs(rho - np.eye(len(rho))) >= self.settings.confounded_correlation
         return not any(rho[j, k] and (wide[j] or wide[k]) for j in added for k in range(len(names)))
 
-    def _as_fit(self, active, fitted, data, sigma, best) -> Fit:
-        """The ``Fit`` of a start ``best`` = ((start theta, forms), fitted values q, initial states, rss,
-        status)."""
-        (start, forms), q, x0, rss, status = best
-        free = self._problem(data, sigma, active, fitted, forms)[0]
-        theta = start.copy()
-        theta[free] = q
-        return Fit(tuple(active), theta, x0, rss, int(data.x.shape[2] * data.mask.sum()), len(free), status,
-                   dict(forms))
-
     def fit(self, data: TrajectoryData, sigma, active=(), warm: Fit | None = None,
             initial_states_only: bool = False, iterations: int | None = None, screen: int | None = None,
             forms: dict | None = None) -> Fit:
@@ -545,99 +535,173 @@ class Identifier:
         per trajectory of ``data``); effects new to it start from each of their starting rows and forms (a
         profile over their nonlinear parameters) and the best fit is kept. ``initial_states_only`` keeps
         ``warm``'s parameters; ``iterations`` caps the Levenberg-Marquardt steps (default ``MAX_ITERATIONS``;
-        1: a screening step);
-        ``screen`` gives every start that many steps and converges only the best of each combination of forms;
-        ``forms`` ({name: form index}) holds new effects to one of their forms."""
-        active = tuple(active)
+        1: a screening step); ``screen`` gives every start that many steps and converges only the best of each
+        combination of forms; ``forms`` ({name: form index}) holds new effects to one of their forms."""
         iterations = MAX_ITERATIONS if iterations is None else iterations
-        fitted = () if initial_states_only else active
-        catalog = {e.name: e for e in self.effects}
-        n, _, n_x = data.x.shape
-        base = self._initial_theta()
-        known = () if warm is None else warm.active
-        for name in known:
-            base[self.slices[self.index(name)]] = warm.theta[self.slices[self.index(name)]]
-        base_forms = {name: form for name, form in ({} if warm is None else warm.forms).items()
-                      if name in known and name in active}
-        problems = {}
-        x0_start = warm.x0 if warm is not None and len(warm.x0) == n else self.start(data)
-        new = [a for a in fitted if a not in known]
-        brief = self.settings.screen_start_steps
-        rows = (lambda a: catalog[a].initial[:1]) if iterations <= brief and screen is None else \
-            (lambda a: catalog[a].initial)  # a screen starts each form from its first row only
-        forms = forms or {}
-        starts = [[(row, form) for row in rows(a) for form in range(max(1, len(catalog[a].forms)))
-                   if forms.get(a, form) == form] for a in new]
-        combos = list(itertools.product(*starts))
-        if screen is None and iterations > brief and len(combos) > 2:
-            screen = brief  # many starts: screen them all, converge the best of each kind
-        # the windows the starts are fitted on
-        sample = self.settings.screen_rows(n) if screen is not None else np.arange(n)
-        part = "sample" if len(sample) < n else "all"
-        on = {"all": data, "sample": data.pick(sample)} if part == "sample" else {"all": data}
-
-        def problem(forms, part="all"):
-            """The fit problem in ``forms`` on ``part`` of the data (made once per combination)."""
-            key = (part,) + tuple(sorted(forms.items()))
-            if key not in problems:
-                problems[key] = self._problem(on[part], sigma, active, fitted, forms)
-            return problems[key]
-
-        def lm(start, q, x0, steps, part="all"):
-            theta0, forms = start
-            free, lo, hi, mask, form_vector, tail, directions = problem(forms, part)
-
-            def at(q):
-                theta = theta0.copy()
-                theta[free] = q
-                return theta
-
-            def cost(q, x0):
-                with np.errstate(over="ignore", invalid="ignore"):  # a diverging start is skipped, not an error
-                    return float(np.sum(np.asarray(self._residuals(at(q), mask, form_vector, x0, *tail)) ** 2))
-            return levenberg_marquardt(
-                cost, lambda q, x0: tuple(np.asarray(a) for a in self._linearised(
-                    at(q), directions, mask, form_vector, x0, *tail)), q, x0, lo, hi, steps)
-
-        def start_of(combo):
-            """The full parameter vector and forms a combination of the new effects' starts begins from."""
-            theta, start_forms = base.copy(), dict(base_forms)
-            for name, (row, form) in zip(new, combo):
-                theta[self.slices[self.index(name)]] = row
-                if catalog[name].forms:
-                    start_forms[name] = form
-            return theta, start_forms
-        points = [start_of(combo) for combo in combos]
-        for _, start_forms in points:  # every problem made before the starts run at once
-            problem(start_forms), problem(start_forms, part)
-
-        def run(start):
-            free, lo, hi = problem(start[1])[:3]
-            return lm(start, np.clip(start[0][free], lo, hi), x0_start[sample],
-                      iterations if screen is None else screen, part)
-        best, scores = {}, {}  # the best start of each combination of forms of the new effects, by BIC (forms with
-        # more parameters pay for them)
-        n_obs = n_x * float(on[part].mask.sum())
-        for combo, start, (q, x0, rss, status) in zip(combos, points, at_once(run, points, self.settings.threads)):
-            if not np.isfinite(rss):
-                continue  # a start whose simulation diverges is skipped, never kept
-            forms_of = tuple(form for _, form in combo)
-            score = n_obs * np.log(max(rss, 1e-300)) + len(problem(start[1])[0]) * np.log(n_obs)
-            if score < scores.get(forms_of, np.inf):
-                best[forms_of], scores[forms_of] = (start, q, x0, rss, status), score
-        if screen is not None:  # converge the best screened start of each combination of forms, on every window
-            def converged(b):
-                x0 = x0_start.copy()
-                x0[sample] = b[2]  # the screened windows start where their screen left them
-                return b[0], *lm(b[0], b[1], x0, iterations)
-            best = dict(zip(best, at_once(converged, list(best.values()), self.settings.threads)))
-        fits = {forms_of: self._as_fit(active, fitted, data, sigma, b) for forms_of, b in best.items()}
-        default = fits.pop((0,) * len(new), None)
+        plan = FitPlan.of(self, data, sigma, tuple(active), warm, initial_states_only, iterations, screen,
+                          forms or {})
+        fits = {kind: plan.as_fit(attempt) for kind, attempt in plan.best_of_each_kind().items()}
+        default = fits.pop((0,) * len(plan.new), None)
         other = min(fits.values(), key=lambda f: f.bic) if fits else None
         if default is None or (other is not None and self.form_wins(data, sigma, default, other)):
             default = other  # the data must clearly prefer another form to the default one
-        if default is None:  # every start diverged: a fit that loses to every other (BIC +inf), never named
-            free = problem(base_forms)[0]
-            return Fit(active, base, x0_start, math.inf, int(n_x * data.mask.sum()), len(free), "diverged",
-                       dict(base_forms))
-        return default
+        return plan.diverged() if default is None else default
+
+
+@dataclasses.dataclass(frozen=True)
+class Start:
+    """Where one start of a fit begins: the full parameter vector and the form of each effect."""
+
+    theta: np.ndarray
+    forms: dict
+
+
+@dataclasses.dataclass(frozen=True)
+class Attempt:
+    """A start run by Levenberg-Marquardt: its ``start``, the fitted free parameters ``q``, the initial states
+    ``x0``, the weighted residual sum of squares and the optimiser's status."""
+
+    start: Start
+    q: np.ndarray
+    x0: np.ndarray
+    rss: float
+    status: str
+
+
+@dataclasses.dataclass
+class FitPlan:
+    """One call of ``Identifier.fit``: the effects it fits, its starts (each new effect from each of its
+    starting rows and forms), the windows the starts run on (a spread sample when they are screened) and the
+    fit problems, made once per combination of forms.
+
+    ``kinds`` are the combinations of the new effects' forms, ``starts`` the starts in the same order."""
+
+    identifier: "Identifier"
+    data: TrajectoryData
+    sigma: object
+    active: tuple
+    fitted: tuple
+    new: list
+    kinds: list
+    starts: list
+    x0_start: np.ndarray
+    sample: np.ndarray
+    iterations: int
+    screen: int | None
+    base: Start
+    problems: dict = dataclasses.field(default_factory=dict)
+
+    @classmethod
+    def of(cls, identifier, data, sigma, active, warm, initial_states_only, iterations, screen, forms) -> "FitPlan":
+        fitted = () if initial_states_only else active
+        catalog = {e.name: e for e in identifier.effects}
+        n = data.x.shape[0]
+        theta = identifier._initial_theta()
+        known = () if warm is None else warm.active
+        for name in known:
+            theta[identifier.slices[identifier.index(name)]] = warm.theta[identifier.slices[identifier.index(name)]]
+        base = Start(theta, {name: form for name, form in ({} if warm is None else warm.forms).items()
+                             if name in known and name in active})
+        new = [a for a in fitted if a not in known]
+        brief = identifier.settings.screen_start_steps
+        first_only = iterations <= brief and screen is None  # a screen starts each form from its first row only
+        choices = [[(row, form) for row in (catalog[a].initial[:1] if first_only else catalog[a].initial)
+                    for form in range(max(1, len(catalog[a].forms))) if forms.get(a, form) == form] for a in new]
+        combos = list(itertools.product(*choices))
+        if screen is None and iterations > brief and len(combos) > 2:
+            screen = brief  # many starts: screen them all, converge the best of each kind
+        x0_start = warm.x0 if warm is not None and len(warm.x0) == n else identifier.start(data)
+        sample = identifier.settings.screen_rows(n) if screen is not None else np.arange(n)
+        plan = cls(identifier, data, sigma, active, fitted, new, [tuple(f for _, f in c) for c in combos], [],
+                   x0_start, sample, iterations, screen, base)
+        plan.starts = [plan.start_of(combo) for combo in combos]
+        for start in plan.starts:  # every problem made before the starts run at once
+            plan.problem(start.forms), plan.problem(start.forms, plan.part)
+        return plan
+
+    @property
+    def part(self) -> str:
+        """The windows the starts run on: "all", or the spread "sample" of a screen."""
+        return "sample" if len(self.sample) < len(self.data.x) else "all"
+
+    def windows(self, part: str) -> TrajectoryData:
+        return self.data.pick(self.sample) if part == "sample" else self.data
+
+    def start_of(self, combo) -> Start:
+        """The start of a combination of the new effects' (starting row, form)."""
+        theta, forms = self.base.theta.copy(), dict(self.base.forms)
+        for name, (row, form) in zip(self.new, combo):
+            theta[self.identifier.slices[self.identifier.index(name)]] = row
+            if self.identifier.effects[self.identifier.index(name)].forms:
+                forms[name] = form
+        return Start(theta, forms)
+
+    def problem(self, forms: dict, part: str = "all"):
+        """``Identifier._problem`` in ``forms`` on ``part`` of the data (made once per combination)."""
+        key = (part,) + tuple(sorted(forms.items()))
+        if key not in self.problems:
+            self.problems[key] = self.identifier._problem(self.windows(part), self.sigma, self.active, self.fitted,
+                                                          forms)
+        return self.problems[key]
+
+    def run(self, start: Start, q, x0, steps: int, part: str = "all") -> Attempt:
+        """Levenberg-Marquardt from ``start`` (free parameters ``q``, initial states ``x0``) for ``steps``."""
+        free, lo, hi, mask, form_vector, tail, directions = self.problem(start.forms, part)
+        identifier = self.identifier
+
+        def at(q):
+            theta = start.theta.copy()
+            theta[free] = q
+            return theta
+
+        def cost(q, x0):
+            with np.errstate(over="ignore", invalid="ignore"):  # a diverging start is skipped, not an error
+                return float(np.sum(np.asarray(identifier._residuals(at(q), mask, form_vector, x0, *tail)) ** 2))
+
+        def linearised(q, x0):
+            return tuple(np.asarray(a) for a in identifier._linearised(at(q), directions, mask, form_vector, x0,
+                                                                      *tail))
+        return Attempt(start, *levenberg_marquardt(cost, linearised, q, x0, lo, hi, steps))
+
+    def first_run(self, start: Start) -> Attempt:
+        free, lo, hi = self.problem(start.forms)[:3]
+        return self.run(start, np.clip(start.theta[free], lo, hi), self.x0_start[self.sample],
+                        self.iterations if self.screen is None else self.screen, self.part)
+
+    def best_of_each_kind(self) -> dict:
+        """The best start of each combination of forms of the new effects, by BIC (forms with more parameters
+        pay for them), converged on every window where the starts were screened; a start whose simulation
+        diverges is skipped, never kept."""
+        settings = self.identifier.settings
+        best, scores = {}, {}
+        n_obs = self.data.x.shape[2] * float(self.windows(self.part).mask.sum())
+        for kind, start, attempt in zip(self.kinds, self.starts, at_once(self.first_run, self.starts,
+                                                                         settings.threads)):
+            if not np.isfinite(attempt.rss):
+                continue
+            score = n_obs * np.log(max(attempt.rss, 1e-300)) + len(self.problem(start.forms)[0]) * np.log(n_obs)
+            if score < scores.get(kind, np.inf):
+                best[kind], scores[kind] = attempt, score
+        if self.screen is not None:
+            best = dict(zip(best, at_once(self.converged, list(best.values()), settings.threads)))
+        return best
+
+    def converged(self, attempt: Attempt) -> Attempt:
+        """A screened start run to convergence on every window (the screened ones start where their screen left
+        them)."""
+        x0 = self.x0_start.copy()
+        x0[self.sample] = attempt.x0
+        return self.run(attempt.start, attempt.q, x0, self.iterations)
+
+    def as_fit(self, attempt: Attempt) -> Fit:
+        free = self.problem(attempt.start.forms)[0]
+        theta = attempt.start.theta.copy()
+        theta[free] = attempt.q
+        return Fit(tuple(self.active), theta, attempt.x0, attempt.rss, int(self.data.x.shape[2] * self.data.mask.sum()),
+                   len(free), attempt.status, dict(attempt.start.forms))
+
+    def diverged(self) -> Fit:
+        """Every start diverged: a fit that loses to every other (BIC +inf), never named."""
+        free = self.problem(self.base.forms)[0]
+        return Fit(self.active, self.base.theta, self.x0_start, math.inf, int(self.data.x.shape[2] *
+                   self.data.mask.sum()), len(free), "diverged", dict(self.base.forms))
