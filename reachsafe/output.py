@@ -109,12 +109,13 @@ def write_study(study, result, out_dir, max_witnesses: int = 100, provenance: di
     return out_dir
 
 
-def write_identification(report: dict, figure, out_dir, provenance: dict | None = None) -> Path:
-    """An identification's ``figure.png``, ``report.json`` (with ``provenance`` under that key) and ``report.html``
-    in ``out_dir``."""
+def write_identification(report, figure, out_dir, provenance: dict | None = None) -> Path:
+    """An identification's ``figure.png``, ``report.json`` (``report``, an ``IdentificationReport``, with
+    ``provenance`` under that key) and ``report.html`` in ``out_dir``."""
     from reachsafe.report import write_report
     out_dir = prepare_folder(out_dir)
     save_figure(figure, out_dir / "figure.png", dpi=120)
-    write_json(out_dir / "report.json", report if provenance is None else {**report, "provenance": provenance})
+    data = report.to_json()
+    write_json(out_dir / "report.json", data if provenance is None else {**data, "provenance": provenance})
     write_report(out_dir)
     return out_dir

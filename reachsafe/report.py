@@ -111,39 +111,35 @@ def _provenance(r: dict) -> list:
     return ["<h2>Provenance</h2>", table(r["provenance"])] if r.get("provenance") else []
 
 
-def identification_page(report: dict, folder: Path) -> str:
-    """The report of ``identify``'s ``report.json`` (the figure from ``folder``)."""
-    from reachsafe.identification import summary
-    parts = [f"<h1>reachsafe identify: {escape(report.get('model', 'model'))}</h1>",
-             f"<p>{escape(summary(report))}</p>", "<h2>Named effects</h2>"]
-    rows = []
-    for e in report.get("effects", []):
-        for p, v in e["coefficients"].items():
-            lo, hi = e["ci95"][p]
-            rows.append([e["name"], e.get("form", ""), p, number(v), f"[{number(lo)}, {number(hi)}]",
-                         e["units"].get(p, "")])
+def identification_page(data: dict, folder: Path) -> str:
+    """The report of ``identify``'s ``report.json`` ``data`` (read as an ``IdentificationReport``; the figure from
+    ``folder``)."""
+    from reachsafe.identification.report import IdentificationReport, summary
+    report = IdentificationReport.from_json(data)
+    parts = [f"<h1>reachsafe identify: {escape(report.model)}</h1>", f"<p>{escape(summary(report))}</p>",
+             "<h2>Named effects</h2>"]
+    rows = [[e["name"], e.get("form", ""), p, number(v), f"[{number(e['ci95'][p][0])}, {number(e['ci95'][p][1])}]",
+             e["units"].get(p, "")] for e in report.effects for p, v in e["coefficients"].items()]
     parts.append(table_of(["effect", "form", "coefficient", "value", "95 % interval", "units"], rows)
                  if rows else "<p>None: the base model explains the data.</p>")
     not_named = [[kind, r.get("name", ", ".join(r.get("effects", []))), r.get("reason") or r.get("status")
                   or ", ".join(r.get("shapes", []))]
                  for kind in ("rejected", "shape_only", "unresolved", "confounded", "not_converged")
-                 for r in report.get(kind, [])]
-    not_named += [["diverged", name, "its simulation diverged from every start"] for name in report.get("diverged",
-                                                                                                       [])]
+                 for r in getattr(report, kind)]
+    not_named += [["diverged", name, "its simulation diverged from every start"] for name in report.diverged]
     if not_named:
         parts += ["<h2>Not named, and why</h2>", table_of(["kind", "candidate", "reason"], not_named)]
-    held_out = [[metric, number(report["baseline"].get(metric)), number(report["extended"].get(metric)),
-                 _percent(report["gain"].get(metric))]
+    base, extended, gain = report.baseline, report.extended, report.gain
+    held_out = [[metric, number(base.get(metric)), number(extended.get(metric)), _percent(gain.get(metric))]
                 for metric in ("multi_step_sup_error", "multi_step_rmse", "ssm_distance")]
-    held_out += [[f"one_step_rmse {s}", number(report["baseline"]["one_step_rmse"][s]),
-                  number(report["extended"]["one_step_rmse"][s]), _percent(report["gain"]["one_step_rmse"][s])]
-                 for s in report["baseline"]["one_step_rmse"]]
+    held_out += [[f"one_step_rmse {s}", number(base["one_step_rmse"][s]), number(extended["one_step_rmse"][s]),
+                  _percent(gain["one_step_rmse"][s])] for s in base["one_step_rmse"]]
     parts += ["<h2>Held-out flights: base model against the extended one</h2>",
               table_of(["error", "base", "extended", "reduction"], held_out), "<h2>Figures</h2>", _figures(folder)]
     rest = {k: report[k] for k in ("flights", "windows", "reading", "noise_std", "whiteness", "safe_set_area",
                                    "notes", "seconds") if k in report}
-    parts += ["<h2>Data and checks</h2>", table(rest), *_provenance(report)]
-    return _page(f"identify {report.get('model', '')}", parts)
+    parts += ["<h2>Data and checks</h2>", table(rest), *_provenance(data)]
+    return _page(f"identify {report.model}", parts)
 
 
 def _headline(r: dict) -> str:

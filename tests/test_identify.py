@@ -299,4 +299,4 @@ def test_a_form_is_refused_only_for_its_own_unresolved_parameter():
     names = [f"{n}.{q}" for n in asymmetric.active for q in identifier.coefficients(asymmetric, n)]
     assert abs(rho[names.index("gravity_bias.b"), names.index("thrust_gain.delta_k")]) >= 0.99
     assert identifier.coefficients(asymmetric, "actuator_lag")["tau_down"] == pytest.approx(0.08, rel=0.1)
-    assert identifier.form_wins(data, sigma, command, asymmetric)
+    assert identifier.settings.form_wins(identifier, data, sigma, command, asymmetric)

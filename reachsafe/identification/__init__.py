@@ -25,16 +25,18 @@ from reachsafe.errors import ReachsafeError, check_finite
 from reachsafe.identification.evaluation import (PREFIX, WINDOW, one_step_errors, prediction_errors, samples,
                                                  whiteness)
 from reachsafe.identification.greybox import Effect, EffectValues, GreyBoxModel
-from reachsafe.identification.identify import Fit, Identifier, SelectionSettings, TrajectoryData, at_once
+from reachsafe.identification.identify import Fit, Identifier, TrajectoryData, at_once
 from reachsafe.identification.logs import FlightLog, from_columns, read_log, read_logs
 from reachsafe.identification.quality import find_glitches, noise_levels, refuse
+from reachsafe.identification.report import IdentificationReport, summary
 from reachsafe.registry import Registry
 from reachsafe.runtime import make_room_for_programs
-from reachsafe.identification.selection import bootstrap, detection_limits, select
+from reachsafe.identification.selection import SelectionSettings, bootstrap, detection_limits, select
 
 
 __all__ = ["PREFIX", "WINDOW", "Effect", "EffectSelector", "EffectValues", "Fit", "FlightLog", "GreyBoxModel",
-           "Identifier", "ModelEntry", "MODELS", "SelectionSettings", "TrajectoryData", "from_columns",
+           "IdentificationReport", "Identifier", "ModelEntry", "MODELS", "SelectionSettings", "TrajectoryData",
+           "from_columns",
            "identify_log", "noise_levels", "read_log", "read_logs", "register_model", "summary"]
 
 
@@ -129,8 +131,8 @@ class EffectSelector:
 
     Attributes
     ----------
-    report_ : Report
-        The JSON-ready report (``fit`` documents its keys).
+    report_ : IdentificationReport
+        The report (``report_.to_json()`` is ``report.json``).
     effects_ : tuple of str
         The effects named, most important first.
     rejected_ : tuple of str
@@ -192,8 +194,9 @@ class EffectSelector:
             source: str = "the log") -> "EffectSelector":
         """Fit and select on the log's fit flights, test on the held-out ones; returns ``self``.
 
-        The JSON-ready ``report_`` has ``effects`` (most important first: name, form where the effect has several,
-        coefficients, ci95, evidence = BIC rise when the effect is removed), ``unexplained``, ``rejected`` and
+        The ``report_`` (an ``IdentificationReport``) has ``effects`` (most important first: name, form where the
+        effect has several, coefficients, ci95, evidence = BIC rise when the effect is removed), ``unexplained``,
+        ``rejected`` and
         ``shape_only`` candidates, ``state_range`` (per measured state the 1st and 99th percentiles of the fit
         windows' samples: where the fit rests on data), ``detection_limits`` (per candidate not named: the
         smallest size these data would name, ``selection.detection_limits``), ``baseline`` and ``extended``
@@ -211,7 +214,7 @@ class EffectSelector:
             The log's states are not the model's, glitch rows with ``refuse_glitches``, a log too short to
             split, a base model that cannot simulate the log, ``grid_points`` below 11.
         """
-        model, settings = self.model, self.settings
+        model = self.model
         horizon = model.horizon if self.horizon is None else self.horizon
         if safe_sets and (isinstance(grid_points, bool) or not isinstance(grid_points, int) or grid_points < 11):
             raise ReachsafeError(f"grid points per axis must be an integer >= 11, got {grid_points!r}")
@@ -220,200 +223,141 @@ class EffectSelector:
                                  f"{list(model.states)}")
         start = time.perf_counter()
         make_room_for_programs()  # a process identifying many logs of other shapes keeps every program
+        split = self._split(log, horizon, source)
+        identifier = Identifier(model, self.candidates, settings=self.settings)
+        chosen, base_errors = self._select(identifier, split, source)
+        fit = chosen.fit
+        white, (extended, extended_detail), limits = at_once(lambda call: call(), [
+            lambda: whiteness(identifier, fit, split.data, split.sigma),
+            lambda: prediction_errors(identifier, fit, split.test, split.sigma, split.horizon_samples),
+            lambda: detection_limits(identifier, split.data, split.sigma, fit)], self.settings.threads)
+        baseline = base_errors[0][0]
+        report = self._report(identifier, split, chosen, white, baseline, extended, limits)
+        if safe_sets is not None:
+            report = report.replace(safe_set_area=safe_sets(identifier, fit, baseline["ssm_distance"],
+                                                            extended["ssm_distance"], grid_points))
+        self.report_ = report.replace(seconds=round(time.perf_counter() - start, 2))
+        self.fit_, self.identifier_ = fit, identifier
+        self.effects_ = tuple(e["name"] for e in report.effects)
+        self.rejected_ = tuple(chosen.rejected)
+        self.details_ = {"identifier": identifier, "fit": fit, "baseline": base_errors[0][1],
+                         "extended": extended_detail, "training_baseline": base_errors[1], "dt": log.dt,
+                         "states": tuple(model.states), "controls": tuple(model.controls), "output": model.output}
+        return self
+
+    def _split(self, log: FlightLog, horizon: float, source: str) -> "Split":
+        """Glitches excluded (or refused), the fit and held-out flights, the fit windows and the noise levels."""
         glitches, excluded = find_glitches(log)
         if glitches and self.refuse_glitches:
             refuse(glitches, source)
         log = dataclasses.replace(log, excluded=excluded)
-        rng = np.random.default_rng(self.seed)
         asked, window = self.window, fit_window(log, self.window, self.held_out, horizon)
-        train, test = split_held_out(log, self.held_out, rng, window)
+        train, test = split_held_out(log, self.held_out, np.random.default_rng(self.seed), window)
         noise = noise_levels(train, train.excluded)
         if window < asked:
             noise = dataclasses.replace(noise, notes=noise.notes + (
                 f"the log holds {sum(float(t[-1] - t[0]) for t in log.t):.1f} s of flight: fitted in {window:.2f}-s "
                 f"windows instead of {asked:g}-s ones, so that the intervals rest on several windows",))
-        data, sigma = TrajectoryData.of(train.windows(window)), noise.sigma
-        horizon_samples = min(samples(horizon, log.dt), min(len(t) for t in test.t))
-        identifier = Identifier(model, self.candidates, settings=settings)
+        return Split(log, train, test, TrajectoryData.of(train.windows(window)), noise.sigma, tuple(noise.notes),
+                     window, min(samples(horizon, log.dt), min(len(t) for t in test.t)), glitches)
+
+    def _select(self, identifier: Identifier, split: "Split", source: str) -> tuple:
+        """Selection, with the base model's held-out and one-step errors computed while it runs. Returns (the
+        ``Selection``, ((held-out errors, their details), one-step errors))."""
+        data, sigma = split.data, split.sigma
         base = identifier.fit(data, sigma)
         if base.status == "diverged":
-            raise ReachsafeError(f"the model {model.name} without any effect cannot simulate {source}: its "
+            raise ReachsafeError(f"the model {self.model.name} without any effect cannot simulate {source}: its "
                                  "simulation diverges (non-finite states) from every window's start; check the "
                                  "model's parameters and the log's units")
         intervals = (lambda f: bootstrap(identifier, data, sigma, f, self.n_boot, self.seed)) if self.n_boot else None
-        chosen, (baseline, base_detail), training_base = at_once(lambda call: call(), [  # the base model's errors
-            lambda: select(identifier, data, sigma, base, intervals=intervals),  # while selection runs
-            lambda: prediction_errors(identifier, base, test, sigma, horizon_samples),
-            lambda: one_step_errors(identifier, base, train)], settings.threads)
-        fit, evidence = chosen.fit, chosen.evidence
-        named = chosen.named if fit.converged else ()
-        catalog = model.catalog
+        chosen, baseline, training_base = at_once(lambda call: call(), [
+            lambda: select(identifier, data, sigma, base, intervals=intervals),
+            lambda: prediction_errors(identifier, base, split.test, sigma, split.horizon_samples),
+            lambda: one_step_errors(identifier, base, split.train)], self.settings.threads)
+        return chosen, (baseline, training_base)
 
-        def forms(name):
-            """The fitted form, and how the others compare (a form is resolved when every other is worse by
-            ``form_evidence`` BIC units or more: within that, the data cannot tell the forms apart)."""
-            if not catalog[name].forms:
-                return {}
+    def _described(self, identifier: Identifier, chosen, name: str) -> dict:
+        """A named effect as the report has it: its form (and how the others compare: a form is resolved when
+        every other is worse by ``form_evidence`` BIC units or more), coefficients, intervals and evidence."""
+        effect, fit = self.model.catalog[name], chosen.fit
+        forms = {}
+        if effect.forms:
             others = chosen.forms.get(name, {})
-            return {"form": identifier.form(fit, name), "other_forms": others,
-                    "form_resolved": all(f["bic_difference"] >= settings.form_evidence for f in others.values())}
+            forms = {"form": identifier.form(fit, name), "other_forms": others, "form_resolved": all(
+                f["bic_difference"] >= self.settings.form_evidence for f in others.values())}
+        return {"name": name, **forms, "coefficients": identifier.coefficients(fit, name),
+                "ci95": chosen.intervals[name], "evidence": chosen.evidence[name],
+                "units": dict(zip(effect.params, effect.units)), "description": effect.description}
 
-        def described(name):
-            return {"name": name, **forms(name),
-                    "coefficients": identifier.coefficients(fit, name), "ci95": chosen.intervals[name],
-                    "evidence": evidence[name], "units": dict(zip(catalog[name].params, catalog[name].units)),
-                    "description": catalog[name].description}
-        effects = sorted((described(name) for name in named), key=lambda e: -e["evidence"]["bic_drop"])
-        def central_range(samples, names):
-            """Per column of ``samples`` (k, len(names)), its 1st and 99th percentiles."""
-            return {name: [float(np.percentile(samples[:, j], 1)), float(np.percentile(samples[:, j], 99))]
-                    for j, name in enumerate(names)}
-        controls = central_range(np.concatenate(train.u), model.controls)
-        state_range = central_range(data.x[data.mask], log.state_names)  # where the fit rests on data
-        confounded = [{**group, "ci95": {name: chosen.intervals[name] for name in group["selected"]},
-                       "control_range": controls} for group in chosen.confounded]
-        white, (extended, extended_detail), limits = at_once(lambda call: call(), [
-            lambda: whiteness(identifier, fit, data, sigma),
-            lambda: prediction_errors(identifier, fit, test, sigma, horizon_samples),
-            lambda: detection_limits(identifier, data, sigma, fit)], settings.threads)
-
-        def reduction(before, after):
-            return 1.0 - after / before if before > 0 else 0.0
-
+    def _report(self, identifier, split, chosen, white, baseline, extended, limits) -> IdentificationReport:
+        model, settings, fit, log = self.model, self.settings, chosen.fit, split.log
+        named = chosen.named if fit.converged else ()
+        effects = sorted((self._described(identifier, chosen, name) for name in named),
+                         key=lambda e: -e["evidence"]["bic_drop"])
+        controls = central_range(np.concatenate(split.train.u), model.controls)
         white_enough = (white["lag1_autocorrelation"] <= settings.whiteness_limit
                         and white["residual_to_noise"] <= settings.residual_limit)
-        report = Report({
-            "model": model.name, **model.describe(), "output": model.output, "dt": log.dt,
-            "flights": {"fit": len(set(train.flights)), "held_out": len(set(test.flights))},
-            "windows": {"fit": len(data.u), "seconds": window}, "state_range": state_range,
-            "reading": dict(log.reading),
-            "noise_std": dict(zip(log.state_names, sigma.tolist())), "notes": list(noise.notes),
-            "glitches": glitches, "effects": effects, "whiteness": white,
-            "rejected": [{"name": name, **r} for name, r in chosen.rejected.items()],
-            "shape_only": [{"name": name, **r} for name, r in chosen.shape_only.items()],
-            "unresolved": [{"name": name, **r} for name, r in chosen.unresolved.items()],
-            "confounded": confounded,
-            "not_converged": [] if fit.converged else [{"effects": list(fit.active), "status": fit.status}],
-            "diverged": list(chosen.diverged),
-            "detection_limits": limits,
-            "unexplained": bool(chosen.rejected) or not fit.converged or not white_enough,
-            "baseline": baseline, "extended": extended,
-            "gain": {"one_step_rmse": {s: reduction(baseline["one_step_rmse"][s], extended["one_step_rmse"][s])
-                                       for s in log.state_names},
-                     "multi_step_sup_error": reduction(baseline["multi_step_sup_error"],
-                                                       extended["multi_step_sup_error"]),
-                     "multi_step_rmse": reduction(baseline["multi_step_rmse"], extended["multi_step_rmse"]),
-                     "ssm_distance": reduction(baseline["ssm_distance"], extended["ssm_distance"])},
-            "fits_tried": chosen.tried, "bic_threshold": settings.bic_threshold,
-            "min_reduction": settings.min_reduction, "settings": dataclasses.asdict(settings),
-        })
-        if safe_sets is not None:
-            report["safe_set_area"] = safe_sets(identifier, fit, baseline["ssm_distance"], extended["ssm_distance"],
-                                                grid_points)
-        report["seconds"] = round(time.perf_counter() - start, 2)
-        self.report_, self.fit_, self.identifier_ = report, fit, identifier
-        self.effects_ = tuple(e["name"] for e in effects)
-        self.rejected_ = tuple(chosen.rejected)
-        self.details_ = {"identifier": identifier, "fit": fit, "baseline": base_detail, "extended": extended_detail,
-                         "training_baseline": training_base, "dt": log.dt,
-                         "states": tuple(model.states), "controls": tuple(model.controls), "output": model.output}
-        return self
+        return IdentificationReport(
+            model=model.name, base=model.describe(), output=model.output, dt=log.dt,
+            flights={"fit": len(set(split.train.flights)), "held_out": len(set(split.test.flights))},
+            windows={"fit": len(split.data.u), "seconds": split.window},
+            state_range=central_range(split.data.x[split.data.mask], log.state_names),
+            reading=dict(log.reading), noise_std=dict(zip(log.state_names, split.sigma.tolist())),
+            notes=list(split.notes), glitches=split.glitches, effects=effects, whiteness=white,
+            rejected=[{"name": name, **r} for name, r in chosen.rejected.items()],
+            shape_only=[{"name": name, **r} for name, r in chosen.shape_only.items()],
+            unresolved=[{"name": name, **r} for name, r in chosen.unresolved.items()],
+            confounded=[{**group, "ci95": {name: chosen.intervals[name] for name in group["selected"]},
+                         "control_range": controls} for group in chosen.confounded],
+            not_converged=[] if fit.converged else [{"effects": list(fit.active), "status": fit.status}],
+            diverged=list(chosen.diverged), detection_limits=limits,
+            unexplained=bool(chosen.rejected) or not fit.converged or not white_enough,
+            baseline=baseline, extended=extended, gain=gain(baseline, extended, log.state_names),
+            fits_tried=chosen.tried, bic_threshold=settings.bic_threshold, min_reduction=settings.min_reduction,
+            settings=dataclasses.asdict(settings))
+
+
+@dataclasses.dataclass(frozen=True)
+class Split:
+    """A log made ready for selection (``EffectSelector._split``): the log with its glitch rows excluded, its fit
+    (``train``) and held-out (``test``) flights, the fit windows as ``data``, the noise levels ``sigma`` and their
+    ``notes``, the window length, the held-out horizon in samples and the glitches."""
+
+    log: FlightLog
+    train: FlightLog
+    test: FlightLog
+    data: TrajectoryData
+    sigma: np.ndarray
+    notes: tuple
+    window: float
+    horizon_samples: int
+    glitches: list
+
+
+def central_range(samples, names) -> dict:
+    """Per column of ``samples`` (k, len(names)), its 1st and 99th percentiles."""
+    return {name: [float(np.percentile(samples[:, j], 1)), float(np.percentile(samples[:, j], 99))]
+            for j, name in enumerate(names)}
+
+
+def gain(baseline: dict, extended: dict, states) -> dict:
+    """The relative reduction of each held-out error from the base to the extended model."""
+    def reduction(before, after):
+        return 1.0 - after / before if before > 0 else 0.0
+    return {"one_step_rmse": {s: reduction(baseline["one_step_rmse"][s], extended["one_step_rmse"][s])
+                              for s in states},
+            **{key: reduction(baseline[key], extended[key])
+               for key in ("multi_step_sup_error", "multi_step_rmse", "ssm_distance")}}
 
 
 def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25, n_boot: int = 0,
                  seed: int = 0, safe_sets: Callable | None = None, grid_points: int = 81,
                  refuse_glitches: bool = False, source: str = "the log", window: float = FIT_WINDOW,
-                 horizon: float | None = None, **settings) -> tuple[dict, dict]:
+                 horizon: float | None = None, **settings) -> tuple[IdentificationReport, dict]:
     """``EffectSelector(model, ...).fit(log, ...)`` as ``(report_, details_)``: the function form every case
     and the command line use (the arguments are those of ``EffectSelector`` and its ``fit``)."""
     selector = EffectSelector(model, held_out=held_out, window=window, horizon=horizon, n_boot=n_boot, seed=seed,
                               refuse_glitches=refuse_glitches, **settings)
     selector.fit(log, safe_sets=safe_sets, grid_points=grid_points, source=source)
     return selector.report_, selector.details_
-
-
-class Report(dict):
-    """The JSON-ready identification report (a dict), shown as its summary sentence in a terminal and as a table
-    of the named effects in Jupyter."""
-
-    def __repr__(self) -> str:
-        return summary(self)
-
-    def _repr_html_(self) -> str:
-        from reachsafe.html import captioned_table
-        effects = {e["name"] + (f" [{e['form']}]" if "form" in e else ""): ", ".join(
-            f"{p} = {v:.4g} [{e['ci95'][p][0]:.4g}, {e['ci95'][p][1]:.4g}]" for p, v in e["coefficients"].items())
-            for e in self["effects"]}
-        gain = self["gain"]
-        return captioned_table(f"identify {self['model']}: {summary(self)}", {
-            **(effects or {"named effects": "none"}), "held-out multi-step RMSE gain": f"{gain['multi_step_rmse']:.1%}",
-            "held-out SSM distance gain": f"{gain['ssm_distance']:.1%}", "unexplained": self["unexplained"]})
-
-
-def summary(report: dict) -> str:
-    """One human sentence: what is wrong, the cause, the gain."""
-    tie = report.get("settings", {}).get("form_evidence", SelectionSettings.form_evidence)
-    if not report["effects"]:
-        cause = "no catalog effect needed"
-    else:
-        parts = []
-        for e in report["effects"]:
-            coefficients = ", ".join(f"{p} = {v:.4g} [{e['ci95'][p][0]:.4g}, {e['ci95'][p][1]:.4g}] {e['units'][p]}"
-                                     for p, v in e["coefficients"].items())
-            form = f" [{e['form']}]" if "form" in e else ""
-            if not e.get("form_resolved", True):
-                ties = "; ".join(
-                    f"the data fit {f} {v['bic_difference']:+.1f} BIC units about as well"
-                    if v["bic_difference"] > -tie else
-                    f"{f} fits {-v['bic_difference']:.0f} BIC units better, but the data do not resolve its "
-                    "extra parameter (correlated 0.99 or more with another, or less than 2 % of the residuals)"
-                    for f, v in e["other_forms"].items() if v["bic_difference"] < tie)
-                form = f" [{e['form']}; form not resolved: {ties}]"
-            parts.append(f"{e['name']}{form} ({coefficients})")
-        cause = "cause: " + "; ".join(parts)
-    g, states = report["gain"], list(report["noise_std"])
-    window = report["baseline"]["window_s"]
-    text = (f"{cause}; held-out {window:.3g}-s prediction RMSE of {states[report['output']]} "
-            f"{report['baseline']['multi_step_rmse']:.4g} -> {report['extended']['multi_step_rmse']:.4g} "
-            f"({-100 * g['multi_step_rmse']:+.0f} %), one-step {states[-1]} RMSE "
-            f"{-100 * g['one_step_rmse'][states[-1]]:+.1f} %")
-    for r in report["shape_only"]:
-        text += f"; not named: {r['name']} (only absorbs the shape mismatch of {', '.join(r['shapes'])})"
-    for group in report.get("confounded", []):
-        a, b = group["effects"]
-        span = ", ".join(f"{c} {lo:.3g} to {hi:.3g}" for c, (lo, hi) in group["control_range"].items())
-        text += (f"; {a} and {b} are confounded, neither named ({group['reason']}; the extended model keeps "
-                 f"{' and '.join(group['selected'])}; to separate them: {group['separate_by'] or 'other excitation'};"
-                 f" the controls here span {span})")
-    for r in report.get("not_converged", []):
-        text += (f"; not named: the fit of {', '.join(r['effects'])} did not converge ({r['status']}), so no effect "
-                 "is named from it")
-    for name in report.get("diverged", []):
-        text += f"; not named: {name} (every start of its fit diverged: the data could not test it)"
-    for r in report.get("unresolved", []):
-        text += f"; not resolved: {r['name']} ({r['reason']})"
-    for r in report["rejected"]:
-        text += f"; not named: {r['reason']} (the data have structure its form does not)"
-    if report["unexplained"]:
-        text += "; residual structure remains that no catalog effect explains (unexplained)"
-    limits = report.get("detection_limits", {})
-    if not report["effects"] and limits:
-        text += "; the smallest sizes these data would name: " + ", ".join(
-            f"{name} {v['param']} {v['smallest']:.3g} {v['unit']}" for name, v in limits.items())
-    reading = report.get("reading") or {}
-    if reading.get("outside_condition") or reading.get("gaps") or reading.get("short_segments"):
-        text += (f"; read {reading['rows']} rows of {reading['flights']} flight(s): {reading['outside_condition']} "
-                 f"outside the row condition, {reading['gaps']} gap(s) splitting flights, "
-                 f"{reading['short_rows']} rows in {reading['short_segments']} segment(s) too short to use")
-    if reading.get("jitter", 0.0) >= 5e-4:  # below 0.05 % it is the rounding of the logged times
-        text += (f"; clock jitter up to {100 * reading['jitter']:.1f} % of the step (each sample simulated with its "
-                 "own step)")
-    if report["glitches"]:
-        text += f"; {len(report['glitches'])} glitch row(s) excluded (listed in the report)"
-    for note in report["notes"]:
-        text += f"; {note}"
-    if "safe_set_area" in report:
-        s = report["safe_set_area"]
-        text += (f"; safe-set area E_spec(d) {s['base']['E_spec_d']:.3f} (d = {s['base']['d']:.3f}) -> "
-                 f"{s['extended']['E_spec_d']:.3f} (d = {s['extended']['d']:.3f})")
-    return text

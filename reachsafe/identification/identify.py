@@ -76,92 +76,6 @@ def quantile95(clusters: int) -> float:
     return float(stats.t.ppf(0.975, max(clusters - 1, 1)))
 
 @dataclasses.dataclass(frozen=True)
-class SelectionSettings:
-    """The hyperparameters of effect selection (``EffectSelector`` takes them as keyword arguments), with the
-    defaults every documented result uses (``report.json`` records them under ``settings``).
-
-    Attributes:
-        bic_threshold: minimum BIC drop to name an effect ("very strong" evidence on the Kass-Raftery scale).
-        min_reduction: minimum relative drop of the residual sum of squares to name an effect. With tens of
-            thousands of residuals BIC alone names effects of negligible size that absorb the shape mismatch
-            of an effect already named (a catalog form never matches the true physics exactly); this floor
-            keeps the report to effects that matter.
-        confounded_bic: BIC units within which two explanations count as indistinguishable ("strong" evidence
-            is needed to prefer one).
-        confounded_correlation: |correlation| of two fitted coefficients at or above which the data may not
-            tell them apart: they fix one combination of the two.
-        confounded_spread: relative half-width of a 95 % interval above which a coefficient so correlated with
-            another is not fixed by the data either, and the two are confounded; where both intervals are
-            narrower the data fix each (a lag and a rotor drag, both within 0.5 % on a RotorPy log, correlate
-            +0.998). The same rule decides whether a form's added parameter is resolved (``form_wins``).
-        form_evidence: BIC units by which an effect's second (or later) form must beat the fits tried before
-            it: forms that the data cannot tell apart keep the first, the catalog's default.
-        form_min_reduction: relative residual drop a form with more parameters than the default needs as
-            well: with tens of thousands of residuals a few BIC units are bought by any extra freedom that
-            absorbs another effect's shape mismatch (a two-stage lag fitted as a lag with its own spin-down
-            constant, 0.2 % apart).
-        screen_steps: Levenberg-Marquardt steps of the screen that ranks the candidates of a selection step.
-        screen_start_steps: steps every start of a fit gets before only the best of each kind is converged,
-            when a fit has more than two starts.
-        screen_windows: windows a screen fits at most (evenly spread over the log, so over its flights): a
-            ranking needs far fewer samples than an estimate, and the converged fits use every window.
-        screened: candidates fitted to convergence per step, the best by the screen (the others cannot win: a
-            screen that starts from the current fit only falls short of the full fit's drop by a small part).
-        threads: fits run this many at a time, and so do a fit's starts within it and the held-out
-            evaluations beside selection (1: everything in turn; XLA runs without the GIL; the result does not
-            depend on it).
-        exhaustive_catalog: catalogs of at most this many candidates get the exhaustive check: every set of
-            effects up to the size selected is screened from a cold start, so no set, in no form, is missed
-            because the path did not pass it.
-        revisits: rounds of choosing every named effect's form again at most (each round that changes a form
-            searches again).
-        whiteness_limit: lag-1 autocorrelation of the normalised residuals above which structure is left
-            unexplained (white noise gives about 0, a smooth unmodelled drift nearly 1).
-        residual_limit: residual power, in units of the noise power, above which the named effects leave
-            structure unexplained (a good model leaves about 1).
-        unconverged_retry: a selected fit that ran out of iterations is continued for up to this many times
-            ``MAX_ITERATIONS`` more, before its evidence and intervals are computed; if it still has not
-            converged, no effect is named from it.
-    """
-
-    bic_threshold: float = 10.0
-    min_reduction: float = 0.02
-    confounded_bic: float = 6.0
-    confounded_correlation: float = 0.99
-    confounded_spread: float = 0.1
-    form_evidence: float = 6.0
-    form_min_reduction: float = 0.02
-    screen_steps: int = 2
-    screen_start_steps: int = 2
-    screen_windows: int = 24
-    screened: int = 2
-    threads: int = 2
-    exhaustive_catalog: int = 10
-    revisits: int = 3
-    whiteness_limit: float = 0.3
-    residual_limit: float = 4.0
-    unconverged_retry: int = 10
-
-    def __post_init__(self):
-        for field in dataclasses.fields(self):
-            value = getattr(self, field.name)
-            integer = field.type == "int" or field.type is int
-            if isinstance(value, bool) or not isinstance(value, int if integer else (int, float)) or \
-                    not math.isfinite(value) or value < (1 if integer and field.name != "exhaustive_catalog" else 0):
-                kind = "an integer >= 1" if integer else "a finite number >= 0"
-                raise ReachsafeError(f"selection setting {field.name} must be {kind}, got {value!r}")
-
-    def needed(self, richer: "Fit", poorer: "Fit") -> bool:
-        """True iff the richer model is worth its extra effect: BIC and effect-size criteria both met."""
-        return (poorer.bic - richer.bic >= self.bic_threshold) and (1.0 - richer.rss / poorer.rss >=
-                                                                    self.min_reduction)
-
-    def screen_rows(self, n: int) -> np.ndarray:
-        """The windows (of ``n``) a screen fits: at most ``screen_windows``, evenly spread."""
-        return np.unique(np.linspace(0, n - 1, min(self.screen_windows, n)).round().astype(int))
-
-
-@dataclasses.dataclass(frozen=True)
 class TrajectoryData:
     """A log as padded arrays: x (N, T, n_x) measured states, u (N, T, n_u) controls, t (N, T) time in flight
     (since the trajectory's flight began: ``FlightLog.origins``), mask (N, T) real samples, steps (N, T) the
@@ -350,7 +264,7 @@ class Identifier:
     """
 
     def __init__(self, model: GreyBoxModel, effects=None, shapes: bool = False, constrained: bool = True,
-                 settings: SelectionSettings | None = None):
+                 settings=None):
         catalog = model.catalog
         names = tuple(catalog) if effects is None else tuple(effects)
         unknown = [n for n in names if n not in catalog]
@@ -365,6 +279,7 @@ class Identifier:
                                 self.constrained, self.settings)
 
     def _build(self, model, candidates: tuple, shapes: bool, constrained: bool, settings) -> None:
+        from reachsafe.identification.selection import SelectionSettings  # the rules live with selection
         require_x64("identification")
         self.settings = SelectionSettings() if settings is None else settings
         self.model, self.constrained = model, constrained
@@ -497,35 +412,6 @@ class Identifier:
         return normalised(self.covariance(data, sigma, fit))
 
 
-    def form_wins(self, data: TrajectoryData, sigma, default: Fit, other: Fit) -> bool:
-        """Does ``other``, a fit with a non-default form, clearly beat ``default``, by ``settings.form_evidence`` BIC
-        units (its extra parameters counted; one with more parameters also by ``form_min_reduction``), with every
-        parameter it adds resolved (no correlation of ``confounded_correlation`` or more with another coefficient:
-        a thrust offset and a gain error near hover are one number to the data, and the default form then
-        stands)? Only the added parameters' correlations count, and coefficients whose correlations are not
-        correlations at all (above 1: an effect whose shape the data leave unresolved makes the covariance
-        singular) are held at their fitted values instead (``covariance``'s ``columns``)."""
-        if default.bic - other.bic <= self.settings.form_evidence:
-            return False
-        if other.n_params == default.n_params:
-            return True
-        if 1.0 - other.rss / default.rss < self.settings.form_min_reduction:
-            return False
-        names = [(n, q) for n in other.active for q in self.coefficients(other, n)]
-        added = [j for j, (n, q) in enumerate(names) if n in default.active and q not in self.coefficients(default, n)]
-        cov = self.covariance(data, sigma, other)
-        rho = normalised(cov)
-        valid = [j for j in range(len(names)) if j in added or np.all(np.abs(rho[j]) <= 1.0 + 1e-9)]
-        if len(valid) < len(names):  # the others held at their fitted values
-            cov, added, names = self.covariance(data, sigma, other, valid), [valid.index(j) for j in added], \
-                [names[j] for j in valid]
-            rho = normalised(cov)
-        values = np.array([self.coefficients(other, n)[q] for n, q in names])
-        spread = quantile95(len(data.x)) * np.sqrt(np.maximum(np.diag(cov), 0.0)) / np.maximum(np.abs(values), 1e-300)
-        wide = spread > self.settings.confounded_spread  # as for two effects: correlated and not fixed for all that
-        rho = np.abs(rho - np.eye(len(rho))) >= self.settings.confounded_correlation
-        return not any(rho[j, k] and (wide[j] or wide[k]) for j in added for k in range(len(names)))
-
     def fit(self, data: TrajectoryData, sigma, active=(), warm: Fit | None = None,
             initial_states_only: bool = False, iterations: int | None = None, screen: int | None = None,
             forms: dict | None = None) -> Fit:
@@ -543,7 +429,7 @@ class Identifier:
         fits = {kind: plan.as_fit(attempt) for kind, attempt in plan.best_of_each_kind().items()}
         default = fits.pop((0,) * len(plan.new), None)
         other = min(fits.values(), key=lambda f: f.bic) if fits else None
-        if default is None or (other is not None and self.form_wins(data, sigma, default, other)):
+        if default is None or (other is not None and self.settings.form_wins(self, data, sigma, default, other)):
             default = other  # the data must clearly prefer another form to the default one
         return plan.diverged() if default is None else default
 

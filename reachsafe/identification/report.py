@@ -1,0 +1,235 @@
+"""The identification report: one typed schema for ``report.json``, the printed sentence (``summary``),
+``report.html`` and Jupyter.
+
+``IdentificationReport.to_json()`` is what ``report.json`` holds and ``from_json`` reads it back; the report also
+reads like the mapping it is written as (``report["effects"]``), so that code and tests that take the JSON
+work on either.
+"""
+
+import dataclasses
+from collections.abc import Mapping
+
+from reachsafe.errors import ReachsafeError
+
+
+@dataclasses.dataclass(frozen=True)
+class IdentificationReport(Mapping):
+    """What ``reachsafe identify`` found in a log.
+
+    Attributes
+    ----------
+    model : str
+        The grey-box model's name; ``base`` its parameters (``GreyBoxModel.describe``, at the top level of the
+        JSON).
+    output, dt
+        The index of the spec's output among the states; the log's median step [s].
+    flights, windows
+        Fit and held-out flights; fit windows and their length [s] (multiple shooting).
+    state_range
+        Per measured state, the 1st and 99th percentiles of the fit windows' samples: where the fit rests on data.
+    reading
+        How the log was read: rows, rows used, rows outside the row condition, gaps, segments, rate, jitter.
+    noise_std, notes, glitches
+        The noise level of each state, notes on it (quantisation floors, short logs), the glitch rows excluded.
+    effects
+        The named effects, most important first: name, form (where the effect has several), other_forms,
+        form_resolved, coefficients, ci95, evidence (BIC rise and residual rise when removed), units, description.
+    whiteness
+        The normalised residuals' lag-1 autocorrelation and their power against the noise power.
+    rejected, shape_only, unresolved, confounded, not_converged, diverged
+        The candidates not named, and why (``reachsafe.identification.selection``).
+    detection_limits
+        Per candidate not named: the smallest size of it these data would name.
+    unexplained
+        Structure remains that no catalog effect explains.
+    baseline, extended, gain
+        Held-out errors of the base and the extended model, and their relative reduction.
+    fits_tried, bic_threshold, min_reduction, settings
+        Fits made; the thresholds; every ``SelectionSettings`` field.
+    safe_set_area
+        E_spec(d) of both models at their held-out SSM distance d, where the model's entry solves them.
+    seconds
+        Wall time of the identification.
+
+    Examples
+    --------
+    >>> required = [f.name for f in dataclasses.fields(IdentificationReport)[2:] if f.default is dataclasses.MISSING]
+    >>> data = {**{name: {} for name in required}, "model": "quadrotor-vertical", "k": 12.0, "effects": []}
+    >>> report = IdentificationReport.from_json(data)
+    >>> report.model, report["k"], report.base, report.to_json() == data
+    ('quadrotor-vertical', 12.0, {'k': 12.0}, True)
+    """
+
+    model: str
+    base: dict
+    output: int
+    dt: float
+    flights: dict
+    windows: dict
+    state_range: dict
+    reading: dict
+    noise_std: dict
+    notes: list
+    glitches: list
+    effects: list
+    whiteness: dict
+    rejected: list
+    shape_only: list
+    unresolved: list
+    confounded: list
+    not_converged: list
+    diverged: list
+    detection_limits: dict
+    unexplained: bool
+    baseline: dict
+    extended: dict
+    gain: dict
+    fits_tried: int
+    bic_threshold: float
+    min_reduction: float
+    settings: dict
+    safe_set_area: dict | None = None
+    seconds: float | None = None
+
+    def to_json(self) -> dict:
+        """The JSON of ``report.json``: the fields in order, ``base`` spread after ``model``, the optional ones
+        where set."""
+        data = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        out = {"model": data.pop("model"), **data.pop("base")}
+        out.update({k: v for k, v in data.items() if v is not None or k not in ("safe_set_area", "seconds")})
+        return out
+
+    @classmethod
+    def from_json(cls, data: Mapping) -> "IdentificationReport":
+        """The report of ``report.json``'s content (extra keys, such as the run's ``provenance``, are left out;
+        keys that are no field are the base model's parameters)."""
+        if isinstance(data, cls):
+            return data
+        names = {f.name for f in dataclasses.fields(cls)} - {"base"}
+        required = {f.name for f in dataclasses.fields(cls) if f.default is dataclasses.MISSING} - {"base"}
+        missing = sorted(required - set(data))
+        if missing:
+            raise ReachsafeError(f"an identification report needs {missing}; this one has {sorted(data)[:8]}...")
+        base = {k: v for k, v in data.items() if k not in names and k not in ("provenance",)}
+        return cls(base=base, **{k: v for k, v in data.items() if k in names})
+
+    def replace(self, **changes) -> "IdentificationReport":
+        return dataclasses.replace(self, **changes)
+
+    # read as the mapping it is written as
+    def __getitem__(self, key):
+        if key in self.base:
+            return self.base[key]
+        if key in _FIELDS and key != "base" and (getattr(self, key) is not None or key not in _OPTIONAL):
+            return getattr(self, key)
+        raise KeyError(key)
+
+    def __iter__(self):
+        return iter(self.to_json())
+
+    def __len__(self):
+        return len(self.to_json())
+
+    def __repr__(self) -> str:
+        return summary(self)
+
+    def _repr_html_(self) -> str:
+        from reachsafe.html import captioned_table
+        effects = {e["name"] + (f" [{e['form']}]" if "form" in e else ""): ", ".join(
+            f"{p} = {v:.4g} [{e['ci95'][p][0]:.4g}, {e['ci95'][p][1]:.4g}]" for p, v in e["coefficients"].items())
+            for e in self.effects}
+        return captioned_table(f"identify {self.model}: {summary(self)}", {
+            **(effects or {"named effects": "none"}),
+            "held-out multi-step RMSE gain": f"{self.gain['multi_step_rmse']:.1%}",
+            "held-out SSM distance gain": f"{self.gain['ssm_distance']:.1%}", "unexplained": self.unexplained})
+
+
+_FIELDS = {f.name for f in dataclasses.fields(IdentificationReport)}
+_OPTIONAL = ("safe_set_area", "seconds")
+
+
+def summary(report) -> str:
+    """One human sentence: what is wrong, the cause, the gain (``report``: an ``IdentificationReport`` or its
+    JSON)."""
+    report = IdentificationReport.from_json(report)
+    parts = [_cause(report), _gain(report), *_not_named(report), *_reading(report), *_notes(report)]
+    return "; ".join(parts)
+
+
+def _cause(report: IdentificationReport) -> str:
+    if not report.effects:
+        return "no catalog effect needed"
+    return "cause: " + "; ".join(_effect(report, e) for e in report.effects)
+
+
+def _effect(report: IdentificationReport, e: dict) -> str:
+    """A named effect with its coefficients, its form and whether the data resolve the form."""
+    settings = report.settings
+    tie, correlated, smaller = settings["form_evidence"], settings["confounded_correlation"], \
+        settings["form_min_reduction"]
+    coefficients = ", ".join(f"{p} = {v:.4g} [{e['ci95'][p][0]:.4g}, {e['ci95'][p][1]:.4g}] {e['units'][p]}"
+                             for p, v in e["coefficients"].items())
+    form = f" [{e['form']}]" if "form" in e else ""
+    if not e.get("form_resolved", True):
+        ties = "; ".join(
+            f"the data fit {f} {v['bic_difference']:+.1f} BIC units about as well" if v["bic_difference"] > -tie else
+            f"{f} fits {-v['bic_difference']:.0f} BIC units better, but the data do not resolve its extra parameter "
+            f"(correlated {correlated:g} or more with another, or less than {100 * smaller:g} % of the residuals)"
+            for f, v in e["other_forms"].items() if v["bic_difference"] < tie)
+        form = f" [{e['form']}; form not resolved: {ties}]"
+    return f"{e['name']}{form} ({coefficients})"
+
+
+def _gain(report: IdentificationReport) -> str:
+    g, states = report.gain, list(report.noise_std)
+    return (f"held-out {report.baseline['window_s']:.3g}-s prediction RMSE of {states[report.output]} "
+            f"{report.baseline['multi_step_rmse']:.4g} -> {report.extended['multi_step_rmse']:.4g} "
+            f"({-100 * g['multi_step_rmse']:+.0f} %), one-step {states[-1]} RMSE "
+            f"{-100 * g['one_step_rmse'][states[-1]]:+.1f} %")
+
+
+def _not_named(report: IdentificationReport) -> list:
+    """What was not named, and why."""
+    parts = [f"not named: {r['name']} (only absorbs the shape mismatch of {', '.join(r['shapes'])})"
+             for r in report.shape_only]
+    for group in report.confounded:
+        a, b = group["effects"]
+        span = ", ".join(f"{c} {lo:.3g} to {hi:.3g}" for c, (lo, hi) in group["control_range"].items())
+        separate = group["separate_by"] or "other excitation"
+        parts.append(f"{a} and {b} are confounded, neither named ({group['reason']}; the extended model keeps "
+                     f"{' and '.join(group['selected'])}; to separate them: {separate}; the controls here span {span})")
+    parts += [f"not named: the fit of {', '.join(r['effects'])} did not converge ({r['status']}), so no effect is "
+              "named from it" for r in report.not_converged]
+    parts += [f"not named: {name} (every start of its fit diverged: the data could not test it)"
+              for name in report.diverged]
+    parts += [f"not resolved: {r['name']} ({r['reason']})" for r in report.unresolved]
+    parts += [f"not named: {r['reason']} (the data have structure its form does not)" for r in report.rejected]
+    if report.unexplained:
+        parts.append("residual structure remains that no catalog effect explains (unexplained)")
+    if not report.effects and report.detection_limits:
+        parts.append("the smallest sizes these data would name: " + ", ".join(
+            f"{name} {v['param']} {v['smallest']:.3g} {v['unit']}" for name, v in report.detection_limits.items()))
+    return parts
+
+
+def _reading(report: IdentificationReport) -> list:
+    """How the log was read, where something was left out or the clock jitters."""
+    reading, parts = report.reading or {}, []
+    if reading.get("outside_condition") or reading.get("gaps") or reading.get("short_segments"):
+        parts.append(f"read {reading['rows']} rows of {reading['flights']} flight(s): {reading['outside_condition']} "
+                     f"outside the row condition, {reading['gaps']} gap(s) splitting flights, "
+                     f"{reading['short_rows']} rows in {reading['short_segments']} segment(s) too short to use")
+    if reading.get("jitter", 0.0) >= 5e-4:  # below 0.05 % it is the rounding of the logged times
+        parts.append(f"clock jitter up to {100 * reading['jitter']:.1f} % of the step (each sample simulated with its "
+                     "own step)")
+    return parts
+
+
+def _notes(report: IdentificationReport) -> list:
+    parts = [f"{len(report.glitches)} glitch row(s) excluded (listed in the report)"] if report.glitches else []
+    parts += list(report.notes)
+    if report.safe_set_area is not None:
+        s = report.safe_set_area
+        parts.append(f"safe-set area E_spec(d) {s['base']['E_spec_d']:.3f} (d = {s['base']['d']:.3f}) -> "
+                     f"{s['extended']['E_spec_d']:.3f} (d = {s['extended']['d']:.3f})")
+    return parts
