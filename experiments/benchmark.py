@@ -53,13 +53,13 @@ def spec_loop(problem, simulate, n, seed):
     """Algorithm 1 one sample at a time, the way one would write it without vectorisation."""
     d_max = 0.0
     for i in range(n):
-        draws = rs.draw(problem, seed, np.array([i]))
+        draws = rs.sampling.draw(problem, seed, np.array([i]))
         if not bool(draws.accepted[0]):
             continue
-        policy = rs.Policy(problem.candidates, jax_tree_first(draws.params), 0.0)
+        policy = rs.oracles.Policy(problem.candidates, jax_tree_first(draws.params), 0.0)
         y_system = simulate(np.asarray(draws.envs.x0[0]), policy, problem.horizon)
         spec = jax_tree_first(draws.envs.spec)
-        d_max = max(d_max, float(rs.spec_distance(spec, draws.model_outputs[0], y_system)))
+        d_max = max(d_max, float(rs.spec.spec_distance(spec, draws.model_outputs[0], y_system)))
     return d_max
 
 
@@ -189,9 +189,9 @@ def executors(problem, seed, n: int) -> dict:
                         ("Dask, 1 worker process", lambda: rs.Workers.local_cluster(1)),
                         ("Dask, 2 worker processes", lambda: rs.Workers.local_cluster(2))):
         with make() as workers:
-            oracle = rs.CallableOracle(busy, executor=workers)
-            rs.estimate_spec(problem, oracle, n=n, seed=seed + 1)  # warm-up: imports, compilation on every worker
-            estimate, seconds = timed(lambda: rs.estimate_spec(problem, oracle, n=n, seed=seed))
+            oracle = rs.oracles.CallableOracle(busy, executor=workers)
+            rs.estimate(problem, oracle, size=n, seed=seed + 1)  # warm-up: imports, compilation on every worker
+            estimate, seconds = timed(lambda: rs.estimate(problem, oracle, size=n, seed=seed))
         values.add(estimate.value)
         rows.append((label, seconds))
     assert len(values) == 1, values
@@ -208,9 +208,9 @@ def lane_keeping(n: int, seed=72) -> dict:
     from reachsafe.cases.lane_keeping.simulator import STAGES
 
     problem = lk.lane_problem()
-    policy = rs.Policy(problem.scheme, np.zeros(0), 0.0)
+    policy = rs.oracles.Policy(problem.scheme, np.zeros(0), 0.0)
     scenes = max(2, n // 2)
-    draws = rs.draw(problem, seed, np.arange(scenes))
+    draws = rs.sampling.draw(problem, seed, np.arange(scenes))
     x0s = np.asarray(draws.envs.x0)
     scenarios = [{k: float(np.asarray(v)[i]) for k, v in draws.envs.params.items()} for i in range(scenes)]
     print(f"\n6. lane keeping, one scenario (H = 200 control steps, 6 s), mean of {scenes}, seconds by stage")
@@ -241,9 +241,9 @@ def lane_keeping(n: int, seed=72) -> dict:
     rows, values = [], []
     for size in (1, 2):
         with rs.Workers.local_cluster(size) as workers:
-            oracle = rs.CallableOracle(lk.LaneSimulator("baseline"), executor=workers)
-            rs.estimate_spec(problem, oracle, n=2 * size, seed=seed + 1)  # warm-up: imports on every worker
-            estimate, seconds = timed(lambda: rs.estimate_spec(problem, oracle, n=n, seed=seed))
+            oracle = rs.oracles.CallableOracle(lk.LaneSimulator("baseline"), executor=workers)
+            rs.estimate(problem, oracle, size=2 * size, seed=seed + 1)  # warm-up: imports on every worker
+            estimate, seconds = timed(lambda: rs.estimate(problem, oracle, size=n, seed=seed))
         values.append(estimate.distances)
         rows.append(seconds)
     assert np.array_equal(values[0], values[1])
@@ -295,24 +295,24 @@ def level_sets_and_estimates(args) -> dict:
     resolvers, results = {}, {"hj_solve": []}
     for size in sorted(set(args.sizes) | {reference}):
         grid = rs.GridSpec(lo=(0.0, -5.0), hi=(3.0, 6.0), shape=(size, size))
-        resolvers[size] = rs.Resolver(model, grid, q.quadrotor_spec(), q.HORIZON, (q.X0_LO, q.X0_HI))
+        resolvers[size] = rs.ModelSafeSets(model, grid, q.quadrotor_spec(), q.HORIZON, (q.X0_LO, q.X0_HI))
         _, first = timed(lambda: resolvers[size].tube(0.0))
         _, second = timed(lambda: resolvers[size].tube(0.05))
         results["hj_solve"].append({"grid": size, "first": first, "warm": second, "compile": first - second})
         print(f"   {size:>4}x{size:<4} {first:>15.2f} {second:>9.2f} {first - second:>12.2f}")
 
     sets = resolvers[reference]
-    before = rs.solver_compilations()
+    before = rs.levelset.solver_compilations()
     _, resolve = timed(lambda: sets.tube(0.123))
-    compilations = rs.solver_compilations() - before
+    compilations = rs.levelset.solver_compilations() - before
     results["resolve"] = {"grid": reference, "seconds": resolve, "new_compilations": compilations}
     print(f"\n2. re-solve at a new d on {reference}x{reference}: {resolve:.2f} s, new compilations: {compilations}")
 
     problem = q.quadrotor_problem(model, sets)
     n, seed = args.samples, q.DEFAULT_SEED
     if 3 in args.sections:
-        _, cold = timed(lambda: rs.estimate_spec(problem, system, n=n, seed=seed))
-        vectorised, warm = timed(lambda: rs.estimate_spec(problem, system, n=n, seed=seed))
+        _, cold = timed(lambda: rs.estimate(problem, system, size=n, seed=seed))
+        vectorised, warm = timed(lambda: rs.estimate(problem, system, size=n, seed=seed))
         looped, loop_time = timed(lambda: spec_loop(problem, q.PythonQuadrotor(12.0), n, seed))
         assert looped == vectorised.value, (looped, vectorised.value)
         results["spec"] = {"n": n, "grid": reference, "d_b": vectorised.value, "vectorised_warm": warm,

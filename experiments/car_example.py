@@ -68,13 +68,13 @@ class ServoCar:
 
 def car_problem(shape):
     model = rs.DiscretizedSystem(Car(), DT, output_dims=(0, 1), substeps=2, periodic=((2, -np.pi, np.pi),))
-    obstacle = rs.Moving(rs.Ball(jnp.array(OBSTACLE_START), jnp.asarray(OBSTACLE_RADIUS)),
+    obstacle = rs.sets.Moving(rs.sets.Ball(jnp.array(OBSTACLE_START), jnp.asarray(OBSTACLE_RADIUS)),
                          jnp.array([0.0, OBSTACLE_SPEED * DT]))
-    goal = rs.Box(jnp.array(GOAL[0]), jnp.array(GOAL[1]))
+    goal = rs.sets.Box(jnp.array(GOAL[0]), jnp.array(GOAL[1]))
     spec = rs.Spec.make(H, avoid=obstacle, reach=goal, reach_times=[H])
     grid = rs.GridSpec(lo=(-3.5, -2.5, -np.pi), hi=(3.0, 2.5, np.pi), shape=shape, periodic=(2,),
                        names=("x [m]", "y [m]", "theta [rad]"))
-    sets = rs.Resolver(model, grid, spec, H, X0)
+    sets = rs.ModelSafeSets(model, grid, spec, H, X0)
     nominal = rs.OpenLoopUniform(lo=-jnp.ones(1), hi=jnp.ones(1), horizon=H)
     safety_filter = rs.SafetyFilter(tube=sets.tube(0.0), model=model, margin=0.02)
     problem = rs.Problem(model=model, environments=rs.UniformInitialStates(jnp.array(X0[0]), jnp.array(X0[1]), spec),
@@ -94,9 +94,10 @@ def main(argv=None) -> int:
     start = time.perf_counter()
     problem, sets = car_problem((27, 21, 16) if args.coarse else (53, 41, 32))
     with rs.Workers.threads(2) as workers:
-        oracle = rs.CallableOracle(ServoCar(), executor=workers)
-        d_a2 = rs.estimate_ssm(problem, oracle, n=args.samples, seed=0, feasible_only=True)
-        d_b = rs.estimate_spec(problem, oracle, n=args.samples, seed=0)
+        oracle = rs.oracles.CallableOracle(ServoCar(), executor=workers)
+        d_a2 = rs.estimate(problem, oracle, distance=rs.metrics.SsmDistance(feasible_only=True), size=args.samples,
+                           seed=0)
+        d_b = rs.estimate(problem, oracle, size=args.samples, seed=0)
     areas = {"E_spec_0": sets.area(0.0), "E_spec_d_b": sets.area(d_b.value), "E_spec_d_a2": sets.area(d_a2.value)}
     results = {"n_samples": d_b.n_samples, "eps": d_b.eps, "beta": d_b.beta, "d_a2": d_a2.value, "d_b": d_b.value,
                "area": areas, "system_violations": d_b.system_violations,
@@ -104,7 +105,7 @@ def main(argv=None) -> int:
                "edge_overrides": d_b.edge_overrides, "grid": list(sets.grid_spec.shape),
                "witnesses": d_b.summary(max_witnesses=20)["witnesses"],
                "seconds": round(time.perf_counter() - start, 1), "provenance": run.finish()}
-    fig = rs.slice_figure(sets, {"0": 0.0, "d_b": d_b.value}, dims=(0, 1), at=(0.0, 0.0, 0.0),
+    fig = rs.plot.slice_figure(sets, {"0": 0.0, "d_b": d_b.value}, dims=(0, 1), at=(0.0, 0.0, 0.0),
                           witnesses=[w for w in d_b.witnesses if abs(w.x0[2]) < 0.2],
                           title=f"car: slice at theta = 0; d_b = {d_b.value:.3f}, d_a2 = {d_a2.value:.3f}")
     save_figure(fig, out / "figure.png")

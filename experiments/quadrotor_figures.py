@@ -34,7 +34,7 @@ def main(argv=None) -> int:
     rows = []
     for case in ("conservative", "optimistic"):
         study = quadrotor.quadrotor_study(case, grid)
-        result = run_study(study, n=args.samples, seed=quadrotor.DEFAULT_SEED)
+        result = run_study(study, args.samples, seed=quadrotor.DEFAULT_SEED)
         write_study(study, result, args.out / case, provenance=run.finish())
         rows.append((case, result))
     print(f"{'case':<13}{'metric':<8}{'paper':>7}{'ours':>8}")

@@ -45,7 +45,7 @@ class Checkpoint:
     Examples
     --------
     >>> import pathlib, tempfile
-    >>> path = pathlib.Path(tempfile.mkdtemp()) / "spec.jsonl"        # problem, system: Problem's example
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "spec.jsonl"        # problem, system: the example problem
     >>> first = estimate(problem, system, size=50, seed=0, checkpoint=Checkpoint(path, {"run": "doc"}))
     >>> again = estimate(problem, system, size=50, seed=0, checkpoint=Checkpoint(path, {"run": "doc"}))
     >>> again.value == first.value

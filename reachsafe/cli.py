@@ -9,10 +9,11 @@ import argparse
 import sys
 from pathlib import Path
 
+from reachsafe import plugins
 from reachsafe.errors import ReachsafeError, check_finite, check_positive_int, check_seed
 from reachsafe.falsify import METHODS
 from reachsafe.levelset import ACCURACIES, SolverSettings
-from reachsafe.scenario import MAX_SAMPLES, scenario_size
+from reachsafe.scenario import MAX_SAMPLES, Scenario, scenario_size
 from reachsafe.output import prepare_folder, write_identification, write_study
 from reachsafe.provenance import Run
 from reachsafe.report import write_report
@@ -79,15 +80,15 @@ def _run_case(entry, args) -> None:
     from reachsafe.study import run_study
 
     _check_common(args)
-    out = prepare_folder(args.out or Path("results") / entry.out_name(args))
+    out = prepare_folder(args.out or Path("results") / entry.folder(args))
     study = entry.build(args)
     checkpoints = out / "checkpoint"
     workers = None
     try:
         workers = Workers.make(args.workers, args.scheduler)
-        result = run_study(study, n=args.samples, eps=args.eps, beta=args.beta, seed=args.seed, executor=workers,
-                           sample_timeout=args.sample_timeout, checkpoint_dir=checkpoints, progress=not args.quiet,
-                           allow_large=args.allow_large_n, falsify=args.falsify,
+        size = Scenario(args.eps, args.beta, n=args.samples, allow_large=args.allow_large_n)
+        result = run_study(study, size, seed=args.seed, executor=workers, sample_timeout=args.sample_timeout,
+                           checkpoint_dir=checkpoints, progress=not args.quiet, falsify=args.falsify,
                            falsify_method=args.falsify_method)
     except KeyboardInterrupt:
         done = _done_in(checkpoints) if checkpoints.exists() else 0
@@ -136,13 +137,14 @@ def _settings(items) -> dict:
 
 
 def _identify(args) -> None:
-    from reachsafe.identification import MODELS, identify_log, read_logs, summary
+    from reachsafe.identification import identify_log, read_logs, summary
     from reachsafe.identification.expressions import assignment
     from reachsafe.plotting import identification_figure
 
-    if args.model not in MODELS:
-        raise ReachsafeError(f"unknown model {args.model!r}; available: {', '.join(sorted(MODELS))}")
-    entry = MODELS[args.model]
+    models = plugins.models()
+    if args.model not in models:
+        raise ReachsafeError(f"unknown model {args.model!r}; available: {', '.join(sorted(models))}")
+    entry = models[args.model]
     params = {}
     for name, value in _pairs(args.param, "--param", "k=12").items():
         try:
@@ -180,15 +182,12 @@ def _identify(args) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from reachsafe.cases import load_all
-    from reachsafe.identification import FIT_WINDOW, MODELS
+    from reachsafe.identification import FIT_WINDOW
     from reachsafe.identification.logs import JITTER_TOLERANCE
-    from reachsafe.study import CASES
 
-    load_all()
     parser = _Parser(prog="reachsafe", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for entry in CASES.values():
+    for entry in plugins.cases().values():
         p = sub.add_parser(entry.name, help=entry.help)
         entry.add_arguments(p)
         _add_common(p, seed=entry.default_seed)
@@ -197,7 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("data", type=Path, nargs="+", help="CSV or NPZ logs, long format: t, the model's states and "
                    "controls (quadrotor-vertical: z, vz, u), optionally trajectory; several files = several flights")
     i.add_argument("--model", default="quadrotor-vertical",
-                   help=f"grey-box model: {', '.join(sorted(MODELS))} (default quadrotor-vertical)")
+                   help=f"grey-box model: {', '.join(sorted(plugins.models()))} (default quadrotor-vertical)")
     i.add_argument("--param", action="append", metavar="NAME=VALUE",
                    help="a parameter of the base model, e.g. --param k=19.17 (quadrotor-vertical: k, default 12)")
     i.add_argument("--column", action="append", metavar="OURS=THEIRS",

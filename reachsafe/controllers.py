@@ -160,7 +160,7 @@ class FilteredNominal(ControlScheme):
     Examples
     --------
     >>> nominal = OpenLoopUniform(lo=jnp.zeros(1), hi=jnp.ones(1), horizon=10)
-    >>> filtered = FilteredNominal(SafetyFilter(sets.tube(0.0), model), nominal)   # Resolver's example
+    >>> filtered = FilteredNominal(SafetyFilter(model_sets.tube(0.0), model), nominal)   # the example level sets
     >>> round(filtered.largest_tightening(), 3)
     1.491
     """

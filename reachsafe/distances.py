@@ -54,7 +54,7 @@ class Distance:
     ...     def __call__(self, spec, y_model, y_system):
     ...         return jnp.where(spec.margin(y_system[-1], spec.horizon) >= 0, 0.0,
     ...                          spec.margin(y_model[-1], spec.horizon))
-    >>> estimate(problem, system, distance=TerminalSpec(), size=200, seed=0).metric   # Problem's example
+    >>> estimate(problem, system, distance=TerminalSpec(), size=200, seed=0).metric   # the example problem
     'terminal_spec'
     """
 

@@ -50,13 +50,13 @@ class Workers:
 
     Examples
     --------
-    >>> def real(x0, policy, horizon):          # Problem's example's system, as a plain Python simulator
+    >>> def real(x0, policy, horizon):          # the example problem's system, as a plain Python simulator
     ...     xs = [np.asarray(x0, dtype=float)]
     ...     for t in range(horizon):
     ...         xs.append(xs[-1] + 0.13 * policy(xs[-1], t))
     ...     return np.array(xs)
     >>> with Workers.threads(2) as workers:
-    ...     looped = estimate(problem, CallableOracle(real, executor=workers), size=50, seed=0)
+    ...     looped = estimate(problem, real, size=50, seed=0, executor=workers)
     >>> looped.value == estimate(problem, system, size=50, seed=0).value     # the same on every path
     True
     """

@@ -101,7 +101,7 @@ class Falsification:
 
     Examples
     --------
-    >>> found = falsify(problem, system, budget=60, seed=0)   # Problem's example
+    >>> found = falsify(problem, system, budget=60, seed=0)   # the example problem
     >>> round(found.value, 4), found.executions, found.best.violation_time
     (0.0936, 60, 9)
     """
@@ -161,7 +161,7 @@ def witness_points(problem: Problem, estimate, count: int, knots: int | None = D
 
 def boundary_points(problem: Problem, sets, d: float, count: int, controller) -> np.ndarray:
     """Search points whose initial states are nodes on the boundary of E_spec(d) in X0 (in the set, with a
-    neighbour outside it; ``sets`` a ``Resolver``), ``count`` of them spread along it, each with the controller
+    neighbour outside it; ``sets`` a ``ModelSafeSets``), ``count`` of them spread along it, each with the controller
     coordinates ``controller``: the worst pairs start there (the paper's Figure 3 witnesses sit on it). None
     where the grid's states are not the environments' initial states."""
     mask = np.asarray(sets.safe_set(d))
@@ -182,7 +182,7 @@ def boundary_points(problem: Problem, sets, d: float, count: int, controller) ->
 
 def starts_for(problem: Problem, estimate, sets=None, count: int = 5, knots: int | None = DEFAULT_KNOTS):
     """Where a search starts: the ``count`` largest SPEC witnesses of ``estimate`` and, where ``sets`` (a
-    ``Resolver``) has a grid of the initial states, as many nodes on the boundary of E_spec(d^b) with the largest
+    ``ModelSafeSets``) has a grid of the initial states, as many nodes on the boundary of E_spec(d^b) with the largest
     witness's controller (paper, Figure 3: the witnesses sit there)."""
     starts = witness_points(problem, estimate, count, knots)
     if sets is not None and hasattr(sets, "grid_spec") and len(starts):
@@ -397,7 +397,7 @@ def falsify(problem: Problem, system, *, budget: int, method: str = "cma", popul
 
     Examples
     --------
-    >>> found = falsify(problem, system, budget=60, seed=0)   # Problem's example
+    >>> found = falsify(problem, system, budget=60, seed=0)   # the example problem
     >>> d_b = estimate(problem, system, size=60, seed=0)      # the same number of executions, sampled
     >>> found.value > d_b.value
     True

@@ -44,7 +44,7 @@ ACCURACIES = ("low", "medium", "high", "very_high")
 @dataclasses.dataclass(frozen=True)
 class SolverSettings:
     """How the level-set solves run (hj_reachability's ``SolverSettings.with_accuracy``): one object passed to
-    ``solve_tube``, ``Resolver`` and every case study.
+    ``solve_tube``, ``ModelSafeSets`` and every case study.
 
     Parameters
     ----------
@@ -97,7 +97,7 @@ class ValueTube:
 
     Examples
     --------
-    >>> tube = sets.tube(0.0)   # sets: Resolver's example
+    >>> tube = model_sets.tube(0.0)   # model_sets: the example level sets
     >>> tube.horizon, tube.values.shape, tube.gradients.shape, tube.dt
     (10, (11, 41, 41), (11, 41, 41, 2), 0.01)
     """
@@ -138,7 +138,7 @@ class ValueTube:
         Exact for the PDE: inflating every set by d lowers the margin l by d, and both the min over time and
         the max over controls commute with a constant shift. Numerically, hj's extrapolate-away-from-zero
         boundary condition depends on the sign of the values at the domain edge, so a re-solve differs from
-        V - d near the edges; over X0 the two agree to about 1e-12 (``Resolver.shift_error``)."""
+        V - d near the edges; over X0 the two agree to about 1e-12 (``ModelSafeSets.shift_error``)."""
         return self.replace(values=self.values - d)
 
 
@@ -250,7 +250,7 @@ def solver_compilations() -> int:
     Examples
     --------
     >>> before = solver_compilations()
-    >>> _ = sets.tube(0.35)   # a re-solve at a new d (sets: Resolver's example)
+    >>> _ = model_sets.tube(0.35)   # a re-solve at a new d (sets: the example level sets)
     >>> solver_compilations() - before
     0
     """
@@ -260,7 +260,7 @@ def solver_compilations() -> int:
 def solve_tube(system: System, grid: hj.Grid, target, horizon: int, progress: bool = False,
                solver: SolverSettings = SolverSettings()) -> ValueTube:
     """Value tube of the spec whose margin on the grid is ``target`` (``margin_on_grid``) for
-    ``system.dynamics`` over ``horizon`` steps of ``system.dt`` (``Resolver`` calls it for every d).
+    ``system.dynamics`` over ``horizon`` steps of ``system.dt`` (``ModelSafeSets`` calls it for every d).
 
     A time-invariant margin (``grid.shape``) gives the backward reachable tube of {l < 0} (hj's
     ``backwards_reachable_tube``: the margin is checked continuously). A time-varying one ((H+1, *grid.shape):
@@ -295,9 +295,9 @@ def solve_tube(system: System, grid: hj.Grid, target, horizon: int, progress: bo
     Examples
     --------
     >>> from reachsafe.levelset import margin_on_grid
-    >>> target = margin_on_grid(sets.spec, model, sets.grid)   # sets, model: Resolver's example
+    >>> target = margin_on_grid(model_sets.spec, model, model_sets.grid)   # model_sets, model: the example level sets
     >>> before = solver_compilations()
-    >>> solve_tube(model, sets.grid, target, 10).values.shape, solver_compilations() - before
+    >>> solve_tube(model, model_sets.grid, target, 10).values.shape, solver_compilations() - before
     ((11, 41, 41), 0)
     """
     require_x64("a level-set solve")
@@ -383,7 +383,8 @@ def safe_mask(tube: ValueTube, region: np.ndarray) -> np.ndarray:
 
     Examples
     --------
-    >>> int(safe_mask(sets.tube(0.0), sets.region).sum()), int(sets.region.sum())   # Resolver's example
+    >>> tube = model_sets.tube(0.0)   # the example level sets
+    >>> int(safe_mask(tube, model_sets.region).sum()), int(model_sets.region.sum())
     (542, 575)
     """
     return np.asarray(tube.values[-1] >= 0) & region
@@ -423,7 +424,7 @@ def contained(inner: np.ndarray, outer: np.ndarray, cells: int = 1) -> bool:
 
     Examples
     --------
-    >>> contained(sets.safe_set(0.2), sets.safe_set(0.0))   # tightening only shrinks E_spec (Resolver's example)
+    >>> contained(model_sets.safe_set(0.2), model_sets.safe_set(0.0))   # tightening only shrinks E_spec
     True
     """
     structure = np.ones((2 * cells + 1,) * inner.ndim, dtype=bool)

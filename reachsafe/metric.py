@@ -5,7 +5,7 @@ objects:
 
 - distances (``reachsafe.distances``): ``SpecDistance()`` gives SPEC d^b (Algorithm 1, eqs. (9)-(10));
   ``SsmDistance()`` the standard simulation metric d^a (eq. (7)), ``SsmDistance(feasible_only=True)`` d^a2;
-- samplers: ``Iid()`` draws N independent pairs (Algorithm 1); ``RunningMax()`` is the running-max variant
+- samplers: ``IidSampler()`` draws N independent pairs (Algorithm 1); ``RunningMaxSampler()`` is the running-max variant
   described after Algorithm 1 (sample i+1's controller from U_phi(e; d_(i)));
 - sizes (``reachsafe.scenario``): ``Scenario(eps, beta)`` or a plain N.
 
@@ -31,7 +31,7 @@ from reachsafe.errors import ReachsafeError, check_positive_int
 from reachsafe.fingerprint import fingerprint, reachsafe_identity
 from reachsafe.oracles import Batch, CallableOracle, OracleRun, as_oracle
 from reachsafe.sampling import Draws, Problem, draw
-from reachsafe.scenario import Scenario
+from reachsafe.scenario import Scenario, as_size
 
 EDGE_SHARE = 0.1
 """Share of safety-filter overrides caused by the grid's domain edge above which an estimate warns."""
@@ -71,7 +71,7 @@ class Witness:
 
     Examples
     --------
-    >>> d_b = estimate(problem, system, size=200, seed=0)   # problem, system: Problem's example
+    >>> d_b = estimate(problem, system, size=200, seed=0)   # problem, system: the example problem
     >>> worst = d_b.witnesses[0]
     >>> worst.index, worst.violation_time, round(worst.distance, 4), worst.system_outputs.shape
     (126, 9, 0.0955, (11, 1))
@@ -132,7 +132,7 @@ class Estimate:
 
     Examples
     --------
-    >>> d_b = estimate(problem, system, size=200, seed=0)   # Problem's example
+    >>> d_b = estimate(problem, system, size=200, seed=0)   # the example problem
     >>> d_b
     Estimate(spec=0.0954808, N=200, eps=0.148, beta=1e-06, seed=0, violations=10, null_controllers=0, ...)
     >>> int(d_b.violating.sum()), float(d_b.distances.max()) == d_b.value
@@ -191,13 +191,13 @@ class Estimate:
 
 
 @dataclasses.dataclass(frozen=True)
-class Iid:
+class IidSampler:
     """Algorithm 1's sampling: N independent (e, u) pairs, each controller drawn for the untightened spec
     (``estimate``'s default sampler).
 
     Examples
     --------
-    >>> estimate(problem, system, sampler=Iid(), size=200, seed=0).metric   # Problem's example
+    >>> estimate(problem, system, sampler=IidSampler(), size=200, seed=0).metric   # the example problem
     'spec'
     """
 
@@ -209,7 +209,7 @@ class Iid:
 
 
 @dataclasses.dataclass(frozen=True)
-class RunningMax:
+class RunningMaxSampler:
     """The running-max variant described after Algorithm 1: sample i+1 draws its controller from
     U_phi(e; d_(i)), d_(i) the largest distance so far, so every violation it finds raises the estimate.
 
@@ -224,7 +224,7 @@ class RunningMax:
 
     Examples
     --------
-    >>> running = estimate(problem, system, sampler=RunningMax(block=64), size=200, seed=0)   # Problem's example
+    >>> running = estimate(problem, system, sampler=RunningMaxSampler(block=64), size=200, seed=0)
     >>> running.metric, round(running.value, 4)
     ('spec_informative', 0.0955)
     """
@@ -350,7 +350,7 @@ def run_identity(problem: Problem, oracle) -> dict:
             "reachsafe version": reachsafe_identity()}
 
 
-def estimate(problem: Problem, system, *, distance: Distance = SpecDistance(), sampler=Iid(), size=Scenario(),
+def estimate(problem: Problem, system, *, distance: Distance = SpecDistance(), sampler=IidSampler(), size=Scenario(),
              seed: int = 0, executor=None, checkpoint: Checkpoint | None = None) -> Estimate:
     """A simulation-metric estimate by scenario optimisation (Algorithm 1 and its variants).
 
@@ -363,7 +363,7 @@ def estimate(problem: Problem, system, *, distance: Distance = SpecDistance(), s
     distance : Distance
         How a sample is scored and which controllers it draws: ``SpecDistance()`` (d^b, the default),
         ``SsmDistance()`` (d^a), ``SsmDistance(feasible_only=True)`` (d^a2), or your own.
-    sampler : Iid or RunningMax
+    sampler : IidSampler or RunningMaxSampler
         Independent samples (Algorithm 1) or the running-max variant.
     size : Scenario or int
         ``Scenario(eps, beta)`` (N from eq. (13)), or N (eps then follows at beta = 1e-6).
@@ -383,7 +383,7 @@ def estimate(problem: Problem, system, *, distance: Distance = SpecDistance(), s
     Raises
     ------
     ReachsafeError
-        On a bad size, seed or system, a checkpoint made for something else, or ``RunningMax`` with a distance
+        On a bad size, seed or system, a checkpoint made for something else, or ``RunningMaxSampler`` with a distance
         that does not draw from U_phi(e).
 
     Examples
@@ -400,11 +400,11 @@ def estimate(problem: Problem, system, *, distance: Distance = SpecDistance(), s
     if not isinstance(distance, Distance):
         raise ReachsafeError(f"the distance must be a reachsafe Distance (SpecDistance(), SsmDistance() or a "
                              f"subclass), got {distance!r}")
-    if not isinstance(sampler, (Iid, RunningMax)):
-        raise ReachsafeError(f"the sampler must be Iid() or RunningMax(), got {sampler!r}")
-    if isinstance(sampler, RunningMax) and not distance.feasible:
+    if not isinstance(sampler, (IidSampler, RunningMaxSampler)):
+        raise ReachsafeError(f"the sampler must be IidSampler() or RunningMaxSampler(), got {sampler!r}")
+    if isinstance(sampler, RunningMaxSampler) and not distance.feasible:
         raise ReachsafeError(f"the running max draws controllers from U_phi(e; d); {type(distance).__name__} "
-                             f"({distance.name}) draws from the controller class: use Iid()")
+                             f"({distance.name}) draws from the controller class: use IidSampler()")
     oracle = as_oracle(system) if executor is None else as_oracle(system, executor=executor)
     if checkpoint is not None:
         checkpoint.bind(run_identity(problem, oracle))
@@ -464,8 +464,8 @@ def _overrides(scheme, horizon, parts, x0s, accepted) -> tuple[int, int]:
     return filtered, at_edge
 
 
-def estimate_ssm(problem: Problem, system, *, n=None, eps=None, beta=None, seed: int = 0,
-                 feasible_only: bool = False, checkpoint: Checkpoint | None = None) -> Estimate:
+def estimate_ssm(problem: Problem, system, size=None, *, seed: int = 0, feasible_only: bool = False,
+                 checkpoint: Checkpoint | None = None, n=None, eps=None, beta=None) -> Estimate:
     """Standard simulation metric: d^a with controllers from Pi, or d^a2 with ``feasible_only`` (controllers
     from U_phi(e), null controllers giving 0): ``estimate`` with ``SsmDistance(feasible_only)``.
 
@@ -473,8 +473,9 @@ def estimate_ssm(problem: Problem, system, *, n=None, eps=None, beta=None, seed:
     ----------
     problem : Problem
     system : System, callable, Simulator or Oracle
-    n, eps, beta
-        The size: N samples, or the N of eq. (13) for the guarantee (eps, beta) (``Scenario``).
+    size : Scenario or int
+        The size: N samples, or ``Scenario(eps, beta)`` for the N of eq. (13) (``n``, ``eps`` and ``beta``:
+        deprecated).
     seed : int
     feasible_only : bool
         d^a2 instead of d^a.
@@ -488,15 +489,15 @@ def estimate_ssm(problem: Problem, system, *, n=None, eps=None, beta=None, seed:
 
     Examples
     --------
-    >>> round(estimate_ssm(problem, system, n=200, seed=0).value, 4)   # Problem's example
+    >>> round(estimate_ssm(problem, system, 200, seed=0).value, 4)   # the example problem
     0.1434
     """
-    return estimate(problem, system, distance=SsmDistance(feasible_only), size=Scenario(eps, beta, n=n), seed=seed,
-                    checkpoint=checkpoint)
+    return estimate(problem, system, distance=SsmDistance(feasible_only), size=as_size(size, n, eps, beta),
+                    seed=seed, checkpoint=checkpoint)
 
 
-def estimate_spec(problem: Problem, system, *, n=None, eps=None, beta=None, seed: int = 0,
-                  checkpoint: Checkpoint | None = None) -> Estimate:
+def estimate_spec(problem: Problem, system, size=None, *, seed: int = 0, checkpoint: Checkpoint | None = None,
+                  n=None, eps=None, beta=None) -> Estimate:
     """SPEC d^b by Algorithm 1 (``estimate`` with its defaults): N environments, one controller from U_phi(e_i)
     each (or the null controller), d_i from eq. (10), estimate max_i d_i.
 
@@ -504,8 +505,9 @@ def estimate_spec(problem: Problem, system, *, n=None, eps=None, beta=None, seed
     ----------
     problem : Problem
     system : System, callable, Simulator or Oracle
-    n, eps, beta
-        The size: N samples, or the N of eq. (13) for the guarantee (eps, beta) (``Scenario``).
+    size : Scenario or int
+        The size: N samples, or ``Scenario(eps, beta)`` for the N of eq. (13) (``n``, ``eps`` and ``beta``:
+        deprecated).
     seed : int
     checkpoint : Checkpoint, optional
 
@@ -517,24 +519,24 @@ def estimate_spec(problem: Problem, system, *, n=None, eps=None, beta=None, seed
 
     Examples
     --------
-    >>> d_b = estimate_spec(problem, system, n=200, seed=0)   # Problem's example
+    >>> d_b = estimate_spec(problem, system, 200, seed=0)   # the example problem
     >>> round(d_b.value, 4), d_b.system_violations, round(d_b.eps, 3)
     (0.0955, 10, 0.148)
     """
-    return estimate(problem, system, size=Scenario(eps, beta, n=n), seed=seed, checkpoint=checkpoint)
+    return estimate(problem, system, size=as_size(size, n, eps, beta), seed=seed, checkpoint=checkpoint)
 
 
-def estimate_spec_informative(problem: Problem, system, *, n=None, eps=None, beta=None,
-                              seed: int = 0, checkpoint: Checkpoint | None = None) -> Estimate:
-    """The running-max variant of Algorithm 1 (``estimate`` with ``sampler=RunningMax()``): sample i+1 draws its
+def estimate_spec_informative(problem: Problem, system, size=None, *, seed: int = 0,
+                              checkpoint: Checkpoint | None = None, n=None, eps=None, beta=None) -> Estimate:
+    """The running-max variant of Algorithm 1 (``estimate`` with ``sampler=RunningMaxSampler()``): sample i+1 draws its
     controller from U_phi(e; d_(i)), where d_(i) is the largest distance so far.
 
     Parameters
     ----------
     problem : Problem
     system : System, callable, Simulator or Oracle
-    n, eps, beta
-        The size (``Scenario``).
+    size : Scenario or int
+        The size (``n``, ``eps`` and ``beta``: deprecated).
     seed : int
     checkpoint : Checkpoint, optional
 
@@ -544,10 +546,10 @@ def estimate_spec_informative(problem: Problem, system, *, n=None, eps=None, bet
 
     Examples
     --------
-    >>> round(estimate_spec_informative(problem, system, n=200, seed=0).value, 4)   # Problem's example
+    >>> round(estimate_spec_informative(problem, system, 200, seed=0).value, 4)   # the example problem
     0.0955
     """
-    return estimate(problem, system, sampler=RunningMax(), size=Scenario(eps, beta, n=n), seed=seed,
+    return estimate(problem, system, sampler=RunningMaxSampler(), size=as_size(size, n, eps, beta), seed=seed,
                     checkpoint=checkpoint)
 
 
@@ -573,11 +575,11 @@ def exceedance(problem: Problem, system, threshold: float, *, n: int, seed: int,
 
     Examples
     --------
-    >>> d_b = estimate_spec(problem, system, n=200, seed=0)   # Problem's example
+    >>> d_b = estimate_spec(problem, system, 200, seed=0)   # the example problem
     >>> exceedance(problem, system, d_b.value, n=400, seed=1) <= d_b.eps
     True
     """
-    fresh = estimate_spec(problem, system, n=n, seed=seed, checkpoint=checkpoint)
+    fresh = estimate_spec(problem, system, n, seed=seed, checkpoint=checkpoint)
     return float(np.mean(fresh.distances > threshold))
 
 

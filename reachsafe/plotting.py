@@ -23,7 +23,7 @@ def slice_figure(sets, distances, dims=(0, 1), at=None, witnesses=(), trajectori
 
     Parameters
     ----------
-    sets : Resolver
+    sets : ModelSafeSets
     distances : dict
         Label -> d.
     dims : (int, int)
@@ -43,8 +43,8 @@ def slice_figure(sets, distances, dims=(0, 1), at=None, witnesses=(), trajectori
 
     Examples
     --------
-    >>> figure = slice_figure(sets, {"0": 0.0, "0.2": 0.2})   # sets: Resolver's example
-    >>> figure.savefig(tempfile.mkdtemp() + "/slice.png")     # doctest: +SKIP
+    >>> figure = slice_figure(model_sets, {"0": 0.0, "0.2": 0.2})   # model_sets: the example level sets
+    >>> figure.savefig(tempfile.mkdtemp() + "/slice.png")
     """
     grid = sets.grid_spec
     axes = grid.axes()
@@ -100,7 +100,9 @@ def area_curve_figure(result):
 
     Examples
     --------
-    >>> figure = area_curve_figure(run_study(study, n=200))   # study: Study's example     # doctest: +SKIP
+    >>> figure = area_curve_figure(run_study(study, 50))   # study: the example study
+    >>> len(figure.axes)
+    1
     """
     fig, (ax,) = figure_grid(1, 6.0, 4.2)
     curve = result.area_curve

@@ -18,7 +18,7 @@ from reachsafe.spec import Spec
 from reachsafe.systems import System
 
 
-class Resolver:
+class ModelSafeSets:
     """Level sets of ``system`` for ``spec`` tightened by any d >= 0, cached per d: E_spec(d) of eq. (6), the
     re-solve with avoid sets inflated by d (a ``SafeSets``).
 
@@ -51,10 +51,11 @@ class Resolver:
 
     >>> from reachsafe.cases.quadrotor import VerticalQuadrotor
     >>> model = VerticalQuadrotor(k=12.0)
-    >>> walls = Union((Box(jnp.array([-jnp.inf]), jnp.array([0.5])), Box(jnp.array([3.5]), jnp.array([jnp.inf]))))
+    >>> walls = sets.UnionOf((sets.Box(jnp.array([-jnp.inf]), jnp.array([0.5])),
+    ...                       sets.Box(jnp.array([3.5]), jnp.array([jnp.inf]))))
     >>> grid = GridSpec(lo=(-0.5, -8.0), hi=(4.5, 8.0), shape=(41, 41), names=("z", "vz"))
-    >>> sets = Resolver(model, grid, Spec.make(10, avoid=walls), 10, region=((0.6, -5.0), (3.4, 5.0)))
-    >>> round(sets.area(0.0), 3), round(sets.area(0.2), 3), sets.safe_set(0.2).shape
+    >>> model_sets = ModelSafeSets(model, grid, Spec.make(10, avoid=walls), 10, region=((0.6, -5.0), (3.4, 5.0)))
+    >>> round(model_sets.area(0.0), 3), round(model_sets.area(0.2), 3), model_sets.safe_set(0.2).shape
     (0.943, 0.83, (41, 41))
     """
 
@@ -106,7 +107,7 @@ class Resolver:
 
 
 def solve_concurrently(requests, workers: int = 2) -> None:
-    """Solve the sets of ``requests`` (pairs ``(sets, d)``, ``sets`` a ``Resolver`` or anything with a cached
+    """Solve the sets of ``requests`` (pairs ``(sets, d)``, ``sets`` a ``ModelSafeSets`` or anything with a cached
     ``safe_set(d)``) in a thread pool.
 
     One hj solve keeps about one and a half of two cores busy, so two at a time finish sooner; results are

@@ -2,7 +2,7 @@
 protocol.
 
 E_spec(d) is the set of environments (initial states in X0, or a case's own parameters) for which some
-controller keeps the model d-robustly safe. Three kinds implement it: ``reachsafe.Resolver`` (level sets by
+controller keeps the model d-robustly safe. Three kinds implement it: ``reachsafe.ModelSafeSets`` (level sets by
 Hamilton-Jacobi reachability), and the cases' own brute-force sets (the running example's targets, lane
 keeping's fixed controller over (x0, theta0)). ``run_study`` refuses an object that lacks a part, naming it.
 """

@@ -34,7 +34,7 @@ class SafetyFilter:
 
     Examples
     --------
-    >>> safety_filter = SafetyFilter(sets.tube(0.0), model)   # sets, model: Resolver's example
+    >>> safety_filter = SafetyFilter(model_sets.tube(0.0), model)   # model_sets, model: the example level sets
     >>> safety_filter(jnp.array([0.8, -3.0]), 0, jnp.array([0.0]), 0.0)   # falling at the floor: full thrust
     Array([1.], dtype=float64)
     >>> safety_filter(jnp.array([2.0, 0.0]), 0, jnp.array([0.3]), 0.0)    # mid-air: the nominal stands

@@ -141,7 +141,7 @@ class Problem:
 
     >>> model = LinearSystem(jnp.eye(1), jnp.array([[0.1]]), 0.1)
     >>> system = LinearSystem(jnp.eye(1), jnp.array([[0.13]]), 0.1)
-    >>> spec = Spec.make(10, avoid=Box(jnp.array([-jnp.inf]), jnp.array([0.0])))
+    >>> spec = Spec.make(10, avoid=sets.Box(jnp.array([-jnp.inf]), jnp.array([0.0])))
     >>> problem = Problem(model, UniformInitialStates(jnp.array([0.2]), jnp.array([1.0]), spec),
     ...                   OpenLoopUniform(lo=-jnp.ones(1), hi=jnp.ones(1), horizon=10), horizon=10)
     >>> round(estimate(problem, system, size=200, seed=0).value, 4)
@@ -223,7 +223,7 @@ def draw(problem: Problem, seed: int, indices, d=0.0, *, feasible: bool = True) 
 
     Examples
     --------
-    >>> draws = draw(problem, 0, np.arange(4))   # Problem's example
+    >>> draws = draw(problem, 0, np.arange(4))   # the example problem
     >>> draws.model_outputs.shape, bool(draws.accepted.all())
     ((4, 11, 1), True)
     """

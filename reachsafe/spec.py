@@ -32,16 +32,16 @@ from flax import struct
 from reachsafe.errors import ReachsafeError, check_finite
 
 
-class Set(abc.ABC):
+class Region(abc.ABC):
     """A subset of the output space, possibly moving with time, given by its signed distance function.
 
     Subclass it with ``signed_distance(y, t)`` (positive outside, negative inside; jittable) and, for a set that
-    moves, ``time_varying`` True. reachsafe's sets: ``Box``, ``Ball``, ``Complement``, ``Union``, ``Empty``,
+    moves, ``time_varying`` True. reachsafe's sets: ``Box``, ``Ball``, ``Complement``, ``UnionOf``, ``Empty``,
     ``Whole``, ``Moving``, and ``inflate`` / ``contract`` of any of them.
 
     Examples
     --------
-    >>> class HalfPlane(Set):                      # y_0 >= 1
+    >>> class HalfPlane(Region):                      # y_0 >= 1
     ...     def signed_distance(self, y, t=0):
     ...         return 1.0 - y[0]
     >>> float(HalfPlane().signed_distance(jnp.array([3.0])))
@@ -60,7 +60,7 @@ class Set(abc.ABC):
 
 
 @struct.dataclass
-class Box(Set):
+class Box(Region):
     """The axis-aligned box ``lo <= y <= hi`` (exact Euclidean signed distance).
 
     Parameters
@@ -85,7 +85,7 @@ class Box(Set):
 
 
 @struct.dataclass
-class Ball(Set):
+class Ball(Region):
     """The Euclidean ball ``||y - center|| < radius``.
 
     Parameters
@@ -107,12 +107,12 @@ class Ball(Set):
 
 
 @struct.dataclass
-class Complement(Set):
+class Complement(Region):
     """The complement of ``inner``: h(y, K^c) = -h(y, K) (exact); e.g. "stay inside the box" as an avoid set.
 
     Parameters
     ----------
-    inner : Set
+    inner : Region
 
     Examples
     --------
@@ -121,7 +121,7 @@ class Complement(Set):
     0.25
     """
 
-    inner: Set
+    inner: Region
 
     def signed_distance(self, y, t=0):
         return -self.inner.signed_distance(y, t)
@@ -132,17 +132,17 @@ class Complement(Set):
 
 
 @struct.dataclass
-class Union(Set):
+class UnionOf(Region):
     """The union of ``members``: min of their signed distances, exact outside the union and an upper bound
     inside it (which only makes the inside look shallower).
 
     Parameters
     ----------
-    members : tuple of Set
+    members : tuple of Region
 
     Examples
     --------
-    >>> walls = Union((Box(jnp.array([-jnp.inf]), jnp.array([0.5])), Box(jnp.array([3.5]), jnp.array([jnp.inf]))))
+    >>> walls = UnionOf((Box(jnp.array([-jnp.inf]), jnp.array([0.5])), Box(jnp.array([3.5]), jnp.array([jnp.inf]))))
     >>> float(walls.signed_distance(jnp.array([1.0])))
     0.5
     """
@@ -158,7 +158,7 @@ class Union(Set):
 
 
 @struct.dataclass
-class Empty(Set):
+class Empty(Region):
     """The empty set: h = +inf everywhere (``Spec.make``'s avoid set when none is given).
 
     Examples
@@ -172,7 +172,7 @@ class Empty(Set):
 
 
 @struct.dataclass
-class Whole(Set):
+class Whole(Region):
     """The whole output space: h = -inf everywhere (``Spec.make``'s reach set when none is given).
 
     Examples
@@ -186,10 +186,10 @@ class Whole(Set):
 
 
 @struct.dataclass
-class Inflated(Set):
+class Inflated(Region):
     """Minkowski sum K + B(d): h - d, exact outside K + B(d) (where satisfaction is decided)."""
 
-    inner: Set
+    inner: Region
     d: jax.Array
 
     def signed_distance(self, y, t=0):
@@ -201,10 +201,10 @@ class Inflated(Set):
 
 
 @struct.dataclass
-class Contracted(Set):
+class Contracted(Region):
     """Minkowski difference K - B(d) = {y : y + B(d) in K}: h + d, exact inside K - B(d)."""
 
-    inner: Set
+    inner: Region
     d: jax.Array
 
     def signed_distance(self, y, t=0):
@@ -216,12 +216,12 @@ class Contracted(Set):
 
 
 @struct.dataclass
-class Moving(Set):
+class Moving(Region):
     """``inner`` translated by ``velocity`` per step: K(t) = inner + t * velocity (a moving obstacle or target).
 
     Parameters
     ----------
-    inner : Set
+    inner : Region
         The set at t = 0.
     velocity : array (n_y,)
         Output units per control step.
@@ -233,7 +233,7 @@ class Moving(Set):
     (-0.4, True)
     """
 
-    inner: Set
+    inner: Region
     velocity: jax.Array
 
     def signed_distance(self, y, t=0):
@@ -250,18 +250,18 @@ class Moving(Set):
         return self.inner.time_varying or not still
 
 
-def inflate(avoid: Set, d) -> Set:
+def inflate(avoid: Region, d) -> Region:
     """A ⊕ d, the avoid set inflated by the distance ``d >= 0`` (paper, Section 5.1).
 
     Parameters
     ----------
-    avoid : Set
+    avoid : Region
     d : float
         A finite distance >= 0.
 
     Returns
     -------
-    Set
+    Region
         Its signed distance is h - d, exact outside A ⊕ d (where satisfaction is decided).
 
     Raises
@@ -277,18 +277,18 @@ def inflate(avoid: Set, d) -> Set:
     return Inflated(avoid, jnp.asarray(_check_distance(d)))
 
 
-def contract(reach: Set, d) -> Set:
+def contract(reach: Region, d) -> Region:
     """R ⊖ d, the reach set contracted by the distance ``d >= 0`` (paper, Section 5.1).
 
     Parameters
     ----------
-    reach : Set
+    reach : Region
     d : float
         A finite distance >= 0.
 
     Returns
     -------
-    Set
+    Region
         R ⊖ d = {y : y + B(d) in R}: its signed distance is h + d, exact inside it.
 
     Raises
@@ -317,9 +317,9 @@ class Spec:
 
     Parameters
     ----------
-    avoid : Set
+    avoid : Region
         The avoid set A (``Empty()`` for none).
-    reach : Set
+    reach : Region
         The reach set R (``Whole()`` for none).
     avoid_active : bool array (H+1,)
         Times at which A applies (A(t) is empty elsewhere).
@@ -336,21 +336,21 @@ class Spec:
 
     Examples
     --------
-    >>> spec = Spec.make(3, avoid=Union((Box(jnp.array([-jnp.inf]), jnp.array([0.5])),
+    >>> spec = Spec.make(3, avoid=UnionOf((Box(jnp.array([-jnp.inf]), jnp.array([0.5])),
     ...                                  Box(jnp.array([3.5]), jnp.array([jnp.inf])))))
     >>> ys = jnp.array([[1.0], [0.8], [0.7], [0.9]])
     >>> round(float(spec.robustness(ys)), 6), bool(spec.satisfied(ys, d=0.3)), int(spec.first_violation(ys))
     (0.2, False, -1)
     """
 
-    avoid: Set
-    reach: Set
+    avoid: Region
+    reach: Region
     avoid_active: jax.Array
     reach_active: jax.Array
     output_periods: jax.Array = struct.field(default_factory=lambda: jnp.zeros(0))
 
     @classmethod
-    def make(cls, horizon: int, avoid: Set | None = None, reach: Set | None = None,
+    def make(cls, horizon: int, avoid: Region | None = None, reach: Region | None = None,
              avoid_times=None, reach_times=None, output_periods=None) -> "Spec":
         """Build a spec of ``horizon`` steps; ``avoid_times`` / ``reach_times`` list the times at which each set
         applies (default: all of 0..H); ``output_periods`` gives the period of each output (0: not periodic).

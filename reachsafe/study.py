@@ -23,21 +23,20 @@ from reachsafe.levelset import area_fraction, contained
 from reachsafe.errors import MAX_SEED, ReachsafeError, check_positive_int, check_seed
 from reachsafe.falsify import Falsification, falsify as search_worst, search_size, starts_for
 from reachsafe.distances import SpecDistance, SsmDistance
-from reachsafe.metric import EDGE_SHARE, Estimate, Iid, RunningMax, estimate, exceedance
+from reachsafe.metric import EDGE_SHARE, Estimate, IidSampler, RunningMaxSampler, estimate, exceedance
 from reachsafe.oracles import JaxOracle, as_oracle
 from reachsafe.output import jsonable
-from reachsafe.registry import Registry
 from reachsafe.resolve import solve_concurrently
 from reachsafe.runtime import make_room_for_programs
 from reachsafe.safe_sets import check_safe_sets
 from reachsafe.sampling import Problem
-from reachsafe.scenario import Scenario, guarantee_warnings
+from reachsafe.scenario import Scenario, as_size, guarantee_warnings
 
 METRICS = {
-    "d_a": ("ssm_d_a", SsmDistance(), Iid()),
-    "d_a2": ("ssm_d_a2", SsmDistance(feasible_only=True), Iid()),
-    "d_b": ("spec_d_b", SpecDistance(), Iid()),
-    "d_b_informative": ("spec_d_b_informative", SpecDistance(), RunningMax()),
+    "d_a": ("ssm_d_a", SsmDistance(), IidSampler()),
+    "d_a2": ("ssm_d_a2", SsmDistance(feasible_only=True), IidSampler()),
+    "d_b": ("spec_d_b", SpecDistance(), IidSampler()),
+    "d_b_informative": ("spec_d_b_informative", SpecDistance(), RunningMaxSampler()),
 }
 """Metric name -> (timing stage, distance, sampler) of ``reachsafe.estimate``: d^a and d^a2 (SSM, eq. (7)), d^b
 (SPEC, Algorithm 1) and its running-max variant."""
@@ -131,7 +130,7 @@ class Study:
     metrics
         Which of ``METRICS`` to estimate.
     model_sets
-        E_spec(d) of the model, a ``SafeSets`` (a ``Resolver`` or a case's own); None when the case
+        E_spec(d) of the model, a ``SafeSets`` (a ``ModelSafeSets`` or a case's own); None when the case
         has no safe sets.
     system_sets
         The system's own safe set E_S (``safe_set(0)``, a ``SafeSets``), where its dynamics are
@@ -159,11 +158,12 @@ class Study:
 
     Examples
     --------
-    >>> from reachsafe.cases.quadrotor import VerticalQuadrotor   # sets, model: Resolver's example
+    >>> from reachsafe.cases.quadrotor import VerticalQuadrotor   # model_sets, model: the example level sets
     >>> nominal = OpenLoopUniform(lo=jnp.zeros(1), hi=jnp.ones(1), horizon=10)
-    >>> falling = Problem(model, UniformInitialStates(jnp.array([0.6, -5.0]), jnp.array([3.4, 5.0]), sets.spec),
-    ...                   nominal, 10, feasible_scheme=FilteredNominal(SafetyFilter(sets.tube(0.0), model), nominal))
-    >>> study = Study("weaker", falling, VerticalQuadrotor(k=10.8), metrics=("d_a", "d_b"), model_sets=sets,
+    >>> filtered = FilteredNominal(SafetyFilter(model_sets.tube(0.0), model), nominal)
+    >>> falling = Problem(model, UniformInitialStates(jnp.array([0.6, -5.0]), jnp.array([3.4, 5.0]), model_sets.spec),
+    ...                   nominal, 10, feasible_scheme=filtered)
+    >>> study = Study("weaker", falling, VerticalQuadrotor(k=10.8), metrics=("d_a", "d_b"), model_sets=model_sets,
     ...               safe_sets_at=("d_b",), guarantee_check=False)
     >>> study.metrics
     ('d_a', 'd_b')
@@ -234,7 +234,7 @@ class StudyContext:
     --------
     >>> import dataclasses
     >>> stage = Stage("counted", lambda context: {"n": context.n, "seed": context.seed})
-    >>> run_study(dataclasses.replace(study, stages=(stage,)), n=50, seed=1).stages["counted"]  # Study's example
+    >>> run_study(dataclasses.replace(study, stages=(stage,)), 50, seed=1).stages["counted"]  # the example study
     {'n': 50, 'seed': 1}
     """
 
@@ -336,7 +336,7 @@ class StudyResult:
 
     Examples
     --------
-    >>> result = run_study(study, n=200, seed=0)   # study: Study's example
+    >>> result = run_study(study, 200, seed=0)   # study: the example study
     >>> sorted(result.distances), sorted(result.areas), result.to_json()["n_samples"]
     (['d_a', 'd_b'], ['E_spec_0', 'E_spec_d_b'], 200)
     """
@@ -417,18 +417,17 @@ class StudyResult:
             "warnings": self.warnings(), "timings": self.timings})
 
 
-def run_study(study: Study, *, n=None, eps=None, beta=None, size: Scenario | None = None, seed: int = 0,
-              executor=None, sample_timeout=None, checkpoint_dir=None, progress: bool = False,
-              allow_large: bool = False, falsify: int | None = None, falsify_method: str = "cma") -> StudyResult:
+def run_study(study: Study, size=None, *, seed: int = 0, executor=None, sample_timeout=None, checkpoint_dir=None,
+              progress: bool = False, falsify: int | None = None, falsify_method: str = "cma",
+              allow_large: bool = False, n=None, eps=None, beta=None) -> StudyResult:
     """Run ``study``: its level sets, every metric (same seed for all), E_spec(d) at each estimate, leaks,
     containment, the guarantee check and the area curve, then the study's stages in order.
 
     Parameters
     ----------
-    n, eps, beta
-        The scenario size: N, or (eps, beta) with N = N(eps, beta) (eq. (13)).
     size
-        The scenario size as a ``Scenario``, in place of n, eps and beta.
+        The scenario size: a ``Scenario`` (eps, beta, with N = N(eps, beta) of eq. (13)) or N; ``n``, ``eps`` and
+        ``beta`` give it the older way (deprecated).
     seed
         Every sample i uses ``fold_in(PRNGKey(seed), i)``; the guarantee check uses seed + 1.
     executor
@@ -462,14 +461,11 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, size: Scenario | Non
 
     Examples
     --------
-    >>> result = run_study(study, n=200, seed=0)   # study: Study's example
+    >>> result = run_study(study, 200, seed=0)   # study: the example study
     >>> result.areas["E_spec_d_b"] <= result.areas["E_spec_0"]    # a tightened spec only shrinks the set
     True
     """
-    if size is None:
-        size = Scenario(eps, beta, n=n, allow_large=allow_large)
-    elif not isinstance(size, Scenario) or (n, eps, beta) != (None, None, None):
-        raise ReachsafeError(f"give the size as n, eps and beta or as a Scenario, not {size!r} with them")
+    size = as_size(size, n, eps, beta, allow_large)
     n, eps, beta = size.n, size.eps, size.beta
     seed = check_seed(seed)
     make_room_for_programs()
@@ -559,12 +555,13 @@ def run_study(study: Study, *, n=None, eps=None, beta=None, size: Scenario | Non
 
 @dataclasses.dataclass(frozen=True)
 class CaseEntry:
-    """A case study as a command: ``reachsafe <name> [its arguments] [the common ones]``.
+    """A case study as a command: ``reachsafe <name> [its arguments] [the common ones]``, offered by a package
+    through the ``reachsafe.cases`` entry point (``reachsafe.plugins``).
 
     Parameters
     ----------
     name
-        The subcommand.
+        The subcommand (the entry point's name).
     help
         One line for ``reachsafe --help``.
     build
@@ -575,14 +572,14 @@ class CaseEntry:
     default_seed
         The seed the case's reported numbers use.
     out_name
-        ``fn(args) -> str``, the default folder under ``results/``.
+        ``fn(args) -> str``, the default folder under ``results/`` (default: the name).
     summary
         ``fn(result) -> str``, the lines printed after a run.
 
     Examples
     --------
     >>> entry = CaseEntry("my-case", "my own study", build=lambda args: None)   # build: fn(args) -> Study
-    >>> entry.default_seed, entry.name
+    >>> entry.default_seed, entry.folder(None)
     (0, 'my-case')
     """
 
@@ -594,7 +591,6 @@ class CaseEntry:
     out_name: Callable | None = None
     summary: Callable | None = None
 
-
-CASES = Registry("case")
-register_case = CASES.register
-"""Offer a case on the command line."""
+    def folder(self, args) -> str:
+        """The default output folder's name for ``args``."""
+        return self.name if self.out_name is None else self.out_name(args)

@@ -26,9 +26,9 @@ def release_compiled_programs():
 
 
 @functools.cache
-def resolver(k: float, shape: int = 61) -> rs.Resolver:
+def resolver(k: float, shape: int = 61) -> rs.ModelSafeSets:
     grid = rs.GridSpec(lo=(0.0, -5.0), hi=(3.0, 6.0), shape=(shape, shape), names=("z", "v_z"))
-    return rs.Resolver(q.VerticalQuadrotor(k=k), grid, q.quadrotor_spec(), q.HORIZON, (q.X0_LO, q.X0_HI))
+    return rs.ModelSafeSets(q.VerticalQuadrotor(k=k), grid, q.quadrotor_spec(), q.HORIZON, (q.X0_LO, q.X0_HI))
 
 
 @functools.cache

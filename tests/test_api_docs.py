@@ -1,17 +1,17 @@
-"""Every public name of ``reachsafe`` is documented in numpydoc form, and its examples run as written."""
+"""Every public name of ``reachsafe`` and of its namespaces is documented in numpydoc form with an example (the
+examples themselves run under ``pytest --doctest-modules reachsafe``, part of the test command), and the top level
+stays small: the names moved to namespaces still work, with a warning that says where they live."""
 
-import doctest
 import inspect
 import re
 
-import jax
-import jax.numpy as jnp
-import numpy as np
 import pytest
 
 import reachsafe as rs
 
-PUBLIC = sorted(rs.__all__)
+NAMESPACES = ("sets", "metrics", "plot")
+PUBLIC = sorted([n for n in rs.__all__ if n not in NAMESPACES] +
+                [f"{ns}.{n}" for ns in NAMESPACES for n in getattr(rs, ns).__all__])
 
 
 def sections(doc: str) -> set:
@@ -36,7 +36,9 @@ def own_source(obj) -> str:
 
 @pytest.mark.parametrize("name", PUBLIC)
 def test_a_public_name_has_a_numpydoc_docstring(name):
-    obj = getattr(rs, name)
+    obj = rs
+    for part in name.split("."):
+        obj = getattr(obj, part)
     doc = inspect.getdoc(obj) or ""
     found = sections(doc)
     described = "Parameters" in found or (inspect.isclass(obj) and "Attributes" in found)  # a result's fields
@@ -50,29 +52,10 @@ def test_a_public_name_has_a_numpydoc_docstring(name):
     assert not re.search(r"\\label|\\ref|eq:", doc), f"{name}: a LaTeX label instead of the paper's number"
 
 
-def example_problem() -> dict:
-    """The names ``Problem``'s, ``Resolver``'s and ``Study``'s examples define, which the other examples use (run
-    from their docstrings)."""
-    namespace = {**vars(rs), "jax": jax, "jnp": jnp, "np": np}
-    for obj in (rs.Problem, rs.Resolver, rs.Study):
-        (test,) = doctest.DocTestFinder(recurse=False).find(obj, obj.__name__, globs=namespace)
-        for example in test.examples:
-            exec(compile(example.source, obj.__name__, "exec"), namespace)
-    return namespace
-
-
-def test_the_public_examples_run_as_written():
-    """The examples of every public name, in a namespace with reachsafe's names and the problem of ``Problem``'s
-    example (an expensive example is marked ``+SKIP``)."""
-    rs.configure()
-    finder, runner = doctest.DocTestFinder(recurse=False), doctest.DocTestRunner(
-        optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
-    ran, namespace = 0, example_problem()
-    for name in PUBLIC:
-        obj = getattr(rs, name)
-        for test in finder.find(obj, name, globs=dict(namespace)):
-            runner.run(test)
-            ran += sum(1 for e in test.examples if not e.options.get(doctest.SKIP))
-    failed, attempted = runner.summarize(verbose=False)
-    assert failed == 0, f"{failed} of {attempted} public examples failed (output above)"
-    assert ran >= len(PUBLIC)  # most names have an example that really runs
+def test_the_top_level_is_small_and_every_moved_name_still_works_with_a_warning():
+    assert len(rs.__all__) <= 30
+    for name in rs._MOVED:
+        with pytest.warns(DeprecationWarning, match=f"reachsafe.{name} is deprecated: use "):
+            assert getattr(rs, name) is not None
+    with pytest.raises(AttributeError):
+        rs.no_such_name

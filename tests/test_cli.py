@@ -162,8 +162,10 @@ def test_output_folder_is_checked_before_computing(tmp_path, capsys):
     assert "cannot write results to" in capsys.readouterr().err
 
 
-def test_every_registered_case_is_a_command():
-    from reachsafe.study import CASES
+def test_every_case_offered_through_the_entry_points_is_a_command():
+    from reachsafe import plugins
     parser = cli.build_parser()
     choices = next(a for a in parser._actions if a.dest == "command").choices
-    assert set(CASES) <= set(choices) and {"quadrotor", "running-example", "identify"} <= set(choices)
+    cases = plugins.cases()
+    assert {"quadrotor", "running-example", "lane-keeping", "rotorpy-loop"} <= set(cases) <= set(choices)
+    assert {"identify", "report"} <= set(choices) and set(plugins.models()) == {"quadrotor-vertical"}

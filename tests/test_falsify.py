@@ -21,7 +21,7 @@ def replayed(p: rs.Problem, witness):
     scheme = Tightened(p.candidates)
 
     def run(system):
-        xs, _ = rs.rollout(system, lambda x, t: scheme.control(params, x, t, 0.0), jnp.asarray(witness.x0),
+        xs, _ = rs.systems.rollout(system, lambda x, t: scheme.control(params, x, t, 0.0), jnp.asarray(witness.x0),
                            p.horizon)
         return np.asarray(jax.vmap(system.output)(xs))
     return run(p.model), run(SYSTEM)
@@ -34,7 +34,7 @@ def test_the_search_finds_pairs_far_worse_than_the_sampled_estimate(method):
     safe states. With 600 executions both searches pass 0.4, and the witness is real: its pair run again keeps
     the model d^f-robustly safe while the system violates the spec."""
     p = problem(13.2)
-    d_b = rs.estimate_spec(p, SYSTEM, n=300, seed=1)
+    d_b = rs.metrics.estimate_spec(p, SYSTEM, n=300, seed=1)
     found = rs.falsify(p, SYSTEM, budget=600, method=method, seed=0, starts=witness_points(p, d_b, 3))
     assert found.value > 0.4 > d_b.value
     assert found.executions == 600 and found.violations > 0
@@ -66,7 +66,7 @@ def test_the_same_seed_gives_the_same_search_on_every_execution_path():
     before = np.random.get_state()[1].copy()
     vectorised = rs.falsify(p, SYSTEM, budget=60, seed=11, population=12)
     assert np.array_equal(np.random.get_state()[1], before)
-    for system in (q.PythonQuadrotor(12.0), rs.CallableOracle(q.PythonQuadrotor(12.0), workers=2)):
+    for system in (q.PythonQuadrotor(12.0), rs.oracles.CallableOracle(q.PythonQuadrotor(12.0), workers=2)):
         looped = rs.falsify(p, system, budget=60, seed=11, population=12)
         assert looped.value == pytest.approx(vectorised.value, abs=1e-9)
         assert looped.best.point == pytest.approx(vectorised.best.point, abs=1e-12)
@@ -80,8 +80,8 @@ def test_a_search_on_worker_processes_after_an_estimate_gives_the_same_result():
     p = problem(13.2)
     here = rs.falsify(p, q.PythonQuadrotor(12.0), budget=20, seed=3)
     with rs.Workers.processes(2) as workers:
-        oracle = rs.CallableOracle(q.PythonQuadrotor(12.0), executor=workers)
-        assert rs.estimate_spec(p, oracle, n=20, seed=0).oracle_failures == 0
+        oracle = rs.oracles.CallableOracle(q.PythonQuadrotor(12.0), executor=workers)
+        assert rs.metrics.estimate_spec(p, oracle, n=20, seed=0).oracle_failures == 0
         found = rs.falsify(p, oracle, budget=20, seed=3)
     assert found.oracle_failures == 0 and found.executions == here.executions
     assert found.value == pytest.approx(here.value, abs=1e-9)
@@ -92,14 +92,16 @@ def test_an_interrupted_search_resumes_from_its_checkpoint(tmp_path):
     again (the file is unchanged) and gives the same result; another search is refused."""
     p, simulate = problem(13.2), q.PythonQuadrotor(12.0)
     path, settings = tmp_path / "f.jsonl", {"study": "falsify-test"}
-    first = rs.falsify(p, simulate, budget=24, seed=2, population=8, checkpoint=rs.Checkpoint(path, settings))
+    first = rs.falsify(p, simulate, budget=24, seed=2, population=8, checkpoint=rs.checkpoint.Checkpoint(path,
+                                                                                                         settings))
     written = path.read_bytes()
     assert first.executions == 24 and len(written.splitlines()) == 1 + 24
-    again = rs.falsify(p, simulate, budget=24, seed=2, population=8, checkpoint=rs.Checkpoint(path, settings))
+    again = rs.falsify(p, simulate, budget=24, seed=2, population=8, checkpoint=rs.checkpoint.Checkpoint(path,
+                                                                                                         settings))
     assert path.read_bytes() == written
     assert again.value == first.value and again.best.point == first.best.point
     with pytest.raises(rs.ReachsafeError, match="another search"):
-        rs.falsify(p, simulate, budget=24, seed=3, population=8, checkpoint=rs.Checkpoint(path, settings))
+        rs.falsify(p, simulate, budget=24, seed=3, population=8, checkpoint=rs.checkpoint.Checkpoint(path, settings))
 
 
 def test_a_failed_execution_counts_as_a_violation_never_as_safe():
@@ -129,7 +131,7 @@ def test_bad_settings_are_refused(kwargs, message):
 
 
 def test_a_problem_without_a_search_space_is_refused_naming_it():
-    class Drawn(rs.EnvironmentDistribution):
+    class Drawn(rs.sampling.EnvironmentDistribution):
         def sample(self, key):
             raise AssertionError("not drawn")
     p = problem(13.2)

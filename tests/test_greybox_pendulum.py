@@ -60,7 +60,7 @@ def pendulum_logs(damping: float, n: int = 16, steps: int = 200, dt: float = 0.0
                     + rng.uniform(-0.2, 0.2, n), -1, 1)
         xs[k], us[k] = measured.T, u
         for j in range(10):
-            x = rs.rk4(lambda s, time: f(s, time, u), x, k * dt + j * dt / 10, dt / 10)
+            x = rs.systems.rk4(lambda s, time: f(s, time, u), x, k * dt + j * dt / 10, dt / 10)
     t = np.arange(steps) * dt
     return FlightLog(tuple(range(n)), tuple(t for _ in range(n)), tuple(xs[:, i] for i in range(n)),
                      tuple(us[:, i, None] for i in range(n)), dt, Pendulum.states, Pendulum.controls)
@@ -104,7 +104,7 @@ def test_the_identified_pendulum_gets_level_sets_through_the_generic_extended_mo
 
     identifier = Identifier(Pendulum())
     grid = rs.GridSpec(lo=(-2.0, -6.0), hi=(2.0, 6.0), shape=(41, 41), names=("theta", "omega"))
-    spec = rs.Spec.make(20, avoid=rs.Complement(rs.Box(jnp.array([-1.0]), jnp.array([1.0]))))
+    spec = rs.Spec.make(20, avoid=rs.sets.Complement(rs.sets.Box(jnp.array([-1.0]), jnp.array([1.0]))))
     probes = np.random.default_rng(0).uniform(-1, 1, (16, 2))
     areas = []
     for c in (0.0, 0.5):
@@ -113,9 +113,9 @@ def test_the_identified_pendulum_gets_level_sets_through_the_generic_extended_mo
         fit = Fit(("viscous_friction",) if c else (), theta, probes, 1.0, 1, 1)
         generic = to_dynamics(identifier, fit)
         assert generic.affine and generic.states == ("theta", "omega")
-        tubes = [rs.Resolver(rs.DiscretizedSystem(d, 0.05, output_dims=(0,)), grid, spec, 20,
+        tubes = [rs.ModelSafeSets(rs.DiscretizedSystem(d, 0.05, output_dims=(0,)), grid, spec, 20,
                              ((-0.95, -5.0), (0.95, 5.0))).tube(0.0) for d in (generic, Damped(c))]
         np.testing.assert_allclose(tubes[0].values, tubes[1].values, atol=1e-9)
-        areas.append(rs.area_fraction(rs.safe_mask(tubes[0], rs.box_mask(grid, (-0.95, -5.0), (0.95, 5.0))),
-                                      rs.box_mask(grid, (-0.95, -5.0), (0.95, 5.0))))
+        region = rs.levelset.box_mask(grid, (-0.95, -5.0), (0.95, 5.0))
+        areas.append(rs.levelset.area_fraction(rs.levelset.safe_mask(tubes[0], region), region))
     assert 0 < areas[0] < 1 and areas[0] != areas[1]

@@ -32,7 +32,7 @@ def named(report):
 def test_periodic_grids_are_checked_for_coverage_too():
     periodic = rs.GridSpec(lo=(1.0, -1.0), hi=(2.0, 1.0), shape=(41, 41), periodic=(0, 1))
     with pytest.raises(rs.ReachsafeError, match="periodic dimension"):
-        rs.Resolver(q.VerticalQuadrotor(), periodic, q.quadrotor_spec(), 100, (q.X0_LO, q.X0_HI))
+        rs.ModelSafeSets(q.VerticalQuadrotor(), periodic, q.quadrotor_spec(), 100, (q.X0_LO, q.X0_HI))
 
 
 def test_glitch_rows_never_change_the_finding(thrust_loss_log):
@@ -130,21 +130,21 @@ def test_short_trajectories_are_refused_or_evaluated_on_shorter_windows(thrust_l
 
 
 def test_void_and_weak_guarantees_are_said_and_recorded():
-    assert rs.eps_for(2964, 1e-320) == pytest.approx(2 * (736.8 + 1) / 2964, rel=1e-3)  # no overflow to inf
-    assert "guarantees nothing" in scenario.guarantee_warnings(5, rs.eps_for(5, 1e-6), 1e-6)[0]
-    assert "weak" in scenario.guarantee_warnings(200, rs.eps_for(200, 1e-6), 1e-6)[0]
+    assert rs.metrics.eps_for(2964, 1e-320) == pytest.approx(2 * (736.8 + 1) / 2964, rel=1e-3)  # no overflow to inf
+    assert "guarantees nothing" in scenario.guarantee_warnings(5, rs.metrics.eps_for(5, 1e-6), 1e-6)[0]
+    assert "weak" in scenario.guarantee_warnings(200, rs.metrics.eps_for(200, 1e-6), 1e-6)[0]
     assert scenario.guarantee_warnings(2964, 0.01, 1e-6) == []
     with pytest.raises(rs.ReachsafeError, match="exceed the limit of 1000000"):
         scenario.scenario_size(eps=1e-300)
     with pytest.raises(rs.ReachsafeError, match="more samples than can be counted"):
-        rs.sample_count(5e-324, 1e-6)
+        rs.metrics.sample_count(5e-324, 1e-6)
     assert scenario.scenario_size(n=2_000_000, allow_large=True)[0] == 2_000_000
 
 
 def test_failure_messages_name_the_sample_index_in_every_variant():
     def broken(x0, policy, horizon):
         raise rs.SystemFailure("down")  # the system's own failure, on purpose: a violation on every sample
-    for estimator in (rs.estimate_spec, rs.estimate_spec_informative):
+    for estimator in (rs.metrics.estimate_spec, rs.metrics.estimate_spec_informative):
         est = estimator(problem(13.2), broken, n=300, seed=0)
         named_indices = sorted(int(m.split(":")[0].removeprefix("sample ")) for m in est.failure_messages)
         assert named_indices == sorted(w.index for w in est.witnesses if w.oracle_failure)
@@ -192,14 +192,14 @@ def test_a_harness_bug_stops_the_run_instead_of_counting_as_violations():
     def wrong_shape(x0, policy, horizon):
         return np.zeros((horizon, 1))
     for system in (wrong_call, wrong_shape):
-        with pytest.raises(rs.HarnessError, match="the first 3 samples all failed the same way"):
-            rs.estimate_spec(problem(13.2), system, n=50, seed=0)
+        with pytest.raises(rs.errors.HarnessError, match="the first 3 samples all failed the same way"):
+            rs.metrics.estimate_spec(problem(13.2), system, n=50, seed=0)
 
     def sometimes(x0, policy, horizon):
         if x0[0] > 1.5:
             raise RuntimeError(f"motor fault at z = {x0[0]:.3f}")
         return q.PythonQuadrotor(12.0)(x0, policy, horizon)
-    est = rs.estimate_spec(problem(13.2), sometimes, n=50, seed=0)
+    est = rs.metrics.estimate_spec(problem(13.2), sometimes, n=50, seed=0)
     assert 0 < est.oracle_failures < 50
 
 
@@ -209,8 +209,9 @@ def test_the_controller_failing_is_a_harness_error_not_a_violation():
     def wrong_observation(x0, policy, horizon):
         return np.array([[x0[0]]] * (horizon + 1)) + 0 * policy(np.zeros(5), 0)[0]
     for executor in (None, rs.Workers.threads(2)):
-        with pytest.raises(rs.HarnessError, match="the controller failed at step t = 0"):
-            rs.estimate_spec(problem(13.2), rs.CallableOracle(wrong_observation, executor=executor), n=20, seed=0)
+        with pytest.raises(rs.errors.HarnessError, match="the controller failed at step t = 0"):
+            rs.metrics.estimate_spec(problem(13.2), rs.oracles.CallableOracle(wrong_observation, executor=executor),
+                                     n=20, seed=0)
         if executor is not None:
             executor.close()
 
@@ -243,8 +244,8 @@ def test_a_long_process_drops_its_compiled_programs_before_the_memory_map_limit(
     from reachsafe.runtime import make_room_for_programs
     twice = jax.jit(lambda x: 2 * x)
     twice(jnp.ones(3))
-    before = rs.estimate_spec(problem(13.2), q.VerticalQuadrotor(k=12.0), n=100, seed=0)
+    before = rs.metrics.estimate_spec(problem(13.2), q.VerticalQuadrotor(k=12.0), n=100, seed=0)
     assert twice._cache_size() == 1 and not make_room_for_programs()  # a test process is far below the limit
     assert make_room_for_programs(limit=1) and twice._cache_size() == 0
-    after = rs.estimate_spec(problem(13.2), q.VerticalQuadrotor(k=12.0), n=100, seed=0)
+    after = rs.metrics.estimate_spec(problem(13.2), q.VerticalQuadrotor(k=12.0), n=100, seed=0)
     assert after.value == before.value and np.array_equal(after.distances, before.distances)

@@ -143,7 +143,7 @@ def test_model_under_the_controller_stays_in_the_lane():
     assert np.allclose(states[2, :, 0], 0.0) and np.all(states[:, -1, 2] > 2.7)
     sets = TrajectorySets(problem.model, problem.scheme, lane_spec(), points=21)
     areas = sets.area_curve([0.0, 0.1, 0.3, 0.5])
-    assert isinstance(sets, rs.SafeSets) and sets.area(0.3) == areas[2]
+    assert isinstance(sets, rs.safe_sets.SafeSets) and sets.area(0.3) == areas[2]
     # at d = 0.5 the contracted lane is the centre line: only the node x0 = 0, theta0 = 0 stays exactly on it
     assert areas[0] > 0.9 and np.all(np.diff(areas) <= 0) and areas[-1] == pytest.approx(1 / 21 ** 2)
 

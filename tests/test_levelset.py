@@ -15,9 +15,10 @@ def test_safe_set_agrees_with_closed_form():
         sets = resolver(k)
         hj_mask = sets.safe_set(0.0)
         closed = q.closed_form_safe_mask(sets.grid_spec, k) & sets.region
-        assert rs.area_fraction(hj_mask, sets.region) == pytest.approx(rs.area_fraction(closed, sets.region),
+        assert rs.levelset.area_fraction(hj_mask, sets.region) == pytest.approx(rs.levelset.area_fraction(closed,
+                                                                                                          sets.region),
                                                                        abs=0.005)
-        assert rs.contained(hj_mask, closed) and rs.contained(closed, hj_mask)
+        assert rs.levelset.contained(hj_mask, closed) and rs.levelset.contained(closed, hj_mask)
 
 
 def test_more_thrust_means_a_larger_safe_set():
@@ -36,8 +37,8 @@ def test_resolve_equals_shift_and_does_not_recompile():
     for d in (0.07, 0.21, 0.33):
         tube = sets.tube(d)
         # the first re-solve may compile: compiled programs are released after each test module (conftest)
-        assert compiled is None or rs.solver_compilations() == compiled
-        compiled = rs.solver_compilations()
+        assert compiled is None or rs.levelset.solver_compilations() == compiled
+        compiled = rs.levelset.solver_compilations()
         shifted = np.asarray(base.shifted(d).values)
         np.testing.assert_allclose(np.asarray(tube.values)[:, sets.region], shifted[:, sets.region], atol=1e-5)
         assert np.array_equal(sets.safe_set(d), (shifted[-1] >= 0) & sets.region)
@@ -65,7 +66,7 @@ def test_interpolation_never_returns_nan():
 def test_grid_must_cover_x0_with_margin(tmp_path):
     narrow = rs.GridSpec(lo=(0.45, -5.0), hi=(3.0, 6.0), shape=(61, 61), names=("z", "v_z"))
     with pytest.raises(rs.ReachsafeError, match="does not cover X0 with margin in z"):
-        rs.Resolver(q.VerticalQuadrotor(k=12.0), narrow, q.quadrotor_spec(), 100, (q.X0_LO, q.X0_HI))
+        rs.ModelSafeSets(q.VerticalQuadrotor(k=12.0), narrow, q.quadrotor_spec(), 100, (q.X0_LO, q.X0_HI))
     with pytest.raises(rs.ReachsafeError, match="cannot read grid file"):
         rs.load_grid(tmp_path / "missing.toml")
     bad = tmp_path / "bad.toml"

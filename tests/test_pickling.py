@@ -12,14 +12,13 @@ import numpy as np
 import pytest
 from conftest import COARSE_GRID, ROOT
 
-from reachsafe import cli
+from reachsafe import cli, plugins
 from reachsafe.cases.quadrotor import VerticalFlight
 from reachsafe.cases.quadrotor.greybox import CATALOG
 from reachsafe.errors import brief
 from reachsafe.identification import Fit, Identifier
 from reachsafe.identification.greybox import Effect, GreyBoxModel
 from reachsafe.resolve import solve_concurrently
-from reachsafe.study import CASES
 
 CASE_ARGUMENTS = {
     "quadrotor": ["--case", "optimistic", "--grid", str(COARSE_GRID), "--black-box"],
@@ -49,14 +48,13 @@ def same_controls(scheme, copy, problem):
 
 
 def test_every_case_is_covered():
-    cli.build_parser()  # loads the case packages
-    assert set(CASES) == set(CASE_ARGUMENTS)
+    assert set(plugins.cases()) == set(CASE_ARGUMENTS)
 
 
 @pytest.mark.parametrize("case", sorted(CASE_ARGUMENTS))
 def test_a_case_s_system_and_controllers_pickle(case):
     args = cli.build_parser().parse_args([case, *CASE_ARGUMENTS[case]])
-    study = CASES[case].build(args)
+    study = plugins.cases()[case].build(args)
     solve_concurrently([(s, 0.0) for s in (study.model_sets, study.system_sets) if s is not None])
     problem = study.get_problem()
     round_trips(study.system)

@@ -93,7 +93,7 @@ def test_the_generic_extended_model_has_the_hand_written_level_sets_for_the_roto
     ``to_dynamics`` against the hand-written model it replaced (affine in sqrt(u)), on a coarse 3-D grid of the
     loop's spec: the same value function to solver precision and the same safe set."""
     from reachsafe.cases.quadrotor import X0_HI, X0_LO, quadrotor_spec
-    from reachsafe.resolve import Resolver
+    from reachsafe.resolve import ModelSafeSets
     from reachsafe.systems import DiscretizedSystem
     system = RotorPyVertical("crazyflie")
     identifier = Identifier(VerticalFlight(k=system.constants.k, g=-9.81))
@@ -104,7 +104,7 @@ def test_the_generic_extended_model_has_the_hand_written_level_sets_for_the_roto
     region = ((*X0_LO, hover - 1e-6), (*X0_HI, hover + 1e-6))
     values = []
     for dynamics in (to_dynamics(identifier, fit), HandWrittenQuadrotorDynamics(identifier, fit)):
-        sets = Resolver(DiscretizedSystem(dynamics, 0.01, output_dims=(0,), substeps=2), grid,
+        sets = ModelSafeSets(DiscretizedSystem(dynamics, 0.01, output_dims=(0,), substeps=2), grid,
                         quadrotor_spec(40), 40, region)
         values.append((np.asarray(sets.tube(0.0).values[-1]), sets.safe_set(0.0)))
     (generic, generic_safe), (hand, hand_safe) = values

@@ -29,7 +29,7 @@ def test_tracking_lqr_is_the_optimum_of_its_cost(q, x1):
     target = np.array([x1, 0.0])
     K, k = rex.tracking_lqr(jnp.asarray(rex.A), jnp.asarray(rex.B_MODEL), q, jnp.asarray(target), rex.HORIZON)
     model = rs.LinearSystem(rex.A, rex.B_MODEL)
-    _, us = rs.rollout(model, lambda x, t: -(K[t] @ x + k[t]), jnp.zeros(2), rex.HORIZON)
+    _, us = rs.systems.rollout(model, lambda x, t: -(K[t] @ x + k[t]), jnp.zeros(2), rex.HORIZON)
     expected = brute_force_lqr_controls(rex.A, rex.B_MODEL, q, target, rex.HORIZON)
     np.testing.assert_allclose(np.asarray(us)[:, 0], expected, atol=1e-6 * max(1.0, np.abs(expected).max()))
 
@@ -40,8 +40,8 @@ def test_paper_setting_gives_zero_spec_distance_and_ssm_near_0_43():
     0.1 * 4 / 0.9 = 0.44 for the extreme targets x1* = +-4 and stiff q; 2964 random (x1*, q) pairs land within
     0.02 of it (the paper reports 0.43)."""
     p = rex.running_example_problem()
-    d_b = rs.estimate_spec(p, SYSTEM, n=2964, seed=0)
-    d_a = rs.estimate_ssm(p, SYSTEM, n=2964, seed=0)
+    d_b = rs.metrics.estimate_spec(p, SYSTEM, n=2964, seed=0)
+    d_a = rs.metrics.estimate_ssm(p, SYSTEM, n=2964, seed=0)
     assert d_b.value == 0.0 and d_b.system_violations == 0
     assert d_a.value == pytest.approx(0.43, abs=0.025)
     assert d_b.max_tries <= 6 and d_b.null_controllers == 0
@@ -50,8 +50,8 @@ def test_paper_setting_gives_zero_spec_distance_and_ssm_near_0_43():
 def test_metrics_vanish_when_system_equals_model():
     p = rex.running_example_problem()
     model = rs.LinearSystem(rex.A, rex.B_MODEL)
-    assert rs.estimate_spec(p, model, n=500).value == 0.0
-    assert rs.estimate_ssm(p, model, n=500).value == 0.0
+    assert rs.metrics.estimate_spec(p, model, n=500).value == 0.0
+    assert rs.metrics.estimate_ssm(p, model, n=500).value == 0.0
 
 
 def test_mismatch_in_x1_gives_positive_spec_distance_that_protects_the_system():
@@ -63,7 +63,7 @@ def test_mismatch_in_x1_gives_positive_spec_distance_that_protects_the_system():
     sits (slightly) below the supremum, so with it Proposition 3 only bounds the violating fraction by eps."""
     mismatched = rs.LinearSystem(rex.A, np.array([[0.8], [0.0]]))
     p = rex.running_example_problem()
-    estimate = rs.estimate_spec(p, mismatched, n=2964, seed=0)
+    estimate = rs.metrics.estimate_spec(p, mismatched, n=2964, seed=0)
     assert estimate.value > 0 and estimate.system_violations > 0
     err_m, err_s = rex.terminal_errors(p, mismatched, np.linspace(-4, 4, 801), np.linspace(0.1, 100, 400))
     robustness = rex.GAMMA - err_m
@@ -71,10 +71,11 @@ def test_mismatch_in_x1_gives_positive_spec_distance_that_protects_the_system():
     assert estimate.value <= supremum + 1e-9 and estimate.value > 0.95 * supremum
 
     def violating_fraction(d):
-        fresh = rs.draw(p, seed=1, indices=np.arange(1000), d=d)
+        fresh = rs.sampling.draw(p, seed=1, indices=np.arange(1000), d=d)
         accepted = np.asarray(fresh.accepted)
-        batch = Batch(rs.Replay(), fresh.model_controls, 0.0, np.asarray(fresh.envs.x0), {}, np.arange(1000))
-        run = rs.JaxOracle(mismatched).run(batch, rex.HORIZON, 2, todo=range(1000))
+        batch = Batch(rs.controllers.Replay(), fresh.model_controls, 0.0, np.asarray(fresh.envs.x0), {},
+                      np.arange(1000))
+        run = rs.oracles.JaxOracle(mismatched).run(batch, rex.HORIZON, 2, todo=range(1000))
         centers = np.asarray(fresh.envs.spec.reach.center)
         violated = np.linalg.norm(run.outputs[:, -1] - centers, axis=1) >= rex.GAMMA
         assert accepted.sum() > 500
@@ -99,7 +100,7 @@ def test_study_reports_fractions():
     assert "d_b=0" in repr(result) and "area E_spec_d_b" in result._repr_html_()  # terminal and Jupyter
     assert "spec_informative" not in repr(result.estimates["d_b"]) and "spec=0" in repr(result.estimates["d_b"])
     for sets in (study.model_sets, study.system_sets):  # the SafeSets protocol, whole
-        assert isinstance(sets, rs.SafeSets) and sets.area(0.1) == sets.area_curve([0.1])[0]
+        assert isinstance(sets, rs.safe_sets.SafeSets) and sets.area(0.1) == sets.area_curve([0.1])[0]
 
 
 def test_a_study_refuses_safe_sets_that_lack_a_part():

@@ -21,7 +21,7 @@ state = {"x64": bool(jax.config.jax_enable_x64), "cache": jax.config.jax_compila
          "listeners": len(monitoring.get_event_duration_listeners()) - listeners,
          "backend_changed": matplotlib.rcParams._get_backend_or_none() != backend}
 try:
-    rs.Resolver(q.VerticalQuadrotor(), rs.GridSpec(lo=(0.0, -5.0), hi=(3.0, 6.0), shape=(31, 31)),
+    rs.ModelSafeSets(q.VerticalQuadrotor(), rs.GridSpec(lo=(0.0, -5.0), hi=(3.0, 6.0), shape=(31, 31)),
                 q.quadrotor_spec(), q.HORIZON, (q.X0_LO, q.X0_HI))
     state["refused"] = ""
 except rs.ReachsafeError as err:

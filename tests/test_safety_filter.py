@@ -11,7 +11,7 @@ def test_filter_has_zero_violations_on_the_abstraction():
     one-step look-ahead filter keep the abstraction itself safe: zero violations, no rejection."""
     for k in (10.8, 13.2):
         p = problem(k)
-        draws = rs.draw(p, seed=11, indices=np.arange(4000))
+        draws = rs.sampling.draw(p, seed=11, indices=np.arange(4000))
         tube = resolver(k).tube(0.0)
         start_value = np.asarray(jax.vmap(lambda x: tube.value(tube.horizon, x))(draws.envs.x0))
         satisfied = np.asarray(jax.vmap(lambda e, y: e.spec.satisfied(y))(draws.envs, draws.model_outputs))
@@ -23,7 +23,7 @@ def test_filter_has_zero_violations_on_the_abstraction():
 
 def test_filter_is_least_restrictive_far_from_the_boundary():
     p = problem(12.0)
-    draws = rs.draw(p, seed=3, indices=np.arange(200))
+    draws = rs.sampling.draw(p, seed=3, indices=np.arange(200))
     controls, nominal = np.asarray(draws.model_controls), np.asarray(draws.params)
     kept = np.mean(np.isclose(controls, nominal))
     assert 0.3 < kept < 1.0  # the nominal signal passes most of the time, and is overridden near the walls
@@ -32,7 +32,7 @@ def test_filter_is_least_restrictive_far_from_the_boundary():
 
 def test_states_outside_the_safe_set_get_the_null_controller():
     p = problem(12.0)
-    draws = rs.draw(p, seed=5, indices=np.arange(500))
+    draws = rs.sampling.draw(p, seed=5, indices=np.arange(500))
     tube = resolver(12.0).tube(0.0)
     start_value = np.asarray(jax.vmap(lambda x: tube.value(tube.horizon, x))(draws.envs.x0))
     accepted, tries = np.asarray(draws.accepted), np.asarray(draws.tries)

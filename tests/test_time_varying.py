@@ -36,18 +36,19 @@ def test_reach_a_moving_target_at_the_final_time_matches_the_closed_form():
     |x0 - 0.5| < 1.2 exactly."""
     dt, H = 0.02, 50
     system = rs.DiscretizedSystem(Affine([[0.0, 0.0]], [[1.0]]), dt, (0,), substeps=1)
-    target = rs.Moving(rs.Ball(jnp.zeros(1), jnp.asarray(0.2)), jnp.array([0.5 * dt]))
+    target = rs.sets.Moving(rs.sets.Ball(jnp.zeros(1), jnp.asarray(0.2)), jnp.array([0.5 * dt]))
     spec = rs.Spec.make(H, reach=target, reach_times=[H])
     grid = rs.GridSpec(lo=(-3.0,), hi=(4.0,), shape=(281,))
-    sets = rs.Resolver(system, grid, spec, H, ((-2.0,), (3.0,)))
+    sets = rs.ModelSafeSets(system, grid, spec, H, ((-2.0,), (3.0,)))
     x = grid.axes()[0]
     safe = sets.safe_set(0.0)
     exact = np.abs(x - 0.5) < 1.2
     region = sets.region
     assert np.all(safe[region & (np.abs(x - 0.5) < 1.2 - 0.03)]) and not np.any(safe[np.abs(x - 0.5) > 1.2 + 0.03])
-    assert rs.area_fraction(safe, region) == pytest.approx(rs.area_fraction(exact, region), abs=0.01)
+    assert rs.levelset.area_fraction(safe, region) == pytest.approx(rs.levelset.area_fraction(exact, region), abs=0.01)
     shrunk = sets.safe_set(0.1)  # the target contracted by d = 0.1
-    assert rs.area_fraction(shrunk, region) == pytest.approx(rs.area_fraction(np.abs(x - 0.5) < 1.1, region),
+    assert rs.levelset.area_fraction(shrunk, region) == pytest.approx(rs.levelset.area_fraction(np.abs(x - 0.5) < 1.1,
+                                                                                                region),
                                                              abs=0.01)
 
 
@@ -83,17 +84,17 @@ def test_double_integrator_reach_set_converges_to_the_exact_one_from_inside():
     dt, H = 0.02, 50
     system = rs.DiscretizedSystem(Affine([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0]], [[0.0], [1.0]]), dt, (0, 1),
                                   substeps=1)
-    spec = rs.Spec.make(H, reach=rs.Box(jnp.array([-0.05, -0.05]), jnp.array([0.05, 0.05])), reach_times=[H])
+    spec = rs.Spec.make(H, reach=rs.sets.Box(jnp.array([-0.05, -0.05]), jnp.array([0.05, 0.05])), reach_times=[H])
     errors = []
     for n in (61, 121):
         grid = rs.GridSpec(lo=(-1.5, -1.8), hi=(1.5, 1.8), shape=(n, n))
-        sets = rs.Resolver(system, grid, spec, H, ((-1.0, -1.2), (1.0, 1.2)))
+        sets = rs.ModelSafeSets(system, grid, spec, H, ((-1.0, -1.2), (1.0, 1.2)))
         X, V = np.meshgrid(*grid.axes(), indexing="ij")
         exact = reach_at_time(X, V, 1.0, 0.05) & sets.region
         safe = sets.safe_set(0.0)
-        assert rs.contained(safe, exact)
-        assert rs.contained(sets.region & (min_time_to_origin(X, V) <= 1.0), safe)
-        errors.append(rs.area_fraction(exact, sets.region) - rs.area_fraction(safe, sets.region))
+        assert rs.levelset.contained(safe, exact)
+        assert rs.levelset.contained(sets.region & (min_time_to_origin(X, V) <= 1.0), safe)
+        errors.append(rs.levelset.area_fraction(exact, sets.region) - rs.levelset.area_fraction(safe, sets.region))
     assert 0 <= errors[1] < errors[0] and errors[1] < 0.03
 
 
@@ -103,20 +104,20 @@ def corridor(shape, moving: bool):
     dt, H = 0.02, 50
     system = rs.DiscretizedSystem(Affine([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0]], [[0.0], [0.6]]), dt, (0, 1),
                                   substeps=1)
-    obstacle = rs.Ball(jnp.array([1.0, 0.0]), jnp.asarray(0.5))
-    avoid = rs.Moving(obstacle, jnp.array([0.0, 0.5 * dt])) if moving else obstacle
+    obstacle = rs.sets.Ball(jnp.array([1.0, 0.0]), jnp.asarray(0.5))
+    avoid = rs.sets.Moving(obstacle, jnp.array([0.0, 0.5 * dt])) if moving else obstacle
     spec = rs.Spec.make(H, avoid=avoid)
     grid = rs.GridSpec(lo=(-1.0, -2.0), hi=(2.5, 2.0), shape=shape)
-    return system, spec, rs.Resolver(system, grid, spec, H, ((-0.5, -1.0), (0.5, 1.0)))
+    return system, spec, rs.ModelSafeSets(system, grid, spec, H, ((-0.5, -1.0), (0.5, 1.0)))
 
 
 def test_a_moving_obstacle_converges_under_grid_refinement():
-    areas = [rs.area_fraction(s.safe_set(0.0), s.region) for s in (corridor((36, 41), True)[2],
+    areas = [rs.levelset.area_fraction(s.safe_set(0.0), s.region) for s in (corridor((36, 41), True)[2],
                                                                     corridor((71, 81), True)[2],
                                                                     corridor((106, 121), True)[2])]
     assert abs(areas[1] - areas[2]) < 0.005 and abs(areas[0] - areas[2]) < 0.01
     still = corridor((71, 81), False)[2]  # the motion matters: a standing obstacle leaves another set
-    assert rs.area_fraction(still.safe_set(0.0), still.region) > areas[1] + 0.01
+    assert rs.levelset.area_fraction(still.safe_set(0.0), still.region) > areas[1] + 0.01
 
 
 def test_the_safety_filter_follows_the_moving_obstacle():
@@ -128,19 +129,19 @@ def test_the_safety_filter_follows_the_moving_obstacle():
                                                                             jnp.array([0.5, 1.0]), spec),
                          scheme=nominal, feasible_scheme=rs.FilteredNominal(safety_filter, nominal),
                          horizon=spec.horizon)
-    draws = rs.draw(problem, seed=0, indices=np.arange(400))
+    draws = rs.sampling.draw(problem, seed=0, indices=np.arange(400))
     start = np.asarray(jax.vmap(lambda x: tube.value(spec.horizon, x))(draws.envs.x0))
     comfortable = start > 0.02
     assert comfortable.sum() > 100
     assert np.all(np.asarray(draws.accepted)[comfortable]) and np.all(np.asarray(draws.tries)[comfortable] == 1)
-    est = rs.estimate_spec(problem, system, n=200, seed=0)
+    est = rs.metrics.estimate_spec(problem, system, n=200, seed=0)
     assert est.value == 0.0 and est.system_violations == 0
 
 
 def test_the_spec_horizon_must_match_the_level_sets():
     system, spec, _ = corridor((36, 41), True)
     with pytest.raises(rs.ReachsafeError, match="horizon of 50 steps, the level sets 40"):
-        rs.Resolver(system, rs.GridSpec(lo=(-1.0, -2.0), hi=(2.5, 2.0), shape=(36, 41)), spec, 40,
+        rs.ModelSafeSets(system, rs.GridSpec(lo=(-1.0, -2.0), hi=(2.5, 2.0), shape=(36, 41)), spec, 40,
                     ((-0.5, -1.0), (0.5, 1.0)))
 
 
@@ -149,30 +150,30 @@ def test_an_avoid_window_only_constrains_its_steps():
     at t = 1 - x0, so x0 is safe iff 1 - x0 > 0.4 (x0 < 0.6); with the window open all horizon, iff x0 < 0."""
     dt, H = 0.02, 50
     system = rs.DiscretizedSystem(Affine([[0.0, 1.0]], [[0.0]]), dt, (0,), substeps=1)
-    wall = rs.Complement(rs.Box(jnp.array([-10.0]), jnp.array([1.0])))
+    wall = rs.sets.Complement(rs.sets.Box(jnp.array([-10.0]), jnp.array([1.0])))
     grid = rs.GridSpec(lo=(-2.0,), hi=(3.0,), shape=(251,))
     x = grid.axes()[0]
     for times, edge in ((range(21), 0.6), (None, 0.0)):
-        sets = rs.Resolver(system, grid, rs.Spec.make(H, avoid=wall, avoid_times=times), H, ((-1.0,), (1.0,)))
+        sets = rs.ModelSafeSets(system, grid, rs.Spec.make(H, avoid=wall, avoid_times=times), H, ((-1.0,), (1.0,)))
         safe = sets.safe_set(0.0) & sets.region
         assert np.all(safe[sets.region & (x < edge - 0.03)]) and not np.any(safe[x > edge + 0.03])
 
 
 def test_a_set_that_does_not_move_is_the_same_set_however_it_is_written():
-    """rs.Moving(S, 0) is S: the same spec class (checked continuously), the same safe set, the same
+    """rs.sets.Moving(S, 0) is S: the same spec class (checked continuously), the same safe set, the same
     estimate (not a moving spec solved step by step and checked only at the control instants: another set)."""
     from conftest import problem as quadrotor_problem
     from reachsafe.cases import quadrotor as q
     walls = q.quadrotor_spec()
-    still = rs.Spec.make(walls.horizon, avoid=rs.Moving(walls.avoid, jnp.zeros(1)))
-    moving = rs.Spec.make(walls.horizon, avoid=rs.Moving(walls.avoid, jnp.array([1e-3])))
+    still = rs.Spec.make(walls.horizon, avoid=rs.sets.Moving(walls.avoid, jnp.zeros(1)))
+    moving = rs.Spec.make(walls.horizon, avoid=rs.sets.Moving(walls.avoid, jnp.array([1e-3])))
     assert still.time_invariant and not moving.time_invariant
     grid = rs.GridSpec(lo=(0.0, -5.0), hi=(3.0, 6.0), shape=(41, 41))
-    sets = [rs.Resolver(q.VerticalQuadrotor(k=13.2), grid, spec, q.HORIZON, (q.X0_LO, q.X0_HI))
+    sets = [rs.ModelSafeSets(q.VerticalQuadrotor(k=13.2), grid, spec, q.HORIZON, (q.X0_LO, q.X0_HI))
             for spec in (walls, still)]
     np.testing.assert_array_equal(np.asarray(sets[0].tube(0.0).values), np.asarray(sets[1].tube(0.0).values))
     base = quadrotor_problem(13.2)
-    estimates = [rs.estimate_spec(dataclasses.replace(base, environments=dataclasses.replace(
+    estimates = [rs.metrics.estimate_spec(dataclasses.replace(base, environments=dataclasses.replace(
         base.environments, spec=spec)), q.VerticalQuadrotor(k=12.0), n=100, seed=3) for spec in (walls, still)]
     np.testing.assert_array_equal(estimates[0].distances, estimates[1].distances)
 
@@ -188,7 +189,7 @@ def test_the_boundary_is_inside_for_trajectories_and_sets_alike():
     assert not bool(spec.satisfied(touching.at[3, 0].set(jnp.nan)))
     assert not bool(spec.satisfied(touching.at[-1, 0].set(0.5 - 1e-9)))
     grid = rs.GridSpec(lo=(0.0, -5.0), hi=(3.0, 6.0), shape=(61, 45))
-    sets = rs.Resolver(q.VerticalQuadrotor(k=13.2), grid, spec, q.HORIZON, (q.X0_LO, q.X0_HI))
+    sets = rs.ModelSafeSets(q.VerticalQuadrotor(k=13.2), grid, spec, q.HORIZON, (q.X0_LO, q.X0_HI))
     values = np.asarray(sets.tube(0.0).values[-1])
     wall = (np.abs(np.asarray(grid.to_hj().states[..., 0]) - 0.5) < 1e-12) & (values == 0.0)
     assert wall.any() and np.all(sets.safe_set(0.0)[wall & sets.region])

@@ -4,8 +4,8 @@ causes it, the extended model, and the gain.
 Modules: ``logs`` (reading and validating logs), ``greybox`` (models and their effect catalogs),
 ``identify`` (output-error fits), ``lsq`` (the least-squares solver), ``selection`` (BIC selection,
 bootstrap), ``evaluation`` (held-out prediction, whiteness), ``dynamics`` (the extended model as level-set
-dynamics, ``to_dynamics``). A case package registers its models with
-``register_model`` so that ``reachsafe identify --model NAME`` finds them.
+dynamics, ``to_dynamics``). A package offers a grey-box model to ``reachsafe identify --model NAME`` as a
+``ModelEntry`` in the ``reachsafe.models`` entry-point group (``reachsafe.plugins``).
 
 Remaining structure is reported as ``unexplained`` when the lag-1 autocorrelation of the normalised output
 residuals exceeds ``whiteness_limit`` (white measurement noise gives about 0; a smooth unmodelled drift gives
@@ -29,20 +29,19 @@ from reachsafe.identification.identify import Fit, Identifier, TrajectoryData, a
 from reachsafe.identification.logs import FlightLog, from_columns, read_log, read_logs
 from reachsafe.identification.quality import find_glitches, noise_levels, refuse
 from reachsafe.identification.report import IdentificationReport, summary
-from reachsafe.registry import Registry
 from reachsafe.runtime import make_room_for_programs
 from reachsafe.identification.selection import SelectionSettings, bootstrap, detection_limits, select
 
 
 __all__ = ["PREFIX", "WINDOW", "Effect", "EffectSelector", "EffectValues", "Fit", "FlightLog", "GreyBoxModel",
-           "IdentificationReport", "Identifier", "ModelEntry", "MODELS", "SelectionSettings", "TrajectoryData",
+           "IdentificationReport", "Identifier", "ModelEntry", "SelectionSettings", "TrajectoryData",
            "from_columns",
-           "identify_log", "noise_levels", "read_log", "read_logs", "register_model", "summary"]
+           "identify_log", "noise_levels", "read_log", "read_logs", "summary"]
 
 
 @dataclasses.dataclass(frozen=True)
 class ModelEntry:
-    """A grey-box model offered to ``reachsafe identify``.
+    """A grey-box model offered to ``reachsafe identify`` (the ``reachsafe.models`` entry point).
 
     Attributes:
         name: ``--model NAME``.
@@ -58,8 +57,6 @@ class ModelEntry:
     figure: Callable | None = None
 
 
-MODELS = Registry("grey-box model")
-register_model = MODELS.register
 
 
 FIT_WINDOW = 3.0
@@ -154,8 +151,8 @@ class EffectSelector:
     --------
     >>> from reachsafe.cases.quadrotor import VerticalFlight, synthesize_flights
     >>> log = synthesize_flights(n_flights=12, seed=3, lag_tau=0.05)
-    >>> selector = EffectSelector(VerticalFlight(k=12.0), bic_threshold=10.0).fit(log)  # doctest: +SKIP
-    >>> selector.effects_  # doctest: +SKIP
+    >>> selector = EffectSelector(VerticalFlight(k=12.0), bic_threshold=10.0).fit(log)
+    >>> selector.effects_
     ('actuator_lag',)
     """
 

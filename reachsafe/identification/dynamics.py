@@ -184,7 +184,7 @@ def to_dynamics(identifier, fit, flight_time: float = 0.0, control_points: int =
     -------
     GreyBoxDynamics
         hj dynamics; wrap it as ``reachsafe.DiscretizedSystem(dynamics, dt, output_dims=(model.output,))`` for
-        ``reachsafe.Resolver`` (the hidden states, where a fitted effect uses them, are the last dimensions).
+        ``reachsafe.ModelSafeSets`` (the hidden states, where a fitted effect uses them, are the last dimensions).
 
     Raises
     ------

@@ -10,7 +10,7 @@ evaluation) is generic (``reachsafe.identification``).
 
 import abc
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 import jax
 import jax.numpy as jnp
@@ -118,6 +118,58 @@ class Effect:
             if (value - lo <= near and lo > allowed[0]) or (hi - value <= near and hi < allowed[1]):
                 return f"{name} = {value:.4g} sits at a bound of its search range [{lo:g}, {hi:g}]"
         return None
+
+
+class EffectCatalog(Mapping):
+    """A model's candidate effects by name: its built-in effects, made once when it is built (re-importing the
+    model's module builds a fresh catalog), and effects a user adds with ``register``. The built-in names are
+    reserved: they can be neither taken nor removed.
+
+    Parameters
+    ----------
+    built_in : sequence of Effect
+        The model's own effects.
+
+    Examples
+    --------
+    >>> drag = Effect("drag", ("c",), ((0.0,),), ((0.0, 1.0),), ("1/s",), lambda p, v: -p[0] * v, "drag")
+    >>> catalog = EffectCatalog([drag])
+    >>> _ = catalog.register(dataclasses.replace(drag, name="more_drag"))
+    >>> list(catalog), catalog.unregister("more_drag"), list(catalog)
+    (['drag', 'more_drag'], None, ['drag'])
+    >>> catalog.unregister("drag")
+    Traceback (most recent call last):
+    reachsafe.errors.ReachsafeError: effect 'drag' is built in and cannot be removed
+    """
+
+    def __init__(self, built_in):
+        self._built_in = {e.name: e for e in built_in}
+        if len(self._built_in) != len(tuple(built_in)):
+            raise ReachsafeError("the built-in effects need distinct names")
+        self._added: dict = {}
+
+    def register(self, effect: Effect) -> Effect:
+        """Add ``effect`` (its name must be new)."""
+        if effect.name in self:
+            raise ReachsafeError(f"an effect named {effect.name!r} is already in the catalog"
+                                 + (" (built in)" if effect.name in self._built_in else ""))
+        self._added[effect.name] = effect
+        return effect
+
+    def unregister(self, name: str) -> None:
+        """Remove the effect ``name`` that ``register`` added (a name not in the catalog is ignored)."""
+        if name in self._built_in:
+            raise ReachsafeError(f"effect {name!r} is built in and cannot be removed")
+        self._added.pop(name, None)
+
+    def __getitem__(self, name: str) -> Effect:
+        return self._added[name] if name in self._added else self._built_in[name]
+
+    def __iter__(self):
+        return iter([*self._built_in, *self._added])
+
+    def __len__(self):
+        return len(self._built_in) + len(self._added)
 
 
 class GreyBoxModel(abc.ABC):

@@ -7,7 +7,7 @@ from pathlib import Path
 from reachsafe.errors import ReachsafeError, check_finite
 from reachsafe.grids import load_grid
 from reachsafe.levelset import SolverSettings
-from reachsafe.study import CaseEntry, register_case
+from reachsafe.study import CaseEntry
 
 from .model import (DT, ENV_CAR_BOX, VIABILITY_GRID, X0_BOX, Bicycle, HybridLQR, LaneScenarios, TrajectorySets,
                     check_box, lane_spec)
@@ -79,6 +79,6 @@ def _summary(result) -> str:
             f"total {sum(result.timings.values()):.0f} s")
 
 
-register_case(CaseEntry(name="lane-keeping", help="lane keeping with a camera in the loop, pybullet (Section 7.2)",
-                        build=_build, add_arguments=_arguments, default_seed=DEFAULT_SEED,
-                        out_name=lambda args: "lane-keeping", summary=_summary))
+CASE = CaseEntry(name="lane-keeping", help="lane keeping with a camera in the loop, pybullet (Section 7.2)",
+                 build=_build, add_arguments=_arguments, default_seed=DEFAULT_SEED, summary=_summary)
+"""The case study, offered to the command line through the ``reachsafe.cases`` entry point."""

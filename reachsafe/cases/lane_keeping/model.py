@@ -25,7 +25,7 @@ from reachsafe.controllers import ControlScheme
 from reachsafe.errors import ReachsafeError, check_finite
 from reachsafe.grids import GridSpec
 from reachsafe.levelset import SolverSettings, area_fraction
-from reachsafe.resolve import Resolver
+from reachsafe.resolve import ModelSafeSets
 from reachsafe.sampling import Environment, EnvironmentDistribution
 from reachsafe.spec import Box, Spec
 from reachsafe.systems import DiscretizedSystem, System, rk4, rollout
@@ -280,10 +280,10 @@ VIABILITY_GRID = GridSpec(lo=(-0.75, -1.4, -0.8), hi=(0.75, 1.4, 3.2), shape=(61
 
 
 def viability_sets(grid_spec: GridSpec = VIABILITY_GRID, solver: SolverSettings = SolverSettings(),
-                   x0_box=X0_BOX) -> Resolver:
+                   x0_box=X0_BOX) -> ModelSafeSets:
     """The viability kernel of the lane |x| <= 0.5 - d over H for the bicycle model with free steering (what
     any steering controller could keep in the lane; level-set module), over X0 at v = 0."""
     (lo, hi) = check_box("X0", x0_box)
     spec = Spec.make(HORIZON, reach=Box(jnp.array([-HALF_WIDTH_SPEC]), jnp.array([HALF_WIDTH_SPEC])))
-    return Resolver(steering_model(), grid_spec, spec, HORIZON, ((lo[0], lo[1], 0.0), (hi[0], hi[1], 0.0)),
+    return ModelSafeSets(steering_model(), grid_spec, spec, HORIZON, ((lo[0], lo[1], 0.0), (hi[0], hi[1], 0.0)),
                     solver=solver)

@@ -5,25 +5,27 @@ from pathlib import Path
 
 from reachsafe.grids import load_grid
 from reachsafe.levelset import SolverSettings
-from reachsafe.identification import ModelEntry, register_model
-from reachsafe.study import CaseEntry, register_case
+from reachsafe.identification import ModelEntry
+from reachsafe.study import CaseEntry
 
 from .dynamics import SAFE_Z, PythonQuadrotor, VerticalQuadrotor, closed_form_safe_mask
 from .extended_model import safe_set_gain
 from .flightlogs import synthesize_flights
 from .greybox import CATALOG, VerticalFlight, register_effect, unregister_effect
-from .study import (CASES, DEFAULT_GRID, DEFAULT_GRID_FILE, DEFAULT_SEED, FILTER_MARGIN, HORIZON, K_SYSTEM, X0_HI,
+from .study import (MODEL_GAIN, DEFAULT_GRID, DEFAULT_GRID_FILE, DEFAULT_SEED, FILTER_MARGIN, HORIZON, K_SYSTEM, X0_HI,
                     X0_LO, quadrotor_problem, quadrotor_spec, quadrotor_study)
 
 __all__ = ["CATALOG", "VerticalFlight", "register_effect", "safe_set_gain", "synthesize_flights", "unregister_effect",
-           "CASES", "DEFAULT_GRID", "DEFAULT_GRID_FILE", "DEFAULT_SEED", "FILTER_MARGIN", "HORIZON", "K_SYSTEM",
+           "MODEL_GAIN", "DEFAULT_GRID", "DEFAULT_GRID_FILE", "DEFAULT_SEED", "FILTER_MARGIN", "HORIZON", "K_SYSTEM",
            "PythonQuadrotor", "SAFE_Z", "VerticalQuadrotor", "X0_HI", "X0_LO", "closed_form_safe_mask",
            "quadrotor_problem", "quadrotor_spec", "quadrotor_study"]
 
 
 def _arguments(parser):
-    parser.add_argument("--case", required=True, choices=sorted(CASES))
-    parser.add_argument("--grid", type=Path, help=f"grid definition file (default: {DEFAULT_GRID_FILE})")
+    parser.add_argument("--case", required=True, choices=sorted(MODEL_GAIN))
+    parser.add_argument("--grid", type=Path, help=f"grid file (TOML: names, lo, hi, shape, periodic), such as the "
+                        f"repository's grids/quadrotor_vertical_coarse.toml (default: the grid of {DEFAULT_GRID_FILE}, "
+                        "201 x 201 over [0, 3] x [-5, 6], built in)")
     parser.add_argument("--open-loop", action="store_true",
                         help="replay the model's control sequence on the system instead of running the filter on it")
     parser.add_argument("--black-box", action="store_true",
@@ -56,7 +58,12 @@ def _falsified(result) -> str:
             f"{result.areas['E_spec_d_f']:.3f}" + ("" if leak is None else f", leak {leak:.4f}") + "; ")
 
 
-register_case(CaseEntry(name="quadrotor", help="reproduce the quadrotor Figures 2-3 (paper, Section 7.1)",
-                        build=_build, add_arguments=_arguments, default_seed=DEFAULT_SEED,
-                        out_name=lambda args: f"quadrotor-{args.case}", summary=_summary))
-register_model(ModelEntry(name=VerticalFlight.name, make=VerticalFlight, safe_sets=safe_set_gain))
+def _out_name(args) -> str:
+    return f"quadrotor-{args.case}"
+
+
+CASE = CaseEntry(name="quadrotor", help="reproduce the quadrotor Figures 2-3 (paper, Section 7.1)", build=_build,
+                 add_arguments=_arguments, default_seed=DEFAULT_SEED, out_name=_out_name, summary=_summary)
+"""The case study, offered to the command line through the ``reachsafe.cases`` entry point."""
+MODEL = ModelEntry(name=VerticalFlight.name, make=VerticalFlight, safe_sets=safe_set_gain)
+"""The grey-box model, offered to ``reachsafe identify`` through the ``reachsafe.models`` entry point."""

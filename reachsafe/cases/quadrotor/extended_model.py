@@ -12,7 +12,7 @@ import numpy as np
 from reachsafe.grids import GridSpec
 from reachsafe.identification.dynamics import to_dynamics
 from reachsafe.levelset import area_fraction
-from reachsafe.resolve import Resolver, solve_concurrently
+from reachsafe.resolve import ModelSafeSets, solve_concurrently
 from reachsafe.systems import DiscretizedSystem
 
 from .dynamics import VerticalQuadrotor
@@ -30,7 +30,7 @@ def safe_set_gain(identifier, fit, d_base: float, d_extended: float, points: int
     spec = quadrotor_spec(horizon)
     grid2 = GridSpec(lo=(0.0, -5.0), hi=(3.0, 6.0), shape=(points, points), names=("z", "v_z"))
     model = identifier.model
-    base = Resolver(VerticalQuadrotor(k=model.k, g=model.g, dt=dt), grid2, spec, horizon, (X0_LO, X0_HI))
+    base = ModelSafeSets(VerticalQuadrotor(k=model.k, g=model.g, dt=dt), grid2, spec, horizon, (X0_LO, X0_HI))
     dynamics = to_dynamics(identifier, fit)
     extended_system = DiscretizedSystem(dynamics, dt, output_dims=(0,), substeps=2)
     if dynamics.n > dynamics.n_measured:  # a hidden state (the lag's thrust w)
@@ -40,7 +40,7 @@ def safe_set_gain(identifier, fit, d_base: float, d_extended: float, points: int
         region = ((*X0_LO, hover), (*X0_HI, hover))  # areas are read on this slice
     else:
         grid, region = grid2, (X0_LO, X0_HI)
-    extended = Resolver(extended_system, grid, spec, horizon, region)
+    extended = ModelSafeSets(extended_system, grid, spec, horizon, region)
     solve_concurrently([(base, 0.0), (base, d_base), (extended, 0.0), (extended, d_extended)])
 
     def areas(resolver, d):

@@ -24,17 +24,9 @@ import dataclasses
 import jax.numpy as jnp
 
 from reachsafe.errors import ReachsafeError, check_finite
-from reachsafe.identification.greybox import Effect, GreyBoxModel, switched
-from reachsafe.registry import Registry
+from reachsafe.identification.greybox import Effect, EffectCatalog, GreyBoxModel, switched
 
 INF = float("inf")
-CATALOG = Registry("effect")
-register_effect = CATALOG.register
-"""Add an effect to the catalog (a new name; the catalog's own names are reserved)."""
-
-
-def unregister_effect(name: str) -> None:
-    CATALOG.pop(name, None)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -149,7 +141,7 @@ DRAG_SHAPE = _shape("drag", ("s1", "s2"), "odd saturating shapes in v_z: -s1 tan
 DECAY_SHAPE = _shape("thrust_decay", ("r2", "r3"), "k u (r2 (t/3)^2 + r3 (t/3)^3): curvature of the drift",
                      decay_shape_term)
 
-for _effect in (
+BUILT_IN = (
     Effect("thrust_gain", ("delta_k", "offset"), ((0.0, 0.0),), ((-20.0, 20.0), (-0.5, 0.5)), ("m/s^2", "1"),
            thrust_gain_term,
            "the thrust map is wrong: true gain k + delta_k (linear), or a thrust curve with an offset, "
@@ -189,5 +181,18 @@ for _effect in (
            thrust_decay_term,
            "the thrust gain drifts during a flight (battery sag): k (1 - rate t)", physical=((0.0, INF),),
            shape=DECAY_SHAPE, null=(0.0,), excitation="longer flights at a steady command"),
-):
-    register_effect(_effect)
+)
+"""The catalog's own effects."""
+CATALOG = EffectCatalog(BUILT_IN)
+"""The quadrotor's candidate effects: ``BUILT_IN`` and those added with ``register_effect``."""
+
+
+def register_effect(effect: Effect) -> Effect:
+    """Add an effect of your own to the quadrotor's catalog (a new name: the built-in ones are reserved)."""
+    return CATALOG.register(effect)
+
+
+def unregister_effect(name: str) -> None:
+    """Remove an effect ``register_effect`` added (a built-in one cannot be removed)."""
+    CATALOG.unregister(name)
+

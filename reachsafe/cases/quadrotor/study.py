@@ -15,7 +15,7 @@ from reachsafe.controllers import FilteredNominal, OpenLoopUniform
 from reachsafe.errors import ReachsafeError
 from reachsafe.grids import GridSpec
 from reachsafe.levelset import SolverSettings, area_fraction
-from reachsafe.resolve import Resolver
+from reachsafe.resolve import ModelSafeSets
 from reachsafe.safety_filter import SafetyFilter
 from reachsafe.sampling import Problem, UniformInitialStates
 from reachsafe.spec import Box, Complement, Spec
@@ -27,7 +27,8 @@ from .figures import quadrotor_figure
 X0_LO, X0_HI = (0.5, -3.0), (2.5, 4.0)
 HORIZON = 100
 K_SYSTEM = 12.0
-CASES = {"conservative": 0.9, "optimistic": 1.1}
+MODEL_GAIN = {"conservative": 0.9, "optimistic": 1.1}
+"""The model's thrust gain relative to the system's, per case."""
 FILTER_MARGIN = 0.01
 DEFAULT_GRID = GridSpec(lo=(0.0, -5.0), hi=(3.0, 6.0), shape=(201, 201), names=("z", "v_z"))
 DEFAULT_GRID_FILE = "grids/quadrotor_vertical.toml"
@@ -39,7 +40,7 @@ def quadrotor_spec(horizon: int = HORIZON) -> Spec:
     return Spec.make(horizon, avoid=Complement(Box(jnp.array([SAFE_Z[0]]), jnp.array([SAFE_Z[1]]))))
 
 
-def quadrotor_problem(model, resolver: Resolver, feedback: bool = True, margin: float = FILTER_MARGIN,
+def quadrotor_problem(model, resolver: ModelSafeSets, feedback: bool = True, margin: float = FILTER_MARGIN,
                       environments=None) -> Problem:
     """The sampling problem: x0 ~ U(X0) (or ``environments``), Pi = i.i.d. uniform u in [0, 1], U_phi(e) by
     the safety filter on the model's tube ``resolver.tube(0)``."""
@@ -59,13 +60,13 @@ def quadrotor_study(case: str, grid_spec: GridSpec = DEFAULT_GRID, *, system=Non
 
     ``system`` replaces the JAX system k_S = 12 (e.g. by a black-box ``PythonQuadrotor`` on workers); the
     ground truth stays that of k_S = 12."""
-    if case not in CASES:
-        raise ReachsafeError(f"unknown case {case!r}; choose one of {sorted(CASES)}")
+    if case not in MODEL_GAIN:
+        raise ReachsafeError(f"unknown case {case!r}; choose one of {sorted(MODEL_GAIN)}")
     true_system = VerticalQuadrotor(k=K_SYSTEM)
-    model = VerticalQuadrotor(k=CASES[case] * K_SYSTEM)
+    model = VerticalQuadrotor(k=MODEL_GAIN[case] * K_SYSTEM)
     spec = quadrotor_spec(HORIZON)
-    model_sets = Resolver(model, grid_spec, spec, HORIZON, (X0_LO, X0_HI), solver=solver)
-    system_sets = Resolver(true_system, grid_spec, spec, HORIZON, (X0_LO, X0_HI), solver=solver)
+    model_sets = ModelSafeSets(model, grid_spec, spec, HORIZON, (X0_LO, X0_HI), solver=solver)
+    system_sets = ModelSafeSets(true_system, grid_spec, spec, HORIZON, (X0_LO, X0_HI), solver=solver)
 
     def references(context):
         closed_form = closed_form_safe_mask(grid_spec, K_SYSTEM) & model_sets.region

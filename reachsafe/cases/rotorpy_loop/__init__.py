@@ -6,7 +6,7 @@ from pathlib import Path
 from reachsafe.errors import ReachsafeError, check_positive_int
 from reachsafe.grids import load_grid
 from reachsafe.levelset import SolverSettings
-from reachsafe.study import CaseEntry, register_case
+from reachsafe.study import CaseEntry
 
 from .loop import DEFAULT_SEED, EMPIRICAL_STATES, FLIGHT_SECONDS, FLIGHTS, GRID, rotorpy_loop_study
 from .vehicle import PARAMETER_SETS, RotorPyVertical, VehicleConstants, quad_params, record_flights
@@ -67,6 +67,11 @@ def _summary(result) -> str:
             f"total {sum(result.timings.values()):.0f} s")
 
 
-register_case(CaseEntry(name="rotorpy-loop", help="the whole loop against RotorPy: SPEC, identify, extend, SPEC",
-                        build=_build, add_arguments=_arguments, default_seed=DEFAULT_SEED,
-                        out_name=lambda args: f"rotorpy-loop-{args.params}", summary=_summary))
+def _out_name(args) -> str:
+    return f"rotorpy-loop-{args.params}"
+
+
+CASE = CaseEntry(name="rotorpy-loop", help="the whole loop against RotorPy: SPEC, identify, extend, SPEC",
+                 build=_build, add_arguments=_arguments, default_seed=DEFAULT_SEED, out_name=_out_name,
+                 summary=_summary)
+"""The case study, offered to the command line through the ``reachsafe.cases`` entry point."""

@@ -30,7 +30,7 @@ from reachsafe.grids import GridSpec
 from reachsafe.levelset import SolverSettings
 from reachsafe.falsify import boundary_points, search_size
 from reachsafe.metric import violations
-from reachsafe.resolve import Resolver, solve_concurrently
+from reachsafe.resolve import ModelSafeSets, solve_concurrently
 from reachsafe.sampling import EnvironmentDistribution, Environment, Problem, UniformInitialStates
 from reachsafe.study import Stage, StageOutput, Study
 from reachsafe.systems import DiscretizedSystem
@@ -65,7 +65,7 @@ class GridStates(EnvironmentDistribution):
 class Side:
     """One model of the loop, as its study sees it: its level sets and sampling problem."""
 
-    sets: Resolver
+    sets: ModelSafeSets
     problem: Problem
 
     @classmethod
@@ -155,7 +155,7 @@ def extended_study(details, settings: dict, system, constants: VehicleConstants,
     else:
         grid, region = grid2, (X0_LO, X0_HI)
         environments = UniformInitialStates(jnp.array(X0_LO), jnp.array(X0_HI), spec)
-    sets = Resolver(model, grid, spec, HORIZON, region, solver=solver)
+    sets = ModelSafeSets(model, grid, spec, HORIZON, region, solver=solver)
     return Study(name="rotorpy-loop-extended", system=system,
                  problem=lambda: quadrotor_problem(model, sets, environments=environments),
                  metrics=("d_a", "d_a2", "d_b"), model_sets=sets, safe_sets_at=("d_b",),
@@ -219,7 +219,7 @@ def rotorpy_loop_study(params: str = "crazyflie", *, flights: int = FLIGHTS, fli
     system = RotorPyVertical(params)
     constants = system.constants
     model = VerticalQuadrotor(k=constants.k, g=-GRAVITY, dt=DT)
-    sets = Resolver(model, grid, quadrotor_spec(HORIZON), HORIZON, (X0_LO, X0_HI), solver=solver)
+    sets = ModelSafeSets(model, grid, quadrotor_spec(HORIZON), HORIZON, (X0_LO, X0_HI), solver=solver)
     settings = {"params": params, "vehicle": dataclasses.asdict(constants), "k_model": constants.k,
                 "g_model": -GRAVITY, "flights": flights, "flight_seconds": flight_seconds,
                 "empirical_states": empirical, **dataclasses.asdict(solver), "grid": dataclasses.asdict(grid)}

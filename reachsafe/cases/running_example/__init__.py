@@ -1,6 +1,6 @@
 """The paper's running example (Sections 4 and 6): a linear system with an LQR control scheme."""
 
-from reachsafe.study import CaseEntry, register_case
+from reachsafe.study import CaseEntry
 
 from .study import (A, B_MODEL, B_SYSTEM, GAMMA, HORIZON, Q_RANGE, TARGET_RANGE, LQRScheme, TargetEnvironments,
                     TargetSets, running_example_problem, running_example_study, target_environment,
@@ -18,6 +18,10 @@ def _summary(result) -> str:
             f"E_spec(d_b) {a['E_spec_d_b']:.3f}, system {a['E_S']:.3f}")
 
 
-register_case(CaseEntry(name="running-example", help="the paper's LQR running example (Sections 4 and 6)",
-                        build=lambda args: running_example_study(), default_seed=0,
-                        out_name=lambda args: "running-example", summary=_summary))
+def _build(args):
+    return running_example_study()
+
+
+CASE = CaseEntry(name="running-example", help="the paper's LQR running example (Sections 4 and 6)", build=_build,
+                 default_seed=0, summary=_summary)
+"""The case study, offered to the command line through the ``reachsafe.cases`` entry point."""
