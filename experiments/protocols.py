@@ -41,7 +41,7 @@ from reachsafe.fingerprint import reachsafe_identity
 from reachsafe.identification import from_columns, identify_log
 from reachsafe.output import write_json
 from reachsafe.provenance import Run
-from reachsafe.runtime import configure
+from reachsafe.runtime import configure, make_room_for_programs
 
 VEHICLES = ("crazyflie", "crazyfliebrushless")
 
@@ -100,6 +100,7 @@ def main(argv=None) -> int:
             if (i, label, key) in done:
                 rows.append(done[(i, label, key)])
                 continue
+            make_room_for_programs()  # a new log shape compiles new programs: keep below the memory-map limit
             start = time.perf_counter()
             log = from_columns(record(protocol, 1000 + i), model)
             recorded = time.perf_counter() - start

@@ -14,10 +14,10 @@ from reachsafe.errors import ReachsafeError, check_finite, check_positive_int, c
 from reachsafe.falsify import METHODS
 from reachsafe.levelset import ACCURACIES, SolverSettings
 from reachsafe.scenario import MAX_SAMPLES, Scenario, scenario_size
-from reachsafe.output import prepare_folder, write_identification, write_study
+from reachsafe.output import locked, write_identification, write_study
 from reachsafe.provenance import Run
 from reachsafe.report import write_report
-from reachsafe.runtime import configure
+from reachsafe.runtime import configure, make_room_for_programs
 
 
 SAFE_SET_GRIDS = {"coarse": 41, "fine": 81}
@@ -76,20 +76,29 @@ class Interrupted(Exception):
 
 
 def _run_case(entry, args) -> None:
+    _check_common(args)
+    with locked(args.out or Path("results") / entry.folder(args)) as out:
+        study = entry.build(args)
+        result = _run_study(study, args, out / "checkpoint")
+        printed = None if entry.summary is None else entry.summary(result)
+        write_study(study, result, out, provenance=args.provenance.finish(), summary=printed)
+    for warning in result.warnings():
+        sys.stderr.write(f"reachsafe: warning: {warning}\n")
+    if not args.quiet and printed is not None:
+        print(printed)
+
+
+def _run_study(study, args, checkpoints: Path):
+    """``run_study`` with the common options, its workers closed however it ends (Ctrl-C: the checkpoints kept)."""
     from reachsafe.executors import Workers
     from reachsafe.study import run_study
-
-    _check_common(args)
-    out = prepare_folder(args.out or Path("results") / entry.folder(args))
-    study = entry.build(args)
-    checkpoints = out / "checkpoint"
     workers = None
     try:
         workers = Workers.make(args.workers, args.scheduler)
         size = Scenario(args.eps, args.beta, n=args.samples, allow_large=args.allow_large_n)
-        result = run_study(study, size, seed=args.seed, executor=workers, sample_timeout=args.sample_timeout,
-                           checkpoint_dir=checkpoints, progress=not args.quiet, falsify=args.falsify,
-                           falsify_method=args.falsify_method)
+        return run_study(study, size, seed=args.seed, executor=workers, sample_timeout=args.sample_timeout,
+                         checkpoint_dir=checkpoints, progress=not args.quiet, falsify=args.falsify,
+                         falsify_method=args.falsify_method)
     except KeyboardInterrupt:
         done = _done_in(checkpoints) if checkpoints.exists() else 0
         raise Interrupted(f"interrupted: {done} finished samples are kept in {str(checkpoints)!r}; "
@@ -97,13 +106,6 @@ def _run_case(entry, args) -> None:
     finally:
         if workers is not None:
             workers.close()
-    printed = None if entry.summary is None else entry.summary(result)
-    write_study(study, result, out, provenance=args.provenance.finish(),
-                summary=printed)
-    for warning in result.warnings():
-        sys.stderr.write(f"reachsafe: warning: {warning}\n")
-    if not args.quiet and printed is not None:
-        print(printed)
 
 
 def _pairs(items, what: str, example: str) -> dict:
@@ -137,9 +139,7 @@ def _settings(items) -> dict:
 
 
 def _identify(args) -> None:
-    from reachsafe.identification import identify_log, read_logs, summary
     from reachsafe.identification.expressions import assignment
-    from reachsafe.plotting import identification_figure
 
     models = plugins.models()
     if args.model not in models:
@@ -166,7 +166,13 @@ def _identify(args) -> None:
         if value is not None and not check_finite(name, value) > 0:
             raise ReachsafeError(f"{name} must be positive, got {value!r}")
     settings = _settings(args.setting)
-    out = prepare_folder(args.out or Path("results") / "identify")
+    with locked(args.out or Path("results") / "identify") as out:
+        _identify_into(out, args, entry, model, columns, settings)
+
+
+def _identify_into(out: Path, args, entry, model, columns: dict, settings: dict) -> None:
+    from reachsafe.identification import identify_log, read_logs, summary
+    from reachsafe.plotting import identification_figure
     log = read_logs(args.data, model, column_map=columns or None, keep=args.keep, tolerance=args.tolerance)
     level = "off" if args.no_safe_sets else args.safe_sets
     safe_sets = None if level == "off" else entry.safe_sets
@@ -179,6 +185,17 @@ def _identify(args) -> None:
                          provenance=args.provenance.finish())
     if not args.quiet:
         print(summary(report))
+
+
+def _cache(args) -> None:
+    from reachsafe.runtime import cache_usage, clear_cache
+    usage = clear_cache() if args.action == "clear" else cache_usage()
+    if usage["folder"] is None:
+        print("no compilation cache (REACHSAFE_JAX_CACHE is empty)")
+        return
+    held = ", ".join(f"{usage[k]['files']} {k} programs ({usage[k]['bytes'] / 2 ** 20:.1f} MiB)"
+                     for k in ("compiled", "traced"))
+    print(f"{'removed from' if args.action == 'clear' else 'in'} {usage['folder']}: {held}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -232,6 +249,10 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--out", type=Path, help="output folder (default results/identify)")
     i.add_argument("--quiet", action="store_true")
     i.set_defaults(run=_identify)
+    c = sub.add_parser("cache", help="show the compilation cache's folder and size, or clear it")
+    c.add_argument("action", nargs="?", choices=("show", "clear"), default="show",
+                   help="show (default) or clear: remove the compiled and traced programs (later runs compile again)")
+    c.set_defaults(run=_cache)
     r = sub.add_parser("report", help="rebuild report.html of a finished run's output folder")
     r.add_argument("folder", type=Path, help="a study's or identify's output folder (results.json or report.json)")
     r.set_defaults(run=lambda args: print(write_report(args.folder)))
@@ -243,6 +264,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     args.provenance = run
     configure(plotting="Agg")
+    make_room_for_programs()  # the command owns its process: a long-lived caller's programs may be dropped
     try:
         args.run(args)
     except ReachsafeError as err:

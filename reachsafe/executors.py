@@ -14,8 +14,10 @@ import hashlib
 import multiprocessing
 import os
 import pickle
+import shutil
 import tempfile
 import threading
+import weakref
 
 import cloudpickle
 
@@ -66,7 +68,7 @@ class Workers:
         self.executor, self.size, self._factory = executor, size, factory
         self._client, self._cluster, self._owned = client, cluster, owned
         self._local_processes = local_processes
-        self._shared_files: list[str] = []
+        self._folder: str | None = None  # shared objects' files for local processes, removed on close or exit
         self._shared: dict = {}  # key -> (obj, handle): each object is sent once
 
     # -- constructors -----------------------------------------------------------------------------------
@@ -153,10 +155,12 @@ class Workers:
             return self._client.scatter(obj, broadcast=True, hash=True)
         if self._local_processes:  # cloudpickle, as Dask sends objects: a user's lambda travels by value
             blob = cloudpickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-            fd, path = tempfile.mkstemp(prefix="reachsafe-shared-", suffix=".pkl")
+            if self._folder is None:  # one folder, removed by close, or when the process exits without it
+                self._folder = tempfile.mkdtemp(prefix="reachsafe-shared-")
+                self._finalizer = weakref.finalize(self, shutil.rmtree, self._folder, ignore_errors=True)
+            fd, path = tempfile.mkstemp(dir=self._folder, suffix=".pkl")
             with os.fdopen(fd, "wb") as f:
                 f.write(blob)
-            self._shared_files.append(path)
             return _FileShared(path, hashlib.sha256(blob).hexdigest())
         return _Inline(obj)
 
@@ -178,12 +182,9 @@ class Workers:
                 self._client.close()
             if self._cluster is not None:
                 self._cluster.close()
-        for path in self._shared_files:
-            try:
-                os.unlink(path)
-            except OSError:
-                pass
-        self._shared_files.clear()
+        if self._folder is not None:
+            self._finalizer()  # the shared objects' folder, removed now
+            self._folder = None
         self._shared.clear()
 
     def __enter__(self):

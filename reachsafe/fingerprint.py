@@ -17,6 +17,7 @@ cache): there classes and hidden-state objects count by identity.
 """
 
 import dataclasses
+import collections
 import functools
 import hashlib
 import importlib.metadata
@@ -45,7 +46,7 @@ def _distributions() -> dict:
     return importlib.metadata.packages_distributions()
 
 
-@functools.cache
+@functools.lru_cache(maxsize=1024)
 def _library(module: str):
     """``"<distribution> <version>"`` for a module installed as a package (its code is that version's),
     ``"reachsafe"`` for reachsafe's own (its source is in ``reachsafe_identity``), ``None`` for a user's code."""
@@ -68,9 +69,11 @@ def _library(module: str):
 _CLASS_STATE = ("__dict__", "__weakref__", "__doc__", "__module__", "__qualname__", "__annotations__")
 
 
-_CLASSES: dict = {}
-"""Descriptions of the classes met so far, by id (with the class, which keeps the id taken): a class's code does
-not change within a process, and many objects share a few classes."""
+_CLASSES: collections.OrderedDict = collections.OrderedDict()
+"""Descriptions of the classes met lately, by id (with the class, which keeps the id taken): a class's code does
+not change within a process, and many objects share a few classes. At most ``CLASSES_KEPT``, the least recently
+used forgotten first."""
+CLASSES_KEPT = 256
 
 
 def _class(cls: type, local: bool):
@@ -81,7 +84,10 @@ def _class(cls: type, local: bool):
         return ["type", id(cls)]
     kind = ["type", cls.__module__, cls.__qualname__]
     if id(cls) in _CLASSES:
+        _CLASSES.move_to_end(id(cls))
         return _CLASSES[id(cls)][1]
+    while len(_CLASSES) >= CLASSES_KEPT:
+        _CLASSES.popitem(last=False)
     _CLASSES[id(cls)] = (cls, kind)  # a method that names its own class meets this while it is described
     body = []
     for base in cls.__mro__:

@@ -17,6 +17,7 @@ time, seconds since the start of the horizon, in the solve exactly as in ``Syste
 backward from 0 to -H T; ``solve_tube`` shifts it).
 """
 
+import collections
 import dataclasses
 import functools
 import json
@@ -188,13 +189,17 @@ class _ForwardTime(hj.Dynamics):
         return self.inner.partial_max_magnitudes(state, time + self.offset, value, grad_value_box)
 
 
-@functools.cache
+@functools.lru_cache(maxsize=64)
 def _forward_time(dynamics: hj.Dynamics, offset: float) -> _ForwardTime:
     # one wrapper per (dynamics, horizon): hj hashes dynamics by identity, so a new wrapper would recompile
     return _ForwardTime(dynamics, offset)
 
 
-_CANONICAL: dict = {}
+_CANONICAL: collections.OrderedDict = collections.OrderedDict()
+_CANONICAL_LOCK = threading.Lock()
+CANONICAL_KEPT = 64
+"""Distinct models whose canonical instance is kept (the least recently used one beyond it is forgotten: an equal
+model made later compiles its solver again)."""
 
 
 def canonical_dynamics(dynamics: hj.Dynamics) -> hj.Dynamics:
@@ -203,7 +208,13 @@ def canonical_dynamics(dynamics: hj.Dynamics) -> hj.Dynamics:
     and hidden-state objects by identity) share one compiled solver (hj hashes dynamics by identity); the
     first instance is kept, so the identities in its key stay taken. A model class can define ``cache_key()``
     (any value made of numbers, strings, arrays and tuples) to say by which values its instances are equal."""
-    return _CANONICAL.setdefault(json.dumps(describe(dynamics, local=True)), dynamics)
+    key = json.dumps(describe(dynamics, local=True))
+    with _CANONICAL_LOCK:
+        canonical = _CANONICAL.setdefault(key, dynamics)
+        _CANONICAL.move_to_end(key)
+        while len(_CANONICAL) > CANONICAL_KEPT:
+            _CANONICAL.popitem(last=False)
+    return canonical
 
 
 def margin_on_grid(spec: Spec, system: System, grid: hj.Grid):

@@ -1,6 +1,7 @@
 """Writing results: folders checked before any computation, JSON written atomically, figures closed after
 saving. Used by the command line and the experiment scripts alike."""
 
+import contextlib
 import json
 import math
 import os
@@ -39,6 +40,50 @@ def prepare_folder(out_dir) -> Path:
     except OSError as err:
         raise ReachsafeError(f"cannot write results to {str(out_dir)!r}: {err.strerror}") from None
     return out_dir
+
+
+LOCK = ".reachsafe-lock"
+"""The file an output folder's lock is held on (``locked``)."""
+
+
+@contextlib.contextmanager
+def locked(out_dir):
+    """Hold ``out_dir`` for one run: a second run into the same folder (appending to the same checkpoints) is
+    refused while this one writes. The lock is the operating system's (``flock``), so it goes with the process
+    however that ends.
+
+    Raises
+    ------
+    ReachsafeError
+        Another run holds the folder.
+
+    Examples
+    --------
+    >>> folder = tempfile.mkdtemp()
+    >>> with locked(folder):
+    ...     with locked(folder):
+    ...         pass
+    Traceback (most recent call last):
+    reachsafe.errors.ReachsafeError: the output folder ... is in use by another run (process ...): wait for it ...
+    """
+    import fcntl
+    folder = prepare_folder(out_dir)
+    handle = open(folder / LOCK, "a+")
+    try:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "unknown"
+            raise ReachsafeError(f"the output folder {str(folder)!r} is in use by another run (process {holder}): "
+                                 "wait for it to finish, or give another --out") from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(str(os.getpid()))
+        handle.flush()
+        yield folder
+    finally:
+        handle.close()
 
 
 def write_json(path, data: dict) -> None:

@@ -31,6 +31,12 @@ from reachsafe.fingerprint import reachsafe_identity
 
 FOLDER = "reachsafe-programs"
 """The stored programs' folder, inside JAX's compilation cache folder."""
+FORMAT = "1"
+"""The store's format: programs are kept in ``FOLDER/FORMAT`` (a new format starts an empty store; ``reachsafe
+cache clear`` removes the old)."""
+STORE_BYTES = 500 * 2 ** 20
+"""The store's size cap: when it holds more, the programs used longest ago are removed (a program is touched
+when it is loaded)."""
 OPAQUE = ("callback", "custom_vmap", "custom_batching")
 """Primitives whose behaviour is code the jaxpr does not show (a name containing any of these)."""
 
@@ -56,9 +62,23 @@ def jaxpr_description(closed) -> str | None:
 
 
 def folder() -> Path | None:
-    """Where programs are stored: ``FOLDER`` in JAX's compilation cache folder (None where none is set)."""
+    """Where programs are stored: ``FOLDER/FORMAT`` in JAX's compilation cache folder (None where none is set)."""
     cache = jax.config.jax_compilation_cache_dir
-    return Path(cache) / FOLDER if cache else None
+    return Path(cache) / FOLDER / FORMAT if cache else None
+
+
+def prune(store: Path, cap: int = STORE_BYTES) -> int:
+    """Remove the programs of ``store`` used longest ago until it holds at most ``cap`` bytes; returns how many
+    were removed."""
+    files = sorted((p for p in store.iterdir() if p.is_file()), key=lambda p: p.stat().st_mtime)
+    total, removed = sum(p.stat().st_size for p in files), 0
+    for path in files:
+        if total <= cap:
+            break
+        total -= path.stat().st_size
+        path.unlink(missing_ok=True)
+        removed += 1
+    return removed
 
 
 class StoredProgram:
@@ -103,6 +123,7 @@ class StoredProgram:
         path = store / hashlib.sha256(f"{key}\n{shapes}".encode()).hexdigest()
         try:
             exported = export.deserialize(bytearray(path.read_bytes()))
+            os.utime(path)  # used now: the last the size cap removes
         except Exception:  # noqa: BLE001 -- none stored (or unreadable): export it
             try:
                 exported = export.export(jax.jit(self.function))(*args)
@@ -114,6 +135,7 @@ class StoredProgram:
                 store.mkdir(parents=True, exist_ok=True)
                 partial.write_bytes(program)
                 partial.replace(path)  # atomic: another process reads the whole program or none
+                prune(store)
             except OSError:  # a folder that cannot be written: the program is used, not stored
                 partial.unlink(missing_ok=True)
         return jax.jit(exported.call)

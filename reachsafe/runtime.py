@@ -20,7 +20,9 @@ it once, before it creates any JAX array:
 memory on its own, and JAX keeps every program it compiled, so a process that compiles for many shapes (a
 sweep identifying logs of different lengths and rates: about 1200 memory maps per new shape) reaches the
 kernel's limit on memory maps (``vm.max_map_count``, 65530 by default) and dies inside LLVM ("Unable to
-allocate section memory") after a few dozen logs. Identification and studies call it before they compile.
+allocate section memory") after a few dozen logs. It changes the process (it drops every compiled program,
+yours included), so only a program that owns its process calls it, between tasks: the command line before a
+run, the protocol sweep between logs; the library never does.
 """
 
 import os
@@ -130,6 +132,44 @@ def make_room_for_programs(limit: int | None = None) -> bool:
         return False
     jax.clear_caches()
     return True
+
+
+def cache_folder() -> Path | None:
+    """The compilation cache folder ``configure`` sets (None where none is set)."""
+    folder = jax.config.jax_compilation_cache_dir
+    return Path(folder) if folder else None
+
+
+def cache_usage(folder: Path | None = None) -> dict:
+    """What the cache ``folder`` (default ``cache_folder()``) holds: its path, and the count and bytes of JAX's
+    compiled programs and of reachsafe's stored traced programs (``reachsafe.programs``).
+
+    Examples
+    --------
+    >>> sorted(cache_usage(Path(tempfile.mkdtemp())))
+    ['compiled', 'folder', 'traced']
+    """
+    from reachsafe.programs import FOLDER
+    folder = cache_folder() if folder is None else Path(folder)
+    usage = {"folder": None if folder is None else str(folder), "compiled": {"files": 0, "bytes": 0},
+             "traced": {"files": 0, "bytes": 0}}
+    for path in ([] if folder is None or not folder.is_dir() else folder.rglob("*")):
+        if path.is_file():
+            kind = "traced" if FOLDER in path.relative_to(folder).parts else "compiled"
+            usage[kind]["files"] += 1
+            usage[kind]["bytes"] += path.stat().st_size
+    return usage
+
+
+def clear_cache(folder: Path | None = None) -> dict:
+    """Remove everything in the cache ``folder`` (default ``cache_folder()``): later runs compile and trace again.
+    Returns what it held (``cache_usage``). Programs already compiled in this process stay in memory."""
+    import shutil
+    usage = cache_usage(folder)
+    if usage["folder"] is not None and Path(usage["folder"]).is_dir():
+        for path in Path(usage["folder"]).iterdir():
+            shutil.rmtree(path) if path.is_dir() else path.unlink()
+    return usage
 
 
 def require_x64(what: str) -> None:

@@ -27,7 +27,6 @@ from reachsafe.metric import EDGE_SHARE, Estimate, IidSampler, RunningMaxSampler
 from reachsafe.oracles import JaxOracle, as_oracle
 from reachsafe.output import jsonable
 from reachsafe.resolve import solve_concurrently
-from reachsafe.runtime import make_room_for_programs
 from reachsafe.safe_sets import check_safe_sets
 from reachsafe.sampling import Problem
 from reachsafe.scenario import Scenario, as_size, guarantee_warnings
@@ -468,7 +467,6 @@ def run_study(study: Study, size=None, *, seed: int = 0, executor=None, sample_t
     size = as_size(size, n, eps, beta, allow_large)
     n, eps, beta = size.n, size.eps, size.beta
     seed = check_seed(seed)
-    make_room_for_programs()
     timings, clock = {}, time.perf_counter()
     if falsify is not None:
         check_positive_int("falsification budget", falsify)

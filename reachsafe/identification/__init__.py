@@ -29,7 +29,6 @@ from reachsafe.identification.identify import Fit, Identifier, TrajectoryData, a
 from reachsafe.identification.logs import FlightLog, from_columns, read_log, read_logs
 from reachsafe.identification.quality import find_glitches, noise_levels, refuse
 from reachsafe.identification.report import IdentificationReport, summary
-from reachsafe.runtime import make_room_for_programs
 from reachsafe.identification.selection import SelectionSettings, bootstrap, detection_limits, select
 
 
@@ -219,7 +218,6 @@ class EffectSelector:
             raise ReachsafeError(f"the log has states {list(log.state_names)}, the model {model.name} needs "
                                  f"{list(model.states)}")
         start = time.perf_counter()
-        make_room_for_programs()  # a process identifying many logs of other shapes keeps every program
         split = self._split(log, horizon, source)
         identifier = Identifier(model, self.candidates, settings=self.settings)
         chosen, base_errors = self._select(identifier, split, source)

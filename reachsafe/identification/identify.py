@@ -177,7 +177,7 @@ class Fit:
         return self.n * math.log(self.rss / self.n) + self.n_params * math.log(self.n)
 
 
-@functools.cache
+@functools.lru_cache(maxsize=32)
 def _simulator(model: GreyBoxModel, effects: tuple):
     """Jitted simulation of the model with every candidate effect (switched on by ``active``, each in its form of
     ``forms``), RK4 with SUBSTEPS per sample under zero-order hold, each sample advanced by its own step.

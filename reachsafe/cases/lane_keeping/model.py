@@ -266,7 +266,7 @@ class _SteeringDynamics(hj.ControlAndDisturbanceAffineDynamics):
         return jnp.zeros((3, 1))
 
 
-@functools.cache
+@functools.lru_cache(maxsize=16)
 def steering_model(wheelbase: float = WHEELBASE, accel: float = ACCEL, v_max: float = V_MAX) -> DiscretizedSystem:
     """(x, theta, v) under any steering law (``_SteeringDynamics``), output x; one instance per parameter value
     (hj compiles per dynamics instance); built concretely even from inside a trace (see the quadrotor's)."""

@@ -34,7 +34,7 @@ class _QuadrotorDynamics(hj.ControlAndDisturbanceAffineDynamics):
         return jnp.zeros((2, 1))
 
 
-@functools.cache
+@functools.lru_cache(maxsize=64)
 def _quadrotor_dynamics(k: float, g: float) -> _QuadrotorDynamics:
     # hj_reachability hashes dynamics by identity: one instance per parameter value avoids recompiles. Its
     # control space is built concretely even when the first call comes from inside a traced function (a worker
