@@ -4,11 +4,11 @@ The page is a single self-contained file: images are embedded (data URIs), style
 script and nothing is fetched, so it opens offline on any laptop and can be mailed as it is. It is built from
 the run's folder alone (``reachsafe report DIR`` rebuilds it), never from state in memory:
 
-- a study: the headline numbers (distances, areas, leaks, counts, the guarantee), warnings, the figures, the
-  failure rule, a witness gallery (one card per witness of ``results.json``, largest distance first, each
-  linkable as ``report.html#witness-<index>``, with the model's and the system's outputs from
-  ``witnesses.npz`` and, for lane keeping, the camera frame), then the case's own numbers, settings and
-  timings;
+- a study: the headline numbers (distances, areas, leaks, counts, the guarantee), warnings, the figures, each
+  stage's own sentence (a stage output's ``sentence``), a witness gallery (one card per witness of
+  ``results.json``, largest distance first, each linkable as ``report.html#witness-<index>``, with the model's
+  and the system's outputs from ``witnesses.npz`` and the images a stage notes for it), then the case's own
+  numbers, settings and timings;
 - an identification: the summary sentence, the named effects with their 95 % intervals, the candidates not
   named and why, the held-out comparison and the gain, the figure.
 """
@@ -22,17 +22,17 @@ import numpy as np
 
 from reachsafe.errors import ReachsafeError
 from reachsafe.html import escape, number, table, table_of
+from reachsafe.study import METRICS, RESULT_KEYS
 
 TRAJECTORIES = "witnesses.npz"
 """Per-witness model and system outputs a study writes for its report: ``index`` (k,), ``model`` and
 ``system`` (k, H+1, n_y)."""
 
-HEADLINE = ("d_a", "d_a2", "d_b", "d_b_informative", "d_f")
+HEADLINE = (*METRICS, "d_f")
 """Distances shown first, in this order, where the run has them."""
 
-SHOWN_ELSEWHERE = {"study", "settings", "eps", "beta", "n_samples", "seed", *HEADLINE, "area", "leak", "contained",
-                   "guarantee", "area_curve", "counts", "witnesses", "falsification", "warnings", "timings",
-                   "failure_rule", "shift_check", "summary", "provenance"}
+SHOWN_ELSEWHERE = RESULT_KEYS | set(METRICS)
+"""The study's own keys (``reachsafe.study.StudyJson``); every other key is a stage's output."""
 
 STYLE = """
 body{font:14px/1.45 system-ui,sans-serif;margin:0 auto;max-width:1180px;padding:16px 24px;color:#222}
@@ -86,9 +86,9 @@ def study_page(r: dict, folder: Path) -> str:
     witnesses = [{**w, **notes.get(w.get("index"), {})} for w in r.get("witnesses") or []]
     total = ((r.get("counts") or {}).get("spec") or {}).get("n_witnesses", len(witnesses))
     parts.append(f"<h2>Witnesses ({len(witnesses)}{f' of {total}' if total > len(witnesses) else ''})</h2>")
-    rule = r.get("failure_rule")
-    if isinstance(rule, dict) and rule.get("sentence"):
-        parts.append(f"<p><b>Failure rule.</b> {escape(rule['sentence'])}</p>")
+    parts += [f"<p><b>{escape(name.replace('_', ' ').capitalize())}.</b> {escape(output['sentence'])}</p>"
+              for name, output in r.items() if name not in SHOWN_ELSEWHERE and isinstance(output, dict)
+              and isinstance(output.get("sentence"), str)]  # a stage's own sentence
     parts.append("<p class='muted'>Samples whose system run violated phi(e), largest distance first: the "
                  "distance is the model trajectory's robustness (eq. (10)). Model (blue) and system (red) "
                  "outputs against the step.</p>" if witnesses else "<p>No witness: no sampled system run "
@@ -200,14 +200,14 @@ def _gallery(witnesses: list, trajectories: dict, folder: Path) -> str:
     cards = []
     for w in sorted(witnesses, key=lambda w: -_float(w.get("distance"))):
         index = w.get("index")
-        shown = {k: v for k, v in w.items() if k not in ("index", "frame") and v not in (None, {}, [])}
+        images = [v for v in w.values() if isinstance(v, str) and v.endswith(".png") and (folder / v).is_file()]
+        shown = {k: v for k, v in w.items() if k != "index" and v not in images and v not in (None, {}, [])}
         card = [f"<section class='card' id='witness-{index}'><h3><a href='#witness-{index}'>Witness {index}</a>"
                 f" &middot; d = {number(w.get('distance'))}</h3>", table(shown)]
         if index in trajectories:
             card.append(_svg(*trajectories[index]))
-        frame = w.get("frame")
-        if frame and (folder / frame).is_file():
-            card.append(f"<img alt='camera frame of witness {index}' src='{_data_uri(folder / frame)}'>")
+        card += [f"<img alt='{escape(image)} of witness {index}' src='{_data_uri(folder / image)}'>"
+                 for image in images]  # what a stage notes for it (lane keeping: the camera frame)
         cards.append("".join(card) + "</section>")
     return "<div class='gallery'>" + "".join(cards) + "</div>"
 

@@ -12,6 +12,7 @@ stage's own name. Case packages register a ``CaseEntry`` so that the command lin
 import dataclasses
 import math
 import time
+import typing
 from collections.abc import Callable
 from pathlib import Path
 
@@ -45,10 +46,36 @@ FALSIFY_STARTS = 5
 the boundary of E_spec(d^b) (with the largest witness's controller)."""
 
 
-RESULT_KEYS = frozenset({"study", "settings", "eps", "beta", "n_samples", "seed", "d_f", "area", "leak", "contained",
-                         "guarantee", "area_curve", "shift_check", "counts", "witnesses", "falsification", "warnings",
-                         "timings", "summary", "provenance"})
-"""The keys of results.json that ``run_study`` itself writes (with the metric names): no stage may take them."""
+class StudyJson(typing.TypedDict, total=False):
+    """The schema of a study's ``results.json`` (``StudyResult.to_json``, read by ``reachsafe.report``): the
+    study's own keys, then one key per metric (``METRICS``: d_a, d_a2, d_b, d_b_informative) and one per stage
+    (its output, under the stage's name)."""
+
+    study: str
+    settings: dict
+    eps: float
+    beta: float
+    n_samples: int
+    seed: int
+    d_f: float
+    area: dict
+    leak: dict
+    contained: dict
+    guarantee: dict | None
+    area_curve: dict
+    shift_check: dict
+    counts: dict
+    witnesses: list
+    falsification: dict
+    warnings: list
+    timings: dict
+    summary: str
+    provenance: dict
+
+
+RESULT_KEYS = frozenset(StudyJson.__annotations__)
+"""The keys of results.json that ``run_study`` and the command line write (with the metric names): no stage may
+take them."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -465,90 +492,132 @@ def run_study(study: Study, size=None, *, seed: int = 0, executor=None, sample_t
     True
     """
     size = as_size(size, n, eps, beta, allow_large)
-    n, eps, beta = size.n, size.eps, size.beta
     seed = check_seed(seed)
-    timings, clock = {}, time.perf_counter()
     if falsify is not None:
         check_positive_int("falsification budget", falsify)
         if "d_b" not in study.metrics:
             raise ReachsafeError(f"study {study.name!r}: falsification starts from SPEC's witnesses and needs d_b")
-    bar = tqdm.tqdm(total=len(study.metrics) + 3 + len(study.stages) + (falsify is not None), desc=study.name,
-                    disable=not progress, leave=False)
-
-    def lap(step):
-        nonlocal clock
-        now = time.perf_counter()
-        timings[step] = round(now - clock, 3)
-        clock = now
-        bar.set_postfix_str(step)
-        bar.update()
-
-    solve_concurrently([(s, 0.0) for s in (study.model_sets, study.system_sets) if s is not None])
-    problem = study.get_problem()
-    if falsify is not None:
-        search_size(problem)  # a problem without a search space is refused before any system execution
-    lap("level_sets")
-
+    clock = Clock(tqdm.tqdm(total=len(study.metrics) + 3 + len(study.stages) + (falsify is not None),
+                            desc=study.name, disable=not progress, leave=False))
+    problem = level_sets(study, falsify is not None)
+    clock.lap("level_sets")
     options = {"executor": executor, "sample_timeout": sample_timeout, "progress": progress}
-    estimates: dict[str, Estimate] = {}
-    context = StudyContext(study, size, seed, problem, estimates, None, options,
+    context = StudyContext(study, size, seed, problem, {}, None, options,
                            None if checkpoint_dir is None else Path(checkpoint_dir), falsify_method)
     oracle = context.oracle(study.system)
-    for name in study.metrics:
-        step, distance, sampler = METRICS[name]
-        estimates[name] = estimate(problem, oracle, distance=distance, sampler=sampler, size=size, seed=seed,
-                                   checkpoint=context.checkpoint(name, seed, oracle))
-        lap(step)
-    guarantee = None
-    if study.guarantee_check:
-        d_b = estimates["d_b"].value
-        fresh = (seed + 1) % (MAX_SEED + 1)
-        fraction = exceedance(problem, oracle, d_b, n=n, seed=fresh,
-                              checkpoint=context.checkpoint("guarantee", fresh, oracle))
-        guarantee = {"fresh_samples": n, "fresh_seed": fresh, "exceed_fraction": fraction, "eps": eps}
-    lap("guarantee_check")
-
-    distances = {name: est.value for name, est in estimates.items()}
-    falsification = None
+    estimates(context, oracle, clock)
+    guarantee = guarantee_check(context, oracle)
+    clock.lap("guarantee_check")
+    distances = {name: est.value for name, est in context.estimates.items()}
     if falsify is not None:
-        starts = starts_for(problem, estimates["d_b"], study.model_sets, FALSIFY_STARTS)
-        falsification = search_worst(problem, oracle, budget=falsify, method=falsify_method, seed=seed,
-                                     starts=starts, checkpoint=context.checkpoint("falsification", seed, oracle))
-        distances["d_f"] = falsification.value
-        context = dataclasses.replace(context, falsification=falsification)
-        lap("falsification")
-    masks, areas, leaks, inside, shift_check, curve = {}, {}, {}, {}, {}, {}
-    sets = study.model_sets
-    if sets is not None:
-        at = {"E_spec_0": 0.0, **{f"E_spec_{m}": distances[m] for m in study.safe_sets_at}}
-        if falsification is not None:  # the set certified against the worst pair found as well
-            at["E_spec_d_f"] = max(distances["d_b"], distances["d_f"])
-        for key, d in at.items():
-            if not math.isfinite(d):
-                raise ReachsafeError(f"{key}: the distance is not finite ({d}); oracle failures make it unknown")
-        solve_concurrently([(sets, d) for d in at.values()])
-        masks = {key: sets.safe_set(d) for key, d in at.items()}
-        largest = max([d for d in at.values()] + [1e-9])
-        ds = np.linspace(0.0, 1.25 * largest, CURVE_POINTS)
-        curve = {"d": ds, "area": sets.area_curve(ds)}
-        if study.shift_exact:
-            shift_check = {m: sets.shift_error(distances[m]) for m in study.safe_sets_at}
-        if study.system_sets is not None:
-            masks["E_S"] = study.system_sets.safe_set(0.0)
-        region = sets.region
-        areas = {key: area_fraction(mask, region) for key, mask in masks.items()}
-        if "E_S" in masks:
-            leaks = {key: area_fraction(mask & ~masks["E_S"], region) for key, mask in masks.items() if key != "E_S"}
-            inside = {f"{key}_in_E_S": contained(mask, masks["E_S"]) for key, mask in masks.items() if key != "E_S"}
-    lap("resolve")
+        context = worst_pair(context, oracle, falsify)
+        distances["d_f"] = context.falsification.value
+        clock.lap("falsification")
+    sets = safe_sets(study, distances, context.falsification is not None)
+    clock.lap("resolve")
     for stage in study.stages:
         context.outputs[stage.name] = stage.run(context)
-        lap(stage.name)
-    bar.close()
-    return StudyResult(name=study.name, settings=study.settings, n_samples=n, eps=eps, beta=beta, seed=seed,
-                       estimates=estimates, distances=distances, areas=areas, leaks=leaks, contained=inside,
-                       guarantee=guarantee, area_curve=curve, shift_check=shift_check, stages=dict(context.outputs),
-                       timings=timings, masks=masks, files=context.files, falsification=falsification)
+        clock.lap(stage.name)
+    clock.bar.close()
+    return StudyResult(name=study.name, settings=study.settings, n_samples=size.n, eps=size.eps, beta=size.beta,
+                       seed=seed, estimates=context.estimates, distances=distances, areas=sets.areas,
+                       leaks=sets.leaks, contained=sets.contained, guarantee=guarantee, area_curve=sets.curve,
+                       shift_check=sets.shift_check, stages=dict(context.outputs), timings=clock.timings,
+                       masks=sets.masks, files=context.files, falsification=context.falsification)
+
+
+@dataclasses.dataclass
+class Clock:
+    """The seconds of each step of a run (``timings``), and its progress bar."""
+
+    bar: object
+    timings: dict = dataclasses.field(default_factory=dict)
+    last: float = dataclasses.field(default_factory=time.perf_counter)
+
+    def lap(self, step: str) -> None:
+        now = time.perf_counter()
+        self.timings[step] = round(now - self.last, 3)
+        self.last = now
+        self.bar.set_postfix_str(step)
+        self.bar.update()
+
+
+def level_sets(study: Study, falsify: bool) -> Problem:
+    """The model's (and the system's) value tubes at d = 0, then the sampling problem (which may need them)."""
+    solve_concurrently([(s, 0.0) for s in (study.model_sets, study.system_sets) if s is not None])
+    problem = study.get_problem()
+    if falsify:
+        search_size(problem)  # a problem without a search space is refused before any system execution
+    return problem
+
+
+def estimates(context: StudyContext, oracle, clock: Clock) -> None:
+    """Every metric of the study (same seed for all), checkpointed, into ``context.estimates``."""
+    for name in context.study.metrics:
+        step, distance, sampler = METRICS[name]
+        context.estimates[name] = estimate(context.problem, oracle, distance=distance, sampler=sampler,
+                                           size=context.size, seed=context.seed,
+                                           checkpoint=context.checkpoint(name, context.seed, oracle))
+        clock.lap(step)
+
+
+def guarantee_check(context: StudyContext, oracle) -> dict | None:
+    """Proposition 3 checked: the fraction of N fresh samples (seed + 1) whose distance exceeds d^b."""
+    if not context.study.guarantee_check:
+        return None
+    fresh = (context.seed + 1) % (MAX_SEED + 1)
+    fraction = exceedance(context.problem, oracle, context.estimates["d_b"].value, n=context.n, seed=fresh,
+                          checkpoint=context.checkpoint("guarantee", fresh, oracle))
+    return {"fresh_samples": context.n, "fresh_seed": fresh, "exceed_fraction": fraction, "eps": context.size.eps}
+
+
+def worst_pair(context: StudyContext, oracle, budget: int) -> StudyContext:
+    """The search for the worst pair, from SPEC's largest witnesses and the boundary of E_spec(d^b)."""
+    study = context.study
+    starts = starts_for(context.problem, context.estimates["d_b"], study.model_sets, FALSIFY_STARTS)
+    found = search_worst(context.problem, oracle, budget=budget, method=context.falsify_method, seed=context.seed,
+                         starts=starts, checkpoint=context.checkpoint("falsification", context.seed, oracle))
+    return dataclasses.replace(context, falsification=found)
+
+
+@dataclasses.dataclass(frozen=True)
+class SafeSetsFound:
+    """E_spec(d) of the model at each estimate (and E_S, where the system's sets are known): masks, areas of X0,
+    leaks outside E_S, containment, the area curve and the shift check."""
+
+    masks: dict
+    areas: dict
+    leaks: dict
+    contained: dict
+    curve: dict
+    shift_check: dict
+
+
+def safe_sets(study: Study, distances: dict, falsified: bool) -> SafeSetsFound:
+    """E_spec(0) and E_spec(d) at every estimate the study asks for (and at max(d^b, d^f) where falsified),
+    re-solved; their areas, leaks and containment in E_S where it is known."""
+    sets = study.model_sets
+    if sets is None:
+        return SafeSetsFound({}, {}, {}, {}, {}, {})
+    at = {"E_spec_0": 0.0, **{f"E_spec_{m}": distances[m] for m in study.safe_sets_at}}
+    if falsified:  # the set certified against the worst pair found as well
+        at["E_spec_d_f"] = max(distances["d_b"], distances["d_f"])
+    for key, d in at.items():
+        if not math.isfinite(d):
+            raise ReachsafeError(f"{key}: the distance is not finite ({d}); oracle failures make it unknown")
+    solve_concurrently([(sets, d) for d in at.values()])
+    masks = {key: sets.safe_set(d) for key, d in at.items()}
+    ds = np.linspace(0.0, 1.25 * max([d for d in at.values()] + [1e-9]), CURVE_POINTS)
+    shift_check = {m: sets.shift_error(distances[m]) for m in study.safe_sets_at} if study.shift_exact else {}
+    if study.system_sets is not None:
+        masks["E_S"] = study.system_sets.safe_set(0.0)
+    areas = {key: area_fraction(mask, sets.region) for key, mask in masks.items()}
+    leaks, inside = {}, {}
+    if "E_S" in masks:
+        truth = masks["E_S"]
+        leaks = {key: area_fraction(mask & ~truth, sets.region) for key, mask in masks.items() if key != "E_S"}
+        inside = {f"{key}_in_E_S": contained(mask, truth) for key, mask in masks.items() if key != "E_S"}
+    return SafeSetsFound(masks, areas, leaks, inside, {"d": ds, "area": sets.area_curve(ds)}, shift_check)
 
 
 @dataclasses.dataclass(frozen=True)

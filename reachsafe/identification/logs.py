@@ -268,84 +268,124 @@ def from_columns(columns: dict, model, source: str = "flight log", keep=None,
     return _join([_segments(columns, model, source, keep, tolerance)], model, source)
 
 
-def _segments(columns: dict, model, source: str, keep, tolerance: float, prefix: str = "") -> dict:
+@dataclasses.dataclass(frozen=True)
+class Segment:
+    """A gap-free run of samples of one flight: its ``rows`` in the file (0-based), times, states (T, n_x) and
+    controls (T, n_u), and the time its flight ``began`` (its first row that meets the row condition)."""
+
+    flight: str
+    rows: np.ndarray
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    began: float
+
+
+@dataclasses.dataclass
+class Reading:
+    """One file read: its usable ``segments`` and what was left out (rows outside the row condition, gaps, short
+    segments), its flights, their median steps and the largest clock jitter accepted."""
+
+    rows: int
+    outside_condition: int
+    segments: list = dataclasses.field(default_factory=list)
+    gaps: list = dataclasses.field(default_factory=list)
+    short: list = dataclasses.field(default_factory=list)
+    flights: int = 0
+    steps: list = dataclasses.field(default_factory=list)
+    jitter: float = 0.0
+
+
+def _segments(columns: dict, model, source: str, keep, tolerance: float, prefix: str = "") -> Reading:
     """The gap-free segments of one file's flights, and the counts of what was left out."""
-    state_names, control_names = tuple(model.states), tuple(model.controls)
+    n = len(columns["t"])
+    keep = np.ones(n, bool) if keep is None else np.asarray(keep, bool)
+    _check_columns(columns, model, source, keep)
+    traj = columns["trajectory"]
+    reading = Reading(rows=n, outside_condition=int(n - keep.sum()))
+    for tid in dict.fromkeys(traj.tolist()):
+        rows = np.flatnonzero(traj == tid)
+        flight = tid if not prefix else (prefix if len(set(traj.tolist())) == 1 else f"{prefix}#{tid:g}")
+        _flight(columns, model, source, rows, keep[rows], tid, flight, tolerance, reading)
+    if not reading.segments:
+        if reading.short:
+            s = reading.short[0]
+            raise ReachsafeError(f"{source}: no segment is long enough after the row condition and the gaps: "
+                                 f"trajectory {s['flight']} (rows {s['rows'][0]} to {s['rows'][1]}) has "
+                                 f"{s['samples']} samples; at least {MIN_SAMPLES} needed")
+        raise ReachsafeError(f"{source} has no samples" + (" that meet the row condition" if n else ""))
+    return reading
+
+
+def _check_columns(columns: dict, model, source: str, keep: np.ndarray) -> None:
+    """Every column as long as ``t``, finite and (controls) inside the model's bounds wherever a row is used."""
     n = len(columns["t"])
     for name, values in columns.items():
         if len(values) != n:
             raise ReachsafeError(f"{source}: column {name!r} has {len(values)} rows, 't' has {n}")
-    keep = np.ones(n, bool) if keep is None else np.asarray(keep, bool)
     for name, values in columns.items():
         bad = np.flatnonzero(~np.isfinite(values) & keep)
         if bad.size:
             raise ReachsafeError(f"{source}, row {bad[0] + 2}, column {name!r}: non-finite value "
                                  f"{float(values[bad[0]])!r} ({bad.size} such rows; nothing is dropped silently)")
-    for name, (lo, hi) in zip(control_names, model.control_bounds):
+    for name, (lo, hi) in zip(model.controls, model.control_bounds):
         bad = np.flatnonzero(((columns[name] < lo) | (columns[name] > hi)) & keep)
         if bad.size:
             raise ReachsafeError(f"{source}, row {bad[0] + 2}, column {name!r}: control "
                                  f"{float(columns[name][bad[0]])!r} outside [{lo}, {hi}] ({bad.size} such rows)")
-    traj = columns["trajectory"]
-    out = {"segments": [], "rows": n, "outside_condition": int(n - keep.sum()), "gaps": [], "short": [],
-           "flights": 0, "steps": [], "jitter": 0.0}
-    for tid in dict.fromkeys(traj.tolist()):
-        rows = np.flatnonzero(traj == tid)
-        if np.any(np.diff(rows) != 1):
-            raise ReachsafeError(f"{source}: the rows of trajectory {tid:g} are not contiguous (row {rows[0] + 2})")
-        t = columns["t"][rows]
-        step = np.diff(t)
-        if np.any(step <= 0):
-            r = rows[1 + np.flatnonzero(step <= 0)[0]]
-            raise ReachsafeError(f"{source}, row {r + 2}, column 't': time does not increase in trajectory {tid:g}")
-        flight = tid if not prefix else (prefix if len(set(traj.tolist())) == 1 else f"{prefix}#{tid:g}")
-        out["flights"] += 1
-        used = keep[rows]
-        if len(t) > 1:
-            dt = float(np.median(step[used[1:] & used[:-1]] if np.any(used[1:] & used[:-1]) else step))
-            if not RATES[0] <= 1.0 / dt <= RATES[1]:
-                raise ReachsafeError(f"{source}, trajectory {tid:g}: median time step {dt:g} s ({1 / dt:.4g} Hz) is "
-                                     f"outside the rates accepted, {RATES[0]:g} to {RATES[1]:g} Hz (is column 't' "
-                                     "in seconds?)")
-            out["steps"].append(dt)
-            jittered = np.abs(step / dt - 1.0)
-            gap = jittered > tolerance
-            for k in np.flatnonzero(gap & used[1:] & used[:-1]):
-                out["gaps"].append({"flight": flight, "t": float(t[k]), "step": float(step[k]),
-                                    "row": int(rows[k] + 3)})
-            ok = ~gap & used[1:] & used[:-1]
-            if ok.any():
-                out["jitter"] = max(out["jitter"], float(jittered[ok].max()))
-            linked = used[1:] & used[:-1] & ~gap  # row k and row k + 1 belong to one segment
-        else:
-            linked = np.zeros(0, bool)
-        began = float(t[np.argmax(used)])  # time in flight counts from its first row that meets the condition,
-        # whether or not that row's segment is long enough to use
-        starts = np.flatnonzero(used & ~np.r_[False, linked])
-        ends = np.flatnonzero(used & ~np.r_[linked, False]) + 1
-        for a, b in zip(starts, ends):
-            if b - a < MIN_SAMPLES:
-                out["short"].append({"flight": flight, "rows": (int(rows[a] + 2), int(rows[b - 1] + 2)),
-                                     "samples": int(b - a)})
-                continue
-            segment = rows[a:b]
-            out["segments"].append((flight, segment, t[a:b],
-                                    np.stack([columns[s][segment] for s in state_names], 1),
-                                    np.stack([columns[c][segment] for c in control_names], 1), began))
-    if not out["segments"]:
-        if out["short"]:
-            s = out["short"][0]
-            raise ReachsafeError(f"{source}: no segment is long enough after the row condition and the gaps: "
-                                 f"trajectory {s['flight']} (rows {s['rows'][0]} to {s['rows'][1]}) has "
-                                 f"{s['samples']} samples; at least {MIN_SAMPLES} needed")
-        raise ReachsafeError(f"{source} has no samples" + (" that meet the row condition" if n else ""))
-    return out
+
+
+def _flight(columns: dict, model, source: str, rows, used, tid, flight, tolerance: float, reading: Reading) -> None:
+    """One flight's (``rows``, those ``used`` by the row condition) segments and gaps, added to ``reading``."""
+    if np.any(np.diff(rows) != 1):
+        raise ReachsafeError(f"{source}: the rows of trajectory {tid:g} are not contiguous (row {rows[0] + 2})")
+    t = columns["t"][rows]
+    step = np.diff(t)
+    if np.any(step <= 0):
+        r = rows[1 + np.flatnonzero(step <= 0)[0]]
+        raise ReachsafeError(f"{source}, row {r + 2}, column 't': time does not increase in trajectory {tid:g}")
+    reading.flights += 1
+    linked = _links(source, t, step, rows, used, tid, flight, tolerance, reading) if len(t) > 1 else \
+        np.zeros(0, bool)
+    began = float(t[np.argmax(used)])  # time in flight counts from its first row that meets the condition,
+    # whether or not that row's segment is long enough to use
+    starts = np.flatnonzero(used & ~np.r_[False, linked])
+    ends = np.flatnonzero(used & ~np.r_[linked, False]) + 1
+    for a, b in zip(starts, ends):
+        if b - a < MIN_SAMPLES:
+            reading.short.append({"flight": flight, "rows": (int(rows[a] + 2), int(rows[b - 1] + 2)),
+                                  "samples": int(b - a)})
+            continue
+        segment = rows[a:b]
+        reading.segments.append(Segment(flight, segment, t[a:b],
+                                        np.stack([columns[s][segment] for s in model.states], 1),
+                                        np.stack([columns[c][segment] for c in model.controls], 1), began))
+
+
+def _links(source, t, step, rows, used, tid, flight, tolerance: float, reading: Reading) -> np.ndarray:
+    """Whether each pair of consecutive rows belongs to one segment: both used and no gap between them (a step
+    off the median by more than ``tolerance``); the gaps and the jitter accepted are added to ``reading``."""
+    both = used[1:] & used[:-1]
+    dt = float(np.median(step[both] if np.any(both) else step))
+    if not RATES[0] <= 1.0 / dt <= RATES[1]:
+        raise ReachsafeError(f"{source}, trajectory {tid:g}: median time step {dt:g} s ({1 / dt:.4g} Hz) is "
+                             f"outside the rates accepted, {RATES[0]:g} to {RATES[1]:g} Hz (is column 't' in "
+                             "seconds?)")
+    reading.steps.append(dt)
+    jittered = np.abs(step / dt - 1.0)
+    gap = jittered > tolerance
+    for k in np.flatnonzero(gap & both):
+        reading.gaps.append({"flight": flight, "t": float(t[k]), "step": float(step[k]), "row": int(rows[k] + 3)})
+    ok = ~gap & both
+    if ok.any():
+        reading.jitter = max(reading.jitter, float(jittered[ok].max()))
+    return both & ~gap
 
 
 def _join(pieces: list, model, source: str) -> FlightLog:
-    """One ``FlightLog`` of the segments of every file, with the counts of the reading."""
-    segments = [s for piece in pieces for s in piece["segments"]]
-    flights = [s[0] for s in segments]
+    """One ``FlightLog`` of the segments of every file (``Reading``s), with the counts of the reading."""
+    segments = [s for piece in pieces for s in piece.segments]
+    flights = [s.flight for s in segments]
     counts = {}
     for f in flights:
         counts[f] = counts.get(f, 0) + 1
@@ -353,21 +393,24 @@ def _join(pieces: list, model, source: str) -> FlightLog:
     for f in flights:
         seen[f] = seen.get(f, 0) + 1
         ids.append(f if counts[f] == 1 else f"{f}:{seen[f] - 1}")
-    steps = [dt for piece in pieces for dt in piece["steps"]]
-    gaps = [g for piece in pieces for g in piece["gaps"]]
-    short = [s for piece in pieces for s in piece["short"]]
-    reading = {"files": len(pieces), "flights": sum(p["flights"] for p in pieces),
-               "rows": sum(p["rows"] for p in pieces),
-               "rows_used": int(sum(len(s[1]) for s in segments)),
-               "outside_condition": sum(p["outside_condition"] for p in pieces),
-               "gaps": len(gaps), "first_gaps": gaps[:5], "segments": len(segments),
-               "short_segments": len(short), "short_rows": int(sum(s["samples"] for s in short)),
-               "rate_hz": [round(1 / max(steps), 3), round(1 / min(steps), 3)] if steps else None,
-               "jitter": max(p["jitter"] for p in pieces)}
-    if len(segments) < 2 and len(segments[0][1]) < 2 * MIN_SAMPLES:
+    if len(segments) < 2 and len(segments[0].rows) < 2 * MIN_SAMPLES:
         raise ReachsafeError(f"{source}: a single short trajectory cannot be split into fit and held-out data; "
                              "at least 2 are needed")
-    return FlightLog(tuple(ids), tuple(s[2] for s in segments), tuple(s[3] for s in segments),
-                     tuple(s[4] for s in segments), float(np.median(steps)), tuple(model.states),
-                     tuple(model.controls), flights=tuple(flights), origins=tuple(s[5] for s in segments),
-                     reading=reading)
+    steps = [dt for piece in pieces for dt in piece.steps]
+    return FlightLog(tuple(ids), tuple(s.t for s in segments), tuple(s.x for s in segments),
+                     tuple(s.u for s in segments), float(np.median(steps)), tuple(model.states),
+                     tuple(model.controls), flights=tuple(flights), origins=tuple(s.began for s in segments),
+                     reading=_counts(pieces, segments, steps))
+
+
+def _counts(pieces: list, segments: list, steps: list) -> dict:
+    """The report's ``reading``: what the files held and what was left out."""
+    gaps = [g for piece in pieces for g in piece.gaps]
+    short = [s for piece in pieces for s in piece.short]
+    return {"files": len(pieces), "flights": sum(p.flights for p in pieces), "rows": sum(p.rows for p in pieces),
+            "rows_used": int(sum(len(s.rows) for s in segments)),
+            "outside_condition": sum(p.outside_condition for p in pieces),
+            "gaps": len(gaps), "first_gaps": gaps[:5], "segments": len(segments),
+            "short_segments": len(short), "short_rows": int(sum(s["samples"] for s in short)),
+            "rate_hz": [round(1 / max(steps), 3), round(1 / min(steps), 3)] if steps else None,
+            "jitter": max(p.jitter for p in pieces)}
