@@ -251,6 +251,19 @@ def _candidates(model, horizon, environments, scheme, points, d, n_env, knots, s
     return jax.vmap(one)(points)
 
 
+def _witness(i, points, x0s, scenarios, violated: bool, model_rob, system_rob, first, params, ys_model,
+             run) -> "FalsificationWitness":
+    """Candidate ``i`` of a population as the search's best pair so far."""
+    return FalsificationWitness(
+        point=tuple(float(v) for v in points[i]), x0=tuple(float(v) for v in x0s[i]),
+        scenario={k: v[i].tolist() for k, v in scenarios.items()},
+        distance=float(model_rob[i]) if violated else 0.0, model_robustness=float(model_rob[i]),
+        system_robustness=float(system_rob[i]), violation_time=int(first[i]) if violated else -1,
+        params=jax.tree_util.tree_map(lambda leaf: np.asarray(leaf[i]).tolist(), params),
+        model_outputs=np.asarray(ys_model[i]).tolist(), system_outputs=np.asarray(run.outputs[i]).tolist(),
+        oracle_failure=run.failures[i])
+
+
 class _Evaluator:
     """Scores populations of search points: model check, system executions (checkpointed), SPEC distance and
     the surrogate; keeps the count, the best pair and the trace."""
@@ -308,14 +321,8 @@ class _Evaluator:
             key = (int(tier[i]), float(value[i]))
             if self.best_key is None or key > self.best_key:
                 self.best_key = key
-                self.best = FalsificationWitness(
-                    point=tuple(float(v) for v in points[i]), x0=tuple(float(v) for v in x0s[i]),
-                    scenario={k: v[i].tolist() for k, v in scenarios.items()},
-                    distance=float(model_rob[i]) if violated[i] else 0.0, model_robustness=float(model_rob[i]),
-                    system_robustness=float(system_rob[i]), violation_time=int(first[i]) if violated[i] else -1,
-                    params=jax.tree_util.tree_map(lambda leaf: np.asarray(leaf[i]).tolist(), params),
-                    model_outputs=np.asarray(ys_model[i]).tolist(),
-                    system_outputs=np.asarray(run.outputs[i]).tolist(), oracle_failure=run.failures[i])
+                self.best = _witness(i, points, x0s, scenarios, bool(violated[i]), model_rob, system_rob, first,
+                                     params, ys_model, run)
         generation_best = max(((int(tier[i]), float(value[i])) for i in np.flatnonzero(~skipped)), default=None)
         self.trace.append({"executions": self.executions, "d_f": self.value,
                            "generation_best": None if generation_best is None else list(generation_best)})

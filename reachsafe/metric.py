@@ -397,6 +397,35 @@ def estimate(problem: Problem, system, *, distance: Distance = SpecDistance(), s
     0.1722
     """
     size = Scenario.of(size)
+    _check_strategy(distance, sampler)
+    oracle = as_oracle(system) if executor is None else as_oracle(system, executor=executor)
+    if checkpoint is not None:
+        checkpoint.bind(run_identity(problem, oracle))
+    parts = sampler.parts(lambda idx, d: _execute(problem, oracle, seed, idx, d, distance, checkpoint), size.n)
+    joined = Joined.of(parts)
+    s, accepted = joined.scores, joined.accepted
+    failed = np.array([f is not None for f in joined.failures]) & accepted
+    distances = np.where(accepted, s.distance, 0.0)
+    if np.isnan(distances).any():  # never a number that reads as small: say which samples
+        bad = joined.indices[np.isnan(distances)]
+        raise ReachsafeError(f"distance {distance.name!r} is NaN for {bad.size} sample(s), e.g. {bad[:5].tolist()}: "
+                             "a distance must be a number (SSM gives inf for an unknown outcome)")
+    violating = accepted & ~s.system_ok
+    filtered, at_edge = _overrides(problem.candidates if distance.feasible else problem.scheme, problem.horizon,
+                                   parts, joined.x0s, accepted)
+    return Estimate(
+        metric=distance.name + sampler.suffix, value=float(distances.max(initial=0.0)), n_samples=size.n,
+        eps=size.eps, beta=size.beta, seed=int(seed), distances=distances,
+        null_controllers=int(np.count_nonzero(~accepted)),
+        rejections=int(np.sum(np.maximum(joined.tries - accepted, 0))), max_tries=int(joined.tries.max(initial=0)),
+        system_violations=int(np.count_nonzero(violating)), oracle_failures=int(np.count_nonzero(failed)),
+        failure_messages=tuple(f for f, a in zip(joined.failures, accepted) if f is not None and a),
+        witnesses=joined.witnesses(distance.witnesses(distances, violating), distances), filter_overrides=filtered,
+        edge_overrides=at_edge, system_final=joined.y_system[:, -1], accepted=accepted, violating=violating,
+        failed=failed, drawn_for=joined.drawn_for, feasible=distance.feasible)
+
+
+def _check_strategy(distance, sampler) -> None:
     if not isinstance(distance, Distance):
         raise ReachsafeError(f"the distance must be a reachsafe Distance (SpecDistance(), SsmDistance() or a "
                              f"subclass), got {distance!r}")
@@ -405,47 +434,46 @@ def estimate(problem: Problem, system, *, distance: Distance = SpecDistance(), s
     if isinstance(sampler, RunningMaxSampler) and not distance.feasible:
         raise ReachsafeError(f"the running max draws controllers from U_phi(e; d); {type(distance).__name__} "
                              f"({distance.name}) draws from the controller class: use IidSampler()")
-    oracle = as_oracle(system) if executor is None else as_oracle(system, executor=executor)
-    if checkpoint is not None:
-        checkpoint.bind(run_identity(problem, oracle))
-    parts = sampler.parts(lambda idx, d: _execute(problem, oracle, seed, idx, d, distance, checkpoint), size.n)
-    indices = np.concatenate([p.indices for p in parts])
-    accepted = np.concatenate([np.asarray(p.draws.accepted) for p in parts])
-    tries = np.concatenate([np.asarray(p.draws.tries) for p in parts])
-    x0s = np.concatenate([np.asarray(p.draws.envs.x0) for p in parts])
-    scenario_names = sorted(parts[0].draws.envs.params)
-    scenarios = {k: np.concatenate([np.asarray(p.draws.envs.params[k]) for p in parts]) for k in scenario_names}
-    drawn_for = np.concatenate([np.full(len(p.indices), float(p.draws.d)) for p in parts])
-    failures = sum((p.run.failures for p in parts), ())
-    s = Scores.concatenate([p.scores for p in parts])
-    y_model = np.concatenate([np.asarray(p.draws.model_outputs) for p in parts])
-    y_system = np.concatenate([p.run.outputs for p in parts])
 
-    failed = np.array([f is not None for f in failures]) & accepted
-    distances = np.where(accepted, s.distance, 0.0)
-    if np.isnan(distances).any():  # never a number that reads as small: say which samples
-        bad = indices[np.isnan(distances)]
-        raise ReachsafeError(f"distance {distance.name!r} is NaN for {bad.size} sample(s), e.g. {bad[:5].tolist()}: "
-                             "a distance must be a number (SSM gives inf for an unknown outcome)")
-    violating = accepted & ~s.system_ok
-    witnesses = tuple(Witness(index=int(indices[i]), x0=tuple(float(v) for v in x0s[i]),
-                              distance=float(distances[i]), violation_time=int(s.violation_time[i]),
-                              model_robustness=float(s.model_robustness[i]), oracle_failure=failures[i],
-                              scenario={k: np.asarray(v[i]).tolist() for k, v in scenarios.items()},
-                              drawn_for=float(drawn_for[i]), model_outputs=y_model[i], system_outputs=y_system[i])
-                      for i in distance.witnesses(distances, violating))
-    filtered, at_edge = _overrides(problem.candidates if distance.feasible else problem.scheme, problem.horizon,
-                                   parts, x0s, accepted)
-    return Estimate(
-        metric=distance.name + sampler.suffix, value=float(distances.max(initial=0.0)), n_samples=size.n,
-        eps=size.eps, beta=size.beta, seed=int(seed), distances=distances,
-        null_controllers=int(np.count_nonzero(~accepted)), rejections=int(np.sum(np.maximum(tries - accepted, 0))),
-        max_tries=int(tries.max(initial=0)), system_violations=int(np.count_nonzero(violating)),
-        oracle_failures=int(np.count_nonzero(failed)),
-        failure_messages=tuple(f for f, a in zip(failures, accepted) if f is not None and a),
-        witnesses=witnesses, filter_overrides=filtered, edge_overrides=at_edge,
-        system_final=y_system[:, -1], accepted=accepted, violating=violating,
-        failed=failed, drawn_for=drawn_for, feasible=distance.feasible)
+
+@dataclasses.dataclass(frozen=True)
+class Joined:
+    """The ``Part``s of an estimate as one array per quantity, in sample order."""
+
+    indices: np.ndarray
+    accepted: np.ndarray
+    tries: np.ndarray
+    x0s: np.ndarray
+    scenarios: dict
+    drawn_for: np.ndarray
+    failures: tuple
+    scores: "Scores"
+    y_model: np.ndarray
+    y_system: np.ndarray
+
+    @classmethod
+    def of(cls, parts) -> "Joined":
+        names = sorted(parts[0].draws.envs.params)
+        return cls(indices=np.concatenate([p.indices for p in parts]),
+                   accepted=np.concatenate([np.asarray(p.draws.accepted) for p in parts]),
+                   tries=np.concatenate([np.asarray(p.draws.tries) for p in parts]),
+                   x0s=np.concatenate([np.asarray(p.draws.envs.x0) for p in parts]),
+                   scenarios={k: np.concatenate([np.asarray(p.draws.envs.params[k]) for p in parts]) for k in names},
+                   drawn_for=np.concatenate([np.full(len(p.indices), float(p.draws.d)) for p in parts]),
+                   failures=sum((p.run.failures for p in parts), ()),
+                   scores=Scores.concatenate([p.scores for p in parts]),
+                   y_model=np.concatenate([np.asarray(p.draws.model_outputs) for p in parts]),
+                   y_system=np.concatenate([p.run.outputs for p in parts]))
+
+    def witnesses(self, chosen, distances) -> tuple:
+        """The ``Witness`` of each of the ``chosen`` positions."""
+        s = self.scores
+        return tuple(Witness(index=int(self.indices[i]), x0=tuple(float(v) for v in self.x0s[i]),
+                             distance=float(distances[i]), violation_time=int(s.violation_time[i]),
+                             model_robustness=float(s.model_robustness[i]), oracle_failure=self.failures[i],
+                             scenario={k: np.asarray(v[i]).tolist() for k, v in self.scenarios.items()},
+                             drawn_for=float(self.drawn_for[i]), model_outputs=self.y_model[i],
+                             system_outputs=self.y_system[i]) for i in chosen)
 
 
 def _overrides(scheme, horizon, parts, x0s, accepted) -> tuple[int, int]:

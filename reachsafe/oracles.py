@@ -367,58 +367,77 @@ def _harness_kind(failure: str | None) -> str | None:
 
 def _run_on(workers: Workers, simulator, key, batch, horizon, n_outputs, todo, timeout, chunk, record):
     """Run ``todo`` on the workers in chunks; a chunk whose worker died is retried sample by sample once."""
-    size = chunk or max(1, min(16, len(todo) // (8 * workers.size) or 1))
-    def share():  # the simulator and the scheme, sent to each worker once for all estimates that use them
-        return workers.share((simulator, batch.scheme), key=(key, id(batch.scheme)))
+    dispatch = _Dispatch(workers, simulator, key, batch, horizon, n_outputs, timeout)
+    retry, ending = dispatch.in_chunks(todo, chunk or max(1, min(16, len(todo) // (8 * workers.size) or 1)), record)
+    dispatch.one_at_a_time(retry, ending, record)
 
-    try:
-        shared = share()
-    except Exception as err:  # pickling for other processes failed: say so before any sample runs
-        raise ReachsafeError(f"the system or controller cannot be sent to the workers ({brief(err)}); define the "
-                             "simulator at module level, or use threads") from None
 
-    def items(positions):
-        return [(i, int(batch.indices[i]), jax.tree_util.tree_map(lambda leaf: np.asarray(leaf[i]), batch.params),
-                 np.asarray(batch.x0s[i]), batch.scenario(i)) for i in positions]
+class _Dispatch:
+    """One oracle run's samples on the workers: the simulator and the scheme shared once, the samples sent in
+    chunks, and the samples of a chunk whose worker died sent again one at a time."""
 
-    def submit(positions):
-        return workers.executor.submit(_run_chunk, shared, key, float(batch.d), batch.periodic, items(positions),
-                                       horizon, n_outputs, timeout)
+    def __init__(self, workers: Workers, simulator, key, batch, horizon, n_outputs, timeout):
+        self.workers, self.simulator, self.key, self.batch = workers, simulator, key, batch
+        self.horizon, self.n_outputs, self.timeout = horizon, n_outputs, timeout
+        try:
+            self.shared = self.share()
+        except Exception as err:  # pickling for other processes failed: say so before any sample runs
+            raise ReachsafeError(f"the system or controller cannot be sent to the workers ({brief(err)}); define "
+                                 "the simulator at module level, or use threads") from None
 
-    pending, ending = {}, False  # ending: a worker process is to end at its next task (a sample hung there)
-    try:
-        for start in range(0, len(todo), size):
-            positions = todo[start:start + size]
-            pending[submit(positions)] = positions
-        retry = []
-        for future in concurrent.futures.as_completed(list(pending)):
-            positions = pending.pop(future)
-            try:
-                results, hung = future.result()
-                ending |= hung
-            except HarnessError:
-                raise
-            except Exception as err:  # the worker died or the task could not run: retry these samples once
-                retry.extend((i, err) for i in positions)
-                continue
-            for i, y, failure in results:
-                record(i, y, failure)
+    def share(self):
+        """The simulator and the scheme, sent to each worker once for all estimates that use them."""
+        return self.workers.share((self.simulator, self.batch.scheme), key=(self.key, id(self.batch.scheme)))
+
+    def submit(self, positions):
+        batch = self.batch
+        items = [(i, int(batch.indices[i]), jax.tree_util.tree_map(lambda leaf: np.asarray(leaf[i]), batch.params),
+                  np.asarray(batch.x0s[i]), batch.scenario(i)) for i in positions]
+        return self.workers.executor.submit(_run_chunk, self.shared, self.key, float(batch.d), batch.periodic,
+                                            items, self.horizon, self.n_outputs, self.timeout)
+
+    def in_chunks(self, todo, size: int, record) -> tuple[list, bool]:
+        """Every chunk of ``size`` samples submitted and recorded as it finishes. Returns the samples to retry
+        (with the error of their chunk) and whether a worker process is to end at its next task (a sample hung
+        there)."""
+        pending, ending, retry = {}, False, []
+        try:
+            for start in range(0, len(todo), size):
+                positions = todo[start:start + size]
+                pending[self.submit(positions)] = positions
+            for future in concurrent.futures.as_completed(list(pending)):
+                positions = pending.pop(future)
+                try:
+                    results, hung = future.result()
+                    ending |= hung
+                except HarnessError:
+                    raise
+                except Exception as err:  # the worker died or the task could not run: retry these samples once
+                    retry.extend((i, err) for i in positions)
+                    continue
+                for i, y, failure in results:
+                    record(i, y, failure)
+        finally:
+            for future in pending:
+                future.cancel()
+        return retry, ending
+
+    def one_at_a_time(self, retry, ending: bool, record) -> None:
+        """The samples of failed chunks, one at a time (a sample that kills its worker takes no other with it),
+        the pool restarted where it broke; a sample that fails again is recorded as a failure."""
         broken = ending or any(isinstance(err, concurrent.futures.BrokenExecutor) for _, err in retry)
-        for i, first in retry:  # one at a time: a sample that kills its worker takes no other sample with it
-            if broken and workers.restart():
-                shared = share()
+        for i, first in retry:
+            if broken and self.workers.restart():
+                self.shared = self.share()
             try:
-                [(_, y, failure)], broken = submit([i]).result()
+                [(_, y, failure)], broken = self.submit([i]).result()
             except HarnessError:
                 raise
             except Exception as err:
                 broken = isinstance(err, concurrent.futures.BrokenExecutor)
-                y, failure = None, (f"sample {batch.indices[i]}: the worker failed twice "
+                y, failure = None, (f"sample {self.batch.indices[i]}: the worker failed twice "
                                     f"({brief(first, innermost=False)}; then {brief(err, innermost=False)})")
             record(i, y, failure)
-    finally:
-        for future in pending:
-            future.cancel()
 
 
 def _key(simulator) -> str:

@@ -123,9 +123,19 @@ def write_study(study, result, out_dir, max_witnesses: int = 100, provenance: di
     results.json is written before the report and after everything else, so it exists only when the results
     are complete. ``provenance`` (``reachsafe.provenance.provenance``) and the ``summary`` the command printed
     are recorded in it under those keys."""
-    from reachsafe.plotting import area_curve_figure, convergence_figure
-    from reachsafe.report import TRAJECTORIES, write_report
+    from reachsafe.report import write_report
     out_dir = prepare_folder(out_dir)
+    _study_figures(study, result, out_dir)
+    _witness_trajectories(result, out_dir, max_witnesses)
+    extra = {key: value for key, value in (("summary", summary), ("provenance", provenance)) if value is not None}
+    write_json(out_dir / "results.json", {**result.to_json(max_witnesses), **extra})
+    write_report(out_dir)
+    return out_dir
+
+
+def _study_figures(study, result, out_dir: Path) -> None:
+    """The case's figure, the area curve, the falsification's convergence and the stages' own files."""
+    from reachsafe.plotting import area_curve_figure, convergence_figure
     if study.figure is not None:
         save_figure(study.figure(study, result), out_dir / "figure.png")
     if result.area_curve:
@@ -139,6 +149,11 @@ def write_study(study, result, out_dir, max_witnesses: int = 100, provenance: di
             save_image(path, content)
         else:
             save_figure(content, path)
+
+
+def _witness_trajectories(result, out_dir: Path, max_witnesses: int) -> None:
+    """The model's and the system's outputs of SPEC's first ``max_witnesses`` witnesses, for the report."""
+    from reachsafe.report import TRAJECTORIES
     spec = result.estimates.get("d_b")
     shown = [] if spec is None else [w for w in spec.witnesses[:max_witnesses] if w.model_outputs is not None]
     if shown:
@@ -148,10 +163,6 @@ def write_study(study, result, out_dir, max_witnesses: int = 100, provenance: di
                                 system=np.stack([w.system_outputs for w in shown]))
         except OSError as err:
             raise ReachsafeError(f"cannot write {str(out_dir / TRAJECTORIES)!r}: {err.strerror}") from None
-    extra = {key: value for key, value in (("summary", summary), ("provenance", provenance)) if value is not None}
-    write_json(out_dir / "results.json", {**result.to_json(max_witnesses), **extra})
-    write_report(out_dir)
-    return out_dir
 
 
 def write_identification(report, figure, out_dir, provenance: dict | None = None) -> Path:

@@ -51,26 +51,15 @@ def slice_figure(sets, distances, dims=(0, 1), at=None, witnesses=(), trajectori
     i, j = dims
     if not (0 <= i < grid.ndim and 0 <= j < grid.ndim and i != j):
         raise ReachsafeError(f"dims {dims} must be two different state dimensions of the {grid.ndim}-D grid")
-    centre = np.array([a[np.flatnonzero(np.any(sets.region, axis=tuple(k for k in range(grid.ndim) if k != n)))]
-                       .mean() for n, a in enumerate(axes)])
-    at = centre if at is None else np.asarray(at, dtype=float)
-    index = tuple(slice(None) if n in dims else int(np.argmin(np.abs(axes[n] - at[n]))) for n in range(grid.ndim))
+    index = _slice(sets, dims, at)
     names = grid.names or tuple(f"x{n}" for n in range(grid.ndim))
     fig, (ax,) = figure_grid(1, 6.4, 5.4)
-    margin = np.asarray(margin_on_grid(sets.spec, sets.system, sets.grid))
-    margin = (margin if margin.ndim == grid.ndim else margin[0])[index]  # a moving spec: its sets at t = 0
-    if i > j:
-        margin = margin.T
-    ax.contourf(axes[i], axes[j], margin.T, levels=[-np.inf, 0.0], colors=["0.85"])
+    handles = _failure_set_and_region(ax, sets, dims, index)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    handles = [Line2D([], [], color="0.6", lw=6, label="failure set at t = 0 (margin <= 0)")]
-    region = sets.region[index].T if i < j else sets.region[index]
-    ax.contour(axes[i], axes[j], region.astype(float), levels=[0.5], colors="0.3", linestyles="--", linewidths=0.8)
     for k, (label, d) in enumerate(distances.items()):
         values = np.asarray(sets.tube(d).values[-1])[index]
-        values = values.T if i < j else values
         colour = colours[k % len(colours)]
-        ax.contour(axes[i], axes[j], values, levels=[0.0], colors=colour, linewidths=1.8)
+        ax.contour(axes[i], axes[j], values.T if i < j else values, levels=[0.0], colors=colour, linewidths=1.8)
         handles.append(Line2D([], [], color=colour, lw=1.8, label=f"boundary of $E_{{spec}}$({label}: d = {d:.3g})"))
     if len(witnesses):
         x0 = np.array([w.x0 for w in witnesses])
@@ -84,6 +73,31 @@ def slice_figure(sets, distances, dims=(0, 1), at=None, witnesses=(), trajectori
     ax.legend(handles=handles, fontsize=7.5, loc="best", framealpha=0.9)
     fig.tight_layout()
     return fig
+
+
+def _slice(sets, dims, at) -> tuple:
+    """The grid index of the slice through the nodes nearest ``at`` (default: the middle of the region) in the
+    dimensions other than ``dims``."""
+    grid = sets.grid_spec
+    axes = grid.axes()
+    centre = np.array([a[np.flatnonzero(np.any(sets.region, axis=tuple(k for k in range(grid.ndim) if k != n)))]
+                       .mean() for n, a in enumerate(axes)])
+    at = centre if at is None else np.asarray(at, dtype=float)
+    return tuple(slice(None) if n in dims else int(np.argmin(np.abs(axes[n] - at[n]))) for n in range(grid.ndim))
+
+
+def _failure_set_and_region(ax, sets, dims, index) -> list:
+    """The spec's failure set at t = 0 (grey) and the region X0 (dashed) on the slice; returns the legend's
+    handles."""
+    grid, (i, j) = sets.grid_spec, dims
+    axes = grid.axes()
+    margin = np.asarray(margin_on_grid(sets.spec, sets.system, sets.grid))
+    margin = (margin if margin.ndim == grid.ndim else margin[0])[index]  # a moving spec: its sets at t = 0
+    margin = margin.T if i > j else margin
+    ax.contourf(axes[i], axes[j], margin.T, levels=[-np.inf, 0.0], colors=["0.85"])
+    region = sets.region[index].T if i < j else sets.region[index]
+    ax.contour(axes[i], axes[j], region.astype(float), levels=[0.5], colors="0.3", linestyles="--", linewidths=0.8)
+    return [Line2D([], [], color="0.6", lw=6, label="failure set at t = 0 (margin <= 0)")]
 
 
 def area_curve_figure(result):

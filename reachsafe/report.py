@@ -81,11 +81,22 @@ def study_page(r: dict, folder: Path) -> str:
             "pairs drawn as Algorithm 1 draws them has a distance above d_b (Proposition 3).")
     parts = [f"<h1>reachsafe: {escape(name)}</h1>", f"<p>{escape(lead)}</p>", "<h2>Headline</h2>", _headline(r)]
     parts += [f'<div class="warn">{escape(w)}</div>' for w in r.get("warnings", [])]
-    parts += ["<h2>Figures</h2>", _figures(folder)]
+    parts += ["<h2>Figures</h2>", _figures(folder), *_witness_section(r, folder)]
+    others = {k: _stage_numbers(v) for k, v in r.items() if k not in SHOWN_ELSEWHERE}
+    for title, content in (("The case's own numbers", others),
+                           ("Falsification", {k: v for k, v in (r.get("falsification") or {}).items() if k != "trace"}),
+                           ("Settings", r.get("settings")), ("Timings (s)", r.get("timings"))):
+        if content:
+            parts += [f"<h2>{title}</h2>", table(content)]
+    return _page(name, parts + _provenance(r))
+
+
+def _witness_section(r: dict, folder: Path) -> list:
+    """The witnesses' heading, each stage's own sentence, and the gallery."""
     notes = _witness_notes(r)
     witnesses = [{**w, **notes.get(w.get("index"), {})} for w in r.get("witnesses") or []]
     total = ((r.get("counts") or {}).get("spec") or {}).get("n_witnesses", len(witnesses))
-    parts.append(f"<h2>Witnesses ({len(witnesses)}{f' of {total}' if total > len(witnesses) else ''})</h2>")
+    parts = [f"<h2>Witnesses ({len(witnesses)}{f' of {total}' if total > len(witnesses) else ''})</h2>"]
     parts += [f"<p><b>{escape(name.replace('_', ' ').capitalize())}.</b> {escape(output['sentence'])}</p>"
               for name, output in r.items() if name not in SHOWN_ELSEWHERE and isinstance(output, dict)
               and isinstance(output.get("sentence"), str)]  # a stage's own sentence
@@ -93,17 +104,7 @@ def study_page(r: dict, folder: Path) -> str:
                  "distance is the model trajectory's robustness (eq. (10)). Model (blue) and system (red) "
                  "outputs against the step.</p>" if witnesses else "<p>No witness: no sampled system run "
                  "violated the spec.</p>")
-    parts.append(_gallery(witnesses, _trajectories(folder), folder))
-    others = {k: _stage_numbers(v) for k, v in r.items() if k not in SHOWN_ELSEWHERE}
-    if others:
-        parts += ["<h2>The case's own numbers</h2>", table(others)]
-    if r.get("falsification"):
-        parts += ["<h2>Falsification</h2>", table({k: v for k, v in r["falsification"].items() if k != "trace"})]
-    if r.get("settings"):
-        parts += ["<h2>Settings</h2>", table(r["settings"])]
-    if r.get("timings"):
-        parts += ["<h2>Timings (s)</h2>", table(r["timings"])]
-    return _page(name, parts + _provenance(r))
+    return parts + [_gallery(witnesses, _trajectories(folder), folder)]
 
 
 def _provenance(r: dict) -> list:

@@ -599,12 +599,7 @@ def safe_sets(study: Study, distances: dict, falsified: bool) -> SafeSetsFound:
     sets = study.model_sets
     if sets is None:
         return SafeSetsFound({}, {}, {}, {}, {}, {})
-    at = {"E_spec_0": 0.0, **{f"E_spec_{m}": distances[m] for m in study.safe_sets_at}}
-    if falsified:  # the set certified against the worst pair found as well
-        at["E_spec_d_f"] = max(distances["d_b"], distances["d_f"])
-    for key, d in at.items():
-        if not math.isfinite(d):
-            raise ReachsafeError(f"{key}: the distance is not finite ({d}); oracle failures make it unknown")
+    at = _set_distances(study, distances, falsified)
     solve_concurrently([(sets, d) for d in at.values()])
     masks = {key: sets.safe_set(d) for key, d in at.items()}
     ds = np.linspace(0.0, 1.25 * max([d for d in at.values()] + [1e-9]), CURVE_POINTS)
@@ -618,6 +613,18 @@ def safe_sets(study: Study, distances: dict, falsified: bool) -> SafeSetsFound:
         leaks = {key: area_fraction(mask & ~truth, sets.region) for key, mask in masks.items() if key != "E_S"}
         inside = {f"{key}_in_E_S": contained(mask, truth) for key, mask in masks.items() if key != "E_S"}
     return SafeSetsFound(masks, areas, leaks, inside, {"d": ds, "area": sets.area_curve(ds)}, shift_check)
+
+
+def _set_distances(study: Study, distances: dict, falsified: bool) -> dict:
+    """Set name -> the d it is solved at: 0, each of ``safe_sets_at``, and max(d^b, d^f) where falsified (the set
+    certified against the worst pair found as well)."""
+    at = {"E_spec_0": 0.0, **{f"E_spec_{m}": distances[m] for m in study.safe_sets_at}}
+    if falsified:
+        at["E_spec_d_f"] = max(distances["d_b"], distances["d_f"])
+    for key, d in at.items():
+        if not math.isfinite(d):
+            raise ReachsafeError(f"{key}: the distance is not finite ({d}); oracle failures make it unknown")
+    return at
 
 
 @dataclasses.dataclass(frozen=True)

@@ -480,22 +480,14 @@ class FitPlan:
     @classmethod
     def of(cls, identifier, data, sigma, active, warm, initial_states_only, iterations, screen, forms) -> "FitPlan":
         fitted = () if initial_states_only else active
-        catalog = {e.name: e for e in identifier.effects}
-        n = data.x.shape[0]
-        theta = identifier._initial_theta()
+        base = cls.base_start(identifier, active, warm)
         known = () if warm is None else warm.active
-        for name in known:
-            theta[identifier.slices[identifier.index(name)]] = warm.theta[identifier.slices[identifier.index(name)]]
-        base = Start(theta, {name: form for name, form in ({} if warm is None else warm.forms).items()
-                             if name in known and name in active})
         new = [a for a in fitted if a not in known]
         brief = identifier.settings.screen_start_steps
-        first_only = iterations <= brief and screen is None  # a screen starts each form from its first row only
-        choices = [[(row, form) for row in (catalog[a].initial[:1] if first_only else catalog[a].initial)
-                    for form in range(max(1, len(catalog[a].forms))) if forms.get(a, form) == form] for a in new]
-        combos = list(itertools.product(*choices))
+        combos = cls.combinations(identifier, new, forms, first_only=iterations <= brief and screen is None)
         if screen is None and iterations > brief and len(combos) > 2:
             screen = brief  # many starts: screen them all, converge the best of each kind
+        n = data.x.shape[0]
         x0_start = warm.x0 if warm is not None and len(warm.x0) == n else identifier.start(data)
         sample = identifier.settings.screen_rows(n) if screen is not None else np.arange(n)
         plan = cls(identifier, data, sigma, active, fitted, new, [tuple(f for _, f in c) for c in combos], [],
@@ -504,6 +496,25 @@ class FitPlan:
         for start in plan.starts:  # every problem made before the starts run at once
             plan.problem(start.forms), plan.problem(start.forms, plan.part)
         return plan
+
+    @staticmethod
+    def base_start(identifier, active, warm) -> Start:
+        """Every effect's first starting values, those ``warm`` has active taken from it, with their forms."""
+        theta = identifier._initial_theta()
+        known = () if warm is None else warm.active
+        for name in known:
+            theta[identifier.slices[identifier.index(name)]] = warm.theta[identifier.slices[identifier.index(name)]]
+        return Start(theta, {name: form for name, form in ({} if warm is None else warm.forms).items()
+                             if name in known and name in active})
+
+    @staticmethod
+    def combinations(identifier, new: list, forms: dict, first_only: bool) -> list:
+        """Every combination of the ``new`` effects' (starting row, form): each form (or the one ``forms`` holds)
+        from each starting row, or its first row only (a screen)."""
+        catalog = {e.name: e for e in identifier.effects}
+        choices = [[(row, form) for row in (catalog[a].initial[:1] if first_only else catalog[a].initial)
+                    for form in range(max(1, len(catalog[a].forms))) if forms.get(a, form) == form] for a in new]
+        return list(itertools.product(*choices))
 
     @property
     def part(self) -> str:

@@ -237,25 +237,33 @@ def read_logs(paths, model, column_map=None, keep=None, tolerance: float = JITTE
     pieces = []
     for path in paths:
         raw = _read_file(path)
-        columns = {}
-        for ours in ("trajectory", "t", *state_names, *control_names):
-            text = column_map.get(ours, ours)
-            if text in raw:
-                columns[ours] = raw[text]
-            elif ours == "trajectory" and ours not in column_map:
-                columns[ours] = np.zeros(len(next(iter(raw.values()))))
-            elif ours in column_map and not text.isidentifier():
-                expression = Expression(text, f"the expression for {ours}")
-                columns[ours] = expression.evaluate(raw, f"flight log {str(path)!r}")
-            else:
-                missing = [column_map.get(n, n) for n in ("t", *state_names, *control_names)
-                           if column_map.get(n, n) not in raw and column_map.get(n, n).isidentifier()]
-                raise ReachsafeError(f"flight log {str(path)!r} lacks column(s) {missing}; it has "
-                                     f"{shown(sorted(raw), 120)}")
+        columns = _mapped(raw, column_map, model, path)
         kept = None if condition is None else condition.evaluate(raw, f"flight log {str(path)!r}").astype(bool)
         pieces.append(_segments(columns, model, f"flight log {str(path)!r}", kept, tolerance,
                                 prefix=path.stem if len(paths) > 1 else ""))
     return _join(pieces, model, ", ".join(str(p) for p in paths) if len(paths) < 4 else f"{len(paths)} logs")
+
+
+def _mapped(raw: dict, column_map: dict, model, path: Path) -> dict:
+    """The model's columns (trajectory, t, states, controls) of one file's ``raw`` columns: each its own column,
+    the column ``column_map`` names for it, or an expression of columns."""
+    from reachsafe.identification.expressions import Expression
+    names = ("t", *model.states, *model.controls)
+    columns = {}
+    for ours in ("trajectory", *names):
+        text = column_map.get(ours, ours)
+        if text in raw:
+            columns[ours] = raw[text]
+        elif ours == "trajectory" and ours not in column_map:
+            columns[ours] = np.zeros(len(next(iter(raw.values()))))
+        elif ours in column_map and not text.isidentifier():
+            columns[ours] = Expression(text, f"the expression for {ours}").evaluate(raw, f"flight log {str(path)!r}")
+        else:
+            missing = [column_map.get(n, n) for n in names
+                       if column_map.get(n, n) not in raw and column_map.get(n, n).isidentifier()]
+            raise ReachsafeError(f"flight log {str(path)!r} lacks column(s) {missing}; it has "
+                                 f"{shown(sorted(raw), 120)}")
+    return columns
 
 
 def from_columns(columns: dict, model, source: str = "flight log", keep=None,

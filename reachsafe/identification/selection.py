@@ -141,6 +141,12 @@ class SelectionSettings:
             return True
         if 1.0 - other.rss / default.rss < self.form_min_reduction:
             return False
+        return self.resolved(identifier, data, sigma, default, other)
+
+    def resolved(self, identifier: Identifier, data: TrajectoryData, sigma, default: Fit, other: Fit) -> bool:
+        """Is every parameter ``other`` adds to ``default`` resolved: not correlated by ``confounded_correlation``
+        or more with another coefficient while its 95 % interval or the other's is wider than
+        ``confounded_spread`` (``form_wins``)?"""
         names = [(n, q) for n in other.active for q in identifier.coefficients(other, n)]
         added = [j for j, (n, q) in enumerate(names)
                  if n in default.active and q not in identifier.coefficients(default, n)]
@@ -525,27 +531,38 @@ class Search:
         current, groups = found.fit, []
         if len(current.active) > 1:
             groups += self.correlated(current, groups)
+        groups += self.stood_in(found, groups)
+        return groups + self.interchangeable(current, groups)
+
+    def stood_in(self, found: Evidence, groups: list) -> list:
+        """Effects dropped as shape-only while a correlated partner, still named, stands in for them."""
+        current, out = found.fit, []
         for name, (partner, joint) in found.lost.items():
-            taken = {n for g in groups for n in g["effects"]}
+            taken = {n for g in groups + out for n in g["effects"]}
             if partner in current.active and name not in current.active and partner not in taken and \
                     name not in taken:
                 rho = _confounded_with(self.identifier, self.data, self.sigma, joint, name, value=True)
-                groups.append(self.group((partner, name), f"fitted together their estimates are correlated "
-                                         f"{rho:+.4f}, and {name} was dropped while {partner} stands in for it",
-                                         {partner: self.identifier.coefficients(current, partner),
-                                          name: self.identifier.coefficients(joint, name)}, (partner,)))
-        for (out, name), f in sorted(self.swaps(current).items(), key=lambda item: item[1].bic) \
+                out.append(self.group((partner, name), f"fitted together their estimates are correlated "
+                                      f"{rho:+.4f}, and {name} was dropped while {partner} stands in for it",
+                                      {partner: self.identifier.coefficients(current, partner),
+                                       name: self.identifier.coefficients(joint, name)}, (partner,)))
+        return out
+
+    def interchangeable(self, current: Fit, groups: list) -> list:
+        """Named effects that a candidate not named replaces within ``confounded_bic`` BIC units."""
+        out = []
+        for (out_name, name), f in sorted(self.swaps(current).items(), key=lambda item: item[1].bic) \
                 if current.active else ():
-            taken = {n for g in groups for n in g["effects"]}
-            if out in taken or name in taken or implausible(self.identifier, f) is not None:
+            taken = {n for g in groups + out for n in g["effects"]}
+            if out_name in taken or name in taken or implausible(self.identifier, f) is not None:
                 continue
             if f.bic - current.bic < self.settings.confounded_bic and \
-                    self.settings.needed(f, self.without(current, out)):
-                groups.append(self.group((out, name), f"replacing {out} by {name} changes the BIC by only "
-                                         f"{f.bic - current.bic:.1f}",
-                                         {out: self.identifier.coefficients(current, out),
-                                          name: self.identifier.coefficients(f, name)}, (out,)))
-        return groups
+                    self.settings.needed(f, self.without(current, out_name)):
+                out.append(self.group((out_name, name), f"replacing {out_name} by {name} changes the BIC by only "
+                                      f"{f.bic - current.bic:.1f}",
+                                      {out_name: self.identifier.coefficients(current, out_name),
+                                       name: self.identifier.coefficients(f, name)}, (out_name,)))
+        return out
 
     def correlated(self, current: Fit, groups: list) -> list:
         """Named effects whose estimates the data cannot separate: their combination is fixed, not each (one of

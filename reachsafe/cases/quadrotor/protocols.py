@@ -179,51 +179,70 @@ def judge(report: dict, truth: dict, protocol: Protocol, probes: dict | None = N
     other (a ground effect's height scale and exponent), where the report's ``state_range`` says the log flew:
     outside it the data say nothing. Returns the named effects (form, or the tied forms joined by
     " ~ "), relative errors (the largest per effect) and the verdict."""
-    tie = report.get("settings", {}).get("form_evidence", SelectionSettings.form_evidence)
-    probes = probes or {}
+    return _Judge(report, truth, probes or {}).judged(protocol)
 
-    def in_true_form(effect):
-        form = truth[effect["name"]][0]
+
+@dataclasses.dataclass(frozen=True)
+class _Judge:
+    """``judge``'s reading of one report against one truth."""
+
+    report: dict
+    truth: dict
+    probes: dict
+
+    @property
+    def tie(self) -> float:
+        return self.report.get("settings", {}).get("form_evidence", SelectionSettings.form_evidence)
+
+    def in_true_form(self, effect: dict) -> dict | None:
+        """The named effect's coefficients in its true form (a tied form's where the form is not resolved), or
+        None where it is named in another form."""
+        form = self.truth[effect["name"]][0]
         if form is None or effect.get("form") == form:
             return effect["coefficients"]
         tied = effect.get("other_forms", {}).get(form)
-        if not effect.get("form_resolved", True) and tied and tied["bic_difference"] < tie:
+        if not effect.get("form_resolved", True) and tied and tied["bic_difference"] < self.tie:
             return tied["coefficients"]
         return None
 
-    def error(name, coefficients):
-        values = truth[name][1]
-        if name in probes:
-            true = np.asarray(probes[name](values, report), float)
-            return float(np.max(np.abs(np.asarray(probes[name](coefficients, report), float) / true - 1)))
+    def error(self, name: str, coefficients: dict) -> float:
+        values = self.truth[name][1]
+        if name in self.probes:
+            true = np.asarray(self.probes[name](values, self.report), float)
+            return float(np.max(np.abs(np.asarray(self.probes[name](coefficients, self.report), float) / true - 1)))
         return max((coefficients[p] / v - 1 for p, v in values.items()), key=abs)
-    def unresolvable(name):
+
+    def unresolvable(self, name: str) -> str | None:
         """Why the report says these data cannot resolve the true effect ``name``, or None."""
-        if any(name in group["effects"] for group in report.get("confounded", [])):
+        if any(name in group["effects"] for group in self.report.get("confounded", [])):
             return "confounded"
-        limit, values = report.get("detection_limits", {}).get(name), truth[name][1]
+        limit, values = self.report.get("detection_limits", {}).get(name), self.truth[name][1]
         if limit and set(values) == {limit["param"]} and abs(values[limit["param"]]) < limit["smallest"]:
             return "below its detection limit"
         return None
-    named = {e["name"]: e for e in report["effects"]}
-    false = [n for n, e in named.items() if n not in truth or in_true_form(e) is None]
-    errors = {n: error(n, in_true_form(e)) for n, e in named.items() if n not in false}
-    missing = sorted(set(truth) - set(named))
-    reasons = {n: unresolvable(n) for n in missing}
-    if false:
-        verdict = f"false: {', '.join(false)}"
-    elif protocol.excitation >= RESOLVED_EXCITATION and missing and all(reasons.values()):
-        verdict = "reported unresolved: " + ", ".join(f"{n} ({why})" for n, why in reasons.items())
-    elif protocol.excitation >= RESOLVED_EXCITATION and missing:
-        verdict = f"missing: {', '.join(missing)}"
-    elif any(abs(e) > TOLERANCE for e in errors.values()):
-        verdict = f"coefficient off by more than {TOLERANCE:.0%}"
-    else:
-        verdict = "pass"
-    forms = {n: e.get("form") if e.get("form_resolved", True) else " ~ ".join(
-        [e["form"]] + [f for f, v in e["other_forms"].items() if v["bic_difference"] < tie])
-        for n, e in named.items()}
-    return {"named": forms, "errors": errors, "verdict": verdict}
+
+    def judged(self, protocol: Protocol) -> dict:
+        named = {e["name"]: e for e in self.report["effects"]}
+        false = [n for n, e in named.items() if n not in self.truth or self.in_true_form(e) is None]
+        errors = {n: self.error(n, self.in_true_form(e)) for n, e in named.items() if n not in false}
+        missing = sorted(set(self.truth) - set(named))
+        forms = {n: e.get("form") if e.get("form_resolved", True) else " ~ ".join(
+            [e["form"]] + [f for f, v in e["other_forms"].items() if v["bic_difference"] < self.tie])
+            for n, e in named.items()}
+        return {"named": forms, "errors": errors, "verdict": self.verdict(false, missing, errors, protocol)}
+
+    def verdict(self, false: list, missing: list, errors: dict, protocol: Protocol) -> str:
+        reasons = {n: self.unresolvable(n) for n in missing}
+        resolvable = protocol.excitation >= RESOLVED_EXCITATION
+        if false:
+            return f"false: {', '.join(false)}"
+        if resolvable and missing and all(reasons.values()):
+            return "reported unresolved: " + ", ".join(f"{n} ({why})" for n, why in reasons.items())
+        if resolvable and missing:
+            return f"missing: {', '.join(missing)}"
+        if any(abs(e) > TOLERANCE for e in errors.values()):
+            return f"coefficient off by more than {TOLERANCE:.0%}"
+        return "pass"
 
 
 @dataclasses.dataclass(frozen=True)
