@@ -105,12 +105,10 @@ print(seconds, report["fits_tried"], ",".join(e["name"] for e in report["effects
 TRACED_OR_STORED = """
 import sys, time
 import numpy as np
-from reachsafe import configure, programs
+from reachsafe import configure
 from reachsafe.cases.quadrotor import VerticalFlight, synthesize_flights
 from reachsafe.identification import identify_log
-configure()
-if sys.argv[1] == "traced":
-    programs.folder = lambda: None
+configure(store_programs=sys.argv[1] != "traced")
 drag = lambda z, v, t: -0.1 * v * np.abs(v)
 log = synthesize_flights(n_flights=int(sys.argv[2]), duration=3.0, seed=0, lag_tau=0.05, extra_acceleration=drag)
 start = time.perf_counter()

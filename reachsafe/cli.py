@@ -14,7 +14,7 @@ from reachsafe.errors import ReachsafeError, check_finite, check_positive_int, c
 from reachsafe.falsify import METHODS
 from reachsafe.levelset import ACCURACIES, SolverSettings
 from reachsafe.scenario import MAX_SAMPLES, Scenario, scenario_size
-from reachsafe.output import locked, write_identification, write_study
+from reachsafe.output import locked, prepare_folder, write_identification, write_study
 from reachsafe.provenance import Run
 from reachsafe.report import write_report
 from reachsafe.runtime import configure, make_room_for_programs
@@ -75,10 +75,16 @@ class Interrupted(Exception):
     """Ctrl-C during a run: the checkpoint is valid and the command can be rerun to resume."""
 
 
-def _run_case(entry, args) -> None:
+def _prepare_case(entry, args):
+    """The case's options checked, its output folder writable and its study built (bad input fails here)."""
     _check_common(args)
-    with locked(args.out or Path("results") / entry.folder(args)) as out:
-        study = entry.build(args)
+    out = prepare_folder(args.out or Path("results") / entry.folder(args))
+    study = entry.build(args)
+    return lambda: _run_case(entry, args, study, out)
+
+
+def _run_case(entry, args, study, out: Path) -> None:
+    with locked(out):
         result = _run_study(study, args, out / "checkpoint")
         printed = None if entry.summary is None else entry.summary(result)
         write_study(study, result, out, provenance=args.provenance.finish(), summary=printed)
@@ -138,7 +144,10 @@ def _settings(items) -> dict:
     return settings
 
 
-def _identify(args) -> None:
+def _prepare_identify(args):
+    """The model, its parameters, the column mapping and settings checked and the logs read (bad input fails
+    here); returns the identification."""
+    from reachsafe.identification import read_logs
     from reachsafe.identification.expressions import assignment
 
     models = plugins.models()
@@ -166,23 +175,24 @@ def _identify(args) -> None:
         if value is not None and not check_finite(name, value) > 0:
             raise ReachsafeError(f"{name} must be positive, got {value!r}")
     settings = _settings(args.setting)
-    with locked(args.out or Path("results") / "identify") as out:
-        _identify_into(out, args, entry, model, columns, settings)
-
-
-def _identify_into(out: Path, args, entry, model, columns: dict, settings: dict) -> None:
-    from reachsafe.identification import identify_log, read_logs, summary
-    from reachsafe.plotting import identification_figure
+    out = prepare_folder(args.out or Path("results") / "identify")
     log = read_logs(args.data, model, column_map=columns or None, keep=args.keep, tolerance=args.tolerance)
+    return lambda: _identify_into(out, args, entry, model, log, settings)
+
+
+def _identify_into(out: Path, args, entry, model, log, settings: dict) -> None:
+    from reachsafe.identification import identify_log, summary
+    from reachsafe.plotting import identification_figure
     level = "off" if args.no_safe_sets else args.safe_sets
     safe_sets = None if level == "off" else entry.safe_sets
     points = SAFE_SET_GRIDS.get(level, 0) if args.grid_points is None else args.grid_points
-    report, details = identify_log(log, model, n_boot=args.boot, seed=check_seed(args.seed), safe_sets=safe_sets,
-                                   grid_points=points, refuse_glitches=args.refuse_glitches,
-                                   source=", ".join(str(p) for p in args.data), window=args.window,
-                                   horizon=args.horizon, **settings)
-    write_identification(report, (entry.figure or identification_figure)(report, details), out,
-                         provenance=args.provenance.finish())
+    with locked(out):
+        report, details = identify_log(log, model, n_boot=args.boot, seed=check_seed(args.seed),
+                                       safe_sets=safe_sets, grid_points=points, refuse_glitches=args.refuse_glitches,
+                                       source=", ".join(str(p) for p in args.data), window=args.window,
+                                       horizon=args.horizon, **settings)
+        write_identification(report, (entry.figure or identification_figure)(report, details), out,
+                             provenance=args.provenance.finish())
     if not args.quiet:
         print(summary(report))
 
@@ -208,7 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(entry.name, help=entry.help)
         entry.add_arguments(p)
         _add_common(p, seed=entry.default_seed)
-        p.set_defaults(run=lambda args, entry=entry: _run_case(entry, args))
+        p.set_defaults(prepare=lambda args, entry=entry: _prepare_case(entry, args))
     i = sub.add_parser("identify", help="from flight logs: what the model gets wrong, why, and the gain")
     i.add_argument("data", type=Path, nargs="+", help="CSV or NPZ logs, long format: t, the model's states and "
                    "controls (quadrotor-vertical: z, vz, u), optionally trajectory; several files = several flights")
@@ -248,25 +258,44 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--seed", type=int, default=0)
     i.add_argument("--out", type=Path, help="output folder (default results/identify)")
     i.add_argument("--quiet", action="store_true")
-    i.set_defaults(run=_identify)
+    i.set_defaults(prepare=_prepare_identify)
     c = sub.add_parser("cache", help="show the compilation cache's folder and size, or clear it")
     c.add_argument("action", nargs="?", choices=("show", "clear"), default="show",
                    help="show (default) or clear: remove the compiled and traced programs (later runs compile again)")
-    c.set_defaults(run=_cache)
+    c.set_defaults(prepare=lambda args: lambda: _cache(args))
     r = sub.add_parser("report", help="rebuild report.html of a finished run's output folder")
     r.add_argument("folder", type=Path, help="a study's or identify's output folder (results.json or report.json)")
-    r.set_defaults(run=lambda args: print(write_report(args.folder)))
+    r.set_defaults(prepare=lambda args: lambda: print(write_report(args.folder)))
     return parser
+
+
+def prepare(argv=None, provenance: Run | None = None):
+    """The command ``argv`` checked and made ready, without computing: the arguments parsed, every option
+    checked, the case's study built or the logs read. Returns the call that computes and writes.
+
+    Raises
+    ------
+    ReachsafeError
+        Bad input, in one sentence (``SystemExit`` for arguments the parser refuses).
+
+    Examples
+    --------
+    >>> job = prepare(["running-example", "--samples", "20", "--out", tempfile.mkdtemp()])   # nothing computed
+    >>> prepare(["running-example", "--samples", "0"])
+    Traceback (most recent call last):
+    reachsafe.errors.ReachsafeError: number of samples must be a positive integer, got 0
+    """
+    args = build_parser().parse_args(argv)
+    args.provenance = Run(sys.argv if argv is None else ["reachsafe", *argv]) if provenance is None else provenance
+    return args.prepare(args)
 
 
 def main(argv=None) -> int:
     run = Run(sys.argv if argv is None else ["reachsafe", *argv])
-    args = build_parser().parse_args(argv)
-    args.provenance = run
     configure(plotting="Agg")
     make_room_for_programs()  # the command owns its process: a long-lived caller's programs may be dropped
     try:
-        args.run(args)
+        prepare(argv, run)()
     except ReachsafeError as err:
         sys.stderr.write(f"reachsafe: error: {err}\n")
         return 2

@@ -61,10 +61,15 @@ def jaxpr_description(closed) -> str | None:
     return None if visit(closed) else f"{closed}\n{digests}"
 
 
+SETTINGS = {"store": True}
+"""Whether traced programs are stored: ``reachsafe.configure(store_programs=...)`` sets it."""
+
+
 def folder() -> Path | None:
-    """Where programs are stored: ``FOLDER/FORMAT`` in JAX's compilation cache folder (None where none is set)."""
+    """Where programs are stored: ``FOLDER/FORMAT`` in JAX's compilation cache folder (None where none is set,
+    or where ``configure`` was told not to store them)."""
     cache = jax.config.jax_compilation_cache_dir
-    return Path(cache) / FOLDER / FORMAT if cache else None
+    return Path(cache) / FOLDER / FORMAT if cache and SETTINGS["store"] else None
 
 
 def prune(store: Path, cap: int = STORE_BYTES) -> int:
@@ -89,10 +94,12 @@ class StoredProgram:
         name: what it computes, part of the key (two programs made from one description need two names).
         description: called at each shape not seen before in this process (cache it): ``jaxpr_description`` of a jaxpr
             that holds all of the code the function is built from outside reachsafe (None: never stored).
+        store: ``fn() -> folder or None``, where programs are kept (default ``folder``: in the compilation cache).
     """
 
-    def __init__(self, function, name: str, description):
+    def __init__(self, function, name: str, description, store=None):
         self.function, self.name, self.description = function, name, description
+        self.store = folder if store is None else store
         self._programs = {}
 
     def __call__(self, *args):
@@ -115,7 +122,7 @@ class StoredProgram:
     def _load(self, avals, args):
         """The exported program for arguments shaped ``avals``, loaded or exported and stored; ``function``
         itself where there is no cache folder or the program cannot be stored."""
-        store = folder()
+        store = self.store()
         key = self._key() if store else None
         if key is None:
             return self.function

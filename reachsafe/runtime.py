@@ -41,7 +41,7 @@ and leaves every loop of the identification to one kernel launch per operation a
 launches cost more than the arithmetic). A loop so compiled runs on one thread; the fits run two at a time."""
 
 
-def configure(*, cache=True, plotting: str | None = None) -> None:
+def configure(*, cache=True, plotting: str | None = None, store_programs: bool = True) -> None:
     """Set up JAX (64-bit mode, the compilation cache) and, if asked, matplotlib for reachsafe: call it once,
     before making JAX arrays (importing reachsafe changes nothing in the process).
 
@@ -54,6 +54,9 @@ def configure(*, cache=True, plotting: str | None = None) -> None:
     plotting : str, optional
         A matplotlib backend to select (``"Agg"``: figures written to files, no display); None leaves
         matplotlib as it is.
+    store_programs : bool
+        Keep the identification's traced programs in the cache (``reachsafe.programs``); False traces them in
+        every process.
 
     Examples
     --------
@@ -61,8 +64,10 @@ def configure(*, cache=True, plotting: str | None = None) -> None:
     >>> jax.numpy.zeros(1).dtype
     dtype('float64')
     """
+    from reachsafe import programs
     jax.config.update("jax_enable_x64", True)
     compile_small_loops_whole()
+    programs.SETTINGS["store"] = bool(store_programs)
     if cache is True:
         cache = os.environ.get(CACHE_VARIABLE, str(DEFAULT_CACHE))
     if cache:

@@ -130,13 +130,13 @@ class Misbehaving:
 def test_hung_calls_and_dead_workers_are_recorded_failures(reference):
     with rs.Workers.processes(2) as workers:
         estimate = rs.metrics.estimate_spec(problem(13.2), rs.oracles.CallableOracle(Misbehaving(), executor=workers,
-                                                                     sample_timeout=1.0, chunk=4), n=N, seed=SEED)
+                                                                     sample_timeout=5.0, chunk=4), n=N, seed=SEED)
     x0 = np.asarray(rs.sampling.draw(problem(13.2), SEED, np.arange(N)).envs.x0)
     accepted = reference.distances > 0
     hung, killed = (x0[:, 0] < HANG_BELOW), (x0[:, 0] > KILL_ABOVE)
     assert hung.sum() == killed.sum() == 1
     messages = " ".join(estimate.failure_messages)
-    assert estimate.oracle_failures >= 2 and "did not return within 1 s" in messages and "failed twice" in messages
+    assert estimate.oracle_failures >= 2 and "did not return within 5 s" in messages and "failed twice" in messages
     normal = ~hung & ~killed
     np.testing.assert_array_equal(estimate.distances[normal], reference.distances[normal])
     # a failure is a violation: its distance is the model's robustness, never below the true one
@@ -146,7 +146,7 @@ def test_hung_calls_and_dead_workers_are_recorded_failures(reference):
 
 @struct.dataclass
 class SlowToCompile(rs.ControlScheme):
-    """``inner``'s controllers, whose first call in a worker process takes 2 s more: ``control`` sleeps while it
+    """``inner``'s controllers, whose first call in a worker process takes 8 s more: ``control`` sleeps while it
     is traced there (once per process), as a large controller's compilation does on a loaded machine."""
 
     inner: rs.ControlScheme
@@ -156,7 +156,7 @@ class SlowToCompile(rs.ControlScheme):
 
     def control(self, params, x, t, d):
         if multiprocessing.parent_process() is not None:
-            time.sleep(2.0)  # at trace time only
+            time.sleep(8.0)  # at trace time only
         return self.inner.control(params, x, t, d)
 
     def available(self, env, d):
@@ -164,14 +164,15 @@ class SlowToCompile(rs.ControlScheme):
 
 
 def test_a_sample_timeout_does_not_count_the_controllers_compilation(reference):
-    """The controller is compiled before a sample's clock starts: a 1-s timeout with a controller that takes 2 s
+    """The controller is compiled before a sample's clock starts: a 5-s timeout with a controller that takes 8 s
     to compile fails no sample (each worker's first sample would time out if its clock counted reachsafe's
-    compilation), and every result is the reference's."""
+    compilation), and every result is the reference's. The margins are wide: a sample of this quadrotor takes
+    milliseconds, well below the timeout however loaded the machine."""
     base = problem(13.2)
     slow = dataclasses.replace(base, scheme=SlowToCompile(base.scheme), feasible_scheme=SlowToCompile(base.candidates))
     with rs.Workers.processes(2) as workers:
         estimate = rs.metrics.estimate_spec(slow, rs.oracles.CallableOracle(q.PythonQuadrotor(12.0), executor=workers,
-                                                            sample_timeout=1.0), n=N, seed=SEED)
+                                                            sample_timeout=5.0), n=N, seed=SEED)
     assert estimate.oracle_failures == 0, estimate.failure_messages
     assert_same(estimate, reference)
 

@@ -124,8 +124,17 @@ def test_corrupted_grid_files_load_or_get_one_sentence(tmp_path, position, inser
     assert grid.shape == tuple(data["shape"]) and grid.ndim >= 1
 
 
-class Reached(Exception):
-    """The command got past validation."""
+def prepared(argv, capsys):
+    """``cli.prepare(argv)``: None where the command got past every check (nothing is computed), else (exit
+    status, stderr lines) of its refusal."""
+    capsys.readouterr()
+    try:
+        cli.prepare(argv)
+        return None
+    except rs.ReachsafeError as err:
+        return 2, [f"reachsafe: error: {err}"]
+    except SystemExit as stop:  # argparse's own errors
+        return stop.code, capsys.readouterr().err.strip().splitlines()
 
 
 @FUZZ
@@ -135,17 +144,11 @@ class Reached(Exception):
                                   st.sampled_from(["0", "-1", "1", "0.5", "2964", "1e-300", "nan", "inf", "abc",
                                                    "1e400", "100000000000000000000", "conservative", "high",
                                                    "/nonexistent.toml", ""])), max_size=4))
-def test_random_command_line_values_get_one_sentence(monkeypatch, capsys, tmp_path, command, options):
-    def stop(*args, **kwargs):
-        raise Reached
-    monkeypatch.setattr("reachsafe.study.run_study", stop)
-    monkeypatch.setattr("reachsafe.executors.Workers.make", classmethod(lambda cls, *a, **k: None))
+def test_random_command_line_values_get_one_sentence(capsys, tmp_path, command, options):
     argv = [command, *[part for option in options for part in option], "--out", str(tmp_path)]
-    try:
-        code, err = outcome(argv, capsys)
-    except Reached:
-        return
-    assert_one_sentence(code, err)
+    refused = prepared(argv, capsys)
+    if refused is not None:
+        assert_one_sentence(*refused)
 
 
 @FUZZ
@@ -155,18 +158,13 @@ def test_random_command_line_values_get_one_sentence(monkeypatch, capsys, tmp_pa
                                                    "0", "-3", "5", "1e9", "nan", "quadrotor-vertical", "boat",
                                                    "100000000000000000000", "bic_threshold=20", "threads=0",
                                                    "screened=two", "bic_threshold=nan", "bogus=1"])), max_size=4))
-def test_random_identify_options_get_one_sentence(monkeypatch, capsys, tmp_path, clean_log, options):
-    def stop(*args, **kwargs):
-        raise Reached
-    monkeypatch.setattr("reachsafe.identification.select", stop)  # everything before the fits runs for real
+def test_random_identify_options_get_one_sentence(capsys, tmp_path, clean_log, options):
     path = tmp_path / "log.csv"
     path.write_text("\n".join(clean_log[0]) + "\n")
     argv = ["identify", str(path), *[part for option in options for part in option], "--out", str(tmp_path / "o")]
-    try:
-        code, err = outcome(argv, capsys)
-    except Reached:
-        return
-    assert_one_sentence(code, err)
+    refused = prepared(argv, capsys)  # everything before the fits runs for real
+    if refused is not None:
+        assert_one_sentence(*refused)
 
 
 def test_the_clean_log_names_the_true_effect(clean_log):

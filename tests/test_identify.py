@@ -6,7 +6,8 @@ import pytest
 
 import reachsafe as rs
 from reachsafe.cases.quadrotor import VerticalFlight, synthesize_flights
-from reachsafe.identification import FlightLog, Identifier, TrajectoryData, from_columns, noise_levels, read_log
+from reachsafe.identification import (Effect, FlightLog, Identifier, TrajectoryData, from_columns, noise_levels,
+                                      read_log)
 from reachsafe.identification.selection import select
 
 MODEL = VerticalFlight(k=12.0)
@@ -176,37 +177,41 @@ def test_every_fit_says_whether_it_converged():
     assert full.rss < short.rss
 
 
-def test_an_unconverged_fit_names_nothing(monkeypatch):
+def test_an_unconverged_fit_names_nothing():
     """An optimiser that never reports convergence (as on a log whose fit runs out of iterations): selection
     still runs, but the report names no effect from the selected fit and says why, instead of naming what a
     half-finished fit shows. With the real optimiser the same log names its effects."""
-    from reachsafe.identification import identify, identify_log, summary
+    from reachsafe.identification import identify_log, summary
+    from reachsafe.identification.lsq import levenberg_marquardt
     log = synthesize_flights(n_flights=24, seed=5, lag_tau=0.08, extra_acceleration=lambda z, v, t: -0.3 * v)
     assert identify_log(log, MODEL)[0]["effects"]
-    optimise = identify.levenberg_marquardt
-    monkeypatch.setattr(identify, "levenberg_marquardt", lambda *a: (*optimise(*a)[:3], "iteration limit"))
-    report, _ = identify_log(log, MODEL)
+
+    def never_converges(*args):
+        return (*levenberg_marquardt(*args)[:3], "iteration limit")
+    report, _ = identify_log(log, MODEL, optimiser=never_converges)
     assert report["effects"] == [] and report["unexplained"]
     assert report["not_converged"][0]["status"] == "iteration limit" and report["not_converged"][0]["effects"]
     assert "did not converge" in summary(report)
 
 
-def test_a_diverging_first_start_never_stands_for_the_fit(monkeypatch):
-    """A start whose simulation is not finite is skipped: the fit comes from the finite starts after it."""
-    log = synthesize_flights(n_flights=8, seed=6, lag_tau=0.05)
+def test_a_diverging_first_start_never_stands_for_the_fit():
+    """A start whose simulation is not finite is skipped: the fit comes from the finite starts after it (an
+    effect whose first starting row overflows the simulation, its second the drag it is)."""
+    from reachsafe.cases.quadrotor import register_effect, unregister_effect
+    log = synthesize_flights(n_flights=8, seed=6, extra_acceleration=lambda z, v, t: -0.3 * v)
     data, sigma = TrajectoryData.of(log), noise_levels(log).sigma
-    identifier = Identifier(MODEL, effects=("actuator_lag",))
-    reference = identifier.fit(data, sigma, ("actuator_lag",))
-    residuals, calls = identifier._residuals, {"n": 0}
-
-    def first_start_diverges(theta, *rest):
-        calls["n"] += 1
-        out = residuals(theta, *rest)
-        return out * np.nan if calls["n"] == 1 else out
-    monkeypatch.setattr(identifier, "_residuals", first_start_diverges)
-    fit = identifier.fit(data, sigma, ("actuator_lag",))
-    assert np.isfinite(fit.rss) and fit.converged
-    assert fit.rss == pytest.approx(reference.rss, rel=1e-6)
+    def fragile(p, z, vz, thrust, t, k):  # a linear drag, whose simulation overflows for c above 100
+        return -p[0] * vz * jnp.where(p[0] > 100.0, jnp.exp(p[0] * 10.0), 1.0)
+    register_effect(Effect("fragile_drag", ("c",), ((400.0,), (0.0,)), ((-500.0, 500.0),), ("1/s",), fragile,
+                           "a drag that overflows"))
+    try:
+        identifier = Identifier(MODEL, effects=("fragile_drag",))
+        fit = identifier.fit(data, sigma, ("fragile_drag",))
+    finally:
+        unregister_effect("fragile_drag")
+    reference = Identifier(MODEL, effects=("linear_drag",)).fit(data, sigma, ("linear_drag",))
+    assert np.isfinite(fit.rss) and fit.converged and fit.status != "diverged"
+    assert fit.rss == pytest.approx(reference.rss, rel=1e-3)
 
 
 def test_sandwich_intervals_cover_the_true_coefficient_about_95_percent_of_the_time():
@@ -260,23 +265,21 @@ def test_the_report_does_not_depend_on_how_many_fits_run_at_once():
     assert one == three
 
 
-def test_a_fit_continued_after_selection_reports_its_own_intervals(monkeypatch):
+def test_a_fit_continued_after_selection_reports_its_own_intervals():
     """A selected fit that ran out of iterations is continued before its evidence and intervals are computed:
     where the continuation converges, the effects are named with the coefficients of the continued fit and
     intervals centred on them (sandwich intervals are symmetric), not the intervals of the half-finished fit.
     Here every fit of selection stops after one step; only the continuation runs the real optimiser."""
-    from reachsafe.identification import identify, identify_log
-    from reachsafe.identification.lsq import MAX_ITERATIONS
+    from reachsafe.identification import identify_log
+    from reachsafe.identification.lsq import MAX_ITERATIONS, levenberg_marquardt as optimise
     log = synthesize_flights(n_flights=24, seed=5, lag_tau=0.08, extra_acceleration=lambda z, v, t: -0.3 * v)
     full, _ = identify_log(log, MODEL)
-    optimise = identify.levenberg_marquardt
 
     def short(cost, linearised, q, x0, lo, hi, iterations=MAX_ITERATIONS):
         if iterations > MAX_ITERATIONS:  # the continuation
             return optimise(cost, linearised, q, x0, lo, hi, iterations)
         return (*optimise(cost, linearised, q, x0, lo, hi, 1)[:3], "iteration limit")
-    monkeypatch.setattr(identify, "levenberg_marquardt", short)
-    report, _ = identify_log(log, MODEL)
+    report, _ = identify_log(log, MODEL, optimiser=short)
     assert report["not_converged"] == [] and report["effects"]
     assert {e["name"] for e in report["effects"]} <= {e["name"] for e in full["effects"]}
     for effect in report["effects"]:

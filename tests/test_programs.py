@@ -6,14 +6,17 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from reachsafe import programs
 from reachsafe.programs import StoredProgram, jaxpr_description
 
 
 @pytest.fixture
-def store(tmp_path, monkeypatch):
-    monkeypatch.setattr(programs, "folder", lambda: tmp_path)
+def store(tmp_path):
     return tmp_path
+
+
+def kept(function, name, description, folder):
+    """A ``StoredProgram`` keeping its programs in ``folder`` (None: nowhere)."""
+    return StoredProgram(function, name, description, store=lambda: folder)
 
 
 def scaled(gain, traced):
@@ -28,11 +31,11 @@ def test_a_new_process_loads_the_program_instead_of_tracing_it(store):
     x = np.linspace(0.0, 1.0, 12).reshape(4, 3)
     traced = []
     function, description = scaled(1.5, traced)
-    first = StoredProgram(function, "sum", description)(x)
+    first = kept(function, "sum", description, store)(x)
     assert len(traced) == 1 and len(list(store.iterdir())) == 1
     traced_later = []
     function_later, description_later = scaled(1.5, traced_later)  # what a new process makes of the same code
-    later = StoredProgram(function_later, "sum", description_later)
+    later = kept(function_later, "sum", description_later, store)
     again = later(x)
     assert not traced_later  # loaded, not traced
     np.testing.assert_array_equal(np.asarray(again), np.asarray(first))
@@ -46,10 +49,10 @@ def test_a_changed_constant_or_name_is_another_program(store):
     traced = []
     one, described_one = scaled(1.5, traced)
     other, described_other = scaled(2.5, traced)
-    StoredProgram(one, "sum", described_one)(x)
-    changed = StoredProgram(other, "sum", described_other)(x)
+    kept(one, "sum", described_one, store)(x)
+    changed = kept(other, "sum", described_other, store)(x)
     np.testing.assert_allclose(np.asarray(changed), 3 * np.sin(2.5))  # not the stored program of gain 1.5
-    StoredProgram(one, "another sum", described_one)(x)
+    kept(one, "another sum", described_one, store)(x)
     assert len(list(store.iterdir())) == 3
 
 
@@ -64,7 +67,7 @@ def test_code_the_jaxpr_does_not_show_is_never_stored(store):
     def host(x):
         return jax.pure_callback(np.cos, jax.ShapeDtypeStruct(x.shape, x.dtype), x)
     assert jaxpr_description(jax.make_jaxpr(host)(jnp.zeros(3))) is None
-    stored = StoredProgram(jax.jit(host), "host", lambda: jaxpr_description(jax.make_jaxpr(host)(jnp.zeros(3))))
+    stored = kept(jax.jit(host), "host", lambda: jaxpr_description(jax.make_jaxpr(host)(jnp.zeros(3))), store)
     np.testing.assert_allclose(np.asarray(stored(np.zeros(3))), 1.0)
     assert not list(store.iterdir())
 
@@ -73,20 +76,20 @@ def test_an_unreadable_program_is_traced_again_and_replaced(store):
     x = np.ones((2, 3))
     traced = []
     function, description = scaled(1.5, traced)
-    StoredProgram(function, "sum", description)(x)
+    kept(function, "sum", description, store)(x)
     (path,) = store.iterdir()
     path.write_bytes(b"not a program")
-    np.testing.assert_allclose(np.asarray(StoredProgram(function, "sum", description)(x)), 3 * np.sin(1.5))
+    np.testing.assert_allclose(np.asarray(kept(function, "sum", description, store)(x)), 3 * np.sin(1.5))
     assert path.read_bytes() != b"not a program"
-    later = StoredProgram(function, "sum", description)
+    later = kept(function, "sum", description, store)
     np.testing.assert_allclose(np.asarray(later(x)), 3 * np.sin(1.5))
 
 
-def test_without_a_cache_folder_the_function_is_called(monkeypatch):
-    monkeypatch.setattr(programs, "folder", lambda: None)
+def test_without_a_cache_folder_the_function_is_called():
+    store = None
     traced = []
     function, description = scaled(1.5, traced)
-    np.testing.assert_allclose(np.asarray(StoredProgram(function, "sum", description)(np.ones((2, 3)))),
+    np.testing.assert_allclose(np.asarray(kept(function, "sum", description, store)(np.ones((2, 3)))),
                                3 * np.sin(1.5))
     assert len(traced) == 1
 
@@ -96,5 +99,5 @@ def test_a_description_that_fails_stores_nothing(store):
         raise ValueError("no jaxpr")
     traced = []
     function, _ = scaled(1.5, traced)
-    np.testing.assert_allclose(np.asarray(StoredProgram(function, "sum", fails)(np.ones((2, 3)))), 3 * np.sin(1.5))
+    np.testing.assert_allclose(np.asarray(kept(function, "sum", fails, store)(np.ones((2, 3)))), 3 * np.sin(1.5))
     assert not list(store.iterdir())

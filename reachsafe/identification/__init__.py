@@ -121,6 +121,8 @@ class EffectSelector:
         Seed of the held-out split (and the bootstrap).
     refuse_glitches : bool
         Make glitch rows an error instead of excluding and listing them.
+    optimiser : callable, optional
+        The bounded least-squares solver of every fit (``Identifier``'s; default Levenberg-Marquardt).
     **settings
         Any field of ``SelectionSettings`` (``bic_threshold``, ``min_reduction``, ``form_evidence``,
         ``screened``, ``threads``, ``whiteness_limit``, ...), overriding its default.
@@ -157,7 +159,7 @@ class EffectSelector:
 
     def __init__(self, model: GreyBoxModel, candidates=None, *, held_out: float = 0.25, window: float = FIT_WINDOW,
                  horizon: float | None = None, n_boot: int = 0, seed: int = 0, refuse_glitches: bool = False,
-                 **settings):
+                 optimiser=None, **settings):
         if not isinstance(held_out, (int, float)) or isinstance(held_out, bool) or not 0 < held_out < 1:
             raise ReachsafeError(f"held_out must lie in (0, 1), got {held_out!r}")
         if isinstance(n_boot, bool) or not isinstance(n_boot, int) or n_boot < 0:
@@ -172,6 +174,7 @@ class EffectSelector:
                                  "min_reduction, form_evidence, ...)")
         self.model, self.candidates, self.held_out, self.window = model, candidates, held_out, window
         self.horizon, self.n_boot, self.seed, self.refuse_glitches = horizon, n_boot, seed, refuse_glitches
+        self.optimiser = optimiser
         self.settings = SelectionSettings(**settings)
         Identifier(model, candidates)  # an unknown candidate is refused here, before any log is read
 
@@ -179,7 +182,8 @@ class EffectSelector:
         """The constructor's arguments (the settings as their own keys)."""
         return {"model": self.model, "candidates": self.candidates, "held_out": self.held_out,
                 "window": self.window, "horizon": self.horizon, "n_boot": self.n_boot, "seed": self.seed,
-                "refuse_glitches": self.refuse_glitches, **dataclasses.asdict(self.settings)}
+                "refuse_glitches": self.refuse_glitches, "optimiser": self.optimiser,
+                **dataclasses.asdict(self.settings)}
 
     def __repr__(self) -> str:
         changed = {k: v for k, v in self.get_params().items()
@@ -219,7 +223,7 @@ class EffectSelector:
                                  f"{list(model.states)}")
         start = time.perf_counter()
         split = self._split(log, horizon, source)
-        identifier = Identifier(model, self.candidates, settings=self.settings)
+        identifier = Identifier(model, self.candidates, settings=self.settings, optimiser=self.optimiser)
         chosen, base_errors = self._select(identifier, split, source)
         fit = chosen.fit
         white, (extended, extended_detail), limits = at_once(lambda call: call(), [
@@ -349,10 +353,10 @@ def gain(baseline: dict, extended: dict, states) -> dict:
 def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25, n_boot: int = 0,
                  seed: int = 0, safe_sets: Callable | None = None, grid_points: int = 81,
                  refuse_glitches: bool = False, source: str = "the log", window: float = FIT_WINDOW,
-                 horizon: float | None = None, **settings) -> tuple[IdentificationReport, dict]:
+                 horizon: float | None = None, optimiser=None, **settings) -> tuple[IdentificationReport, dict]:
     """``EffectSelector(model, ...).fit(log, ...)`` as ``(report_, details_)``: the function form every case
     and the command line use (the arguments are those of ``EffectSelector`` and its ``fit``)."""
     selector = EffectSelector(model, held_out=held_out, window=window, horizon=horizon, n_boot=n_boot, seed=seed,
-                              refuse_glitches=refuse_glitches, **settings)
+                              refuse_glitches=refuse_glitches, optimiser=optimiser, **settings)
     selector.fit(log, safe_sets=safe_sets, grid_points=grid_points, source=source)
     return selector.report_, selector.details_

@@ -243,10 +243,11 @@ def _simulator(model: GreyBoxModel, effects: tuple):
     return stored(simulate, "simulate"), slices, residuals, linearised
 
 
-def _identifier_of(model, candidates: tuple, shapes: bool, constrained: bool, settings) -> "Identifier":
+def _identifier_of(model, candidates: tuple, shapes: bool, constrained: bool, settings,
+                   optimiser=None) -> "Identifier":
     """An ``Identifier`` of ``model`` over the ``Effect``s ``candidates`` (how one is unpickled)."""
     identifier = Identifier.__new__(Identifier)
-    identifier._build(model, candidates, shapes, constrained, settings)
+    identifier._build(model, candidates, shapes, constrained, settings, optimiser)
     return identifier
 
 
@@ -257,6 +258,8 @@ class Identifier:
         model: the ``GreyBoxModel``.
         effects: names of candidate effects (default: the model's whole catalog).
         settings: the ``SelectionSettings`` its form choices and screens follow (default: the defaults).
+        optimiser: the bounded least-squares solver, ``fn(cost, linearised, q, x0, lo, hi, iterations) -> (q,
+            x0, rss, status)`` (default: ``lsq.levenberg_marquardt``).
 
     ``candidates`` are the names of the candidate effects; ``effects`` the candidates and, with ``shapes``,
     their flexible ``shape``s after them (``Effect.shape``: fitted only in the selection's shape check, never
@@ -264,25 +267,26 @@ class Identifier:
     """
 
     def __init__(self, model: GreyBoxModel, effects=None, shapes: bool = False, constrained: bool = True,
-                 settings=None):
+                 settings=None, optimiser=None):
         catalog = model.catalog
         names = tuple(catalog) if effects is None else tuple(effects)
         unknown = [n for n in names if n not in catalog]
         if unknown:
             raise ReachsafeError(f"unknown effect(s) {unknown}; the catalog of {model.name} has {sorted(catalog)}")
-        self._build(model, tuple(catalog[n] for n in names), shapes, constrained, settings)
+        self._build(model, tuple(catalog[n] for n in names), shapes, constrained, settings, optimiser)
 
     def __reduce__(self):
         """Pickled as what it is made of, the candidate ``Effect``s themselves (a worker process need not have
         them in its catalog); its compiled programs are made again where it is unpickled."""
         return _identifier_of, (self.model, self.effects[:len(self.candidates)], self._flexible is self,
-                                self.constrained, self.settings)
+                                self.constrained, self.settings, self.optimiser)
 
-    def _build(self, model, candidates: tuple, shapes: bool, constrained: bool, settings) -> None:
+    def _build(self, model, candidates: tuple, shapes: bool, constrained: bool, settings, optimiser) -> None:
         from reachsafe.identification.selection import SelectionSettings  # the rules live with selection
         require_x64("identification")
         self.settings = SelectionSettings() if settings is None else settings
         self.model, self.constrained = model, constrained
+        self.optimiser = levenberg_marquardt if optimiser is None else optimiser
         self.candidates = tuple(e.name for e in candidates)
         extra = tuple(e.shape for e in candidates if e.shape is not None) if shapes else ()
         self.effects: tuple[Effect, ...] = candidates + extra
@@ -300,14 +304,15 @@ class Identifier:
     def flexible(self) -> "Identifier":
         """The same candidates with their flexible shapes (made once)."""
         if self._flexible is None:
-            self._flexible = Identifier(self.model, self.candidates, shapes=True, constrained=self.constrained,
-                                        settings=self.settings)
+            self._flexible = _identifier_of(self.model, self.effects[:len(self.candidates)], True, self.constrained,
+                                            self.settings, self.optimiser)
         return self._flexible
 
     def unconstrained(self) -> "Identifier":
         """The same candidates searched over their whole search ranges, physical or not (to tell what the data
         ask for beyond the physical ranges)."""
-        return Identifier(self.model, self.candidates, constrained=False, settings=self.settings)
+        return _identifier_of(self.model, self.effects[:len(self.candidates)], False, False, self.settings,
+                              self.optimiser)
 
     def widen(self, fit: Fit) -> Fit:
         """``fit`` as a fit of ``flexible()`` (the shapes' entries at their starting values)."""
@@ -558,7 +563,7 @@ class FitPlan:
         def linearised(q, x0):
             return tuple(np.asarray(a) for a in identifier._linearised(at(q), directions, mask, form_vector, x0,
                                                                       *tail))
-        return Attempt(start, *levenberg_marquardt(cost, linearised, q, x0, lo, hi, steps))
+        return Attempt(start, *identifier.optimiser(cost, linearised, q, x0, lo, hi, steps))
 
     def first_run(self, start: Start) -> Attempt:
         free, lo, hi = self.problem(start.forms)[:3]
