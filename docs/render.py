@@ -198,10 +198,14 @@ def environment(runs: dict) -> jinja2.Environment:
 
 
 def split_front_matter(text: str) -> tuple[dict, str]:
-    """A page's YAML front matter (only ``key: value`` and ``key: [a, b]`` lines) and the rest."""
-    if not text.startswith("---\n"):
+    """A page's YAML front matter (only ``key: value`` and ``key: [a, b]`` lines) and the rest; the README, which
+    GitHub shows as it is, has it in an HTML comment on its first line (``<!-- inputs: [a, b] -->``)."""
+    if text.startswith("<!-- inputs:"):
+        head, _, body = text[5:].partition(" -->\n")
+    elif text.startswith("---\n"):
+        head, _, body = text[4:].partition("\n---\n")
+    else:
         return {}, text
-    head, _, body = text[4:].partition("\n---\n")
     meta = {}
     for line in head.splitlines():
         key, _, value = line.partition(":")

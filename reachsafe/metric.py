@@ -629,8 +629,35 @@ def violations(problem: Problem, system, d: float, *, n: int, seed: int,
 
 
 def replay(problem: Problem, system, estimate: Estimate, index: int, d: float = 0.0):
-    """Re-run sample ``index`` of ``estimate``: returns (model outputs, system outputs, accepted), each for one
-    sample, (H+1, n_y). ``d`` is the tightening it was drawn under (0 except for the running-max variant)."""
+    """Re-run sample ``index`` of ``estimate``: the same environment and controller, on the model and on
+    ``system``, from the estimate's seed (a witness examined again).
+
+    Parameters
+    ----------
+    problem : Problem
+        The problem ``estimate`` was made on.
+    system
+        The system (or oracle) it was made against.
+    estimate : Estimate
+    index : int
+        The sample's index (``Witness.index``).
+    d : float
+        The tightening it was drawn under (0 except for the running-max variant).
+
+    Returns
+    -------
+    tuple
+        (model outputs, system outputs, accepted): the outputs (H+1, n_y) of that one sample, and whether its
+        controller was accepted.
+
+    Examples
+    --------
+    >>> d_b = estimate(problem, system, size=200, seed=0)   # the example problem
+    >>> worst = d_b.witnesses[0]
+    >>> model_outputs, system_outputs, accepted = replay(problem, system, d_b, worst.index)
+    >>> bool(np.allclose(system_outputs, worst.system_outputs)), accepted
+    (True, True)
+    """
     drawn_like = SpecDistance() if estimate.feasible else SsmDistance()  # only which controllers it drew matters
     part = _execute(problem, as_oracle(system), estimate.seed, np.array([index]), d, drawn_like)
     return np.asarray(part.draws.model_outputs[0]), part.run.outputs[0], bool(part.draws.accepted[0])

@@ -137,7 +137,23 @@ def area_curve_figure(result):
 def convergence_figure(result):
     """The largest distance found against system executions: the falsifier's best d^f (its trace) beside
     Algorithm 1's i.i.d. samples at the same budget (the running maximum of the d_i of d^b's samples, one
-    execution per sample with a controller). ``result`` is a ``StudyResult`` with a falsification."""
+    execution per sample with a controller).
+
+    Parameters
+    ----------
+    result : StudyResult
+        A run with a falsification (``run_study(..., falsify=budget)``).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+
+    Examples
+    --------
+    >>> figure = convergence_figure(run_study(study, 50, falsify=40))   # study: the example study
+    >>> len(figure.axes)
+    1
+    """
     fig, (ax,) = figure_grid(1, 6.0, 4.2)
     trace = result.falsification.trace
     executions = [0] + [t["executions"] for t in trace]

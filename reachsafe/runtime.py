@@ -64,10 +64,10 @@ def configure(*, cache=True, plotting: str | None = None, store_programs: bool =
     >>> jax.numpy.zeros(1).dtype
     dtype('float64')
     """
-    from reachsafe import programs
+    from reachsafe.programs import SETTINGS
     jax.config.update("jax_enable_x64", True)
     compile_small_loops_whole()
-    programs.SETTINGS["store"] = bool(store_programs)
+    SETTINGS["store"] = bool(store_programs)
     if cache is True:
         cache = os.environ.get(CACHE_VARIABLE, str(DEFAULT_CACHE))
     if cache:

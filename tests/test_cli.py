@@ -1,4 +1,5 @@
 import json
+import re
 import subprocess
 import sys
 
@@ -139,7 +140,9 @@ def test_black_box_run_on_workers_resumes_and_refuses_other_settings(tmp_path, c
     # every execution appends its line to a checkpoint: files unchanged = no sample was run again
     assert {p.name: p.read_bytes() for p in (out / "checkpoint").glob("*.jsonl")} == recorded
     again = json.loads((out / "results.json").read_text())
-    assert {k: v for k, v in again.items() if k != "timings"} == {k: v for k, v in first.items() if k != "timings"}
+    untimed = lambda result: {k: re.sub(r"total [0-9.]+ s", "", v) if k == "summary" else v  # noqa: E731
+                              for k, v in result.items() if k not in ("timings", "provenance")}
+    assert untimed(again) == untimed(first)
     capsys.readouterr()
     assert cli.main(common + ["--black-box", "--seed", "7", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()

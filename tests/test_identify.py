@@ -140,7 +140,7 @@ def test_a_user_registered_effect_is_found():
         identifier, fit, _ = identify(log)
         assert fit.active == ("cubic_drag",)
         assert identifier.coefficients(fit, "cubic_drag")["c"] == pytest.approx(0.12, rel=0.1)
-        with pytest.raises(rs.ReachsafeError, match="already registered"):
+        with pytest.raises(rs.ReachsafeError, match="already in the catalog"):
             register_effect(Effect("cubic_drag", ("c",), ((0.0,),), ((-1.0, 1.0),), ("1",),
                                    lambda p, z, vz, thrust, t, k: 0 * z, "duplicate"))
     finally:
@@ -257,8 +257,7 @@ def test_the_report_does_not_depend_on_how_many_fits_run_at_once():
     from reachsafe.identification import identify_log
     drag = lambda z, v, t: -0.1 * v * np.abs(v)  # noqa: E731
     log = synthesize_flights(n_flights=16, seed=9, lag_tau=0.05, extra_acceleration=drag)
-    one, _ = identify_log(log, MODEL, threads=1)
-    three, _ = identify_log(log, MODEL, threads=3)
+    one, three = (identify_log(log, MODEL, threads=threads)[0].to_json() for threads in (1, 3))
     for report in (one, three):
         report.pop("seconds"), report["settings"].pop("threads")
     assert [e["name"] for e in one["effects"]] == ["actuator_lag", "quadratic_drag"]

@@ -29,7 +29,8 @@ from reachsafe.identification.identify import Fit, Identifier, TrajectoryData, a
 from reachsafe.identification.logs import FlightLog, from_columns, read_log, read_logs
 from reachsafe.identification.quality import find_glitches, noise_levels, refuse
 from reachsafe.identification.report import IdentificationReport, summary
-from reachsafe.identification.selection import SelectionSettings, bootstrap, detection_limits, select
+from reachsafe.identification.selection import bootstrap, detection_limits, select
+from reachsafe.identification.settings import SelectionSettings
 
 
 __all__ = ["PREFIX", "WINDOW", "Effect", "EffectSelector", "EffectValues", "Fit", "FlightLog", "GreyBoxModel",

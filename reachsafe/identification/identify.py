@@ -23,12 +23,12 @@ import threading
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy import stats
 
 from reachsafe.errors import ReachsafeError
 from reachsafe.identification.greybox import Effect, EffectValues, GreyBoxModel
 from reachsafe.identification.logs import FlightLog
 from reachsafe.identification.lsq import MAX_ITERATIONS, levenberg_marquardt
+from reachsafe.identification.settings import SelectionSettings, normalised
 from reachsafe.programs import StoredProgram, jaxpr_description
 from reachsafe.runtime import require_x64
 from reachsafe.systems import rk4
@@ -62,18 +62,6 @@ def at_once(function, items, threads: int) -> list:
     with concurrent.futures.ThreadPoolExecutor(threads) as pool:
         return list(pool.map(function, items))
 
-
-def normalised(cov: np.ndarray) -> np.ndarray:
-    """The correlation matrix of the covariance ``cov`` (a variance of 0 divides by 1e-150)."""
-    scale = np.sqrt(np.maximum(np.diag(cov), 1e-300))
-    return cov / np.outer(scale, scale)
-
-
-def quantile95(clusters: int) -> float:
-    """The two-sided 95 % quantile for a cluster-robust interval over ``clusters`` windows: Student's t with
-    clusters - 1 degrees of freedom (normal quantiles under-cover with few clusters: 80 % for 6 windows,
-    measured in tests/test_identify.py)."""
-    return float(stats.t.ppf(0.975, max(clusters - 1, 1)))
 
 @dataclasses.dataclass(frozen=True)
 class TrajectoryData:
@@ -282,7 +270,6 @@ class Identifier:
                                 self.constrained, self.settings, self.optimiser)
 
     def _build(self, model, candidates: tuple, shapes: bool, constrained: bool, settings, optimiser) -> None:
-        from reachsafe.identification.selection import SelectionSettings  # the rules live with selection
         require_x64("identification")
         self.settings = SelectionSettings() if settings is None else settings
         self.model, self.constrained = model, constrained

@@ -17,7 +17,7 @@ import numpy as np
 from reachsafe.errors import ReachsafeError
 from reachsafe.identification.greybox import EffectValues
 from reachsafe.identification.identify import Identifier
-from reachsafe.identification.selection import SelectionSettings
+from reachsafe.identification.settings import SelectionSettings
 
 RESOLVED_EXCITATION = 0.15
 """Command excitation (fraction of hover) from which a log must resolve every true effect (``judge``)."""
