@@ -13,11 +13,12 @@ rendered from it). The size options (``--samples``, ``--flights``, ``--repeats``
    distance per sample); both must give the same d^b.
 4. Identification from flight logs: 100 flights x 300 samples (closed loop, hidden quadratic drag and lag),
    selection + sandwich intervals + held-out evaluation, without the safe sets; and the identify command, with
-   its default (coarse) safe-set stage, on 40 flights, on 10 flights x 60 s at 250 Hz (150,000 samples) and
-   on the five real Crazyflie logs of tests/data; each in a fresh process, with an empty and with a warm
-   compilation cache. Then, side by side with the compilation cache warm, identify_log on the 100 flights in
-   fresh processes that load their traced programs (``reachsafe.programs``) and that trace them (as before
-   the stored programs), alternately, three of each, after one unmeasured tracing process (it compiles the
+   its default (coarse) safe-set stage, on 40 flights, on 10 flights x 60 s at 250 Hz (150,000 samples) and on
+   the five real Crazyflie logs of tests/data and on 10 flights x 15 s at 500 Hz with +-10 % clock jitter (75,000
+   samples, written with a logger's names and a clock in microseconds); each in a fresh process, with an empty
+   and with a warm compilation cache. Then, side by side with the compilation cache warm, identify_log on the 100
+   flights in fresh processes that load their traced programs (``reachsafe.programs``) and that trace them (as
+   before the stored programs), alternately, three of each, after one unmeasured tracing process (it compiles the
    programs tracing makes, which the compilation cache does not hold yet); and the same against fresh processes
    whose XLA runs every loop as one kernel per operation and step (XLA:CPU's default, which ``configure``
    changes: ``reachsafe.runtime.SMALL_LOOP_BYTES``), and against fresh processes that run one fit at a time
@@ -85,12 +86,12 @@ folder = Path(tempfile.mkdtemp())
 synthesize_flights(n_flights=max(2, flights * 2 // 5), seed=21, lag_tau=0.05,
                    extra_acceleration=drag).write_csv(folder / "flights.csv")
 start = time.perf_counter()
-cli.main(["identify", str(folder / "flights.csv"), "--out", str(folder / "out"), "--quiet"])
+cli.main(["identify", str(folder / "flights.csv"), "--saturated", "use", "--out", str(folder / "out"), "--quiet"])
 command = time.perf_counter() - start
 synthesize_flights(n_flights=max(2, flights // 10), duration=60.0 * min(1.0, flights / 100), dt=0.004, seed=22,
                    lag_tau=0.05, extra_acceleration=drag).write_csv(folder / "long.csv")
 start = time.perf_counter()
-cli.main(["identify", str(folder / "long.csv"), "--out", str(folder / "long"), "--quiet"])
+cli.main(["identify", str(folder / "long.csv"), "--saturated", "use", "--out", str(folder / "long"), "--quiet"])
 long = time.perf_counter() - start
 real = sorted(Path(sys.argv[1]).glob("log*.csv"))
 start = time.perf_counter()
@@ -98,7 +99,22 @@ cli.main(["identify", *map(str, real), "--column", "t=t_s", "--column", "z=z_m",
           "--control", "u = thrust_cmd_N * R33 / 0.6", "--keep", "airborne == 1 and z_m > 0.047",
           "--param", "k=16.304", "--param", "g=-9.81", "--out", str(folder / "real"), "--quiet"])
 crazyflie = time.perf_counter() - start
-print(seconds, report["fits_tried"], ",".join(e["name"] for e in report["effects"]), command, long, crazyflie)
+from reachsafe.cases.quadrotor import protocols
+truth = protocols.GreyBoxTruth(VerticalFlight(12.0), {"quadratic_drag": (None, {"c": 0.1})})
+protocol = protocols.Protocol(flights=max(2, flights // 10), duration=15.0 * min(1.0, flights / 100), rate=500.0,
+                              jitter=0.1, drop=0.002, excitation=0.3)
+fast = protocols.record(truth, protocol, seed=23)
+with open(folder / "fast.csv", "w") as f:  # as the vehicle's logger writes it: its names, a clock in microseconds
+    f.write("trajectory,timestamp,stateEstimate.z,stateEstimate.vz,ctrl.thrust\n")
+    for row in zip(*(fast[k] for k in ("trajectory", "t", "z", "vz", "u"))):
+        f.write(f"{row[0]:.0f},{row[1] * 1e6:.0f},{row[2]!r},{row[3]!r},{row[4] * 65535:.0f}\n")
+start = time.perf_counter()
+cli.main(["identify", str(folder / "fast.csv"), "--column", "t=timestamp / 1e6", "--column", "z=stateEstimate.z",
+          "--column", "vz=stateEstimate.vz", "--control", "u = ctrl.thrust / 65535", "--saturated", "use",
+          "--out", str(folder / "fast"), "--quiet"])
+jittered = time.perf_counter() - start
+print(seconds, report["fits_tried"], ",".join(e["name"] for e in report["effects"]), command, long, crazyflie,
+      jittered, len(fast["t"]))
 """
 
 
@@ -131,13 +147,15 @@ def identification(flights: int, repeats: int) -> dict:
             out = subprocess.run([sys.executable, "-c", IDENTIFY, str(REAL_LOGS), str(flights)],
                                  env={**os.environ, "REACHSAFE_JAX_CACHE": cache},
                                  capture_output=True, text=True, check=True).stdout.split()
-            seconds, fits, names, command, long, real = float(out[0]), out[1], out[2], *map(float, out[3:6])
+            seconds, fits, names, command, long, real, fast = float(out[0]), out[1], out[2], *map(float, out[3:7])
             result[key] = {"identify_log": seconds, "fits": int(fits), "named": names.split(","),
                            "command_40_flights": command, "command_150000_samples": long,
-                           "command_real_logs": real}
+                           "command_real_logs": real, "command_500hz_jittered": fast}
+            result["samples_500hz"] = int(out[7])
             print(f"   {label}: identify_log on {flights} flights x 300 samples {seconds:.1f} s ({fits} fits, named "
                   f"{names}); `reachsafe identify` (coarse safe sets) on 40 flights {command:.1f} s, on 10 "
-                  f"flights x 60 s at 250 Hz {long:.1f} s, on the five real Crazyflie logs {real:.1f} s")
+                  f"flights x 60 s at 250 Hz {long:.1f} s, on the five real Crazyflie logs {real:.1f} s, on 10 "
+                  f"flights x 15 s at 500 Hz with 10 % jitter ({out[7]} samples, the logger's names) {fast:.1f} s")
         modes = {"stored": {}, "traced": {}, "per-operation": {"XLA_FLAGS": PER_OPERATION}, "one-thread": {}}
         times, names = {mode: [] for mode in modes}, set()
         for repeat in range(repeats + 1):  # the first round of the other modes compiles what stored did not

@@ -25,7 +25,7 @@ RUNS = {
     "quadrotor-optimistic": ["quadrotor", "--case", "optimistic", "--samples", "200", *COARSE, "--falsify", "20"],
     "quadrotor-conservative": ["quadrotor", "--case", "conservative", "--samples", "200", *COARSE],
     "running-example": ["running-example", "--samples", "200", "--falsify", "40"],
-    "identify-benchmark-log": ["identify", "{benchmark_log}", "--grid-points", "21"],
+    "identify-benchmark-log": ["identify", "{benchmark_log}", "--saturated", "use", "--grid-points", "21"],
     "identify-real-logs": ["identify", *REAL, "--column", "t=t_s", "--column", "z=z_m", "--column", "vz=vz_mps",
                            "--control", "u = thrust_cmd_N * R33 / 0.6", "--keep", "airborne == 1 and z_m > 0.047",
                            "--param", "k=16.304", "--param", "g=-9.81", "--grid-points", "21"],

@@ -32,7 +32,7 @@ def main(argv=None) -> int:
     synthesize_flights(n_flights=args.flights, seed=21, lag_tau=0.05,
                        extra_acceleration=lambda z, v, t: -0.1 * v * np.abs(v)).write_csv(out / "flights.csv")
     model = VerticalFlight(k=12.0)
-    report, details = identify_log(read_log(out / "flights.csv", model), model, n_boot=args.boot,
+    report, details = identify_log(read_log(out / "flights.csv", model, saturated="use"), model, n_boot=args.boot,
                                    safe_sets=safe_set_gain, grid_points=args.grid_points)
     write_identification(report, identification_figure(report, details), out, provenance=run.finish())
     print(summary(report))

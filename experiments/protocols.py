@@ -102,7 +102,8 @@ def main(argv=None) -> int:
                 continue
             make_room_for_programs()  # a new log shape compiles new programs: keep below the memory-map limit
             start = time.perf_counter()
-            log = from_columns(record(protocol, 1000 + i), model)
+            log = from_columns(record(protocol, 1000 + i), model, saturated="use")  # the recorder's actuator
+            # delivers the clipped command exactly
             recorded = time.perf_counter() - start
             report, _ = identify_log(log, model)
             row = {"protocol_index": i, "vehicle": label, "key": key, "protocol": dataclasses.asdict(protocol),

@@ -170,13 +170,16 @@ def _prepare_identify(args):
         if name not in model.controls:
             raise ReachsafeError(f"--control names {name!r}, which is not a control of model {args.model!r} "
                                  f"({', '.join(model.controls)})")
-        columns[name] = expression.text
-    for name, value in (("--window", args.window), ("--horizon", args.horizon), ("--tolerance", args.tolerance)):
+        columns[name] = expression.text.strip()
+    for name, value in (("--window", args.window), ("--horizon", args.horizon)):
         if value is not None and not check_finite(name, value) > 0:
             raise ReachsafeError(f"{name} must be positive, got {value!r}")
+    if not check_finite("--gap", args.gap) > 1:
+        raise ReachsafeError(f"--gap must be above 1 (times the median step), got {args.gap!r}")
     settings = _settings(args.setting)
     out = prepare_folder(args.out or Path("results") / "identify")
-    log = read_logs(args.data, model, column_map=columns or None, keep=args.keep, tolerance=args.tolerance)
+    log = read_logs(args.data, model, column_map=columns or None, keep=args.keep, gap=args.gap,
+                    saturated=args.saturated)
     return lambda: _identify_into(out, args, entry, model, log, settings)
 
 
@@ -210,7 +213,7 @@ def _cache(args) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     from reachsafe.identification import FIT_WINDOW
-    from reachsafe.identification.logs import JITTER_TOLERANCE
+    from reachsafe.identification.logs import GAP
 
     parser = _Parser(prog="reachsafe", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -220,23 +223,29 @@ def build_parser() -> argparse.ArgumentParser:
         _add_common(p, seed=entry.default_seed)
         p.set_defaults(prepare=lambda args, entry=entry: _prepare_case(entry, args))
     i = sub.add_parser("identify", help="from flight logs: what the model gets wrong, why, and the gain")
-    i.add_argument("data", type=Path, nargs="+", help="CSV or NPZ logs, long format: t, the model's states and "
-                   "controls (quadrotor-vertical: z, vz, u), optionally trajectory; several files = several flights")
+    i.add_argument("data", type=Path, nargs="+", help="CSV, NPZ or Crazyflie micro-SD logs, long format: t, the "
+                   "model's states and controls (quadrotor-vertical: z, vz, u), optionally trajectory; several files "
+                   "= several flights")
     i.add_argument("--model", default="quadrotor-vertical",
                    help=f"grey-box model: {', '.join(sorted(plugins.models()))} (default quadrotor-vertical)")
     i.add_argument("--param", action="append", metavar="NAME=VALUE",
                    help="a parameter of the base model, e.g. --param k=19.17 (quadrotor-vertical: k, default 12)")
     i.add_argument("--column", action="append", metavar="OURS=THEIRS",
-                   help="map a column name or an expression of columns, e.g. --column vz=climb_rate (repeatable)")
+                   help="map a column name or an expression of columns, in the names the vehicle logs, e.g. "
+                   "--column vz=climb_rate, --column 'z=stateEstimate.z / 1000', --column t=timestamp/1000 "
+                   "(repeatable)")
     i.add_argument("--control", action="append", metavar="'U = EXPR'",
                    help="a control from the log's columns in physical units, e.g. --control 'u = thrust_cmd_N * R33 "
                    "/ 0.6' (repeatable)")
     i.add_argument("--keep", metavar="CONDITION",
                    help="use only rows where CONDITION holds, e.g. --keep 'airborne == 1 and z_m > 0.047'; a flight "
                    "is split where it fails")
-    i.add_argument("--tolerance", type=float, default=JITTER_TOLERANCE,
-                   help=f"clock jitter accepted, relative to the median step (default {JITTER_TOLERANCE}); a longer "
-                   "or shorter step splits the flight")
+    i.add_argument("--gap", type=float, default=GAP,
+                   help=f"a step longer than GAP times the median step cuts the flight (default {GAP:g}); any "
+                   "shorter step is clock jitter, simulated exactly")
+    i.add_argument("--saturated", choices=("drop", "use"), default="drop",
+                   help="rows whose control sits at a bound of the model's range (a command pinned at its limit): "
+                   "left out (default) or used (a simulator that applies the clipped command exactly)")
     i.add_argument("--window", type=float, default=FIT_WINDOW,
                    help=f"seconds per fit window (multiple shooting, default {FIT_WINDOW:g})")
     i.add_argument("--horizon", type=float,

@@ -121,7 +121,7 @@ def test_short_trajectories_are_refused_or_evaluated_on_shorter_windows(thrust_l
     cut = dataclasses.replace(short, **{"t": tuple(t[:30] for t in short.t),
                              "x": tuple(x[:30] for x in short.x), "u": tuple(u[:30] for u in short.u)})
     columns = cut.to_columns()
-    with pytest.raises(rs.ReachsafeError, match="30 samples; at least 40 needed"):
+    with pytest.raises(rs.ReachsafeError, match="the longest, 30 samples"):
         from_columns(columns, MODEL)
     medium = dataclasses.replace(short, **{"t": tuple(t[:60] for t in short.t),
                                 "x": tuple(x[:60] for x in short.x), "u": tuple(u[:60] for u in short.u)})

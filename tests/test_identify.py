@@ -80,13 +80,13 @@ def test_csv_and_npz_round_trip_with_the_step_read_from_the_data(tmp_path):
     log.write_csv(tmp_path / "log.csv")
     np.savez(tmp_path / "log.npz", **log.to_columns())
     for name in ("log.csv", "log.npz"):
-        back = read_log(tmp_path / name, MODEL)
+        back = read_log(tmp_path / name, MODEL, saturated="use")  # the synthesiser applies u as clipped
         assert isinstance(back, FlightLog) and back.dt == pytest.approx(0.02) and len(back) == 3
         np.testing.assert_allclose(back.x[2], log.x[2])
     renamed = {"trajectory": "flight", "t": "time", "z": "alt", "vz": "climb", "u": "thrust"}
     columns = log.to_columns()
     np.savez(tmp_path / "mapped.npz", **{renamed[k]: v for k, v in columns.items()})
-    assert len(read_log(tmp_path / "mapped.npz", MODEL, column_map=renamed)) == 3
+    assert len(read_log(tmp_path / "mapped.npz", MODEL, column_map=renamed, saturated="use")) == 3
 
 
 def test_report_on_held_out_flights():

@@ -94,11 +94,12 @@ def test_bad_expressions_get_one_sentence(tmp_path, keep, control, message):
 def test_rates_outside_what_is_accepted_and_empty_conditions_are_refused():
     with pytest.raises(rs.ReachsafeError, match="outside the rates accepted"):
         from_columns(_columns(dt=0.1), MODEL)
-    with pytest.raises(rs.ReachsafeError, match="no samples that meet the row condition"):
+    with pytest.raises(rs.ReachsafeError, match="has nothing usable: no row meets the row condition"):
         from_columns(_columns(), MODEL, keep=np.zeros(200, bool))
     keep = np.zeros(200, bool)
     keep[10:30] = True
-    with pytest.raises(rs.ReachsafeError, match=r"rows 12 to 31\) has 20 samples; at least 40 needed"):
+    with pytest.raises(rs.ReachsafeError, match=r"no segment has 40 samples .* the longest, 20 samples, is flight 0, "
+                                                r"rows 12 to 31"):
         from_columns(_columns(), MODEL, keep=keep)
 
 

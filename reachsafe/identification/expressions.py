@@ -3,11 +3,15 @@ units turned into the model's), ``airborne == 1 and z_m > 0.047`` (a row conditi
 
 An expression is parsed with Python's grammar but only numbers, column names, arithmetic (+ - * / ** %),
 comparisons, ``and``/``or``/``not``, parentheses and the functions in ``FUNCTIONS`` are allowed; it is
-evaluated on whole columns with NumPy. Anything else is a ``ReachsafeError`` naming the expression.
+evaluated on whole columns with NumPy. Anything else is a ``ReachsafeError`` naming the expression. Column names
+are written as the vehicle logs them: dotted (``stateEstimate.z``, ``pwm.m1_pwm``: a Crazyflie's ``group.name``,
+PX4's ``topic.field``), or in backticks where they hold anything else (`` `motor 1 [rpm]` ``).
 """
 
 import ast
+import difflib
 import operator
+import re
 
 import numpy as np
 
@@ -21,21 +25,46 @@ _COMPARE = {ast.Lt: operator.lt, ast.LtE: operator.le, ast.Gt: operator.gt, ast.
             ast.Eq: operator.eq, ast.NotEq: operator.ne}
 
 
+QUOTED = re.compile(r"`([^`]+)`")
+DOTTED = re.compile(r"(?<![\w.])[A-Za-z_]\w*(?:\.(?!__)[A-Za-z_]\w*)+(?![\w(])")
+
+
+def _aliases(text: str) -> tuple[str, dict]:
+    """``text`` with every quoted or dotted column name replaced by an identifier, and identifier -> name."""
+    aliases = {}
+
+    def alias(name: str) -> str:
+        key = next((k for k, v in aliases.items() if v == name), f"_column_{len(aliases)}")
+        aliases[key] = name
+        return key
+    text = QUOTED.sub(lambda m: alias(m.group(1)), text)
+    return DOTTED.sub(lambda m: alias(m.group(0)), text), aliases
+
+
 class Expression:
     """A parsed column expression. ``names`` are the columns it reads; ``evaluate(columns)`` returns an array
-    with one value per row."""
+    with one value per row.
+
+    Examples
+    --------
+    >>> e = Expression("(pwm.m1_pwm + `m 2`) / 2 / 65535")
+    >>> e.names, e.evaluate({"pwm.m1_pwm": np.array([65535.0]), "m 2": np.array([0.0])}).tolist()
+    (['pwm.m1_pwm', 'm 2'], [0.5])
+    """
 
     def __init__(self, text: str, what: str = "expression"):
         self.text, self.what = text, what
+        source, self._alias = _aliases(text.strip())
         try:
-            tree = ast.parse(text.strip(), mode="eval")
+            tree = ast.parse(source, mode="eval")
         except SyntaxError:
             raise ReachsafeError(f"{what} {shown(text)} does not parse") from None
         self._tree = tree.body
         self.names = []
         for node in ast.walk(self._tree):
-            if isinstance(node, ast.Name) and node.id not in FUNCTIONS and node.id not in self.names:
-                self.names.append(node.id)
+            name = self._alias.get(node.id, node.id) if isinstance(node, ast.Name) else None
+            if name is not None and name not in FUNCTIONS and name not in self.names:
+                self.names.append(name)
         self._check(self._tree)
 
     def _check(self, node) -> None:
@@ -65,8 +94,10 @@ class Expression:
     def evaluate(self, columns: dict, source: str = "the log") -> np.ndarray:
         missing = [name for name in self.names if name not in columns]
         if missing:
+            close = difflib.get_close_matches(missing[0], list(columns), n=3, cutoff=0.6)
+            hint = f"did you mean {', '.join(close)}?" if close else f"it has {shown(sorted(columns), 120)}"
             raise ReachsafeError(f"{source}: {self.what} {shown(self.text)} names column(s) {missing} that the "
-                                 f"log does not have; it has {shown(sorted(columns), 120)}")
+                                 f"log does not have; {hint}")
         n = len(next(iter(columns.values())))
         with np.errstate(all="ignore"):
             value = np.asarray(self._eval(self._tree, columns), dtype=float)
@@ -76,7 +107,7 @@ class Expression:
         if isinstance(node, ast.Constant):
             return float(node.value)
         if isinstance(node, ast.Name):
-            return np.asarray(columns[node.id], float)
+            return np.asarray(columns[self._alias.get(node.id, node.id)], float)
         if isinstance(node, ast.BinOp):
             return _BINARY[type(node.op)](self._eval(node.left, columns), self._eval(node.right, columns))
         if isinstance(node, ast.UnaryOp):

@@ -7,12 +7,21 @@ column of the file or an expression of its columns in physical units (``u = thru
 ``reachsafe.identification.expressions``), and a row condition (``airborne == 1 and z_m > 0.047``) splits a
 flight where it fails (ground contact, motors off).
 
-Timestamps are taken as logged: a step within ``JITTER_TOLERANCE`` of the flight's median step is jitter,
-and every sample is simulated with its own step (exact under the zero-order hold of the controls, nothing is
-resampled); a longer or shorter step is a gap that splits the flight into segments. Segments shorter than
-``MIN_SAMPLES`` are set aside. Every exclusion, split and set-aside is counted in ``FlightLog.reading`` and
-the report; bad values (not a number, non-finite, a control outside its bounds, time running backward) raise
-a ``ReachsafeError`` naming the file, row and column.
+Timestamps are taken as logged, in seconds (``--column t=timestamp_ms/1000`` for a clock in ms; a Unix-time
+stamp, after ``EPOCH`` seconds, counts from the file's first row): any jitter is accepted and every sample is
+simulated with its own step (exact under the zero-order hold of the controls, nothing is resampled); a step of
+more than ``GAP`` times the flight's median step is a gap (lost samples) that cuts the flight into segments.
+Segments shorter than ``MIN_SAMPLES`` are set aside. A row whose control sits at a bound of the model's range
+(a command pinned at its limit: the actuator saturates, and what it delivers is not the logged command) is
+left out too, unless ``saturated="use"``. A file with no usable segment (a flight that never meets the row
+condition, a file with no flight) is skipped with a note naming why and what its states span; only where no
+file is usable is the reading refused. Every exclusion, cut, set-aside and skip is counted in
+``FlightLog.reading`` and the report; bad values (not a number, non-finite, a control outside its bounds, time
+running backward) raise a ``ReachsafeError`` naming the file, row and column.
+
+A file is a CSV table, an NPZ archive of columns, or a Crazyflie micro-SD log (``cfusd``, detected by its
+header): its streams at their own rates are aligned on the times of the stream the controls are read from
+(``align``).
 """
 
 import csv
@@ -27,8 +36,14 @@ from reachsafe.errors import ReachsafeError, shown
 
 MIN_SAMPLES = 40
 """Shortest segment used (samples): a held-out window needs its prefix and as many samples after it."""
-JITTER_TOLERANCE = 0.05
-"""Largest relative departure of a time step from its flight's median step that counts as clock jitter."""
+GAP = 1.5
+"""A time step more than this many times its flight's median step is a gap (a sample lost, at least); any
+shorter or longer-by-less step is clock jitter, simulated exactly."""
+EPOCH = 1e8
+"""Time stamps from this many seconds on (1973 in Unix time) are Unix time: counted from the file's first row."""
+SATURATED = ("drop", "use")
+"""What to do with rows whose control sits at a bound: leave them out (the actuator saturates) or use them (a
+simulator that applies exactly the clipped command)."""
 RATES = (20.0, 1000.0)
 """Sample rates accepted [Hz] (the median step of each flight)."""
 
@@ -201,32 +216,120 @@ def _read_npz(path: Path) -> dict:
 
 
 
-def _read_file(path: Path) -> dict:
+def _read_usd(path: Path, control_columns) -> tuple[dict, list]:
+    """The columns of a Crazyflie micro-SD log under their own names (``stateEstimate.z``) and ``timestamp``
+    (seconds), its streams aligned on the control stream's times (``align``), and notes on what was done."""
+    from reachsafe.identification.cfusd import read_usd_log
+    log = read_usd_log(path)
+    if not log.streams:
+        raise ReachsafeError(f"flight log {str(path)!r} (a micro-SD log) holds no records")
+    notes = [] if log.crc_ok else [f"{path.name}: the micro-SD log's CRC does not match (the records were read)"]
+    notes += [f"{path.name}: a corrupt record at byte {offset} ({why}) was skipped" for offset, why in log.corrupt]
+    columns, aligned = align(log.streams, control_columns, str(path))
+    return columns, notes + aligned
+
+
+def align(streams: dict, control_columns, source: str) -> tuple[dict, list]:
+    """One table of several streams (``cfusd.Stream``) sampled at their own times: the stream that holds the
+    ``control_columns`` (the first of them found; else the stream with the most records) gives the rows and
+    ``timestamp``; every other stream's variables are aligned on its times, interpolated linearly where they
+    are floating-point (a continuous signal: a motion-capture pose) and held from the last record where they
+    are integers (events, counters, a battery's millivolts), and not a number before their first or after
+    their last record (such rows are left out where a used column lacks a value). A variable in several streams
+    is the control stream's. Returns the columns and a note per aligned stream."""
+    wanted = list(control_columns)
+    base = next((s for name in wanted for s in streams.values() if name in s.columns),
+                max(streams.values(), key=lambda s: len(s.time)))
+    columns, notes = {**base.columns, "timestamp": base.time}, []
+    for stream in streams.values():
+        if stream is base:
+            continue
+        held, interpolated = [], []
+        for name, values in stream.columns.items():
+            if name in columns:
+                continue
+            if stream.kinds.get(name, "f") in "efd":
+                columns[name] = np.interp(base.time, stream.time, values, left=np.nan, right=np.nan)
+                interpolated.append(name)
+            else:
+                index = np.searchsorted(stream.time, base.time, side="right") - 1
+                columns[name] = np.where((index >= 0) & (base.time <= stream.time[-1]),
+                                         values[np.clip(index, 0, None)], np.nan)
+                held.append(name)
+        if held or interpolated:
+            notes.append(f"{Path(source).name}: stream {stream.name!r} ({len(stream.time)} records) aligned on the "
+                         f"times of {base.name!r}" + (f", interpolated: {', '.join(interpolated)}" if interpolated
+                                                       else "") + (f", held: {', '.join(held)}" if held else ""))
+    return columns, notes
+
+
+def _read_file(path: Path, control_columns=()) -> tuple[dict, list]:
+    """A file's columns (CSV, NPZ or micro-SD log, told apart by the first bytes) and notes on its reading."""
+    from reachsafe.identification.cfusd import is_usd_log
     try:
-        return _read_npz(path) if path.suffix.lower() == ".npz" else _read_csv(path)
+        with open(path, "rb") as f:
+            head = f.read(5)
+        if is_usd_log(head):
+            return _read_usd(path, control_columns)
+        return (_read_npz(path) if path.suffix.lower() == ".npz" else _read_csv(path)), []
     except OSError as err:
         raise ReachsafeError(f"cannot read flight log {str(path)!r}: {err.strerror}") from None
 
 
-def read_log(path, model, column_map=None, keep=None, tolerance: float = JITTER_TOLERANCE) -> FlightLog:
-    """Read one CSV or NPZ log (see ``read_logs``)."""
-    return read_logs([path], model, column_map, keep, tolerance)
+def read_log(path, model, column_map=None, keep=None, gap: float = GAP, saturated: str = "drop") -> FlightLog:
+    """Read one log (see ``read_logs``)."""
+    return read_logs([path], model, column_map, keep, gap, saturated)
 
 
-def read_logs(paths, model, column_map=None, keep=None, tolerance: float = JITTER_TOLERANCE) -> FlightLog:
-    """Read CSV or NPZ logs with the states and controls of the grey-box ``model``: each file is one flight, or
-    several if it has a ``trajectory`` column.
+def read_logs(paths, model, column_map=None, keep=None, gap: float = GAP, saturated: str = "drop") -> FlightLog:
+    """Read logs with the states and controls of the grey-box ``model`` (module docstring): each file is one
+    flight, or several if it has a ``trajectory`` column.
 
-    ``column_map`` maps our names (``trajectory``, ``t``, states, controls) to the file's column names or to
-    expressions of its columns (``{"u": "thrust_cmd_N * R33 / 0.6"}``); ``keep`` is a row condition (rows
-    where it fails are left out and split their flight); ``tolerance`` is the clock jitter accepted (relative
-    to each flight's median step). Returns the gap-free segments as trajectories, with ``reading`` counting
-    what was left out and why."""
+    Parameters
+    ----------
+    paths : list of path-like
+        CSV, NPZ or micro-SD log files.
+    model : GreyBoxModel
+    column_map : dict, optional
+        Our names (``trajectory``, ``t``, states, controls) to the file's column names or to expressions of its
+        columns in the names the vehicle logs (``{"u": "thrust_cmd_N * R33 / 0.6"}``,
+        ``{"z": "stateEstimate.z / 1000"}``).
+    keep : str, optional
+        A row condition: rows where it fails are left out and cut their flight.
+    gap : float
+        A step longer than ``gap`` times the median step cuts a flight.
+    saturated : {"drop", "use"}
+        Rows whose control sits at a bound of the model's range: left out, or used.
+
+    Returns
+    -------
+    FlightLog
+        The gap-free segments as trajectories; ``reading`` counts what was left out and why, the mapping used,
+        and the files skipped.
+
+    Examples
+    --------
+    >>> from reachsafe.cases.quadrotor import VerticalFlight
+    >>> path = Path(tempfile.mkdtemp()) / "log.csv"
+    >>> t = np.arange(400) * 0.01
+    >>> rows = ["time_ms,stateEstimate.z,stateEstimate.vz,pwm"] + [
+    ...     f"{1000 * s:.0f},{1 + 0.1 * np.sin(s):.4f},{0.1 * np.cos(s):.4f},{30000 + 1000 * np.sin(3 * s):.0f}"
+    ...     for s in t]
+    >>> _ = path.write_text("\\n".join(rows))
+    >>> log = read_logs([path], VerticalFlight(k=16.0), {"t": "time_ms / 1000", "z": "stateEstimate.z",
+    ...                                                   "vz": "stateEstimate.vz", "u": "pwm / 65535"})
+    >>> len(log), log.reading["rows_used"], log.reading["columns"]["u"]
+    (1, 400, 'pwm / 65535')
+    """
     from reachsafe.identification.expressions import Expression
 
     paths = [Path(p) for p in paths]
     if not paths:
         raise ReachsafeError("no flight log given")
+    if saturated not in SATURATED:
+        raise ReachsafeError(f"saturated must be one of {SATURATED}, got {saturated!r}")
+    if not (isinstance(gap, (int, float)) and gap > 1.0 and np.isfinite(gap)):
+        raise ReachsafeError(f"gap must be a number above 1 (times the median step), got {gap!r}")
     state_names, control_names = tuple(model.states), tuple(model.controls)
     column_map = dict(column_map or {})
     unknown = sorted(set(column_map) - {"trajectory", "t", *state_names, *control_names})
@@ -234,46 +337,76 @@ def read_logs(paths, model, column_map=None, keep=None, tolerance: float = JITTE
         raise ReachsafeError(f"column mapping names {unknown}, which are not columns of model {model.name} "
                              f"(trajectory, t, {', '.join(state_names + control_names)})")
     condition = None if keep is None else Expression(keep, "row condition")
+    texts = {ours: column_map.get(ours, ours) for ours in ("t", *state_names, *control_names)}
+    control_columns = [name for c in control_names for name in _names(texts[c])]
     pieces = []
     for path in paths:
-        raw = _read_file(path)
-        columns = _mapped(raw, column_map, model, path)
-        kept = None if condition is None else condition.evaluate(raw, f"flight log {str(path)!r}").astype(bool)
-        pieces.append(_segments(columns, model, f"flight log {str(path)!r}", kept, tolerance,
-                                prefix=path.stem if len(paths) > 1 else ""))
-    return _join(pieces, model, ", ".join(str(p) for p in paths) if len(paths) < 4 else f"{len(paths)} logs")
+        raw, notes = _read_file(path, control_columns)
+        source = f"flight log {str(path)!r}"
+        columns = _mapped(raw, texts, column_map, source)
+        used = {n for text in texts.values() for n in _names(text)} | set(condition.names if condition else ())
+        kept = np.ones(len(columns["t"]), bool) if condition is None else \
+            condition.evaluate(raw, source).astype(bool)
+        spanned = np.all([np.isfinite(raw[n]) for n in used if n in raw], axis=0)
+        if not spanned.any():
+            missing = next(n for n in used if n in raw and not np.isfinite(raw[n]).any())
+            raise ReachsafeError(f"{source}: column {missing!r} comes from a stream that never overlaps the stream "
+                                 "of the controls")
+        pieces.append(_segments(columns, model, source, kept & spanned, gap, saturated, name=path.name,
+                                prefix=path.stem if len(paths) > 1 else "", notes=notes,
+                                unspanned=int(np.sum(~spanned))))
+    return _join(pieces, model, ", ".join(str(p) for p in paths) if len(paths) < 4 else f"{len(paths)} logs",
+                 texts)
 
 
-def _mapped(raw: dict, column_map: dict, model, path: Path) -> dict:
-    """The model's columns (trajectory, t, states, controls) of one file's ``raw`` columns: each its own column,
-    the column ``column_map`` names for it, or an expression of columns."""
+def _names(text: str) -> list:
+    """The file's columns that ``text``, a column's name or an expression of columns, reads."""
     from reachsafe.identification.expressions import Expression
-    names = ("t", *model.states, *model.controls)
+    try:
+        return Expression(text).names
+    except ReachsafeError:
+        return [text]
+
+
+def _mapped(raw: dict, texts: dict, column_map: dict, source: str) -> dict:
+    """The model's columns (trajectory, t, states, controls) of one file's ``raw`` columns: each the column
+    ``texts`` names for it (its own name by default) or an expression of columns."""
+    from reachsafe.identification.expressions import Expression
     columns = {}
-    for ours in ("trajectory", *names):
-        text = column_map.get(ours, ours)
-        if text in raw:
-            columns[ours] = raw[text]
-        elif ours == "trajectory" and ours not in column_map:
-            columns[ours] = np.zeros(len(next(iter(raw.values()))))
-        elif ours in column_map and not text.isidentifier():
-            columns[ours] = Expression(text, f"the expression for {ours}").evaluate(raw, f"flight log {str(path)!r}")
-        else:
-            missing = [column_map.get(n, n) for n in names
-                       if column_map.get(n, n) not in raw and column_map.get(n, n).isidentifier()]
-            raise ReachsafeError(f"flight log {str(path)!r} lacks column(s) {missing}; it has "
-                                 f"{shown(sorted(raw), 120)}")
+    trajectory = column_map.get("trajectory", "trajectory")
+    if trajectory in raw:
+        columns["trajectory"] = raw[trajectory]
+    elif "trajectory" in column_map:
+        raise ReachsafeError(f"{source} lacks column {trajectory!r} (trajectory){_closest(trajectory, raw)}")
+    else:
+        columns["trajectory"] = np.zeros(len(next(iter(raw.values()))))
+    missing = [text for text in texts.values() if text not in raw and text.isidentifier()]
+    if missing:
+        raise ReachsafeError(f"{source} lacks column(s) {missing}{_closest(missing[0], raw)}")
+    for ours, text in texts.items():
+        columns[ours] = raw[text] if text in raw else \
+            Expression(text, f"the expression for {ours}").evaluate(raw, source)
     return columns
 
 
-def from_columns(columns: dict, model, source: str = "flight log", keep=None,
-                 tolerance: float = JITTER_TOLERANCE) -> FlightLog:
+def _closest(name: str, raw: dict) -> str:
+    import difflib
+    close = difflib.get_close_matches(name, list(raw), n=3, cutoff=0.6)
+    return f"; did you mean {', '.join(close)}?" if close else f"; it has {shown(sorted(raw), 120)}"
+
+
+def from_columns(columns: dict, model, source: str = "flight log", keep=None, gap: float = GAP,
+                 saturated: str = "drop") -> FlightLog:
     """Validate long-format columns (the states and controls of the grey-box ``model``; ``trajectory`` optional)
     and split them into gap-free segments (rows counted from 1 after the header). ``keep``: a boolean array of
-    rows to use, or None."""
+    rows to use, or None; ``gap``, ``saturated``: as for ``read_logs``."""
+    if saturated not in SATURATED:
+        raise ReachsafeError(f"saturated must be one of {SATURATED}, got {saturated!r}")
     columns = dict(columns)
     columns.setdefault("trajectory", np.zeros(len(columns["t"])))
-    return _join([_segments(columns, model, source, keep, tolerance)], model, source)
+    n = len(columns["t"])
+    keep = np.ones(n, bool) if keep is None else np.asarray(keep, bool)
+    return _join([_segments(columns, model, source, keep, gap, saturated)], model, source)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -291,38 +424,78 @@ class Segment:
 
 @dataclasses.dataclass
 class Reading:
-    """One file read: its usable ``segments`` and what was left out (rows outside the row condition, gaps, short
-    segments), its flights, their median steps and the largest clock jitter accepted."""
+    """One file read: its usable ``segments`` and what was left out (rows outside the row condition or another
+    stream's times, rows at a control's bound, gaps, short segments), its flights, their median steps, the
+    largest clock jitter accepted, and why the file gave nothing (``skipped``) with ``notes`` on its reading."""
 
+    source: str
+    name: str
     rows: int
     outside_condition: int
+    unspanned: int = 0
+    saturated: int = 0
     segments: list = dataclasses.field(default_factory=list)
     gaps: list = dataclasses.field(default_factory=list)
     short: list = dataclasses.field(default_factory=list)
     flights: int = 0
     steps: list = dataclasses.field(default_factory=list)
     jitter: float = 0.0
+    skipped: str | None = None
+    notes: list = dataclasses.field(default_factory=list)
+    policy: str = "drop"
 
 
-def _segments(columns: dict, model, source: str, keep, tolerance: float, prefix: str = "") -> Reading:
-    """The gap-free segments of one file's flights, and the counts of what was left out."""
+def _segments(columns: dict, model, source: str, keep, gap: float, saturated: str, name: str = "", prefix: str = "",
+              notes=(), unspanned: int = 0) -> Reading:
+    """The gap-free segments of one file's flights, the counts of what was left out, and why nothing was
+    usable where nothing was."""
     n = len(columns["t"])
-    keep = np.ones(n, bool) if keep is None else np.asarray(keep, bool)
     _check_columns(columns, model, source, keep)
+    t = columns["t"]
+    origin = float(np.nanmin(t)) if np.isfinite(t).any() else 0.0
+    if origin >= EPOCH:
+        columns = {**columns, "t": t - origin}
+        notes = [*notes, "time stamps in Unix time: each file counted from its first row"]
+    at_bound = np.zeros(n, bool)
+    for control, (lo, hi) in zip(model.controls, model.control_bounds):
+        at_bound |= (columns[control] <= lo) | (columns[control] >= hi)
+    idle = n > 0 and bool(at_bound.all())  # motors off (or pinned) throughout: no flight at all
+    at_bound &= keep
+    reading = Reading(source=source, name=name or source, rows=n, outside_condition=int(n - keep.sum() - unspanned),
+                      unspanned=unspanned, saturated=int(at_bound.sum()), notes=list(notes), policy=saturated)
+    if saturated == "drop":
+        keep = keep & ~at_bound
     traj = columns["trajectory"]
-    reading = Reading(rows=n, outside_condition=int(n - keep.sum()))
     for tid in dict.fromkeys(traj.tolist()):
         rows = np.flatnonzero(traj == tid)
         flight = tid if not prefix else (prefix if len(set(traj.tolist())) == 1 else f"{prefix}#{tid:g}")
-        _flight(columns, model, source, rows, keep[rows], tid, flight, tolerance, reading)
+        _flight(columns, model, source, rows, keep[rows], tid, flight, gap, reading)
     if not reading.segments:
-        if reading.short:
-            s = reading.short[0]
-            raise ReachsafeError(f"{source}: no segment is long enough after the row condition and the gaps: "
-                                 f"trajectory {s['flight']} (rows {s['rows'][0]} to {s['rows'][1]}) has "
-                                 f"{s['samples']} samples; at least {MIN_SAMPLES} needed")
-        raise ReachsafeError(f"{source} has no samples" + (" that meet the row condition" if n else ""))
+        reading.skipped = _why_nothing(columns, model, keep, at_bound, reading, saturated, idle)
     return reading
+
+
+def _why_nothing(columns: dict, model, keep, at_bound, reading: Reading, saturated: str, idle: bool) -> str:
+    """Why a file gave no usable segment, in a sentence with what its states span (a flight that never leaves
+    the ground says so)."""
+    spans = ", ".join(f"{name} {np.nanmin(columns[name]):.3g} to {np.nanmax(columns[name]):.3g}"
+                      for name in model.states if len(columns[name]))
+    bounds = "; ".join(f"{c} at {lo:g} or {hi:g}" for c, (lo, hi) in zip(model.controls, model.control_bounds))
+    if not reading.rows:
+        return "it has no rows"
+    if idle:
+        return f"it holds no flight: on every row a control sits at its bound ({bounds}; its states span {spans})"
+    if not (keep | at_bound).any():
+        return f"no row meets the row condition (its states span {spans})"
+    if saturated == "drop" and not keep.any():
+        return f"on every row that meets the row condition a control sits at its bound ({bounds}): no flight " \
+               f"(its states span {spans})"
+    s = max(reading.short, key=lambda piece: piece["samples"]) if reading.short else None
+    flight = f"{s['flight']:g}" if s and isinstance(s["flight"], float) else s and s["flight"]
+    where = f"; the longest, {s['samples']} samples, is flight {flight}, rows {s['rows'][0]} to " \
+        f"{s['rows'][1]}" if s else ""
+    return f"no segment has {MIN_SAMPLES} samples or more after the row condition, the bounds and the gaps" + \
+        (f" ({len(reading.short)} shorter ones{where})" if reading.short else "") + f" (its states span {spans})"
 
 
 def _check_columns(columns: dict, model, source: str, keep: np.ndarray) -> None:
@@ -331,6 +504,8 @@ def _check_columns(columns: dict, model, source: str, keep: np.ndarray) -> None:
     for name, values in columns.items():
         if len(values) != n:
             raise ReachsafeError(f"{source}: column {name!r} has {len(values)} rows, 't' has {n}")
+    if len(keep) != n:
+        raise ReachsafeError(f"{source}: the row condition has {len(keep)} rows, 't' has {n}")
     for name, values in columns.items():
         bad = np.flatnonzero(~np.isfinite(values) & keep)
         if bad.size:
@@ -343,8 +518,8 @@ def _check_columns(columns: dict, model, source: str, keep: np.ndarray) -> None:
                                  f"{float(columns[name][bad[0]])!r} outside [{lo}, {hi}] ({bad.size} such rows)")
 
 
-def _flight(columns: dict, model, source: str, rows, used, tid, flight, tolerance: float, reading: Reading) -> None:
-    """One flight's (``rows``, those ``used`` by the row condition) segments and gaps, added to ``reading``."""
+def _flight(columns: dict, model, source: str, rows, used, tid, flight, gap: float, reading: Reading) -> None:
+    """One flight's (``rows``, those ``used``) segments and gaps, added to ``reading``."""
     if np.any(np.diff(rows) != 1):
         raise ReachsafeError(f"{source}: the rows of trajectory {tid:g} are not contiguous (row {rows[0] + 2})")
     t = columns["t"][rows]
@@ -353,9 +528,10 @@ def _flight(columns: dict, model, source: str, rows, used, tid, flight, toleranc
         r = rows[1 + np.flatnonzero(step <= 0)[0]]
         raise ReachsafeError(f"{source}, row {r + 2}, column 't': time does not increase in trajectory {tid:g}")
     reading.flights += 1
-    linked = _links(source, t, step, rows, used, tid, flight, tolerance, reading) if len(t) > 1 else \
-        np.zeros(0, bool)
-    began = float(t[np.argmax(used)])  # time in flight counts from its first row that meets the condition,
+    if not used.any():
+        return
+    linked = _links(source, t, step, rows, used, tid, flight, gap, reading) if len(t) > 1 else np.zeros(0, bool)
+    began = float(t[np.argmax(used)])  # time in flight counts from its first row used,
     # whether or not that row's segment is long enough to use
     starts = np.flatnonzero(used & ~np.r_[False, linked])
     ends = np.flatnonzero(used & ~np.r_[linked, False]) + 1
@@ -370,9 +546,9 @@ def _flight(columns: dict, model, source: str, rows, used, tid, flight, toleranc
                                         np.stack([columns[c][segment] for c in model.controls], 1), began))
 
 
-def _links(source, t, step, rows, used, tid, flight, tolerance: float, reading: Reading) -> np.ndarray:
+def _links(source, t, step, rows, used, tid, flight, gap: float, reading: Reading) -> np.ndarray:
     """Whether each pair of consecutive rows belongs to one segment: both used and no gap between them (a step
-    off the median by more than ``tolerance``); the gaps and the jitter accepted are added to ``reading``."""
+    over ``gap`` times the median); the gaps and the jitter accepted are added to ``reading``."""
     both = used[1:] & used[:-1]
     dt = float(np.median(step[both] if np.any(both) else step))
     if not RATES[0] <= 1.0 / dt <= RATES[1]:
@@ -380,19 +556,24 @@ def _links(source, t, step, rows, used, tid, flight, tolerance: float, reading: 
                              f"outside the rates accepted, {RATES[0]:g} to {RATES[1]:g} Hz (is column 't' in "
                              "seconds?)")
     reading.steps.append(dt)
-    jittered = np.abs(step / dt - 1.0)
-    gap = jittered > tolerance
-    for k in np.flatnonzero(gap & both):
+    cut = step > gap * dt
+    for k in np.flatnonzero(cut & both):
         reading.gaps.append({"flight": flight, "t": float(t[k]), "step": float(step[k]), "row": int(rows[k] + 3)})
-    ok = ~gap & both
+    ok = ~cut & both
     if ok.any():
-        reading.jitter = max(reading.jitter, float(jittered[ok].max()))
-    return both & ~gap
+        reading.jitter = max(reading.jitter, float(np.abs(step[ok] / dt - 1.0).max()))
+    return both & ~cut
 
 
-def _join(pieces: list, model, source: str) -> FlightLog:
-    """One ``FlightLog`` of the segments of every file (``Reading``s), with the counts of the reading."""
+def _join(pieces: list, model, source: str, mapping: dict | None = None) -> FlightLog:
+    """One ``FlightLog`` of the segments of every file (``Reading``s), with the counts of the reading; refused
+    in one sentence where no file gave a usable segment."""
     segments = [s for piece in pieces for s in piece.segments]
+    if not segments:
+        if len(pieces) == 1:
+            raise ReachsafeError(f"{pieces[0].source} has nothing usable: {pieces[0].skipped}")
+        raise ReachsafeError(f"{source}: no file has a usable flight (" +
+                             "; ".join(f"{p.name}: {p.skipped}" for p in pieces) + ")")
     flights = [s.flight for s in segments]
     counts = {}
     for f in flights:
@@ -408,17 +589,28 @@ def _join(pieces: list, model, source: str) -> FlightLog:
     return FlightLog(tuple(ids), tuple(s.t for s in segments), tuple(s.x for s in segments),
                      tuple(s.u for s in segments), float(np.median(steps)), tuple(model.states),
                      tuple(model.controls), flights=tuple(flights), origins=tuple(s.began for s in segments),
-                     reading=_counts(pieces, segments, steps))
+                     reading=_counts(pieces, segments, steps, mapping))
 
 
-def _counts(pieces: list, segments: list, steps: list) -> dict:
-    """The report's ``reading``: what the files held and what was left out."""
+def _counts(pieces: list, segments: list, steps: list, mapping: dict | None) -> dict:
+    """The report's ``reading``: what the files held, what was left out, the files skipped and why, the
+    column mapping used and notes on the reading (streams aligned, a Unix-time clock, a corrupt record)."""
     gaps = [g for piece in pieces for g in piece.gaps]
     short = [s for piece in pieces for s in piece.short]
-    return {"files": len(pieces), "flights": sum(p.flights for p in pieces), "rows": sum(p.rows for p in pieces),
-            "rows_used": int(sum(len(s.rows) for s in segments)),
-            "outside_condition": sum(p.outside_condition for p in pieces),
-            "gaps": len(gaps), "first_gaps": gaps[:5], "segments": len(segments),
-            "short_segments": len(short), "short_rows": int(sum(s["samples"] for s in short)),
-            "rate_hz": [round(1 / max(steps), 3), round(1 / min(steps), 3)] if steps else None,
-            "jitter": max(p.jitter for p in pieces)}
+    used = [p for p in pieces if p.segments]
+    reading = {"files": len(pieces), "flights": sum(p.flights for p in used), "rows": sum(p.rows for p in used),
+               "rows_used": int(sum(len(s.rows) for s in segments)),
+               "outside_condition": sum(p.outside_condition for p in used),
+               "gaps": len(gaps), "first_gaps": gaps[:5], "segments": len(segments),
+               "short_segments": len(short), "short_rows": int(sum(s["samples"] for s in short)),
+               "rate_hz": [round(1 / max(steps), 3), round(1 / min(steps), 3)] if steps else None,
+               "jitter": max(p.jitter for p in pieces)}
+    extra = {"outside_streams": sum(p.unspanned for p in used), "at_bounds": sum(p.saturated for p in used),
+             "skipped": [{"file": p.name, "reason": p.skipped} for p in pieces if not p.segments],
+             "notes": list(dict.fromkeys(note for p in pieces for note in p.notes))}
+    reading.update({k: v for k, v in extra.items() if v})
+    if reading.get("at_bounds"):
+        reading["saturated"] = pieces[0].policy
+    if mapping is not None and any(ours != theirs for ours, theirs in mapping.items()):
+        reading["columns"] = mapping
+    return reading

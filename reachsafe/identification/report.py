@@ -222,6 +222,15 @@ def _reading(report: IdentificationReport) -> list:
     if reading.get("jitter", 0.0) >= 5e-4:  # below 0.05 % it is the rounding of the logged times
         parts.append(f"clock jitter up to {100 * reading['jitter']:.1f} % of the step (each sample simulated with its "
                      "own step)")
+    if reading.get("at_bounds"):
+        parts.append(f"{reading['at_bounds']} rows with a control at its bound (a saturated actuator) "
+                     + ("left out" if reading.get("saturated") == "drop" else "used as logged"))
+    if reading.get("outside_streams"):
+        parts.append(f"{reading['outside_streams']} rows outside the times of a stream a column comes from")
+    parts += [f"skipped {s['file']}: {s['reason']}" for s in reading.get("skipped", ())]
+    parts += list(reading.get("notes", ()))
+    if reading.get("columns"):
+        parts.append("columns: " + ", ".join(f"{ours} = {theirs}" for ours, theirs in reading["columns"].items()))
     return parts
 
 
