@@ -326,37 +326,54 @@ def read_logs(paths, model, column_map=None, keep=None, gap: float = GAP, satura
     paths = [Path(p) for p in paths]
     if not paths:
         raise ReachsafeError("no flight log given")
+    _check_options(gap, saturated)
+    column_map = dict(column_map or {})
+    ours = ("t", *model.states, *model.controls)
+    unknown = sorted(set(column_map) - {"trajectory", *ours})
+    if unknown:
+        raise ReachsafeError(f"column mapping names {unknown}, which are not columns of model {model.name} "
+                             f"(trajectory, {', '.join(ours)})")
+    mapping = _Mapping({name: column_map.get(name, name) for name in ours}, column_map.get("trajectory"),
+                       None if keep is None else Expression(keep, "row condition"), tuple(model.controls))
+    pieces = [mapping.read(path, model, gap, saturated, path.stem if len(paths) > 1 else "") for path in paths]
+    return _join(pieces, model, ", ".join(str(p) for p in paths) if len(paths) < 4 else f"{len(paths)} logs",
+                 mapping.texts)
+
+
+def _check_options(gap, saturated) -> None:
     if saturated not in SATURATED:
         raise ReachsafeError(f"saturated must be one of {SATURATED}, got {saturated!r}")
     if not (isinstance(gap, (int, float)) and gap > 1.0 and np.isfinite(gap)):
         raise ReachsafeError(f"gap must be a number above 1 (times the median step), got {gap!r}")
-    state_names, control_names = tuple(model.states), tuple(model.controls)
-    column_map = dict(column_map or {})
-    unknown = sorted(set(column_map) - {"trajectory", "t", *state_names, *control_names})
-    if unknown:
-        raise ReachsafeError(f"column mapping names {unknown}, which are not columns of model {model.name} "
-                             f"(trajectory, t, {', '.join(state_names + control_names)})")
-    condition = None if keep is None else Expression(keep, "row condition")
-    texts = {ours: column_map.get(ours, ours) for ours in ("t", *state_names, *control_names)}
-    control_columns = [name for c in control_names for name in _names(texts[c])]
-    pieces = []
-    for path in paths:
-        raw, notes = _read_file(path, control_columns)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Mapping:
+    """How a file's columns become the model's: ``texts`` (our name -> the file's column or an expression),
+    the file's ``trajectory`` column if named, the row ``condition`` and the model's ``controls`` (whose
+    stream gives the rows of a file of several streams)."""
+
+    texts: dict
+    trajectory: str | None
+    condition: object
+    controls: tuple
+
+    def read(self, path: Path, model, gap: float, saturated: str, prefix: str) -> "Reading":
+        """One file's segments and counts (``_segments``)."""
+        raw, notes = _read_file(path, [name for c in self.controls for name in _names(self.texts[c])])
         source = f"flight log {str(path)!r}"
-        columns = _mapped(raw, texts, column_map, source)
-        used = {n for text in texts.values() for n in _names(text)} | set(condition.names if condition else ())
-        kept = np.ones(len(columns["t"]), bool) if condition is None else \
-            condition.evaluate(raw, source).astype(bool)
+        columns = _mapped(raw, self.texts, self.trajectory, source)
+        kept = np.ones(len(columns["t"]), bool) if self.condition is None else \
+            self.condition.evaluate(raw, source).astype(bool)
+        used = {n for text in self.texts.values() for n in _names(text)} | set(
+            self.condition.names if self.condition else ())
         spanned = np.all([np.isfinite(raw[n]) for n in used if n in raw], axis=0)
         if not spanned.any():
             missing = next(n for n in used if n in raw and not np.isfinite(raw[n]).any())
             raise ReachsafeError(f"{source}: column {missing!r} comes from a stream that never overlaps the stream "
                                  "of the controls")
-        pieces.append(_segments(columns, model, source, kept & spanned, gap, saturated, name=path.name,
-                                prefix=path.stem if len(paths) > 1 else "", notes=notes,
-                                unspanned=int(np.sum(~spanned))))
-    return _join(pieces, model, ", ".join(str(p) for p in paths) if len(paths) < 4 else f"{len(paths)} logs",
-                 texts)
+        return _segments(columns, model, source, kept & spanned, gap, saturated, name=path.name, prefix=prefix,
+                         notes=notes, unspanned=int(np.sum(~spanned)))
 
 
 def _names(text: str) -> list:
@@ -368,18 +385,15 @@ def _names(text: str) -> list:
         return [text]
 
 
-def _mapped(raw: dict, texts: dict, column_map: dict, source: str) -> dict:
+def _mapped(raw: dict, texts: dict, trajectory: str | None, source: str) -> dict:
     """The model's columns (trajectory, t, states, controls) of one file's ``raw`` columns: each the column
-    ``texts`` names for it (its own name by default) or an expression of columns."""
+    ``texts`` names for it (its own name by default) or an expression of columns; the flight id from the
+    ``trajectory`` column (its own name by default; without one the file is one flight)."""
     from reachsafe.identification.expressions import Expression
-    columns = {}
-    trajectory = column_map.get("trajectory", "trajectory")
-    if trajectory in raw:
-        columns["trajectory"] = raw[trajectory]
-    elif "trajectory" in column_map:
+    if trajectory is not None and trajectory not in raw:
         raise ReachsafeError(f"{source} lacks column {trajectory!r} (trajectory){_closest(trajectory, raw)}")
-    else:
-        columns["trajectory"] = np.zeros(len(next(iter(raw.values()))))
+    name = trajectory or "trajectory"
+    columns = {"trajectory": raw[name] if name in raw else np.zeros(len(next(iter(raw.values()))))}
     missing = [text for text in texts.values() if text not in raw and text.isidentifier()]
     if missing:
         raise ReachsafeError(f"{source} lacks column(s) {missing}{_closest(missing[0], raw)}")
@@ -400,8 +414,7 @@ def from_columns(columns: dict, model, source: str = "flight log", keep=None, ga
     """Validate long-format columns (the states and controls of the grey-box ``model``; ``trajectory`` optional)
     and split them into gap-free segments (rows counted from 1 after the header). ``keep``: a boolean array of
     rows to use, or None; ``gap``, ``saturated``: as for ``read_logs``."""
-    if saturated not in SATURATED:
-        raise ReachsafeError(f"saturated must be one of {SATURATED}, got {saturated!r}")
+    _check_options(gap, saturated)
     columns = dict(columns)
     columns.setdefault("trajectory", np.zeros(len(columns["t"])))
     n = len(columns["t"])
@@ -574,43 +587,50 @@ def _join(pieces: list, model, source: str, mapping: dict | None = None) -> Flig
             raise ReachsafeError(f"{pieces[0].source} has nothing usable: {pieces[0].skipped}")
         raise ReachsafeError(f"{source}: no file has a usable flight (" +
                              "; ".join(f"{p.name}: {p.skipped}" for p in pieces) + ")")
-    flights = [s.flight for s in segments]
-    counts = {}
-    for f in flights:
-        counts[f] = counts.get(f, 0) + 1
-    seen, ids = {}, []
-    for f in flights:
-        seen[f] = seen.get(f, 0) + 1
-        ids.append(f if counts[f] == 1 else f"{f}:{seen[f] - 1}")
     if len(segments) < 2 and len(segments[0].rows) < 2 * MIN_SAMPLES:
         raise ReachsafeError(f"{source}: a single short trajectory cannot be split into fit and held-out data; "
                              "at least 2 are needed")
+    flights = [s.flight for s in segments]
     steps = [dt for piece in pieces for dt in piece.steps]
-    return FlightLog(tuple(ids), tuple(s.t for s in segments), tuple(s.x for s in segments),
+    return FlightLog(_unique_ids(flights), tuple(s.t for s in segments), tuple(s.x for s in segments),
                      tuple(s.u for s in segments), float(np.median(steps)), tuple(model.states),
                      tuple(model.controls), flights=tuple(flights), origins=tuple(s.began for s in segments),
                      reading=_counts(pieces, segments, steps, mapping))
 
 
+def _unique_ids(flights: list) -> tuple:
+    """A trajectory id per segment: its flight's, numbered ``flight:k`` where a flight has several segments."""
+    counts = {f: flights.count(f) for f in set(flights)}
+    seen, ids = {}, []
+    for f in flights:
+        seen[f] = seen.get(f, 0) + 1
+        ids.append(f if counts[f] == 1 else f"{f}:{seen[f] - 1}")
+    return tuple(ids)
+
+
 def _counts(pieces: list, segments: list, steps: list, mapping: dict | None) -> dict:
-    """The report's ``reading``: what the files held, what was left out, the files skipped and why, the
-    column mapping used and notes on the reading (streams aligned, a Unix-time clock, a corrupt record)."""
+    """The report's ``reading``: what the files used held and what was left out, with ``_extras``."""
     gaps = [g for piece in pieces for g in piece.gaps]
     short = [s for piece in pieces for s in piece.short]
     used = [p for p in pieces if p.segments]
-    reading = {"files": len(pieces), "flights": sum(p.flights for p in used), "rows": sum(p.rows for p in used),
-               "rows_used": int(sum(len(s.rows) for s in segments)),
-               "outside_condition": sum(p.outside_condition for p in used),
-               "gaps": len(gaps), "first_gaps": gaps[:5], "segments": len(segments),
-               "short_segments": len(short), "short_rows": int(sum(s["samples"] for s in short)),
-               "rate_hz": [round(1 / max(steps), 3), round(1 / min(steps), 3)] if steps else None,
-               "jitter": max(p.jitter for p in pieces)}
+    return {"files": len(pieces), "flights": sum(p.flights for p in used), "rows": sum(p.rows for p in used),
+            "rows_used": int(sum(len(s.rows) for s in segments)),
+            "outside_condition": sum(p.outside_condition for p in used),
+            "gaps": len(gaps), "first_gaps": gaps[:5], "segments": len(segments),
+            "short_segments": len(short), "short_rows": int(sum(s["samples"] for s in short)),
+            "rate_hz": [round(1 / max(steps), 3), round(1 / min(steps), 3)],
+            "jitter": max(p.jitter for p in pieces), **_extras(pieces, used, mapping)}
+
+
+def _extras(pieces: list, used: list, mapping: dict | None) -> dict:
+    """What only some readings have: rows outside another stream's times, rows at a control's bound (and what
+    was done with them), the files skipped and why, notes (streams aligned, a Unix-time clock, a corrupt
+    record) and the column mapping where it is not the identity."""
     extra = {"outside_streams": sum(p.unspanned for p in used), "at_bounds": sum(p.saturated for p in used),
+             "saturated": pieces[0].policy,
              "skipped": [{"file": p.name, "reason": p.skipped} for p in pieces if not p.segments],
-             "notes": list(dict.fromkeys(note for p in pieces for note in p.notes))}
-    reading.update({k: v for k, v in extra.items() if v})
-    if reading.get("at_bounds"):
-        reading["saturated"] = pieces[0].policy
-    if mapping is not None and any(ours != theirs for ours, theirs in mapping.items()):
-        reading["columns"] = mapping
-    return reading
+             "notes": list(dict.fromkeys(note for p in pieces for note in p.notes)),
+             "columns": mapping if mapping and any(a != b for a, b in mapping.items()) else None}
+    if not extra["at_bounds"]:
+        del extra["saturated"]
+    return {k: v for k, v in extra.items() if v}
