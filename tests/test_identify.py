@@ -302,3 +302,27 @@ def test_a_form_is_refused_only_for_its_own_unresolved_parameter():
     assert abs(rho[names.index("gravity_bias.b"), names.index("thrust_gain.delta_k")]) >= 0.99
     assert identifier.coefficients(asymmetric, "actuator_lag")["tau_down"] == pytest.approx(0.08, rel=0.1)
     assert identifier.settings.form_wins(identifier, data, sigma, command, asymmetric)
+
+
+def test_an_unexplained_residual_points_at_the_logged_signal_behind_it():
+    """A disturbance driven by a logged battery voltage (no catalog effect takes a logged signal) leaves the report
+    unexplained, and its first lead is that voltage; a logged column of noise is not a lead, and a logged copy of
+    a state the model already uses scores nothing."""
+    from reachsafe.identification import identify_log
+
+    def vbat(t):
+        return 3.8 + 0.15 * np.sin(2 * np.pi * 0.7 * t + 0.5)
+    log = synthesize_flights(n_flights=16, seed=11, extra_acceleration=lambda z, v, t: 4.0 * (vbat(t) - 3.8))
+    columns = log.to_columns()
+    rng = np.random.default_rng(0)
+    columns["pm.vbat"] = vbat(columns["t"]) + 0.002 * rng.standard_normal(len(columns["t"]))
+    columns["noise"] = rng.standard_normal(len(columns["t"]))
+    columns["z_copy"] = columns["z"].copy()
+    report, _ = identify_log(from_columns(columns, MODEL, saturated="use"), MODEL)
+    assert report["unexplained"] and report["leads"]
+    first = report["leads"][0]
+    assert first["signal"].startswith("pm.vbat") and first["state"] == "vz" and first["partial_correlation"] < 0
+    others = [lead for lead in report["leads"] if not lead["signal"].startswith("pm.vbat")]
+    assert all(abs(lead["partial_correlation"]) < abs(first["partial_correlation"]) / 3 for lead in others)
+    assert not any(lead["signal"] == "z_copy" for lead in report["leads"])
+    assert "it follows most" in rs.identification.summary(report)

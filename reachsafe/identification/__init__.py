@@ -22,7 +22,7 @@ from collections.abc import Callable
 import numpy as np
 
 from reachsafe.errors import ReachsafeError, check_finite
-from reachsafe.identification.evaluation import (PREFIX, WINDOW, one_step_errors, prediction_errors, samples,
+from reachsafe.identification.evaluation import (PREFIX, WINDOW, leads, one_step_errors, prediction_errors, samples,
                                                  whiteness)
 from reachsafe.identification.greybox import Effect, EffectValues, GreyBoxModel
 from reachsafe.identification.identify import Fit, Identifier, TrajectoryData, at_once
@@ -298,6 +298,7 @@ class EffectSelector:
         controls = central_range(np.concatenate(split.train.u), model.controls)
         white_enough = (white["lag1_autocorrelation"] <= settings.whiteness_limit
                         and white["residual_to_noise"] <= settings.residual_limit)
+        unexplained = bool(chosen.rejected) or not fit.converged or not white_enough
         return IdentificationReport(
             model=model.name, base=model.describe(), output=model.output, dt=log.dt,
             flights={"fit": len(set(split.train.flights)), "held_out": len(set(split.test.flights))},
@@ -312,10 +313,11 @@ class EffectSelector:
                          "control_range": controls} for group in chosen.confounded],
             not_converged=[] if fit.converged else [{"effects": list(fit.active), "status": fit.status}],
             diverged=list(chosen.diverged), detection_limits=limits,
-            unexplained=bool(chosen.rejected) or not fit.converged or not white_enough,
+            unexplained=unexplained,
             baseline=baseline, extended=extended, gain=gain(baseline, extended, log.state_names),
             fits_tried=chosen.tried, bic_threshold=settings.bic_threshold, min_reduction=settings.min_reduction,
-            settings=dataclasses.asdict(settings))
+            settings=dataclasses.asdict(settings),
+            leads=leads(identifier, fit, split.train, split.sigma) if unexplained and split.train.signals else None)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """How well a fitted model predicts trajectories it was not fitted on: one-step errors from every measured
-state, open-loop rollouts over windows of the spec's horizon (in seconds, at any sample rate), and the
-whiteness of the residuals."""
+state, open-loop rollouts over windows of the spec's horizon (in seconds, at any sample rate), the whiteness
+of the residuals, and where structure remains, the logged signals it follows (``leads``)."""
 
 import numpy as np
 
@@ -12,16 +12,22 @@ WINDOW = 1.0
 PREFIX = 0.2
 """Seconds at the start of each held-out window on which its initial state is fitted."""
 GAUSS_NEWTON_STEPS = 3
+LEADS = 5
+"""Leads a report lists at most."""
+
+
+def window_rows(data: TrajectoryData, length: int, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """The trajectory and first sample of each window of ``length`` samples, ``stride`` apart."""
+    real = np.argmax(data.t == data.t.max(axis=1, keepdims=True), axis=1) + 1  # the padding repeats the last time
+    starts = [np.arange(0, r - length + 1, stride) for r in real]
+    return np.repeat(np.arange(len(real)), [len(s) for s in starts]), np.concatenate(starts).astype(int)
 
 
 def windows(data: TrajectoryData, states: np.ndarray, length: int, stride: int):
     """Cut trajectories into windows of ``length`` samples: initial measured state, hidden state, controls,
     times, steps, measurements and which of them are kept (not glitches)."""
     n_x = data.x.shape[2]
-    real = np.argmax(data.t == data.t.max(axis=1, keepdims=True), axis=1) + 1  # the padding repeats the last time
-    starts = [np.arange(0, r - length + 1, stride) for r in real]
-    rows = np.repeat(np.arange(len(real)), [len(s) for s in starts])
-    first = np.concatenate(starts).astype(int)
+    rows, first = window_rows(data, length, stride)
     rows, at = rows[:, None], first[:, None] + np.arange(length)
     steps = data.steps[rows, at]
     steps[:, -1] = 0.0
@@ -112,3 +118,52 @@ def whiteness(identifier: Identifier, fit: Fit, data: TrajectoryData, sigma) -> 
     pairs = m[:, 1:] & m[:, :-1]
     lag1 = float(np.sum((r[:, 1:] * r[:, :-1])[pairs]) / np.sum((r ** 2)[m]))
     return {"lag1_autocorrelation": lag1, "residual_to_noise": float(np.mean((r ** 2)[m]))}
+
+
+def leads(identifier: Identifier, fit: Fit, log: FlightLog, sigma) -> list:
+    """What the structure ``fit`` leaves points at: the logged signals (``FlightLog.signals``), their squares and their
+    products with each control, ranked by the partial correlation of each with each state's one-step residual
+    (the prediction minus the measurement, over the noise), both partialled on the model's own regressors (a
+    constant, the states, the controls and time in flight, so a signal the model already uses scores nothing). A
+    lead, not a cause: the signal most like what is missing, for the user to model.
+
+    Returns
+    -------
+    list of dict
+        At most ``LEADS``, strongest first: ``signal`` (an expression of logged columns), ``state``,
+        ``partial_correlation``, ``samples``.
+    """
+    if log.signals is None:
+        return []
+    data = TrajectoryData.of(log)
+    full, run = _rollouts(identifier, fit, data)
+    x0, h0, u, t, steps, x, kept = windows(data, full, 2, 1)
+    n_x, good = data.x.shape[2], kept.all(axis=1)
+    residual = ((run(x0, h0, u, t, steps)[:, 1, :n_x] - x[:, 1]) / sigma)[good]
+    rows, first = window_rows(data, 2, 1)
+    names = list(log.signals[0])
+    padded = np.zeros(data.t.shape + (len(names),))
+    for i, signals in enumerate(log.signals):
+        column = np.stack([signals[k] for k in names], 1)
+        padded[i, :len(column)], padded[i, len(column):] = column, column[-1]
+    logged = padded[rows, first][good]
+    controls = u[good, 0]
+    candidates, labels = [logged, logged ** 2], [names, [f"{k}**2" for k in names]]
+    for j, c in enumerate(identifier.model.controls):
+        candidates.append(logged * controls[:, j:j + 1])
+        labels.append([f"{k} * {c}" for k in names])
+    regressors = np.column_stack([np.ones(len(controls)), x0[good], controls, t[good, 0]])
+    q, _ = np.linalg.qr(regressors)
+    candidates, labels = np.concatenate(candidates, 1), sum(labels, [])
+    partial_c = candidates - q @ (q.T @ candidates)
+    partial_r = residual - q @ (q.T @ residual)
+    spread = np.linalg.norm(candidates - candidates.mean(0), axis=0)
+    left = np.linalg.norm(partial_c, axis=0)
+    usable = left > 1e-6 * np.maximum(spread, 1e-300)  # not (nearly) a combination of the model's regressors
+    r = (partial_r.T @ partial_c) / np.maximum(np.outer(np.linalg.norm(partial_r, axis=0), left), 1e-300)
+    r[:, ~usable] = 0.0
+    best = np.argsort(-np.abs(r).max(axis=0))[:LEADS]
+    states = identifier.model.states
+    return [{"signal": labels[k], "state": states[int(np.argmax(np.abs(r[:, k])))],
+             "partial_correlation": float(r[np.argmax(np.abs(r[:, k])), k]), "samples": int(len(controls))}
+            for k in best if usable[k] and abs(r[:, k]).max() > 0]

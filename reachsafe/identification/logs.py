@@ -65,6 +65,9 @@ class FlightLog:
             a file: the flight's first row that meets the row condition (a piece too short to use still counts);
             default: the earliest logged time of its flight's trajectories.
         reading: what reading did: rows, rows outside the condition, gaps, segments set aside, jitter.
+        signals: per trajectory the file's other logged columns ({name: (T_i,) values}, those finite on every
+            row of it), or None: where the named effects leave structure, the report's ``leads`` are read
+            from them.
     """
 
     ids: tuple
@@ -78,6 +81,7 @@ class FlightLog:
     flights: tuple | None = None
     origins: tuple | None = None
     reading: dict = dataclasses.field(default_factory=dict, compare=False)
+    signals: tuple | None = dataclasses.field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
         if self.flights is None:
@@ -94,7 +98,8 @@ class FlightLog:
                                    x=tuple(self.x[i] for i in pick), u=tuple(self.u[i] for i in pick),
                                    excluded=None if self.excluded is None else tuple(self.excluded[i] for i in pick),
                                    flights=tuple(self.flights[i] for i in pick),
-                                   origins=tuple(self.origins[i] for i in pick))
+                                   origins=tuple(self.origins[i] for i in pick),
+                                   signals=None if self.signals is None else tuple(self.signals[i] for i in pick))
 
     def of_flights(self, flights) -> "FlightLog":
         """The trajectories of the given flights."""
@@ -114,7 +119,7 @@ class FlightLog:
         its own initial state in a fit). A trajectory of length L becomes max(1, round(L / seconds)) windows of
         equal sample count, so every sample is used and a window is between 2/3 and 3/2 of ``seconds`` long
         (or the whole trajectory, if shorter)."""
-        ids, t, x, u, excluded, flights, origins = [], [], [], [], [], [], []
+        ids, t, x, u, excluded, flights, origins, signals = [], [], [], [], [], [], [], []
         for i, ti in enumerate(self.t):
             n = len(ti)
             pieces = max(1, int(round((ti[-1] - ti[0]) / seconds)), 1)
@@ -128,9 +133,11 @@ class FlightLog:
                 excluded.append(None if self.excluded is None else self.excluded[i][a:b])
                 flights.append(self.flights[i])
                 origins.append(self.origins[i])
+                signals.append(None if self.signals is None else {k: v[a:b] for k, v in self.signals[i].items()})
         return dataclasses.replace(self, ids=tuple(ids), t=tuple(t), x=tuple(x), u=tuple(u), flights=tuple(flights),
                                    origins=tuple(origins),
-                                   excluded=None if self.excluded is None else tuple(excluded))
+                                   excluded=None if self.excluded is None else tuple(excluded),
+                                   signals=None if self.signals is None else tuple(signals))
 
     def to_columns(self) -> dict:
         columns = {"trajectory": np.concatenate([np.full(len(t), k) for k, t in enumerate(self.t)]),
@@ -373,7 +380,7 @@ class _Mapping:
             raise ReachsafeError(f"{source}: column {missing!r} comes from a stream that never overlaps the stream "
                                  "of the controls")
         return _segments(columns, model, source, kept & spanned, gap, saturated, name=path.name, prefix=prefix,
-                         notes=notes, unspanned=int(np.sum(~spanned)))
+                         notes=notes, unspanned=int(np.sum(~spanned)), signals=raw)
 
 
 def _names(text: str) -> list:
@@ -419,7 +426,10 @@ def from_columns(columns: dict, model, source: str = "flight log", keep=None, ga
     columns.setdefault("trajectory", np.zeros(len(columns["t"])))
     n = len(columns["t"])
     keep = np.ones(n, bool) if keep is None else np.asarray(keep, bool)
-    return _join([_segments(columns, model, source, keep, gap, saturated)], model, source)
+    ours = {"trajectory", "t", *model.states, *model.controls}
+    signals = {k: np.asarray(v, float) for k, v in columns.items() if k not in ours}
+    columns = {k: v for k, v in columns.items() if k in ours}
+    return _join([_segments(columns, model, source, keep, gap, saturated, signals=signals)], model, source)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -433,6 +443,7 @@ class Segment:
     x: np.ndarray
     u: np.ndarray
     began: float
+    signals: dict = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass
@@ -459,7 +470,7 @@ class Reading:
 
 
 def _segments(columns: dict, model, source: str, keep, gap: float, saturated: str, name: str = "", prefix: str = "",
-              notes=(), unspanned: int = 0) -> Reading:
+              notes=(), unspanned: int = 0, signals=None) -> Reading:
     """The gap-free segments of one file's flights, the counts of what was left out, and why nothing was
     usable where nothing was."""
     n = len(columns["t"])
@@ -482,7 +493,7 @@ def _segments(columns: dict, model, source: str, keep, gap: float, saturated: st
     for tid in dict.fromkeys(traj.tolist()):
         rows = np.flatnonzero(traj == tid)
         flight = tid if not prefix else (prefix if len(set(traj.tolist())) == 1 else f"{prefix}#{tid:g}")
-        _flight(columns, model, source, rows, keep[rows], tid, flight, gap, reading)
+        _flight(columns, model, source, rows, keep[rows], tid, flight, gap, reading, signals or {})
     if not reading.segments:
         reading.skipped = _why_nothing(columns, model, keep, at_bound, reading, saturated, idle)
     return reading
@@ -531,8 +542,10 @@ def _check_columns(columns: dict, model, source: str, keep: np.ndarray) -> None:
                                  f"{float(columns[name][bad[0]])!r} outside [{lo}, {hi}] ({bad.size} such rows)")
 
 
-def _flight(columns: dict, model, source: str, rows, used, tid, flight, gap: float, reading: Reading) -> None:
-    """One flight's (``rows``, those ``used``) segments and gaps, added to ``reading``."""
+def _flight(columns: dict, model, source: str, rows, used, tid, flight, gap: float, reading: Reading,
+            signals: dict) -> None:
+    """One flight's (``rows``, those ``used``) segments and gaps, added to ``reading``, each with the
+    ``signals`` finite on every row of it."""
     if np.any(np.diff(rows) != 1):
         raise ReachsafeError(f"{source}: the rows of trajectory {tid:g} are not contiguous (row {rows[0] + 2})")
     t = columns["t"][rows]
@@ -554,9 +567,11 @@ def _flight(columns: dict, model, source: str, rows, used, tid, flight, gap: flo
                                   "samples": int(b - a)})
             continue
         segment = rows[a:b]
+        logged = {k: np.asarray(v[segment], float) for k, v in signals.items() if len(v) == len(columns["t"])}
         reading.segments.append(Segment(flight, segment, t[a:b],
                                         np.stack([columns[s][segment] for s in model.states], 1),
-                                        np.stack([columns[c][segment] for c in model.controls], 1), began))
+                                        np.stack([columns[c][segment] for c in model.controls], 1), began,
+                                        {k: v for k, v in logged.items() if np.isfinite(v).all()}))
 
 
 def _links(source, t, step, rows, used, tid, flight, gap: float, reading: Reading) -> np.ndarray:
@@ -595,7 +610,13 @@ def _join(pieces: list, model, source: str, mapping: dict | None = None) -> Flig
     return FlightLog(_unique_ids(flights), tuple(s.t for s in segments), tuple(s.x for s in segments),
                      tuple(s.u for s in segments), float(np.median(steps)), tuple(model.states),
                      tuple(model.controls), flights=tuple(flights), origins=tuple(s.began for s in segments),
-                     reading=_counts(pieces, segments, steps, mapping))
+                     reading=_counts(pieces, segments, steps, mapping), signals=_common_signals(segments))
+
+
+def _common_signals(segments: list) -> tuple | None:
+    """Per segment the logged signals every segment has (None where they share none)."""
+    names = set.intersection(*(set(s.signals) for s in segments))
+    return tuple({k: s.signals[k] for k in sorted(names)} for s in segments) if names else None
 
 
 def _unique_ids(flights: list) -> tuple:

@@ -48,6 +48,9 @@ class IdentificationReport(Mapping):
         Fits made; the thresholds; every ``SelectionSettings`` field.
     safe_set_area
         E_spec(d) of both models at their held-out SSM distance d, where the model's entry solves them.
+    leads
+        Where ``unexplained`` and the log has other columns: the logged signals the remaining residual follows
+        most (``reachsafe.identification.evaluation.leads``).
     seconds
         Wall time of the identification.
 
@@ -89,6 +92,7 @@ class IdentificationReport(Mapping):
     min_reduction: float
     settings: dict
     safe_set_area: dict | None = None
+    leads: list | None = None
     seconds: float | None = None
 
     def to_json(self) -> dict:
@@ -96,7 +100,7 @@ class IdentificationReport(Mapping):
         where set."""
         data = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         out = {"model": data.pop("model"), **data.pop("base")}
-        out.update({k: v for k, v in data.items() if v is not None or k not in ("safe_set_area", "seconds")})
+        out.update({k: v for k, v in data.items() if v is not None or k not in ("safe_set_area", "leads", "seconds")})
         return out
 
     @classmethod
@@ -205,7 +209,10 @@ def _not_named(report: IdentificationReport) -> list:
     parts += [f"not resolved: {r['name']} ({r['reason']})" for r in report.unresolved]
     parts += [f"not named: {r['reason']} (the data have structure its form does not)" for r in report.rejected]
     if report.unexplained:
-        parts.append("residual structure remains that no catalog effect explains (unexplained)")
+        parts.append("residual structure remains that no catalog effect explains (unexplained)" + (
+            "; it follows most (partial correlation with a state's residual, a lead, not a cause): " + ", ".join(
+                f"{lead['signal']} ({lead['state']}, {lead['partial_correlation']:+.2f})" for lead in report.leads)
+            if report.leads else ""))
     if not report.effects and report.detection_limits:
         parts.append("the smallest sizes these data would name: " + ", ".join(
             f"{name} {v['param']} {v['smallest']:.3g} {v['unit']}" for name, v in report.detection_limits.items()))
