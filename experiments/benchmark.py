@@ -99,22 +99,14 @@ cli.main(["identify", *map(str, real), "--column", "t=t_s", "--column", "z=z_m",
           "--control", "u = thrust_cmd_N * R33 / 0.6", "--keep", "airborne == 1 and z_m > 0.047",
           "--param", "k=16.304", "--param", "g=-9.81", "--out", str(folder / "real"), "--quiet"])
 crazyflie = time.perf_counter() - start
-from reachsafe.cases.quadrotor import protocols
-truth = protocols.GreyBoxTruth(VerticalFlight(12.0), {"quadratic_drag": (None, {"c": 0.1})})
-protocol = protocols.Protocol(flights=max(2, flights // 10), duration=15.0 * min(1.0, flights / 100), rate=500.0,
-                              jitter=0.1, drop=0.002, excitation=0.3)
-fast = protocols.record(truth, protocol, seed=23)
-with open(folder / "fast.csv", "w") as f:  # as the vehicle's logger writes it: its names, a clock in microseconds
-    f.write("trajectory,timestamp,stateEstimate.z,stateEstimate.vz,ctrl.thrust\n")
-    for row in zip(*(fast[k] for k in ("trajectory", "t", "z", "vz", "u"))):
-        f.write(f"{row[0]:.0f},{row[1] * 1e6:.0f},{row[2]!r},{row[3]!r},{row[4] * 65535:.0f}\n")
+sys.path.insert(0, str(Path(sys.argv[1]).parents[2] / "experiments"))
+from logger_500hz import COLUMNS, write_log
+samples = write_log(folder / "fast.csv", max(2, flights // 10), 15.0 * min(1.0, flights / 100))
 start = time.perf_counter()
-cli.main(["identify", str(folder / "fast.csv"), "--column", "t=timestamp / 1e6", "--column", "z=stateEstimate.z",
-          "--column", "vz=stateEstimate.vz", "--control", "u = ctrl.thrust / 65535", "--saturated", "use",
-          "--out", str(folder / "fast"), "--quiet"])
+cli.main(["identify", str(folder / "fast.csv"), *COLUMNS, "--out", str(folder / "fast"), "--quiet"])
 jittered = time.perf_counter() - start
 print(seconds, report["fits_tried"], ",".join(e["name"] for e in report["effects"]), command, long, crazyflie,
-      jittered, len(fast["t"]))
+      jittered, samples)
 """
 
 

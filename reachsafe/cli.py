@@ -299,8 +299,10 @@ def prepare(argv=None, provenance: Run | None = None):
     return args.prepare(args)
 
 
-def main(argv=None) -> int:
-    run = Run(sys.argv if argv is None else ["reachsafe", *argv])
+def main(argv=None, provenance=None) -> int:
+    """Run the command line ``argv`` (default ``sys.argv``); ``provenance``: the ``Run`` its result files record
+    (a script that calls the command records its own command line). Returns the exit status."""
+    run = Run(sys.argv if argv is None else ["reachsafe", *argv]) if provenance is None else provenance
     configure(plotting="Agg")
     make_room_for_programs()  # the command owns its process: a long-lived caller's programs may be dropped
     try:

@@ -53,6 +53,7 @@ SIZES = {
     "experiments/quadrotor_figures.py": Size({"--samples": ["16"], "--grid": [QUADROTOR_GRID]}),
     "experiments/car_example.py": Size({"--samples": ["16"]}, flags=("--coarse",)),
     "experiments/identify_example.py": Size({"--flights": ["8"], "--grid-points": ["15"]}),
+    "experiments/logger_500hz.py": Size({"--flights": ["2"], "--seconds": ["1"], "--grid-points": ["15"]}),
     "experiments/protocols.py": Size({"--protocols": ["1"], "--samples": ["2500"]}, {"--effects": ["gravity_bias"]}),
     "experiments/running_example_search.py": Size({"--seeds": ["0"], "--grid": ["81", "40"],
                                                    "--budget-scale": ["0.02"]}),
@@ -103,7 +104,8 @@ def normalised(command: str) -> list[str]:
     argv = shlex.split(command)
     if argv[0] == "reachsafe":
         argv = ["python", "-m", *argv]
-    return [a for arg in argv for a in (sorted(glob.glob(arg, root_dir=ROOT)) or [arg] if "*" in arg else [arg])]
+    return [a for arg in argv for a in (sorted(glob.glob(arg, root_dir=ROOT)) or [arg] if glob.has_magic(arg)
+                                        else [arg])]
 
 
 def collected() -> dict:
