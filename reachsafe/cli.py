@@ -212,9 +212,6 @@ def _cache(args) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from reachsafe.identification import FIT_WINDOW
-    from reachsafe.identification.logs import GAP
-
     parser = _Parser(prog="reachsafe", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for entry in plugins.cases().values():
@@ -222,7 +219,21 @@ def build_parser() -> argparse.ArgumentParser:
         entry.add_arguments(p)
         _add_common(p, seed=entry.default_seed)
         p.set_defaults(prepare=lambda args, entry=entry: _prepare_case(entry, args))
-    i = sub.add_parser("identify", help="from flight logs: what the model gets wrong, why, and the gain")
+    _add_identify(sub.add_parser("identify", help="from flight logs: what the model gets wrong, why, and the gain"))
+    c = sub.add_parser("cache", help="show the compilation cache's folder and size, or clear it")
+    c.add_argument("action", nargs="?", choices=("show", "clear"), default="show",
+                   help="show (default) or clear: remove the compiled and traced programs (later runs compile again)")
+    c.set_defaults(prepare=lambda args: lambda: _cache(args))
+    r = sub.add_parser("report", help="rebuild report.html of a finished run's output folder")
+    r.add_argument("folder", type=Path, help="a study's or identify's output folder (results.json or report.json)")
+    r.set_defaults(prepare=lambda args: lambda: print(write_report(args.folder)))
+    return parser
+
+
+def _add_identify(i: argparse.ArgumentParser) -> None:
+    from reachsafe.identification import FIT_WINDOW
+    from reachsafe.identification.logs import GAP
+
     i.add_argument("data", type=Path, nargs="+", help="CSV, NPZ or Crazyflie micro-SD logs, long format: t, the "
                    "model's states and controls (quadrotor-vertical: z, vz, u), optionally trajectory; several files "
                    "= several flights")
@@ -268,14 +279,6 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--out", type=Path, help="output folder (default results/identify)")
     i.add_argument("--quiet", action="store_true")
     i.set_defaults(prepare=_prepare_identify)
-    c = sub.add_parser("cache", help="show the compilation cache's folder and size, or clear it")
-    c.add_argument("action", nargs="?", choices=("show", "clear"), default="show",
-                   help="show (default) or clear: remove the compiled and traced programs (later runs compile again)")
-    c.set_defaults(prepare=lambda args: lambda: _cache(args))
-    r = sub.add_parser("report", help="rebuild report.html of a finished run's output folder")
-    r.add_argument("folder", type=Path, help="a study's or identify's output folder (results.json or report.json)")
-    r.set_defaults(prepare=lambda args: lambda: print(write_report(args.folder)))
-    return parser
 
 
 def prepare(argv=None, provenance: Run | None = None):
