@@ -157,6 +157,8 @@ def test_real_crazyflie_logs_name_the_thrust_map_error(tmp_path, capsys):
     assert report["gain"]["multi_step_rmse"] >= 0.5
     assert report["baseline"]["window_s"] == pytest.approx(1.0, abs=0.01)
     assert "1403 outside the row condition" in capsys.readouterr().out
+    leads = [lead["signal"] for lead in report["leads"]]  # what docs/cases/flight-logs.md reads from them
+    assert report["unexplained"] and {"thrust_cmd_N * u", "t_s * u"} <= set(leads)
 
 
 def test_the_named_effects_do_not_depend_on_how_gravity_is_rounded():
