@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 import jinja2
+import numpy as np
 
 DOCS = Path(__file__).resolve().parent
 ROOT = DOCS.parent
@@ -148,6 +149,26 @@ def identify_summary(run: Value) -> str:
     return summary(run.raw)
 
 
+def effect_curve(run: Value, name: str) -> Value:
+    """The curve of effect ``name`` in an identification report: its own where it is named, else the one it draws
+    together with a confounded partner."""
+    for effect in run.effects:
+        if effect.name == name and "curve" in effect:
+            return effect.curve
+    for group in run.confounded:
+        if name in group.effects.raw and "curve" in group:
+            return group.curve
+    raise RenderError(f"{run._path} has no curve of {name}")
+
+
+def curve_at(curve: Value, x) -> float:
+    """A reported curve's value at ``x`` within its range (linear between its points)."""
+    points = [number(v) for v in curve.x.raw]
+    if not points[0] <= number(x) <= points[-1]:
+        raise RenderError(f"{x} is outside the curve's range [{points[0]}, {points[-1]}]")
+    return float(np.interp(number(x), points, [number(v) for v in curve.value.raw]))
+
+
 def protocol_table(run: Value, subject: str = "truth") -> str:
     """The table of a protocol sweep's rows (``experiments/protocols.py``)."""
     from reachsafe.cases.quadrotor.protocols import table
@@ -192,7 +213,8 @@ def environment(runs: dict) -> jinja2.Environment:
     env = jinja2.Environment(undefined=jinja2.StrictUndefined, keep_trailing_newline=True, autoescape=False)
     env.filters.update(f=fixed, g=significant, pct=percent, spct=signed_percent, duration=duration)
     env.globals.update(r=runs, provenance=provenance, cli_reference=cli_reference, first_exceeding=first_exceeding,
-                       identify_summary=identify_summary, protocol_table=protocol_table,
+                       identify_summary=identify_summary, protocol_table=protocol_table, effect_curve=effect_curve,
+                       curve_at=curve_at,
                        headline_table=lambda prefix="": headline_table(runs, prefix), isfinite=math.isfinite)
     return env
 

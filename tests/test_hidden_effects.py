@@ -127,9 +127,11 @@ def test_no_hidden_effect_names_nothing_and_gains_nothing():
     assert report["gain"]["multi_step_rmse"] == 0.0
 
 
-def test_effect_outside_the_catalog_is_unexplained():
+def test_effect_outside_the_catalog_is_unexplained_and_comes_with_its_leads():
+    """A log with no other columns: the leads are functions of the model's own states and time."""
     report = report_for(extra_acceleration=lambda z, v, t: 0.5 * np.sin(2 * np.pi * 1.3 * t + 1.0))
-    assert report["unexplained"]
+    assert report["unexplained"] and report["leads"]
+    assert all(lead["signal"].split("**")[0].split(" * ")[0] in ("z", "vz", "t") for lead in report["leads"])
 
 
 def test_correlated_estimates_the_data_fix_each_are_named_not_confounded():

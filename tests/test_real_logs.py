@@ -146,10 +146,12 @@ def test_real_crazyflie_logs_name_the_thrust_map_error(tmp_path, capsys):
     confounded = [set(g["effects"]) for g in report["confounded"]]
     assert "thrust_gain" in named or {"thrust_gain", "gravity_bias"} in confounded
     assert "gravity_bias" not in named
-    if "thrust_gain" in named:  # thrust at the hover command, relative to the model's: about 1.56
-        c = next(e["coefficients"] for e in report["effects"] if e["name"] == "thrust_gain")
-        factor = ((16.304 + c["delta_k"]) * 0.386 + 16.304 * c.get("offset", 0.0)) / (16.304 * 0.386)
-        assert 1.45 < factor < 1.65, factor
+    curve = next(iter([e["curve"] for e in report["effects"] if e["name"] == "thrust_gain"] +
+                      [g["curve"] for g in report["confounded"] if "thrust_gain" in g["effects"]]))
+    assert curve["determined"] and curve["range"][0] < 0.386 < curve["range"][1]
+    hover = np.interp(0.386, curve["x"], curve["value"])  # the thrust curve at the hover command
+    assert 1.45 < hover / (16.304 * 0.386) < 1.65  # relative to the model's: about 1.56
+    assert abs(hover / 9.81 - 1) < 0.05  # the hover balance
     for e in report["effects"]:  # no named effect has an interval through its null value
         effect = MODEL.catalog[e["name"]]
         for p, null in zip(effect.params, effect.null):
@@ -158,7 +160,7 @@ def test_real_crazyflie_logs_name_the_thrust_map_error(tmp_path, capsys):
     assert report["baseline"]["window_s"] == pytest.approx(1.0, abs=0.01)
     assert "1403 outside the row condition" in capsys.readouterr().out
     leads = [lead["signal"] for lead in report["leads"]]  # what docs/cases/flight-logs.md reads from them
-    assert report["unexplained"] and {"thrust_cmd_N * u", "t_s * u"} <= set(leads)
+    assert report["unexplained"] and any(name in lead for lead in leads[:2] for name in ("R33", "roll", "pitch"))
 
 
 def test_the_named_effects_do_not_depend_on_how_gravity_is_rounded():

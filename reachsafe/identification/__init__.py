@@ -22,6 +22,7 @@ from collections.abc import Callable
 import numpy as np
 
 from reachsafe.errors import ReachsafeError, check_finite
+from reachsafe.identification.curves import curve_of
 from reachsafe.identification.evaluation import (PREFIX, WINDOW, leads, one_step_errors, prediction_errors, samples,
                                                  whiteness)
 from reachsafe.identification.greybox import Effect, EffectValues, GreyBoxModel
@@ -29,7 +30,7 @@ from reachsafe.identification.identify import Fit, Identifier, TrajectoryData, a
 from reachsafe.identification.logs import FlightLog, from_columns, read_log, read_logs
 from reachsafe.identification.quality import find_glitches, noise_levels, refuse
 from reachsafe.identification.report import IdentificationReport, summary
-from reachsafe.identification.selection import bootstrap, detection_limits, select
+from reachsafe.identification.selection import bootstrap, correlations, detection_limits, select
 from reachsafe.identification.settings import SelectionSettings
 
 
@@ -277,23 +278,44 @@ class EffectSelector:
             lambda: one_step_errors(identifier, base, split.train)], self.settings.threads)
         return chosen, (baseline, training_base)
 
-    def _described(self, identifier: Identifier, chosen, name: str) -> dict:
+    def _described(self, identifier: Identifier, split: "Split", chosen, name: str) -> dict:
         """A named effect as the report has it: its form (and how the others compare: a form is resolved when
-        every other is worse by ``form_evidence`` BIC units or more), coefficients, intervals and evidence."""
+        every other is worse by ``form_evidence`` BIC units or more), coefficients, intervals and evidence; for an
+        effect with a curve, the curve over the range flown and which of its coefficients trade off; for one
+        whose law (its parameters without a null value) is not resolved, why (``unresolved_law``)."""
         effect, fit = self.model.catalog[name], chosen.fit
         forms = {}
         if effect.forms:
             others = chosen.forms.get(name, {})
             forms = {"form": identifier.form(fit, name), "other_forms": others, "form_resolved": all(
                 f["bic_difference"] >= self.settings.form_evidence for f in others.values())}
-        return {"name": name, **forms, "coefficients": identifier.coefficients(fit, name),
-                "ci95": chosen.intervals[name], "evidence": chosen.evidence[name],
+        curve = curve_of(identifier, split.data, split.sigma, fit, name)
+        shape = {}
+        if curve is not None:
+            pairs = correlations(identifier, split.data, split.sigma, fit).items()
+            shape = {"curve": curve.to_json(self.settings.confounded_spread), "trade_off": [
+                {"coefficients": [a.split(".")[1], b.split(".")[1]], "correlation": rho} for (a, b), rho in pairs
+                if a.split(".")[0] == b.split(".")[0] == name and abs(rho) >= self.settings.confounded_correlation]}
+        coefficients = identifier.coefficients(fit, name)
+        why = unresolved_law(effect, coefficients, chosen.intervals[name], identifier.constrained)
+        return {"name": name, **forms, "coefficients": coefficients, "ci95": chosen.intervals[name],
+                "evidence": chosen.evidence[name], **shape,
+                **({"law_resolved": why is None, "law": why} if why is not None else {}),
                 "units": dict(zip(effect.params, effect.units)), "description": effect.description}
+
+    def _joint_curve(self, identifier: Identifier, split: "Split", fit: Fit, group: dict) -> dict:
+        """The curve two confounded effects draw together, where both have one over the same input and both are
+        in the fit (a thrust-gain error and a bias near hover: the data fix the line, not each coefficient), and
+        whether the data determine it."""
+        if not all(name in fit.active for name in group["effects"]):
+            return {}
+        curve = curve_of(identifier, split.data, split.sigma, fit, tuple(group["effects"]))
+        return {} if curve is None else {"curve": curve.to_json(self.settings.confounded_spread)}
 
     def _report(self, identifier, split, chosen, white, baseline, extended, limits) -> IdentificationReport:
         model, settings, fit, log = self.model, self.settings, chosen.fit, split.log
         named = chosen.named if fit.converged else ()
-        effects = sorted((self._described(identifier, chosen, name) for name in named),
+        effects = sorted((self._described(identifier, split, chosen, name) for name in named),
                          key=lambda e: -e["evidence"]["bic_drop"])
         controls = central_range(np.concatenate(split.train.u), model.controls)
         white_enough = (white["lag1_autocorrelation"] <= settings.whiteness_limit
@@ -310,14 +332,15 @@ class EffectSelector:
             shape_only=[{"name": name, **r} for name, r in chosen.shape_only.items()],
             unresolved=[{"name": name, **r} for name, r in chosen.unresolved.items()],
             confounded=[{**group, "ci95": {name: chosen.intervals[name] for name in group["selected"]},
-                         "control_range": controls} for group in chosen.confounded],
+                         "control_range": controls, **self._joint_curve(identifier, split, fit, group)}
+                        for group in chosen.confounded],
             not_converged=[] if fit.converged else [{"effects": list(fit.active), "status": fit.status}],
             diverged=list(chosen.diverged), detection_limits=limits,
             unexplained=unexplained,
             baseline=baseline, extended=extended, gain=gain(baseline, extended, log.state_names),
             fits_tried=chosen.tried, bic_threshold=settings.bic_threshold, min_reduction=settings.min_reduction,
             settings=dataclasses.asdict(settings),
-            leads=leads(identifier, fit, split.train, split.sigma) if unexplained and split.train.signals else None)
+            leads=leads(identifier, fit, split.train, split.sigma) if unexplained else None)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -341,6 +364,29 @@ def central_range(samples, names) -> dict:
     """Per column of ``samples`` (k, len(names)), its 1st and 99th percentiles."""
     return {name: [float(np.percentile(samples[:, j], 1)), float(np.percentile(samples[:, j], 99))]
             for j, name in enumerate(names)}
+
+
+def unresolved_law(effect: Effect, coefficients: dict, intervals: dict, constrained: bool = True) -> str | None:
+    """Why the law of a named effect is not resolved, or None: a parameter without a null value (a shape, such as
+    a ground effect's length scale and exponent, where the effect's size has one) whose 95 % interval reaches
+    past its physical range, or that sits at a bound of its search range. The effect's size is then the finding
+    and its law is not."""
+    if effect.null is None or all(null is None for null in effect.null):
+        return None
+    reasons = []
+    bounds = effect.fit_bounds(constrained)
+    for j, (p, null) in enumerate(zip(effect.params, effect.null)):
+        if null is not None or p not in coefficients:
+            continue
+        value, (lo, hi) = coefficients[p], intervals[p]
+        physical = effect.physical[j] if effect.physical is not None else (-np.inf, np.inf)
+        near = 1e-3 * (bounds[j][1] - bounds[j][0])
+        if lo < physical[0] or hi > physical[1]:
+            limit = physical[0] if lo < physical[0] else physical[1]
+            reasons.append(f"{p} = {value:.4g}, its 95 % interval [{lo:.4g}, {hi:.4g}] reaches past {limit:g}")
+        elif value - bounds[j][0] <= near or bounds[j][1] - value <= near:
+            reasons.append(f"{p} = {value:.4g} sits at a bound of its range [{bounds[j][0]:g}, {bounds[j][1]:g}]")
+    return "; ".join(reasons) or None
 
 
 def gain(baseline: dict, extended: dict, states) -> dict:

@@ -121,11 +121,12 @@ def whiteness(identifier: Identifier, fit: Fit, data: TrajectoryData, sigma) -> 
 
 
 def leads(identifier: Identifier, fit: Fit, log: FlightLog, sigma) -> list:
-    """What the structure ``fit`` leaves points at: the logged signals (``FlightLog.signals``), their squares and their
-    products with each control, ranked by the partial correlation of each with each state's one-step residual
-    (the prediction minus the measurement, over the noise), both partialled on the model's own regressors (a
-    constant, the states, the controls and time in flight, so a signal the model already uses scores nothing). A
-    lead, not a cause: the signal most like what is missing, for the user to model.
+    """What the structure ``fit`` leaves points at: the logged signals (``FlightLog.signals``; in a log without
+    other columns, the model's states and time in flight), their squares and their products with each control,
+    ranked by the partial correlation of each with each state's one-step residual (the prediction minus the
+    measurement, over the noise), both partialled on the model's own regressors (a constant, the states, the
+    controls and time in flight, so a signal the model already uses scores nothing). A lead, not a cause: the
+    signal most like what is missing, for the user to model.
 
     Returns
     -------
@@ -133,18 +134,19 @@ def leads(identifier: Identifier, fit: Fit, log: FlightLog, sigma) -> list:
         At most ``LEADS``, strongest first: ``signal`` (an expression of logged columns), ``state``,
         ``partial_correlation``, ``samples``.
     """
-    if log.signals is None:
-        return []
+    signals = log.signals if log.signals is not None else [  # no other columns: the model's own, beyond linear
+        {**{name: x[:, j] for j, name in enumerate(identifier.model.states)}, "t": t - origin}
+        for x, t, origin in zip(log.x, log.t, log.origins)]
     data = TrajectoryData.of(log)
     full, run = _rollouts(identifier, fit, data)
     x0, h0, u, t, steps, x, kept = windows(data, full, 2, 1)
     n_x, good = data.x.shape[2], kept.all(axis=1)
     residual = ((run(x0, h0, u, t, steps)[:, 1, :n_x] - x[:, 1]) / sigma)[good]
     rows, first = window_rows(data, 2, 1)
-    names = list(log.signals[0])
+    names = list(signals[0])
     padded = np.zeros(data.t.shape + (len(names),))
-    for i, signals in enumerate(log.signals):
-        column = np.stack([signals[k] for k in names], 1)
+    for i, columns in enumerate(signals):
+        column = np.stack([columns[k] for k in names], 1)
         padded[i, :len(column)], padded[i, len(column):] = column, column[-1]
     logged = padded[rows, first][good]
     controls = u[good, 0]

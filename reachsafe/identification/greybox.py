@@ -46,6 +46,10 @@ class Effect:
             95 % interval contains it on any parameter is never named.
         excitation: what data would show this effect apart from others (named when it is confounded).
         form_params: per form, the names of the parameters it uses (default: all of them for every form).
+        curve: for an effect whose coefficients may trade off over the range flown (a thrust curve's gain and
+            offset near hover), ``curve(p, x, model, form)``: the quantity it changes as a function of the
+            model's control ``curve_of`` (at p = 0, the model's own), ``curve_label`` what that is, with its unit.
+            Such an effect is judged and reported by its curve (``reachsafe.identification.curves``).
     """
 
     name: str
@@ -62,6 +66,9 @@ class Effect:
     null: tuple | None = None
     excitation: str = ""
     form_params: tuple | None = None
+    curve: Callable | None = None
+    curve_of: str = ""
+    curve_label: str = ""
 
     def __post_init__(self):
         n = len(self.params)
@@ -80,6 +87,9 @@ class Effect:
         if self.form_params is not None and (len(self.form_params) != len(self.forms) or any(
                 p not in self.params for names in self.form_params for p in names)):
             raise ReachsafeError(f"effect {self.name!r}: form_params needs, per form, names among {self.params}")
+        if (self.curve is None) != (not self.curve_of):
+            raise ReachsafeError(f"effect {self.name!r}: give a curve with the control it runs over (curve_of), "
+                                 "or neither")
 
     def used(self, form: int) -> tuple:
         """Indices of the parameters that form ``form`` uses."""

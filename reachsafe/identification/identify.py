@@ -275,6 +275,10 @@ class Identifier:
         self.model, self.constrained = model, constrained
         self.optimiser = levenberg_marquardt if optimiser is None else optimiser
         self.candidates = tuple(e.name for e in candidates)
+        for e in candidates:
+            if e.curve is not None and e.curve_of not in model.controls:
+                raise ReachsafeError(f"effect {e.name!r}: its curve runs over {e.curve_of!r}, which is not a control "
+                                     f"of {model.name} ({list(model.controls)})")
         extra = tuple(e.shape for e in candidates if e.shape is not None) if shapes else ()
         self.effects: tuple[Effect, ...] = candidates + extra
         self.simulate, self.slices, self._residuals, self._linearised = _simulator(model, self.effects)

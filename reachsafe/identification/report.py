@@ -33,7 +33,10 @@ class IdentificationReport(Mapping):
         The noise level of each state, notes on it (quantisation floors, short logs), the glitch rows excluded.
     effects
         The named effects, most important first: name, form (where the effect has several), other_forms,
-        form_resolved, coefficients, ci95, evidence (BIC rise and residual rise when removed), units, description.
+        form_resolved, coefficients, ci95, evidence (BIC rise and residual rise when removed), units, description;
+        for an effect with a curve (``Effect.curve``) the ``curve`` over the range flown (points, values, 95 %
+        band) and the coefficients that ``trade_off``; where the law is not resolved, ``law_resolved`` false and
+        the ``law``'s reason.
     whiteness
         The normalised residuals' lag-1 autocorrelation and their power against the noise power.
     rejected, shape_only, unresolved, confounded, not_converged, diverged
@@ -49,8 +52,8 @@ class IdentificationReport(Mapping):
     safe_set_area
         E_spec(d) of both models at their held-out SSM distance d, where the model's entry solves them.
     leads
-        Where ``unexplained`` and the log has other columns: the logged signals the remaining residual follows
-        most (``reachsafe.identification.evaluation.leads``).
+        Where ``unexplained``: the logged signals (in a log without other columns, functions of the model's own
+        states and time) the remaining residual follows most (``reachsafe.identification.evaluation.leads``).
     seconds
         Wall time of the identification.
 
@@ -167,20 +170,27 @@ def _cause(report: IdentificationReport) -> str:
 
 
 def _effect(report: IdentificationReport, e: dict) -> str:
-    """A named effect with its coefficients, its form and whether the data resolve the form."""
+    """A named effect with its coefficients, its form and whether the data resolve the form; for an effect whose
+    coefficients trade off, its curve over the range flown; for one whose law is not resolved, why."""
     settings = report.settings
-    tie, correlated, smaller = settings["form_evidence"], settings["confounded_correlation"], \
-        settings["form_min_reduction"]
+    tie = settings["form_evidence"]
     coefficients = ", ".join(f"{p} = {v:.4g} [{e['ci95'][p][0]:.4g}, {e['ci95'][p][1]:.4g}] {e['units'][p]}"
                              for p, v in e["coefficients"].items())
     form = f" [{e['form']}]" if "form" in e else ""
     if not e.get("form_resolved", True):
         ties = "; ".join(
             f"the data fit {f} {v['bic_difference']:+.1f} BIC units about as well" if v["bic_difference"] > -tie else
-            f"{f} fits {-v['bic_difference']:.0f} BIC units better, but the data do not resolve its extra parameter "
-            f"(correlated {correlated:g} or more with another, or less than {100 * smaller:g} % of the residuals)"
+            f"{f} fits {-v['bic_difference']:.0f} BIC units better, but " + _unresolved_form(v, settings)
             for f, v in e["other_forms"].items() if v["bic_difference"] < tie)
         form = f" [{e['form']}; form not resolved: {ties}]"
+    if e.get("trade_off"):
+        c = e["curve"]
+        traded = ", ".join(" and ".join(t["coefficients"]) + f" {t['correlation']:+.3f}" for t in e["trade_off"])
+        coefficients += (f"; the coefficients trade off ({traded}): the finding is the curve, {c['label']} over "
+                         f"{c['input']} " + ", ".join(f"{v:.4g} [{lo:.4g}, {hi:.4g}] at {x:.3g}" for x, v, (lo, hi)
+                                                      in zip(c["x"], c["value"], c["band"])))
+    if e.get("law"):
+        coefficients += f"; its size is resolved, its law is not ({e['law']})"
     return f"{e['name']}{form} ({coefficients})"
 
 
@@ -201,7 +211,8 @@ def _not_named(report: IdentificationReport) -> list:
         span = ", ".join(f"{c} {lo:.3g} to {hi:.3g}" for c, (lo, hi) in group["control_range"].items())
         separate = group["separate_by"] or "other excitation"
         parts.append(f"{a} and {b} are confounded, neither named ({group['reason']}; the extended model keeps "
-                     f"{' and '.join(group['selected'])}; to separate them: {separate}; the controls here span {span})")
+                     f"{' and '.join(group['selected'])}; to separate them: {separate}; the controls here span {span})"
+                     + (_joint(group) if "curve" in group else ""))
     parts += [f"not named: the fit of {', '.join(r['effects'])} did not converge ({r['status']}), so no effect is "
               "named from it" for r in report.not_converged]
     parts += [f"not named: {name} (every start of its fit diverged: the data could not test it)"
@@ -217,6 +228,28 @@ def _not_named(report: IdentificationReport) -> list:
         parts.append("the smallest sizes these data would name: " + ", ".join(
             f"{name} {v['param']} {v['smallest']:.3g} {v['unit']}" for name, v in report.detection_limits.items()))
     return parts
+
+
+def _unresolved_form(other: dict, settings: dict) -> str:
+    """Why a form that fits better is not chosen."""
+    c = other.get("curve")
+    if c is not None and not c["determined"]:
+        return (f"its curve over {c['input']} {c['range'][0]:.3g} to {c['range'][1]:.3g} is not determined (its 95 % "
+                f"band, up to +-{c['widest_band']:.2g}, is wider than {settings['confounded_spread']:g} of the most it "
+                f"adds to the model's, {c['largest_added']:.2g}: " + ", ".join(
+                    f"{v:.4g} [{lo:.4g}, {hi:.4g}] at {x:.3g}" for x, v, (lo, hi) in zip(c["x"], c["value"], c["band"]))
+                + ")")
+    return (f"the data do not resolve its extra parameter (correlated {settings['confounded_correlation']:g} or more "
+            f"with another, or less than {100 * settings['form_min_reduction']:g} % of the residuals)")
+
+
+def _joint(group: dict) -> str:
+    """What the curve two confounded effects draw together says."""
+    c = group["curve"]
+    if not c["determined"]:
+        return f"; the {c['label']} they draw together over {c['input']} is not determined either"
+    return (f"; together they draw a determined curve, {c['label']} over {c['input']} " + ", ".join(
+        f"{v:.4g} [{lo:.4g}, {hi:.4g}] at {x:.3g}" for x, v, (lo, hi) in zip(c["x"], c["value"], c["band"])))
 
 
 def _reading(report: IdentificationReport) -> list:

@@ -37,6 +37,7 @@ import math
 
 import numpy as np
 
+from reachsafe.identification.curves import curve_of
 from reachsafe.identification.identify import Fit, Identifier, TrajectoryData, at_once
 from reachsafe.identification.lsq import MAX_ITERATIONS
 from reachsafe.identification.settings import quantile95
@@ -501,9 +502,18 @@ class Search:
             if len(effect.forms) > 1:
                 fits = self.in_each_form(current, name)
                 forms[name] = {effect.forms[j]: {"bic_difference": f.bic - current.bic,
-                                                 "coefficients": self.identifier.coefficients(f, name)}
+                                                 "coefficients": self.identifier.coefficients(f, name),
+                                                 **self.form_curve(f, name)}
                                for j, f in enumerate(fits) if j != current.forms.get(name, 0)}
         return forms
+
+    def form_curve(self, fit: Fit, name: str) -> dict:
+        """The curve of effect ``name`` in another form, where it has one and the form has coefficients that may
+        trade off (what the data say of that form's curve, chosen or not)."""
+        if len(self.identifier.coefficients(fit, name)) < 2 or not math.isfinite(fit.rss):
+            return {}
+        curve = curve_of(self.identifier, self.data, self.sigma, fit, name)
+        return {} if curve is None else {"curve": curve.to_json(self.settings.confounded_spread)}
 
     def run(self) -> Selection:
         found = self.evidence(self.settle())

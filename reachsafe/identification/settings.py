@@ -113,11 +113,11 @@ class SelectionSettings:
         """Does ``other`` (a ``Fit`` of the ``Identifier`` ``identifier`` to its ``TrajectoryData`` ``data``), a
         fit with a non-default form, clearly beat ``default``, by ``settings.form_evidence`` BIC
         units (its extra parameters counted; one with more parameters also by ``form_min_reduction``), with every
-        parameter it adds resolved (no correlation of ``confounded_correlation`` or more with another coefficient:
-        a thrust offset and a gain error near hover are one number to the data, and the default form then
-        stands)? Only the added parameters' correlations count, and coefficients whose correlations are not
-        correlations at all (above 1: an effect whose shape the data leave unresolved makes the covariance
-        singular) are held at their fitted values instead (``covariance``'s ``columns``)."""
+        parameter it adds resolved (``resolved``: no correlation of ``confounded_correlation`` or more with another
+        coefficient of another effect, and a trade-off within the effect only where its curve is determined)?
+        Only the added parameters' correlations count, and coefficients whose correlations are not correlations at
+        all (above 1: an effect whose shape the data leave unresolved makes the covariance singular) are held at
+        their fitted values instead (``covariance``'s ``columns``)."""
         if default.bic - other.bic <= self.form_evidence:
             return False
         if other.n_params == default.n_params:
@@ -129,11 +129,13 @@ class SelectionSettings:
     def resolved(self, identifier, data, sigma, default, other) -> bool:
         """Is every parameter ``other`` adds to ``default`` resolved: not correlated by ``confounded_correlation``
         or more with another coefficient while its 95 % interval or the other's is wider than
-        ``confounded_spread`` (``form_wins``)?"""
+        ``confounded_spread`` (``form_wins``)? A trade-off among one effect's own coefficients is resolved where
+        the effect's curve is determined over the range flown (``curve_determined``): the curve, not each
+        coefficient, is then the finding."""
         names = [(n, q) for n in other.active for q in identifier.coefficients(other, n)]
         added = [j for j, (n, q) in enumerate(names)
                  if n in default.active and q not in identifier.coefficients(default, n)]
-        cov = identifier.covariance(data, sigma, other)
+        cov = full = identifier.covariance(data, sigma, other)
         rho = normalised(cov)
         valid = [j for j in range(len(names)) if j in added or np.all(np.abs(rho[j]) <= 1.0 + 1e-9)]
         if len(valid) < len(names):  # the others held at their fitted values
@@ -144,4 +146,14 @@ class SelectionSettings:
         spread = quantile95(len(data.x)) * np.sqrt(np.maximum(np.diag(cov), 0.0)) / np.maximum(np.abs(values), 1e-300)
         wide = spread > self.confounded_spread  # as for two effects: correlated and not fixed for all that
         rho = np.abs(rho - np.eye(len(rho))) >= self.confounded_correlation
-        return not any(rho[j, k] and (wide[j] or wide[k]) for j in added for k in range(len(names)))
+        tied = {(names[j][0], names[k][0]) for j in added for k in range(len(names))
+                if rho[j, k] and (wide[j] or wide[k])}
+        return all(a == b and self.curve_determined(identifier, data, sigma, other, a, full) for a, b in tied)
+
+    def curve_determined(self, identifier, data, sigma, fit, name: str, covariance=None) -> bool:
+        """Does effect ``name``, whose own coefficients trade off in ``fit``, have a curve that the data
+        determine over the range flown (``curves.Curve.determined`` at ``confounded_spread``)? ``covariance``:
+        the fit's, if already computed."""
+        from reachsafe.identification.curves import curve_of  # curves reads this module's quantile
+        curve = curve_of(identifier, data, sigma, fit, name, covariance)
+        return curve is not None and curve.determined(self.confounded_spread)

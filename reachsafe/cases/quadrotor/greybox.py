@@ -3,10 +3,13 @@ physical effects, the hypotheses about what it is missing.
 
 Each effect but the lag adds a term ``term(p, z, vz, thrust, t, k)`` to v_z' (``term(..., form)`` for one with
 forms); ``actuator_lag`` instead
-filters the command through the hidden thrust state w (normalised like u), and the thrust follows w. Two
+filters the command through the hidden thrust state w (normalised like u), and the thrust follows w. Three
 effects have further forms, chosen by the data, for how multirotors work (thrust k_eta omega^2 per rotor,
 omega_c = omega_max sqrt(u)):
 
+- ``thrust_gain``: "linear", delta_k u; "offset", k offset + delta_k u; or "quadratic", delta_k u + k quadratic
+  u^2. Near hover the two coefficients of a curve trade off; the effect is judged by its curve over the
+  commands flown (``thrust_curve``, ``reachsafe.identification.curves``).
 - ``actuator_lag``: "command", w' = (u - w) / tau; or "rotor_speed", a first-order lag on rotor speed,
   omega' = (omega_c - omega) / tau, which for w = (omega / omega_max)^2 reads w' = 2 sqrt(w) (sqrt(u) - sqrt(w)) / tau
   (a large step up is slower than the command lag, a step down faster); or "asymmetric", the command lag with
@@ -94,7 +97,18 @@ def lag_rate(w, u, tau, tau_down, form):
 # processes by reference: term(p, z, vz, thrust, t, k[, form]) -> the added acceleration [m/s^2].
 
 def thrust_gain_term(p, z, vz, thrust, t, k, form):
-    return p[0] * thrust + jnp.where(form == 1, k * p[1], 0.0)
+    return p[0] * thrust + jnp.where(form == 1, k * p[1], 0.0) + jnp.where(form == 2, k * p[2] * thrust ** 2, 0.0)
+
+
+def thrust_curve(p, u, model, form):
+    """The thrust acceleration at a settled command u: k u plus the thrust_gain term."""
+    return model.k * u + thrust_gain_term(p, 0.0, 0.0, u, 0.0, model.k, form)
+
+
+def bias_curve(p, u, model, form):
+    """The thrust acceleration at a settled command u with a constant bias: k u + b (a bias and a thrust offset
+    draw the same curve)."""
+    return model.k * u + p[0]
 
 
 def gravity_bias_term(p, z, vz, thrust, t, k):
@@ -142,17 +156,22 @@ DECAY_SHAPE = _shape("thrust_decay", ("r2", "r3"), "k u (r2 (t/3)^2 + r3 (t/3)^3
                      decay_shape_term)
 
 BUILT_IN = (
-    Effect("thrust_gain", ("delta_k", "offset"), ((0.0, 0.0),), ((-20.0, 20.0), (-0.5, 0.5)), ("m/s^2", "1"),
+    Effect("thrust_gain", ("delta_k", "offset", "quadratic"), ((0.0, 0.0, 0.0),),
+           ((-20.0, 20.0), (-0.5, 0.5), (-5.0, 5.0)), ("m/s^2", "1", "1"),
            thrust_gain_term,
-           "the thrust map is wrong: true gain k + delta_k (linear), or a thrust curve with an offset, "
+           "the thrust map is wrong: true gain k + delta_k (linear), a thrust curve with an offset, "
            "k (u + offset) + delta_k u (offset: what a motor's thrust ~ omega^2 with omega affine in the "
-           "command gives near its operating range)", physical=((-INF, INF), (-INF, INF)), null=(0.0, None),
-           forms=("linear", "offset"), form_params=(("delta_k",), ("delta_k", "offset")),
-           excitation="thrust commands over a wider range (a gain error grows with u)"),
+           "command gives near its operating range), or a quadratic curve (k + delta_k) u + k quadratic u^2 (a "
+           "thrust stand's map in the command)", physical=((-INF, INF),) * 3, null=(0.0, None, None),
+           forms=("linear", "offset", "quadratic"),
+           form_params=(("delta_k",), ("delta_k", "offset"), ("delta_k", "quadratic")),
+           excitation="thrust commands over a wider range (a gain error grows with u)",
+           curve=thrust_curve, curve_of="u", curve_label="thrust acceleration [m/s^2]"),
     Effect("gravity_bias", ("b",), ((0.0,),), ((-5.0, 5.0),), ("m/s^2",),
            gravity_bias_term,
            "a constant acceleration offset (mass or gravity error, a trim bias)", physical=((-INF, INF),),
-           null=(0.0,), excitation="thrust commands over a wider range (a bias does not change with u)"),
+           null=(0.0,), excitation="thrust commands over a wider range (a bias does not change with u)",
+           curve=bias_curve, curve_of="u", curve_label="thrust acceleration [m/s^2]"),
     Effect("linear_drag", ("c",), ((0.0,),), ((-5.0, 5.0),), ("1/s",),
            linear_drag_term,
            "drag proportional to v_z: acceleration -c v_z (constant), or the rotors' H-force -c sqrt(u) v_z "

@@ -1,0 +1,87 @@
+"""Thrust curves judged as curves: a known thrust-stand curve, recorded under random protocols, is found with
+its band; a curve flat to the data is not named for its shape; a law through a physical limit is not named."""
+
+import numpy as np
+import pytest
+
+from reachsafe.cases.quadrotor import greybox
+from reachsafe.cases.quadrotor.greybox import VerticalFlight
+from reachsafe.cases.quadrotor.protocols import RESOLVED_EXCITATION, draw_protocol, record
+from reachsafe.identification import from_columns, identify_log, unresolved_law
+from reachsafe.identification.curves import Curve
+
+G = 9.81
+MASS_G = 34.0
+"""A Crazyflie's mass [g]; its thrust stand: thrust = 33.1 u^2 + 18.9 u grams in the mean PWM fraction u."""
+
+
+def stand_acceleration(u):
+    return G * (33.1 * u ** 2 + 18.9 * u) / MASS_G
+
+
+class ThrustStandVehicle:
+    """z'' = a(u) - g with the thrust stand's curve a(u), integrated here (RK4), not by the catalog's model."""
+
+    hover = G / 12.0  # what the controller believes: the user's model, k = 12
+
+    def start(self, z, vz, thrust=None):
+        return np.array([z, vz], float)
+
+    def advance(self, state, u, dt):
+        def f(s):
+            return np.array([s[1], stand_acceleration(u) - G])
+        k1 = f(state)
+        k2 = f(state + dt / 2 * k1)
+        k3 = f(state + dt / 2 * k2)
+        k4 = f(state + dt * k3)
+        return state + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+    @staticmethod
+    def measured(state):
+        return float(state[0]), float(state[1])
+
+
+def excited_protocols(count: int, seed: int = 40) -> list:
+    """Random protocols whose command excitation is at least ``RESOLVED_EXCITATION``."""
+    rng, found = np.random.default_rng(seed), []
+    while len(found) < count:
+        p = draw_protocol(rng, samples=3000)
+        if p.excitation >= RESOLVED_EXCITATION:
+            found.append(p)
+    return found
+
+
+@pytest.mark.parametrize("index, protocol", enumerate(excited_protocols(2)))
+def test_a_thrust_stand_curve_is_found_with_its_band(index, protocol):
+    model = VerticalFlight(k=12.0, g=-G)
+    log = from_columns(record(ThrustStandVehicle(), protocol, seed=index), model)
+    report, _ = identify_log(log, model, candidates=("thrust_gain", "gravity_bias", "linear_drag", "actuator_lag"))
+    named = {e["name"]: e for e in report.effects}
+    assert set(named) == {"thrust_gain"}, report
+    effect = named["thrust_gain"]
+    assert effect["form"] == "quadratic" and effect["form_resolved"], report
+    curve = effect["curve"]
+    assert curve["determined"]
+    for x, (lo, hi) in zip(curve["x"], curve["band"]):
+        assert lo <= stand_acceleration(x) <= hi, (x, lo, hi, stand_acceleration(x))
+    # the hover balance: the curve crosses g inside the commands flown, at the stand's hover command
+    hover = np.interp(G, curve["value"], curve["x"])
+    assert abs(hover - (-18.9 + np.sqrt(18.9 ** 2 + 4 * 33.1 * MASS_G)) / (2 * 33.1)) < 0.01
+
+
+def test_a_curve_is_determined_where_its_band_is_narrow_against_what_the_effect_adds():
+    band = ((4.9, 5.1), (6.45, 6.55), (7.9, 8.1))  # +-0.1 at most
+    large = Curve("u", (0.3, 0.4, 0.5), (5.0, 6.5, 8.0), band, (-1.0, 0.0, 1.5), "a")
+    small = Curve("u", (0.3, 0.4, 0.5), (5.0, 6.5, 8.0), band, (-0.5, 0.2, 0.9), "a")
+    assert large.determined(0.1) and not small.determined(0.1)
+    assert large.to_json(0.1)["widest_band"] == pytest.approx(0.1) and large.to_json(0.1)["largest_added"] == 1.5
+
+
+def test_a_law_through_its_physical_limit_is_not_resolved_and_its_size_still_is():
+    ground, fitted = greybox.CATALOG["ground_effect"], {"a": 0.1, "h": 0.5, "p": 5.0}
+    through = unresolved_law(ground, fitted, {"a": [0.08, 0.12], "h": [-0.84, 1.84], "p": [3.0, 7.0]})
+    assert through.startswith("h = 0.5, its 95 % interval [-0.84, 1.84] reaches past 0")
+    assert unresolved_law(ground, fitted, {"a": [0.08, 0.12], "h": [0.4, 0.6], "p": [3.0, 7.0]}) is None
+    assert "sits at a bound" in unresolved_law(ground, {**fitted, "h": 10.0},
+                                               {"a": [0.08, 0.12], "h": [9.0, 10.0], "p": [3.0, 7.0]})
+    assert unresolved_law(greybox.CATALOG["quadratic_drag"], {"c": 0.1}, {"c": [-1.0, 1.0]}) is None  # a size only
