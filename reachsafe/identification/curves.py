@@ -48,7 +48,8 @@ class Curve:
     def to_json(self, spread: float) -> dict:
         widest, added = self.widest()
         return {"input": self.input, "range": [self.x[0], self.x[-1]], "x": list(self.x),
-                "value": list(self.value), "band": [list(b) for b in self.band], "label": self.label,
+                "value": list(self.value), "band": [list(b) for b in self.band], "added": list(self.added),
+                "label": self.label,
                 "widest_band": widest, "largest_added": added, "determined": self.determined(spread)}
 
 
