@@ -184,7 +184,7 @@ def identification_figure(report: dict, details: dict):
     held-out window the base model predicts worst in the spec's output, measured against base and extended
     rollouts; (right) the base model's mean one-step error in the rate of its last state on the fit
     trajectories against candidate features (each state, each control, time), with 95 % intervals, and on a
-    control's panel what a named curve over it adds to the model's, with its band."""
+    control's panel the error a named curve over it removes (minus what it adds to the model's), with its band."""
     base, extended, train = details["baseline"], details["extended"], details["training_baseline"]
     fig = plt.figure(figsize=(12, 6.4))
     ax = fig.add_subplot(1, 2, 1)
@@ -212,9 +212,9 @@ def identification_figure(report: dict, details: dict):
         errors = [1.96 * residual[which == b].std() / np.sqrt(np.count_nonzero(which == b)) for b in bins]
         sub.errorbar(centers, means, yerr=errors, fmt="o-", ms=3, color="red", lw=1)
         for curve in _curves(report, label):
-            added, value = np.array(curve["added"]), np.array(curve["value"])
-            lo, hi = (added + np.array(curve["band"])[:, k] - value for k in (0, 1))
-            sub.plot(curve["x"], added, color="green", lw=1.2, label="what the named curve adds (95 % band)")
+            removed, value = -np.array(curve["added"]), np.array(curve["value"])  # the error the curve removes
+            lo, hi = (removed - np.array(curve["band"])[:, k] + value for k in (1, 0))
+            sub.plot(curve["x"], removed, color="green", lw=1.2, label="the error the named curve removes (95 % band)")
             sub.fill_between(curve["x"], lo, hi, color="green", alpha=0.25, lw=0)
             sub.legend(fontsize=7, loc="best")
         sub.axhline(0, color="0.5", lw=0.8)
