@@ -276,10 +276,10 @@ NUMBER = re.compile(r"(?<![\w.])[-+−]?(?:\d{1,3}(?:,\d{3})+|\d+)(?:\.\d+)?(?:[
 def hand_typed(text: str) -> list[str]:
     """Numbers in a page's source that are neither expressions of a result file nor declared inputs: any
     decimal with three or more significant digits and any integer of four or more digits outside code, link
-    targets and the page's ``inputs``."""
+    targets, the README's generated blocks (rendered from the result files) and the page's ``inputs``."""
     meta, body = split_front_matter(text)
     allowed = {v.replace("−", "-") for v in meta.get("inputs", [])}
-    prose = LINK_TARGET.sub(" ", EXPRESSION.sub(" ", CODE.sub(" ", body)))
+    prose = LINK_TARGET.sub(" ", EXPRESSION.sub(" ", CODE.sub(" ", BLOCK.sub(" ", body))))
     found = []
     for match in NUMBER.finditer(prose):
         token = match.group().replace("−", "-").lstrip("+")

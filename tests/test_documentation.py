@@ -178,6 +178,7 @@ def test_the_site_reads_in_a_browser(site, tmp_path):
             browser.close()
     finally:
         server.shutdown()
+        server.server_close()
     assert broken == [] and errors == []
     assert (tmp_path / "home.png").stat().st_size > 10_000 and (tmp_path / "tutorial.png").stat().st_size > 10_000
 
