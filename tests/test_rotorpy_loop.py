@@ -222,7 +222,7 @@ def test_the_extended_dynamics_are_the_grey_box_model_for_every_effect_and_form(
                 np.testing.assert_allclose(got, expected[:n], rtol=1e-9, atol=1e-9,
                                            err_msg=f"{effect.name} form {form}, lag {lag_form}")
                 compared += 1
-    assert compared == 3 * 8  # six effects besides the lag, two of them in two forms
+    assert compared == 3 * 9  # six effects besides the lag, one in three forms and one in two
 
 
 @pytest.mark.parametrize("lag_form", [None, 0, 1, 2],
@@ -253,7 +253,10 @@ def test_the_generic_extended_model_solves_the_same_hamiltonian_as_the_hand_writ
             fit = Fit(active, theta, probes, 1.0, 1, len(values), forms=forms)
             hand, generic = HandWrittenQuadrotorDynamics(identifier, fit), to_dynamics(identifier, fit)
             assert generic.n == n and generic.affine == (hand.affine and lag_form != 1), (effect.name, form)
-            assert generic.separable == hand.affine, (effect.name, form, lag_form)
+            # a quadratic thrust curve on the command is affine in the curve itself where that is monotone in u
+            slopes = model.k + values[0] + 2 * model.k * values[-1] * np.array([0.0, 1.0])
+            monotone = hand.quadratic_thrust and (np.all(slopes > 0) or np.all(slopes < 0))
+            assert generic.separable == (hand.affine or monotone), (effect.name, form, lag_form)
             for state in probes[:3, :n]:
                 u, gradient = np.array([rng.uniform()]), rng.standard_normal(n)
                 np.testing.assert_allclose(generic(state, u, np.zeros(1), 0.0), hand(state, u, np.zeros(1), 0.0),
@@ -266,7 +269,7 @@ def test_the_generic_extended_model_solves_the_same_hamiltonian_as_the_hand_writ
                 bounds = [np.asarray(d.partial_max_magnitudes(state, 0.0, 0.0, None)) for d in (generic, hand)]
                 np.testing.assert_allclose(bounds[0], bounds[1], rtol=1e-9, atol=1e-9)
                 compared += 1
-    assert compared == 3 * 8
+    assert compared == 3 * 9
 
 
 def test_a_checkpoint_of_an_extended_estimate_is_keyed_by_the_identified_fit():

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from reachsafe.identification.settings import quantile95
+from reachsafe.identification.statistics import quantile95
 
 POINTS = 5
 """Points across the logged range at which a curve is reported."""

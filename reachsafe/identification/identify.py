@@ -28,7 +28,8 @@ from reachsafe.errors import ReachsafeError
 from reachsafe.identification.greybox import Effect, EffectValues, GreyBoxModel
 from reachsafe.identification.logs import FlightLog
 from reachsafe.identification.lsq import MAX_ITERATIONS, levenberg_marquardt
-from reachsafe.identification.settings import SelectionSettings, normalised
+from reachsafe.identification.settings import SelectionSettings
+from reachsafe.identification.statistics import normalised
 from reachsafe.programs import StoredProgram, jaxpr_description
 from reachsafe.runtime import require_x64
 from reachsafe.systems import rk4

@@ -37,10 +37,10 @@ import math
 
 import numpy as np
 
-from reachsafe.identification.curves import curve_of
+from reachsafe.identification.curves import POINTS, curve_of
 from reachsafe.identification.identify import Fit, Identifier, TrajectoryData, at_once
 from reachsafe.identification.lsq import MAX_ITERATIONS
-from reachsafe.identification.settings import quantile95
+from reachsafe.identification.statistics import quantile95
 
 
 def implausible(identifier: Identifier, fit: Fit) -> str | None:
@@ -436,7 +436,8 @@ class Search:
             if out_name in taken or name in taken or implausible(self.identifier, f) is not None:
                 continue
             if f.bic - current.bic < self.settings.confounded_bic and \
-                    self.settings.needed(f, self.without(current, out_name)):
+                    self.settings.needed(f, self.without(current, out_name)) and \
+                    not draws_the_same_curve(self.identifier, self.data, current, out_name, f, name):
                 out.append(self.group((out_name, name), f"replacing {out_name} by {name} changes the BIC by only "
                                       f"{f.bic - current.bic:.1f}",
                                       {out_name: self.identifier.coefficients(current, out_name),
@@ -524,6 +525,35 @@ class Search:
         rejected = self.rejected(current, shape_only)
         return Selection(current, found.evidence, self.final_intervals(current), self.tried, rejected, shape_only,
                          found.unresolved, confounded, self.diverged(current), self.other_forms(current))
+
+
+def draws_the_same_curve(identifier: Identifier, data: TrajectoryData, current: Fit, named: str, fit: Fit,
+                         other: str) -> bool:
+    """Does effect ``other`` of ``fit``, in its form there, reproduce the curve of the named effect ``named`` of
+    ``current`` over the logged range (``Effect.curve``: a thrust curve's offset draws a bias exactly)? Then it is
+    not another explanation but the same one with more freedom, and the two are not confounded."""
+    curves = [identifier.effects[identifier.index(n)] for n in (named, other)]
+    if any(e.curve is None for e in curves) or curves[0].curve_of != curves[1].curve_of:
+        return False
+    model = identifier.model
+    x = np.asarray(data.u[..., list(model.controls).index(curves[0].curve_of)][data.mask])
+    x = np.linspace(np.percentile(x, 1), np.percentile(x, 99), 2 * POINTS)
+
+    def values(effect, f, name, q=None):
+        i, form = identifier.index(name), f.forms.get(name, 0)
+        p = np.array(f.theta[identifier.slices[i]], float)
+        used = list(effect.used(form))
+        if q is not None:
+            p[used] = q
+        return np.array([float(effect.curve(p, xi, model, form)) for xi in x]), p[used]
+    target, _ = values(curves[0], current, named)
+    start = values(curves[1], fit, other)[1]
+    columns = [values(curves[1], fit, other, start + step)[0] - values(curves[1], fit, other, start)[0]
+               for step in np.eye(len(start))]  # the curve is linear in its coefficients along these directions
+    base = values(curves[1], fit, other, start)[0]
+    step, *_ = np.linalg.lstsq(np.column_stack(columns), target - base, rcond=None)
+    left = target - values(curves[1], fit, other, start + step)[0]
+    return bool(np.max(np.abs(left)) <= 1e-6 * max(np.max(np.abs(target)), 1.0))
 
 
 def forms_of(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit, name: str) -> list:

@@ -1,27 +1,14 @@
-"""The rules of effect selection and the statistics they use: ``SelectionSettings`` (every hyperparameter of
-``reachsafe.identification.selection``, with the defaults every documented result uses) and the correlation and
-interval quantile its form test reads."""
+"""The rules of effect selection: ``SelectionSettings``, every hyperparameter of
+``reachsafe.identification.selection``, with the defaults every documented result uses."""
 
 import dataclasses
 import math
 
 import numpy as np
-from scipy import stats
 
 from reachsafe.errors import ReachsafeError
-
-
-def normalised(cov: np.ndarray) -> np.ndarray:
-    """The correlation matrix of the covariance ``cov`` (a variance of 0 divides by 1e-150)."""
-    scale = np.sqrt(np.maximum(np.diag(cov), 1e-300))
-    return cov / np.outer(scale, scale)
-
-
-def quantile95(clusters: int) -> float:
-    """The two-sided 95 % quantile for a cluster-robust interval over ``clusters`` windows: Student's t with
-    clusters - 1 degrees of freedom (normal quantiles under-cover with few clusters: 80 % for 6 windows,
-    measured in tests/test_identify.py)."""
-    return float(stats.t.ppf(0.975, max(clusters - 1, 1)))
+from reachsafe.identification.curves import curve_of
+from reachsafe.identification.statistics import normalised, quantile95
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,6 +141,5 @@ class SelectionSettings:
         """Does effect ``name``, whose own coefficients trade off in ``fit``, have a curve that the data
         determine over the range flown (``curves.Curve.determined`` at ``confounded_spread``)? ``covariance``:
         the fit's, if already computed."""
-        from reachsafe.identification.curves import curve_of  # curves reads this module's quantile
         curve = curve_of(identifier, data, sigma, fit, name, covariance)
         return curve is not None and curve.determined(self.confounded_spread)
