@@ -170,11 +170,15 @@ def test_the_site_reads_in_a_browser(site, tmp_path):
                 links |= set(view.eval_on_selector_all("a[href]", "els => els.map(e => e.href)"))
                 if page in (".", "tutorials/own-system"):
                     view.screenshot(path=str(tmp_path / f"{'home' if page == '.' else 'tutorial'}.png"))
-            for link in sorted(link for link in links if link.startswith(base)):
-                target, _, anchor = link.partition("#")
-                assert view.goto(target, wait_until="load").ok, f"broken link {link}"
-                if anchor:
-                    assert view.locator(f"[id='{anchor}']").count(), f"no anchor #{anchor} on {target}"
+            anchors = {}  # each linked page once, with every anchor linked on it
+            for link in links:
+                if link.startswith(base):
+                    target, _, anchor = link.partition("#")
+                    anchors.setdefault(target, set()).update({anchor} - {""})
+            for target, wanted in sorted(anchors.items()):
+                assert view.goto(target, wait_until="load").ok, f"broken link {target}"
+                ids = set(view.eval_on_selector_all("[id]", "els => els.map(e => e.id)"))
+                assert wanted <= ids, f"no anchor {sorted(wanted - ids)} on {target}"
             browser.close()
     finally:
         server.shutdown()
