@@ -53,6 +53,12 @@ class Curve:
                 "widest_band": widest, "largest_added": added, "determined": self.determined(spread)}
 
 
+def logged_points(model, data, control: str, points: int = POINTS) -> np.ndarray:
+    """``points`` evenly spaced from the 1st to the 99th percentile of the logged ``control`` in ``data``."""
+    logged = data.u[..., list(model.controls).index(control)][data.mask]
+    return np.linspace(np.percentile(logged, 1), np.percentile(logged, 99), points)
+
+
 def curve_of(identifier, data, sigma, fit, names, covariance=None) -> Curve | None:
     """The curve of the named effect ``names`` in ``fit`` (or the curve that several effects draw together, a
     tuple of names: the model's own plus what each adds), over the logged range of its input in ``data``; None
@@ -63,8 +69,7 @@ def curve_of(identifier, data, sigma, fit, names, covariance=None) -> Curve | No
     effects = [identifier.effects[identifier.index(n)] for n in names]
     if any(e.curve is None for e in effects) or len({e.curve_of for e in effects}) > 1:
         return None
-    logged = data.u[..., list(model.controls).index(effects[0].curve_of)][data.mask]
-    x = jnp.asarray(np.linspace(np.percentile(logged, 1), np.percentile(logged, 99), POINTS))
+    x = jnp.asarray(logged_points(model, data, effects[0].curve_of))
     order = [(n, q) for n in fit.active for q in identifier.coefficients(fit, n)]
     parts = []  # per effect: its full parameter vector, the indices it fits, its form, its columns in the covariance
     for name, effect in zip(names, effects):

@@ -37,7 +37,7 @@ import math
 
 import numpy as np
 
-from reachsafe.identification.curves import POINTS, curve_of
+from reachsafe.identification.curves import POINTS, curve_of, logged_points
 from reachsafe.identification.identify import Fit, Identifier, TrajectoryData, at_once
 from reachsafe.identification.lsq import MAX_ITERATIONS
 from reachsafe.identification.statistics import quantile95
@@ -536,8 +536,7 @@ def draws_the_same_curve(identifier: Identifier, data: TrajectoryData, current: 
     if any(e.curve is None for e in curves) or curves[0].curve_of != curves[1].curve_of:
         return False
     model = identifier.model
-    x = np.asarray(data.u[..., list(model.controls).index(curves[0].curve_of)][data.mask])
-    x = np.linspace(np.percentile(x, 1), np.percentile(x, 99), 2 * POINTS)
+    x = logged_points(model, data, curves[0].curve_of, 2 * POINTS)
 
     def values(effect, f, name, q=None):
         i, form = identifier.index(name), f.forms.get(name, 0)
