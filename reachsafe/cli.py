@@ -176,11 +176,21 @@ def _prepare_identify(args):
             raise ReachsafeError(f"{name} must be positive, got {value!r}")
     if not check_finite("--gap", args.gap) > 1:
         raise ReachsafeError(f"--gap must be above 1 (times the median step), got {args.gap!r}")
+    signals = dict(assignment(text, "--signal") for text in args.signal or [])
+    held = {}
+    for name, value in _pairs(args.signal_at, "--signal-at", "vbat=3.7").items():
+        if name not in signals:
+            raise ReachsafeError(f"--signal-at names {name!r}, which no --signal defines"
+                                 f"{' (signals: ' + ', '.join(signals) + ')' if signals else ''}")
+        try:
+            held[name] = check_finite(f"--signal-at {name}", float(value))
+        except ValueError:
+            raise ReachsafeError(f"--signal-at {name} must be a number, got {value!r}") from None
     settings = _settings(args.setting)
     out = prepare_folder(args.out or Path("results") / "identify")
     log = read_logs(args.data, model, column_map=columns or None, keep=args.keep, gap=args.gap,
-                    saturated=args.saturated)
-    return lambda: _identify_into(out, args, entry, model, log, settings)
+                    saturated=args.saturated, signals={name: e.text.strip() for name, e in signals.items()})
+    return lambda: _identify_into(out, args, entry, model, log, dict(settings, signals_at=held))
 
 
 def _identify_into(out: Path, args, entry, model, log, settings: dict) -> None:
@@ -248,6 +258,13 @@ def _add_identify(i: argparse.ArgumentParser) -> None:
     i.add_argument("--control", action="append", metavar="'U = EXPR'",
                    help="a control from the log's columns in physical units, e.g. --control 'u = thrust_cmd_N * R33 "
                    "/ 0.6' (repeatable)")
+    i.add_argument("--signal", action="append", metavar="'NAME = EXPR'",
+                   help="a logged signal effects may read besides the states and controls, e.g. --signal "
+                   "vbat=pwr_pm_vbat, --signal 'vh = sqrt(vx**2 + vy**2)' (quadrotor-vertical: vbat for "
+                   "battery_voltage, vh for translational_lift and translational_drag; repeatable)")
+    i.add_argument("--signal-at", action="append", metavar="NAME=VALUE",
+                   help="hold a signal at VALUE in the extended model's safe sets (default: a disturbance over the "
+                   "range logged), e.g. --signal-at vbat=3.7 (repeatable)")
     i.add_argument("--keep", metavar="CONDITION",
                    help="use only rows where CONDITION holds, e.g. --keep 'airborne == 1 and z_m > 0.047'; a flight "
                    "is split where it fails")

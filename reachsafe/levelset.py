@@ -12,7 +12,9 @@ and gradients are taken at the state clipped onto the domain. Periodic dimension
 
 Conventions, checked when a model's level sets are set up (``check_model``): the controller maximises the
 value (hj ``control_mode="max"``); the model has no disturbance (the sampler and the oracles have no
-disturbance policy, so a disturbance adversarial in the solve would be 0 in every rollout); time is forward
+disturbance policy, so a disturbance adversarial in the solve would be 0 in every rollout), unless its dynamics
+declare ``nominal_disturbance``, the point of the disturbance box every rollout holds (an extended model's logged
+signal: adversarial over its range in the solve, at its reference in the rollouts); time is forward
 time, seconds since the start of the horizon, in the solve exactly as in ``System.step`` (hj's solve runs
 backward from 0 to -H T; ``solve_tube`` shifts it).
 """
@@ -153,7 +155,13 @@ def check_model(system: System, grid_spec) -> None:
         raise ReachsafeError(f"the model's dynamics have control_mode={dynamics.control_mode!r}: reachsafe's "
                              "controller keeps the abstraction safe, so it maximises the value (control_mode='max')")
     lo, hi = np.asarray(dynamics.disturbance_space.lo), np.asarray(dynamics.disturbance_space.hi)
-    if np.any(lo != hi):
+    nominal = getattr(dynamics, "nominal_disturbance", None)
+    if nominal is not None:
+        nominal = np.asarray(nominal, dtype=float)
+        if nominal.shape != lo.shape or not np.all((lo <= nominal) & (nominal <= hi)):
+            raise ReachsafeError(f"the model's nominal disturbance {nominal.tolist()} is not a point of its "
+                                 f"disturbance box [{lo.tolist()}, {hi.tolist()}]")
+    elif np.any(lo != hi):
         raise ReachsafeError("the model has a disturbance (a non-degenerate disturbance_space): the level sets "
                              "would make it adversarial while the sampler and oracles have no disturbance policy; "
                              "model it as part of the system, or fix it to a point")

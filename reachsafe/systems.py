@@ -128,7 +128,8 @@ class DiscretizedSystem(System):
 
     Time is forward time: step t runs over [t T, (t + 1) T], as the level sets see it. ``periodic`` lists
     ``(dimension, lo, hi)`` of angles that wrap into [lo, hi) after every step (match the grid's periodic
-    dimensions). The disturbance is 0 (level sets reject models with a disturbance).
+    dimensions). The disturbance is the vector field's ``nominal_disturbance`` where it declares one, else 0
+    (level sets reject other models with a disturbance).
 
     Parameters
     ----------
@@ -188,7 +189,9 @@ class DiscretizedSystem(System):
         n_u = self.vector_field.control_space.lo.shape
         if jnp.shape(u) != n_u:
             raise ReachsafeError(f"the control has shape {jnp.shape(u)}, the model's control space {n_u}")
-        disturbance = jnp.zeros(self.vector_field.disturbance_space.lo.shape)
+        disturbance = getattr(self.vector_field, "nominal_disturbance", None)
+        if disturbance is None:
+            disturbance = jnp.zeros(self.vector_field.disturbance_space.lo.shape)
 
         def f(state, time):
             return self.vector_field(state, u, disturbance, time)

@@ -48,7 +48,8 @@ class ModelEntry:
         name: ``--model NAME``.
         make: ``fn(**params) -> GreyBoxModel`` (``--param NAME=VALUE`` gives the params).
         safe_sets: optional ``fn(identifier, fit, d_base, d_extended, points) -> dict``: E_spec(d) areas of the
-            base and the extended model for the case's spec.
+            base and the extended model for the case's spec; where a named effect reads logged signals it also
+            gets ``signals=`` {name: a value, or a range (lo, hi)} for ``to_dynamics``.
         figure: ``fn(report, details) -> Figure``.
     """
 
@@ -178,7 +179,8 @@ class EffectSelector:
         self.horizon, self.n_boot, self.seed, self.refuse_glitches = horizon, n_boot, seed, refuse_glitches
         self.optimiser = optimiser
         self.settings = SelectionSettings(**settings)
-        Identifier(model, candidates)  # an unknown candidate is refused here, before any log is read
+        read = sorted({s for c in candidates or () if c in model.catalog for s in model.catalog[c].signals})
+        Identifier(model, candidates, signals=read)  # an unknown candidate is refused here, before any log is read
 
     def get_params(self) -> dict:
         """The constructor's arguments (the settings as their own keys)."""
@@ -193,7 +195,7 @@ class EffectSelector:
         return f"EffectSelector({self.model.name}{''.join(f', {k}={v!r}' for k, v in changed.items())})"
 
     def fit(self, log: FlightLog, *, safe_sets: Callable | None = None, grid_points: int = 81,
-            source: str = "the log") -> "EffectSelector":
+            source: str = "the log", signals_at: dict | None = None) -> "EffectSelector":
         """Fit and select on the log's fit flights, test on the held-out ones; returns ``self``.
 
         The ``report_`` (an ``IdentificationReport``) has ``effects`` (most important first: name, form where the
@@ -204,8 +206,9 @@ class EffectSelector:
         smallest size these data would name, ``selection.detection_limits``), ``baseline`` and ``extended``
         held-out errors and their relative ``gain``, the ``settings``; with ``safe_sets`` (a
         ``ModelEntry.safe_sets``), the E_spec(d) areas of both models, each with d its held-out SSM distance
-        (``safe_set_area``, ``grid_points`` nodes per axis). Glitch rows are excluded and listed under
-        ``glitches``. ``source`` names the log in errors.
+        (``safe_set_area``, ``grid_points`` nodes per axis; a logged signal a named effect reads is a disturbance
+        over the range logged there, or fixed at its value in ``signals_at``, name -> value). Glitch rows are
+        excluded and listed under ``glitches``. ``source`` names the log in errors.
 
         Fits are made on the fit flights cut into windows, each with its own initial state (hidden states
         included); held-out errors are measured on rollouts of ``horizon`` seconds at whatever rate the log has.
@@ -214,7 +217,8 @@ class EffectSelector:
         ------
         ReachsafeError
             The log's states are not the model's, glitch rows with ``refuse_glitches``, a log too short to
-            split, a base model that cannot simulate the log, ``grid_points`` below 11.
+            split, a base model that cannot simulate the log, ``grid_points`` below 11, a value in
+            ``signals_at`` for a signal the log does not name or that is not finite.
         """
         model = self.model
         horizon = model.horizon if self.horizon is None else self.horizon
@@ -223,9 +227,10 @@ class EffectSelector:
         if tuple(log.state_names) != tuple(model.states):
             raise ReachsafeError(f"the log has states {list(log.state_names)}, the model {model.name} needs "
                                  f"{list(model.states)}")
+        held = signal_values(log, signals_at)
         start = time.perf_counter()
         split = self._split(log, horizon, source)
-        identifier = Identifier(model, self.candidates, settings=self.settings, optimiser=self.optimiser)
+        identifier = Identifier.of_log(model, log, self.candidates, settings=self.settings, optimiser=self.optimiser)
         chosen, base_errors = self._select(identifier, split, source)
         fit = chosen.fit
         white, (extended, extended_detail), limits = at_once(lambda call: call(), [
@@ -234,9 +239,14 @@ class EffectSelector:
             lambda: detection_limits(identifier, split.data, split.sigma, fit)], self.settings.threads)
         baseline = base_errors[0][0]
         report = self._report(identifier, split, chosen, white, baseline, extended, limits)
+        signals = signal_table(identifier, fit, log, held)
         if safe_sets is not None:
+            read = {name: row["in_safe_sets"] for name, row in (signals or {}).items() if row["read_by"]}
+            roles = {"signals": {name: role.get("value", role.get("range")) for name, role in read.items()}} \
+                if read else {}
             report = report.replace(safe_set_area=safe_sets(identifier, fit, baseline["ssm_distance"],
-                                                            extended["ssm_distance"], grid_points))
+                                                            extended["ssm_distance"], grid_points, **roles))
+        report = report.replace(signals=signals)
         self.report_ = report.replace(seconds=round(time.perf_counter() - start, 2))
         self.fit_, self.identifier_ = fit, identifier
         self.effects_ = tuple(e["name"] for e in report.effects)
@@ -360,6 +370,33 @@ class Split:
     glitches: list
 
 
+def signal_values(log: FlightLog, values: dict | None) -> dict:
+    """``values`` (signal name -> a value to hold it at in the safe sets) checked against ``log``'s signals."""
+    values = dict(values or {})
+    unknown = sorted(set(values) - set(log.signal_names))
+    if unknown:
+        raise ReachsafeError(f"a value is given for signal(s) {unknown}, which the log does not name (its signals: "
+                             f"{list(log.signal_names) or 'none'})")
+    return {name: check_finite(f"the value of signal {name!r}", value) for name, value in values.items()}
+
+
+def signal_table(identifier: Identifier, fit: Fit, log: FlightLog, held: dict) -> dict | None:
+    """The report's ``signals``: per named signal its reference, the range logged, the named effects that read
+    it, and how the safe sets take it (``to_dynamics``: a disturbance over the range logged, or held at the
+    value given)."""
+    if not log.signal_names:
+        return None
+    logged = np.concatenate(log.signals)
+    table = {}
+    for j, (name, reference) in enumerate(zip(log.signal_names, log.signal_references)):
+        lo, hi = float(np.min(logged[:, j])), float(np.max(logged[:, j]))
+        read_by = [e for e in fit.active if name in identifier.effects[identifier.index(e)].signals]
+        table[name] = {"reference": reference, "range": [lo, hi], "read_by": read_by,
+                       "in_safe_sets": {"value": held[name], "source": "given"} if name in held else
+                       {"range": [lo, hi], "source": "logged range"}}
+    return table
+
+
 def central_range(samples, names) -> dict:
     """Per column of ``samples`` (k, len(names)), its 1st and 99th percentiles."""
     return {name: [float(np.percentile(samples[:, j], 1)), float(np.percentile(samples[:, j], 99))]
@@ -402,10 +439,11 @@ def gain(baseline: dict, extended: dict, states) -> dict:
 def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25, n_boot: int = 0,
                  seed: int = 0, safe_sets: Callable | None = None, grid_points: int = 81,
                  refuse_glitches: bool = False, source: str = "the log", window: float = FIT_WINDOW,
-                 horizon: float | None = None, optimiser=None, **settings) -> tuple[IdentificationReport, dict]:
+                 horizon: float | None = None, optimiser=None, signals_at: dict | None = None,
+                 **settings) -> tuple[IdentificationReport, dict]:
     """``EffectSelector(model, ...).fit(log, ...)`` as ``(report_, details_)``: the function form every case
     and the command line use (the arguments are those of ``EffectSelector`` and its ``fit``)."""
     selector = EffectSelector(model, held_out=held_out, window=window, horizon=horizon, n_boot=n_boot, seed=seed,
                               refuse_glitches=refuse_glitches, optimiser=optimiser, **settings)
-    selector.fit(log, safe_sets=safe_sets, grid_points=grid_points, source=source)
+    selector.fit(log, safe_sets=safe_sets, grid_points=grid_points, source=source, signals_at=signals_at)
     return selector.report_, selector.details_

@@ -10,6 +10,13 @@ sum_j G_j(x) c_j(u_j) with c_j rising from 0 at the box's lower bound to 1 at it
 state (a rotor-speed lag, affine in sqrt(u)), the Hamiltonian p . f is monotone in each c_j: its optimum is the
 same bang-bang corner, and hj's dissipation bound is |f(x, lo)| + sum_j |G_j(x)| (``separable``). Otherwise the
 Hamiltonian is maximised over a grid of ``CONTROL_POINTS`` controls per axis (which holds the box's corners).
+
+A logged signal that a fitted effect reads (a battery's voltage, the horizontal speed) is not a state of the
+level sets: each is either fixed at a value the user gives or a disturbance over a range (by default the range
+logged), against the controller: the Hamiltonian is max over the control grid of min over a grid of
+``DISTURBANCE_POINTS`` values per signal (which holds the range's ends, where an effect monotone in its signal
+has its worst case), and every rollout of the model holds it at its reference (``nominal_disturbance``).
+``GreyBoxDynamics.signals`` says which each one is.
 """
 
 import itertools
@@ -21,10 +28,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from reachsafe.errors import ReachsafeError
-from reachsafe.identification.greybox import EffectValues
+from reachsafe.identification.identify import split_inputs
 
 CONTROL_POINTS = 65
 """Controls per axis of the grid the Hamiltonian is maximised over where the field is not affine in them."""
+DISTURBANCE_POINTS = 5
+"""Values per signal of the grid the Hamiltonian is minimised over where a signal is a disturbance."""
 AFFINE_TOLERANCE = 1e-9
 """Relative deviation from the secant model above which a field counts as not affine in its control."""
 
@@ -37,11 +46,39 @@ def _derivative(identifier):
     dynamics (the parameters, the active mask and the forms are arguments, not constants: a new fit compiles
     nothing)."""
     if identifier not in _DERIVATIVES:
-        model, effects, slices = identifier.model, identifier.effects, identifier.slices
-        _DERIVATIVES[identifier] = jax.jit(
-            lambda state, control, time, theta, active, forms: model.derivative(
-                state, control, time, EffectValues(effects, slices, theta, active, forms)))
+        model = identifier.model
+        split = split_inputs(model, identifier.effects, identifier.slices, identifier.signals, identifier.references)
+
+        def derivative(state, inputs, time, theta, active, forms):
+            control, values = split(theta, active, forms, inputs)
+            return model.derivative(state, control, time, values)
+        _DERIVATIVES[identifier] = jax.jit(derivative)
     return _DERIVATIVES[identifier]
+
+
+def signal_roles(identifier, fit, signals) -> dict:
+    """Each logged signal of ``identifier`` as the level sets take it: {name: {"value": v} (fixed) or {"range":
+    [lo, hi]} (a disturbance)}, from ``signals`` (name -> a value or (lo, hi)); every signal a fitted effect
+    reads must be given, the others stay at their reference (no active effect reads them)."""
+    signals = dict(signals or {})
+    unknown = sorted(set(signals) - set(identifier.signals))
+    if unknown:
+        raise ReachsafeError(f"signal(s) {unknown} are not signals of the fit (its signals: "
+                             f"{list(identifier.signals) or 'none'})")
+    read = {s for name in fit.active for s in identifier.effects[identifier.index(name)].signals}
+    missing = sorted(read - set(signals))
+    if missing:
+        raise ReachsafeError(f"the fitted effects read the logged signal(s) {missing}: give each a value or a range "
+                             "(lo, hi) for the level sets")
+    roles = {}
+    for name, reference in zip(identifier.signals, identifier.references):
+        given = signals.get(name, reference)
+        values = [float(v) for v in np.atleast_1d(np.asarray(given, dtype=float))]
+        if len(values) not in (1, 2) or not all(np.isfinite(values)) or values != sorted(values):
+            raise ReachsafeError(f"signal {name!r} needs a finite value or a range (lo, hi) with lo <= hi, got "
+                                 f"{given!r}")
+        roles[name] = {"value": values[0]} if len(values) == 1 or values[0] == values[1] else {"range": values}
+    return roles
 
 
 class GreyBoxDynamics(hj.ControlAndDisturbanceAffineDynamics):
@@ -51,12 +88,20 @@ class GreyBoxDynamics(hj.ControlAndDisturbanceAffineDynamics):
     hidden); ``affine`` whether the control enters affinely, ``separable`` whether it enters affinely or through
     a monotone map of each control (then ``open_loop_dynamics`` is f(x, lo) and ``control_jacobian`` the columns
     G_j = f(x, lo + span_j e_j) - f(x, lo), the field's change from each control's lower bound to its upper); the
-    time is forward time plus ``flight_time`` (for effects that depend on time in flight)."""
+    time is forward time plus ``flight_time`` (for effects that depend on time in flight). ``signals`` says how
+    each logged signal enters (``signal_roles``): fixed at a value, or a disturbance over a range (then the
+    Hamiltonian is taken over grids of both, never affine)."""
 
-    def __init__(self, identifier, fit, flight_time: float = 0.0, control_points: int = CONTROL_POINTS):
+    def __init__(self, identifier, fit, flight_time: float = 0.0, control_points: int = CONTROL_POINTS,
+                 signals=None):
         model = identifier.model
         lo = jnp.array([b[0] for b in model.control_bounds], dtype=float)
         hi = jnp.array([b[1] for b in model.control_bounds], dtype=float)
+        self.signals = signal_roles(identifier, fit, signals)
+        self._disturbed = [j for j, name in enumerate(identifier.signals) if "range" in self.signals[name]]
+        self._fixed = jnp.array([self.signals[name].get("value", 0.0) for name in identifier.signals], dtype=float)
+        d_lo, d_hi = (jnp.array([self.signals[identifier.signals[j]]["range"][k] for j in self._disturbed] or [0.0],
+                                dtype=float) for k in (0, 1))
         self.identifier, self.fit, self.flight_time = identifier, fit, float(flight_time)
         self._theta, self._active = jnp.asarray(fit.theta), identifier.active_mask(fit.active)
         self._forms = identifier.form_vector(fit.forms)
@@ -67,21 +112,32 @@ class GreyBoxDynamics(hj.ControlAndDisturbanceAffineDynamics):
         self._lo, self._span = lo, hi - lo
         axes = [np.linspace(float(a), float(b), control_points) for a, b in zip(lo, hi)]
         self._candidates = jnp.array(list(itertools.product(*axes)))
-        super().__init__("max", "min", hj.sets.Box(lo, hi), hj.sets.Box(jnp.zeros(1), jnp.zeros(1)))
+        self._disturbances = jnp.array(list(itertools.product(*[
+            np.linspace(float(a), float(b), DISTURBANCE_POINTS) for a, b in zip(d_lo, d_hi)])))
+        super().__init__("max", "min", hj.sets.Box(lo, hi), hj.sets.Box(d_lo, d_hi if self._disturbed else d_lo))
+        if self._disturbed:  # rollouts hold each disturbance signal at its reference, clipped into its range
+            references = [identifier.references[j] for j in self._disturbed]
+            self.nominal_disturbance = jnp.clip(jnp.array(references, dtype=float), d_lo, d_hi)
         probes = np.asarray(fit.x0, dtype=float)[:64, :self.n] if len(fit.x0) else np.zeros((1, self.n))
         if probes.ndim != 2 or probes.shape[1] != self.n:
             raise ReachsafeError(f"the fit's window initial states have shape {np.shape(fit.x0)}; the extended "
                                  f"model needs one column per state of {list(self.states)}")
-        self.affine = self._is_affine(jnp.asarray(probes))
-        self.separable = self.affine or self._is_separable(jnp.asarray(probes), control_points)
+        self.affine = not self._disturbed and self._is_affine(jnp.asarray(probes))
+        self.separable = self.affine or not self._disturbed and self._is_separable(jnp.asarray(probes),
+                                                                                    control_points)
 
-    def field(self, state, control, time):
-        """d state / dt under ``control`` at forward time ``time``: the grey-box model's ``derivative``."""
+    def field(self, state, control, time, disturbance=None):
+        """d state / dt under ``control`` at forward time ``time`` (and, where signals are disturbances, their
+        values ``disturbance``; default: each range's lower end): the grey-box model's ``derivative``."""
         model = self.identifier.model
         full = state if self.n == self.n_measured + model.n_hidden else jnp.concatenate(
             [state, jnp.zeros(model.n_hidden)])  # no fitted effect uses the hidden states: they stay out
-        return _derivative(self.identifier)(full, control, self.flight_time + time, self._theta, self._active,
-                                            self._forms)[:self.n]
+        signals = self._fixed
+        if self._disturbed:
+            d = self.disturbance_space.lo if disturbance is None else disturbance
+            signals = signals.at[jnp.array(self._disturbed)].set(d)
+        return _derivative(self.identifier)(full, jnp.concatenate([control, signals]), self.flight_time + time,
+                                            self._theta, self._active, self._forms)[:self.n]
 
     def _secants(self, state, time):
         """f at the box's lower corner and the secant slope along each control axis (exact when affine)."""
@@ -138,7 +194,7 @@ class GreyBoxDynamics(hj.ControlAndDisturbanceAffineDynamics):
     def __call__(self, state, control, disturbance, time):
         if self.affine:
             return super().__call__(state, control, disturbance, time)
-        return self.field(state, control, time)
+        return self.field(state, control, time, disturbance if self._disturbed else None)
 
     def open_loop_dynamics(self, state, time):
         f0, jacobian = self._secants(state, time)
@@ -154,6 +210,11 @@ class GreyBoxDynamics(hj.ControlAndDisturbanceAffineDynamics):
     def optimal_control_and_disturbance(self, state, time, grad_value):
         if self.separable:  # hj's corner of the box in u is the corner in the monotone map c
             return super().optimal_control_and_disturbance(state, time, grad_value)
+        if self._disturbed:  # max over the controls of min over the signals' values
+            values = jax.vmap(lambda u: jax.vmap(lambda d: grad_value @ self.field(state, u, time, d))(
+                self._disturbances))(self._candidates)
+            best = jnp.argmax(jnp.min(values, axis=1))
+            return self._candidates[best], self._disturbances[jnp.argmin(values[best])]
         values = jax.vmap(lambda u: grad_value @ self.field(state, u, time))(self._candidates)
         return self._candidates[jnp.argmax(values)], jnp.zeros(1)
 
@@ -163,10 +224,14 @@ class GreyBoxDynamics(hj.ControlAndDisturbanceAffineDynamics):
         if self.separable:  # |f(x, lo)| + sum_j |G_j(x)|: c_j spans [0, 1]
             f0, jacobian = self._secants(state, time)  # one evaluation of the secants for both terms
             return jnp.abs(f0) + jnp.abs(jacobian) @ self._span
+        if self._disturbed:
+            return jnp.max(jax.vmap(lambda u: jax.vmap(lambda d: jnp.abs(self.field(state, u, time, d)))(
+                self._disturbances))(self._candidates), axis=(0, 1))
         return jnp.max(jax.vmap(lambda u: jnp.abs(self.field(state, u, time)))(self._candidates), axis=0)
 
 
-def to_dynamics(identifier, fit, flight_time: float = 0.0, control_points: int = CONTROL_POINTS) -> GreyBoxDynamics:
+def to_dynamics(identifier, fit, flight_time: float = 0.0, control_points: int = CONTROL_POINTS,
+                signals=None) -> GreyBoxDynamics:
     """Level-set dynamics of the grey-box model of ``identifier`` extended by the effects of ``fit``.
 
     Parameters
@@ -179,6 +244,9 @@ def to_dynamics(identifier, fit, flight_time: float = 0.0, control_points: int =
         Time in flight at the start of the horizon, for effects that depend on it.
     control_points : int
         Controls per axis of the grid over which a Hamiltonian that is not affine in the control is maximised.
+    signals : dict, optional
+        Per logged signal a fitted effect reads, a value (fixed) or a range (lo, hi): a disturbance against the
+        controller (``EffectSelector`` passes the range logged unless the user fixes a value).
 
     Returns
     -------
@@ -189,8 +257,8 @@ def to_dynamics(identifier, fit, flight_time: float = 0.0, control_points: int =
     Raises
     ------
     ReachsafeError
-        A vector field that is not finite at the fit's window states, or window states without a column per
-        state of the dynamics.
+        A vector field that is not finite at the fit's window states, window states without a column per
+        state of the dynamics, or a signal a fitted effect reads without a value or range.
 
     Examples
     --------
@@ -204,4 +272,4 @@ def to_dynamics(identifier, fit, flight_time: float = 0.0, control_points: int =
     >>> dynamics.affine, dynamics.states, dynamics.open_loop_dynamics(jnp.array([1.0, 2.0]), 0.0)
     (True, ('z', 'vz'), Array([  2. , -10.2], dtype=float64))
     """
-    return GreyBoxDynamics(identifier, fit, flight_time, control_points)
+    return GreyBoxDynamics(identifier, fit, flight_time, control_points, signals)

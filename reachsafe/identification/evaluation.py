@@ -121,8 +121,9 @@ def whiteness(identifier: Identifier, fit: Fit, data: TrajectoryData, sigma) -> 
 
 
 def leads(identifier: Identifier, fit: Fit, log: FlightLog, sigma) -> list:
-    """What the structure ``fit`` leaves points at: the logged signals (``FlightLog.signals``; in a log without
-    other columns, the model's states and time in flight), their squares and their products with each control,
+    """What the structure ``fit`` leaves points at: the logged columns (the named signals and the file's other
+    columns, ``FlightLog.signals`` and ``others``; in a log without either, the model's states and time in
+    flight), their squares and their products with each control,
     ranked by the partial correlation of each with each state's one-step residual (the prediction minus the
     measurement, over the noise), both partialled on the model's own regressors (a constant, the states, the
     controls and time in flight, so a signal the model already uses scores nothing). A lead, not a cause: the
@@ -134,9 +135,11 @@ def leads(identifier: Identifier, fit: Fit, log: FlightLog, sigma) -> list:
         At most ``LEADS``, strongest first: ``signal`` (an expression of logged columns), ``state``,
         ``partial_correlation``, ``samples``.
     """
-    signals = log.signals if log.signals is not None else [  # no other columns: the model's own, beyond linear
-        {**{name: x[:, j] for j, name in enumerate(identifier.model.states)}, "t": t - origin}
-        for x, t, origin in zip(log.x, log.t, log.origins)]
+    signals = [{**(others or {}), **{name: w[:, j] for j, name in enumerate(log.signal_names)}}
+               for others, w in zip(log.others or [None] * len(log), log.signals or [None] * len(log))]
+    if not signals[0]:  # no other columns: the model's own, beyond linear
+        signals = [{**{name: x[:, j] for j, name in enumerate(identifier.model.states)}, "t": t - origin}
+                   for x, t, origin in zip(log.x, log.t, log.origins)]
     data = TrajectoryData.of(log)
     full, run = _rollouts(identifier, fit, data)
     x0, h0, u, t, steps, x, kept = windows(data, full, 2, 1)

@@ -27,9 +27,10 @@ class Effect:
         params: parameter names; ``initial`` starting values (several rows: starts of a profile over the
             nonlinear ones, the best fit wins); ``bounds`` (lo, hi) per parameter; ``units`` per parameter.
         term: the effect's contribution ``term(p, *args)``, p its parameters and ``args`` what its model passes
-            (``EffectValues.add_terms``); an effect with forms gets its form's index last, ``term(p, *args,
-            form)`` (a traced integer: one compiled simulator serves every form). None for an effect that acts
-            through a hidden state.
+            (``EffectValues.add_terms``); an effect that reads logged signals gets, after ``args``, each signal's
+            value and then each one's reference (``signals``); an effect with forms gets its form's index last,
+            ``term(p, *args, form)`` (a traced integer: one compiled simulator serves every form). None for an
+            effect that acts through a hidden state.
         description: what it means physically.
         hidden: True if the effect acts through the model's hidden state (e.g. a first-order lag).
         physical: (lo, hi) per parameter that its physics allows (drag >= 0, a time constant > 0), None for
@@ -50,6 +51,15 @@ class Effect:
             offset near hover), ``curve(p, x, model, form)``: the quantity it changes as a function of the
             model's control ``curve_of`` (at p = 0, the model's own), ``curve_label`` what that is, with its unit.
             Such an effect is judged and reported by its curve (``reachsafe.identification.curves``).
+        signals: names of the logged signals the effect reads besides the model's states and controls (a battery
+            voltage ``vbat``, a horizontal speed ``vh``: ``reachsafe identify --signal vh="sqrt(vx**2 + vy**2)"``).
+            Its term gets each one's value at the sample and its reference (the median over the log that was
+            read: ``FlightLog.signal_references``); it is a candidate only where the log has them all.
+        acts_on: the part of the model's equations its term belongs to ("" by default: added to the whole right
+            hand side; a model names its parts, the quadrotor's "thrust": its thrust acceleration), and
+            ``relative``: the term is a relative change of that part, which it multiplies by (1 + term), instead
+            of an addition to it (a battery's voltage scales the whole thrust, a gain error in it included;
+            ``EffectValues.add_terms`` and ``scale``).
     """
 
     name: str
@@ -69,6 +79,9 @@ class Effect:
     curve: Callable | None = None
     curve_of: str = ""
     curve_label: str = ""
+    signals: tuple = ()
+    acts_on: str = ""
+    relative: bool = False
 
     def __post_init__(self):
         n = len(self.params)
@@ -90,6 +103,11 @@ class Effect:
         if (self.curve is None) != (not self.curve_of):
             raise ReachsafeError(f"effect {self.name!r}: give a curve with the control it runs over (curve_of), "
                                  "or neither")
+        if not isinstance(self.signals, tuple) or not all(isinstance(s, str) and s.isidentifier()
+                                                          for s in self.signals):
+            raise ReachsafeError(f"effect {self.name!r}: signals must be a tuple of names, got {self.signals!r}")
+        if (self.signals or self.relative) and self.hidden:
+            raise ReachsafeError(f"effect {self.name!r}: an effect that reads signals or is relative needs a term")
 
     def used(self, form: int) -> tuple:
         """Indices of the parameters that form ``form`` uses."""
@@ -228,14 +246,17 @@ class GreyBoxModel(abc.ABC):
 class EffectValues:
     """The candidate effects as a model's ``derivative`` sees them: ``effects`` (the ``Effect``s, in the fit's
     order), ``theta`` all their parameters (``slices[i]``: those of ``effects[i]``), ``active`` 1.0 per effect
-    switched on, 0.0 elsewhere, and ``forms`` each effect's form index (0 for one form); the last three may be
-    traced."""
+    switched on, 0.0 elsewhere, ``forms`` each effect's form index (0 for one form), and the logged signals at
+    the sample: ``signals`` (name -> value) and their ``references`` (name -> the log's median); all but
+    ``effects``, ``slices`` and ``references`` may be traced."""
 
     effects: tuple
     slices: tuple
     theta: object
     active: object
     forms: object
+    signals: Mapping = dataclasses.field(default_factory=dict)
+    references: Mapping = dataclasses.field(default_factory=dict)
 
     def on(self, i: int):
         """Is ``effects[i]`` switched on (a traced bool)?"""
@@ -254,14 +275,28 @@ class EffectValues:
         """Indices of the effects that act through a hidden state."""
         return tuple(i for i, e in enumerate(self.effects) if e.hidden)
 
-    def add_terms(self, total, *args):
-        """``total`` plus the ``term(p, *args)`` of every switched-on effect that has one, in order, each as a
-        real branch (``switched``), shaped like ``total``."""
+    def _term(self, i: int, args, like):
+        """``effects[i]``'s term (zeros shaped like ``like`` where it is off, ``switched``), its signals, their
+        references and its form after ``args``."""
+        e = self.effects[i]
+        extra = (*(self.signals[s] for s in e.signals), *(self.references[s] for s in e.signals),
+                 *((self.forms[i],) if e.forms else ()))
+        return switched(self.active[i], lambda: e.term(self.params(i), *args, *extra), like)
+
+    def add_terms(self, total, *args, part: str = ""):
+        """``total`` plus the ``term(p, *args)`` of every switched-on effect that adds one to ``part``
+        (``Effect.acts_on``), in order, each as a real branch, shaped like ``total``; an effect's signals and
+        their references follow ``args`` (``Effect.signals``)."""
         for i, e in enumerate(self.effects):
-            if not e.hidden:
-                extra = (self.forms[i],) if e.forms else ()
-                total = total + switched(self.active[i], lambda e=e, i=i, extra=extra: e.term(
-                    self.params(i), *args, *extra), total)
+            if not e.hidden and not e.relative and e.acts_on == part:
+                total = total + self._term(i, args, total)
+        return total
+
+    def scale(self, total, *args, part: str):
+        """``total`` (the model's ``part``) times (1 + term) of every switched-on relative effect on it."""
+        for i, e in enumerate(self.effects):
+            if e.relative and e.acts_on == part:
+                total = total * (1.0 + self._term(i, args, total))
         return total
 
 

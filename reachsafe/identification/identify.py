@@ -66,7 +66,8 @@ def at_once(function, items, threads: int) -> list:
 
 @dataclasses.dataclass(frozen=True)
 class TrajectoryData:
-    """A log as padded arrays: x (N, T, n_x) measured states, u (N, T, n_u) controls, t (N, T) time in flight
+    """A log as padded arrays: x (N, T, n_x) measured states, u (N, T, n_u + n_s) controls and then the log's
+    named signals (``FlightLog.signal_names``: the simulator's inputs, held over each step), t (N, T) time in flight
     (since the trajectory's flight began: ``FlightLog.origins``), mask (N, T) real samples, steps (N, T) the
     time from each sample to the next (0 on the last sample and the padding); ``hidden0`` (N, n_h) hidden
     states at the first sample (default: the model's ``hidden_start`` of the first control: the starting guess
@@ -91,7 +92,8 @@ class TrajectoryData:
         """Padded arrays of ``log``; its excluded rows are masked and their values replaced by the nearest kept
         row's (they only serve as starting guesses)."""
         n, T = len(log), max(len(t) for t in log.t)
-        n_x, n_u = log.x[0].shape[1], log.u[0].shape[1]
+        inputs = log.u if log.signals is None else tuple(np.hstack([u, w]) for u, w in zip(log.u, log.signals))
+        n_x, n_u = log.x[0].shape[1], inputs[0].shape[1]
         x, u, t = np.zeros((n, T, n_x)), np.zeros((n, T, n_u)), np.zeros((n, T))
         mask = np.zeros((n, T), bool)
         for i in range(n):
@@ -102,8 +104,8 @@ class TrajectoryData:
                 kept = np.flatnonzero(keep)
                 nearest = kept[np.clip(np.searchsorted(kept, np.arange(m)), 0, len(kept) - 1)]
                 xi = xi[nearest]
-            x[i, :m], u[i, :m], t[i, :m], mask[i, :m] = xi, log.u[i], log.t[i] - log.origins[i], keep
-            x[i, m:], u[i, m:], t[i, m:] = xi[-1], log.u[i][-1], t[i, m - 1]
+            x[i, :m], u[i, :m], t[i, :m], mask[i, :m] = xi, inputs[i], log.t[i] - log.origins[i], keep
+            x[i, m:], u[i, m:], t[i, m:] = xi[-1], inputs[i][-1], t[i, m - 1]
         return cls(x, u, t, mask, log.dt)
 
     def _kept(self, kind: str, key, make):
@@ -166,10 +168,23 @@ class Fit:
         return self.n * math.log(self.rss / self.n) + self.n_params * math.log(self.n)
 
 
+def split_inputs(model: GreyBoxModel, effects: tuple, slices: tuple, signals: tuple, references: tuple):
+    """``fn(theta, active, forms, inputs) -> (control, EffectValues)``: an input vector (the model's controls,
+    then the log's named ``signals``) as the model's ``derivative`` takes it."""
+    n_u = len(model.controls)
+
+    def split(theta, active, forms, inputs):
+        return inputs[:n_u], EffectValues(effects, slices, theta, active, forms,
+                                          {name: inputs[n_u + j] for j, name in enumerate(signals)},
+                                          dict(zip(signals, references)))
+    return split
+
+
 @functools.lru_cache(maxsize=32)
-def _simulator(model: GreyBoxModel, effects: tuple):
+def _simulator(model: GreyBoxModel, effects: tuple, signals: tuple = (), references: tuple = ()):
     """Jitted simulation of the model with every candidate effect (switched on by ``active``, each in its form of
-    ``forms``), RK4 with SUBSTEPS per sample under zero-order hold, each sample advanced by its own step.
+    ``forms``), RK4 with SUBSTEPS per sample under zero-order hold of the inputs (controls and the named
+    ``signals``, with their ``references``), each sample advanced by its own step.
     ``simulate(theta, active, forms, s0, u, t, steps)`` returns the full states (N, T, n_x + n_h) at the sample
     times from full initial states s0 (N, n_x + n_h); also jitted residuals and Jacobians for the fit. All three
     are ``StoredProgram``s: a later process loads each shape's traced program instead of tracing it again."""
@@ -179,18 +194,18 @@ def _simulator(model: GreyBoxModel, effects: tuple):
         start += len(e.params)
     slices = tuple(slices)
     n_x = len(model.states)
+    split = split_inputs(model, effects, slices, signals, references)
 
     @jax.jit
     def simulate(theta, active, forms, s0, u, t, steps):
-        values = EffectValues(effects, slices, theta, active, forms)
-
         def one(s0_i, u_i, t_i, steps_i):
             def advance(s, inputs):
                 u_t, t_t, dt = inputs
+                control, values = split(theta, active, forms, u_t)
                 h = dt / SUBSTEPS
                 new = s
                 for j in range(SUBSTEPS):
-                    new = rk4(lambda state, time: model.derivative(state, u_t, time, values), new, t_t + j * h, h)
+                    new = rk4(lambda state, time: model.derivative(state, control, time, values), new, t_t + j * h, h)
                 return new, s
             _, states = jax.lax.scan(advance, s0_i, (u_i, t_i, steps_i))
             return states
@@ -214,12 +229,13 @@ def _simulator(model: GreyBoxModel, effects: tuple):
         """The model's derivative and its tangent, as JAX sees them: all the programs are made of besides
         reachsafe's own code (``StoredProgram``)."""
         def derivative(theta, active, forms, s, u, t):
-            return model.derivative(s, u, t, EffectValues(effects, slices, theta, active, forms))
+            control, values = split(theta, active, forms, u)
+            return model.derivative(s, control, t, values)
 
         def tangent(theta, active, forms, s, u, t, d_theta, d_s):
             return jax.jvp(lambda q, x: derivative(q, active, forms, x, u, t), (theta, s), (d_theta, d_s))
         size, n_s = slices[-1].stop if slices else 0, n_x + model.n_hidden
-        q, x, u = np.zeros(size), np.zeros(n_s), np.zeros(len(model.controls))  # numpy: no eager JAX programs
+        q, x, u = np.zeros(size), np.zeros(n_s), np.zeros(len(model.controls) + len(signals))  # numpy: no eager JAX
         active, forms = np.zeros(len(effects)), np.zeros(len(effects), np.int32)
         parts = [jaxpr_description(jax.make_jaxpr(derivative)(q, active, forms, x, u, 0.0)),
                  jaxpr_description(jax.make_jaxpr(tangent)(q, active, forms, x, u, 0.0, q, x))]
@@ -233,10 +249,10 @@ def _simulator(model: GreyBoxModel, effects: tuple):
 
 
 def _identifier_of(model, candidates: tuple, shapes: bool, constrained: bool, settings,
-                   optimiser=None) -> "Identifier":
+                   optimiser=None, signals: tuple = (), references: tuple = ()) -> "Identifier":
     """An ``Identifier`` of ``model`` over the ``Effect``s ``candidates`` (how one is unpickled)."""
     identifier = Identifier.__new__(Identifier)
-    identifier._build(model, candidates, shapes, constrained, settings, optimiser)
+    identifier._build(model, candidates, shapes, constrained, settings, optimiser, signals, references)
     return identifier
 
 
@@ -249,6 +265,9 @@ class Identifier:
         settings: the ``SelectionSettings`` its form choices and screens follow (default: the defaults).
         optimiser: the bounded least-squares solver, ``fn(cost, linearised, q, x0, lo, hi, iterations) -> (q,
             x0, rss, status)`` (default: ``lsq.levenberg_marquardt``).
+        signals: the named signals of the logs it fits (``FlightLog.signal_names``, in that order) and
+            ``references`` their medians (``FlightLog.signal_references``); ``of_log`` takes both from a log.
+            The default candidates are the catalog's effects that read no signal but these.
 
     ``candidates`` are the names of the candidate effects; ``effects`` the candidates and, with ``shapes``,
     their flexible ``shape``s after them (``Effect.shape``: fitted only in the selection's shape check, never
@@ -256,33 +275,52 @@ class Identifier:
     """
 
     def __init__(self, model: GreyBoxModel, effects=None, shapes: bool = False, constrained: bool = True,
-                 settings=None, optimiser=None):
-        catalog = model.catalog
-        names = tuple(catalog) if effects is None else tuple(effects)
+                 settings=None, optimiser=None, signals=(), references=None):
+        catalog, signals = model.catalog, tuple(signals)
+        names = tuple(n for n in catalog if set(catalog[n].signals) <= set(signals)) if effects is None else \
+            tuple(effects)
         unknown = [n for n in names if n not in catalog]
         if unknown:
             raise ReachsafeError(f"unknown effect(s) {unknown}; the catalog of {model.name} has {sorted(catalog)}")
-        self._build(model, tuple(catalog[n] for n in names), shapes, constrained, settings, optimiser)
+        references = (1.0,) * len(signals) if references is None else tuple(float(r) for r in references)
+        self._build(model, tuple(catalog[n] for n in names), shapes, constrained, settings, optimiser, signals,
+                    references)
+
+    @classmethod
+    def of_log(cls, model: GreyBoxModel, log: FlightLog, effects=None, **options) -> "Identifier":
+        """An identifier for ``log``'s inputs: its named signals and their references."""
+        return cls(model, effects, signals=log.signal_names, references=log.signal_references, **options)
 
     def __reduce__(self):
         """Pickled as what it is made of, the candidate ``Effect``s themselves (a worker process need not have
         them in its catalog); its compiled programs are made again where it is unpickled."""
         return _identifier_of, (self.model, self.effects[:len(self.candidates)], self._flexible is self,
-                                self.constrained, self.settings, self.optimiser)
+                                self.constrained, self.settings, self.optimiser, self.signals, self.references)
 
-    def _build(self, model, candidates: tuple, shapes: bool, constrained: bool, settings, optimiser) -> None:
+    def _build(self, model, candidates: tuple, shapes: bool, constrained: bool, settings, optimiser,
+               signals: tuple = (), references: tuple = ()) -> None:
         require_x64("identification")
         self.settings = SelectionSettings() if settings is None else settings
         self.model, self.constrained = model, constrained
         self.optimiser = levenberg_marquardt if optimiser is None else optimiser
         self.candidates = tuple(e.name for e in candidates)
+        if len(references) != len(signals) or len(set(signals)) != len(signals):
+            raise ReachsafeError(f"signals {list(signals)} need distinct names and one reference each, got "
+                                 f"{list(references)}")
+        self.signals, self.references = signals, references
         for e in candidates:
             if e.curve is not None and e.curve_of not in model.controls:
                 raise ReachsafeError(f"effect {e.name!r}: its curve runs over {e.curve_of!r}, which is not a control "
                                      f"of {model.name} ({list(model.controls)})")
+            missing = [name for name in e.signals if name not in signals]
+            if missing:
+                raise ReachsafeError(f"effect {e.name!r} reads the logged signal(s) {missing}, which the log does "
+                                     f"not name (its signals: {list(signals) or 'none'}; reachsafe identify "
+                                     f"--signal {missing[0]}=COLUMN)")
         extra = tuple(e.shape for e in candidates if e.shape is not None) if shapes else ()
         self.effects: tuple[Effect, ...] = candidates + extra
-        self.simulate, self.slices, self._residuals, self._linearised = _simulator(model, self.effects)
+        self.simulate, self.slices, self._residuals, self._linearised = _simulator(model, self.effects, signals,
+                                                                                   references)
         self.size = sum(len(e.params) for e in self.effects)
         self._flexible = self if shapes else None
 
@@ -297,14 +335,14 @@ class Identifier:
         """The same candidates with their flexible shapes (made once)."""
         if self._flexible is None:
             self._flexible = _identifier_of(self.model, self.effects[:len(self.candidates)], True, self.constrained,
-                                            self.settings, self.optimiser)
+                                            self.settings, self.optimiser, self.signals, self.references)
         return self._flexible
 
     def unconstrained(self) -> "Identifier":
         """The same candidates searched over their whole search ranges, physical or not (to tell what the data
         ask for beyond the physical ranges)."""
         return _identifier_of(self.model, self.effects[:len(self.candidates)], False, False, self.settings,
-                              self.optimiser)
+                              self.optimiser, self.signals, self.references)
 
     def widen(self, fit: Fit) -> Fit:
         """``fit`` as a fit of ``flexible()`` (the shapes' entries at their starting values)."""
@@ -320,17 +358,21 @@ class Identifier:
         """Each effect's form index (``Fit.forms``; 0 for the others), as the simulator takes them."""
         return jax.device_put(np.array([forms.get(e.name, 0) for e in self.effects], np.int32))
 
-    def values(self, fit: Fit) -> EffectValues:
-        """The effects as ``fit`` has them, as the model's ``derivative`` takes them."""
+
+    def values(self, fit: Fit, signals=None) -> EffectValues:
+        """The effects as ``fit`` has them, as the model's ``derivative`` takes them (``signals``: name -> value
+        of each signal, default its reference)."""
+        signals = dict(zip(self.signals, self.references), **(signals or {}))
         return EffectValues(self.effects, self.slices, jax.device_put(fit.theta), self.active_mask(fit.active),
-                            self.form_vector(fit.forms))
+                            self.form_vector(fit.forms), signals, dict(zip(self.signals, self.references)))
 
     def _initial_theta(self):
         """The full parameter vector at every effect's first starting values."""
         return np.concatenate([np.asarray(e.initial[0], float) for e in self.effects])
 
     def hidden0(self, data: TrajectoryData) -> np.ndarray:
-        return np.asarray(self.model.hidden_start(data.u[:, 0])) if data.hidden0 is None else data.hidden0
+        n_u = len(self.model.controls)
+        return np.asarray(self.model.hidden_start(data.u[:, 0, :n_u])) if data.hidden0 is None else data.hidden0
 
     def start(self, data: TrajectoryData, x0=None) -> np.ndarray:
         """Full initial states (N, n_x + n_h): ``x0`` (default: the first measured states), with the hidden part

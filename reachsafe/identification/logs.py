@@ -65,7 +65,11 @@ class FlightLog:
             a file: the flight's first row that meets the row condition (a piece too short to use still counts);
             default: the earliest logged time of its flight's trajectories.
         reading: what reading did: rows, rows outside the condition, gaps, segments set aside, jitter.
-        signals: per trajectory the file's other logged columns ({name: (T_i,) values}, those finite on every
+        signal_names: the logged signals named for effects to read (``--signal vbat=pwr_pm_vbat``), besides the
+            states and controls; ``signals`` per trajectory their (T_i, n_s) values (None without any), and
+            ``signal_references`` per signal its median over every row read (where an effect's law is
+            referred to: a battery's thrust at its median voltage).
+        others: per trajectory the file's other logged columns ({name: (T_i,) values}, those finite on every
             row of it), or None: where the named effects leave structure, the report's ``leads`` are read
             from them.
     """
@@ -81,7 +85,10 @@ class FlightLog:
     flights: tuple | None = None
     origins: tuple | None = None
     reading: dict = dataclasses.field(default_factory=dict, compare=False)
-    signals: tuple | None = dataclasses.field(default=None, compare=False, repr=False)
+    signal_names: tuple = ()
+    signals: tuple | None = None
+    signal_references: tuple = ()
+    others: tuple | None = dataclasses.field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
         if self.flights is None:
@@ -99,7 +106,8 @@ class FlightLog:
                                    excluded=None if self.excluded is None else tuple(self.excluded[i] for i in pick),
                                    flights=tuple(self.flights[i] for i in pick),
                                    origins=tuple(self.origins[i] for i in pick),
-                                   signals=None if self.signals is None else tuple(self.signals[i] for i in pick))
+                                   signals=None if self.signals is None else tuple(self.signals[i] for i in pick),
+                                   others=None if self.others is None else tuple(self.others[i] for i in pick))
 
     def of_flights(self, flights) -> "FlightLog":
         """The trajectories of the given flights."""
@@ -119,7 +127,7 @@ class FlightLog:
         its own initial state in a fit). A trajectory of length L becomes max(1, round(L / seconds)) windows of
         equal sample count, so every sample is used and a window is between 2/3 and 3/2 of ``seconds`` long
         (or the whole trajectory, if shorter)."""
-        ids, t, x, u, excluded, flights, origins, signals = [], [], [], [], [], [], [], []
+        ids, t, x, u, excluded, flights, origins, others, signals = [], [], [], [], [], [], [], [], []
         for i, ti in enumerate(self.t):
             n = len(ti)
             pieces = max(1, int(round((ti[-1] - ti[0]) / seconds)), 1)
@@ -133,11 +141,13 @@ class FlightLog:
                 excluded.append(None if self.excluded is None else self.excluded[i][a:b])
                 flights.append(self.flights[i])
                 origins.append(self.origins[i])
-                signals.append(None if self.signals is None else {k: v[a:b] for k, v in self.signals[i].items()})
+                signals.append(None if self.signals is None else self.signals[i][a:b])
+                others.append(None if self.others is None else {k: v[a:b] for k, v in self.others[i].items()})
         return dataclasses.replace(self, ids=tuple(ids), t=tuple(t), x=tuple(x), u=tuple(u), flights=tuple(flights),
                                    origins=tuple(origins),
                                    excluded=None if self.excluded is None else tuple(excluded),
-                                   signals=None if self.signals is None else tuple(signals))
+                                   signals=None if self.signals is None else tuple(signals),
+                                   others=None if self.others is None else tuple(others))
 
     def to_columns(self) -> dict:
         columns = {"trajectory": np.concatenate([np.full(len(t), k) for k, t in enumerate(self.t)]),
@@ -146,6 +156,8 @@ class FlightLog:
             columns[name] = np.concatenate([x[:, j] for x in self.x])
         for j, name in enumerate(self.control_names):
             columns[name] = np.concatenate([u[:, j] for u in self.u])
+        for j, name in enumerate(self.signal_names):
+            columns[name] = np.concatenate([w[:, j] for w in self.signals])
         return columns
 
     def write_csv(self, path) -> None:
@@ -283,12 +295,14 @@ def _read_file(path: Path, control_columns=()) -> tuple[dict, list]:
         raise ReachsafeError(f"cannot read flight log {str(path)!r}: {err.strerror}") from None
 
 
-def read_log(path, model, column_map=None, keep=None, gap: float = GAP, saturated: str = "drop") -> FlightLog:
+def read_log(path, model, column_map=None, keep=None, gap: float = GAP, saturated: str = "drop",
+             signals=None) -> FlightLog:
     """Read one log (see ``read_logs``)."""
-    return read_logs([path], model, column_map, keep, gap, saturated)
+    return read_logs([path], model, column_map, keep, gap, saturated, signals)
 
 
-def read_logs(paths, model, column_map=None, keep=None, gap: float = GAP, saturated: str = "drop") -> FlightLog:
+def read_logs(paths, model, column_map=None, keep=None, gap: float = GAP, saturated: str = "drop",
+              signals=None) -> FlightLog:
     """Read logs with the states and controls of the grey-box ``model`` (module docstring): each file is one
     flight, or several if it has a ``trajectory`` column.
 
@@ -307,6 +321,10 @@ def read_logs(paths, model, column_map=None, keep=None, gap: float = GAP, satura
         A step longer than ``gap`` times the median step cuts a flight.
     saturated : {"drop", "use"}
         Rows whose control sits at a bound of the model's range: left out, or used.
+    signals : dict, optional
+        Logged signals for effects that read them (``Effect.signals``): a name to a column or an expression of
+        columns (``{"vbat": "pwr_pm_vbat", "vh": "sqrt(vx**2 + vy**2)"}``), checked like a state (finite on
+        every row used).
 
     Returns
     -------
@@ -340,11 +358,19 @@ def read_logs(paths, model, column_map=None, keep=None, gap: float = GAP, satura
     if unknown:
         raise ReachsafeError(f"column mapping names {unknown}, which are not columns of model {model.name} "
                              f"(trajectory, {', '.join(ours)})")
-    mapping = _Mapping({name: column_map.get(name, name) for name in ours}, column_map.get("trajectory"),
-                       None if keep is None else Expression(keep, "row condition"), tuple(model.controls))
+    signals = dict(signals or {})
+    clash = sorted(set(signals) & {"trajectory", *ours})
+    if clash:
+        raise ReachsafeError(f"signal name(s) {clash} are the model's own columns; give a signal another name")
+    bad = [name for name in signals if not (isinstance(name, str) and name.isidentifier())]
+    if bad:
+        raise ReachsafeError(f"a signal needs a name such as vbat, got {bad[0]!r}")
+    mapping = _Mapping({**{name: column_map.get(name, name) for name in ours}, **signals},
+                       column_map.get("trajectory"), None if keep is None else Expression(keep, "row condition"),
+                       tuple(model.controls), tuple(signals))
     pieces = [mapping.read(path, model, gap, saturated, path.stem if len(paths) > 1 else "") for path in paths]
     return _join(pieces, model, ", ".join(str(p) for p in paths) if len(paths) < 4 else f"{len(paths)} logs",
-                 mapping.texts)
+                 mapping.texts, mapping.signals)
 
 
 def _check_options(gap, saturated) -> None:
@@ -357,13 +383,14 @@ def _check_options(gap, saturated) -> None:
 @dataclasses.dataclass(frozen=True)
 class _Mapping:
     """How a file's columns become the model's: ``texts`` (our name -> the file's column or an expression),
-    the file's ``trajectory`` column if named, the row ``condition`` and the model's ``controls`` (whose
-    stream gives the rows of a file of several streams)."""
+    the file's ``trajectory`` column if named, the row ``condition``, the model's ``controls`` (whose
+    stream gives the rows of a file of several streams) and the ``signals`` named (``texts`` has them too)."""
 
     texts: dict
     trajectory: str | None
     condition: object
     controls: tuple
+    signals: tuple = ()
 
     def read(self, path: Path, model, gap: float, saturated: str, prefix: str) -> "Reading":
         """One file's segments and counts (``_segments``)."""
@@ -380,7 +407,7 @@ class _Mapping:
             raise ReachsafeError(f"{source}: column {missing!r} comes from a stream that never overlaps the stream "
                                  "of the controls")
         return _segments(columns, model, source, kept & spanned, gap, saturated, name=path.name, prefix=prefix,
-                         notes=notes, unspanned=int(np.sum(~spanned)), signals=raw)
+                         notes=notes, unspanned=int(np.sum(~spanned)), others=raw, signals=self.signals)
 
 
 def _names(text: str) -> list:
@@ -417,33 +444,41 @@ def _closest(name: str, raw: dict) -> str:
 
 
 def from_columns(columns: dict, model, source: str = "flight log", keep=None, gap: float = GAP,
-                 saturated: str = "drop") -> FlightLog:
+                 saturated: str = "drop", signals=()) -> FlightLog:
     """Validate long-format columns (the states and controls of the grey-box ``model``; ``trajectory`` optional)
     and split them into gap-free segments (rows counted from 1 after the header). ``keep``: a boolean array of
-    rows to use, or None; ``gap``, ``saturated``: as for ``read_logs``."""
+    rows to use, or None; ``gap``, ``saturated``: as for ``read_logs``; ``signals``: the names of the columns that
+    are logged signals for effects to read (``FlightLog.signal_names``)."""
     _check_options(gap, saturated)
     columns = dict(columns)
     columns.setdefault("trajectory", np.zeros(len(columns["t"])))
     n = len(columns["t"])
     keep = np.ones(n, bool) if keep is None else np.asarray(keep, bool)
-    ours = {"trajectory", "t", *model.states, *model.controls}
-    signals = {k: np.asarray(v, float) for k, v in columns.items() if k not in ours}
+    signals = tuple(signals)
+    missing = [name for name in signals if name not in columns]
+    if missing:
+        raise ReachsafeError(f"{source} lacks the signal column(s) {missing}")
+    ours = {"trajectory", "t", *model.states, *model.controls, *signals}
+    others = {k: np.asarray(v, float) for k, v in columns.items() if k not in ours}
     columns = {k: v for k, v in columns.items() if k in ours}
-    return _join([_segments(columns, model, source, keep, gap, saturated, signals=signals)], model, source)
+    return _join([_segments(columns, model, source, keep, gap, saturated, others=others, signals=signals)], model,
+                 source, signals=signals)
 
 
 @dataclasses.dataclass(frozen=True)
 class Segment:
-    """A gap-free run of samples of one flight: its ``rows`` in the file (0-based), times, states (T, n_x) and
-    controls (T, n_u), and the time its flight ``began`` (its first row that meets the row condition)."""
+    """A gap-free run of samples of one flight: its ``rows`` in the file (0-based), times, states (T, n_x),
+    controls (T, n_u) and named signals (T, n_s), and the time its flight ``began`` (its first row that meets
+    the row condition)."""
 
     flight: str
     rows: np.ndarray
     t: np.ndarray
     x: np.ndarray
     u: np.ndarray
+    w: np.ndarray
     began: float
-    signals: dict = dataclasses.field(default_factory=dict)
+    others: dict = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass
@@ -470,7 +505,7 @@ class Reading:
 
 
 def _segments(columns: dict, model, source: str, keep, gap: float, saturated: str, name: str = "", prefix: str = "",
-              notes=(), unspanned: int = 0, signals=None) -> Reading:
+              notes=(), unspanned: int = 0, others=None, signals=()) -> Reading:
     """The gap-free segments of one file's flights, the counts of what was left out, and why nothing was
     usable where nothing was."""
     n = len(columns["t"])
@@ -493,7 +528,7 @@ def _segments(columns: dict, model, source: str, keep, gap: float, saturated: st
     for tid in dict.fromkeys(traj.tolist()):
         rows = np.flatnonzero(traj == tid)
         flight = tid if not prefix else (prefix if len(set(traj.tolist())) == 1 else f"{prefix}#{tid:g}")
-        _flight(columns, model, source, rows, keep[rows], tid, flight, gap, reading, signals or {})
+        _flight(columns, model, source, rows, keep[rows], tid, flight, gap, reading, others or {}, signals)
     if not reading.segments:
         reading.skipped = _why_nothing(columns, model, keep, at_bound, reading, saturated, idle)
     return reading
@@ -543,9 +578,9 @@ def _check_columns(columns: dict, model, source: str, keep: np.ndarray) -> None:
 
 
 def _flight(columns: dict, model, source: str, rows, used, tid, flight, gap: float, reading: Reading,
-            signals: dict) -> None:
-    """One flight's (``rows``, those ``used``) segments and gaps, added to ``reading``, each with the
-    ``signals`` finite on every row of it."""
+            others: dict, signals: tuple) -> None:
+    """One flight's (``rows``, those ``used``) segments and gaps, added to ``reading``, each with its named
+    ``signals`` and the ``others`` finite on every row of it."""
     if np.any(np.diff(rows) != 1):
         raise ReachsafeError(f"{source}: the rows of trajectory {tid:g} are not contiguous (row {rows[0] + 2})")
     t = columns["t"][rows]
@@ -567,10 +602,12 @@ def _flight(columns: dict, model, source: str, rows, used, tid, flight, gap: flo
                                   "samples": int(b - a)})
             continue
         segment = rows[a:b]
-        logged = {k: np.asarray(v[segment], float) for k, v in signals.items() if len(v) == len(columns["t"])}
+        logged = {k: np.asarray(v[segment], float) for k, v in others.items() if len(v) == len(columns["t"])}
         reading.segments.append(Segment(flight, segment, t[a:b],
                                         np.stack([columns[s][segment] for s in model.states], 1),
-                                        np.stack([columns[c][segment] for c in model.controls], 1), began,
+                                        np.stack([columns[c][segment] for c in model.controls], 1),
+                                        np.stack([columns[c][segment] for c in signals], 1) if signals else
+                                        np.zeros((len(segment), 0)), began,
                                         {k: v for k, v in logged.items() if np.isfinite(v).all()}))
 
 
@@ -593,7 +630,7 @@ def _links(source, t, step, rows, used, tid, flight, gap: float, reading: Readin
     return both & ~cut
 
 
-def _join(pieces: list, model, source: str, mapping: dict | None = None) -> FlightLog:
+def _join(pieces: list, model, source: str, mapping: dict | None = None, signals: tuple = ()) -> FlightLog:
     """One ``FlightLog`` of the segments of every file (``Reading``s), with the counts of the reading; refused
     in one sentence where no file gave a usable segment."""
     segments = [s for piece in pieces for s in piece.segments]
@@ -610,13 +647,16 @@ def _join(pieces: list, model, source: str, mapping: dict | None = None) -> Flig
     return FlightLog(_unique_ids(flights), tuple(s.t for s in segments), tuple(s.x for s in segments),
                      tuple(s.u for s in segments), float(np.median(steps)), tuple(model.states),
                      tuple(model.controls), flights=tuple(flights), origins=tuple(s.began for s in segments),
-                     reading=_counts(pieces, segments, steps, mapping), signals=_common_signals(segments))
+                     reading=_counts(pieces, segments, steps, mapping), others=_common_others(segments),
+                     signal_names=tuple(signals), signals=tuple(s.w for s in segments) if signals else None,
+                     signal_references=tuple(float(np.median(np.concatenate([s.w[:, j] for s in segments])))
+                                             for j in range(len(signals))))
 
 
-def _common_signals(segments: list) -> tuple | None:
-    """Per segment the logged signals every segment has (None where they share none)."""
-    names = set.intersection(*(set(s.signals) for s in segments))
-    return tuple({k: s.signals[k] for k in sorted(names)} for s in segments) if names else None
+def _common_others(segments: list) -> tuple | None:
+    """Per segment the other logged columns every segment has (None where they share none)."""
+    names = set.intersection(*(set(s.others) for s in segments))
+    return tuple({k: s.others[k] for k in sorted(names)} for s in segments) if names else None
 
 
 def _unique_ids(flights: list) -> tuple:

@@ -51,6 +51,10 @@ class IdentificationReport(Mapping):
         Fits made; the thresholds; every ``SelectionSettings`` field.
     safe_set_area
         E_spec(d) of both models at their held-out SSM distance d, where the model's entry solves them.
+    signals
+        Where the log names signals for effects to read (``FlightLog.signal_names``): per signal its reference
+        (median), the range logged, the named effects that read it and how the extended model's safe sets take
+        it (a disturbance over the range logged, or fixed at a value given).
     leads
         Where ``unexplained``: the logged signals (in a log without other columns, functions of the model's own
         states and time) the remaining residual follows most (``reachsafe.identification.evaluation.leads``).
@@ -95,6 +99,7 @@ class IdentificationReport(Mapping):
     min_reduction: float
     settings: dict
     safe_set_area: dict | None = None
+    signals: dict | None = None
     leads: list | None = None
     seconds: float | None = None
 
@@ -103,7 +108,7 @@ class IdentificationReport(Mapping):
         where set."""
         data = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         out = {"model": data.pop("model"), **data.pop("base")}
-        out.update({k: v for k, v in data.items() if v is not None or k not in ("safe_set_area", "leads", "seconds")})
+        out.update({k: v for k, v in data.items() if v is not None or k not in (*_OPTIONAL, "leads")})
         return out
 
     @classmethod
@@ -152,7 +157,7 @@ class IdentificationReport(Mapping):
 
 
 _FIELDS = {f.name for f in dataclasses.fields(IdentificationReport)}
-_OPTIONAL = ("safe_set_area", "seconds")
+_OPTIONAL = ("safe_set_area", "signals", "seconds")
 
 
 def summary(report) -> str:

@@ -2,7 +2,7 @@
 physical effects, the hypotheses about what it is missing.
 
 Each effect but the lag adds a term ``term(p, z, vz, thrust, t, k)`` to v_z' (``term(..., form)`` for one with
-forms); ``actuator_lag`` instead
+forms; the thrust effects to its thrust part, which the relative ones scale, see below); ``actuator_lag`` instead
 filters the command through the hidden thrust state w (normalised like u), and the thrust follows w. Three
 effects have further forms, chosen by the data, for how multirotors work (thrust k_eta omega^2 per rotor,
 omega_c = omega_max sqrt(u)):
@@ -16,6 +16,16 @@ omega_c = omega_max sqrt(u)):
   its own time constant tau_down while the command is below w (many ESCs spin down passively, more slowly).
 - ``linear_drag``: "constant", -c v_z; or "rotor_drag", the rotor's H-force -c sqrt(thrust) v_z, proportional
   to rotor speed x v_z (c at full rotor speed).
+
+Three effects read logged signals besides z, v_z and u (``Effect.signals``; a candidate only where the log names
+them, ``reachsafe identify --signal``): ``battery_voltage`` (the thrust at a command scales with the battery's
+voltage ``vbat`` relative to its median over the log: by 1 + a (V / V_ref - 1), or by (V / V_ref)^n, n = 2 for
+a motor whose speed follows the voltage it is given), ``translational_lift`` (the extra thrust of a rotor
+moving edgewise at horizontal speed ``vh``: by 1 + c vh^2) and ``translational_drag`` (the vertical part of a
+body's quadratic drag at its whole airspeed: -c sqrt(vh^2 + v_z^2) v_z). The first two scale the whole thrust
+acceleration, a gain error or ground effect in it included (``Effect.relative``): the thrust part of v_z' is
+(k thrust + the thrust effects' terms) times their factors, and the other terms see the thrust times the
+factors (the rotor drag follows the rotor speed the battery gives).
 
 Each of ground effect, the drags and the decay also has a flexible ``shape`` (a smooth basis in z, v_z or t),
 which selection uses to check that a further effect is not only soaking up its shape mismatch. Users can add
@@ -34,7 +44,8 @@ INF = float("inf")
 
 @dataclasses.dataclass(frozen=True)
 class VerticalFlight(GreyBoxModel):
-    """z' = v_z, v_z' = k thrust + g + sum of active effect terms; thrust = u, or the lag state w.
+    """z' = v_z, v_z' = (k thrust + thrust terms) x thrust factors + g + the other terms; thrust = u, or the lag
+    state w.
 
     Args:
         k: the thrust gain the user's model assumes [m/s^2 at u = 1]; g: gravity [m/s^2].
@@ -65,7 +76,10 @@ class VerticalFlight(GreyBoxModel):
         lag_on = effects.on(lag[0]) if lag else False
         tau, tau_down = effects.params(lag[0]) if lag else (1.0, 1.0)
         thrust = jnp.where(lag_on, w, u[0])
-        a = effects.add_terms(self.k * thrust + self.g, z, v, thrust, t, self.k)
+        args = (z, v, thrust, t, self.k)
+        factor = effects.scale(jnp.ones_like(thrust), *args, part="thrust")  # the relative effects' (battery...)
+        thrust_acceleration = effects.add_terms(self.k * thrust, *args, part="thrust") * factor
+        a = effects.add_terms(thrust_acceleration + self.g, z, v, thrust * factor, t, self.k)  # the rotors' thrust
         rate = switched(lag_on, lambda: lag_rate(w, u[0], tau, tau_down, effects.form(lag[0])), w) if lag else \
             jnp.zeros_like(w)
         return jnp.stack([v, a, rate])
@@ -131,6 +145,19 @@ def thrust_decay_term(p, z, vz, thrust, t, k):
     return -p[0] * k * thrust * t
 
 
+def battery_voltage_term(p, z, vz, thrust, t, k, vbat, vbat_ref, form):
+    ratio = vbat / vbat_ref
+    return jnp.where(form == 1, ratio ** p[1] - 1.0, p[0] * (ratio - 1.0))
+
+
+def translational_lift_term(p, z, vz, thrust, t, k, vh, vh_ref):
+    return p[0] * vh ** 2
+
+
+def translational_drag_term(p, z, vz, thrust, t, k, vh, vh_ref):
+    return -p[0] * jnp.sqrt(vh ** 2 + vz ** 2 + 1e-12) * vz
+
+
 def ground_shape_term(p, z, vz, thrust, t, k):
     return k * thrust * (p[0] * jnp.exp(-z / 0.1) + p[1] * jnp.exp(-z / 0.3) + p[2] * jnp.exp(-z / 0.9))
 
@@ -143,17 +170,17 @@ def decay_shape_term(p, z, vz, thrust, t, k):
     return k * thrust * (p[0] * (t / 3) ** 2 + p[1] * (t / 3) ** 3)
 
 
-def _shape(name, params, description, term):
+def _shape(name, params, description, term, acts_on=""):
     return Effect(f"{name} shape", params, ((0.0,) * len(params),), ((-20.0, 20.0),) * len(params),
-                  ("m/s^2",) * len(params), term, description)
+                  ("m/s^2",) * len(params), term, description, acts_on=acts_on)
 
 
 GROUND_SHAPE = _shape("ground_effect", ("g1", "g2", "g3"), "thrust k u sum_j g_j exp(-z / h_j), h = 0.1, 0.3, 0.9 m",
-                      ground_shape_term)
+                      ground_shape_term, acts_on="thrust")
 DRAG_SHAPE = _shape("drag", ("s1", "s2"), "odd saturating shapes in v_z: -s1 tanh(v_z) - s2 v_z exp(-v_z^2)",
                     drag_shape_term)
 DECAY_SHAPE = _shape("thrust_decay", ("r2", "r3"), "k u (r2 (t/3)^2 + r3 (t/3)^3): curvature of the drift",
-                     decay_shape_term)
+                     decay_shape_term, acts_on="thrust")
 
 BUILT_IN = (
     Effect("thrust_gain", ("delta_k", "offset", "quadratic"), ((0.0, 0.0, 0.0),),
@@ -166,7 +193,7 @@ BUILT_IN = (
            forms=("linear", "offset", "quadratic"),
            form_params=(("delta_k",), ("delta_k", "offset"), ("delta_k", "quadratic")),
            excitation="thrust commands over a wider range (a gain error grows with u)",
-           curve=thrust_curve, curve_of="u", curve_label="thrust acceleration [m/s^2]"),
+           curve=thrust_curve, curve_of="u", curve_label="thrust acceleration [m/s^2]", acts_on="thrust"),
     Effect("gravity_bias", ("b",), ((0.0,),), ((-5.0, 5.0),), ("m/s^2",),
            gravity_bias_term,
            "a constant acceleration offset (mass or gravity error, a trim bias)", physical=((-INF, INF),),
@@ -188,7 +215,7 @@ BUILT_IN = (
            ground_effect_term,
            "extra thrust near the floor: k u a (1 + z / h)^-p (p = 2: the inverse-square decay of rotor theory, "
            "large p: an exponential decay)", physical=((0.0, INF), (0.0, INF), (1.0, 80.0)), shape=GROUND_SHAPE,
-           null=(0.0, None, None), excitation="hover at several heights below one rotor diameter"),
+           null=(0.0, None, None), excitation="hover at several heights below one rotor diameter", acts_on="thrust"),
     Effect("actuator_lag", ("tau", "tau_down"), ((0.03, 0.03), (0.1, 0.1)), ((0.005, 0.5), (0.005, 0.5)),
            ("s", "s"), None,
            "the thrust follows the command through a first-order lag of time constant tau, on the command "
@@ -199,7 +226,25 @@ BUILT_IN = (
     Effect("thrust_decay", ("rate",), ((0.0,),), ((-1.0, 1.0),), ("1/s",),
            thrust_decay_term,
            "the thrust gain drifts during a flight (battery sag): k (1 - rate t)", physical=((0.0, INF),),
-           shape=DECAY_SHAPE, null=(0.0,), excitation="longer flights at a steady command"),
+           shape=DECAY_SHAPE, null=(0.0,), excitation="longer flights at a steady command", acts_on="thrust"),
+    Effect("battery_voltage", ("a", "n"), ((0.0, 0.0),), ((-10.0, 10.0), (-10.0, 10.0)), ("1", "1"),
+           battery_voltage_term,
+           "the thrust scales with the battery voltage V (logged as vbat) against its median V_ref: by 1 + a (V / "
+           "V_ref - 1) (linear) or (V / V_ref)^n (power: n = 2 where rotor speed follows the voltage)",
+           physical=((0.0, INF), (0.0, INF)), null=(0.0, 0.0), forms=("linear", "power"),
+           form_params=(("a",), ("n",)), signals=("vbat",), acts_on="thrust", relative=True,
+           excitation="flights over the battery's whole discharge at several commands"),
+    Effect("translational_lift", ("c",), ((0.0,),), ((-2.0, 2.0),), ("s^2/m^2",),
+           translational_lift_term,
+           "extra thrust in edgewise flight at horizontal speed vh (the rotors meet fresh air): the thrust "
+           "times 1 + c vh^2", physical=((0.0, INF),), null=(0.0,), signals=("vh",), acts_on="thrust",
+           relative=True,
+           excitation="level flight at several horizontal speeds"),
+    Effect("translational_drag", ("c",), ((0.0,),), ((-2.0, 2.0),), ("1/m",),
+           translational_drag_term,
+           "the vertical part of quadratic drag at the whole airspeed: -c sqrt(vh^2 + v_z^2) v_z (vh the "
+           "horizontal speed)", physical=((0.0, INF),), null=(0.0,), signals=("vh",),
+           excitation="climbs and descents while flying horizontally at several speeds"),
 )
 """The catalog's own effects."""
 CATALOG = EffectCatalog(BUILT_IN)

@@ -5,7 +5,9 @@ them: for tests and experiments on protocols identification was not written on.
 A vehicle is anything with ``hover`` (the command the controller believes hovers), ``start(z, v_z, thrust)``
 (a state; ``thrust`` None: the rotors at hover speed), ``advance(state, u, dt)`` and ``measured(state)`` (true z,
 v_z): RotorPy's multirotor (``reachsafe.cases.rotorpy_loop.vehicle``) or ``GreyBoxTruth``, the grey-box model
-itself with catalog effects switched on (synthetic logs of each catalog effect under the same protocols).
+itself with catalog effects switched on (synthetic logs of each catalog effect under the same protocols). A
+vehicle may log signals of its own besides (``logged(state, u) -> {name: value}``): ``OnBattery`` flies any
+vehicle on a battery whose voltage sags and logs it.
 """
 
 import dataclasses
@@ -80,12 +82,14 @@ def draw_protocol(rng, samples: int = 4000) -> Protocol:
 
 def record(vehicle, protocol: Protocol, seed: int = 0) -> dict:
     """Long-format log columns (``trajectory``, ``t`` as logged, ``z``, ``vz``, ``u`` as commanded, clipped to
-    [0, 1]) of ``vehicle`` flown under ``protocol``: read them with
-    ``reachsafe.identification.from_columns`` as any logger's output."""
+    [0, 1], and whatever the vehicle's ``logged`` gives, as it stands when the command is sent) of ``vehicle``
+    flown under ``protocol``: read them with ``reachsafe.identification.from_columns`` as any logger's
+    output."""
     p, hover = protocol, vehicle.hover
     rng = np.random.default_rng(seed)
     steps = int(round(p.duration * p.rate))
     rows = {"trajectory": [], "t": [], "z": [], "vz": [], "u": []}
+    logged = getattr(vehicle, "logged", None)
     for flight in range(p.flights):
         state = vehicle.start(rng.uniform(*p.setpoints), 0.0)
         target, next_target, next_excitation = rng.uniform(*p.setpoints), rng.uniform(*p.setpoint_every), 0.0
@@ -100,8 +104,10 @@ def record(vehicle, protocol: Protocol, seed: int = 0) -> dict:
             v = v_true + p.noise[1] * rng.standard_normal()
             u = float(np.clip(hover * (1 + p.kp * (target - z) - p.kd * v) + excitation, 0.0, 1.0))
             if rng.uniform() >= p.drop:
-                for key, value in zip(rows, (flight, t, z, v, u)):
-                    rows[key].append(value)
+                values = {"trajectory": flight, "t": t, "z": z, "vz": v, "u": u,
+                          **(logged(state, u) if logged else {})}
+                for key, value in values.items():
+                    rows.setdefault(key, []).append(value)
             if first and p.settled:
                 state = vehicle.start(z_true, v_true, u)
             first = False
@@ -164,6 +170,42 @@ class GreyBoxTruth:
     @staticmethod
     def measured(state):
         return float(state[0][0]), float(state[0][1])
+
+
+class OnBattery:
+    """``vehicle`` flown on a battery: every command reaches the motors scaled by the voltage, as thrust
+    ~ rotor speed^2 with rotor speed ~ the voltage applied, u (V / v_ref)^2 (clipped to 1), where V is the
+    pack's open-circuit voltage less its sag under load, V = V_oc - sag u, and V_oc drains with the charge
+    drawn, V_oc' = -drain u. Each flight starts on a pack charged to a voltage drawn from ``charged``; the
+    voltage is logged as ``vbat`` (with what the vehicle logs). The true law is the power form of
+    ``battery_voltage`` with n = ``exponent`` (2; 0: the voltage is logged but changes nothing), referred to
+    v_ref: against the log's median voltage V_med, a thrust gain error (V_med / v_ref)^n - 1 besides."""
+
+    def __init__(self, vehicle, v_ref: float = 3.9, sag: float = 0.3, drain: float = 0.02,
+                 charged: tuple = (3.7, 4.2), exponent: float = 2.0, seed: int = 0):
+        self.vehicle, self.v_ref, self.sag, self.drain, self.charged = vehicle, v_ref, sag, drain, charged
+        self.exponent = exponent
+        self.hover, self._rng, self._charge = vehicle.hover, np.random.default_rng(seed), None
+
+    def start(self, z, vz, thrust=None):
+        if thrust is None or self._charge is None:  # a new flight (not the settling restart of its first step)
+            self._charge = float(self._rng.uniform(*self.charged))
+        return self.vehicle.start(z, vz, thrust), self._charge
+
+    def voltage(self, state, u) -> float:
+        return state[1] - self.sag * u
+
+    def advance(self, state, u, dt):
+        inner, charge = state
+        applied = min(1.0, u * (self.voltage(state, u) / self.v_ref) ** self.exponent)
+        return self.vehicle.advance(inner, applied, dt), charge - self.drain * u * dt
+
+    def measured(self, state):
+        return self.vehicle.measured(state[0])
+
+    def logged(self, state, u) -> dict:
+        inner = getattr(self.vehicle, "logged", None)
+        return {**(inner(state[0], u) if inner else {}), "vbat": self.voltage(state, u)}
 
 
 def judge(report: dict, truth: dict, protocol: Protocol, probes: dict | None = None) -> dict:

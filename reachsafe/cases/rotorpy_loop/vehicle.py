@@ -150,9 +150,9 @@ def record_flights(params: str = "crazyflie", *, n_flights: int = 40, duration: 
     return FlightLog(tuple(ids), tuple(ts), tuple(xs), tuple(us), DT, ("z", "vz"), ("u",))
 
 
-class _Flying:
-    """RotorPy's multirotor as a vehicle for ``protocols.record``: the command u becomes omega_max sqrt(u) on
-    every rotor, RotorPy is advanced by each logged step."""
+class Flying:
+    """RotorPy's multirotor as a vehicle for ``protocols.record`` (and its wrappers, ``protocols.OnBattery``): the
+    command u becomes omega_max sqrt(u) on every rotor, RotorPy is advanced by each logged step."""
 
     def __init__(self, params: str):
         from rotorpy.vehicles.multirotor import Multirotor
@@ -175,7 +175,7 @@ def record(params: str, protocol: Protocol, seed: int = 0) -> dict:
     """Long-format log columns (``trajectory``, ``t`` as logged, ``z``, ``vz``, ``u`` as commanded, clipped to
     [0, 1]) of RotorPy's vehicle flown under ``protocol`` (``protocols.record``): read them with
     ``reachsafe.identification.from_columns`` as any logger's output."""
-    return protocols.record(_Flying(params), protocol, seed)
+    return protocols.record(Flying(params), protocol, seed)
 
 
 def true_effects(constants: VehicleConstants) -> dict:
