@@ -176,3 +176,29 @@ def test_the_named_effects_do_not_depend_on_how_gravity_is_rounded():
     groups = [sorted(sorted(g["effects"]) for g in r["confounded"]) for r in reports]
     assert names[0] == names[1] and groups[0] == groups[1]
     assert names[0] or groups[0]  # something is found on these logs: the invariance is not vacuous
+
+
+NANOBENCH = Path(__file__).parent / "data" / "nanobench"
+NANOBENCH_COLUMNS = {"z": "pz", "vz": "vz", "u": "(motor_motor_m1 + motor_motor_m2 + motor_motor_m3 + motor_motor_m4)"
+                     " / 4 / 65535 * cos(roll) * cos(pitch)"}
+
+
+def test_repeated_flights_of_one_vehicle_agree_on_what_both_name():
+    """NanoBench's two repetitions of one helix, identified one at a time with the battery and the horizontal
+    speed as signals: the effects both name with a resolved law have overlapping 95 % intervals (translational
+    lift among them; an effect whose law one of them does not resolve has only a size, which depends on the law).
+    The sets named are not the same (one flight each is a short log: a bias in one, a quadratic thrust curve and
+    the battery in the other)."""
+    model = VerticalFlight(k=12.0, g=-9.81)
+    reports = [identify_log(read_logs([NANOBENCH / f"B5_helix_slow_rep{r}.csv"], model, NANOBENCH_COLUMNS,
+                                      keep="pz > 0.25", signals={"vbat": "pwr_pm_vbat",
+                                                                 "vh": "sqrt(vx**2 + vy**2)"}), model)[0]
+               for r in (1, 2)]
+    named = [{e["name"]: e for e in report["effects"]} for report in reports]
+    both = {name for name in set(named[0]) & set(named[1])
+            if all(n[name].get("law_resolved", True) for n in named)}
+    assert "translational_lift" in both, [list(n) for n in named]
+    for name in both:
+        for param in set(named[0][name]["ci95"]) & set(named[1][name]["ci95"]):
+            (a, b), (c, d) = named[0][name]["ci95"][param], named[1][name]["ci95"][param]
+            assert max(a, c) <= min(b, d), (name, param, (a, b), (c, d))
