@@ -284,6 +284,10 @@ def _notes(report: IdentificationReport) -> list:
     parts += list(report.notes)
     if report.safe_set_area is not None:
         s = report.safe_set_area
+        roles = [f"{name} held at {role['value']:g}" if "value" in role else
+                 f"{name} anywhere in [{role['range'][0]:.4g}, {role['range'][1]:.4g}]"
+                 for name, role in s.get("signals", {}).items()]
         parts.append(f"safe-set area E_spec(d) {s['base']['E_spec_d']:.3f} (d = {s['base']['d']:.3f}) -> "
-                     f"{s['extended']['E_spec_d']:.3f} (d = {s['extended']['d']:.3f})")
+                     f"{s['extended']['E_spec_d']:.3f} (d = {s['extended']['d']:.3f})"
+                     + (f" (extended: {', '.join(roles)})" if roles else ""))
     return parts
