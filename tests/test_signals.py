@@ -15,7 +15,7 @@ from reachsafe.cases.quadrotor.study import HORIZON, X0_HI, X0_LO, quadrotor_spe
 from reachsafe.cases.rotorpy_loop.vehicle import Flying, RotorPyVertical, true_effects
 from reachsafe.errors import ReachsafeError
 from reachsafe.grids import GridSpec
-from reachsafe.identification import Fit, Identifier, from_columns, identify_log, read_logs
+from reachsafe.identification import Fit, Identifier, TrajectoryData, from_columns, identify_log, read_logs
 from reachsafe.identification.dynamics import to_dynamics
 from reachsafe.resolve import ModelSafeSets
 from reachsafe.systems import DiscretizedSystem
@@ -146,6 +146,11 @@ def test_rotorpy_on_a_battery_names_the_battery_law_besides_what_rotorpy_has():
     assert abs(battery["coefficients"]["n" if battery["form"] == "power" else "a"] / 2 - 1) <= TOLERANCE, battery
 
 
+def _columns(T: int = 200):
+    t = np.arange(T) * 0.01
+    return {"t": t, "z": 1 + 0.1 * np.sin(t), "vz": 0.1 * np.cos(t), "u": np.full(T, 0.8)}
+
+
 def battery_fit(n: float = 2.0):
     identifier = Identifier(MODEL, ("battery_voltage",), signals=("vbat",), references=(3.9,))
     theta = identifier._initial_theta()
@@ -182,8 +187,10 @@ def test_signals_are_checked_where_they_enter(tmp_path):
     with pytest.raises(ReachsafeError, match=r"reads the logged signal\(s\) \['vbat'\], which the log does not"):
         Identifier(MODEL, ("battery_voltage",))
     assert "battery_voltage" not in Identifier(MODEL).candidates  # a log without the signal: not a candidate
-    t = np.arange(200) * 0.01
-    rows = {"t": t, "z": 1 + 0.1 * np.sin(t), "vz": 0.1 * np.cos(t), "u": np.full(200, 0.8), "pm.vbat": 4 - t / 10}
+    flat = TrajectoryData.of(from_columns(_columns(), MODEL))
+    with pytest.raises(ReachsafeError, match=r"the data carry 1 inputs per sample; .* the signals \['vbat'\]"):
+        identifier.fit(flat, np.ones(2), ("battery_voltage",))
+    rows = {**_columns(), "pm.vbat": 4 - np.arange(200) / 1000}
     rows["pm.vbat"][50] = np.nan
     path = tmp_path / "log.csv"
 

@@ -371,7 +371,13 @@ class Identifier:
         return np.concatenate([np.asarray(e.initial[0], float) for e in self.effects])
 
     def hidden0(self, data: TrajectoryData) -> np.ndarray:
+        """The hidden initial states of ``data`` (every fit and simulation starts here, so the data's inputs are
+        checked here: the model's controls, then this identifier's signals)."""
         n_u = len(self.model.controls)
+        if data.u.shape[-1] != n_u + len(self.signals):
+            raise ReachsafeError(f"the data carry {data.u.shape[-1]} inputs per sample; this identifier takes the "
+                                 f"{n_u} control(s) of {self.model.name} and the signals {list(self.signals)} "
+                                 "(Identifier.of_log makes one for a log's signals)")
         return np.asarray(self.model.hidden_start(data.u[:, 0, :n_u])) if data.hidden0 is None else data.hidden0
 
     def start(self, data: TrajectoryData, x0=None) -> np.ndarray:
