@@ -1,13 +1,16 @@
 """Thrust curves judged as curves: a known thrust-stand curve, recorded under random protocols, is found with
 its band; a curve flat to the data is not named for its shape; a law through a physical limit is not named."""
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from reachsafe.cases.quadrotor import greybox
 from reachsafe.cases.quadrotor.greybox import VerticalFlight
 from reachsafe.cases.quadrotor.protocols import RESOLVED_EXCITATION, draw_protocol, record
-from reachsafe.identification import from_columns, identify_log, unresolved_law
+from reachsafe.identification import IdentificationReport, from_columns, identify_log, summary, unresolved_law
 from reachsafe.identification.curves import Curve
 
 G = 9.81
@@ -85,3 +88,15 @@ def test_a_law_through_its_physical_limit_is_not_resolved_and_its_size_still_is(
     assert "sits at a bound" in unresolved_law(ground, {**fitted, "h": 10.0},
                                                {"a": [0.08, 0.12], "h": [9.0, 10.0], "p": [3.0, 7.0]})
     assert unresolved_law(greybox.CATALOG["quadratic_drag"], {"c": 0.1}, {"c": [-1.0, 1.0]}) is None  # a size only
+
+
+def test_a_better_form_with_no_extra_parameter_is_not_explained_away_as_unresolved():
+    """Where a form with no parameter the named one lacks fits better (the search's revisits ended before taking
+    it), the sentence says the named form is not established, not that an extra parameter is unresolved."""
+    report = json.loads((Path(__file__).parents[1] / "docs" / "results" / "nanobench" / "report.json").read_text())
+    effect = report["effects"][0]
+    effect["form_resolved"] = False
+    effect["other_forms"] = {"offset": {"bic_difference": -500.0, "coefficients": dict(effect["coefficients"])}}
+    text = summary(IdentificationReport.from_json(report))
+    assert "offset fits 500 BIC units better, but it has no parameter the named form lacks" in text, text
+    assert "extra parameter" not in text

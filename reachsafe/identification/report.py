@@ -185,7 +185,8 @@ def _effect(report: IdentificationReport, e: dict) -> str:
     if not e.get("form_resolved", True):
         ties = "; ".join(
             f"the data fit {f} {v['bic_difference']:+.1f} BIC units about as well" if v["bic_difference"] > -tie else
-            f"{f} fits {-v['bic_difference']:.0f} BIC units better, but " + _unresolved_form(v, settings)
+            f"{f} fits {-v['bic_difference']:.0f} BIC units better, but " + _unresolved_form(v, settings,
+                                                                                          e["coefficients"])
             for f, v in e["other_forms"].items() if v["bic_difference"] < tie)
         form = f" [{e['form']}; form not resolved: {ties}]"
     if e.get("trade_off"):
@@ -235,8 +236,11 @@ def _not_named(report: IdentificationReport) -> list:
     return parts
 
 
-def _unresolved_form(other: dict, settings: dict) -> str:
-    """Why a form that fits better is not chosen."""
+def _unresolved_form(other: dict, settings: dict, named: dict) -> str:
+    """Why a form that fits better is not chosen (``named``: the coefficients of the form that was)."""
+    if set(other["coefficients"]) <= set(named):
+        return ("it has no parameter the named form lacks, and the search's form revisits ended before taking it: "
+                "the named form is not established")
     c = other.get("curve")
     if c is not None and not c["determined"]:
         return (f"its curve over {c['input']} {c['range'][0]:.3g} to {c['range'][1]:.3g} is not determined (its 95 % "
