@@ -183,10 +183,11 @@ def identification_figure(report: dict, details: dict):
     """What the model gets wrong and what fixes it (``reachsafe.identification.identify_log``): (left) the
     held-out window the base model predicts worst in the spec's output, measured against base and extended
     rollouts; (right) the base model's mean one-step error in the rate of its last state on the fit
-    trajectories against candidate features (each state, each control, time), with 95 % intervals, and on a
-    control's panel the error a named curve over it removes (minus what it adds to the model's), with its band."""
+    trajectories against candidate features (each state, each control, each logged signal, time), with 95 %
+    intervals, and on a control's panel the error a named curve over it removes (minus what it adds to the
+    model's), with its band."""
     base, extended, train = details["baseline"], details["extended"], details["training_baseline"]
-    fig = plt.figure(figsize=(12, 6.4))
+    fig = plt.figure(figsize=(12, 6.4 + 1.2 * len(details.get("signals", ()))))
     ax = fig.add_subplot(1, 2, 1)
     worst = int(np.argmax(base["window_sup_error"]))
     t = np.arange(base["window_measured"].shape[1]) * details["dt"]
@@ -200,8 +201,9 @@ def identification_figure(report: dict, details: dict):
     ax.legend(fontsize=8)
     residual = train["one_step_residual"][:, -1] / details["dt"]
     u = train["one_step_u"].reshape(len(residual), -1)
+    inputs = (*details["controls"], *details.get("signals", ()))  # the signals follow the controls
     features = ([(name, train["one_step_state"][:, j]) for j, name in enumerate(states)]
-                + [(name, u[:, j]) for j, name in enumerate(details["controls"])] + [("time [s]", train["one_step_t"])])
+                + [(name, u[:, j]) for j, name in enumerate(inputs)] + [("time [s]", train["one_step_t"])])
     for i, (label, x) in enumerate(features):
         sub = fig.add_subplot(len(features), 2, 2 * i + 2)
         edges = np.unique(np.quantile(x, np.linspace(0, 1, 16)))

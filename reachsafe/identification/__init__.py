@@ -253,7 +253,8 @@ class EffectSelector:
         self.rejected_ = tuple(chosen.rejected)
         self.details_ = {"identifier": identifier, "fit": fit, "baseline": base_errors[0][1],
                          "extended": extended_detail, "training_baseline": base_errors[1], "dt": log.dt,
-                         "states": tuple(model.states), "controls": tuple(model.controls), "output": model.output}
+                         "states": tuple(model.states), "controls": tuple(model.controls), "output": model.output,
+                         "signals": tuple(log.signal_names)}
         return self
 
     def _split(self, log: FlightLog, horizon: float, source: str) -> "Split":
