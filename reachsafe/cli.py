@@ -124,6 +124,17 @@ def _pairs(items, what: str, example: str) -> dict:
     return pairs
 
 
+def _numbers(items, what: str, example: str) -> dict:
+    """``NAME=VALUE`` options (``--param``, ``--signal-at``) as {name: float}."""
+    numbers = {}
+    for name, value in _pairs(items, what, example).items():
+        try:
+            numbers[name] = float(value)
+        except ValueError:
+            raise ReachsafeError(f"{what} {name} must be a number, got {value!r}") from None
+    return numbers
+
+
 def _settings(items) -> dict:
     """``--setting NAME=VALUE`` as ``SelectionSettings`` keywords, each value of its field's type."""
     import dataclasses
@@ -154,12 +165,7 @@ def _prepare_identify(args):
     if args.model not in models:
         raise ReachsafeError(f"unknown model {args.model!r}; available: {', '.join(sorted(models))}")
     entry = models[args.model]
-    params = {}
-    for name, value in _pairs(args.param, "--param", "k=12").items():
-        try:
-            params[name] = float(value)
-        except ValueError:
-            raise ReachsafeError(f"--param {name} must be a number, got {value!r}") from None
+    params = _numbers(args.param, "--param", "k=12")
     try:
         model = entry.make(**params)
     except TypeError:
@@ -177,23 +183,20 @@ def _prepare_identify(args):
     if not check_finite("--gap", args.gap) > 1:
         raise ReachsafeError(f"--gap must be above 1 (times the median step), got {args.gap!r}")
     signals = dict(assignment(text, "--signal") for text in args.signal or [])
-    held = {}
-    for name, value in _pairs(args.signal_at, "--signal-at", "vbat=3.7").items():
+    held = _numbers(args.signal_at, "--signal-at", "vbat=3.7")
+    for name, value in held.items():
         if name not in signals:
             raise ReachsafeError(f"--signal-at names {name!r}, which no --signal defines"
                                  f"{' (signals: ' + ', '.join(signals) + ')' if signals else ''}")
-        try:
-            held[name] = check_finite(f"--signal-at {name}", float(value))
-        except ValueError:
-            raise ReachsafeError(f"--signal-at {name} must be a number, got {value!r}") from None
+        check_finite(f"--signal-at {name}", value)
     settings = _settings(args.setting)
     out = prepare_folder(args.out or Path("results") / "identify")
     log = read_logs(args.data, model, column_map=columns or None, keep=args.keep, gap=args.gap,
                     saturated=args.saturated, signals={name: e.text.strip() for name, e in signals.items()})
-    return lambda: _identify_into(out, args, entry, model, log, dict(settings, signals_at=held))
+    return lambda: _identify_into(out, args, entry, model, log, settings, held)
 
 
-def _identify_into(out: Path, args, entry, model, log, settings: dict) -> None:
+def _identify_into(out: Path, args, entry, model, log, settings: dict, held: dict) -> None:
     from reachsafe.identification import identify_log, summary
     from reachsafe.plotting import identification_figure
     level = "off" if args.no_safe_sets else args.safe_sets
@@ -203,7 +206,7 @@ def _identify_into(out: Path, args, entry, model, log, settings: dict) -> None:
         report, details = identify_log(log, model, n_boot=args.boot, seed=check_seed(args.seed),
                                        safe_sets=safe_sets, grid_points=points, refuse_glitches=args.refuse_glitches,
                                        source=", ".join(str(p) for p in args.data), window=args.window,
-                                       horizon=args.horizon, **settings)
+                                       horizon=args.horizon, signals_at=held, **settings)
         write_identification(report, (entry.figure or identification_figure)(report, details), out,
                              provenance=args.provenance.finish())
     if not args.quiet:

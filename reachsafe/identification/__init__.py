@@ -241,9 +241,8 @@ class EffectSelector:
         report = self._report(identifier, split, chosen, white, baseline, extended, limits)
         signals = signal_table(identifier, fit, log, held)
         if safe_sets is not None:
-            read = {name: row["in_safe_sets"] for name, row in (signals or {}).items() if row["read_by"]}
-            roles = {"signals": {name: role.get("value", role.get("range")) for name, role in read.items()}} \
-                if read else {}
+            read = {name: held.get(name, row["range"]) for name, row in (signals or {}).items() if row["read_by"]}
+            roles = {"signals": read} if read else {}
             report = report.replace(safe_set_area=safe_sets(identifier, fit, baseline["ssm_distance"],
                                                             extended["ssm_distance"], grid_points, **roles))
         report = report.replace(signals=signals)

@@ -649,8 +649,7 @@ def _join(pieces: list, model, source: str, mapping: dict | None = None, signals
                      tuple(model.controls), flights=tuple(flights), origins=tuple(s.began for s in segments),
                      reading=_counts(pieces, segments, steps, mapping), others=_common_others(segments),
                      signal_names=tuple(signals), signals=tuple(s.w for s in segments) if signals else None,
-                     signal_references=tuple(float(np.median(np.concatenate([s.w[:, j] for s in segments])))
-                                             for j in range(len(signals))))
+                     signal_references=tuple(np.median(np.concatenate([s.w for s in segments]), axis=0).tolist()))
 
 
 def _common_others(segments: list) -> tuple | None:
