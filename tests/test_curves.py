@@ -1,5 +1,6 @@
-"""Thrust curves judged as curves: a known thrust-stand curve, recorded under random protocols, is found with
-its band; a curve flat to the data is not named for its shape; a law through a physical limit is not named."""
+"""Thrust curves judged as curves: a known thrust-stand curve and a propeller map linear and quadratic in rotor
+speed (behind a rotor-speed lag), recorded under random protocols, are found with their bands; a curve flat to
+the data is not named for its shape; a law through a physical limit is not named."""
 
 import json
 from pathlib import Path
@@ -70,6 +71,58 @@ def test_a_thrust_stand_curve_is_found_with_its_band(index, protocol):
     # the hover balance: the curve crosses g inside the commands flown, at the stand's hover command
     hover = np.interp(G, curve["value"], curve["x"])
     assert abs(hover - (-18.9 + np.sqrt(18.9 ** 2 + 4 * 33.1 * MASS_G)) / (2 * 33.1)) < 0.01
+
+
+class PropellerMapVehicle:
+    """A rotor-speed lag, omega' = (sqrt(u) - omega) / tau, under a propeller map with a term linear in rotor
+    speed: z'' = K (share omega + (1 - share) omega^2) - g (omega normalised to 1 at full speed), integrated here
+    (RK4), not by the catalog's model. In the catalog's terms: delta_k = K - k, share K share / k."""
+
+    K, share, tau = 12.6, 0.4, 0.05
+
+    def __init__(self):
+        a, b = self.K * (1 - self.share), self.K * self.share
+        self.hover = ((-b + np.sqrt(b * b + 4 * a * G)) / (2 * a)) ** 2
+
+    def acceleration(self, omega):
+        return self.K * (self.share * omega + (1 - self.share) * omega ** 2)
+
+    def start(self, z, vz, thrust=None):
+        return np.array([z, vz, np.sqrt(self.hover if thrust is None else float(np.clip(thrust, 0.0, 1.0)))])
+
+    def advance(self, state, u, dt):
+        def f(s):
+            return np.array([s[1], self.acceleration(s[2]) - G, (np.sqrt(max(u, 0.0)) - s[2]) / self.tau])
+        h = dt / 4
+        for _ in range(4):
+            k1 = f(state)
+            k2 = f(state + h / 2 * k1)
+            k3 = f(state + h / 2 * k2)
+            k4 = f(state + h * k3)
+            state = state + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return state
+
+    @staticmethod
+    def measured(state):
+        return float(state[0]), float(state[1])
+
+
+@pytest.mark.parametrize("index, protocol", enumerate(excited_protocols(2, seed=41)))
+def test_a_propeller_map_linear_in_rotor_speed_is_found_behind_a_rotor_speed_lag(index, protocol):
+    vehicle, model = PropellerMapVehicle(), VerticalFlight(k=12.0, g=-G)
+    log = from_columns(record(vehicle, protocol, seed=index), model)
+    report, _ = identify_log(log, model, candidates=("thrust_gain", "gravity_bias", "linear_drag", "actuator_lag"))
+    named = {e["name"]: e for e in report.effects}
+    assert set(named) == {"thrust_gain", "actuator_lag"} and not report.confounded, report
+    assert named["thrust_gain"]["form"] == "rotor_speed" and named["actuator_lag"]["form"] == "rotor_speed", report
+    assert named["actuator_lag"]["coefficients"]["tau"] == pytest.approx(vehicle.tau, rel=0.1)
+    assert named["thrust_gain"]["coefficients"]["share"] == pytest.approx(vehicle.K * vehicle.share / model.k,
+                                                                          rel=0.1)
+    curve = named["thrust_gain"]["curve"]
+    truth = vehicle.acceleration(np.sqrt(np.asarray(curve["x"])))
+    assert curve["determined"] and np.all(np.abs(np.asarray(curve["value"]) - truth) < 0.01 * truth), curve
+    assert np.interp(G, curve["value"], curve["x"]) == pytest.approx(vehicle.hover, rel=0.01)  # the hover balance
+    assert report.gain["multi_step_rmse"] > 0.7, report.gain
 
 
 def test_a_curve_is_determined_where_its_band_is_narrow_against_what_the_effect_adds():

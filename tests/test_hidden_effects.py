@@ -33,7 +33,8 @@ def named(report):
 
 
 def coefficients(report, name):
-    return next({**e["coefficients"], "form": e.get("form")} for e in report["effects"] if e["name"] == name)
+    return next({**e["coefficients"], "form": e.get("form"), "curve": e.get("curve")}
+                for e in report["effects"] if e["name"] == name)
 
 
 def assert_real_gain(report):
@@ -47,6 +48,15 @@ BATTERIES = np.linspace(0.90, 0.96, FLIGHTS)
 DRAGS = np.linspace(0.25, 0.35, FLIGHTS)  # propeller guards on some flights, not others
 
 
+def gain_at_hover(c, gain=0.93):
+    """The thrust gain error at the truth's hover command, whichever form was fitted: read off the reported
+    thrust curve where the form is not linear."""
+    if c["curve"] is None:
+        return c["delta_k"] / 12
+    hover = 9.8 / (12 * gain)
+    return np.interp(hover, c["curve"]["x"], c["curve"]["value"]) / (12 * hover) - 1
+
+
 def at_hover(c):
     """A linear drag's coefficient at hover, whichever form was fitted (rotor drag: c at full rotor speed)."""
     return c["c"] * (np.sqrt(HOVER) if c["form"] == "rotor_drag" else 1.0)
@@ -55,8 +65,8 @@ CASES = [
     # batteries charged differently from flight to flight (gain 0.90 to 0.96); a thrust curve 0.95 u^1.1, which
     # near hover (u = 0.82) gives 0.95 * 0.82^0.1 = 0.931 of the model's thrust
     ("thrust_gain", dict(thrust_factor=lambda z, t: BATTERIES + 0 * z, leaves_structure=True),
-     lambda c: c["delta_k"] / 12, -0.07, 0.15),
-    ("thrust_gain", dict(thrust_factor=lambda z, t: 0.93 * (1 - 1e-4 * z)), lambda c: c["delta_k"] / 12, -0.07, 0.15),
+     gain_at_hover, -0.07, 0.15),
+    ("thrust_gain", dict(thrust_factor=lambda z, t: 0.93 * (1 - 1e-4 * z)), gain_at_hover, -0.07, 0.15),
     ("gravity_bias", dict(extra_acceleration=lambda z, v, t: PAYLOADS + 0 * z, leaves_structure=True),
      lambda c: c["b"], -0.35, 0.15),
     ("gravity_bias", dict(extra_acceleration=lambda z, v, t: -0.35 + 0.04 * np.sin(2 * np.pi * 1.2 * t + PHASES)),

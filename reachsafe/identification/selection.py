@@ -11,7 +11,10 @@ another where that fits better; every set of effects is visited once; and when t
 effect's form is chosen again with the others as named (a form taken early may only have stood in for an
 effect named later), and a changed form restarts the search; so does a set of effects, of at most the size
 selected, that fits better when every effect of it starts cold in each of its forms (the exhaustive check, for
-catalogs of up to ``exhaustive_catalog`` candidates). Once an effect is named, a step at
+catalogs of up to ``exhaustive_catalog`` candidates). A better form refused because it trades off with another
+named effect is fitted without that effect too (``Search.freed``: a bias standing in for part of a thrust
+curve). Where the evidence checks below drop an effect, the search settles again from what is left, the
+dropped effect excluded (``Search.searched``). Once an effect is named, a step at
 which the data ask for a new effect with an unphysical sign (fitted over its whole search range it is
 outside its physical range and clearly better than the best physical candidate) ends selection: a physical
 runner-up would only stand in for it. A candidate that the data ask for only outside its physical range (an
@@ -187,7 +190,7 @@ class Search:
         self.sandwiched = intervals is None
         self._interval_of = intervals or (lambda fit: sandwich(identifier, data, sigma, fit))
         self.empty = identifier.fit(data, sigma) if base is None else base
-        self.tried, self.visited = 1, {frozenset()}
+        self.tried, self.visited, self.dropped = 1, {frozenset()}, set()
         self._intervals, self._refits, self._extended, self._swaps, self._exhaustive, self._forms = \
             {}, {}, {}, {}, {}, {}
 
@@ -247,8 +250,10 @@ class Search:
         return self._forms[k]
 
     def better(self, fits) -> Fit | None:
-        """The best plausible fit of ``fits`` whose set of effects was not visited yet."""
-        plausible = [f for f in fits if implausible(self.identifier, f) is None and effect_set(f) not in self.visited]
+        """The best plausible fit of ``fits`` whose set of effects was not visited yet, with no effect the evidence
+        phase dropped."""
+        plausible = [f for f in fits if implausible(self.identifier, f) is None and effect_set(f) not in self.visited
+                     and self.dropped.isdisjoint(f.active)]
         return min(plausible, key=lambda f: f.bic) if plausible else None
 
     # -- the search -----------------------------------------------------------------------------------
@@ -256,7 +261,8 @@ class Search:
         """Forward steps, backward checks and swaps from ``current`` until none is needed."""
         needed = self.settings.needed
         while True:
-            options = [name for name in self.identifier.candidates if name not in current.active]
+            options = [name for name in self.identifier.candidates if name not in current.active and
+                       name not in self.dropped]
             by_name, screened = self.extend(current)
             best = self.better(by_name.values())
             pinned = [name for name in options if _pinned(self.identifier, screened[name], name)]
@@ -287,11 +293,34 @@ class Search:
     def revisit(self, fit: Fit) -> Fit:
         """Every named effect's form chosen again, the others as fitted, by the rule that chose it when the effect
         entered (``choose_form``): a form taken early, before the effects it stood in for were named, is not kept
-        for that reason alone."""
+        for that reason alone. A form refused only because its added parameter trades off with another named
+        effect is tried without that effect as well (``freed``)."""
         for name in fit.active:
-            if len(self.identifier.effects[self.identifier.index(name)].forms) > 1:
-                fit = choose_form(self.identifier, self.data, self.sigma, self.in_each_form(fit, name))
+            if name in fit.active and len(self.identifier.effects[self.identifier.index(name)].forms) > 1:
+                fits = self.in_each_form(fit, name)
+                fit = self.freed(choose_form(self.identifier, self.data, self.sigma, fits), name, fits)
         return fit
+
+    def freed(self, chosen: Fit, name: str, fits: list) -> Fit:
+        """``chosen``, or the best form of ``fits`` (effect ``name`` in each form) that fits better than it by
+        ``form_evidence`` and was refused, refitted without the named effect it trades off with (correlated by
+        ``confounded_correlation`` or more), where that fit wins against ``chosen`` by the form rules
+        (``form_wins``, its added parameters ``resolved``): a curve first named in part as another effect (a
+        thrust offset as a bias) leaves that effect redundant, and the form is the finding."""
+        settings, form = self.settings, chosen.forms.get(name, 0)
+        better = [f for j, f in enumerate(fits) if j != form and math.isfinite(f.rss) and
+                  chosen.bic - f.bic > settings.form_evidence]
+        if not better:
+            return chosen
+        other = min(better, key=lambda f: f.bic)
+        partner = _confounded_with(self.identifier, self.data, self.sigma, other, name)
+        if partner is None:
+            return chosen
+        alone = self.without(other, partner)
+        args = (self.identifier, self.data, self.sigma, chosen, alone)
+        if implausible(self.identifier, alone) is None and settings.form_wins(*args) and settings.resolved(*args):
+            return alone
+        return chosen
 
     def exhaustive(self, fit: Fit) -> Fit:
         """Every set of at most as many effects as ``fit`` has, each started cold (every effect from all its
@@ -311,10 +340,10 @@ class Search:
         best = self.better(self._exhaustive[size].values())
         return best if best is not None and best.bic < fit.bic else fit
 
-    def settle(self) -> Fit:
-        """The search from the empty model, then rounds of form revisits and the exhaustive check until the forms
-        stand and no unseen set does better (either searches again)."""
-        current = self.forward(self.empty)
+    def settle(self, start: Fit) -> Fit:
+        """The search from ``start``, then rounds of form revisits and the exhaustive check until the forms stand
+        and no unseen set does better (either searches again)."""
+        current = self.forward(start)
         for _ in range(self.settings.revisits):
             moved = self.revisit(current)
             if effect_set(moved) == effect_set(current):
@@ -516,8 +545,30 @@ class Search:
         curve = curve_of(self.identifier, self.data, self.sigma, fit, name)
         return {} if curve is None else {"curve": curve.to_json(self.settings.confounded_spread)}
 
+    def searched(self) -> Evidence:
+        """``settle`` from the empty model, then ``evidence``; while the evidence phase leaves another set than
+        the search settled on (an effect dropped, the others' forms chosen again without it), the search
+        settles again from there, for up to ``revisits`` rounds (an effect the evidence phase dropped is not
+        named again), and the evidence phase checks what it settles on."""
+        settled = self.settle(self.empty)
+        found = self.evidence(settled)
+        for _ in range(self.settings.revisits):
+            if effect_set(found.fit) == effect_set(settled):
+                break
+            self.dropped |= set(settled.active) - set(found.fit.active)
+            settled = self.settle(found.fit)
+            if effect_set(settled) == effect_set(found.fit):
+                break
+            later = self.evidence(settled)
+            named = set(later.fit.active)
+            found = Evidence(later.fit, later.evidence,
+                             *({n: v for n, v in {**before, **after}.items() if n not in named}
+                               for before, after in ((found.shape_only, later.shape_only),
+                                                     (found.unresolved, later.unresolved), (found.lost, later.lost))))
+        return found
+
     def run(self) -> Selection:
-        found = self.evidence(self.settle())
+        found = self.searched()
         current = found.fit
         confounded = self.confounding(found)
         hidden = {m for g in confounded for m in g["effects"]}
@@ -571,12 +622,12 @@ def forms_of(identifier: Identifier, data: TrajectoryData, sigma, fit: Fit, name
 
 def choose_form(identifier: Identifier, data: TrajectoryData, sigma, fits: list) -> Fit:
     """Of one set of effects fitted with one effect in each of its forms (``forms_of``), the fit in the default
-    form unless the best other clearly beats it (``SelectionSettings.form_wins``)."""
-    default, others = fits[0], [f for f in fits[1:] if math.isfinite(f.rss)]
-    other = min(others, key=lambda f: f.bic) if others else None
-    if other is not None and (not math.isfinite(default.rss) or
-                              identifier.settings.form_wins(identifier, data, sigma, default, other)):
-        return other
+    form unless another clearly beats it (``SelectionSettings.form_wins``): the best of those that do (a better
+    form refused, its added parameter not resolved, does not stand in the way of one that is)."""
+    default, others = fits[0], sorted((f for f in fits[1:] if math.isfinite(f.rss)), key=lambda f: f.bic)
+    for other in others:
+        if not math.isfinite(default.rss) or identifier.settings.form_wins(identifier, data, sigma, default, other):
+            return other
     return default
 
 

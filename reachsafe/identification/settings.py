@@ -50,7 +50,7 @@ class SelectionSettings:
             effects up to the size selected is screened from a cold start, so no set, in no form, is missed
             because the path did not pass it.
         revisits: rounds of choosing every named effect's form again at most (each round that changes a form
-            searches again).
+            searches again); and rounds of settling again after the evidence phase drops an effect.
         whiteness_limit: lag-1 autocorrelation of the normalised residuals above which structure is left
             unexplained (white noise gives about 0, a smooth unmodelled drift nearly 1).
         residual_limit: residual power, in units of the noise power, above which the named effects leave

@@ -7,9 +7,12 @@ filters the command through the hidden thrust state w (normalised like u), and t
 effects have further forms, chosen by the data, for how multirotors work (thrust k_eta omega^2 per rotor,
 omega_c = omega_max sqrt(u)):
 
-- ``thrust_gain``: "linear", delta_k u; "offset", k offset + delta_k u; or "quadratic", delta_k u + k quadratic
-  u^2. Near hover the two coefficients of a curve trade off; the effect is judged by its curve over the
-  commands flown (``thrust_curve``, ``reachsafe.identification.curves``).
+- ``thrust_gain``: "linear", delta_k u; "offset", k offset + delta_k u; "quadratic", delta_k u + k quadratic
+  u^2; or "rotor_speed", delta_k u + k share (omega - u) with omega = sqrt(u) the normalised rotor speed (a
+  propeller map k1 omega + k2 omega^2: share = k1 / (k1 + k2) of the model's full thrust). Near hover the two
+  coefficients of a curve trade off; the effect is judged by its curve over the commands flown
+  (``thrust_curve``, ``reachsafe.identification.curves``). Behind a rotor-speed lag u is the lagged thrust state
+  w, so omega = sqrt(w) is the lagged rotor speed itself.
 - ``actuator_lag``: "command", w' = (u - w) / tau; or "rotor_speed", a first-order lag on rotor speed,
   omega' = (omega_c - omega) / tau, which for w = (omega / omega_max)^2 reads w' = 2 sqrt(w) (sqrt(u) - sqrt(w)) / tau
   (a large step up is slower than the command lag, a step down faster); or "asymmetric", the command lag with
@@ -111,7 +114,8 @@ def lag_rate(w, u, tau, tau_down, form):
 # processes by reference: term(p, z, vz, thrust, t, k[, form]) -> the added acceleration [m/s^2].
 
 def thrust_gain_term(p, z, vz, thrust, t, k, form):
-    return p[0] * thrust + jnp.where(form == 1, k * p[1], 0.0) + jnp.where(form == 2, k * p[2] * thrust ** 2, 0.0)
+    return p[0] * thrust + jnp.where(form == 1, k * p[1], 0.0) + jnp.where(form == 2, k * p[2] * thrust ** 2, 0.0) \
+        + jnp.where(form == 3, k * p[3] * (root(thrust) - thrust), 0.0)
 
 
 def thrust_curve(p, u, model, form):
@@ -183,15 +187,17 @@ DECAY_SHAPE = _shape("thrust_decay", ("r2", "r3"), "k u (r2 (t/3)^2 + r3 (t/3)^3
                      decay_shape_term, acts_on="thrust")
 
 BUILT_IN = (
-    Effect("thrust_gain", ("delta_k", "offset", "quadratic"), ((0.0, 0.0, 0.0),),
-           ((-20.0, 20.0), (-0.5, 0.5), (-5.0, 5.0)), ("m/s^2", "1", "1"),
+    Effect("thrust_gain", ("delta_k", "offset", "quadratic", "share"), ((0.0, 0.0, 0.0, 0.0),),
+           ((-20.0, 20.0), (-0.5, 0.5), (-5.0, 5.0), (-2.0, 2.0)), ("m/s^2", "1", "1", "1"),
            thrust_gain_term,
            "the thrust map is wrong: true gain k + delta_k (linear), a thrust curve with an offset, "
            "k (u + offset) + delta_k u (offset: what a motor's thrust ~ omega^2 with omega affine in the "
            "command gives near its operating range), or a quadratic curve (k + delta_k) u + k quadratic u^2 (a "
-           "thrust stand's map in the command)", physical=((-INF, INF),) * 3, null=(0.0, None, None),
-           forms=("linear", "offset", "quadratic"),
-           form_params=(("delta_k",), ("delta_k", "offset"), ("delta_k", "quadratic")),
+           "thrust stand's map in the command), or a curve in the rotor speed omega = sqrt(u), (k + delta_k) u + "
+           "k share (omega - u) (rotor_speed: a propeller map k1 omega + k2 omega^2, share = k1 / (k1 + k2))",
+           physical=((-INF, INF),) * 4, null=(0.0, None, None, None),
+           forms=("linear", "offset", "quadratic", "rotor_speed"),
+           form_params=(("delta_k",), ("delta_k", "offset"), ("delta_k", "quadratic"), ("delta_k", "share")),
            excitation="thrust commands over a wider range (a gain error grows with u)",
            curve=thrust_curve, curve_of="u", curve_label="thrust acceleration [m/s^2]", acts_on="thrust"),
     Effect("gravity_bias", ("b",), ((0.0,),), ((-5.0, 5.0),), ("m/s^2",),
