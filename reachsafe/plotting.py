@@ -174,9 +174,11 @@ def convergence_figure(result):
 
 
 def _curves(report: dict, control: str) -> list:
-    """The curves over ``control`` the report names: a named effect's, or two confounded effects' together."""
-    return [e["curve"] for e in [*report["effects"], *report["confounded"]]
-            if "curve" in e and e["curve"]["input"] == control and e["curve"].get("determined", True)]
+    """The curves over ``control`` the report names: a named effect's (with its band, however wide), or two
+    confounded effects' together where the data determine it."""
+    named = [e["curve"] for e in report["effects"] if "curve" in e and e["curve"]["input"] == control]
+    return named + [g["curve"] for g in report["confounded"]
+                    if "curve" in g and g["curve"]["input"] == control and g["curve"]["determined"]]
 
 
 def identification_figure(report: dict, details: dict):

@@ -133,6 +133,26 @@ def test_a_curve_is_determined_where_its_band_is_narrow_against_what_the_effect_
     assert large.to_json(0.1)["widest_band"] == pytest.approx(0.1) and large.to_json(0.1)["largest_added"] == 1.5
 
 
+def test_a_named_curve_whose_band_is_wide_is_reported_and_drawn_with_why():
+    """A named effect whose coefficients trade off and whose band is wider than the rule: the summary still gives
+    the curve with its band and says in one sentence that the curve is known only to it; the figure draws it."""
+    from types import SimpleNamespace
+
+    from reachsafe.plotting import _curves
+    from reachsafe.identification.report import _effect
+
+    band = ((4.5, 5.5), (6.45, 6.55), (7.5, 8.5))  # +-0.5 against the 1.5 it adds
+    curve = Curve("u", (0.3, 0.4, 0.5), (5.0, 6.5, 8.0), band, (-1.0, 0.0, 1.5), "thrust [m/s^2]").to_json(0.1)
+    effect = {"name": "thrust_gain", "form": "quadratic", "coefficients": {"delta_k": 3.0, "quadratic": -1.0},
+              "ci95": {"delta_k": [2.0, 4.0], "quadratic": [-2.0, -0.1]}, "units": {"delta_k": "m/s^2",
+                                                                                 "quadratic": "1"},
+              "trade_off": [{"coefficients": ["delta_k", "quadratic"], "correlation": -0.999}], "curve": curve}
+    text = _effect(SimpleNamespace(settings={"form_evidence": 10.0, "confounded_spread": 0.1}), effect)
+    assert "6.5 [6.45, 6.55] at 0.4" in text and "wider than 0.1 of the most it adds" in text, text
+    assert "the curve is known only to its band" in text
+    assert _curves({"effects": [effect], "confounded": []}, "u") == [curve]
+
+
 def test_a_law_through_its_physical_limit_is_not_resolved_and_its_size_still_is():
     ground, fitted = greybox.CATALOG["ground_effect"], {"a": 0.1, "h": 0.5, "p": 5.0}
     through = unresolved_law(ground, fitted, {"a": [0.08, 0.12], "h": [-0.84, 1.84], "p": [3.0, 7.0]})

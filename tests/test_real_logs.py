@@ -148,17 +148,21 @@ def test_real_crazyflie_logs_name_the_thrust_map_error(tmp_path, capsys):
     assert "gravity_bias" not in named
     curve = next(iter([e["curve"] for e in report["effects"] if e["name"] == "thrust_gain"] +
                       [g["curve"] for g in report["confounded"] if "thrust_gain" in g["effects"]]))
-    assert curve["determined"] and curve["range"][0] < 0.386 < curve["range"][1]
+    assert curve["range"][0] < 0.386 < curve["range"][1]
     hover = np.interp(0.386, curve["x"], curve["value"])  # the thrust curve at the hover command
     assert 1.45 < hover / (16.304 * 0.386) < 1.65  # relative to the model's: about 1.56
     assert abs(hover / 9.81 - 1) < 0.05  # the hover balance
+    half = np.diff(np.array(curve["band"]), axis=1)[:, 0] / 2
+    assert np.interp(0.386, curve["x"], half) < 0.02 * hover  # the band is narrow where the vehicle hovers
+    out = capsys.readouterr().out
+    assert curve["determined"] or "the curve is known only to its band" in out  # or the report says why not
     for e in report["effects"]:  # no named effect has an interval through its null value
         effect = MODEL.catalog[e["name"]]
         for p, null in zip(effect.params, effect.null):
             assert null is None or p not in e["ci95"] or not e["ci95"][p][0] <= null <= e["ci95"][p][1]
     assert report["gain"]["multi_step_rmse"] >= 0.5
     assert report["baseline"]["window_s"] == pytest.approx(1.0, abs=0.01)
-    assert "1403 outside the row condition" in capsys.readouterr().out
+    assert "1403 outside the row condition" in out
     leads = [lead["signal"] for lead in report["leads"]]  # what docs/cases/flight-logs.md reads from them
     assert report["unexplained"] and any(name in lead for lead in leads[:2] for name in ("R33", "roll", "pitch"))
 

@@ -195,6 +195,10 @@ def _effect(report: IdentificationReport, e: dict) -> str:
         coefficients += (f"; the coefficients trade off ({traded}): the finding is the curve, {c['label']} over "
                          f"{c['input']} " + ", ".join(f"{v:.4g} [{lo:.4g}, {hi:.4g}] at {x:.3g}" for x, v, (lo, hi)
                                                       in zip(c["x"], c["value"], c["band"])))
+        if not c["determined"]:
+            coefficients += (f" (its band, up to +-{c['widest_band']:.2g}, is wider than "
+                             f"{settings['confounded_spread']:g} of the most it adds to the model's, "
+                             f"{c['largest_added']:.2g}: the curve is known only to its band)")
     if e.get("law"):
         coefficients += f"; its size is resolved, its law is not ({e['law']})"
     return f"{e['name']}{form} ({coefficients})"
