@@ -15,9 +15,9 @@ class HandWrittenQuadrotorDynamics(hj.ControlAndDisturbanceAffineDynamics):
     rotor-drag form (-c sqrt(u) v_z); with a command lag w' = (u - w) / tau is affine in u; with a rotor-speed
     lag w' = 2 sqrt(w) (sqrt(u) - sqrt(w)) / tau is affine in c = sqrt(u), a bijection of [0, 1] that keeps the
     bang-bang optimum, so the control is u everywhere outside (``__call__`` takes u, the optimal control is
-    returned as u = c^2). The forms that are not affine in either (rotor drag or a quadratic thrust curve
-    without a lag, the asymmetric lag: one time constant up, another down) have their Hamiltonian maximised
-    over ``CONTROL_CANDIDATES`` commands instead."""
+    returned as u = c^2). The forms that are not affine in either (rotor drag or a curved thrust map, quadratic
+    or in rotor speed, without a lag; the asymmetric lag: one time constant up, another down) have their
+    Hamiltonian maximised over ``CONTROL_CANDIDATES`` commands instead."""
 
     CONTROL_CANDIDATES = 65
 
@@ -31,9 +31,9 @@ class HandWrittenQuadrotorDynamics(hj.ControlAndDisturbanceAffineDynamics):
         lag_form = identifier.form(fit, "actuator_lag") if self.lag else None
         self.rotor_lag = lag_form == "rotor_speed"
         rotor_drag = "linear_drag" in fit.active and identifier.form(fit, "linear_drag") == "rotor_drag"
-        self.quadratic_thrust = not self.lag and "thrust_gain" in fit.active and \
-            identifier.form(fit, "thrust_gain") == "quadratic"
-        self.affine = lag_form in ("command", "rotor_speed") or not (self.lag or rotor_drag or self.quadratic_thrust)
+        self.curved_thrust = not self.lag and "thrust_gain" in fit.active and \
+            identifier.form(fit, "thrust_gain") in ("quadratic", "rotor_speed")
+        self.affine = lag_form in ("command", "rotor_speed") or not (self.lag or rotor_drag or self.curved_thrust)
         self.flight_time = flight_time
         n = 3 if self.lag else 2
         super().__init__("max", "min", hj.sets.Box(jnp.zeros(1), jnp.ones(1)),

@@ -12,10 +12,11 @@ from hand_written_quadrotor import HandWrittenQuadrotorDynamics
 from reachsafe import cli
 from reachsafe.errors import ReachsafeError
 from reachsafe.cases.quadrotor import VerticalFlight
+from reachsafe.cases.quadrotor.greybox import thrust_curve
 from reachsafe.cases.rotorpy_loop import RotorPyVertical, record_flights, rotorpy_loop_study
 from reachsafe.grids import GridSpec
 from reachsafe.identification import Fit, Identifier, TrajectoryData, identify_log
-from reachsafe.identification.dynamics import to_dynamics
+from reachsafe.identification.dynamics import CONTROL_POINTS, to_dynamics
 from reachsafe.output import write_study
 from reachsafe.study import run_study
 
@@ -222,7 +223,7 @@ def test_the_extended_dynamics_are_the_grey_box_model_for_every_effect_and_form(
                 np.testing.assert_allclose(got, expected[:n], rtol=1e-9, atol=1e-9,
                                            err_msg=f"{effect.name} form {form}, lag {lag_form}")
                 compared += 1
-    assert compared == 3 * 9  # six effects besides the lag, one in three forms and one in two
+    assert compared == 3 * 10  # six effects besides the lag, one in four forms and one in two
 
 
 @pytest.mark.parametrize("lag_form", [None, 0, 1, 2],
@@ -231,7 +232,8 @@ def test_the_generic_extended_model_solves_the_same_hamiltonian_as_the_hand_writ
     """``to_dynamics`` (from VerticalFlight.derivative alone) against the hand-written model for every catalog
     effect in every form, alone and behind each lag form: the same vector field; the same split (the
     hand-written model is affine in sqrt(u) for the rotor-speed lag, the generic one finds it affine in a
-    monotone map of u); the same maximum of the Hamiltonian p . f(x, u*); and the same dissipation bound."""
+    monotone map of u); the same maximum of the Hamiltonian p . f(x, u*); and the same dissipation bound (one
+    at least as large where the generic model finds a monotone map the hand-written one maximises over)."""
     model = VerticalFlight(k=12.0, g=-9.81)
     identifier = Identifier(model)
     rng = np.random.default_rng(1)
@@ -253,9 +255,10 @@ def test_the_generic_extended_model_solves_the_same_hamiltonian_as_the_hand_writ
             fit = Fit(active, theta, probes, 1.0, 1, len(values), forms=forms)
             hand, generic = HandWrittenQuadrotorDynamics(identifier, fit), to_dynamics(identifier, fit)
             assert generic.n == n and generic.affine == (hand.affine and lag_form != 1), (effect.name, form)
-            # a quadratic thrust curve on the command is affine in the curve itself where that is monotone in u
-            slopes = model.k + values[0] + 2 * model.k * values[-1] * np.array([0.0, 1.0])
-            monotone = hand.quadratic_thrust and (np.all(slopes > 0) or np.all(slopes < 0))
+            # a curved thrust map on the command is affine in the curve itself where that is monotone in u
+            curve = np.diff([float(thrust_curve(jnp.asarray(values), u, model, form))
+                             for u in np.linspace(0.0, 1.0, CONTROL_POINTS)]) if hand.curved_thrust else ()
+            monotone = hand.curved_thrust and (np.all(curve > 0) or np.all(curve < 0))
             assert generic.separable == (hand.affine or monotone), (effect.name, form, lag_form)
             for state in probes[:3, :n]:
                 u, gradient = np.array([rng.uniform()]), rng.standard_normal(n)
@@ -267,9 +270,12 @@ def test_the_generic_extended_model_solves_the_same_hamiltonian_as_the_hand_writ
                 assert controls[0] == pytest.approx(controls[1], abs=1 / 64 + 1e-12), (effect.name, form, lag_form)
                 assert best[0] == pytest.approx(best[1], rel=1e-9, abs=1e-9), (effect.name, form, lag_form)
                 bounds = [np.asarray(d.partial_max_magnitudes(state, 0.0, 0.0, None)) for d in (generic, hand)]
-                np.testing.assert_allclose(bounds[0], bounds[1], rtol=1e-9, atol=1e-9)
+                if generic.separable == hand.affine:
+                    np.testing.assert_allclose(bounds[0], bounds[1], rtol=1e-9, atol=1e-9)
+                else:  # |f(x, lo)| + |G(x)| over a monotone map of u bounds the hand-written max over u of |f|
+                    assert np.all(bounds[0] >= bounds[1] * (1 - 1e-9)), (effect.name, form, bounds)
                 compared += 1
-    assert compared == 3 * 9
+    assert compared == 3 * 10
 
 
 def test_a_checkpoint_of_an_extended_estimate_is_keyed_by_the_identified_fit():
