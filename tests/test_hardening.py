@@ -73,7 +73,7 @@ def test_quantised_and_noise_free_channels_get_a_floor_and_a_note(thrust_loss_lo
     ("trajectory,t,z,z,u\n0,0,1,1,0.5\n", "names column 'z' twice"),
     ("trajectory,t,z,vz,u\n0,0,1,0,0.5,7\n", "row 2: 6 fields, the header has 5"),
     ("trajectory,t,z,vz,u\n0,0,1,0\n", "row 2: 4 fields, the header has 5"),
-    ("trajectory,,z,vz,u\n0,0,1,0,0.5\n", "empty column name"),
+    ("trajectory,,z,vz,u\n0,0,1,0,0.5\n", "lacks column(s) ['t']"),
     ("\ufefftrajectory,t,z,vz\n0,0,1,0\n", "lacks column(s) ['u']"),
     ("trajectory,t,z,vz,u\n0,0,1,0," + "9" * 5000 + "x\n", "not a number: '99999"),
 ])

@@ -199,7 +199,7 @@ def test_signals_are_checked_where_they_enter(tmp_path):
         path.write_text("\n".join(lines))
     write()
     gapped = read_logs([path], MODEL, signals={"vbat": "`pm.vbat`"})  # a row without the signal is not used,
-    assert gapped.reading["outside_streams"] == 1 and len(gapped) == 2  # counted, and cuts its flight
+    assert gapped.reading["missing_values"] == 1 and len(gapped) == 2  # counted, and cuts its flight
     with pytest.raises(ReachsafeError, match="are the model's own columns"):
         read_logs([path], MODEL, signals={"u": "`pm.vbat`"})
     with pytest.raises(ReachsafeError, match=r"lacks column\(s\) \['vbatt'\]"):

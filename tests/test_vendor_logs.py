@@ -6,6 +6,7 @@ import struct
 import zlib
 
 import numpy as np
+import pandas as pd
 import pytest
 from conftest import ROOT
 
@@ -196,3 +197,35 @@ def test_the_crc_is_the_one_the_card_writes():
     """The CRC-32 over everything before it, as the shared logs carry it."""
     data = (CRAZYSWARM / "raw" / "log22").read_bytes()
     assert zlib.crc32(data[:-4]) == struct.unpack("<I", data[-4:])[0]
+
+
+def test_a_pandas_export_reads_as_it_is(tmp_path):
+    """A table written by pandas' own ``to_csv``: its row index (an empty-named first column, and ``Unnamed: 0``
+    once read back and written again), a text column and empty cells in columns no mapping uses, and a missing
+    value in a column used (its row left out, cutting the flight, and counted)."""
+    columns = _hover(n=300, dt=0.01)
+    frame = pd.DataFrame({**columns, "mode": ["hover" if i % 5 else "" for i in range(300)],
+                          "rpm": np.where(np.arange(300) % 3, np.nan, 21000.0)})
+    frame.loc[150, "z"] = np.nan
+    first, second = tmp_path / "export.csv", tmp_path / "again.csv"
+    frame.to_csv(first)
+    pd.read_csv(first).to_csv(second)
+    for path, index in ((first, 1), (second, 2)):
+        log = read_logs([path], MODEL)
+        assert log.reading["rows"] == 300 and log.reading["rows_used"] == 299
+        assert log.reading["missing_values"] == 1 and len(log) == 2  # the row without z cuts its flight
+        assert sum("exported row index" in note for note in log.reading["notes"]) == index
+        np.testing.assert_array_equal(log.x[0][:, 0], columns["z"][:150])
+    frame.loc[40:44, "u"] = -0.001  # a filter's overshoot of a command saturated at zero
+    frame.to_csv(first)
+    with pytest.raises(rs.ReachsafeError, match=r"row 42, column 'u': control -0.001 outside \[0.0, 1.0\] \(5 such "
+                                                r"rows.*--keep 'u >= 0 and u <= 1'.*check the scale of u"):
+        read_logs([first], MODEL)
+    frame["u"] = frame["u"] * 65535
+    frame.to_csv(first)
+    with pytest.raises(rs.ReachsafeError, match=r"100 % of the rows used are outside: check the scale of u"):
+        read_logs([first], MODEL)
+    frame["u"] = frame["u"] / 65535
+    frame.to_csv(first)
+    with pytest.raises(rs.ReachsafeError, match=r"row 3, column 'mode': not a number: 'hover'"):
+        read_logs([first], MODEL, keep="mode == 0")  # text blocks only a reading that uses it

@@ -27,6 +27,7 @@ header): its streams at their own rates are aligned on the times of the stream t
 import csv
 import dataclasses
 import io
+import re
 import zipfile
 from pathlib import Path
 
@@ -169,8 +170,26 @@ class FlightLog:
                 writer.writerow([repr(float(v)) if k != "trajectory" else int(v) for k, v in zip(columns, row)])
 
 
-def _read_csv(path: Path) -> dict:
-    """Columns of a CSV file as float arrays; every malformed line is an error naming it."""
+INDEX_COLUMN = re.compile(r"(Unnamed: \d+)?")
+"""Header names of an exported row index (pandas' ``to_csv`` writes an empty one, or ``Unnamed: 0`` once read
+back and written again): such a column is left out, with a note, unless the mapping names it."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Unreadable:
+    """A column with text that is not a number (first at ``row``): it blocks only a reading that uses it."""
+
+    row: int
+    field: str
+
+    def error(self, path: Path, name: str) -> ReachsafeError:
+        return ReachsafeError(f"flight log {str(path)!r}, row {self.row}, column {shown(name)}: not a number: "
+                              f"{shown(self.field)}")
+
+
+def _read_csv(path: Path) -> tuple[dict, dict, list]:
+    """Columns of a CSV file as float arrays (an empty cell is a missing value, NaN), the columns whose text is
+    not a number (``Unreadable``, by name) and notes; a malformed line is an error naming it."""
     data = path.read_bytes()
     if b"\0" in data:
         raise ReachsafeError(f"flight log {str(path)!r} is not a text CSV file (it contains binary data)")
@@ -187,23 +206,24 @@ def _read_csv(path: Path) -> dict:
     header = [name.strip() for name in rows[0]]
     seen = set()
     for name in header:
-        if not name:
-            raise ReachsafeError(f"flight log {str(path)!r}: the header has an empty column name")
-        if name in seen:
+        if name in seen and name:
             raise ReachsafeError(f"flight log {str(path)!r}: the header names column {shown(name)} twice")
         seen.add(name)
     values = np.empty((len(rows) - 1, len(header)))
+    unreadable = {}
     for r, row in enumerate(rows[1:], start=2):
         if len(row) != len(header):
             raise ReachsafeError(f"flight log {str(path)!r}, row {r}: {len(row)} fields, the header has "
                                  f"{len(header)}")
         for j, field in enumerate(row):
             try:
-                values[r - 2, j] = float(field)
+                values[r - 2, j] = float(field) if field.strip() else np.nan
             except ValueError:
-                raise ReachsafeError(f"flight log {str(path)!r}, row {r}, column {shown(header[j])}: not a number: "
-                                     f"{shown(field)}") from None
-    return {name: values[:, j] for j, name in enumerate(header)}
+                values[r - 2, j] = np.nan
+                unreadable.setdefault(header[j], Unreadable(r, field))
+    notes = [f"{path.name}: column {j + 1}, with no name (an exported row index), not used"
+             for j, name in enumerate(header) if not name]
+    return {name: values[:, j] for j, name in enumerate(header) if name}, unreadable, notes
 
 
 def _read_npz(path: Path) -> dict:
@@ -282,15 +302,19 @@ def align(streams: dict, control_columns, source: str) -> tuple[dict, list]:
     return columns, notes
 
 
-def _read_file(path: Path, control_columns=()) -> tuple[dict, list]:
-    """A file's columns (CSV, NPZ or micro-SD log, told apart by the first bytes) and notes on its reading."""
+def _read_file(path: Path, control_columns=()) -> tuple[dict, dict, list, bool]:
+    """A file's columns (CSV, NPZ or micro-SD log, told apart by the first bytes), those that are not numbers
+    (``Unreadable``), notes on its reading, and whether it holds several streams aligned on one's times."""
     from reachsafe.identification.cfusd import is_usd_log
     try:
         with open(path, "rb") as f:
             head = f.read(5)
         if is_usd_log(head):
-            return _read_usd(path, control_columns)
-        return (_read_npz(path) if path.suffix.lower() == ".npz" else _read_csv(path)), []
+            columns, notes = _read_usd(path, control_columns)
+            return columns, {}, notes, True
+        if path.suffix.lower() == ".npz":
+            return _read_npz(path), {}, [], False
+        return *_read_csv(path), False
     except OSError as err:
         raise ReachsafeError(f"cannot read flight log {str(path)!r}: {err.strerror}") from None
 
@@ -393,21 +417,32 @@ class _Mapping:
     signals: tuple = ()
 
     def read(self, path: Path, model, gap: float, saturated: str, prefix: str) -> "Reading":
-        """One file's segments and counts (``_segments``)."""
-        raw, notes = _read_file(path, [name for c in self.controls for name in _names(self.texts[c])])
+        """One file's segments and counts (``_segments``): an exported row index and the columns not used never
+        block; a row where a column used has no value (an empty cell, NaN, or outside another stream's times) is
+        left out and counted."""
+        raw, unreadable, notes, streams = _read_file(path, [name for c in self.controls for name in
+                                                            _names(self.texts[c])])
         source = f"flight log {str(path)!r}"
+        used = {n for text in self.texts.values() for n in _names(text)} | set(
+            self.condition.names if self.condition else ()) | {self.trajectory or "trajectory"}
+        for name in [n for n in raw if INDEX_COLUMN.fullmatch(n) and n not in used]:
+            del raw[name]
+            notes.append(f"{path.name}: column {name!r} (an exported row index) not used")
+        for name in sorted(used & set(unreadable)):
+            raise unreadable[name].error(path, name)
         columns = _mapped(raw, self.texts, self.trajectory, source)
         kept = np.ones(len(columns["t"]), bool) if self.condition is None else \
             self.condition.evaluate(raw, source).astype(bool)
-        used = {n for text in self.texts.values() for n in _names(text)} | set(
-            self.condition.names if self.condition else ())
-        spanned = np.all([np.isfinite(raw[n]) for n in used if n in raw], axis=0)
+        spanned = np.all([~np.isnan(raw[n]) for n in used if n in raw], axis=0)
         if not spanned.any():
-            missing = next(n for n in used if n in raw and not np.isfinite(raw[n]).any())
-            raise ReachsafeError(f"{source}: column {missing!r} comes from a stream that never overlaps the stream "
-                                 "of the controls")
+            empty = next(n for n in used if n in raw and np.isnan(raw[n]).all())
+            raise ReachsafeError(f"{source}: column {empty!r} " + ("comes from a stream that never overlaps the "
+                                                                   "stream of the controls" if streams else
+                                                                   "has no value on any row"))
+        lacking = int(np.sum(~spanned))
         return _segments(columns, model, source, kept & spanned, gap, saturated, name=path.name, prefix=prefix,
-                         notes=notes, unspanned=int(np.sum(~spanned)), others=raw, signals=self.signals)
+                         notes=notes, unspanned=lacking if streams else 0, missing=0 if streams else lacking,
+                         others=raw, signals=self.signals, texts=self.texts)
 
 
 def _names(text: str) -> list:
@@ -484,14 +519,16 @@ class Segment:
 @dataclasses.dataclass
 class Reading:
     """One file read: its usable ``segments`` and what was left out (rows outside the row condition or another
-    stream's times, rows at a control's bound, gaps, short segments), its flights, their median steps, the
-    largest clock jitter accepted, and why the file gave nothing (``skipped``) with ``notes`` on its reading."""
+    stream's times, rows missing a value a column used needs, rows at a control's bound, gaps, short segments),
+    its flights, their median steps, the largest clock jitter accepted, and why the file gave nothing
+    (``skipped``) with ``notes`` on its reading."""
 
     source: str
     name: str
     rows: int
     outside_condition: int
     unspanned: int = 0
+    missing: int = 0
     saturated: int = 0
     segments: list = dataclasses.field(default_factory=list)
     gaps: list = dataclasses.field(default_factory=list)
@@ -505,11 +542,11 @@ class Reading:
 
 
 def _segments(columns: dict, model, source: str, keep, gap: float, saturated: str, name: str = "", prefix: str = "",
-              notes=(), unspanned: int = 0, others=None, signals=()) -> Reading:
+              notes=(), unspanned: int = 0, missing: int = 0, others=None, signals=(), texts=None) -> Reading:
     """The gap-free segments of one file's flights, the counts of what was left out, and why nothing was
     usable where nothing was."""
     n = len(columns["t"])
-    _check_columns(columns, model, source, keep)
+    _check_columns(columns, model, source, keep, texts or {})
     t = columns["t"]
     origin = float(np.nanmin(t)) if np.isfinite(t).any() else 0.0
     if origin >= EPOCH:
@@ -520,8 +557,9 @@ def _segments(columns: dict, model, source: str, keep, gap: float, saturated: st
         at_bound |= (columns[control] <= lo) | (columns[control] >= hi)
     idle = n > 0 and bool(at_bound.all())  # motors off (or pinned) throughout: no flight at all
     at_bound &= keep
-    reading = Reading(source=source, name=name or source, rows=n, outside_condition=int(n - keep.sum() - unspanned),
-                      unspanned=unspanned, saturated=int(at_bound.sum()), notes=list(notes), policy=saturated)
+    reading = Reading(source=source, name=name or source, rows=n,
+                      outside_condition=int(n - keep.sum() - unspanned - missing), unspanned=unspanned,
+                      missing=missing, saturated=int(at_bound.sum()), notes=list(notes), policy=saturated)
     if saturated == "drop":
         keep = keep & ~at_bound
     traj = columns["trajectory"]
@@ -557,8 +595,9 @@ def _why_nothing(columns: dict, model, keep, at_bound, reading: Reading, saturat
         (f" ({len(reading.short)} shorter ones{where})" if reading.short else "") + f" (its states span {spans})"
 
 
-def _check_columns(columns: dict, model, source: str, keep: np.ndarray) -> None:
-    """Every column as long as ``t``, finite and (controls) inside the model's bounds wherever a row is used."""
+def _check_columns(columns: dict, model, source: str, keep: np.ndarray, texts: dict) -> None:
+    """Every column as long as ``t``, finite and (controls) inside the model's bounds wherever a row is used
+    (``texts``: the file's column or expression each of ours is read from, for the fix an error names)."""
     n = len(columns["t"])
     for name, values in columns.items():
         if len(values) != n:
@@ -571,10 +610,22 @@ def _check_columns(columns: dict, model, source: str, keep: np.ndarray) -> None:
             raise ReachsafeError(f"{source}, row {bad[0] + 2}, column {name!r}: non-finite value "
                                  f"{float(values[bad[0]])!r} ({bad.size} such rows; nothing is dropped silently)")
     for name, (lo, hi) in zip(model.controls, model.control_bounds):
-        bad = np.flatnonzero(((columns[name] < lo) | (columns[name] > hi)) & keep)
+        outside = ((columns[name] < lo) | (columns[name] > hi)) & keep
+        bad = np.flatnonzero(outside)
         if bad.size:
+            share = bad.size / max(int(keep.sum()), 1)
+            scale = f"check the scale of {name} (--column {name}=EXPR, e.g. a PWM over its full scale)"
+            text = texts.get(name, name)
+            text = text if text.isidentifier() else f"({text})"
+            drop = (f"leave these rows out with a row condition (--keep '{text} >= {lo:g} and {text} <= {hi:g}'): a "
+                    "filter's overshoot of a saturated command (rows at a bound are left out by --saturated drop, "
+                    "the default)")
+            fix = f"if the scale is right, {drop}; else {scale}" if share < 0.1 else \
+                f"{100 * share:.0f} % of the rows used are outside: {scale}"
             raise ReachsafeError(f"{source}, row {bad[0] + 2}, column {name!r}: control "
-                                 f"{float(columns[name][bad[0]])!r} outside [{lo}, {hi}] ({bad.size} such rows)")
+                                 f"{float(columns[name][bad[0]])!r} outside [{lo}, {hi}] ({bad.size} such rows, from "
+                                 f"{float(columns[name][outside].min())!r} to {float(columns[name][outside].max())!r});"
+                                 f" {fix}")
 
 
 def _flight(columns: dict, model, source: str, rows, used, tid, flight, gap: float, reading: Reading,
@@ -686,7 +737,8 @@ def _extras(pieces: list, used: list, mapping: dict | None) -> dict:
     """What only some readings have: rows outside another stream's times, rows at a control's bound (and what
     was done with them), the files skipped and why, notes (streams aligned, a Unix-time clock, a corrupt
     record) and the column mapping where it is not the identity."""
-    extra = {"outside_streams": sum(p.unspanned for p in used), "at_bounds": sum(p.saturated for p in used),
+    extra = {"outside_streams": sum(p.unspanned for p in used), "missing_values": sum(p.missing for p in used),
+             "at_bounds": sum(p.saturated for p in used),
              "saturated": pieces[0].policy,
              "skipped": [{"file": p.name, "reason": p.skipped} for p in pieces if not p.segments],
              "notes": list(dict.fromkeys(note for p in pieces for note in p.notes)),

@@ -278,6 +278,8 @@ def _reading(report: IdentificationReport) -> list:
     if reading.get("at_bounds"):
         parts.append(f"{reading['at_bounds']} rows with a control at its bound (a saturated actuator) "
                      + ("left out" if reading.get("saturated") == "drop" else "used as logged"))
+    if reading.get("missing_values"):
+        parts.append(f"{reading['missing_values']} rows with no value (an empty cell or NaN) in a column used left out")
     if reading.get("outside_streams"):
         parts.append(f"{reading['outside_streams']} rows outside the times of a stream a column comes from")
     parts += [f"skipped {s['file']}: {s['reason']}" for s in reading.get("skipped", ())]
