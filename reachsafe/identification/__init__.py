@@ -85,6 +85,16 @@ MIN_HELD_OUT_FLIGHTS = 4
 data, or none)."""
 
 
+def in_canonical_order(log: FlightLog) -> FlightLog:
+    """The log's trajectories in the order of their flights' names (numbers before names, each in its own
+    order), a flight's segments by time: the held-out split, the fit windows and the screen's sample of them
+    depend on which flights a log holds, not on the order they came in (files, or rows of one file)."""
+    def key(i):
+        flight = log.flights[i]
+        return isinstance(flight, str), flight, float(log.t[i][0])
+    return log.subset(sorted(range(len(log)), key=key))
+
+
 def split_held_out(log: FlightLog, held_out: float, rng, window: float) -> tuple[FlightLog, FlightLog]:
     """(fit, held-out) data: whole flights held out at random, or, for fewer than ``MIN_HELD_OUT_FLIGHTS``
     flights, windows of them."""
@@ -258,6 +268,7 @@ class EffectSelector:
 
     def _split(self, log: FlightLog, horizon: float, source: str) -> "Split":
         """Glitches excluded (or refused), the fit and held-out flights, the fit windows and the noise levels."""
+        log = in_canonical_order(log)
         glitches, excluded = find_glitches(log)
         if glitches and self.refuse_glitches:
             refuse(glitches, source)

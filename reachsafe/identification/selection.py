@@ -210,16 +210,26 @@ class Search:
             self.tried += 1
         return self._refits[k]
 
-    def extend(self, fit: Fit) -> tuple[dict, dict]:
+    def extend(self, fit: Fit, complete: bool = False) -> tuple[dict, dict]:
         """``extensions_of`` ``fit`` by every candidate it lacks: (converged fits by name, screened fits by
-        name)."""
+        name). ``complete``: every candidate converged, not only the screen's best (the screen ranks the
+        candidates; it never decides that none is needed)."""
         k = effect_set(fit)
         if k not in self._extended:
             options = [name for name in self.identifier.candidates if name not in fit.active]
             self._extended[k] = extensions_of(self.identifier, self.data, self.sigma, fit, options) if options \
                 else ({}, 0, {})
             self.tried += self._extended[k][1]
-        return self._extended[k][0], self._extended[k][2]
+        converged, made, screened = self._extended[k]
+        rest = [name for name in screened if name not in converged]
+        if complete and rest:
+            fits = at_once(lambda name: self.identifier.fit(self.data, self.sigma, fit.active + (name,), warm=fit,
+                                                            screen=self.settings.screen_steps),
+                           rest, self.settings.threads)
+            converged = {**converged, **dict(zip(rest, fits))}
+            self._extended[k] = converged, made + len(rest), screened
+            self.tried += len(rest)
+        return converged, screened
 
     def swaps(self, fit: Fit) -> dict:
         """Fits with one named effect replaced by one candidate not named: (out, in) -> fit (a set whose
@@ -265,6 +275,9 @@ class Search:
                        name not in self.dropped]
             by_name, screened = self.extend(current)
             best = self.better(by_name.values())
+            if best is None or not needed(best, current):  # no step on the screen's best: before the search
+                by_name, screened = self.extend(current, complete=True)  # stops, every candidate converged
+                best = self.better(by_name.values())
             pinned = [name for name in options if _pinned(self.identifier, screened[name], name)]
             if best is not None and needed(best, current):
                 if current.active and _wants_unphysical(self.identifier, self.data, self.sigma, current, pinned,
@@ -502,8 +515,9 @@ class Search:
     def rejected(self, current: Fit, shape_only: dict) -> dict:
         """``_rejected``: what the data ask for beyond ``current`` only outside a physical range, of the
         candidates pinned at a bound of their physical range (not those only a shape mismatch asks for)."""
-        _, screened = self.extend(current)
-        pinned = [name for name, f in screened.items() if _pinned(self.identifier, f, name) and name not in shape_only]
+        converged, _ = self.extend(current, complete=True)
+        pinned = [name for name, f in converged.items() if _pinned(self.identifier, f, name) and
+                  name not in shape_only]
         rejected, made = _rejected(self.identifier, self.data, self.sigma, current, pinned)
         self.tried += made
         return rejected
