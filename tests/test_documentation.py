@@ -22,7 +22,7 @@ README = ROOT / "README.md"
 PAGES = sorted(p for p in (ROOT / "docs").rglob("*.md") if "results" not in p.relative_to(ROOT / "docs").parts)
 SOURCES = [README, *PAGES]
 MAIN_JOB = ("python -m pip install -e . && python -m reachsafe quadrotor --case conservative && "
-            "python -m reachsafe quadrotor --case optimistic")
+            "python -m reachsafe quadrotor --case optimistic --falsify 600")
 TESTS = "python -m pip install -e '.[test]' && python -m pytest -q"
 
 
@@ -42,6 +42,14 @@ def test_the_readme_s_generated_blocks_are_rendered_from_the_result_files():
     """The README's headline table and printed output are those of docs/results (``python docs/render.py``
     rewrites them; building the site does too)."""
     assert render.rendered_readme(render.read_runs()) == README.read_text(), "run python docs/render.py"
+
+
+def test_the_printed_block_comes_from_exactly_the_command_shown():
+    """Each run whose summary the README prints was made by its main job's command (less where it writes)."""
+    runs = render.read_runs()
+    for run in ("quadrotor-conservative", "quadrotor-optimistic"):
+        command = re.sub(r" --out \S+| --quiet", "", runs[run].provenance.command)
+        assert command in MAIN_JOB.split(" && "), (run, command)
 
 
 @pytest.mark.parametrize("page", SOURCES, ids=name)

@@ -165,6 +165,13 @@ def test_real_crazyflie_logs_name_the_thrust_map_error(tmp_path, capsys):
     assert "1403 outside the row condition" in out
     leads = [lead["signal"] for lead in report["leads"]]  # what docs/cases/flight-logs.md reads from them
     assert report["unexplained"] and any(name in lead for lead in leads[:2] for name in ("R33", "roll", "pitch"))
+    for e in report["effects"]:  # every effect named carries over to fit flights left out in turn
+        assert e["carry_over"]["with"] < e["carry_over"]["without"] and e["carry_over"]["folds"] == 4, e["name"]
+    assert "ground_effect" in [r["name"] for r in report["fits_only"]]  # better on the flights fitted only
+    assert "fits these flights only: ground_effect" in out
+    certificate = report["certificate"]  # whether the held-out flights respect the fitted flights' d
+    assert certificate["verdict"] in ("respected", "exceeded", "undecided") and "certificate: d = " in out
+    assert certificate["held_out_windows"] == report["extended"]["windows"] and certificate["fit_windows"] > 0
 
 
 def test_the_named_effects_do_not_depend_on_how_gravity_is_rounded():

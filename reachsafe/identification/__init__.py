@@ -23,8 +23,8 @@ import numpy as np
 
 from reachsafe.errors import ReachsafeError, check_finite
 from reachsafe.identification.curves import curve_of
-from reachsafe.identification.evaluation import (PREFIX, WINDOW, leads, one_step_errors, prediction_errors, samples,
-                                                 whiteness)
+from reachsafe.identification.evaluation import (PREFIX, WINDOW, carry_over, certificate, leads, one_step_errors,
+                                                 prediction_errors, samples, whiteness)
 from reachsafe.identification.greybox import Effect, EffectValues, GreyBoxModel
 from reachsafe.identification.identify import Fit, Identifier, TrajectoryData, at_once
 from reachsafe.identification.logs import FlightLog, from_columns, read_log, read_logs
@@ -243,12 +243,14 @@ class EffectSelector:
         identifier = Identifier.of_log(model, log, self.candidates, settings=self.settings, optimiser=self.optimiser)
         chosen, base_errors = self._select(identifier, split, source)
         fit = chosen.fit
-        white, (extended, extended_detail), limits = at_once(lambda call: call(), [
+        white, (extended, extended_detail), (fitted, _), limits = at_once(lambda call: call(), [
             lambda: whiteness(identifier, fit, split.data, split.sigma),
             lambda: prediction_errors(identifier, fit, split.test, split.sigma, split.horizon_samples),
+            lambda: prediction_errors(identifier, fit, split.train, split.sigma, split.horizon_samples),
             lambda: detection_limits(identifier, split.data, split.sigma, fit)], self.settings.threads)
         baseline = base_errors[0][0]
-        report = self._report(identifier, split, chosen, white, baseline, extended, limits)
+        report = self._report(identifier, split, chosen, white, baseline, extended, limits).replace(
+            certificate=certificate(fitted, extended_detail["window_sup_error"]))
         signals = signal_table(identifier, fit, log, held)
         if safe_sets is not None:
             read = {name: held.get(name, row["range"]) for name, row in (signals or {}).items() if row["read_by"]}
@@ -293,8 +295,10 @@ class EffectSelector:
                                  "simulation diverges (non-finite states) from every window's start; check the "
                                  "model's parameters and the log's units")
         intervals = (lambda f: bootstrap(identifier, data, sigma, f, self.n_boot, self.seed)) if self.n_boot else None
+        def carried(fit):
+            return carry_over(identifier, fit, split.train, split.window, sigma, split.horizon_samples)
         chosen, baseline, training_base = at_once(lambda call: call(), [
-            lambda: select(identifier, data, sigma, base, intervals=intervals),
+            lambda: select(identifier, data, sigma, base, intervals=intervals, carry_over=carried),
             lambda: prediction_errors(identifier, base, split.test, sigma, split.horizon_samples),
             lambda: one_step_errors(identifier, base, split.train)], self.settings.threads)
         return chosen, (baseline, training_base)
@@ -321,6 +325,7 @@ class EffectSelector:
         why = unresolved_law(effect, coefficients, chosen.intervals[name], identifier.constrained)
         return {"name": name, **forms, "coefficients": coefficients, "ci95": chosen.intervals[name],
                 "evidence": chosen.evidence[name], **shape,
+                **({"carry_over": chosen.carried[name]} if name in chosen.carried else {}),
                 **({"law_resolved": why is None, "law": why} if why is not None else {}),
                 "units": dict(zip(effect.params, effect.units)), "description": effect.description}
 
@@ -351,6 +356,7 @@ class EffectSelector:
             notes=list(split.notes), glitches=split.glitches, effects=effects, whiteness=white,
             rejected=[{"name": name, **r} for name, r in chosen.rejected.items()],
             shape_only=[{"name": name, **r} for name, r in chosen.shape_only.items()],
+            fits_only=[{"name": name, **r} for name, r in chosen.fits_only.items()],
             unresolved=[{"name": name, **r} for name, r in chosen.unresolved.items()],
             confounded=[{**group, "ci95": {name: chosen.intervals[name] for name in group["selected"]},
                          "control_range": controls, **self._joint_curve(identifier, split, fit, group)}

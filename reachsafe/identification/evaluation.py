@@ -6,6 +6,8 @@ import numpy as np
 
 from reachsafe.identification.identify import Fit, Identifier, TrajectoryData
 from reachsafe.identification.logs import FlightLog
+from reachsafe.identification.statistics import clopper_pearson
+from reachsafe.scenario import DEFAULT_EPS
 
 WINDOW = 1.0
 """Multi-step prediction window [s]: the spec's horizon (the model's ``horizon`` overrides it)."""
@@ -106,6 +108,56 @@ def prediction_errors(identifier: Identifier, fit: Fit, log: FlightLog, sigma, w
             "multi_step_rmse": float(np.sqrt(np.sum(error ** 2) / np.count_nonzero(valid))),
             "ssm_distance": float(np.max(sup)),
             "windows": int(len(sup)), "window_s": float(np.median(t[:, -1] - t[:, 0]) + log.dt)}, detail
+
+
+FOLDS = 4
+"""Groups of flights (at most) that the carry-over check leaves out in turn (``carry_over``)."""
+
+
+def carry_over(identifier: Identifier, fit: Fit, train: FlightLog, window: float, sigma, horizon: int,
+               folds: int = FOLDS) -> dict:
+    """Whether each effect of ``fit`` carries over to flights its fit did not use: the fit flights ``train`` in
+    up to ``folds`` groups of whole flights (every ``folds``-th flight of their canonical order), each group left
+    out in turn; ``fit`` refitted on the other groups' ``window``-s windows with and without each effect (from
+    ``fit``'s values) and both predicting the group left out (``prediction_errors`` over ``horizon`` samples).
+    Returns {name: {"with": pooled RMSE, "without": pooled RMSE, "folds": k}}, empty with fewer than two
+    groups (nothing to leave out)."""
+    flights = list(dict.fromkeys(train.flights))
+    groups = [flights[k::folds] for k in range(min(folds, len(flights)))]
+    if len(groups) < 2 or not fit.active:
+        return {}
+    squares, weight = {name: np.zeros(2) for name in fit.active}, 0
+    for group in groups:
+        out = train.of_flights(group)
+        rest = TrajectoryData.of(train.of_flights([f for f in flights if f not in group]).windows(window))
+        length = min(horizon, min(len(t) for t in out.t))
+        full = identifier.fit(rest, sigma, fit.active, warm=fit)
+        with_all, _ = prediction_errors(identifier, full, out, sigma, length)
+        weight += with_all["windows"]
+        for name in fit.active:
+            poorer = identifier.fit(rest, sigma, tuple(a for a in fit.active if a != name), warm=full)
+            without, _ = prediction_errors(identifier, poorer, out, sigma, length)
+            squares[name] += np.array([with_all["multi_step_rmse"], without["multi_step_rmse"]]) ** 2 * \
+                with_all["windows"]
+    return {name: {"with": float(np.sqrt(a / weight)), "without": float(np.sqrt(b / weight)),
+                   "folds": len(groups)} for name, (a, b) in squares.items()}
+
+
+def certificate(fitted: dict, held_out_sup: np.ndarray, eps: float = DEFAULT_EPS) -> dict:
+    """The data-driven distance d of the fitted flights checked on flights the fit did not use: ``fitted`` the
+    extended model's ``prediction_errors`` on the fit flights (d is their ``ssm_distance``, the largest sup error
+    of a window of the spec's horizon), ``held_out_sup`` the sup error of each held-out window. Returns d, the
+    count and fraction of held-out windows above it with its 95 % Clopper-Pearson interval, and the ``verdict``
+    at the rate ``eps``: "respected" (the interval lies below eps), "exceeded" (above it) or "undecided" (too
+    few held-out windows to tell). Windows overlap by half and those of one flight are not independent: the
+    check is a test of d on unseen flights, not the scenario guarantee of SPEC."""
+    d = float(fitted["ssm_distance"])
+    above, n = int(np.sum(held_out_sup > d)), int(len(held_out_sup))
+    lo, hi = clopper_pearson(above, n)
+    verdict = "respected" if hi <= eps else "exceeded" if lo > eps else "undecided"
+    return {"d": d, "fit_windows": int(fitted["windows"]), "held_out_windows": n, "above": above,
+            "rate": above / max(n, 1), "ci95": [lo, hi], "eps": eps, "verdict": verdict,
+            "held_out_max": float(np.max(held_out_sup)) if n else float("nan")}
 
 
 def whiteness(identifier: Identifier, fit: Fit, data: TrajectoryData, sigma) -> dict:

@@ -41,6 +41,11 @@ class IdentificationReport(Mapping):
         The normalised residuals' lag-1 autocorrelation and their power against the noise power.
     rejected, shape_only, unresolved, confounded, not_converged, diverged
         The candidates not named, and why (``reachsafe.identification.selection``).
+    fits_only
+        Effects the fitted flights asked for that make flights the fit did not use worse (groups of whole fit
+        flights left out in turn: the pooled held-out RMSE with and without each, ``evaluation.carry_over``): not
+        a property of the vehicle, not named and not in the extended model. A named effect has the same check
+        under ``carry_over``.
     detection_limits
         Per candidate not named: the smallest size of it these data would name.
     unexplained
@@ -49,6 +54,10 @@ class IdentificationReport(Mapping):
         Held-out errors of the base and the extended model, and their relative reduction.
     fits_tried, bic_threshold, min_reduction, settings
         Fits made; the thresholds; every ``SelectionSettings`` field.
+    certificate
+        The extended model's data-driven d from the fitted flights checked on the held-out ones: the fraction of
+        held-out windows whose sup error exceeds it, its 95 % Clopper-Pearson interval and the verdict at the
+        rate eps (``reachsafe.identification.evaluation.certificate``).
     safe_set_area
         E_spec(d) of both models at their held-out SSM distance d, where the model's entry solves them.
     signals
@@ -98,6 +107,8 @@ class IdentificationReport(Mapping):
     bic_threshold: float
     min_reduction: float
     settings: dict
+    fits_only: list | None = None
+    certificate: dict | None = None
     safe_set_area: dict | None = None
     signals: dict | None = None
     leads: list | None = None
@@ -157,7 +168,7 @@ class IdentificationReport(Mapping):
 
 
 _FIELDS = {f.name for f in dataclasses.fields(IdentificationReport)}
-_OPTIONAL = ("safe_set_area", "signals", "seconds")
+_OPTIONAL = ("certificate", "safe_set_area", "signals", "seconds")
 
 
 def summary(report) -> str:
@@ -206,9 +217,11 @@ def _effect(report: IdentificationReport, e: dict) -> str:
 
 def _gain(report: IdentificationReport) -> str:
     g, states = report.gain, list(report.noise_std)
+    worse = (" (the extended model predicts the held-out flights worse than the base model: what it adds fits "
+             "the fitted flights, not these)" if g["multi_step_rmse"] < 0 else "")
     return (f"held-out {report.baseline['window_s']:.3g}-s prediction RMSE of {states[report.output]} "
             f"{report.baseline['multi_step_rmse']:.4g} -> {report.extended['multi_step_rmse']:.4g} "
-            f"({-100 * g['multi_step_rmse']:+.0f} %), one-step {states[-1]} RMSE "
+            f"({-100 * g['multi_step_rmse']:+.0f} %){worse}, one-step {states[-1]} RMSE "
             f"{-100 * g['one_step_rmse'][states[-1]]:+.1f} %")
 
 
@@ -228,6 +241,10 @@ def _not_named(report: IdentificationReport) -> list:
     parts += [f"not named: {name} (every start of its fit diverged: the data could not test it)"
               for name in report.diverged]
     parts += [f"not resolved: {r['name']} ({r['reason']})" for r in report.unresolved]
+    parts += [f"fits these flights only: {r['name']} (with each of {r['folds']} groups of fit flights left out in "
+              f"turn, the flights left out are predicted {r['without']:.4g} without it against {r['with']:.4g} with "
+              "it: it does not carry over to flights the fit did not use, so it is not named)"
+              for r in report.fits_only or ()]
     parts += [f"not named: {r['reason']} (the data have structure its form does not)" for r in report.rejected]
     if report.unexplained:
         parts.append("residual structure remains that no catalog effect explains (unexplained)" + (
@@ -292,6 +309,8 @@ def _reading(report: IdentificationReport) -> list:
 def _notes(report: IdentificationReport) -> list:
     parts = [f"{len(report.glitches)} glitch row(s) excluded (listed in the report)"] if report.glitches else []
     parts += list(report.notes)
+    if report.certificate is not None:
+        parts.append(_certificate(report.certificate, list(report.noise_std)[report.output]))
     if report.safe_set_area is not None:
         s = report.safe_set_area
         roles = [f"{name} held at {role['value']:g}" if "value" in role else
@@ -300,4 +319,26 @@ def _notes(report: IdentificationReport) -> list:
         parts.append(f"safe-set area E_spec(d) {s['base']['E_spec_d']:.3f} (d = {s['base']['d']:.3f}) -> "
                      f"{s['extended']['E_spec_d']:.3f} (d = {s['extended']['d']:.3f})"
                      + (f" (extended: {', '.join(roles)})" if roles else ""))
+        empty = [which for which in ("base", "extended") if s[which]["E_spec_d"] == 0.0]
+        if empty:
+            parts.append(
+                f"E_spec(d) of the {' and the '.join(empty)} model is 0: "
+                + " and ".join(f"d = {s[w]['d']:.3g}" for w in empty)
+                + f" (the largest error of a {report.baseline['window_s']:.3g}-s open-loop rollout on the held-out "
+                "flights) leaves no initial state whose rollouts stay d inside the safe set; an open-loop rollout "
+                "drifts with the square of its length, so a shorter horizon (--horizon) or a model that drifts "
+                "less over it (effects named with the data to resolve them) would help")
     return parts
+
+
+def _certificate(c: dict, output: str) -> str:
+    """Whether the held-out flights respect the extended model's d of the fitted flights."""
+    verdict = {"respected": f"the unseen flights respect d at the rate eps = {c['eps']:g}",
+               "exceeded": f"the unseen flights exceed d more often than eps = {c['eps']:g}: d is not a "
+                           "property of the vehicle these flights carry over",
+               "undecided": f"too few held-out windows to tell whether the unseen flights respect d at eps = "
+                            f"{c['eps']:g}"}[c["verdict"]]
+    return (f"certificate: d = {c['d']:.4g} ({output}, the extended model's largest error on the "
+            f"{c['fit_windows']} fitted windows); {c['above']} of {c['held_out_windows']} held-out windows exceed "
+            f"it ({100 * c['rate']:.1f} %, 95 % interval {100 * c['ci95'][0]:.1f} to {100 * c['ci95'][1]:.1f} %): "
+            + verdict)

@@ -111,8 +111,10 @@ class Selection:
     ``unresolved`` (name -> reason, coefficients) candidates; ``confounded`` groups (effects, their fits'
     coefficients, bic_difference, separate_by); ``diverged``: candidates that could not be fitted (every start's
     simulation diverged: they never win a step); ``forms``: per named effect with several forms, each other
-    form's BIC difference and coefficients with the rest of the fit as it is; ``named``: the effects the report
-    names (the fit's active ones less the confounded)."""
+    form's BIC difference and coefficients with the rest of the fit as it is; ``fits_only``: effects dropped
+    because they make flights the fit did not use worse, and ``carried``: the same check of each named effect
+    (name -> the pooled out-of-fold RMSE with and without it, ``evaluation.carry_over``); ``named``: the effects
+    the report names (the fit's active ones less the confounded)."""
 
     fit: Fit
     evidence: dict
@@ -124,6 +126,8 @@ class Selection:
     confounded: list
     diverged: tuple = ()
     forms: dict = dataclasses.field(default_factory=dict)
+    fits_only: dict = dataclasses.field(default_factory=dict)
+    carried: dict = dataclasses.field(default_factory=dict)
 
     @property
     def named(self) -> tuple:
@@ -132,11 +136,12 @@ class Selection:
 
 
 def select(identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None = None,
-           intervals=None) -> Selection:
+           intervals=None, carry_over=None) -> Selection:
     """Select the effects the data need (module docstring): ``Search(...).run()``. ``base``: the fit without
     effects, if already made; ``intervals(fit) -> {name: {param: [lo, hi]}}``: 95 % intervals (default:
-    ``sandwich``)."""
-    return Search(identifier, data, sigma, base, intervals).run()
+    ``sandwich``); ``carry_over(fit) -> {name: {"with": e, "without": e}}``: each effect's out-of-fold error
+    on flights its fit did not use (default: not checked)."""
+    return Search(identifier, data, sigma, base, intervals, carry_over).run()
 
 
 def effect_set(fit: Fit, names=None) -> frozenset:
@@ -157,6 +162,7 @@ class Evidence:
     shape_only: dict
     unresolved: dict
     lost: dict
+    fits_only: dict = dataclasses.field(default_factory=dict)
 
 
 class Search:
@@ -181,15 +187,20 @@ class Search:
         The fit without effects, if already made.
     intervals : callable, optional
         ``intervals(fit) -> {name: {param: [lo, hi]}}``, 95 % intervals (default: ``sandwich``).
+    carry_over : callable, optional
+        ``carry_over(fit) -> {name: {"with": e, "without": e}}``: the error on flights the fit did not use with
+        and without each effect (``evaluation.carry_over``); an effect without which those flights are predicted
+        as well or better is dropped in the evidence phase (``fits_only``). Default: not checked.
     """
 
     def __init__(self, identifier: Identifier, data: TrajectoryData, sigma, base: Fit | None = None,
-                 intervals=None):
+                 intervals=None, carry_over=None):
         self.identifier, self.data, self.sigma = identifier, data, sigma
         self.settings = identifier.settings
         self.sandwiched = intervals is None
         self._interval_of = intervals or (lambda fit: sandwich(identifier, data, sigma, fit))
         self.empty = identifier.fit(data, sigma) if base is None else base
+        self._carry_over, self._carried = carry_over, {}
         self.tried, self.visited, self.dropped = 1, {frozenset()}, set()
         self._intervals, self._refits, self._extended, self._swaps, self._exhaustive, self._forms = \
             {}, {}, {}, {}, {}, {}
@@ -372,12 +383,14 @@ class Search:
         """Every named effect's evidence (the BIC and residual rise without it), its need beyond the others'
         flexible shapes and its interval against its null value; the weakest effect that fails is dropped and
         the rest checked again, until every one stands."""
-        shape_only, unresolved, lost = {}, {}, {}
+        shape_only, unresolved, lost, fits_only = {}, {}, {}, {}
         while True:
             current = self.continued(current)
             evidence, weakest = self.weakest(current, shape_only)
             if weakest is None:
                 weakest = self.unresolved(current, evidence, unresolved)
+            if weakest is None:
+                weakest = self.not_carried(current, fits_only)
             if weakest is None:
                 break
             dropped = [name for name in current.active if name not in weakest.active][0]
@@ -386,7 +399,29 @@ class Search:
                 lost[dropped] = (partner, current)
             current = weakest
         return Evidence(current, evidence, {name: v for name, v in shape_only.items() if name not in current.active},
-                        {name: v for name, v in unresolved.items() if name not in current.active}, lost)
+                        {name: v for name, v in unresolved.items() if name not in current.active}, lost,
+                        {name: v for name, v in fits_only.items() if name not in current.active})
+
+    def carried(self, fit: Fit) -> dict:
+        """``carry_over`` of ``fit`` (made once per set of effects), or {} where it is not checked."""
+        if self._carry_over is None or not fit.active:
+            return {}
+        k = effect_set(fit)
+        if k not in self._carried:
+            self._carried[k] = self._carry_over(fit)
+            self.tried += len(fit.active) * 2 * max((v["folds"] for v in self._carried[k].values()), default=0)
+        return self._carried[k]
+
+    def not_carried(self, current: Fit, fits_only: dict) -> Fit | None:
+        """The refit without the named effect that helps flights the fit did not use least (recorded in
+        ``fits_only``), where those flights are predicted as well or better without it; or None."""
+        found = self.carried(current)
+        worst = max((name for name in found if found[name]["with"] >= found[name]["without"]),
+                    key=lambda name: found[name]["with"] - found[name]["without"], default=None)
+        if worst is None:
+            return None
+        fits_only[worst] = {**found[worst], "coefficients": self.identifier.coefficients(current, worst)}
+        return self.without(current, worst)
 
     def continued(self, fit: Fit) -> Fit:
         """A fit that ran out of iterations, continued first: evidence and intervals are those of the fit named."""
@@ -578,7 +613,8 @@ class Search:
             found = Evidence(later.fit, later.evidence,
                              *({n: v for n, v in {**before, **after}.items() if n not in named}
                                for before, after in ((found.shape_only, later.shape_only),
-                                                     (found.unresolved, later.unresolved), (found.lost, later.lost))))
+                                                     (found.unresolved, later.unresolved), (found.lost, later.lost),
+                                                     (found.fits_only, later.fits_only))))
         return found
 
     def run(self) -> Selection:
@@ -589,7 +625,8 @@ class Search:
         shape_only = {n: v for n, v in found.shape_only.items() if n not in hidden}
         rejected = self.rejected(current, shape_only)
         return Selection(current, found.evidence, self.final_intervals(current), self.tried, rejected, shape_only,
-                         found.unresolved, confounded, self.diverged(current), self.other_forms(current))
+                         found.unresolved, confounded, self.diverged(current), self.other_forms(current),
+                         found.fits_only, self.carried(current))
 
 
 def draws_the_same_curve(identifier: Identifier, data: TrajectoryData, current: Fit, named: str, fit: Fit,
