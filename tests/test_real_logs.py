@@ -196,20 +196,25 @@ NANOBENCH_COLUMNS = {"z": "pz", "vz": "vz", "u": "(motor_motor_m1 + motor_motor_
 
 def test_repeated_flights_of_one_vehicle_agree_on_what_both_name():
     """NanoBench's two repetitions of one helix, identified one at a time with the battery and the horizontal
-    speed as signals: the effects both name with a resolved law have overlapping 95 % intervals (translational
-    lift among them; an effect whose law one of them does not resolve has only a size, which depends on the law).
-    The sets named are not the same (one flight each is a short log: a bias in one, a quadratic thrust curve and
-    the battery in the other)."""
+    speed as signals: the effects both name with a resolved law have overlapping 95 % intervals, and an effect
+    one of them names that the other does not is accounted for in the other's report (not converged, fits
+    those flights only, unresolved, only a shape mismatch, confounded or rejected): one flight each is a short
+    log, and the answers need not be the same, but neither may drop an effect without saying why."""
     model = VerticalFlight(k=12.0, g=-9.81)
     reports = [identify_log(read_logs([NANOBENCH / f"B5_helix_slow_rep{r}.csv"], model, NANOBENCH_COLUMNS,
                                       keep="pz > 0.25", signals={"vbat": "pwr_pm_vbat",
                                                                  "vh": "sqrt(vx**2 + vy**2)"}), model)[0]
                for r in (1, 2)]
     named = [{e["name"]: e for e in report["effects"]} for report in reports]
+    assert "translational_lift" in named[0], [list(n) for n in named]
     both = {name for name in set(named[0]) & set(named[1])
             if all(n[name].get("law_resolved", True) for n in named)}
-    assert "translational_lift" in both, [list(n) for n in named]
     for name in both:
         for param in set(named[0][name]["ci95"]) & set(named[1][name]["ci95"]):
             (a, b), (c, d) = named[0][name]["ci95"][param], named[1][name]["ci95"][param]
             assert max(a, c) <= min(b, d), (name, param, (a, b), (c, d))
+    for report, other in ((reports[0], named[1]), (reports[1], named[0])):
+        said = {r["name"] for key in ("fits_only", "unresolved", "shape_only", "rejected") for r in report[key]}
+        said |= {n for key in ("confounded", "not_converged") for g in report[key] for n in g["effects"]}
+        missing = set(other) - {e["name"] for e in report["effects"]} - said
+        assert not missing, (missing, report["effects"])
