@@ -241,9 +241,10 @@ def _not_named(report: IdentificationReport) -> list:
     parts += [f"not named: {name} (every start of its fit diverged: the data could not test it)"
               for name in report.diverged]
     parts += [f"not resolved: {r['name']} ({r['reason']})" for r in report.unresolved]
-    parts += [f"fits these flights only: {r['name']} (with each of {r['folds']} groups of fit flights left out in "
-              f"turn, the flights left out are predicted {r['without']:.4g} without it against {r['with']:.4g} with "
-              "it: it does not carry over to flights the fit did not use, so it is not named)"
+    parts += [f"fits these flights only: {r['name']} (with each of {r['folds']} groups of the fit flights, or of "
+              f"their windows where a log has fewer than 4 flights, left out in turn, those left out are predicted "
+              f"{r['without']:.4g} without it against {r['with']:.4g} with it: it does not carry over to data the "
+              "fit did not use, so it is not named)"
               for r in report.fits_only or ()]
     parts += [f"not named: {r['reason']} (the data have structure its form does not)" for r in report.rejected]
     if report.unexplained:
