@@ -1,5 +1,9 @@
-"""Which effects the data need: stepwise BIC selection with backward checks and swap moves, intervals, and
-what the data cannot tell apart.
+"""Which effects the data need: stepwise BIC selection with backward checks and swap moves, intervals, what the
+data cannot tell apart, and what does not carry over to flights the fit did not use.
+
+A screen only ranks the candidates of a step: where its best are not a step the data need, every candidate is
+converged before the search stops. An effect without which flights left out of the fit are predicted as well
+or better (``Search.not_carried``, ``evaluation.carry_over``) is dropped in the evidence phase (``fits_only``).
 
 Each named effect needs a BIC drop of at least ``bic_threshold`` and a residual reduction of at least
 ``min_reduction`` (the identifier's ``SelectionSettings`` hold every hyperparameter named here). Fits are
@@ -170,10 +174,10 @@ class Search:
 
     ``run`` is the whole search: ``settle`` (forward steps, backward checks and swaps, ``forward``; then form
     revisits, ``revisit``, and the exhaustive check, ``exhaustive``, each of which may search again), then
-    ``evidence`` (every named effect's evidence, shape and null checks, dropping what fails), ``confounding``
-    (what the data cannot tell apart), ``rejected`` (what the data ask for only outside a physical range) and
-    ``selection`` (the report's ``Selection``). Every fit is made once per set of effects in their forms
-    (``without``, ``extend``, ``swaps``, ``in_each_form``); ``tried`` counts the fits made.
+    ``evidence`` (every named effect's evidence, shape, null and carry-over checks, dropping what fails),
+    ``confounding`` (what the data cannot tell apart), ``rejected`` (what the data ask for only outside a
+    physical range) and ``selection`` (the report's ``Selection``). Every fit is made once per set of effects in
+    their forms (``without``, ``extend``, ``swaps``, ``in_each_form``); ``tried`` counts the fits made.
 
     Parameters
     ----------
