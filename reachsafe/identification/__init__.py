@@ -246,7 +246,8 @@ class EffectSelector:
         white, (extended, extended_detail), (fitted, _), limits = at_once(lambda call: call(), [
             lambda: whiteness(identifier, fit, split.data, split.sigma),
             lambda: prediction_errors(identifier, fit, split.test, split.sigma, split.horizon_samples),
-            lambda: prediction_errors(identifier, fit, split.train, split.sigma, split.horizon_samples),
+            lambda: prediction_errors(identifier, fit, split.train, split.sigma,
+                                      min(split.horizon_samples, max(len(t) for t in split.train.t))),
             lambda: detection_limits(identifier, split.data, split.sigma, fit)], self.settings.threads)
         baseline = base_errors[0][0]
         report = self._report(identifier, split, chosen, white, baseline, extended, limits).replace(
