@@ -4,7 +4,7 @@ of the residuals, and where structure remains, the logged signals it follows (``
 
 import numpy as np
 
-from reachsafe.identification.identify import Fit, Identifier, TrajectoryData
+from reachsafe.identification.identify import Fit, Identifier, TrajectoryData, at_once
 from reachsafe.identification.logs import FlightLog
 from reachsafe.identification.statistics import clopper_pearson
 from reachsafe.scenario import DEFAULT_EPS
@@ -134,11 +134,11 @@ def carry_over(identifier: Identifier, fit: Fit, train: FlightLog, window: float
         full = identifier.fit(rest, sigma, fit.active, warm=fit)
         with_all, _ = prediction_errors(identifier, full, out, sigma, length)
         weight += with_all["windows"]
-        for name in fit.active:
+        def without(name):
             poorer = identifier.fit(rest, sigma, tuple(a for a in fit.active if a != name), warm=full)
-            without, _ = prediction_errors(identifier, poorer, out, sigma, length)
-            squares[name] += np.array([with_all["multi_step_rmse"], without["multi_step_rmse"]]) ** 2 * \
-                with_all["windows"]
+            return prediction_errors(identifier, poorer, out, sigma, length)[0]["multi_step_rmse"]
+        for name, rmse in zip(fit.active, at_once(without, fit.active, identifier.settings.threads)):
+            squares[name] += np.array([with_all["multi_step_rmse"], rmse]) ** 2 * with_all["windows"]
     return {name: {"with": float(np.sqrt(a / weight)), "without": float(np.sqrt(b / weight)),
                    "folds": len(groups)} for name, (a, b) in squares.items()}
 
@@ -152,7 +152,7 @@ def certificate(fitted: dict, held_out_sup: np.ndarray, eps: float = DEFAULT_EPS
     few held-out windows to tell). Windows overlap by half and those of one flight are not independent: the
     check is a test of d on unseen flights, not the scenario guarantee of SPEC."""
     d = float(fitted["ssm_distance"])
-    above, n = int(np.sum(held_out_sup > d)), int(len(held_out_sup))
+    above, n = int(np.sum(~(held_out_sup <= d))), int(len(held_out_sup))  # a non-finite error counts as above
     lo, hi = clopper_pearson(above, n)
     verdict = "respected" if hi <= eps else "exceeded" if lo > eps else "undecided"
     return {"d": d, "fit_windows": int(fitted["windows"]), "held_out_windows": n, "above": above,
