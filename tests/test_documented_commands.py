@@ -54,7 +54,7 @@ SIZES = {
     "experiments/car_example.py": Size({"--samples": ["16"]}, flags=("--coarse",)),
     "experiments/identify_example.py": Size({"--flights": ["8"], "--grid-points": ["21"]}),
     "experiments/logger_500hz.py": Size({"--flights": ["2"], "--seconds": ["1"], "--grid-points": ["21"]}),
-    "experiments/protocols.py": Size({"--protocols": ["1"], "--samples": ["2500"]}, {"--effects": ["gravity_bias"]}),
+    "experiments/protocols.py": Size({"--protocols": ["1"], "--samples": ["5000"]}, {"--effects": ["gravity_bias"]}),
     "experiments/running_example_search.py": Size({"--seeds": ["0"], "--grid": ["81", "40"],
                                                    "--budget-scale": ["0.02"]}),
     "experiments/benchmark.py": Size({"--sizes": ["31"], "--samples": ["16"], "--flights": ["4"], "--repeats": ["1"],

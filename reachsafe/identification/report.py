@@ -168,7 +168,7 @@ class IdentificationReport(Mapping):
 
 
 _FIELDS = {f.name for f in dataclasses.fields(IdentificationReport)}
-_OPTIONAL = ("certificate", "safe_set_area", "signals", "seconds")
+_OPTIONAL = ("fits_only", "certificate", "safe_set_area", "signals", "seconds")
 
 
 def summary(report) -> str:
