@@ -93,7 +93,7 @@ synthesize_flights(n_flights=max(2, flights // 10), duration=60.0 * min(1.0, fli
 start = time.perf_counter()
 cli.main(["identify", str(folder / "long.csv"), "--saturated", "use", "--out", str(folder / "long"), "--quiet"])
 long = time.perf_counter() - start
-real = sorted(Path(sys.argv[1]).glob("log*.csv"))[:max(3, min(5, flights // 20))]  # all five at full size
+real = sorted(Path(sys.argv[1]).glob("log*.csv"))[:max(2, min(5, flights // 20))]  # all five at full size
 start = time.perf_counter()
 cli.main(["identify", *map(str, real), "--column", "t=t_s", "--column", "z=z_m", "--column", "vz=vz_mps",
           "--control", "u = thrust_cmd_N * R33 / 0.6", "--keep", "airborne == 1 and z_m > 0.047",

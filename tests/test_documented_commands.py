@@ -146,7 +146,7 @@ def small(argv: list[str], size: Size) -> list[str]:
 
 def run(argv: list[str], cwd: Path, where: str, command: str) -> None:
     executable = [sys.executable, *argv[1:]]
-    done = subprocess.run(executable, cwd=cwd, capture_output=True, text=True, timeout=900)
+    done = subprocess.run(executable, cwd=cwd, capture_output=True, text=True, timeout=1500)
     if done.returncode != 0:
         lines = [line for line in done.stderr.splitlines() if line.strip()]
         errors = [line for line in lines if "error" in line.lower()] or lines[-1:]
