@@ -46,7 +46,7 @@ import numpy as np
 
 import reachsafe as rs
 from reachsafe.cases import quadrotor as q
-from reachsafe.output import prepare_folder, write_json
+from reachsafe.files import prepare_folder, write_json
 from reachsafe.provenance import Run
 
 

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import reachsafe as rs
-from reachsafe.output import prepare_folder, save_figure, write_json
+from reachsafe.files import prepare_folder, save_figure, write_json
 from reachsafe.provenance import Run
 
 H, DT = 40, 0.05

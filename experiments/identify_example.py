@@ -13,7 +13,8 @@ import numpy as np
 
 from reachsafe.cases.quadrotor import VerticalFlight, safe_set_gain, synthesize_flights
 from reachsafe.identification import identify_log, read_log, summary
-from reachsafe.output import prepare_folder, write_identification
+from reachsafe.files import prepare_folder
+from reachsafe.report import write_identification
 from reachsafe.plotting import identification_figure
 from reachsafe.provenance import Run
 from reachsafe.runtime import configure

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from reachsafe import cli
 from reachsafe.cases.quadrotor import VerticalFlight, protocols
-from reachsafe.output import prepare_folder
+from reachsafe.files import prepare_folder
 from reachsafe.provenance import Run
 from reachsafe.runtime import configure
 

@@ -39,7 +39,7 @@ from reachsafe.cases.quadrotor import protocols as p
 from reachsafe.cases.rotorpy_loop import vehicle
 from reachsafe.fingerprint import reachsafe_identity
 from reachsafe.identification import from_columns, identify_log
-from reachsafe.output import write_json
+from reachsafe.files import write_json
 from reachsafe.provenance import Run
 from reachsafe.runtime import configure, make_room_for_programs
 

@@ -13,7 +13,8 @@ from pathlib import Path
 
 from reachsafe.cases import quadrotor
 from reachsafe.grids import load_grid
-from reachsafe.output import write_json, write_study
+from reachsafe.files import write_json
+from reachsafe.report import write_study
 from reachsafe.provenance import Run
 from reachsafe.study import run_study
 from reachsafe.runtime import configure

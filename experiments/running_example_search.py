@@ -17,7 +17,7 @@ import numpy as np
 
 import reachsafe as rs
 from reachsafe.cases import running_example as rex
-from reachsafe.output import prepare_folder, write_json
+from reachsafe.files import prepare_folder, write_json
 from reachsafe.provenance import Run
 
 SEARCHES = (("cma", 400), ("cross_entropy", 400), ("cross_entropy", 1000))

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from reachsafe.errors import ReachsafeError
-from reachsafe.output import jsonable
+from reachsafe.files import jsonable
 
 FORMAT = 3
 

@@ -14,9 +14,9 @@ from reachsafe.errors import ReachsafeError, check_finite, check_positive_int, c
 from reachsafe.falsify import METHODS
 from reachsafe.levelset import ACCURACIES, SolverSettings
 from reachsafe.scenario import MAX_SAMPLES, Scenario, scenario_size
-from reachsafe.output import locked, prepare_folder, write_identification, write_study
+from reachsafe.files import locked, prepare_folder
 from reachsafe.provenance import Run
-from reachsafe.report import write_report
+from reachsafe.report import write_identification, write_report, write_study
 from reachsafe.runtime import configure, make_room_for_programs
 
 

@@ -79,7 +79,7 @@ class SpecDistance(Distance):
     Examples
     --------
     >>> import reachsafe as rs
-    >>> rs.SpecDistance().name
+    >>> rs.metrics.SpecDistance().name
     'spec'
     """
 
@@ -104,7 +104,7 @@ class SsmDistance(Distance):
     Examples
     --------
     >>> import reachsafe as rs
-    >>> rs.SsmDistance(feasible_only=True).name
+    >>> rs.metrics.SsmDistance(feasible_only=True).name
     'ssm_feasible'
     """
 

@@ -31,7 +31,7 @@ from reachsafe.errors import ReachsafeError, check_positive_int
 from reachsafe.fingerprint import fingerprint, reachsafe_identity
 from reachsafe.oracles import Batch, CallableOracle, OracleRun, as_oracle
 from reachsafe.sampling import Draws, Problem, draw
-from reachsafe.scenario import Scenario, as_size
+from reachsafe.scenario import Scenario
 
 EDGE_SHARE = 0.1
 """Share of safety-filter overrides caused by the grid's domain edge above which an estimate warns."""
@@ -493,7 +493,7 @@ def _overrides(scheme, horizon, parts, x0s, accepted) -> tuple[int, int]:
 
 
 def estimate_ssm(problem: Problem, system, size=None, *, seed: int = 0, feasible_only: bool = False,
-                 checkpoint: Checkpoint | None = None, n=None, eps=None, beta=None) -> Estimate:
+                 checkpoint: Checkpoint | None = None) -> Estimate:
     """Standard simulation metric: d^a with controllers from Pi, or d^a2 with ``feasible_only`` (controllers
     from U_phi(e), null controllers giving 0): ``estimate`` with ``SsmDistance(feasible_only)``.
 
@@ -502,8 +502,7 @@ def estimate_ssm(problem: Problem, system, size=None, *, seed: int = 0, feasible
     problem : Problem
     system : System, callable, Simulator or Oracle
     size : Scenario or int
-        The size: N samples, or ``Scenario(eps, beta)`` for the N of eq. (13) (``n``, ``eps`` and ``beta``:
-        deprecated).
+        The size: N samples, or ``Scenario(eps, beta)`` for the N of eq. (13).
     seed : int
     feasible_only : bool
         d^a2 instead of d^a.
@@ -520,12 +519,12 @@ def estimate_ssm(problem: Problem, system, size=None, *, seed: int = 0, feasible
     >>> round(estimate_ssm(problem, system, 200, seed=0).value, 4)   # the example problem
     0.1434
     """
-    return estimate(problem, system, distance=SsmDistance(feasible_only), size=as_size(size, n, eps, beta),
+    return estimate(problem, system, distance=SsmDistance(feasible_only), size=Scenario.of(size),
                     seed=seed, checkpoint=checkpoint)
 
 
-def estimate_spec(problem: Problem, system, size=None, *, seed: int = 0, checkpoint: Checkpoint | None = None,
-                  n=None, eps=None, beta=None) -> Estimate:
+def estimate_spec(problem: Problem, system, size=None, *, seed: int = 0,
+                  checkpoint: Checkpoint | None = None) -> Estimate:
     """SPEC d^b by Algorithm 1 (``estimate`` with its defaults): N environments, one controller from U_phi(e_i)
     each (or the null controller), d_i from eq. (10), estimate max_i d_i.
 
@@ -534,8 +533,7 @@ def estimate_spec(problem: Problem, system, size=None, *, seed: int = 0, checkpo
     problem : Problem
     system : System, callable, Simulator or Oracle
     size : Scenario or int
-        The size: N samples, or ``Scenario(eps, beta)`` for the N of eq. (13) (``n``, ``eps`` and ``beta``:
-        deprecated).
+        The size: N samples, or ``Scenario(eps, beta)`` for the N of eq. (13).
     seed : int
     checkpoint : Checkpoint, optional
 
@@ -551,11 +549,11 @@ def estimate_spec(problem: Problem, system, size=None, *, seed: int = 0, checkpo
     >>> round(d_b.value, 4), d_b.system_violations, round(d_b.eps, 3)
     (0.0955, 10, 0.148)
     """
-    return estimate(problem, system, size=as_size(size, n, eps, beta), seed=seed, checkpoint=checkpoint)
+    return estimate(problem, system, size=Scenario.of(size), seed=seed, checkpoint=checkpoint)
 
 
 def estimate_spec_informative(problem: Problem, system, size=None, *, seed: int = 0,
-                              checkpoint: Checkpoint | None = None, n=None, eps=None, beta=None) -> Estimate:
+                              checkpoint: Checkpoint | None = None) -> Estimate:
     """The running-max variant of Algorithm 1 (``estimate`` with ``sampler=RunningMaxSampler()``): sample i+1 draws its
     controller from U_phi(e; d_(i)), where d_(i) is the largest distance so far.
 
@@ -564,7 +562,7 @@ def estimate_spec_informative(problem: Problem, system, size=None, *, seed: int 
     problem : Problem
     system : System, callable, Simulator or Oracle
     size : Scenario or int
-        The size (``n``, ``eps`` and ``beta``: deprecated).
+        The size: N samples, or ``Scenario(eps, beta)``.
     seed : int
     checkpoint : Checkpoint, optional
 
@@ -577,7 +575,7 @@ def estimate_spec_informative(problem: Problem, system, size=None, *, seed: int 
     >>> round(estimate_spec_informative(problem, system, 200, seed=0).value, 4)   # the example problem
     0.0955
     """
-    return estimate(problem, system, sampler=RunningMaxSampler(), size=as_size(size, n, eps, beta), seed=seed,
+    return estimate(problem, system, sampler=RunningMaxSampler(), size=Scenario.of(size), seed=seed,
                     checkpoint=checkpoint)
 
 

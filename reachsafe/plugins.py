@@ -14,7 +14,6 @@ entries are read from the installed packages' metadata when they are asked for.
 """
 
 import importlib.metadata
-import warnings
 
 from reachsafe.errors import ReachsafeError, brief
 
@@ -52,30 +51,10 @@ def entries(group: str, kind: type, points=None) -> dict:
     return found
 
 
-_IN_PROCESS: dict = {}
-
-
 def cases() -> dict:
-    """Every installed case study: name -> ``CaseEntry`` (and those ``register_case`` added in this process)."""
+    """Every installed case study: name -> ``CaseEntry``."""
     from reachsafe.study import CaseEntry
-    return {**entries(CASES, CaseEntry), **_IN_PROCESS}
-
-
-def register_case(entry):
-    """Offer ``entry`` (a ``CaseEntry``) in this process only. Deprecated: offer a case through the
-    ``reachsafe.cases`` entry point of its package, which every process sees.
-
-    Raises
-    ------
-    ReachsafeError
-        A name that is taken.
-    """
-    warnings.warn("register_case is deprecated: offer the case through the reachsafe.cases entry point",
-                  DeprecationWarning, stacklevel=2)
-    if entry.name in cases():
-        raise ReachsafeError(f"a case named {entry.name!r} is already offered")
-    _IN_PROCESS[entry.name] = entry
-    return entry
+    return entries(CASES, CaseEntry)
 
 
 def models() -> dict:

@@ -22,7 +22,8 @@ import numpy as np
 
 from reachsafe.errors import ReachsafeError
 from reachsafe.html import escape, number, table, table_of
-from reachsafe.study import METRICS, RESULT_KEYS
+from reachsafe.files import prepare_folder, save_figure, save_image, write_json
+from reachsafe.schema import METRICS, RESULT_KEYS
 
 TRAJECTORIES = "witnesses.npz"
 """Per-witness model and system outputs a study writes for its report: ``index`` (k,), ``model`` and
@@ -32,7 +33,7 @@ HEADLINE = (*METRICS, "d_f")
 """Distances shown first, in this order, where the run has them."""
 
 SHOWN_ELSEWHERE = RESULT_KEYS | set(METRICS)
-"""The study's own keys (``reachsafe.study.StudyJson``); every other key is a stage's output."""
+"""The study's own keys (``reachsafe.schema.StudyJson``); every other key is a stage's output."""
 
 STYLE = """
 body{font:14px/1.45 system-ui,sans-serif;margin:0 auto;max-width:1180px;padding:16px 24px;color:#222}
@@ -255,3 +256,61 @@ def _page(title: str, parts: list) -> str:
     return (f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{escape(title)}</title>"
             "<meta name='viewport' content='width=device-width, initial-scale=1'>"
             f"<style>{STYLE}</style></head><body>" + "\n".join(parts) + "</body></html>\n")
+
+
+def write_study(study, result, out_dir, max_witnesses: int = 100, provenance: dict | None = None,
+                summary: str | None = None) -> Path:
+    """``results.json``, the case's ``figure.png`` and ``area-curve.png`` of a study run into ``out_dir``, the
+    trajectories of SPEC's first ``max_witnesses`` witnesses (``witnesses.npz``) and ``report.html``;
+    results.json is written before the report and after everything else, so it exists only when the results
+    are complete. ``provenance`` (``reachsafe.provenance.provenance``) and the ``summary`` the command printed
+    are recorded in it under those keys."""
+    out_dir = prepare_folder(out_dir)
+    _study_figures(study, result, out_dir)
+    _witness_trajectories(result, out_dir, max_witnesses)
+    extra = {key: value for key, value in (("summary", summary), ("provenance", provenance)) if value is not None}
+    write_json(out_dir / "results.json", {**result.to_json(max_witnesses), **extra})
+    write_report(out_dir)
+    return out_dir
+
+
+def _study_figures(study, result, out_dir: Path) -> None:
+    """The case's figure, the area curve, the falsification's convergence and the stages' own files."""
+    from reachsafe.plotting import area_curve_figure, convergence_figure
+    if study.figure is not None:
+        save_figure(study.figure(study, result), out_dir / "figure.png")
+    if result.area_curve:
+        save_figure(area_curve_figure(result), out_dir / "area-curve.png")
+    if result.falsification is not None and "d_b" in result.estimates:
+        save_figure(convergence_figure(result), out_dir / "falsification.png")
+    for name, content in result.files.items():
+        path = out_dir / name
+        prepare_folder(path.parent)
+        if isinstance(content, np.ndarray):
+            save_image(path, content)
+        else:
+            save_figure(content, path)
+
+
+def _witness_trajectories(result, out_dir: Path, max_witnesses: int) -> None:
+    """The model's and the system's outputs of SPEC's first ``max_witnesses`` witnesses, for the report."""
+    spec = result.estimates.get("d_b")
+    shown = [] if spec is None else [w for w in spec.witnesses[:max_witnesses] if w.model_outputs is not None]
+    if shown:
+        try:
+            np.savez_compressed(out_dir / TRAJECTORIES, index=np.array([w.index for w in shown]),
+                                model=np.stack([w.model_outputs for w in shown]),
+                                system=np.stack([w.system_outputs for w in shown]))
+        except OSError as err:
+            raise ReachsafeError(f"cannot write {str(out_dir / TRAJECTORIES)!r}: {err.strerror}") from None
+
+
+def write_identification(report, figure, out_dir, provenance: dict | None = None) -> Path:
+    """An identification's ``figure.png``, ``report.json`` (``report``, an ``IdentificationReport``, with
+    ``provenance`` under that key) and ``report.html`` in ``out_dir``."""
+    out_dir = prepare_folder(out_dir)
+    save_figure(figure, out_dir / "figure.png", dpi=120)
+    data = report.to_json()
+    write_json(out_dir / "report.json", data if provenance is None else {**data, "provenance": provenance})
+    write_report(out_dir)
+    return out_dir

@@ -42,7 +42,7 @@ class SafeSets(Protocol):
     ...     def safe_set(self, d=0.0): return np.linspace(0, 1, 101) <= 0.5 - d
     ...     def area(self, d=0.0): return float(np.mean(self.safe_set(d)))
     ...     def area_curve(self, ds): return np.array([self.area(d) for d in ds])
-    >>> isinstance(Interval(), rs.SafeSets)
+    >>> isinstance(Interval(), rs.safe_sets.SafeSets)
     True
     """
 
@@ -60,5 +60,5 @@ def check_safe_sets(sets, what: str):
     missing = [part for part in PARTS if not hasattr(sets, part)]
     if missing:
         raise ReachsafeError(f"{what} ({type(sets).__name__}) lacks {', '.join(missing)}: safe sets need "
-                             f"{', '.join(PARTS)} (reachsafe.SafeSets)")
+                             f"{', '.join(PARTS)} (reachsafe.safe_sets.SafeSets)")
     return sets

@@ -130,13 +130,27 @@ class Scenario:
             object.__setattr__(self, name, value)
 
     @classmethod
-    def of(cls, size) -> "Scenario":
-        """``size`` as a Scenario: a Scenario is returned as it is, a plain int N is ``Scenario(n=N)``."""
+    def of(cls, size=None, allow_large: bool = False) -> "Scenario":
+        """``size`` as a Scenario: a Scenario as it is, a plain int N as ``Scenario(n=N)``, None as the default
+        ``Scenario()``.
+
+        Raises
+        ------
+        ReachsafeError
+            A size that is neither, or a bad N.
+
+        Examples
+        --------
+        >>> Scenario.of(200).n, Scenario.of(Scenario(0.01, 1e-6)).n, Scenario.of().n
+        (200, 2964, 2964)
+        """
+        if size is None:
+            return cls(allow_large=allow_large)
         if isinstance(size, Scenario):
             return size
         if isinstance(size, bool) or not isinstance(size, int):
             raise ReachsafeError(f"the size must be a Scenario or a number of samples, got {size!r}")
-        return cls(n=size)
+        return cls(n=size, allow_large=allow_large)
 
 
 def guarantee_warnings(n: int, eps: float, beta: float) -> list[str]:
@@ -148,31 +162,3 @@ def guarantee_warnings(n: int, eps: float, beta: float) -> list[str]:
         return [f"eps = {eps:.3g}: with N = {n} samples the guarantee is weak (more than 10 % of (e, u) pairs may "
                 "exceed the estimate)"]
     return []
-
-
-def as_size(size=None, n=None, eps=None, beta=None, allow_large: bool = False) -> "Scenario":
-    """The scenario size ``size`` (a ``Scenario``, an int N, or None for the default ``Scenario()``); the older
-    keywords ``n``, ``eps`` and ``beta`` still give one, with a ``DeprecationWarning``.
-
-    Raises
-    ------
-    ReachsafeError
-        A size given both ways, or a bad size.
-
-    Examples
-    --------
-    >>> as_size(200).n, as_size(Scenario(0.01, 1e-6)).n, as_size().n
-    (200, 2964, 2964)
-    """
-    import warnings
-    if (n, eps, beta) != (None, None, None):
-        if size is not None:
-            raise ReachsafeError(f"give the size once, as size= (a Scenario or N), not {size!r} with n, eps or beta")
-        warnings.warn("n=, eps= and beta= are deprecated: give size=N or size=Scenario(eps, beta)",
-                      DeprecationWarning, stacklevel=3)
-        return Scenario(eps, beta, n=n, allow_large=allow_large)
-    if size is None:
-        return Scenario(allow_large=allow_large)
-    if isinstance(size, Scenario):
-        return size
-    return Scenario(n=size, allow_large=allow_large)

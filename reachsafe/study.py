@@ -12,7 +12,6 @@ stage's own name. Case packages register a ``CaseEntry`` so that the command lin
 import dataclasses
 import math
 import time
-import typing
 from collections.abc import Callable
 from pathlib import Path
 
@@ -23,59 +22,22 @@ from reachsafe.checkpoint import Checkpoint
 from reachsafe.levelset import area_fraction, contained
 from reachsafe.errors import MAX_SEED, ReachsafeError, check_positive_int, check_seed
 from reachsafe.falsify import Falsification, falsify as search_worst, search_size, starts_for
-from reachsafe.distances import SpecDistance, SsmDistance
-from reachsafe.metric import EDGE_SHARE, Estimate, IidSampler, RunningMaxSampler, estimate, exceedance
+from reachsafe.distances import SpecDistance
+from reachsafe.metric import EDGE_SHARE, Estimate, estimate, exceedance
 from reachsafe.oracles import JaxOracle, as_oracle
-from reachsafe.output import jsonable
+from reachsafe.files import jsonable
 from reachsafe.resolve import solve_concurrently
 from reachsafe.safe_sets import check_safe_sets
 from reachsafe.sampling import Problem
-from reachsafe.scenario import Scenario, as_size, guarantee_warnings
+from reachsafe.schema import METRICS, RESULT_KEYS
+from reachsafe.scenario import Scenario, guarantee_warnings
 
-METRICS = {
-    "d_a": ("ssm_d_a", SsmDistance(), IidSampler()),
-    "d_a2": ("ssm_d_a2", SsmDistance(feasible_only=True), IidSampler()),
-    "d_b": ("spec_d_b", SpecDistance(), IidSampler()),
-    "d_b_informative": ("spec_d_b_informative", SpecDistance(), RunningMaxSampler()),
-}
-"""Metric name -> (timing stage, distance, sampler) of ``reachsafe.estimate``: d^a and d^a2 (SSM, eq. (7)), d^b
-(SPEC, Algorithm 1) and its running-max variant."""
 CURVE_POINTS = 101
 FALSIFY_STARTS = 5
 """SPEC witnesses (largest distance first) a study's falsification starts from, and as many initial states on
 the boundary of E_spec(d^b) (with the largest witness's controller)."""
 
 
-class StudyJson(typing.TypedDict, total=False):
-    """The schema of a study's ``results.json`` (``StudyResult.to_json``, read by ``reachsafe.report``): the
-    study's own keys, then one key per metric (``METRICS``: d_a, d_a2, d_b, d_b_informative) and one per stage
-    (its output, under the stage's name)."""
-
-    study: str
-    settings: dict
-    eps: float
-    beta: float
-    n_samples: int
-    seed: int
-    d_f: float
-    area: dict
-    leak: dict
-    contained: dict
-    guarantee: dict | None
-    area_curve: dict
-    shift_check: dict
-    counts: dict
-    witnesses: list
-    falsification: dict
-    warnings: list
-    timings: dict
-    summary: str
-    provenance: dict
-
-
-RESULT_KEYS = frozenset(StudyJson.__annotations__)
-"""The keys of results.json that ``run_study`` and the command line write (with the metric names): no stage may
-take them."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -445,15 +407,14 @@ class StudyResult:
 
 def run_study(study: Study, size=None, *, seed: int = 0, executor=None, sample_timeout=None, checkpoint_dir=None,
               progress: bool = False, falsify: int | None = None, falsify_method: str = "cma",
-              allow_large: bool = False, n=None, eps=None, beta=None) -> StudyResult:
+              allow_large: bool = False) -> StudyResult:
     """Run ``study``: its level sets, every metric (same seed for all), E_spec(d) at each estimate, leaks,
     containment, the guarantee check and the area curve, then the study's stages in order.
 
     Parameters
     ----------
     size
-        The scenario size: a ``Scenario`` (eps, beta, with N = N(eps, beta) of eq. (13)) or N; ``n``, ``eps`` and
-        ``beta`` give it the older way (deprecated).
+        The scenario size: a ``Scenario`` (eps, beta, with N = N(eps, beta) of eq. (13)) or N.
     seed
         Every sample i uses ``fold_in(PRNGKey(seed), i)``; the guarantee check uses seed + 1.
     executor
@@ -466,7 +427,7 @@ def run_study(study: Study, size=None, *, seed: int = 0, executor=None, sample_t
     progress
         Progress bars.
     allow_large
-        Accept N above ``reachsafe.metric.MAX_SAMPLES``.
+        Accept N above ``reachsafe.scenario.MAX_SAMPLES``.
     falsify
         A budget of system executions for a search of the worst pair (``reachsafe.falsify``, started
         from SPEC's largest witnesses and from the boundary of E_spec(d^b)): adds d_f, E_spec(max(d_b, d_f))
@@ -491,7 +452,7 @@ def run_study(study: Study, size=None, *, seed: int = 0, executor=None, sample_t
     >>> result.areas["E_spec_d_b"] <= result.areas["E_spec_0"]    # a tightened spec only shrinks the set
     True
     """
-    size = as_size(size, n, eps, beta, allow_large)
+    size = Scenario.of(size, allow_large)
     seed = check_seed(seed)
     if falsify is not None:
         check_positive_int("falsification budget", falsify)

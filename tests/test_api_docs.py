@@ -1,6 +1,6 @@
 """Every public name of ``reachsafe`` and of its namespaces is documented in numpydoc form with an example (the
 examples themselves run under ``pytest --doctest-modules reachsafe``, part of the test command), and the top level
-stays small: the names moved to namespaces still work, with a warning that says where they live."""
+stays small: every other name lives in a namespace."""
 
 import inspect
 import re
@@ -52,10 +52,11 @@ def test_a_public_name_has_a_numpydoc_docstring(name):
     assert not re.search(r"\\label|\\ref|eq:", doc), f"{name}: a LaTeX label instead of the paper's number"
 
 
-def test_the_top_level_is_small_and_every_moved_name_still_works_with_a_warning():
+def test_the_top_level_is_small_and_holds_only_its_public_names():
     assert len(rs.__all__) <= 30
-    for name in rs._MOVED:
-        with pytest.warns(DeprecationWarning, match=f"reachsafe.{name} is deprecated: use "):
-            assert getattr(rs, name) is not None
-    with pytest.raises(AttributeError):
-        rs.no_such_name
+    public = {name for name in vars(rs) if not name.startswith("_")}
+    modules = {name for name in public if type(getattr(rs, name)).__name__ == "module"}
+    assert public - modules == set(rs.__all__) - {"metrics", "plot", "sets"}
+    for name in ("Box", "estimate_spec", "Resolver", "register_case"):  # names that live in namespaces
+        with pytest.raises(AttributeError):
+            getattr(rs, name)

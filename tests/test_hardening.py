@@ -145,7 +145,7 @@ def test_failure_messages_name_the_sample_index_in_every_variant():
     def broken(x0, policy, horizon):
         raise rs.SystemFailure("down")  # the system's own failure, on purpose: a violation on every sample
     for estimator in (rs.metrics.estimate_spec, rs.metrics.estimate_spec_informative):
-        est = estimator(problem(13.2), broken, n=300, seed=0)
+        est = estimator(problem(13.2), broken, 300, seed=0)
         named_indices = sorted(int(m.split(":")[0].removeprefix("sample ")) for m in est.failure_messages)
         assert named_indices == sorted(w.index for w in est.witnesses if w.oracle_failure)
         assert len(set(named_indices)) == len(named_indices) == est.oracle_failures > 0
@@ -193,13 +193,13 @@ def test_a_harness_bug_stops_the_run_instead_of_counting_as_violations():
         return np.zeros((horizon, 1))
     for system in (wrong_call, wrong_shape):
         with pytest.raises(rs.errors.HarnessError, match="the first 3 samples all failed the same way"):
-            rs.metrics.estimate_spec(problem(13.2), system, n=50, seed=0)
+            rs.metrics.estimate_spec(problem(13.2), system, 50, seed=0)
 
     def sometimes(x0, policy, horizon):
         if x0[0] > 1.5:
             raise RuntimeError(f"motor fault at z = {x0[0]:.3f}")
         return q.PythonQuadrotor(12.0)(x0, policy, horizon)
-    est = rs.metrics.estimate_spec(problem(13.2), sometimes, n=50, seed=0)
+    est = rs.metrics.estimate_spec(problem(13.2), sometimes, 50, seed=0)
     assert 0 < est.oracle_failures < 50
 
 
@@ -211,7 +211,7 @@ def test_the_controller_failing_is_a_harness_error_not_a_violation():
     for executor in (None, rs.Workers.threads(2)):
         with pytest.raises(rs.errors.HarnessError, match="the controller failed at step t = 0"):
             rs.metrics.estimate_spec(problem(13.2), rs.oracles.CallableOracle(wrong_observation, executor=executor),
-                                     n=20, seed=0)
+                                     20, seed=0)
         if executor is not None:
             executor.close()
 
@@ -229,7 +229,7 @@ def test_no_stage_can_replace_a_number_of_results_json():
         rs.Stage("two words", lambda context: {})
     study = rs.Study("tiny", quadrotor, system, metrics=("d_b",), safe_sets_at=(), guarantee_check=False,
                      settings={"seed": "a setting"}, stages=(keep,))
-    r = rs.run_study(study, n=20, seed=4).to_json()
+    r = rs.run_study(study, 20, seed=4).to_json()
     assert r["seed"] == 4 and r["settings"]["seed"] == "a setting" and r["keep"]["d_b"] == 2 * r["d_b"]
 
 
@@ -244,8 +244,8 @@ def test_a_long_process_drops_its_compiled_programs_before_the_memory_map_limit(
     from reachsafe.runtime import make_room_for_programs
     twice = jax.jit(lambda x: 2 * x)
     twice(jnp.ones(3))
-    before = rs.metrics.estimate_spec(problem(13.2), q.VerticalQuadrotor(k=12.0), n=100, seed=0)
+    before = rs.metrics.estimate_spec(problem(13.2), q.VerticalQuadrotor(k=12.0), 100, seed=0)
     assert twice._cache_size() == 1 and not make_room_for_programs()  # a test process is far below the limit
     assert make_room_for_programs(limit=1) and twice._cache_size() == 0
-    after = rs.metrics.estimate_spec(problem(13.2), q.VerticalQuadrotor(k=12.0), n=100, seed=0)
+    after = rs.metrics.estimate_spec(problem(13.2), q.VerticalQuadrotor(k=12.0), 100, seed=0)
     assert after.value == before.value and np.array_equal(after.distances, before.distances)

@@ -27,28 +27,28 @@ def test_bad_eps_beta(eps, beta, bad):
 
 def test_samples_and_eps_are_exclusive():
     with pytest.raises(rs.ReachsafeError, match="either"):
-        rs.metrics.estimate_spec(problem(12.0), SYSTEM, n=10, eps=0.1)
+        rs.Scenario(0.1, n=10)
 
 
 def test_all_metrics_vanish_when_system_equals_model():
     p = problem(12.0)
-    for est in (rs.metrics.estimate_ssm(p, SYSTEM, n=300), rs.metrics.estimate_ssm(p, SYSTEM, n=300,
+    for est in (rs.metrics.estimate_ssm(p, SYSTEM, 300), rs.metrics.estimate_ssm(p, SYSTEM, 300,
                                                                                    feasible_only=True),
-                rs.metrics.estimate_spec(p, SYSTEM, n=300), rs.metrics.estimate_spec_informative(p, SYSTEM, n=300)):
+                rs.metrics.estimate_spec(p, SYSTEM, 300), rs.metrics.estimate_spec_informative(p, SYSTEM, 300)):
         assert est.value == 0.0, est.metric
-    assert rs.metrics.estimate_spec(p, SYSTEM, n=300).system_violations == 0
+    assert rs.metrics.estimate_spec(p, SYSTEM, 300).system_violations == 0
 
 
 def test_conservative_abstraction_has_zero_spec_distance():
-    est = rs.metrics.estimate_spec(problem(10.8), SYSTEM, n=1000, seed=1)
+    est = rs.metrics.estimate_spec(problem(10.8), SYSTEM, 1000, seed=1)
     assert est.value == 0.0 and est.system_violations == 0 and est.witnesses == ()
     assert est.null_controllers > 0  # x0 outside the model's safe set
 
 
 def test_optimistic_abstraction_has_positive_spec_distance_below_ssm():
     p = problem(13.2)
-    d_b = rs.metrics.estimate_spec(p, SYSTEM, n=1000, seed=1)
-    d_a2 = rs.metrics.estimate_ssm(p, SYSTEM, n=1000, seed=1, feasible_only=True)
+    d_b = rs.metrics.estimate_spec(p, SYSTEM, 1000, seed=1)
+    d_a2 = rs.metrics.estimate_ssm(p, SYSTEM, 1000, seed=1, feasible_only=True)
     assert 0.1 < d_b.value < d_a2.value
     assert d_b.system_violations == len(d_b.witnesses) > 0
     top = d_b.witnesses[0]
@@ -59,28 +59,28 @@ def test_optimistic_abstraction_has_positive_spec_distance_below_ssm():
 
 def test_ssm_matches_the_paper_order_of_magnitude():
     """i.i.d. uniform controls: |dz| grows like dk E[u] t^2 / 2 = 1.2 * 0.5 / 2 = 0.3 m after 1 s."""
-    est = rs.metrics.estimate_ssm(problem(13.2), SYSTEM, n=500)
+    est = rs.metrics.estimate_ssm(problem(13.2), SYSTEM, 500)
     assert 0.28 < est.value < 0.4
 
 
 def test_python_oracle_gives_the_same_estimate_as_the_vectorised_system():
     p = problem(13.2)
-    vectorised = rs.metrics.estimate_spec(p, SYSTEM, n=60, seed=4)
-    looped = rs.metrics.estimate_spec(p, q.PythonQuadrotor(12.0), n=60, seed=4)
-    threaded = rs.metrics.estimate_spec(p, rs.oracles.CallableOracle(q.PythonQuadrotor(12.0), workers=2), n=60, seed=4)
+    vectorised = rs.metrics.estimate_spec(p, SYSTEM, 60, seed=4)
+    looped = rs.metrics.estimate_spec(p, q.PythonQuadrotor(12.0), 60, seed=4)
+    threaded = rs.metrics.estimate_spec(p, rs.oracles.CallableOracle(q.PythonQuadrotor(12.0), workers=2), 60, seed=4)
     assert vectorised.system_violations > 0
     for other in (looped, threaded):
         assert other.value == vectorised.value
         np.testing.assert_array_equal(other.distances, vectorised.distances)
         assert [w.index for w in other.witnesses] == [w.index for w in vectorised.witnesses]
-    ssm_vectorised = rs.metrics.estimate_ssm(p, SYSTEM, n=60, seed=4)
-    ssm_looped = rs.metrics.estimate_ssm(p, q.PythonQuadrotor(12.0), n=60, seed=4)
+    ssm_vectorised = rs.metrics.estimate_ssm(p, SYSTEM, 60, seed=4)
+    ssm_looped = rs.metrics.estimate_ssm(p, q.PythonQuadrotor(12.0), 60, seed=4)
     np.testing.assert_allclose(ssm_looped.distances, ssm_vectorised.distances, rtol=0, atol=1e-12)
 
 
 def test_samples_do_not_depend_on_n():
     p = problem(13.2)
-    small, large = rs.metrics.estimate_spec(p, SYSTEM, n=100, seed=9), rs.metrics.estimate_spec(p, SYSTEM, n=300,
+    small, large = rs.metrics.estimate_spec(p, SYSTEM, 100, seed=9), rs.metrics.estimate_spec(p, SYSTEM, 300,
                                                                                                 seed=9)
     np.testing.assert_array_equal(small.distances, large.distances[:100])
 
@@ -98,14 +98,14 @@ def test_failed_oracle_calls_are_counted_and_never_safe():
         return simulate(x0, policy, horizon)
 
     p = problem(12.0)
-    est = rs.metrics.estimate_spec(p, flaky, n=30, seed=2)
+    est = rs.metrics.estimate_spec(p, flaky, 30, seed=2)
     accepted = 30 - est.null_controllers
     assert est.oracle_failures == est.system_violations > 0
     assert est.oracle_failures >= accepted * 2 // 3 - 1
     assert est.value > 0  # unknown outcomes count as violations: the model's robustness becomes the distance
     assert any("RuntimeError: simulator crashed" in m for m in est.failure_messages)
     assert all(w.oracle_failure is not None for w in est.witnesses)
-    ssm = rs.metrics.estimate_ssm(p, flaky, n=30, seed=2)
+    ssm = rs.metrics.estimate_ssm(p, flaky, 30, seed=2)
     assert ssm.value == np.inf
 
 
@@ -114,18 +114,18 @@ def test_wrong_oracle_output_shape_is_a_failure():
     it is the wrapper's bug, and the run stops."""
     def sometimes(x0, policy, horizon):
         return np.zeros(3) if x0[0] > 2.0 else q.PythonQuadrotor(12.0)(x0, policy, horizon)
-    est = rs.metrics.estimate_spec(problem(12.0), sometimes, n=40, seed=0)
+    est = rs.metrics.estimate_spec(problem(12.0), sometimes, 40, seed=0)
     draws = rs.sampling.draw(problem(12.0), 0, np.arange(40))
     executed = np.asarray(draws.accepted)
     assert est.oracle_failures == np.count_nonzero((np.asarray(draws.envs.x0)[:, 0] > 2.0) & executed) > 0
     assert all("shape" in m for m in est.failure_messages)
     with pytest.raises(rs.errors.HarnessError, match="returned shape"):
-        rs.metrics.estimate_spec(problem(12.0), lambda x0, policy, horizon: np.zeros(3), n=5, seed=0)
+        rs.metrics.estimate_spec(problem(12.0), lambda x0, policy, horizon: np.zeros(3), 5, seed=0)
 
 
 def test_informative_variant_is_independent_of_block_size():
     p = problem(13.2)
-    reference = rs.metrics.estimate_spec_informative(p, SYSTEM, n=400, seed=3)
+    reference = rs.metrics.estimate_spec_informative(p, SYSTEM, 400, seed=3)
     small_blocks = rs.estimate(p, SYSTEM, sampler=rs.metrics.RunningMaxSampler(block=7), size=400, seed=3)
     assert small_blocks.metric == reference.metric == "spec_informative"
     np.testing.assert_array_equal(reference.distances, small_blocks.distances)
@@ -133,19 +133,19 @@ def test_informative_variant_is_independent_of_block_size():
     violating = [w for w in sorted(reference.witnesses, key=lambda w: w.index)]
     assert len(violating) > 1
     assert all(a.distance < b.distance for a, b in zip(violating, violating[1:]))
-    assert reference.value >= rs.metrics.estimate_spec(p, SYSTEM, n=400, seed=3).value
+    assert reference.value >= rs.metrics.estimate_spec(p, SYSTEM, 400, seed=3).value
 
 
 def test_exceedance_of_fresh_samples_is_within_eps():
     p = problem(13.2)
-    est = rs.metrics.estimate_spec(p, SYSTEM, n=600, seed=0)
+    est = rs.metrics.estimate_spec(p, SYSTEM, 600, seed=0)
     assert rs.metrics.exceedance(p, SYSTEM, est.value, n=600, seed=1) <= est.eps
     assert rs.metrics.exceedance(p, SYSTEM, 0.0, n=600, seed=1) > 0.1
 
 
 def test_replay_reproduces_a_witness():
     p = problem(13.2)
-    est = rs.metrics.estimate_spec(p, SYSTEM, n=200, seed=0)
+    est = rs.metrics.estimate_spec(p, SYSTEM, 200, seed=0)
     w = est.witnesses[0]
     y_model, y_system, accepted = metric.replay(p, SYSTEM, est, w.index)
     assert accepted and np.min(y_system) <= 0.5 and np.min(y_model) - 0.5 == pytest.approx(w.distance)
@@ -187,7 +187,7 @@ def test_estimate_reports_per_sample_masks_and_the_size_it_was_given():
     assert sorted(w.index for w in est.witnesses) == np.flatnonzero(est.violating).tolist()
     assert np.all(est.distances[~est.violating] == 0.0) and np.all(est.distances[est.violating] > 0)
     assert est.filter_overrides > 0  # asked of the controller scheme (a safety filter), not of the metric
-    same = rs.metrics.estimate_spec(p, SYSTEM, n=300, beta=1e-3, seed=1)
+    same = rs.metrics.estimate_spec(p, SYSTEM, rs.Scenario(n=300, beta=1e-3), seed=1)
     np.testing.assert_array_equal(same.distances, est.distances)
     assert rs.Scenario(eps=0.01, beta=1e-6).n == 2964
 

@@ -15,7 +15,7 @@ import pytest
 import reachsafe as rs
 from reachsafe import cli
 from reachsafe.cases import quadrotor as q
-from reachsafe.output import locked
+from reachsafe.files import locked
 
 
 def test_a_second_run_into_a_folder_in_use_is_refused_in_one_sentence(tmp_path, capsys):

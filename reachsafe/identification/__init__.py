@@ -1,11 +1,15 @@
 """From measured data to a better model, for any grey-box model: what the model gets wrong, which named effect
 causes it, the extended model, and the gain.
 
-Modules: ``logs`` (reading and validating logs), ``greybox`` (models and their effect catalogs),
-``identify`` (output-error fits), ``lsq`` (the least-squares solver), ``selection`` (BIC selection,
-bootstrap), ``evaluation`` (held-out prediction, whiteness), ``dynamics`` (the extended model as level-set
-dynamics, ``to_dynamics``). A package offers a grey-box model to ``reachsafe identify --model NAME`` as a
-``ModelEntry`` in the ``reachsafe.models`` entry-point group (``reachsafe.plugins``).
+Modules: ``logs`` (reading and validating logs), ``cfusd`` (Crazyflie micro-SD binary files),
+``expressions`` (column expressions and row conditions), ``quality`` (noise and glitches before any fit),
+``greybox`` (models and their effect catalogs), ``identify`` (output-error fits), ``lsq`` (the least-squares
+solver), ``selection`` (the search over effects, bootstrap), ``settings`` (its rules), ``curves`` (an effect's
+curve over the range flown), ``statistics`` (correlations, intervals), ``evaluation`` (held-out prediction,
+carry-over, the certificate, whiteness), ``report`` (the report's schema and sentence) and ``dynamics`` (the
+extended model as level-set dynamics, ``to_dynamics``). A package offers a grey-box model to
+``reachsafe identify --model NAME`` as a ``ModelEntry`` in the ``reachsafe.models`` entry-point group
+(``reachsafe.plugins``).
 
 Remaining structure is reported as ``unexplained`` when the lag-1 autocorrelation of the normalised output
 residuals exceeds ``whiteness_limit`` (white measurement noise gives about 0; a smooth unmodelled drift gives

@@ -1,5 +1,6 @@
-"""Writing results: folders checked before any computation, JSON written atomically, figures closed after
-saving. Used by the command line and the experiment scripts alike."""
+"""Files of a run: output folders checked before any computation and locked for one run, JSON written
+atomically, figures closed after saving. A leaf of the package: it imports nothing of reachsafe but its
+errors."""
 
 import contextlib
 import json
@@ -59,6 +60,7 @@ def locked(out_dir):
 
     Examples
     --------
+    >>> import tempfile
     >>> folder = tempfile.mkdtemp()
     >>> with locked(folder):
     ...     with locked(folder):
@@ -114,64 +116,3 @@ def save_image(path, rgb) -> None:
         matplotlib.image.imsave(path, np.asarray(rgb, dtype=np.uint8))
     except OSError as err:
         raise ReachsafeError(f"cannot write {str(path)!r}: {err.strerror}") from None
-
-
-def write_study(study, result, out_dir, max_witnesses: int = 100, provenance: dict | None = None,
-                summary: str | None = None) -> Path:
-    """``results.json``, the case's ``figure.png`` and ``area-curve.png`` of a study run into ``out_dir``, the
-    trajectories of SPEC's first ``max_witnesses`` witnesses (``witnesses.npz``) and ``report.html``;
-    results.json is written before the report and after everything else, so it exists only when the results
-    are complete. ``provenance`` (``reachsafe.provenance.provenance``) and the ``summary`` the command printed
-    are recorded in it under those keys."""
-    from reachsafe.report import write_report
-    out_dir = prepare_folder(out_dir)
-    _study_figures(study, result, out_dir)
-    _witness_trajectories(result, out_dir, max_witnesses)
-    extra = {key: value for key, value in (("summary", summary), ("provenance", provenance)) if value is not None}
-    write_json(out_dir / "results.json", {**result.to_json(max_witnesses), **extra})
-    write_report(out_dir)
-    return out_dir
-
-
-def _study_figures(study, result, out_dir: Path) -> None:
-    """The case's figure, the area curve, the falsification's convergence and the stages' own files."""
-    from reachsafe.plotting import area_curve_figure, convergence_figure
-    if study.figure is not None:
-        save_figure(study.figure(study, result), out_dir / "figure.png")
-    if result.area_curve:
-        save_figure(area_curve_figure(result), out_dir / "area-curve.png")
-    if result.falsification is not None and "d_b" in result.estimates:
-        save_figure(convergence_figure(result), out_dir / "falsification.png")
-    for name, content in result.files.items():
-        path = out_dir / name
-        prepare_folder(path.parent)
-        if isinstance(content, np.ndarray):
-            save_image(path, content)
-        else:
-            save_figure(content, path)
-
-
-def _witness_trajectories(result, out_dir: Path, max_witnesses: int) -> None:
-    """The model's and the system's outputs of SPEC's first ``max_witnesses`` witnesses, for the report."""
-    from reachsafe.report import TRAJECTORIES
-    spec = result.estimates.get("d_b")
-    shown = [] if spec is None else [w for w in spec.witnesses[:max_witnesses] if w.model_outputs is not None]
-    if shown:
-        try:
-            np.savez_compressed(out_dir / TRAJECTORIES, index=np.array([w.index for w in shown]),
-                                model=np.stack([w.model_outputs for w in shown]),
-                                system=np.stack([w.system_outputs for w in shown]))
-        except OSError as err:
-            raise ReachsafeError(f"cannot write {str(out_dir / TRAJECTORIES)!r}: {err.strerror}") from None
-
-
-def write_identification(report, figure, out_dir, provenance: dict | None = None) -> Path:
-    """An identification's ``figure.png``, ``report.json`` (``report``, an ``IdentificationReport``, with
-    ``provenance`` under that key) and ``report.html`` in ``out_dir``."""
-    from reachsafe.report import write_report
-    out_dir = prepare_folder(out_dir)
-    save_figure(figure, out_dir / "figure.png", dpi=120)
-    data = report.to_json()
-    write_json(out_dir / "report.json", data if provenance is None else {**data, "provenance": provenance})
-    write_report(out_dir)
-    return out_dir
