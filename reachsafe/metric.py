@@ -519,7 +519,7 @@ def estimate_ssm(problem: Problem, system, size=None, *, seed: int = 0, feasible
     >>> round(estimate_ssm(problem, system, 200, seed=0).value, 4)   # the example problem
     0.1434
     """
-    return estimate(problem, system, distance=SsmDistance(feasible_only), size=Scenario.of(size),
+    return estimate(problem, system, distance=SsmDistance(feasible_only), size=size,
                     seed=seed, checkpoint=checkpoint)
 
 
@@ -549,7 +549,7 @@ def estimate_spec(problem: Problem, system, size=None, *, seed: int = 0,
     >>> round(d_b.value, 4), d_b.system_violations, round(d_b.eps, 3)
     (0.0955, 10, 0.148)
     """
-    return estimate(problem, system, size=Scenario.of(size), seed=seed, checkpoint=checkpoint)
+    return estimate(problem, system, size=size, seed=seed, checkpoint=checkpoint)
 
 
 def estimate_spec_informative(problem: Problem, system, size=None, *, seed: int = 0,
@@ -575,7 +575,7 @@ def estimate_spec_informative(problem: Problem, system, size=None, *, seed: int 
     >>> round(estimate_spec_informative(problem, system, 200, seed=0).value, 4)   # the example problem
     0.0955
     """
-    return estimate(problem, system, sampler=RunningMaxSampler(), size=Scenario.of(size), seed=seed,
+    return estimate(problem, system, sampler=RunningMaxSampler(), size=size, seed=seed,
                     checkpoint=checkpoint)
 
 
