@@ -126,19 +126,28 @@ def carry_over(identifier: Identifier, fit: Fit, train: FlightLog, window: float
     groups = [flights[k::folds] for k in range(min(folds, len(flights)))]
     if len(groups) < 2 or not fit.active:
         return {}
+    threads = identifier.settings.threads
+    left_out = [train.of_flights(group) for group in groups]
+    rest = [TrajectoryData.of(train.of_flights([f for f in flights if f not in group]).windows(window))
+            for group in groups]
+    lengths = [min(horizon, min(len(t) for t in out.t)) for out in left_out]
+
+    def with_all(k):
+        full = identifier.fit(rest[k], sigma, fit.active, warm=fit)
+        return full, prediction_errors(identifier, full, left_out[k], sigma, lengths[k])[0]
+    fulls = at_once(with_all, range(len(groups)), threads)
+
+    def without(move):
+        k, name = move
+        poorer = identifier.fit(rest[k], sigma, tuple(a for a in fit.active if a != name), warm=fulls[k][0])
+        return prediction_errors(identifier, poorer, left_out[k], sigma, lengths[k])[0]["multi_step_rmse"]
+    moves = [(k, name) for k in range(len(groups)) for name in fit.active]
+    rmses = dict(zip(moves, at_once(without, moves, threads)))
     squares, weight = {name: np.zeros(2) for name in fit.active}, 0
-    for group in groups:
-        out = train.of_flights(group)
-        rest = TrajectoryData.of(train.of_flights([f for f in flights if f not in group]).windows(window))
-        length = min(horizon, min(len(t) for t in out.t))
-        full = identifier.fit(rest, sigma, fit.active, warm=fit)
-        with_all, _ = prediction_errors(identifier, full, out, sigma, length)
-        weight += with_all["windows"]
-        def without(name):
-            poorer = identifier.fit(rest, sigma, tuple(a for a in fit.active if a != name), warm=full)
-            return prediction_errors(identifier, poorer, out, sigma, length)[0]["multi_step_rmse"]
-        for name, rmse in zip(fit.active, at_once(without, fit.active, identifier.settings.threads)):
-            squares[name] += np.array([with_all["multi_step_rmse"], rmse]) ** 2 * with_all["windows"]
+    for k, (_, errors) in enumerate(fulls):
+        weight += errors["windows"]
+        for name in fit.active:
+            squares[name] += np.array([errors["multi_step_rmse"], rmses[(k, name)]]) ** 2 * errors["windows"]
     return {name: {"with": float(np.sqrt(a / weight)), "without": float(np.sqrt(b / weight)),
                    "folds": len(groups)} for name, (a, b) in squares.items()}
 

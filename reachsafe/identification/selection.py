@@ -1,41 +1,11 @@
-"""Which effects the data need: stepwise BIC selection with backward checks and swap moves, intervals, what the
-data cannot tell apart, and what does not carry over to flights the fit did not use.
+"""Which effects the data need: the search over sets of effects (``Search``: forward steps, backward checks,
+swaps, form revisits and an exhaustive check, so that the answer does not depend on the path it took), the
+evidence a named effect must show (a BIC and residual drop, need beyond the other effects' flexible shapes, an
+interval clear of its null value, help on flights the fit did not use), and what the data cannot tell apart
+(``confounded``) or ask for only outside a physical range (``rejected``).
 
-A screen only ranks the candidates of a step: where its best are not a step the data need, every candidate is
-converged before the search stops. An effect without which flights left out of the fit are predicted as well
-or better (``Search.not_carried``, ``evaluation.carry_over``) is dropped in the evidence phase (``fits_only``).
-
-Each named effect needs a BIC drop of at least ``bic_threshold`` and a residual reduction of at least
-``min_reduction`` (the identifier's ``SelectionSettings`` hold every hyperparameter named here). Fits are
-constrained to each effect's physical range (``Effect.fit_bounds``: a drag cannot go negative to make room for
-another effect), and a fit at a bound of its search range inside that range is not named
-(``Effect.implausible``). Selection does not depend on its path: forward steps add the best candidate,
-backward checks drop what is no longer needed, and swap moves replace a named effect by
-another where that fits better; every set of effects is visited once; and when the search ends every named
-effect's form is chosen again with the others as named (a form taken early may only have stood in for an
-effect named later), and a changed form restarts the search; so does a set of effects, of at most the size
-selected, that fits better when every effect of it starts cold in each of its forms (the exhaustive check, for
-catalogs of up to ``exhaustive_catalog`` candidates). A better form refused because it trades off with another
-named effect is fitted without that effect too (``Search.freed``: a bias standing in for part of a thrust
-curve). Where the evidence checks below drop an effect, the search settles again from what is left, the
-dropped effect excluded (``Search.searched``). Once an effect is named, a step at
-which the data ask for a new effect with an unphysical sign (fitted over its whole search range it is
-outside its physical range and clearly better than the best physical candidate) ends selection: a physical
-runner-up would only stand in for it. A candidate that the data ask for only outside its physical range (an
-unconstrained fit, after selection) is *rejected*: evidence of structure the catalog's forms do not have
-(the report then calls the data unexplained).
-
-No catalog form matches real physics exactly, and the mismatch of one effect's form can look like another
-effect (a ground effect of another shape makes a thrust-gain error appear). So every named effect must also
-be needed when the other named effects take their flexible ``shape`` (``Effect.shape``, a smooth basis on top
-of their form): one that is not only soaks up a shape mismatch, and is reported under ``shape_only``. An
-effect whose 95 % interval contains its null value (``Effect.null``) is not resolved by the data and is not
-named (``unresolved``). Where replacing a named effect by another changes the BIC by less than
-``confounded_bic``, or the estimates of two named effects are correlated by ``confounded_correlation`` or
-more and one of them is not fixed by the data for all that (its 95 % interval wider than ``confounded_spread``
-of its value: a thrust-gain error and a bias near hover), the data cannot tell them apart: both are reported
-together as ``confounded``, with the excitation that would separate them, and neither is named (the extended
-model keeps what was selected: its predictions are as good).
+The method step by step is the Selection section of the documentation's identification page
+(``docs/identification.md``); every hyperparameter named here is a field of ``SelectionSettings``.
 """
 
 import dataclasses
@@ -218,12 +188,18 @@ class Search:
 
     def without(self, fit: Fit, name: str) -> Fit:
         """``fit`` refitted without ``name``."""
-        active = tuple(a for a in fit.active if a != name)
-        k = effect_set(fit, active)
-        if k not in self._refits:
-            self._refits[k] = self.identifier.fit(self.data, self.sigma, active, warm=fit)
-            self.tried += 1
-        return self._refits[k]
+        return self.each_without(fit, (name,))[name]
+
+    def each_without(self, fit: Fit, names) -> dict:
+        """``fit`` refitted without each of ``names`` (name -> fit; the fits not made yet run at once)."""
+        keys = {name: effect_set(fit, tuple(a for a in fit.active if a != name)) for name in names}
+        new = [name for name in dict.fromkeys(names) if keys[name] not in self._refits]
+        for name, refit in zip(new, at_once(lambda name: self.identifier.fit(
+                self.data, self.sigma, tuple(a for a in fit.active if a != name), warm=fit), new,
+                self.settings.threads)):
+            self._refits[keys[name]] = refit
+        self.tried += len(new)
+        return {name: self._refits[keys[name]] for name in names}
 
     def extend(self, fit: Fit, complete: bool = False) -> tuple[dict, dict]:
         """``extensions_of`` ``fit`` by every candidate it lacks: (converged fits by name, screened fits by
@@ -252,8 +228,7 @@ class Search:
         k = effect_set(fit)
         if k not in self._swaps:
             moves, found = {}, {}
-            for out in fit.active:
-                poorer = self.without(fit, out)
+            for out, poorer in self.each_without(fit, fit.active).items():
                 if effect_set(poorer) in self._extended:
                     found.update({(out, name): f for name, f in self._extended[effect_set(poorer)][0].items()
                                   if name not in fit.active})
@@ -438,26 +413,25 @@ class Search:
     def weakest(self, current: Fit, shape_only: dict) -> tuple[dict, Fit | None]:
         """Each named effect's evidence, and the refit without the weakest effect that is not needed (by the
         thresholds, or beyond the other effects' flexible shapes: recorded in ``shape_only``), or None."""
-        evidence, weakest = {}, None
-        for name in current.active:
-            others = tuple(a for a in current.active if a != name)
-            poorer = self.without(current, name)
-            evidence[name] = {"bic_drop": poorer.bic - current.bic,
-                              "residual_reduction": 1.0 - current.rss / poorer.rss}
-            weak = not self.settings.needed(current, poorer)
-            if not weak and self.identifier.shapes(others):  # still needed when the others take a flexible shape?
-                still, flexible, with_it, made = needed_beyond_shapes(self.identifier, self.data, self.sigma, others,
-                                                                      name, poorer)
-                self.tried += made
-                if not still:
-                    weak = True
-                    shape_only[name] = {"shapes": list(self.identifier.shapes(others)),
-                                        "bic_drop": flexible.bic - with_it.bic,
-                                        "residual_reduction": 1.0 - with_it.rss / flexible.rss}
-            if weak and implausible(self.identifier, poorer) is None and (
-                    weakest is None or evidence[name]["bic_drop"] < weakest[1]):
-                weakest = (poorer, evidence[name]["bic_drop"])
-        return evidence, None if weakest is None else weakest[0]
+        poorer = self.each_without(current, current.active)
+        evidence = {name: {"bic_drop": f.bic - current.bic, "residual_reduction": 1.0 - current.rss / f.rss}
+                    for name, f in poorer.items()}
+        weak = {name: not self.settings.needed(current, f) for name, f in poorer.items()}
+        others = {name: tuple(a for a in current.active if a != name) for name in current.active}
+        asked = [name for name in current.active if not weak[name] and self.identifier.shapes(others[name])]
+        for name, (still, flexible, with_it, made) in zip(asked, at_once(  # still needed when the others take a
+                lambda name: needed_beyond_shapes(self.identifier, self.data, self.sigma, others[name], name,
+                                                  poorer[name]), asked, self.settings.threads)):  # flexible shape?
+            self.tried += made
+            if not still:
+                weak[name] = True
+                shape_only[name] = {"shapes": list(self.identifier.shapes(others[name])),
+                                    "bic_drop": flexible.bic - with_it.bic,
+                                    "residual_reduction": 1.0 - with_it.rss / flexible.rss}
+        candidates = [name for name in current.active if weak[name] and implausible(self.identifier, poorer[name])
+                      is None]
+        weakest = min(candidates, key=lambda name: evidence[name]["bic_drop"], default=None)
+        return evidence, None if weakest is None else poorer[weakest]
 
     def unresolved(self, current: Fit, evidence: dict, unresolved: dict) -> Fit | None:
         """The refit without the weakest named effect whose 95 % interval contains its null value (recorded in
