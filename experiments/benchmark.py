@@ -105,7 +105,7 @@ samples = write_log(folder / "fast.csv", max(2, flights // 10), 15.0 * min(1.0, 
 start = time.perf_counter()
 cli.main(["identify", str(folder / "fast.csv"), *COLUMNS, "--out", str(folder / "fast"), "--quiet"])
 jittered = time.perf_counter() - start
-print(seconds, report["fits_tried"], ",".join(e["name"] for e in report["effects"]), command, long, crazyflie,
+print(seconds, report.fits_tried, ",".join(e["name"] for e in report.effects), command, long, crazyflie,
       jittered, samples)
 """
 
@@ -121,7 +121,7 @@ drag = lambda z, v, t: -0.1 * v * np.abs(v)
 log = synthesize_flights(n_flights=int(sys.argv[2]), duration=3.0, seed=0, lag_tau=0.05, extra_acceleration=drag)
 start = time.perf_counter()
 report, _ = identify_log(log, VerticalFlight(12.0), **({"threads": 1} if sys.argv[1] == "one-thread" else {}))
-print(time.perf_counter() - start, ",".join(e["name"] for e in report["effects"]))
+print(time.perf_counter() - start, ",".join(e["name"] for e in report.effects))
 """
 PER_OPERATION = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=0"
 """XLA:CPU's own default: every loop runs one kernel per operation and step (``reachsafe.runtime``)."""

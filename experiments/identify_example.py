@@ -15,7 +15,7 @@ from reachsafe.cases.quadrotor import VerticalFlight, safe_set_gain, synthesize_
 from reachsafe.identification import identify_log, read_log, summary
 from reachsafe.files import prepare_folder
 from reachsafe.report import write_identification
-from reachsafe.plotting import identification_figure
+from reachsafe.plot import identification_figure
 from reachsafe.provenance import Run
 from reachsafe.runtime import configure
 

@@ -107,10 +107,10 @@ def main(argv=None) -> int:
             recorded = time.perf_counter() - start
             report, _ = identify_log(log, model)
             row = {"protocol_index": i, "vehicle": label, "key": key, "protocol": dataclasses.asdict(protocol),
-                   "truth": list(truth), **p.judge(report, truth, protocol, probes), "reading": report["reading"],
-                   "state_range": report["state_range"], "unexplained": report["unexplained"],
-                   "gain": report["gain"]["multi_step_rmse"],
-                   "seconds": {"record": round(recorded, 1), "identify": report["seconds"]}}
+                   "truth": list(truth), **p.judge(report.to_json(), truth, protocol, probes),
+                   "reading": report.reading, "state_range": report.state_range, "unexplained": report.unexplained,
+                   "gain": report.gain["multi_step_rmse"],
+                   "seconds": {"record": round(recorded, 1), "identify": report.seconds}}
             with rows_path.open("a") as f:
                 f.write(json.dumps(row) + "\n")
             rows.append(row)

@@ -3,10 +3,11 @@ specification-centric simulation metric SPEC (Ghosh, Bansal et al.) on Hamilton-
 
 The top level holds what a study needs: the model and its grid, the specification, the model's safe sets,
 the controllers, the sampling problem, the estimate, falsification, workers and studies. The rest is in
-namespaces: ``reachsafe.sets`` (the regions of a specification), ``reachsafe.metrics`` (distances, samplers,
-sizes and the usual settings of ``estimate``), ``reachsafe.plot`` (figures), ``reachsafe.levelset`` (value
+namespaces: ``reachsafe.sets`` (the regions of a specification), ``reachsafe.metrics`` (the estimate's
+distances, samplers and sizes), ``reachsafe.plot`` (figures), ``reachsafe.levelset`` (value
 tubes), ``reachsafe.oracles`` (black boxes, policies), ``reachsafe.sampling`` (environments, draws),
-``reachsafe.study`` (stages, contexts, results, case entries) and ``reachsafe.identification``.
+``reachsafe.study`` (stages, contexts, results), ``reachsafe.plugins`` (case and model entries) and
+``reachsafe.identification``.
 
 Importing reachsafe changes nothing in the process: call ``reachsafe.configure()`` once, before creating JAX
 arrays, for JAX's 64-bit mode (required) and the persistent compilation cache (``reachsafe.runtime``).
@@ -16,12 +17,12 @@ from reachsafe import metrics, plot, sets
 from reachsafe.controllers import ControlScheme, FilteredNominal, OpenLoopUniform
 from reachsafe.errors import ReachsafeError, SystemFailure
 from reachsafe.executors import Workers
-from reachsafe.falsify import Falsification, falsify
+from reachsafe.falsification import Falsification, falsify
 from reachsafe.grids import GridSpec, load_grid
 from reachsafe.levelset import SolverSettings
-from reachsafe.metric import Estimate, estimate
+from reachsafe.metrics import Estimate, estimate
 from reachsafe.oracles import Simulator
-from reachsafe.resolve import ModelSafeSets
+from reachsafe.safe_sets import ModelSafeSets
 from reachsafe.runtime import configure
 from reachsafe.safety_filter import SafetyFilter
 from reachsafe.sampling import Problem, UniformInitialStates

@@ -44,8 +44,12 @@ class Checkpoint:
 
     Examples
     --------
+    >>> from reachsafe import estimate
+    >>> from reachsafe.cases.examples import drifting_integrator
+    >>> from reachsafe.checkpoint import Checkpoint
+    >>> problem, system = drifting_integrator()
     >>> import pathlib, tempfile
-    >>> path = pathlib.Path(tempfile.mkdtemp()) / "spec.jsonl"        # problem, system: the example problem
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "spec.jsonl"
     >>> first = estimate(problem, system, size=50, seed=0, checkpoint=Checkpoint(path, {"run": "doc"}))
     >>> again = estimate(problem, system, size=50, seed=0, checkpoint=Checkpoint(path, {"run": "doc"}))
     >>> again.value == first.value

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from reachsafe import plugins
 from reachsafe.errors import ReachsafeError, check_finite, check_positive_int, check_seed
-from reachsafe.falsify import METHODS
+from reachsafe.falsification import METHODS
 from reachsafe.levelset import ACCURACIES, SolverSettings
 from reachsafe.scenario import MAX_SAMPLES, Scenario, scenario_size
 from reachsafe.files import locked, prepare_folder
@@ -198,7 +198,7 @@ def _prepare_identify(args):
 
 def _identify_into(out: Path, args, entry, model, log, settings: dict, held: dict) -> None:
     from reachsafe.identification import identify_log, summary
-    from reachsafe.plotting import identification_figure
+    from reachsafe.plot import identification_figure
     level = "off" if args.no_safe_sets else args.safe_sets
     safe_sets = None if level == "off" else entry.safe_sets
     points = SAFE_SET_GRIDS.get(level, 0) if args.grid_points is None else args.grid_points
@@ -244,7 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_identify(i: argparse.ArgumentParser) -> None:
-    from reachsafe.identification import FIT_WINDOW
+    from reachsafe.identification.selector import FIT_WINDOW
     from reachsafe.identification.logs import GAP
 
     i.add_argument("data", type=Path, nargs="+", help="CSV, NPZ or Crazyflie micro-SD logs, long format: t, the "
@@ -312,6 +312,8 @@ def prepare(argv=None, provenance: Run | None = None):
 
     Examples
     --------
+    >>> import tempfile
+    >>> from reachsafe.cli import prepare
     >>> job = prepare(["running-example", "--samples", "20", "--out", tempfile.mkdtemp()])   # nothing computed
     >>> prepare(["running-example", "--samples", "0"])
     Traceback (most recent call last):

@@ -24,6 +24,9 @@ class ControlScheme(abc.ABC):
 
     Examples
     --------
+    >>> import jax
+    >>> import jax.numpy as jnp
+    >>> from reachsafe import ControlScheme
     >>> from flax import struct
     >>> @struct.dataclass
     ... class ConstantGain(ControlScheme):          # u = -k x, k ~ Uniform(0, 2)
@@ -71,6 +74,9 @@ class OpenLoopUniform(ControlScheme):
 
     Examples
     --------
+    >>> import jax
+    >>> import jax.numpy as jnp
+    >>> from reachsafe import OpenLoopUniform
     >>> nominal = OpenLoopUniform(lo=jnp.zeros(1), hi=jnp.ones(1), horizon=10)
     >>> nominal.draw(jax.random.PRNGKey(0), None, 0.0).shape, nominal.search_size(knots=5)
     ((10, 1), 5)
@@ -128,6 +134,8 @@ class Replay(ControlScheme):
 
     Examples
     --------
+    >>> import jax.numpy as jnp
+    >>> from reachsafe.controllers import Replay
     >>> Replay().control(jnp.array([[0.2], [0.7]]), jnp.zeros(2), 1, 0.0)
     Array([0.7], dtype=float64)
     """
@@ -159,8 +167,13 @@ class FilteredNominal(ControlScheme):
 
     Examples
     --------
+    >>> import jax.numpy as jnp
+    >>> from reachsafe import FilteredNominal, OpenLoopUniform, SafetyFilter
+    >>> from reachsafe.cases.examples import quadrotor_level_sets
+    >>> model_sets = quadrotor_level_sets()
+    >>> model = model_sets.system
     >>> nominal = OpenLoopUniform(lo=jnp.zeros(1), hi=jnp.ones(1), horizon=10)
-    >>> filtered = FilteredNominal(SafetyFilter(model_sets.tube(0.0), model), nominal)   # the example level sets
+    >>> filtered = FilteredNominal(SafetyFilter(model_sets.tube(0.0), model), nominal)
     >>> round(filtered.largest_tightening(), 3)
     1.491
     """

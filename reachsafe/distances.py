@@ -47,6 +47,11 @@ class Distance:
     --------
     SPEC on the final output only (the own-system tutorial's "A metric of your own"):
 
+    >>> import jax.numpy as jnp
+    >>> from reachsafe import estimate
+    >>> from reachsafe.cases.examples import drifting_integrator
+    >>> from reachsafe.metrics import Distance
+    >>> problem, system = drifting_integrator()
     >>> import dataclasses
     >>> @dataclasses.dataclass(frozen=True)
     ... class TerminalSpec(Distance):
@@ -54,7 +59,7 @@ class Distance:
     ...     def __call__(self, spec, y_model, y_system):
     ...         return jnp.where(spec.margin(y_system[-1], spec.horizon) >= 0, 0.0,
     ...                          spec.margin(y_model[-1], spec.horizon))
-    >>> estimate(problem, system, distance=TerminalSpec(), size=200, seed=0).metric   # the example problem
+    >>> estimate(problem, system, distance=TerminalSpec(), size=200, seed=0).metric
     'terminal_spec'
     """
 

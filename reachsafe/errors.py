@@ -9,6 +9,7 @@ class ReachsafeError(ValueError):
 
     Examples
     --------
+    >>> from reachsafe import ReachsafeError, Scenario
     >>> try:
     ...     Scenario(eps=2.0)
     ... except ReachsafeError as err:
@@ -23,6 +24,8 @@ class HarnessError(ReachsafeError):
 
     Examples
     --------
+    >>> from reachsafe import ReachsafeError
+    >>> from reachsafe.errors import HarnessError
     >>> issubclass(HarnessError, ReachsafeError)
     True
     """
@@ -34,6 +37,7 @@ class SystemFailure(Exception):
 
     Examples
     --------
+    >>> from reachsafe import SystemFailure
     >>> def flaky(x0, policy, horizon):
     ...     raise SystemFailure("the vehicle hit the ground")   # recorded for this sample, the run goes on
     """
@@ -52,6 +56,7 @@ def brief(err: BaseException, limit: int = 160, innermost: bool = True) -> str:
 
     Examples
     --------
+    >>> from reachsafe.errors import brief
     >>> try:
     ...     try:
     ...         raise AttributeError("Can't pickle local object 'f.<locals>.g'")

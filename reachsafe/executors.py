@@ -52,7 +52,11 @@ class Workers:
 
     Examples
     --------
-    >>> def real(x0, policy, horizon):          # the example problem's system, as a plain Python simulator
+    >>> import numpy as np
+    >>> from reachsafe import Workers, estimate
+    >>> from reachsafe.cases.examples import drifting_integrator
+    >>> problem, system = drifting_integrator()
+    >>> def real(x0, policy, horizon):          # the problem's system, as a plain Python simulator
     ...     xs = [np.asarray(x0, dtype=float)]
     ...     for t in range(horizon):
     ...         xs.append(xs[-1] + 0.13 * policy(xs[-1], t))

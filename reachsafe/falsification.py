@@ -35,7 +35,7 @@ from reachsafe.checkpoint import Checkpoint
 from reachsafe.controllers import ControlScheme, Replay
 from reachsafe.errors import ReachsafeError, check_finite, check_positive_int, check_seed
 from reachsafe.fingerprint import fingerprint
-from reachsafe.metric import run_identity
+from reachsafe.metrics import run_identity
 from reachsafe.oracles import Batch, OracleRun, as_oracle
 from reachsafe.runtime import require_x64
 from reachsafe.sampling import Problem, draw
@@ -101,7 +101,10 @@ class Falsification:
 
     Examples
     --------
-    >>> found = falsify(problem, system, budget=60, seed=0)   # the example problem
+    >>> from reachsafe import falsify
+    >>> from reachsafe.cases.examples import drifting_integrator
+    >>> problem, system = drifting_integrator()
+    >>> found = falsify(problem, system, budget=60, seed=0)
     >>> round(found.value, 4), found.executions, found.best.violation_time
     (0.0936, 60, 9)
     """
@@ -368,7 +371,7 @@ def falsify(problem: Problem, system, *, budget: int, method: str = "cma", popul
         The sampling problem; its environment distribution and feasible control scheme must declare
         a search space (``search_size``).
     system
-        As for ``estimate_spec`` (a JAX ``System``, a callable, a ``Simulator`` or an ``Oracle``).
+        As for ``estimate`` (a JAX ``System``, a callable, a ``Simulator`` or an ``Oracle``).
     budget
         System executions at most.
     method
@@ -404,7 +407,10 @@ def falsify(problem: Problem, system, *, budget: int, method: str = "cma", popul
 
     Examples
     --------
-    >>> found = falsify(problem, system, budget=60, seed=0)   # the example problem
+    >>> from reachsafe import estimate, falsify
+    >>> from reachsafe.cases.examples import drifting_integrator
+    >>> problem, system = drifting_integrator()
+    >>> found = falsify(problem, system, budget=60, seed=0)
     >>> d_b = estimate(problem, system, size=60, seed=0)      # the same number of executions, sampled
     >>> found.value > d_b.value
     True

@@ -61,6 +61,7 @@ def locked(out_dir):
     Examples
     --------
     >>> import tempfile
+    >>> from reachsafe.files import locked
     >>> folder = tempfile.mkdtemp()
     >>> with locked(folder):
     ...     with locked(folder):

@@ -40,6 +40,8 @@ class GridSpec:
 
     Examples
     --------
+    >>> import numpy as np
+    >>> from reachsafe import GridSpec
     >>> grid = GridSpec(lo=(0.0, -np.pi), hi=(3.0, np.pi), shape=(31, 24), periodic=(1,), names=("z", "theta"))
     >>> grid.axes()[0][:3]
     array([0. , 0.1, 0.2])
@@ -137,6 +139,7 @@ def load_grid(path) -> GridSpec:
 
     Examples
     --------
+    >>> from reachsafe import load_grid
     >>> import pathlib, tempfile
     >>> path = pathlib.Path(tempfile.mkdtemp()) / "grid.toml"
     >>> _ = path.write_text('lo = [0.0, -5.0]\nhi = [3.0, 6.0]\nshape = [101, 101]\nnames = ["z", "vz"]\n')

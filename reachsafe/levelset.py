@@ -64,6 +64,7 @@ class SolverSettings:
 
     Examples
     --------
+    >>> from reachsafe import SolverSettings
     >>> SolverSettings().accuracy
     'very_high'
     >>> SolverSettings(accuracy="fast")
@@ -100,7 +101,9 @@ class ValueTube:
 
     Examples
     --------
-    >>> tube = model_sets.tube(0.0)   # model_sets: the example level sets
+    >>> from reachsafe.cases.examples import quadrotor_level_sets
+    >>> model_sets = quadrotor_level_sets()
+    >>> tube = model_sets.tube(0.0)
     >>> tube.horizon, tube.values.shape, tube.gradients.shape, tube.dt
     (10, (11, 41, 41), (11, 41, 41, 2), 0.01)
     """
@@ -268,8 +271,11 @@ def solver_compilations() -> int:
 
     Examples
     --------
+    >>> from reachsafe.cases.examples import quadrotor_level_sets
+    >>> from reachsafe.levelset import solver_compilations
+    >>> model_sets = quadrotor_level_sets()
     >>> before = solver_compilations()
-    >>> _ = model_sets.tube(0.35)   # a re-solve at a new d (sets: the example level sets)
+    >>> _ = model_sets.tube(0.35)   # a re-solve at a new d
     >>> solver_compilations() - before
     0
     """
@@ -313,8 +319,12 @@ def solve_tube(system: System, grid: hj.Grid, target, horizon: int, progress: bo
 
     Examples
     --------
+    >>> from reachsafe.cases.examples import quadrotor_level_sets
+    >>> from reachsafe.levelset import solve_tube, solver_compilations
+    >>> model_sets = quadrotor_level_sets()
+    >>> model = model_sets.system
     >>> from reachsafe.levelset import margin_on_grid
-    >>> target = margin_on_grid(model_sets.spec, model, model_sets.grid)   # model_sets, model: the example level sets
+    >>> target = margin_on_grid(model_sets.spec, model, model_sets.grid)
     >>> before = solver_compilations()
     >>> solve_tube(model, model_sets.grid, target, 10).values.shape, solver_compilations() - before
     ((11, 41, 41), 0)
@@ -373,6 +383,8 @@ def box_mask(grid_spec: GridSpec, lo, hi) -> np.ndarray:
 
     Examples
     --------
+    >>> from reachsafe import GridSpec
+    >>> from reachsafe.levelset import box_mask
     >>> box_mask(GridSpec(lo=(0.0,), hi=(1.0,), shape=(5,)), (0.25,), (0.75,))
     array([False,  True,  True,  True, False])
     """
@@ -402,7 +414,10 @@ def safe_mask(tube: ValueTube, region: np.ndarray) -> np.ndarray:
 
     Examples
     --------
-    >>> tube = model_sets.tube(0.0)   # the example level sets
+    >>> from reachsafe.cases.examples import quadrotor_level_sets
+    >>> from reachsafe.levelset import safe_mask
+    >>> model_sets = quadrotor_level_sets()
+    >>> tube = model_sets.tube(0.0)
     >>> int(safe_mask(tube, model_sets.region).sum()), int(model_sets.region.sum())
     (542, 575)
     """
@@ -422,6 +437,8 @@ def area_fraction(mask: np.ndarray, region: np.ndarray) -> float:
 
     Examples
     --------
+    >>> import numpy as np
+    >>> from reachsafe.levelset import area_fraction
     >>> area_fraction(np.array([True, False, True, True]), np.array([True, True, True, False]))
     0.6666666666666666
     """
@@ -443,6 +460,9 @@ def contained(inner: np.ndarray, outer: np.ndarray, cells: int = 1) -> bool:
 
     Examples
     --------
+    >>> from reachsafe.cases.examples import quadrotor_level_sets
+    >>> from reachsafe.levelset import contained
+    >>> model_sets = quadrotor_level_sets()
     >>> contained(model_sets.safe_set(0.2), model_sets.safe_set(0.0))   # tightening only shrinks E_spec
     True
     """

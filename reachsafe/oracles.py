@@ -69,6 +69,10 @@ class Batch:
 
     Examples
     --------
+    >>> import jax.numpy as jnp
+    >>> import numpy as np
+    >>> from reachsafe import OpenLoopUniform
+    >>> from reachsafe.oracles import Batch
     >>> nominal = OpenLoopUniform(lo=-jnp.ones(1), hi=jnp.ones(1), horizon=3)
     >>> batch = Batch(nominal, jnp.zeros((2, 3, 1)), 0.0, np.zeros((2, 2)), {}, np.arange(2), horizon=3)
     >>> batch.policy(1)(np.zeros(2), 0)
@@ -103,6 +107,9 @@ class Oracle(abc.ABC):
 
     Examples
     --------
+    >>> import jax.numpy as jnp
+    >>> from reachsafe import LinearSystem
+    >>> from reachsafe.oracles import as_oracle
     >>> type(as_oracle(LinearSystem(jnp.eye(1), jnp.eye(1), 0.1))).__name__
     'JaxOracle'
     """
@@ -142,6 +149,10 @@ class Policy:
 
     Examples
     --------
+    >>> import jax.numpy as jnp
+    >>> import numpy as np
+    >>> from reachsafe import OpenLoopUniform
+    >>> from reachsafe.oracles import Policy
     >>> policy = Policy(OpenLoopUniform(lo=-jnp.ones(1), hi=jnp.ones(1), horizon=2), np.array([[0.5], [-0.5]]),
     ...                 0.0, horizon=2)
     >>> policy(np.zeros(2), 1)
@@ -190,6 +201,9 @@ class JaxOracle(Oracle):
 
     Examples
     --------
+    >>> import jax.numpy as jnp
+    >>> from reachsafe import LinearSystem
+    >>> from reachsafe.oracles import JaxOracle
     >>> JaxOracle(LinearSystem(jnp.eye(2), jnp.eye(2), 0.1)).system.dt
     0.1
     """
@@ -226,6 +240,8 @@ class Simulator(abc.ABC):
 
     Examples
     --------
+    >>> import numpy as np
+    >>> from reachsafe import Simulator
     >>> class Drifting(Simulator):
     ...     def open(self):
     ...         return {"runs": 0}                      # e.g. a physics client, one per worker
@@ -283,6 +299,8 @@ class CallableOracle(Oracle):
 
     Examples
     --------
+    >>> import numpy as np
+    >>> from reachsafe.oracles import CallableOracle
     >>> def real(x0, policy, horizon):
     ...     return np.array([x0[:1] + 0.1 * float(policy(x0, t)[0]) * t for t in range(horizon)] + [x0[:1]])
     >>> CallableOracle(real, sample_timeout=5.0).simulator.fn is real
@@ -572,6 +590,8 @@ def as_oracle(system, **options) -> Oracle:
 
     Examples
     --------
+    >>> import numpy as np
+    >>> from reachsafe.oracles import as_oracle
     >>> as_oracle(lambda x0, policy, horizon: np.zeros((horizon + 1, 1)), sample_timeout=2.0).sample_timeout
     2.0
     >>> as_oracle(42)

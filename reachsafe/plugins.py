@@ -13,12 +13,82 @@ reachsafe's own cases and model are offered the same way. Nothing is registered 
 entries are read from the installed packages' metadata when they are asked for.
 """
 
+import dataclasses
 import importlib.metadata
+from collections.abc import Callable
 
 from reachsafe.errors import ReachsafeError, brief
 
 CASES = "reachsafe.cases"
 MODELS = "reachsafe.models"
+
+
+@dataclasses.dataclass(frozen=True)
+class CaseEntry:
+    """A case study as a command: ``reachsafe <name> [its arguments] [the common ones]``, offered by a package
+    through the ``reachsafe.cases`` entry point (``reachsafe.plugins``).
+
+    Parameters
+    ----------
+    name
+        The subcommand (the entry point's name).
+    help
+        One line for ``reachsafe --help``.
+    build
+        ``fn(args) -> Study`` from the parsed arguments (the common ones included:
+        ``args.accuracy``, hj's preset for ``SolverSettings``).
+    add_arguments
+        ``fn(parser)`` adding the case's own arguments.
+    default_seed
+        The seed the case's reported numbers use.
+    out_name
+        ``fn(args) -> str``, the default folder under ``results/`` (default: the name).
+    summary
+        ``fn(result) -> str``, the lines printed after a run.
+
+    Examples
+    --------
+    >>> from reachsafe.plugins import CaseEntry
+    >>> entry = CaseEntry("my-case", "my own study", build=lambda args: None)   # build: fn(args) -> Study
+    >>> entry.default_seed, entry.folder(None)
+    (0, 'my-case')
+    """
+
+    name: str
+    help: str
+    build: Callable
+    add_arguments: Callable = lambda parser: None
+    default_seed: int = 0
+    out_name: Callable | None = None
+    summary: Callable | None = None
+
+    def folder(self, args) -> str:
+        """The default output folder's name for ``args``."""
+        return self.name if self.out_name is None else self.out_name(args)
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelEntry:
+    """A grey-box model offered to ``reachsafe identify`` (the ``reachsafe.models`` entry point).
+
+    Attributes
+    ----------
+    name
+        ``--model NAME``.
+    make
+        ``fn(**params) -> GreyBoxModel`` (``--param NAME=VALUE`` gives the params).
+    safe_sets
+        optional ``fn(identifier, fit, d_base, d_extended, points) -> dict``: E_spec(d) areas of the
+        base and the extended model for the case's spec; where a named effect reads logged signals it also
+        gets ``signals=`` {name: a value, or a range (lo, hi)} for ``to_dynamics``.
+    figure
+        ``fn(report, details) -> Figure``.
+    """
+
+    name: str
+    make: Callable
+    safe_sets: Callable | None = None
+    figure: Callable | None = None
 
 
 def entries(group: str, kind: type, points=None) -> dict:
@@ -32,7 +102,7 @@ def entries(group: str, kind: type, points=None) -> dict:
 
     Examples
     --------
-    >>> from reachsafe.study import CaseEntry
+    >>> from reachsafe.plugins import CASES, CaseEntry, entries
     >>> sorted(entries(CASES, CaseEntry))[:2]
     ['lane-keeping', 'quadrotor']
     """
@@ -53,11 +123,9 @@ def entries(group: str, kind: type, points=None) -> dict:
 
 def cases() -> dict:
     """Every installed case study: name -> ``CaseEntry``."""
-    from reachsafe.study import CaseEntry
     return entries(CASES, CaseEntry)
 
 
 def models() -> dict:
     """Every installed grey-box model: name -> ``ModelEntry``."""
-    from reachsafe.identification import ModelEntry
     return entries(MODELS, ModelEntry)

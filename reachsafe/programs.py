@@ -89,12 +89,17 @@ def prune(store: Path, cap: int = STORE_BYTES) -> int:
 class StoredProgram:
     """``function`` (jittable, array arguments only), traced once per argument shape for all processes.
 
-    Args:
-        function: the function (a ``jax.jit`` of it, or a plain one).
-        name: what it computes, part of the key (two programs made from one description need two names).
-        description: called at each shape not seen before in this process (cache it): ``jaxpr_description`` of a jaxpr
-            that holds all of the code the function is built from outside reachsafe (None: never stored).
-        store: ``fn() -> folder or None``, where programs are kept (default ``folder``: in the compilation cache).
+    Parameters
+    ----------
+    function
+        the function (a ``jax.jit`` of it, or a plain one).
+    name
+        what it computes, part of the key (two programs made from one description need two names).
+    description
+        called at each shape not seen before in this process (cache it): ``jaxpr_description`` of a jaxpr
+        that holds all of the code the function is built from outside reachsafe (None: never stored).
+    store
+        ``fn() -> folder or None``, where programs are kept (default ``folder``: in the compilation cache).
     """
 
     def __init__(self, function, name: str, description, store=None):

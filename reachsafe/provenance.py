@@ -70,6 +70,7 @@ class Run:
 
     Examples
     --------
+    >>> from reachsafe.provenance import Run
     >>> run = Run(["experiments/car_example.py", "--samples", "40"])
     >>> record = run.finish()
     >>> record["command"], sorted(record)

@@ -138,8 +138,8 @@ def identification_page(data: dict, folder: Path) -> str:
                   _percent(gain["one_step_rmse"][s])] for s in base["one_step_rmse"]]
     parts += ["<h2>Held-out flights: base model against the extended one</h2>",
               table_of(["error", "base", "extended", "reduction"], held_out), "<h2>Figures</h2>", _figures(folder)]
-    rest = {k: report[k] for k in ("flights", "windows", "reading", "noise_std", "whiteness", "safe_set_area",
-                                   "notes", "seconds") if k in report}
+    rest = {k: getattr(report, k) for k in ("flights", "windows", "reading", "noise_std", "whiteness",
+                                            "safe_set_area", "notes", "seconds") if getattr(report, k) is not None}
     parts += ["<h2>Data and checks</h2>", table(rest), *_provenance(data)]
     return _page(f"identify {report.model}", parts)
 
@@ -276,7 +276,7 @@ def write_study(study, result, out_dir, max_witnesses: int = 100, provenance: di
 
 def _study_figures(study, result, out_dir: Path) -> None:
     """The case's figure, the area curve, the falsification's convergence and the stages' own files."""
-    from reachsafe.plotting import area_curve_figure, convergence_figure
+    from reachsafe.plot import area_curve_figure, convergence_figure
     if study.figure is not None:
         save_figure(study.figure(study, result), out_dir / "figure.png")
     if result.area_curve:

@@ -60,6 +60,8 @@ def configure(*, cache=True, plotting: str | None = None, store_programs: bool =
 
     Examples
     --------
+    >>> import jax
+    >>> from reachsafe import configure
     >>> configure()
     >>> jax.numpy.zeros(1).dtype
     dtype('float64')
@@ -123,6 +125,7 @@ def make_room_for_programs(limit: int | None = None) -> bool:
 
     Examples
     --------
+    >>> from reachsafe.runtime import make_room_for_programs
     >>> make_room_for_programs()          # a fresh process is far below the limit
     False
     """
@@ -151,6 +154,9 @@ def cache_usage(folder: Path | None = None) -> dict:
 
     Examples
     --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> from reachsafe.runtime import cache_usage
     >>> sorted(cache_usage(Path(tempfile.mkdtemp())))
     ['compiled', 'folder', 'traced']
     """

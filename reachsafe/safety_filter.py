@@ -34,7 +34,12 @@ class SafetyFilter:
 
     Examples
     --------
-    >>> safety_filter = SafetyFilter(model_sets.tube(0.0), model)   # model_sets, model: the example level sets
+    >>> import jax.numpy as jnp
+    >>> from reachsafe import SafetyFilter
+    >>> from reachsafe.cases.examples import quadrotor_level_sets
+    >>> model_sets = quadrotor_level_sets()
+    >>> model = model_sets.system
+    >>> safety_filter = SafetyFilter(model_sets.tube(0.0), model)
     >>> safety_filter(jnp.array([0.8, -3.0]), 0, jnp.array([0.0]), 0.0)   # falling at the floor: full thrust
     Array([1.], dtype=float64)
     >>> safety_filter(jnp.array([2.0, 0.0]), 0, jnp.array([0.3]), 0.0)    # mid-air: the nominal stands

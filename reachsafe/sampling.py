@@ -37,6 +37,9 @@ class Environment:
 
     Examples
     --------
+    >>> import jax.numpy as jnp
+    >>> from reachsafe import Spec
+    >>> from reachsafe.sampling import Environment
     >>> e = Environment(jnp.array([0.5]), Spec.make(2), {"lead_car": jnp.asarray(3.0)})
     >>> e.spec.horizon, float(e.params["lead_car"])
     (2, 3.0)
@@ -54,6 +57,10 @@ class EnvironmentDistribution(abc.ABC):
 
     Examples
     --------
+    >>> import jax
+    >>> import jax.numpy as jnp
+    >>> from reachsafe import Spec
+    >>> from reachsafe.sampling import Environment, EnvironmentDistribution
     >>> class Fixed(EnvironmentDistribution):
     ...     def sample(self, key):
     ...         return Environment(jnp.array([0.5]), Spec.make(2))
@@ -78,6 +85,9 @@ class UniformInitialStates(EnvironmentDistribution):
 
     Examples
     --------
+    >>> import jax
+    >>> import jax.numpy as jnp
+    >>> from reachsafe import Spec, UniformInitialStates
     >>> p = UniformInitialStates(jnp.array([0.0, 1.0]), jnp.array([1.0, 1.0]), Spec.make(2))
     >>> x0 = p.sample(jax.random.PRNGKey(0)).x0
     >>> bool(0.0 <= x0[0] <= 1.0), float(x0[1]), p.search_size()
@@ -139,6 +149,8 @@ class Problem:
     The problem the other public examples use: a 1-D integrator x' = u, |u| <= 1, that must stay above 0 for
     1 s, modelled with 30 % less control authority than the system has.
 
+    >>> import jax.numpy as jnp
+    >>> from reachsafe import LinearSystem, OpenLoopUniform, Problem, Spec, UniformInitialStates, estimate, sets
     >>> model = LinearSystem(jnp.eye(1), jnp.array([[0.1]]), 0.1)
     >>> system = LinearSystem(jnp.eye(1), jnp.array([[0.13]]), 0.1)
     >>> spec = Spec.make(10, avoid=sets.Box(jnp.array([-jnp.inf]), jnp.array([0.0])))
@@ -171,14 +183,22 @@ class Problem:
 class Draws:
     """A batch of N sampled (e, u) pairs with the model's trajectories (leading axis N).
 
-    Attributes:
-        envs: the environments.
-        params: controller parameters (meaningless where ``accepted`` is False: the null controller).
-        d: the tightening the controllers were drawn for (they satisfy phi(e; d) on the model).
-        model_outputs: (N, H+1, n_y) outputs of the model under each controller.
-        model_controls: (N, H, n_u) controls the model received (for open-loop replay).
-        accepted: (N,) a controller in U_phi(e; d) was found.
-        tries: (N,) rejection-sampling attempts made (0 where the scheme knew U_phi(e; d) is empty).
+    Attributes
+    ----------
+    envs
+        the environments.
+    params
+        controller parameters (meaningless where ``accepted`` is False: the null controller).
+    d
+        the tightening the controllers were drawn for (they satisfy phi(e; d) on the model).
+    model_outputs
+        (N, H+1, n_y) outputs of the model under each controller.
+    model_controls
+        (N, H, n_u) controls the model received (for open-loop replay).
+    accepted
+        (N,) a controller in U_phi(e; d) was found.
+    tries
+        (N,) rejection-sampling attempts made (0 where the scheme knew U_phi(e; d) is empty).
     """
 
     envs: Environment
@@ -223,7 +243,11 @@ def draw(problem: Problem, seed: int, indices, d=0.0, *, feasible: bool = True) 
 
     Examples
     --------
-    >>> draws = draw(problem, 0, np.arange(4))   # the example problem
+    >>> import numpy as np
+    >>> from reachsafe.cases.examples import drifting_integrator
+    >>> from reachsafe.sampling import draw
+    >>> problem, system = drifting_integrator()
+    >>> draws = draw(problem, 0, np.arange(4))
     >>> draws.model_outputs.shape, bool(draws.accepted.all())
     ((4, 11, 1), True)
     """

@@ -38,6 +38,7 @@ def sample_count(eps, beta) -> int:
 
     Examples
     --------
+    >>> from reachsafe.metrics import sample_count
     >>> sample_count(0.01, 1e-6)
     2964
     """
@@ -70,6 +71,7 @@ def eps_for(n: int, beta) -> float:
 
     Examples
     --------
+    >>> from reachsafe.metrics import eps_for
     >>> round(eps_for(2964, 1e-6), 4)
     0.01
     """
@@ -115,6 +117,7 @@ class Scenario:
 
     Examples
     --------
+    >>> from reachsafe import Scenario
     >>> Scenario(eps=0.01, beta=1e-6).n
     2964
     >>> Scenario(n=500).beta
@@ -141,6 +144,7 @@ class Scenario:
 
         Examples
         --------
+        >>> from reachsafe import Scenario
         >>> Scenario.of(200).n, Scenario.of(Scenario(0.01, 1e-6)).n, Scenario.of().n
         (200, 2964, 2964)
         """

@@ -5,7 +5,7 @@
 import typing
 
 from reachsafe.distances import SpecDistance, SsmDistance
-from reachsafe.metric import IidSampler, RunningMaxSampler
+from reachsafe.metrics import IidSampler, RunningMaxSampler
 
 METRICS = {
     "d_a": ("ssm_d_a", SsmDistance(), IidSampler()),

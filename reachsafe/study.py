@@ -21,13 +21,13 @@ import tqdm
 from reachsafe.checkpoint import Checkpoint
 from reachsafe.levelset import area_fraction, contained
 from reachsafe.errors import MAX_SEED, ReachsafeError, check_positive_int, check_seed
-from reachsafe.falsify import Falsification, falsify as search_worst, search_size, starts_for
+import reachsafe.falsification as falsification
+from reachsafe.falsification import Falsification, search_size, starts_for
 from reachsafe.distances import SpecDistance
-from reachsafe.metric import EDGE_SHARE, Estimate, estimate, exceedance
+from reachsafe.metrics import EDGE_SHARE, Estimate, estimate, exceedance
 from reachsafe.oracles import JaxOracle, as_oracle
 from reachsafe.files import jsonable
-from reachsafe.resolve import solve_concurrently
-from reachsafe.safe_sets import check_safe_sets
+from reachsafe.safe_sets import check_safe_sets, solve_concurrently
 from reachsafe.sampling import Problem
 from reachsafe.schema import METRICS, RESULT_KEYS
 from reachsafe.scenario import Scenario, guarantee_warnings
@@ -64,6 +64,7 @@ class Stage:
 
     Examples
     --------
+    >>> from reachsafe import Stage
     >>> twice = Stage("twice", lambda context: {"d_b": 2 * context.estimates["d_b"].value})
     >>> twice.name
     'twice'
@@ -90,6 +91,7 @@ class StageOutput:
 
     Examples
     --------
+    >>> from reachsafe.study import StageOutput
     >>> StageOutput({"n": 3}, data=[1, 2, 3]).to_json()
     {'n': 3}
     """
@@ -146,7 +148,12 @@ class Study:
 
     Examples
     --------
-    >>> from reachsafe.cases.quadrotor import VerticalQuadrotor   # model_sets, model: the example level sets
+    >>> import jax.numpy as jnp
+    >>> from reachsafe import FilteredNominal, OpenLoopUniform, Problem, SafetyFilter, Study, UniformInitialStates
+    >>> from reachsafe.cases.examples import quadrotor_level_sets
+    >>> model_sets = quadrotor_level_sets()
+    >>> model = model_sets.system
+    >>> from reachsafe.cases.quadrotor import VerticalQuadrotor
     >>> nominal = OpenLoopUniform(lo=jnp.zeros(1), hi=jnp.ones(1), horizon=10)
     >>> filtered = FilteredNominal(SafetyFilter(model_sets.tube(0.0), model), nominal)
     >>> falling = Problem(model, UniformInitialStates(jnp.array([0.6, -5.0]), jnp.array([3.4, 5.0]), model_sets.spec),
@@ -220,9 +227,12 @@ class StudyContext:
 
     Examples
     --------
+    >>> from reachsafe import Stage, run_study
+    >>> from reachsafe.cases.examples import quadrotor_study
+    >>> study = quadrotor_study()
     >>> import dataclasses
     >>> stage = Stage("counted", lambda context: {"n": context.n, "seed": context.seed})
-    >>> run_study(dataclasses.replace(study, stages=(stage,)), 50, seed=1).stages["counted"]  # the example study
+    >>> run_study(dataclasses.replace(study, stages=(stage,)), 50, seed=1).stages["counted"]
     {'n': 50, 'seed': 1}
     """
 
@@ -268,8 +278,8 @@ class StudyContext:
             return None
         oracle = self.oracle(system)
         seed = self.seed if seed is None else seed
-        return search_worst(problem, oracle, budget=self.falsification.budget, method=self.falsify_method,
-                            seed=seed, d=d, starts=starts, checkpoint=self.checkpoint(name, seed, oracle))
+        return falsification.falsify(problem, oracle, budget=self.falsification.budget, method=self.falsify_method,
+                                     seed=seed, d=d, starts=starts, checkpoint=self.checkpoint(name, seed, oracle))
 
     def run(self, study: Study) -> "StudyResult":
         """``study`` run like this one (same size, seed, workers and falsification budget), its checkpoints in a
@@ -324,7 +334,10 @@ class StudyResult:
 
     Examples
     --------
-    >>> result = run_study(study, 200, seed=0)   # study: the example study
+    >>> from reachsafe import run_study
+    >>> from reachsafe.cases.examples import quadrotor_study
+    >>> study = quadrotor_study()
+    >>> result = run_study(study, 200, seed=0)
     >>> sorted(result.distances), sorted(result.areas), result.to_json()["n_samples"]
     (['d_a', 'd_b'], ['E_spec_0', 'E_spec_d_b'], 200)
     """
@@ -448,7 +461,10 @@ def run_study(study: Study, size=None, *, seed: int = 0, executor=None, sample_t
 
     Examples
     --------
-    >>> result = run_study(study, 200, seed=0)   # study: the example study
+    >>> from reachsafe import run_study
+    >>> from reachsafe.cases.examples import quadrotor_study
+    >>> study = quadrotor_study()
+    >>> result = run_study(study, 200, seed=0)
     >>> result.areas["E_spec_d_b"] <= result.areas["E_spec_0"]    # a tightened spec only shrinks the set
     True
     """
@@ -536,8 +552,9 @@ def worst_pair(context: StudyContext, oracle, budget: int) -> StudyContext:
     """The search for the worst pair, from SPEC's largest witnesses and the boundary of E_spec(d^b)."""
     study = context.study
     starts = starts_for(context.problem, context.estimates["d_b"], study.model_sets, FALSIFY_STARTS)
-    found = search_worst(context.problem, oracle, budget=budget, method=context.falsify_method, seed=context.seed,
-                         starts=starts, checkpoint=context.checkpoint("falsification", context.seed, oracle))
+    found = falsification.falsify(context.problem, oracle, budget=budget, method=context.falsify_method,
+                                  seed=context.seed, starts=starts,
+                                  checkpoint=context.checkpoint("falsification", context.seed, oracle))
     return dataclasses.replace(context, falsification=found)
 
 
@@ -586,46 +603,3 @@ def _set_distances(study: Study, distances: dict, falsified: bool) -> dict:
         if not math.isfinite(d):
             raise ReachsafeError(f"{key}: the distance is not finite ({d}); oracle failures make it unknown")
     return at
-
-
-@dataclasses.dataclass(frozen=True)
-class CaseEntry:
-    """A case study as a command: ``reachsafe <name> [its arguments] [the common ones]``, offered by a package
-    through the ``reachsafe.cases`` entry point (``reachsafe.plugins``).
-
-    Parameters
-    ----------
-    name
-        The subcommand (the entry point's name).
-    help
-        One line for ``reachsafe --help``.
-    build
-        ``fn(args) -> Study`` from the parsed arguments (the common ones included:
-        ``args.accuracy``, hj's preset for ``SolverSettings``).
-    add_arguments
-        ``fn(parser)`` adding the case's own arguments.
-    default_seed
-        The seed the case's reported numbers use.
-    out_name
-        ``fn(args) -> str``, the default folder under ``results/`` (default: the name).
-    summary
-        ``fn(result) -> str``, the lines printed after a run.
-
-    Examples
-    --------
-    >>> entry = CaseEntry("my-case", "my own study", build=lambda args: None)   # build: fn(args) -> Study
-    >>> entry.default_seed, entry.folder(None)
-    (0, 'my-case')
-    """
-
-    name: str
-    help: str
-    build: Callable
-    add_arguments: Callable = lambda parser: None
-    default_seed: int = 0
-    out_name: Callable | None = None
-    summary: Callable | None = None
-
-    def folder(self, args) -> str:
-        """The default output folder's name for ``args``."""
-        return self.name if self.out_name is None else self.out_name(args)

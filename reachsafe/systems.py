@@ -32,6 +32,10 @@ class System(abc.ABC):
 
     Examples
     --------
+    >>> import jax
+    >>> import jax.numpy as jnp
+    >>> from reachsafe import System
+    >>> from reachsafe.systems import rollout
     >>> @jax.tree_util.register_static
     ... class Doubler(System):
     ...     dt = 1.0
@@ -80,6 +84,8 @@ def rk4(f, state, time, h):
 
     Examples
     --------
+    >>> import numpy as np
+    >>> from reachsafe.systems import rk4
     >>> float(rk4(lambda x, t: -x, np.array(1.0), 0.0, 0.1))   # exp(-0.1) = 0.904837418...
     0.9048375
     """
@@ -108,6 +114,9 @@ def rollout(system: System, policy, x0, horizon: int):
 
     Examples
     --------
+    >>> import jax.numpy as jnp
+    >>> from reachsafe import LinearSystem
+    >>> from reachsafe.systems import rollout
     >>> xs, us = rollout(LinearSystem(jnp.eye(1), jnp.array([[0.1]]), 0.1), lambda x, t: -jnp.ones(1),
     ...                  jnp.ones(1), 3)
     >>> xs[:, 0], us.shape
@@ -154,6 +163,9 @@ class DiscretizedSystem(System):
     --------
     The own-system tutorial has a Dubins car; the model of the quadrotor case is one:
 
+    >>> import jax.numpy as jnp
+    >>> import numpy as np
+    >>> from reachsafe import DiscretizedSystem
     >>> from reachsafe.cases.quadrotor import VerticalQuadrotor
     >>> model = DiscretizedSystem(VerticalQuadrotor(k=9.0).dynamics, 0.05, output_dims=(0,))
     >>> np.round(np.asarray(model.step(jnp.array([1.0, 0.0]), jnp.array([1.0]), 0)), 4)
@@ -230,6 +242,8 @@ class LinearSystem(System):
 
     Examples
     --------
+    >>> import jax.numpy as jnp
+    >>> from reachsafe import LinearSystem
     >>> LinearSystem(jnp.eye(2), jnp.ones((2, 1))).step(jnp.zeros(2), jnp.ones(1), 0)
     Array([1., 1.], dtype=float64)
     """

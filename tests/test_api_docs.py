@@ -57,6 +57,6 @@ def test_the_top_level_is_small_and_holds_only_its_public_names():
     public = {name for name in vars(rs) if not name.startswith("_")}
     modules = {name for name in public if type(getattr(rs, name)).__name__ == "module"}
     assert public - modules == set(rs.__all__) - {"metrics", "plot", "sets"}
-    for name in ("Box", "estimate_spec", "Resolver", "register_case"):  # names that live in namespaces
+    for name in ("Box", "SpecDistance", "Resolver"):  # names that live in namespaces
         with pytest.raises(AttributeError):
             getattr(rs, name)

@@ -84,7 +84,7 @@ def test_the_cycle_finder_finds_a_cycle_through_three_modules():
 def test_the_import_walk_sees_deferred_and_relative_imports():
     graph = import_graph()
     assert "reachsafe.files" in graph["reachsafe.checkpoint"]
-    assert "reachsafe.plotting" in graph["reachsafe.report"]  # imported inside a function
+    assert "reachsafe.plot" in graph["reachsafe.report"]  # imported inside a function
     assert "reachsafe.cases.quadrotor.dynamics" in graph["reachsafe.cases.quadrotor"]  # from .dynamics import
 
 

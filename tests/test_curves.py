@@ -11,7 +11,8 @@ import pytest
 from reachsafe.cases.quadrotor import greybox
 from reachsafe.cases.quadrotor.greybox import VerticalFlight
 from reachsafe.cases.quadrotor.protocols import RESOLVED_EXCITATION, draw_protocol, record
-from reachsafe.identification import IdentificationReport, from_columns, identify_log, summary, unresolved_law
+from reachsafe.identification import IdentificationReport, from_columns, identify_log, summary
+from reachsafe.identification.selector import unresolved_law
 from reachsafe.identification.curves import Curve
 
 G = 9.81
@@ -138,7 +139,7 @@ def test_a_named_curve_whose_band_is_wide_is_reported_and_drawn_with_why():
     the curve with its band and says in one sentence that the curve is known only to it; the figure draws it."""
     from types import SimpleNamespace
 
-    from reachsafe.plotting import _curves
+    from reachsafe.plot import _curves
     from reachsafe.identification.report import _effect
 
     band = ((4.5, 5.5), (6.45, 6.55), (7.5, 8.5))  # +-0.5 against the 1.5 it adds

@@ -147,7 +147,7 @@ def test_the_site_builds_with_every_page_of_the_navigation(site):
         assert expected in pages, expected
     reference = (site / "reference" / "cli" / "index.html").read_text()
     assert all(f"reachsafe {command}" in reference for command in ("quadrotor", "identify", "rotorpy-loop"))
-    assert "estimate_spec" in (site / "reference" / "api" / "index.html").read_text()
+    assert "RunningMaxSampler" in (site / "reference" / "api" / "index.html").read_text()
 
 
 def test_the_site_reads_in_a_browser(site, tmp_path):

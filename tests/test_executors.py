@@ -25,7 +25,7 @@ the draw of ``SEED`` (every failure costs a new process pool)."""
 
 @pytest.fixture(scope="module")
 def reference():
-    return rs.metrics.estimate_spec(problem(13.2), q.VerticalQuadrotor(k=12.0), N, seed=SEED)
+    return rs.estimate(problem(13.2), q.VerticalQuadrotor(k=12.0), size=N, seed=SEED)
 
 
 def assert_same(estimate, reference):
@@ -40,9 +40,8 @@ def assert_same(estimate, reference):
 def test_same_estimate_on_every_executor(make, reference):
     workers = make()
     try:
-        estimate = rs.metrics.estimate_spec(problem(13.2), rs.oracles.CallableOracle(q.PythonQuadrotor(12.0),
-                                                                                     executor=workers),
-                                    N, seed=SEED)
+        estimate = rs.estimate(problem(13.2), rs.oracles.CallableOracle(q.PythonQuadrotor(12.0), executor=workers),
+                               size=N, seed=SEED)
     finally:
         if workers is not None:
             workers.close()
@@ -51,11 +50,10 @@ def test_same_estimate_on_every_executor(make, reference):
 
 def test_same_estimate_on_a_dask_cluster(reference):
     with rs.Workers.local_cluster(2) as workers:
-        estimate = rs.metrics.estimate_spec(problem(13.2), rs.oracles.CallableOracle(q.PythonQuadrotor(12.0),
-                                                                                     executor=workers),
-                                    N, seed=SEED)
-        plain = rs.metrics.estimate_spec(problem(13.2), rs.oracles.CallableOracle(q.PythonQuadrotor(12.0),
-                                                                  executor=workers.executor), N, seed=SEED)
+        estimate = rs.estimate(problem(13.2), rs.oracles.CallableOracle(q.PythonQuadrotor(12.0), executor=workers),
+                               size=N, seed=SEED)
+        plain = rs.estimate(problem(13.2), rs.oracles.CallableOracle(q.PythonQuadrotor(12.0),
+                                                                     executor=workers.executor), size=N, seed=SEED)
     assert_same(estimate, reference)
     assert_same(plain, reference)  # any concurrent.futures.Executor works, Dask's own included
 
@@ -88,12 +86,12 @@ def test_interrupted_run_resumes_to_the_identical_result(tmp_path, reference):
     settings = {"case": "test", "n": N}
     interrupting = Interrupting(after=16)
     with pytest.raises(KeyboardInterrupt):
-        rs.metrics.estimate_spec(problem(13.2), interrupting, N, seed=SEED,
-                         checkpoint=rs.checkpoint.Checkpoint(tmp_path / "spec.jsonl", settings))
+        rs.estimate(problem(13.2), interrupting, size=N, seed=SEED,
+                    checkpoint=rs.checkpoint.Checkpoint(tmp_path / "spec.jsonl", settings))
     checkpoint = rs.checkpoint.Checkpoint(tmp_path / "spec.jsonl", settings)
     assert len(checkpoint) == 15
     counting = Interrupting(after=-1)
-    resumed = rs.metrics.estimate_spec(problem(13.2), counting, N, seed=SEED, checkpoint=checkpoint)
+    resumed = rs.estimate(problem(13.2), counting, size=N, seed=SEED, checkpoint=checkpoint)
     assert_same(resumed, reference)
     assert len(counting.calls) == N - resumed.null_controllers - 15  # finished samples were not run again
     record = rs.checkpoint.Checkpoint(tmp_path / "spec.jsonl", settings).records[(0, 0.0)]
@@ -104,13 +102,13 @@ def test_interrupted_run_resumes_to_the_identical_result(tmp_path, reference):
 
 def test_a_line_cut_short_by_a_crash_is_run_again(tmp_path, reference):
     path = tmp_path / "spec.jsonl"
-    rs.metrics.estimate_spec(problem(13.2), q.PythonQuadrotor(12.0), N, seed=SEED,
-                             checkpoint=rs.checkpoint.Checkpoint(path, {}))
+    rs.estimate(problem(13.2), q.PythonQuadrotor(12.0), size=N, seed=SEED,
+                checkpoint=rs.checkpoint.Checkpoint(path, {}))
     lines = path.read_text().splitlines()
     path.write_text("\n".join(lines[:-1] + [lines[-1][:20]]) + "\n")
     checkpoint = rs.checkpoint.Checkpoint(path, {})
     assert len(checkpoint) == len(lines) - 2
-    assert_same(rs.metrics.estimate_spec(problem(13.2), q.PythonQuadrotor(12.0), N, seed=SEED, checkpoint=checkpoint),
+    assert_same(rs.estimate(problem(13.2), q.PythonQuadrotor(12.0), size=N, seed=SEED, checkpoint=checkpoint),
                 reference)
 
 
@@ -129,8 +127,8 @@ class Misbehaving:
 
 def test_hung_calls_and_dead_workers_are_recorded_failures(reference):
     with rs.Workers.processes(2) as workers:
-        estimate = rs.metrics.estimate_spec(problem(13.2), rs.oracles.CallableOracle(Misbehaving(), executor=workers,
-                                                                     sample_timeout=5.0, chunk=4), N, seed=SEED)
+        estimate = rs.estimate(problem(13.2), rs.oracles.CallableOracle(Misbehaving(), executor=workers,
+                                                                     sample_timeout=5.0, chunk=4), size=N, seed=SEED)
     x0 = np.asarray(rs.sampling.draw(problem(13.2), SEED, np.arange(N)).envs.x0)
     accepted = reference.distances > 0
     hung, killed = (x0[:, 0] < HANG_BELOW), (x0[:, 0] > KILL_ABOVE)
@@ -171,8 +169,8 @@ def test_a_sample_timeout_does_not_count_the_controllers_compilation(reference):
     base = problem(13.2)
     slow = dataclasses.replace(base, scheme=SlowToCompile(base.scheme), feasible_scheme=SlowToCompile(base.candidates))
     with rs.Workers.processes(2) as workers:
-        estimate = rs.metrics.estimate_spec(slow, rs.oracles.CallableOracle(q.PythonQuadrotor(12.0), executor=workers,
-                                                            sample_timeout=5.0), N, seed=SEED)
+        estimate = rs.estimate(slow, rs.oracles.CallableOracle(q.PythonQuadrotor(12.0), executor=workers,
+                                                            sample_timeout=5.0), size=N, seed=SEED)
     assert estimate.oracle_failures == 0, estimate.failure_messages
     assert_same(estimate, reference)
 
@@ -205,11 +203,11 @@ def test_a_hung_sample_ends_its_worker_process(tmp_path, reference):
     the other samples' results are unchanged."""
     with rs.Workers.processes(2) as workers:
         oracle = rs.oracles.CallableOracle(Hanging(str(tmp_path)), executor=workers, sample_timeout=3.0, chunk=4)
-        estimate = rs.metrics.estimate_spec(problem(13.2), oracle, N, seed=SEED)
+        estimate = rs.estimate(problem(13.2), oracle, size=N, seed=SEED)
         hung = {int(p.name.split("-")[0]) for p in tmp_path.iterdir()}
-        again = rs.metrics.estimate_spec(problem(13.2), rs.oracles.CallableOracle(q.PythonQuadrotor(12.0),
+        again = rs.estimate(problem(13.2), rs.oracles.CallableOracle(q.PythonQuadrotor(12.0),
                                                                                   executor=workers,
-                                                                  chunk=1), 8, seed=SEED)  # more tasks
+                                                                  chunk=1), size=8, seed=SEED)  # more tasks
         np.testing.assert_array_equal(again.distances, reference.distances[:8])
         assert hung and not any(_alive(pid) for pid in hung)
     x0 = np.asarray(rs.sampling.draw(problem(13.2), SEED, np.arange(N)).envs.x0)
@@ -240,13 +238,12 @@ def test_scenario_parameters_reach_the_system_and_the_witnesses(tmp_path):
     base = problem(12.0)
     windy = dataclasses.replace(base, environments=WindyStarts(base.environments))
     path = tmp_path / "spec.jsonl"
-    estimate = rs.metrics.estimate_spec(windy, WindyQuadrotor(), 60, seed=1,
-                                        checkpoint=rs.checkpoint.Checkpoint(path, {}))
+    estimate = rs.estimate(windy, WindyQuadrotor(), size=60, seed=1, checkpoint=rs.checkpoint.Checkpoint(path, {}))
     assert estimate.system_violations > 0  # the model (no wind) is safe; pushed down, the system is not
     assert all(-2.0 <= w.scenario["wind"] <= 0.0 for w in estimate.witnesses)
     record = next(iter(rs.checkpoint.Checkpoint(path, {}).records.values()))
     assert -2.0 <= record["scenario"]["wind"] <= 0.0
-    calm = rs.metrics.estimate_spec(base, q.PythonQuadrotor(12.0), 60, seed=1)
+    calm = rs.estimate(base, q.PythonQuadrotor(12.0), size=60, seed=1)
     assert calm.system_violations == 0
 
 
@@ -294,7 +291,7 @@ def test_no_two_modules_import_each_other():
 
 def test_bad_executor_and_timeout_are_rejected():
     with pytest.raises(rs.ReachsafeError, match="concurrent.futures.Executor"):
-        rs.metrics.estimate_spec(problem(12.0), rs.oracles.CallableOracle(q.PythonQuadrotor(), executor="four"), 3)
+        rs.estimate(problem(12.0), rs.oracles.CallableOracle(q.PythonQuadrotor(), executor="four"), size=3)
     with pytest.raises(rs.ReachsafeError, match="sample timeout must be positive"):
         rs.oracles.CallableOracle(q.PythonQuadrotor(), sample_timeout=0)
     with pytest.raises(rs.ReachsafeError, match="number of workers"):
@@ -320,8 +317,7 @@ class CountingSimulator(rs.Simulator):
 def test_worker_state_is_opened_once_per_worker(reference):
     simulator = CountingSimulator()
     with rs.Workers.threads(2) as workers:
-        estimate = rs.metrics.estimate_spec(problem(13.2), rs.oracles.CallableOracle(simulator, executor=workers),
-                                            N, seed=SEED)
+        estimate = rs.estimate(problem(13.2), rs.oracles.CallableOracle(simulator, executor=workers), size=N, seed=SEED)
     assert_same(estimate, reference)
     assert 1 <= len(simulator.opened) <= 2
 
@@ -342,12 +338,12 @@ def test_a_checkpoint_resumes_only_what_it_was_made_for(tmp_path, first, then, n
     reachsafe: a rerun with the same settings dict but another system or model is refused, naming the part
     (x0 alone, the old check, depends only on the seed and the environment distribution)."""
     path = tmp_path / "spec.jsonl"
-    rs.metrics.estimate_spec(*first(), 20, seed=SEED, checkpoint=rs.checkpoint.Checkpoint(path, {}))
+    rs.estimate(*first(), size=20, seed=SEED, checkpoint=rs.checkpoint.Checkpoint(path, {}))
     again = rs.checkpoint.Checkpoint(path, {})
     assert len(again) > 0
-    rs.metrics.estimate_spec(*first(), 20, seed=SEED, checkpoint=again)  # the same run resumes
+    rs.estimate(*first(), size=20, seed=SEED, checkpoint=again)  # the same run resumes
     with pytest.raises(rs.ReachsafeError, match=f"was made for another .*{named}"):
-        rs.metrics.estimate_spec(*then(), 20, seed=SEED, checkpoint=rs.checkpoint.Checkpoint(path, {}))
+        rs.estimate(*then(), size=20, seed=SEED, checkpoint=rs.checkpoint.Checkpoint(path, {}))
 
 
 def test_fingerprints_see_values_not_names():

@@ -8,7 +8,7 @@ from conftest import problem
 
 import reachsafe as rs
 from reachsafe.cases import quadrotor as q
-from reachsafe.falsify import Tightened, witness_points
+from reachsafe.falsification import Tightened, witness_points
 
 SYSTEM = q.VerticalQuadrotor(k=12.0)
 
@@ -34,7 +34,7 @@ def test_the_search_finds_pairs_far_worse_than_the_sampled_estimate(method):
     safe states. With 600 executions both searches pass 0.4, and the witness is real: its pair run again keeps
     the model d^f-robustly safe while the system violates the spec."""
     p = problem(13.2)
-    d_b = rs.metrics.estimate_spec(p, SYSTEM, 300, seed=1)
+    d_b = rs.estimate(p, SYSTEM, size=300, seed=1)
     found = rs.falsify(p, SYSTEM, budget=600, method=method, seed=0, starts=witness_points(p, d_b, 3))
     assert found.value > 0.4 > d_b.value
     assert found.executions == 600 and found.violations > 0
@@ -81,7 +81,7 @@ def test_a_search_on_worker_processes_after_an_estimate_gives_the_same_result():
     here = rs.falsify(p, q.PythonQuadrotor(12.0), budget=20, seed=3)
     with rs.Workers.processes(2) as workers:
         oracle = rs.oracles.CallableOracle(q.PythonQuadrotor(12.0), executor=workers)
-        assert rs.metrics.estimate_spec(p, oracle, 20, seed=0).oracle_failures == 0
+        assert rs.estimate(p, oracle, size=20, seed=0).oracle_failures == 0
         found = rs.falsify(p, oracle, budget=20, seed=3)
     assert found.oracle_failures == 0 and found.executions == here.executions
     assert found.value == pytest.approx(here.value, abs=1e-9)

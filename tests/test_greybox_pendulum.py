@@ -68,14 +68,14 @@ def pendulum_logs(damping: float, n: int = 16, steps: int = 200, dt: float = 0.0
 
 def test_hidden_damping_is_named_with_its_size():
     report, _ = identify_log(pendulum_logs(damping=0.5), Pendulum(), n_boot=3)
-    assert [e["name"] for e in report["effects"]] == ["viscous_friction"]
-    assert report["effects"][0]["coefficients"]["c"] == pytest.approx(0.5, rel=0.1)
-    assert report["gain"]["multi_step_rmse"] > 0.5 and report["model"] == "pendulum"
+    assert [e["name"] for e in report.effects] == ["viscous_friction"]
+    assert report.effects[0]["coefficients"]["c"] == pytest.approx(0.5, rel=0.1)
+    assert report.gain["multi_step_rmse"] > 0.5 and report.model == "pendulum"
 
 
 def test_the_pendulum_itself_names_nothing():
     report, _ = identify_log(pendulum_logs(damping=0.0, seed=1), Pendulum(), n_boot=3)
-    assert report["effects"] == [] and not report["unexplained"]
+    assert report.effects == [] and not report.unexplained
 
 
 def test_the_identified_pendulum_gets_level_sets_through_the_generic_extended_model():

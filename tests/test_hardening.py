@@ -26,7 +26,7 @@ def thrust_loss_log():
 
 
 def named(report):
-    return [e["name"] for e in report["effects"]]
+    return [e["name"] for e in report.effects]
 
 
 def test_periodic_grids_are_checked_for_coverage_too():
@@ -37,15 +37,15 @@ def test_periodic_grids_are_checked_for_coverage_too():
 
 def test_glitch_rows_never_change_the_finding(thrust_loss_log):
     clean, _ = identify_log(thrust_loss_log, MODEL, n_boot=2)
-    assert named(clean) == ["thrust_gain"] and clean["glitches"] == []
+    assert named(clean) == ["thrust_gain"] and clean.glitches == []
     x = [xi.copy() for xi in thrust_loss_log.x]
     x[0][50, 0], x[7][120, 0], x[13][3, 1] = 1000.0, 1e300, -7e5
     corrupted = dataclasses.replace(thrust_loss_log, **{"x": tuple(x)})
     report, _ = identify_log(corrupted, MODEL, n_boot=2)
     assert named(report) == named(clean)
-    assert report["effects"][0]["coefficients"]["delta_k"] == pytest.approx(
-        clean["effects"][0]["coefficients"]["delta_k"], rel=0.02)
-    assert sorted((g["trajectory"], g["channel"]) for g in report["glitches"]) == [(0.0, "z"), (7.0, "z"),
+    assert report.effects[0]["coefficients"]["delta_k"] == pytest.approx(
+        clean.effects[0]["coefficients"]["delta_k"], rel=0.02)
+    assert sorted((g["trajectory"], g["channel"]) for g in report.glitches) == [(0.0, "z"), (7.0, "z"),
                                                                                    (13.0, "vz")]
     assert all(np.isfinite(report[m]["multi_step_rmse"]) for m in ("baseline", "extended"))
     assert "3 glitch row(s) excluded" in summary(report)
@@ -57,8 +57,8 @@ def test_quantised_and_noise_free_channels_get_a_floor_and_a_note(thrust_loss_lo
     quantised = dataclasses.replace(thrust_loss_log, **{"x": tuple(
         np.stack([np.round(x[:, 0], 2), np.round(x[:, 1], 1)], 1) for x in thrust_loss_log.x)})
     report, _ = identify_log(quantised, MODEL, n_boot=2)  # warnings are errors in this suite: none is raised
-    assert any("noise on vz" in note and "quantised to 0.1" in note for note in report["notes"])
-    assert np.isfinite(report["baseline"]["multi_step_rmse"]) and named(report) == ["thrust_gain"]
+    assert any("noise on vz" in note and "quantised to 0.1" in note for note in report.notes)
+    assert np.isfinite(report.baseline["multi_step_rmse"]) and named(report) == ["thrust_gain"]
     grounded = dataclasses.replace(quantised, x=tuple(np.stack([x[:, 0], 0 * x[:, 1]], 1) for x in quantised.x))
     noise = noise_levels(grounded)  # a constant channel (a vehicle resting on the floor)
     assert np.all(noise.sigma > 0) and any("noise on vz" in n and "noise-free" in n for n in noise.notes)
@@ -66,7 +66,7 @@ def test_quantised_and_noise_free_channels_get_a_floor_and_a_note(thrust_loss_lo
     report, _ = identify_log(silent, MODEL, n_boot=2)
     # nothing is named whose own evidence fails the selection's thresholds
     assert all(e["evidence"]["bic_drop"] >= 10 and e["evidence"]["residual_reduction"] >= 0.02
-               for e in report["effects"])
+               for e in report.effects)
 
 
 @pytest.mark.parametrize("text, message", [
@@ -126,7 +126,7 @@ def test_short_trajectories_are_refused_or_evaluated_on_shorter_windows(thrust_l
     medium = dataclasses.replace(short, **{"t": tuple(t[:60] for t in short.t),
                                 "x": tuple(x[:60] for x in short.x), "u": tuple(u[:60] for u in short.u)})
     report, _ = identify_log(medium, MODEL, n_boot=2)
-    assert report["baseline"]["window_s"] == pytest.approx(0.6)
+    assert report.baseline["window_s"] == pytest.approx(0.6)
 
 
 def test_void_and_weak_guarantees_are_said_and_recorded():
@@ -144,8 +144,8 @@ def test_void_and_weak_guarantees_are_said_and_recorded():
 def test_failure_messages_name_the_sample_index_in_every_variant():
     def broken(x0, policy, horizon):
         raise rs.SystemFailure("down")  # the system's own failure, on purpose: a violation on every sample
-    for estimator in (rs.metrics.estimate_spec, rs.metrics.estimate_spec_informative):
-        est = estimator(problem(13.2), broken, 300, seed=0)
+    for sampler in (rs.metrics.IidSampler(), rs.metrics.RunningMaxSampler()):
+        est = rs.estimate(problem(13.2), broken, sampler=sampler, size=300, seed=0)
         named_indices = sorted(int(m.split(":")[0].removeprefix("sample ")) for m in est.failure_messages)
         assert named_indices == sorted(w.index for w in est.witnesses if w.oracle_failure)
         assert len(set(named_indices)) == len(named_indices) == est.oracle_failures > 0
@@ -193,13 +193,13 @@ def test_a_harness_bug_stops_the_run_instead_of_counting_as_violations():
         return np.zeros((horizon, 1))
     for system in (wrong_call, wrong_shape):
         with pytest.raises(rs.errors.HarnessError, match="the first 3 samples all failed the same way"):
-            rs.metrics.estimate_spec(problem(13.2), system, 50, seed=0)
+            rs.estimate(problem(13.2), system, size=50, seed=0)
 
     def sometimes(x0, policy, horizon):
         if x0[0] > 1.5:
             raise RuntimeError(f"motor fault at z = {x0[0]:.3f}")
         return q.PythonQuadrotor(12.0)(x0, policy, horizon)
-    est = rs.metrics.estimate_spec(problem(13.2), sometimes, 50, seed=0)
+    est = rs.estimate(problem(13.2), sometimes, size=50, seed=0)
     assert 0 < est.oracle_failures < 50
 
 
@@ -210,8 +210,7 @@ def test_the_controller_failing_is_a_harness_error_not_a_violation():
         return np.array([[x0[0]]] * (horizon + 1)) + 0 * policy(np.zeros(5), 0)[0]
     for executor in (None, rs.Workers.threads(2)):
         with pytest.raises(rs.errors.HarnessError, match="the controller failed at step t = 0"):
-            rs.metrics.estimate_spec(problem(13.2), rs.oracles.CallableOracle(wrong_observation, executor=executor),
-                                     20, seed=0)
+            rs.estimate(problem(13.2), rs.oracles.CallableOracle(wrong_observation, executor=executor), size=20, seed=0)
         if executor is not None:
             executor.close()
 
@@ -244,8 +243,8 @@ def test_a_long_process_drops_its_compiled_programs_before_the_memory_map_limit(
     from reachsafe.runtime import make_room_for_programs
     twice = jax.jit(lambda x: 2 * x)
     twice(jnp.ones(3))
-    before = rs.metrics.estimate_spec(problem(13.2), q.VerticalQuadrotor(k=12.0), 100, seed=0)
+    before = rs.estimate(problem(13.2), q.VerticalQuadrotor(k=12.0), size=100, seed=0)
     assert twice._cache_size() == 1 and not make_room_for_programs()  # a test process is far below the limit
     assert make_room_for_programs(limit=1) and twice._cache_size() == 0
-    after = rs.metrics.estimate_spec(problem(13.2), q.VerticalQuadrotor(k=12.0), 100, seed=0)
+    after = rs.estimate(problem(13.2), q.VerticalQuadrotor(k=12.0), size=100, seed=0)
     assert after.value == before.value and np.array_equal(after.distances, before.distances)

@@ -29,16 +29,16 @@ def report_for(**truth):
 
 
 def named(report):
-    return [e["name"] for e in report["effects"]]
+    return [e["name"] for e in report.effects]
 
 
 def coefficients(report, name):
     return next({**e["coefficients"], "form": e.get("form"), "curve": e.get("curve")}
-                for e in report["effects"] if e["name"] == name)
+                for e in report.effects if e["name"] == name)
 
 
 def assert_real_gain(report):
-    assert report["gain"]["multi_step_rmse"] >= 0.5, report["gain"]
+    assert report.gain["multi_step_rmse"] >= 0.5, report.gain
 
 
 HOVER = 9.8 / 12
@@ -98,7 +98,7 @@ def test_hidden_effect_is_named_alone_with_its_size(effect, truth, quantity, exp
     report = report_for(**truth)
     assert named(report) == [effect]
     assert quantity(coefficients(report, effect)) == pytest.approx(expected, rel=rel)
-    assert report["unexplained"] == leaves_structure  # what one coefficient cannot follow is reported
+    assert report.unexplained == leaves_structure  # what one coefficient cannot follow is reported
     assert_real_gain(report)
 
 
@@ -111,8 +111,8 @@ def test_a_ground_effect_the_catalog_form_reaches_only_in_a_limit_is_not_named_f
     fits that screen a ground effect on other logs, where one catalog-sweep log then names a false gravity
     bias; the catalog keeps the form above.)"""
     report = report_for(thrust_factor=lambda z, t: 1 / (1 - (0.12 / (4 * z)) ** 2), setpoints=(0.1, 0.8))
-    assert named(report) == [] and report["unexplained"]
-    assert report["not_converged"] == [{"effects": ["ground_effect"], "status": "iteration limit"}]
+    assert named(report) == [] and report.unexplained
+    assert report.not_converged == [{"effects": ["ground_effect"], "status": "iteration limit"}]
 
 
 def test_an_esc_that_spins_down_slower_is_the_asymmetric_lag():
@@ -133,15 +133,15 @@ def test_two_hidden_effects_are_both_named():
 
 def test_no_hidden_effect_names_nothing_and_gains_nothing():
     report = report_for()
-    assert named(report) == [] and not report["unexplained"]
-    assert report["gain"]["multi_step_rmse"] == 0.0
+    assert named(report) == [] and not report.unexplained
+    assert report.gain["multi_step_rmse"] == 0.0
 
 
 def test_effect_outside_the_catalog_is_unexplained_and_comes_with_its_leads():
     """A log with no other columns: the leads are functions of the model's own states and time."""
     report = report_for(extra_acceleration=lambda z, v, t: 0.5 * np.sin(2 * np.pi * 1.3 * t + 1.0))
-    assert report["unexplained"] and report["leads"]
-    assert all(lead["signal"].split("**")[0].split(" * ")[0] in ("z", "vz", "t") for lead in report["leads"])
+    assert report.unexplained and report.leads
+    assert all(lead["signal"].split("**")[0].split(" * ")[0] in ("z", "vz", "t") for lead in report.leads)
 
 
 def test_correlated_estimates_the_data_fix_each_are_named_not_confounded():
@@ -153,7 +153,7 @@ def test_correlated_estimates_the_data_fix_each_are_named_not_confounded():
     log = synthesize_flights(n_flights=FLIGHTS, seed=11, extra_acceleration=lambda z, v, t: -0.1 * v * np.abs(v),
                              lag_tau=0.06)
     every_pair = identify_log(log, VerticalFlight(12.0), seed=0, confounded_correlation=0.0)[0]
-    assert sorted(named(every_pair)) == ["actuator_lag", "quadratic_drag"] and every_pair["confounded"] == []
+    assert sorted(named(every_pair)) == ["actuator_lag", "quadratic_drag"] and every_pair.confounded == []
     strict = identify_log(log, VerticalFlight(12.0), seed=0, confounded_correlation=0.0, confounded_spread=0.0)[0]
-    assert named(strict) == [] and [sorted(g["effects"]) for g in strict["confounded"]] == [
+    assert named(strict) == [] and [sorted(g["effects"]) for g in strict.confounded] == [
         ["actuator_lag", "quadratic_drag"]]

@@ -94,13 +94,13 @@ def test_report_on_held_out_flights():
     from reachsafe.identification import identify_log
     log = synthesize_flights(n_flights=32, seed=8, extra_acceleration=lambda z, v, t: -0.08 * v * np.abs(v))
     report, _ = identify_log(log, MODEL, n_boot=3, seed=1)
-    (effect,) = report["effects"]
-    assert effect["name"] == "quadratic_drag" and not report["unexplained"]
+    (effect,) = report.effects
+    assert effect["name"] == "quadratic_drag" and not report.unexplained
     lo, hi = effect["ci95"]["c"]
     assert lo <= effect["coefficients"]["c"] <= hi
-    assert report["whiteness"]["residual_to_noise"] == pytest.approx(1.0, abs=0.1)
-    assert report["extended"]["multi_step_sup_error"] < report["baseline"]["multi_step_sup_error"]
-    assert report["gain"]["ssm_distance"] > 0 and report["flights"] == {"fit": 24, "held_out": 8}
+    assert report.whiteness["residual_to_noise"] == pytest.approx(1.0, abs=0.1)
+    assert report.extended["multi_step_sup_error"] < report.baseline["multi_step_sup_error"]
+    assert report.gain["ssm_distance"] > 0 and report.flights == {"fit": 24, "held_out": 8}
     from reachsafe.identification import summary  # shown as its sentence in a terminal, a table in Jupyter
     assert repr(report) == summary(report) and "quadratic_drag" in report._repr_html_()
 
@@ -115,9 +115,9 @@ def test_effect_selector_is_an_estimator_whose_hyperparameters_decide():
     assert selector.fit(log) is selector
     assert selector.effects_ == ("quadratic_drag",) and selector.rejected_ == ()
     report, _ = identify_log(log, MODEL, seed=1)
-    assert report["effects"] == selector.report_["effects"] and report["settings"] == vars(SelectionSettings())
+    assert report.effects == selector.report_.effects and report.settings == vars(SelectionSettings())
     strict = EffectSelector(MODEL, seed=1, bic_threshold=1e9).fit(log)
-    assert strict.effects_ == () and strict.report_["settings"]["bic_threshold"] == 1e9
+    assert strict.effects_ == () and strict.report_.settings["bic_threshold"] == 1e9
     assert strict.get_params()["bic_threshold"] == 1e9 and "bic_threshold=1000000000.0" in repr(strict)
     for bad, message in (({"bic_treshold": 3}, "unknown selection setting.*bic_treshold"),
                          ({"threads": 0}, "threads must be an integer >= 1, got 0"),
@@ -160,8 +160,8 @@ def test_a_candidate_whose_fit_diverges_is_reported_not_fatal():
         report, _ = identify_log(log, MODEL)
     finally:
         unregister_effect("blow_up")
-    assert [e["name"] for e in report["effects"]] == ["quadratic_drag"]
-    assert report["diverged"] == ["blow_up"]
+    assert [e["name"] for e in report.effects] == ["quadratic_drag"]
+    assert report.diverged == ["blow_up"]
     assert "not named: blow_up (every start of its fit diverged" in summary(report)
 
 
@@ -184,13 +184,13 @@ def test_an_unconverged_fit_names_nothing():
     from reachsafe.identification import identify_log, summary
     from reachsafe.identification.lsq import levenberg_marquardt
     log = synthesize_flights(n_flights=24, seed=5, lag_tau=0.08, extra_acceleration=lambda z, v, t: -0.3 * v)
-    assert identify_log(log, MODEL)[0]["effects"]
+    assert identify_log(log, MODEL)[0].effects
 
     def never_converges(*args):
         return (*levenberg_marquardt(*args)[:3], "iteration limit")
     report, _ = identify_log(log, MODEL, optimiser=never_converges)
-    assert report["effects"] == [] and report["unexplained"]
-    assert report["not_converged"][0]["status"] == "iteration limit" and report["not_converged"][0]["effects"]
+    assert report.effects == [] and report.unexplained
+    assert report.not_converged[0]["status"] == "iteration limit" and report.not_converged[0]["effects"]
     assert "did not converge" in summary(report)
 
 
@@ -279,10 +279,10 @@ def test_a_fit_continued_after_selection_reports_its_own_intervals():
             return optimise(cost, linearised, q, x0, lo, hi, iterations)
         return (*optimise(cost, linearised, q, x0, lo, hi, 1)[:3], "iteration limit")
     report, _ = identify_log(log, MODEL, optimiser=short)
-    assert report["not_converged"] == [] and report["effects"]
-    assert {e["name"] for e in report["effects"]} <= {e["name"] for e in full["effects"]}
-    for effect in report["effects"]:
-        reference = next(e for e in full["effects"] if e["name"] == effect["name"])
+    assert report.not_converged == [] and report.effects
+    assert {e["name"] for e in report.effects} <= {e["name"] for e in full.effects}
+    for effect in report.effects:
+        reference = next(e for e in full.effects if e["name"] == effect["name"])
         for p, value in effect["coefficients"].items():
             assert sum(effect["ci95"][p]) / 2 == pytest.approx(value, rel=1e-9, abs=1e-12)
             assert value == pytest.approx(reference["coefficients"][p], rel=1e-2)
@@ -319,10 +319,10 @@ def test_an_unexplained_residual_points_at_the_logged_signal_behind_it():
     columns["noise"] = rng.standard_normal(len(columns["t"]))
     columns["z_copy"] = columns["z"].copy()
     report, _ = identify_log(from_columns(columns, MODEL, saturated="use"), MODEL)
-    assert report["unexplained"] and report["leads"]
-    first = report["leads"][0]
+    assert report.unexplained and report.leads
+    first = report.leads[0]
     assert first["signal"].startswith("pm.vbat") and first["state"] == "vz" and first["partial_correlation"] < 0
-    others = [lead for lead in report["leads"] if not lead["signal"].startswith("pm.vbat")]
+    others = [lead for lead in report.leads if not lead["signal"].startswith("pm.vbat")]
     assert all(abs(lead["partial_correlation"]) < abs(first["partial_correlation"]) / 3 for lead in others)
-    assert not any(lead["signal"] == "z_copy" for lead in report["leads"])
+    assert not any(lead["signal"] == "z_copy" for lead in report.leads)
     assert "it follows most" in rs.identification.summary(report)

@@ -19,8 +19,8 @@ from reachsafe.cases.lane_keeping import (X0_BOX, BaselineDetector, Camera, Fixe
 from reachsafe.cases.lane_keeping.model import model_trajectories
 from reachsafe.cases.lane_keeping.world import World
 from reachsafe.executors import Workers
-from reachsafe.metric import estimate_spec
-from reachsafe.falsify import witness_points
+from reachsafe.metrics import estimate
+from reachsafe.falsification import witness_points
 from reachsafe.oracles import CallableOracle, Policy
 
 COARSE_GRID = Path(__file__).parent.parent / "grids" / "lane_keeping_viability_coarse.toml"
@@ -163,10 +163,10 @@ def test_controller_modes_follow_the_paper():
 def test_same_seed_same_distances_with_one_and_two_workers():
     problem = lane_problem()
     system = LaneSimulator("baseline")
-    inline = estimate_spec(problem, system, 3, seed=8)
+    inline = estimate(problem, system, size=3, seed=8)
     workers = Workers.processes(2)
     try:
-        parallel = estimate_spec(problem, CallableOracle(system, executor=workers), 3, seed=8)
+        parallel = estimate(problem, CallableOracle(system, executor=workers), size=3, seed=8)
     finally:
         workers.close()
     assert inline.system_violations == 2  # seed 8: two of the three scenarios leave the lane
@@ -182,10 +182,10 @@ def test_falsification_searches_the_lane_scenarios_from_a_witness():
     z = np.random.default_rng(0).uniform(size=(5, 4))
     assert np.allclose([np.asarray(envs.unit(envs.at(jnp.asarray(p)))) for p in z], z, atol=1e-12)
     system = LaneSimulator("baseline")
-    estimate = estimate_spec(problem, system, 3, seed=8)
-    found = rs.falsify(problem, system, budget=6, seed=1, starts=witness_points(problem, estimate, 1))
+    d_b = estimate(problem, system, size=3, seed=8)
+    found = rs.falsify(problem, system, budget=6, seed=1, starts=witness_points(problem, d_b, 1))
     assert 0 < found.executions <= 6 and found.violations >= 1
-    assert found.value >= estimate.witnesses[0].distance - 1e-9 and found.best.distance == found.value
+    assert found.value >= d_b.witnesses[0].distance - 1e-9 and found.best.distance == found.value
     lo, hi = np.array(X0_BOX)
     x0, theta0 = found.best.x0[0], found.best.x0[3]
     assert lo[0] <= x0 <= hi[0] and lo[1] <= theta0 <= hi[1] and set(found.best.scenario) == {"x_e", "y_e"}

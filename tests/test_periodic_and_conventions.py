@@ -77,13 +77,13 @@ def test_a_problem_shifted_by_two_pi_gives_the_same_estimates_and_sets(sets):
     shifted_sets = rs.ModelSafeSets(MODEL, GRID, SPEC, H, shifted_x0)
     assert np.array_equal(shifted_sets.region, sets.region)
     assert np.array_equal(shifted_sets.safe_set(0.0), sets.safe_set(0.0))
-    original = rs.metrics.estimate_spec(problem(sets, *X0), SYSTEM, 300, seed=2)
-    shifted = rs.metrics.estimate_spec(problem(sets, *shifted_x0), SYSTEM, 300, seed=2)
+    original = rs.estimate(problem(sets, *X0), SYSTEM, size=300, seed=2)
+    shifted = rs.estimate(problem(sets, *shifted_x0), SYSTEM, size=300, seed=2)
     assert original.system_violations > 0
     np.testing.assert_allclose(shifted.distances, original.distances, atol=1e-9)
     assert [w.index for w in shifted.witnesses] == [w.index for w in original.witnesses]
-    ssm = [rs.metrics.estimate_ssm(problem(sets, *box), SYSTEM, 300, seed=2, feasible_only=True).value
-           for box in (X0, shifted_x0)]
+    ssm = [rs.estimate(problem(sets, *box), SYSTEM, distance=rs.metrics.SsmDistance(feasible_only=True), size=300,
+                       seed=2).value for box in (X0, shifted_x0)]
     assert ssm[0] == pytest.approx(ssm[1], abs=1e-9)
 
 
@@ -165,8 +165,8 @@ def test_filter_overrides_caused_by_the_domain_edge_are_counted(sets):
     counts = {}
     for name, s in (("roomy", sets), ("tight", tight_sets)):
         with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", rs.metric.GridEdgeWarning)
-            est = rs.metrics.estimate_spec(problem(s, *X0), SYSTEM, 200, seed=1)
+            warnings.simplefilter("always", rs.metrics.GridEdgeWarning)
+            est = rs.estimate(problem(s, *X0), SYSTEM, size=200, seed=1)
         assert 0 <= est.edge_overrides <= est.filter_overrides
         counts[name] = est.edge_overrides / max(est.filter_overrides, 1)
         assert any("caused by the grid's domain edge" in str(w.message) for w in caught) == (counts[name] > 0.1)

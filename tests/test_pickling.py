@@ -18,7 +18,7 @@ from reachsafe.cases.quadrotor.greybox import CATALOG
 from reachsafe.errors import brief
 from reachsafe.identification import Fit, Identifier
 from reachsafe.identification.greybox import Effect, GreyBoxModel
-from reachsafe.resolve import solve_concurrently
+from reachsafe.safe_sets import solve_concurrently
 
 CASE_ARGUMENTS = {
     "quadrotor": ["--case", "optimistic", "--grid", str(COARSE_GRID), "--black-box"],

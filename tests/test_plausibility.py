@@ -26,18 +26,18 @@ def test_drag_that_pushes_is_not_named_but_reported():
     would fit it with c = -0.4; it is rejected with its reason and the data are called unexplained."""
     log = synthesize_flights(n_flights=24, seed=8, extra_acceleration=lambda z, v, t: 0.4 * v)
     report, _ = identify_log(log, VerticalFlight(k=12.0), n_boot=2)
-    assert "linear_drag" not in [e["name"] for e in report["effects"]]
-    rejected = {r["name"]: r for r in report["rejected"]}
+    assert "linear_drag" not in [e["name"] for e in report.effects]
+    rejected = {r["name"]: r for r in report.rejected}
     assert "linear_drag" in rejected and rejected["linear_drag"]["coefficients"]["c"] < 0
     assert "outside the physical range" in rejected["linear_drag"]["reason"]
-    assert report["unexplained"] and "not named: linear_drag" in summary(report)
-    for effect in report["effects"]:
+    assert report.unexplained and "not named: linear_drag" in summary(report)
+    for effect in report.effects:
         assert CATALOG[effect["name"]].implausible(list(effect["coefficients"].values())) is None
 
 
 def test_a_physical_effect_is_still_named():
     log = synthesize_flights(n_flights=24, seed=9, extra_acceleration=lambda z, v, t: -0.4 * v)
     report, _ = identify_log(log, VerticalFlight(k=12.0), n_boot=2)
-    assert [e["name"] for e in report["effects"]] == ["linear_drag"] and report["rejected"] == []
-    assert report["effects"][0]["coefficients"]["c"] == pytest.approx(0.4, rel=0.1)
-    assert np.isfinite(report["effects"][0]["evidence"]["bic_drop"])
+    assert [e["name"] for e in report.effects] == ["linear_drag"] and report.rejected == []
+    assert report.effects[0]["coefficients"]["c"] == pytest.approx(0.4, rel=0.1)
+    assert np.isfinite(report.effects[0]["evidence"]["bic_drop"])

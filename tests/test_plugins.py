@@ -17,7 +17,7 @@ CASE_MODULE = '''"""A case of my own: a drifting integrator that must stay above
 import jax.numpy as jnp
 
 import reachsafe as rs
-from reachsafe.study import CaseEntry
+from reachsafe.plugins import CaseEntry
 
 
 def build(args):
@@ -82,7 +82,7 @@ class Point:
 
 
 def test_a_broken_entry_point_is_one_sentence():
-    from reachsafe.study import CaseEntry
+    from reachsafe.plugins import CaseEntry
     broken = Point("broken", "nowhere:CASE", ModuleNotFoundError("No module named 'nowhere'"))
     with pytest.raises(ReachsafeError, match=r"entry point 'broken' \(nowhere:CASE\) cannot be loaded: "
                                              "ModuleNotFoundError"):

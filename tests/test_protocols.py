@@ -37,7 +37,7 @@ def test_a_protocol_nobody_tuned_on_names_exactly_what_rotorpy_has(index):
     constants = RotorPyVertical(vehicle).constants
     model = VerticalFlight(k=constants.k, g=-9.81)
     report, _ = identify_log(from_columns(record(vehicle, protocol, seed=SEED + index), model), model)
-    verdict = judge(report, true_effects(constants), protocol)
+    verdict = judge(report.to_json(), true_effects(constants), protocol)
     assert verdict["verdict"] == "pass", (protocol, verdict)
 
 
@@ -48,7 +48,7 @@ SYNTHETIC = VerticalFlight(k=12.0, g=-9.81)
 
 def identified(truth, protocol, seed):
     log = from_columns(record_truth(GreyBoxTruth(SYNTHETIC, truth), protocol, seed=seed), SYNTHETIC)
-    return identify_log(log, SYNTHETIC)[0]
+    return identify_log(log, SYNTHETIC)[0].to_json()
 
 
 @pytest.mark.parametrize("index", range(len(CATALOG)), ids=[name for name, _ in CATALOG])

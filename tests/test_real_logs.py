@@ -106,8 +106,8 @@ def test_rates_outside_what_is_accepted_and_empty_conditions_are_refused():
 def test_held_out_windows_are_the_horizon_in_seconds_at_any_rate():
     log = synthesize_flights(n_flights=12, duration=3.0, dt=0.004, seed=3)  # 250 Hz
     report, _ = identify_log(log, MODEL)
-    assert report["baseline"]["window_s"] == pytest.approx(1.0, abs=0.005)
-    assert report["effects"] == [] and report["glitches"] == []
+    assert report.baseline["window_s"] == pytest.approx(1.0, abs=0.005)
+    assert report.effects == [] and report.glitches == []
 
 
 def test_a_log_that_starts_mid_flight_gets_its_hidden_state_estimated():
@@ -118,8 +118,8 @@ def test_a_log_that_starts_mid_flight_gets_its_hidden_state_estimated():
     log = dataclasses.replace(log, t=tuple(t[cut:] for t in log.t), x=tuple(x[cut:] for x in log.x),
                               u=tuple(u[cut:] for u in log.u))
     report, _ = identify_log(log, MODEL)
-    assert [e["name"] for e in report["effects"]] == ["actuator_lag"]
-    assert report["effects"][0]["coefficients"]["tau"] == pytest.approx(0.05, rel=0.02)
+    assert [e["name"] for e in report.effects] == ["actuator_lag"]
+    assert report.effects[0]["coefficients"]["tau"] == pytest.approx(0.05, rel=0.02)
 
 
 def test_real_crazyflie_logs_are_read_raw_and_few_rows_are_glitches():
@@ -183,8 +183,8 @@ def test_the_named_effects_do_not_depend_on_how_gravity_is_rounded():
         model = VerticalFlight(16.304, g)
         log = read_logs(sorted(REAL.glob("log*.csv")), model, columns, keep="airborne == 1 and z_m > 0.047")
         reports.append(identify_log(log, model)[0])
-    names = [sorted((e["name"], e.get("form")) for e in r["effects"]) for r in reports]
-    groups = [sorted(sorted(g["effects"]) for g in r["confounded"]) for r in reports]
+    names = [sorted((e["name"], e.get("form")) for e in r.effects) for r in reports]
+    groups = [sorted(sorted(g["effects"]) for g in r.confounded) for r in reports]
     assert names[0] == names[1] and groups[0] == groups[1]
     assert names[0] or groups[0]  # something is found on these logs: the invariance is not vacuous
 
@@ -205,7 +205,7 @@ def test_repeated_flights_of_one_vehicle_agree_on_what_both_name():
                                       keep="pz > 0.25", signals={"vbat": "pwr_pm_vbat",
                                                                  "vh": "sqrt(vx**2 + vy**2)"}), model)[0]
                for r in (1, 2)]
-    named = [{e["name"]: e for e in report["effects"]} for report in reports]
+    named = [{e["name"]: e for e in report.effects} for report in reports]
     assert "translational_lift" in named[0], [list(n) for n in named]
     both = {name for name in set(named[0]) & set(named[1])
             if all(n[name].get("law_resolved", True) for n in named)}
@@ -214,7 +214,8 @@ def test_repeated_flights_of_one_vehicle_agree_on_what_both_name():
             (a, b), (c, d) = named[0][name]["ci95"][param], named[1][name]["ci95"][param]
             assert max(a, c) <= min(b, d), (name, param, (a, b), (c, d))
     for report, other in ((reports[0], named[1]), (reports[1], named[0])):
-        said = {r["name"] for key in ("fits_only", "unresolved", "shape_only", "rejected") for r in report[key]}
-        said |= {n for key in ("confounded", "not_converged") for g in report[key] for n in g["effects"]}
-        missing = set(other) - {e["name"] for e in report["effects"]} - said
-        assert not missing, (missing, report["effects"])
+        said = {r["name"] for key in ("fits_only", "unresolved", "shape_only", "rejected")
+                for r in getattr(report, key)}
+        said |= {n for key in ("confounded", "not_converged") for g in getattr(report, key) for n in g["effects"]}
+        missing = set(other) - {e["name"] for e in report.effects} - said
+        assert not missing, (missing, report.effects)

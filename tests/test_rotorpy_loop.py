@@ -55,12 +55,12 @@ def test_rotorpy_logs_name_exactly_the_effects_its_source_has(params):
     c = system.constants
     log = record_flights(params, n_flights=12, duration=2.0, seed=5)
     report, _ = identify_log(log, VerticalFlight(k=c.k, g=-9.81))
-    assert {e["name"]: e["form"] for e in report["effects"]} == TRUE_EFFECTS
-    by_name = {e["name"]: e["coefficients"] for e in report["effects"]}
+    assert {e["name"]: e["form"] for e in report.effects} == TRUE_EFFECTS
+    by_name = {e["name"]: e["coefficients"] for e in report.effects}
     assert by_name["actuator_lag"]["tau"] == pytest.approx(c.tau, rel=0.03)
     assert by_name["linear_drag"]["c"] == pytest.approx(c.rotor_drag, rel=0.03)
-    assert report["rejected"] == [] and not report["unexplained"]
-    assert report["gain"]["multi_step_rmse"] > 0.8
+    assert report.rejected == [] and not report.unexplained
+    assert report.gain["multi_step_rmse"] > 0.8
 
 
 def test_extended_dynamics_keep_u_as_the_control_whatever_the_form():
@@ -94,7 +94,7 @@ def test_the_generic_extended_model_has_the_hand_written_level_sets_for_the_roto
     ``to_dynamics`` against the hand-written model it replaced (affine in sqrt(u)), on a coarse 3-D grid of the
     loop's spec: the same value function to solver precision and the same safe set."""
     from reachsafe.cases.quadrotor import X0_HI, X0_LO, quadrotor_spec
-    from reachsafe.resolve import ModelSafeSets
+    from reachsafe.safe_sets import ModelSafeSets
     from reachsafe.systems import DiscretizedSystem
     system = RotorPyVertical("crazyflie")
     identifier = Identifier(VerticalFlight(k=system.constants.k, g=-9.81))

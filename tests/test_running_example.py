@@ -40,8 +40,8 @@ def test_paper_setting_gives_zero_spec_distance_and_ssm_near_0_43():
     0.1 * 4 / 0.9 = 0.44 for the extreme targets x1* = +-4 and stiff q; 2964 random (x1*, q) pairs land within
     0.02 of it (the paper reports 0.43)."""
     p = rex.running_example_problem()
-    d_b = rs.metrics.estimate_spec(p, SYSTEM, 2964, seed=0)
-    d_a = rs.metrics.estimate_ssm(p, SYSTEM, 2964, seed=0)
+    d_b = rs.estimate(p, SYSTEM, size=2964, seed=0)
+    d_a = rs.estimate(p, SYSTEM, distance=rs.metrics.SsmDistance(), size=2964, seed=0)
     assert d_b.value == 0.0 and d_b.system_violations == 0
     assert d_a.value == pytest.approx(0.43, abs=0.025)
     assert d_b.max_tries <= 6 and d_b.null_controllers == 0
@@ -50,8 +50,8 @@ def test_paper_setting_gives_zero_spec_distance_and_ssm_near_0_43():
 def test_metrics_vanish_when_system_equals_model():
     p = rex.running_example_problem()
     model = rs.LinearSystem(rex.A, rex.B_MODEL)
-    assert rs.metrics.estimate_spec(p, model, 500).value == 0.0
-    assert rs.metrics.estimate_ssm(p, model, 500).value == 0.0
+    assert rs.estimate(p, model, size=500).value == 0.0
+    assert rs.estimate(p, model, distance=rs.metrics.SsmDistance(), size=500).value == 0.0
 
 
 def test_mismatch_in_x1_gives_positive_spec_distance_that_protects_the_system():
@@ -63,7 +63,7 @@ def test_mismatch_in_x1_gives_positive_spec_distance_that_protects_the_system():
     sits (slightly) below the supremum, so with it Proposition 3 only bounds the violating fraction by eps."""
     mismatched = rs.LinearSystem(rex.A, np.array([[0.8], [0.0]]))
     p = rex.running_example_problem()
-    estimate = rs.metrics.estimate_spec(p, mismatched, 2964, seed=0)
+    estimate = rs.estimate(p, mismatched, size=2964, seed=0)
     assert estimate.value > 0 and estimate.system_violations > 0
     err_m, err_s = rex.terminal_errors(p, mismatched, np.linspace(-4, 4, 801), np.linspace(0.1, 100, 400))
     robustness = rex.GAMMA - err_m

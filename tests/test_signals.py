@@ -15,9 +15,10 @@ from reachsafe.cases.quadrotor.study import HORIZON, X0_HI, X0_LO, quadrotor_spe
 from reachsafe.cases.rotorpy_loop.vehicle import Flying, RotorPyVertical, true_effects
 from reachsafe.errors import ReachsafeError
 from reachsafe.grids import GridSpec
-from reachsafe.identification import Fit, Identifier, TrajectoryData, from_columns, identify_log, read_logs
+from reachsafe.identification import (Fit, IdentificationReport, Identifier, TrajectoryData, from_columns, identify_log,
+                                      read_logs)
 from reachsafe.identification.dynamics import to_dynamics
-from reachsafe.resolve import ModelSafeSets
+from reachsafe.safe_sets import ModelSafeSets
 from reachsafe.systems import DiscretizedSystem
 
 G, K = 9.81, 20.0
@@ -75,7 +76,7 @@ def excited(seed: int, samples: int = 3000):
 
 
 def named(report) -> dict:
-    return {e["name"]: e for e in report["effects"]}
+    return {e["name"]: e for e in report.effects}
 
 
 @pytest.mark.parametrize("effect, vehicle, value", [
@@ -95,8 +96,8 @@ def battery_log(exponent: float, seed: int):
 def test_a_log_with_its_signals_but_none_of_their_effects_names_none_of_them():
     """The battery sags and the vehicle flies edgewise, but neither changes its thrust or drag."""
     report, _ = identify_log(battery_log(exponent=0.0, seed=1), MODEL)
-    assert named(report) == {} and not report["unexplained"], report
-    assert report["signals"]["vbat"]["read_by"] == [] and report["signals"]["vh"]["read_by"] == []
+    assert named(report) == {} and not report.unexplained, report
+    assert report.signals["vbat"]["read_by"] == [] and report.signals["vh"]["read_by"] == []
 
 
 def battery_gain(effect: dict, reference: float, voltage):
@@ -116,16 +117,16 @@ def test_a_battery_law_is_found_where_it_is_hidden_and_the_cli_says_how_its_safe
     assert cli.main(["identify", str(path), "--signal", "vbat=vbat", "--signal", "vh = vh", "--param", "g=-9.81",
                      "--param", "k=20", "--grid-points", "21", "--signal-at", "vbat=3.8", "--out", str(out),
                      "--quiet"]) == 0
-    report = json.loads((out / "report.json").read_text())
+    report = IdentificationReport.from_json(json.loads((out / "report.json").read_text()))
     found = named(report)
     assert "battery_voltage" in found and set(found) <= {"battery_voltage", "thrust_gain"}, found
-    reference, (lo, hi) = report["signals"]["vbat"]["reference"], report["signals"]["vbat"]["range"]
+    reference, (lo, hi) = report.signals["vbat"]["reference"], report.signals["vbat"]["range"]
     delta_k = found.get("thrust_gain", {"coefficients": {"delta_k": 0.0}})["coefficients"]["delta_k"]
     for voltage in np.linspace(lo, hi, 5):  # the thrust at each voltage logged, within 1 %
         fitted = (K + delta_k) / K * battery_gain(found["battery_voltage"], reference, voltage)
         assert fitted == pytest.approx((voltage / 3.9) ** 2, rel=0.01), voltage
-    assert report["signals"]["vbat"]["in_safe_sets"] == {"value": 3.8, "source": "given"}
-    assert report["safe_set_area"]["signals"] == {"vbat": {"value": 3.8}}
+    assert report.signals["vbat"]["in_safe_sets"] == {"value": 3.8, "source": "given"}
+    assert report.safe_set_area["signals"] == {"vbat": {"value": 3.8}}
 
 
 def test_rotorpy_on_a_battery_names_the_battery_law_besides_what_rotorpy_has():

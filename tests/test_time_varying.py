@@ -134,7 +134,7 @@ def test_the_safety_filter_follows_the_moving_obstacle():
     comfortable = start > 0.02
     assert comfortable.sum() > 100
     assert np.all(np.asarray(draws.accepted)[comfortable]) and np.all(np.asarray(draws.tries)[comfortable] == 1)
-    est = rs.metrics.estimate_spec(problem, system, 200, seed=0)
+    est = rs.estimate(problem, system, size=200, seed=0)
     assert est.value == 0.0 and est.system_violations == 0
 
 
@@ -173,8 +173,8 @@ def test_a_set_that_does_not_move_is_the_same_set_however_it_is_written():
             for spec in (walls, still)]
     np.testing.assert_array_equal(np.asarray(sets[0].tube(0.0).values), np.asarray(sets[1].tube(0.0).values))
     base = quadrotor_problem(13.2)
-    estimates = [rs.metrics.estimate_spec(dataclasses.replace(base, environments=dataclasses.replace(
-        base.environments, spec=spec)), q.VerticalQuadrotor(k=12.0), 100, seed=3) for spec in (walls, still)]
+    estimates = [rs.estimate(dataclasses.replace(base, environments=dataclasses.replace(
+        base.environments, spec=spec)), q.VerticalQuadrotor(k=12.0), size=100, seed=3) for spec in (walls, still)]
     np.testing.assert_array_equal(estimates[0].distances, estimates[1].distances)
 
 

@@ -16,7 +16,7 @@ from reachsafe import sets
 from reachsafe.cases.quadrotor import VerticalQuadrotor
 from reachsafe.controllers import FilteredNominal, OpenLoopUniform
 from reachsafe.grids import GridSpec
-from reachsafe.resolve import ModelSafeSets
+from reachsafe.safe_sets import ModelSafeSets
 from reachsafe.safety_filter import SafetyFilter
 from reachsafe.sampling import Problem, UniformInitialStates
 from reachsafe.spec import Spec

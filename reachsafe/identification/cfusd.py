@@ -70,6 +70,7 @@ def is_usd_log(head: bytes) -> bool:
 
     Examples
     --------
+    >>> from reachsafe.identification.cfusd import is_usd_log
     >>> is_usd_log(bytes([0xBC, 2, 0, 1, 0])), is_usd_log(b"t,z,vz")
     (True, False)
     """
@@ -89,6 +90,9 @@ def read_usd_log(path) -> UsdLog:
 
     Examples
     --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> from reachsafe.identification.cfusd import example_log, read_usd_log
     >>> path = Path(tempfile.mkdtemp()) / "log00"
     >>> path.write_bytes(example_log())
     92

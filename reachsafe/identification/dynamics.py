@@ -262,6 +262,9 @@ def to_dynamics(identifier, fit, flight_time: float = 0.0, control_points: int =
 
     Examples
     --------
+    >>> import jax.numpy as jnp
+    >>> import numpy as np
+    >>> from reachsafe.identification.dynamics import to_dynamics
     >>> from reachsafe.cases.quadrotor import VerticalFlight
     >>> from reachsafe.identification import Fit, Identifier
     >>> identifier = Identifier(VerticalFlight(k=12.0))

@@ -47,6 +47,8 @@ class Expression:
 
     Examples
     --------
+    >>> import numpy as np
+    >>> from reachsafe.identification.expressions import Expression
     >>> e = Expression("(pwm.m1_pwm + `m 2`) / 2 / 65535")
     >>> e.names, e.evaluate({"pwm.m1_pwm": np.array([65535.0]), "m 2": np.array([0.0])}).tolist()
     (['pwm.m1_pwm', 'm 2'], [0.5])

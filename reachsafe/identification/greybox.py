@@ -22,44 +22,59 @@ from reachsafe.errors import ReachsafeError
 class Effect:
     """A named effect.
 
-    Attributes:
-        name: its name in reports.
-        params: parameter names; ``initial`` starting values (several rows: starts of a profile over the
-            nonlinear ones, the best fit wins); ``bounds`` (lo, hi) per parameter; ``units`` per parameter.
-        term: the effect's contribution ``term(p, *args)``, p its parameters and ``args`` what its model passes
-            (``EffectValues.add_terms``); an effect that reads logged signals gets, after ``args``, each signal's
-            value and then each one's reference (``signals``); an effect with forms gets its form's index last,
-            ``term(p, *args, form)`` (a traced integer: one compiled simulator serves every form). None for an
-            effect that acts through a hidden state.
-        description: what it means physically.
-        hidden: True if the effect acts through the model's hidden state (e.g. a first-order lag).
-        physical: (lo, hi) per parameter that its physics allows (drag >= 0, a time constant > 0), None for
-            the search bounds. A fit outside it, or at a search bound, does not name the effect: it is
-            evidence of structure the catalog's form does not have (``reachsafe.identification.selection``).
-        forms: names of alternative functional forms of the same physical effect (e.g. a lag on the command
-            or on rotor speed), the data choose: every fit tries each and keeps the best. The form is a
-            discrete choice of the fit (``Fit.forms``), never a parameter: ``term`` gets its index, and the
-            model's ``derivative`` reads it with ``EffectValues.form``.
-        shape: a more flexible version of this effect's shape (a smooth basis: extra terms that are added on
-            top of its form when selection checks whether a further effect is only soaking up the shape
-            mismatch of this one); never named itself.
-        null: per parameter the value at which the effect vanishes (None: no such value); an effect whose
-            95 % interval contains it on any parameter is never named.
-        excitation: what data would show this effect apart from others (named when it is confounded).
-        form_params: per form, the names of the parameters it uses (default: all of them for every form).
-        curve: for an effect whose coefficients may trade off over the range flown (a thrust curve's gain and
-            offset near hover), ``curve(p, x, model, form)``: the quantity it changes as a function of the
-            model's control ``curve_of`` (at p = 0, the model's own), ``curve_label`` what that is, with its unit.
-            Such an effect is judged and reported by its curve (``reachsafe.identification.curves``).
-        signals: names of the logged signals the effect reads besides the model's states and controls (a battery
-            voltage ``vbat``, a horizontal speed ``vh``: ``reachsafe identify --signal vh="sqrt(vx**2 + vy**2)"``).
-            Its term gets each one's value at the sample and its reference (the median over the log that was
-            read: ``FlightLog.signal_references``); it is a candidate only where the log has them all.
-        acts_on: the part of the model's equations its term belongs to ("" by default: added to the whole right
-            hand side; a model names its parts, the quadrotor's "thrust": its thrust acceleration), and
-            ``relative``: the term is a relative change of that part, which it multiplies by (1 + term), instead
-            of an addition to it (a battery's voltage scales the whole thrust, a gain error in it included;
-            ``EffectValues.add_terms`` and ``scale``).
+    Attributes
+    ----------
+    name
+        its name in reports.
+    params
+        parameter names; ``initial`` starting values (several rows: starts of a profile over the
+        nonlinear ones, the best fit wins); ``bounds`` (lo, hi) per parameter; ``units`` per parameter.
+    term
+        the effect's contribution ``term(p, *args)``, p its parameters and ``args`` what its model passes
+        (``EffectValues.add_terms``); an effect that reads logged signals gets, after ``args``, each signal's
+        value and then each one's reference (``signals``); an effect with forms gets its form's index last,
+        ``term(p, *args, form)`` (a traced integer: one compiled simulator serves every form). None for an
+        effect that acts through a hidden state.
+    description
+        what it means physically.
+    hidden
+        True if the effect acts through the model's hidden state (e.g. a first-order lag).
+    physical
+        (lo, hi) per parameter that its physics allows (drag >= 0, a time constant > 0), None for
+        the search bounds. A fit outside it, or at a search bound, does not name the effect: it is
+        evidence of structure the catalog's form does not have (``reachsafe.identification.selection``).
+    forms
+        names of alternative functional forms of the same physical effect (e.g. a lag on the command
+        or on rotor speed), the data choose: every fit tries each and keeps the best. The form is a
+        discrete choice of the fit (``Fit.forms``), never a parameter: ``term`` gets its index, and the
+        model's ``derivative`` reads it with ``EffectValues.form``.
+    shape
+        a more flexible version of this effect's shape (a smooth basis: extra terms that are added on
+        top of its form when selection checks whether a further effect is only soaking up the shape
+        mismatch of this one); never named itself.
+    null
+        per parameter the value at which the effect vanishes (None: no such value); an effect whose
+        95 % interval contains it on any parameter is never named.
+    excitation
+        what data would show this effect apart from others (named when it is confounded).
+    form_params
+        per form, the names of the parameters it uses (default: all of them for every form).
+    curve
+        for an effect whose coefficients may trade off over the range flown (a thrust curve's gain and
+        offset near hover), ``curve(p, x, model, form)``: the quantity it changes as a function of the
+        model's control ``curve_of`` (at p = 0, the model's own), ``curve_label`` what that is, with its unit.
+        Such an effect is judged and reported by its curve (``reachsafe.identification.curves``).
+    signals
+        names of the logged signals the effect reads besides the model's states and controls (a battery
+        voltage ``vbat``, a horizontal speed ``vh``: ``reachsafe identify --signal vh="sqrt(vx**2 + vy**2)"``).
+        Its term gets each one's value at the sample and its reference (the median over the log that was
+        read: ``FlightLog.signal_references``); it is a candidate only where the log has them all.
+    acts_on
+        the part of the model's equations its term belongs to ("" by default: added to the whole right
+        hand side; a model names its parts, the quadrotor's "thrust": its thrust acceleration), and
+        ``relative``: the term is a relative change of that part, which it multiplies by (1 + term), instead
+        of an addition to it (a battery's voltage scales the whole thrust, a gain error in it included;
+        ``EffectValues.add_terms`` and ``scale``).
     """
 
     name: str
@@ -160,6 +175,8 @@ class EffectCatalog(Mapping):
 
     Examples
     --------
+    >>> import dataclasses
+    >>> from reachsafe.identification.greybox import Effect, EffectCatalog
     >>> drag = Effect("drag", ("c",), ((0.0,),), ((0.0, 1.0),), ("1/s",), lambda p, v: -p[0] * v, "drag")
     >>> catalog = EffectCatalog([drag])
     >>> _ = catalog.register(dataclasses.replace(drag, name="more_drag"))

@@ -259,15 +259,21 @@ def _identifier_of(model, candidates: tuple, shapes: bool, constrained: bool, se
 class Identifier:
     """Fits the effects of a grey-box model to trajectories (output error).
 
-    Args:
-        model: the ``GreyBoxModel``.
-        effects: names of candidate effects (default: the model's whole catalog).
-        settings: the ``SelectionSettings`` its form choices and screens follow (default: the defaults).
-        optimiser: the bounded least-squares solver, ``fn(cost, linearised, q, x0, lo, hi, iterations) -> (q,
-            x0, rss, status)`` (default: ``lsq.levenberg_marquardt``).
-        signals: the named signals of the logs it fits (``FlightLog.signal_names``, in that order) and
-            ``references`` their medians (``FlightLog.signal_references``); ``of_log`` takes both from a log.
-            The default candidates are the catalog's effects that read no signal but these.
+    Parameters
+    ----------
+    model
+        the ``GreyBoxModel``.
+    effects
+        names of candidate effects (default: the model's whole catalog).
+    settings
+        the ``SelectionSettings`` its form choices and screens follow (default: the defaults).
+    optimiser
+        the bounded least-squares solver, ``fn(cost, linearised, q, x0, lo, hi, iterations) -> (q,
+        x0, rss, status)`` (default: ``lsq.levenberg_marquardt``).
+    signals
+        the named signals of the logs it fits (``FlightLog.signal_names``, in that order) and
+        ``references`` their medians (``FlightLog.signal_references``); ``of_log`` takes both from a log.
+        The default candidates are the catalog's effects that read no signal but these.
 
     ``candidates`` are the names of the candidate effects; ``effects`` the candidates and, with ``shapes``,
     their flexible ``shape``s after them (``Effect.shape``: fitted only in the selection's shape check, never

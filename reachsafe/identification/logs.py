@@ -53,26 +53,41 @@ RATES = (20.0, 1000.0)
 class FlightLog:
     """Trajectories (gap-free segments of flights, or windows of them): lists of arrays, one entry each.
 
-    Attributes:
-        ids: trajectory ids.
-        t: per trajectory (T_i,) times [s] as logged (each sample is simulated with its own step).
-        x: per trajectory (T_i, n_x) states, in ``state_names`` order.
-        u: per trajectory (T_i, n_u) controls.
-        dt: the median sample step [s] (the nominal period).
-        excluded: per trajectory (T_i,) rows left out (glitches), or None.
-        flights: per trajectory the flight it comes from (held-out data are whole flights); default ``ids``.
-        origins: per trajectory the time its flight began, from which time in flight (a battery's sag) is
-            counted, so a flight's windows and its segments after a gap keep counting from its start; read from
-            a file: the flight's first row that meets the row condition (a piece too short to use still counts);
-            default: the earliest logged time of its flight's trajectories.
-        reading: what reading did: rows, rows outside the condition, gaps, segments set aside, jitter.
-        signal_names: the logged signals named for effects to read (``--signal vbat=pwr_pm_vbat``), besides the
-            states and controls; ``signals`` per trajectory their (T_i, n_s) values (None without any), and
-            ``signal_references`` per signal its median over every row read (where an effect's law is
-            referred to: a battery's thrust at its median voltage).
-        others: per trajectory the file's other logged columns ({name: (T_i,) values}, those finite on every
-            row of it), or None: where the named effects leave structure, the report's ``leads`` are read
-            from them.
+    Attributes
+    ----------
+    ids
+        trajectory ids.
+    t
+        per trajectory (T_i,) times [s] as logged (each sample is simulated with its own step).
+    x
+        per trajectory (T_i, n_x) states, in ``state_names`` order.
+    u
+        per trajectory (T_i, n_u) controls.
+    dt
+        the median sample step [s] (the nominal period).
+    excluded
+        per trajectory (T_i,) rows left out (glitches), or None.
+    flights
+        per trajectory the flight it comes from (held-out data are whole flights); default ``ids``.
+    origins
+        per trajectory the time its flight began, from which time in flight (a battery's sag) is
+        counted, so a flight's windows and its segments after a gap keep counting from its start; read from
+        a file
+        the flight's first row that meets the row condition (a piece too short to use still counts);
+        default
+        the earliest logged time of its flight's trajectories.
+    reading
+        what reading did: rows, rows outside the condition, gaps, segments set aside, jitter.
+    signal_names
+        the logged signals named for effects to read (``--signal vbat=pwr_pm_vbat``), besides the
+        states and controls; ``signals`` per trajectory their (T_i, n_s) values (None without any), and
+        ``signal_references`` per signal its median over every row read (where an effect's law is
+        referred to
+        a battery's thrust at its median voltage).
+    others
+        per trajectory the file's other logged columns ({name: (T_i,) values}, those finite on every
+        row of it), or None: where the named effects leave structure, the report's ``leads`` are read
+        from them.
     """
 
     ids: tuple
@@ -358,6 +373,10 @@ def read_logs(paths, model, column_map=None, keep=None, gap: float = GAP, satura
 
     Examples
     --------
+    >>> import numpy as np
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> from reachsafe.identification.logs import read_logs
     >>> from reachsafe.cases.quadrotor import VerticalFlight
     >>> path = Path(tempfile.mkdtemp()) / "log.csv"
     >>> t = np.arange(400) * 0.01

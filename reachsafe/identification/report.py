@@ -1,9 +1,7 @@
 """The identification report: one typed schema for ``report.json``, the printed sentence (``summary``),
 ``report.html`` and Jupyter.
 
-``IdentificationReport.to_json()`` is what ``report.json`` holds and ``from_json`` reads it back; the report also
-reads like the mapping it is written as (``report["effects"]``), so that code and tests that take the JSON
-work on either.
+``IdentificationReport.to_json()`` is what ``report.json`` holds and ``from_json`` reads it back.
 """
 
 import dataclasses
@@ -13,7 +11,7 @@ from reachsafe.errors import ReachsafeError
 
 
 @dataclasses.dataclass(frozen=True)
-class IdentificationReport(Mapping):
+class IdentificationReport:
     """What ``reachsafe identify`` found in a log.
 
     Attributes
@@ -72,11 +70,13 @@ class IdentificationReport(Mapping):
 
     Examples
     --------
+    >>> import dataclasses
+    >>> from reachsafe.identification.report import IdentificationReport
     >>> required = [f.name for f in dataclasses.fields(IdentificationReport)[2:] if f.default is dataclasses.MISSING]
     >>> data = {**{name: {} for name in required}, "model": "quadrotor-vertical", "k": 12.0, "effects": []}
     >>> report = IdentificationReport.from_json(data)
-    >>> report.model, report["k"], report.base, report.to_json() == data
-    ('quadrotor-vertical', 12.0, {'k': 12.0}, True)
+    >>> report.model, report.base, report.to_json() == data
+    ('quadrotor-vertical', {'k': 12.0}, True)
     """
 
     model: str
@@ -139,20 +139,6 @@ class IdentificationReport(Mapping):
     def replace(self, **changes) -> "IdentificationReport":
         return dataclasses.replace(self, **changes)
 
-    # read as the mapping it is written as
-    def __getitem__(self, key):
-        if key in self.base:
-            return self.base[key]
-        if key in _FIELDS and key != "base" and (getattr(self, key) is not None or key not in _OPTIONAL):
-            return getattr(self, key)
-        raise KeyError(key)
-
-    def __iter__(self):
-        return iter(self.to_json())
-
-    def __len__(self):
-        return len(self.to_json())
-
     def __repr__(self) -> str:
         return summary(self)
 
@@ -167,7 +153,6 @@ class IdentificationReport(Mapping):
             "held-out SSM distance gain": f"{self.gain['ssm_distance']:.1%}", "unexplained": self.unexplained})
 
 
-_FIELDS = {f.name for f in dataclasses.fields(IdentificationReport)}
 _OPTIONAL = ("fits_only", "certificate", "safe_set_area", "signals", "seconds")
 
 

@@ -16,48 +16,69 @@ class SelectionSettings:
     """The hyperparameters of effect selection (``EffectSelector`` takes them as keyword arguments), with the
     defaults every documented result uses (``report.json`` records them under ``settings``).
 
-    Attributes:
-        bic_threshold: minimum BIC drop to name an effect ("very strong" evidence on the Kass-Raftery scale).
-        min_reduction: minimum relative drop of the residual sum of squares to name an effect. With tens of
-            thousands of residuals BIC alone names effects of negligible size that absorb the shape mismatch
-            of an effect already named (a catalog form never matches the true physics exactly); this floor
-            keeps the report to effects that matter.
-        confounded_bic: BIC units within which two explanations count as indistinguishable ("strong" evidence
-            is needed to prefer one).
-        confounded_correlation: |correlation| of two fitted coefficients at or above which the data may not
-            tell them apart: they fix one combination of the two.
-        confounded_spread: relative half-width of a 95 % interval above which a coefficient so correlated with
-            another is not fixed by the data either, and the two are confounded; where both intervals are
-            narrower the data fix each (a lag and a rotor drag, both within 0.5 % on a RotorPy log, correlate
-            +0.998). The same rule decides whether a form's added parameter is resolved (``form_wins``).
-        form_evidence: BIC units by which an effect's second (or later) form must beat the fits tried before
-            it: forms that the data cannot tell apart keep the first, the catalog's default.
-        form_min_reduction: relative residual drop a form with more parameters than the default needs as
-            well: with tens of thousands of residuals a few BIC units are bought by any extra freedom that
-            absorbs another effect's shape mismatch (a two-stage lag fitted as a lag with its own spin-down
-            constant, 0.2 % apart).
-        screen_steps: Levenberg-Marquardt steps of the screen that ranks the candidates of a selection step.
-        screen_start_steps: steps every start of a fit gets before only the best of each kind is converged,
-            when a fit has more than two starts.
-        screen_windows: windows a screen fits at most (evenly spread over the log, so over its flights): a
-            ranking needs far fewer samples than an estimate, and the converged fits use every window.
-        screened: candidates fitted to convergence per step, the best by the screen (the others cannot win: a
-            screen that starts from the current fit only falls short of the full fit's drop by a small part).
-        threads: fits run this many at a time, and so do a fit's starts within it and the held-out
-            evaluations beside selection (1: everything in turn; XLA runs without the GIL; the result does not
-            depend on it).
-        exhaustive_catalog: catalogs of at most this many candidates get the exhaustive check: every set of
-            effects up to the size selected is screened from a cold start, so no set, in no form, is missed
-            because the path did not pass it.
-        revisits: rounds of choosing every named effect's form again at most (each round that changes a form
-            searches again); and rounds of settling again after the evidence phase drops an effect.
-        whiteness_limit: lag-1 autocorrelation of the normalised residuals above which structure is left
-            unexplained (white noise gives about 0, a smooth unmodelled drift nearly 1).
-        residual_limit: residual power, in units of the noise power, above which the named effects leave
-            structure unexplained (a good model leaves about 1).
-        unconverged_retry: a selected fit that ran out of iterations is continued for up to this many times
-            ``MAX_ITERATIONS`` more, before its evidence and intervals are computed; if it still has not
-            converged, no effect is named from it.
+    Attributes
+    ----------
+    bic_threshold
+        minimum BIC drop to name an effect ("very strong" evidence on the Kass-Raftery scale).
+    min_reduction
+        minimum relative drop of the residual sum of squares to name an effect. With tens of
+        thousands of residuals BIC alone names effects of negligible size that absorb the shape mismatch
+        of an effect already named (a catalog form never matches the true physics exactly); this floor
+        keeps the report to effects that matter.
+    confounded_bic
+        BIC units within which two explanations count as indistinguishable ("strong" evidence
+        is needed to prefer one).
+    confounded_correlation
+        |correlation| of two fitted coefficients at or above which the data may not
+        tell them apart
+        they fix one combination of the two.
+    confounded_spread
+        relative half-width of a 95 % interval above which a coefficient so correlated with
+        another is not fixed by the data either, and the two are confounded; where both intervals are
+        narrower the data fix each (a lag and a rotor drag, both within 0.5 % on a RotorPy log, correlate
+        +0.998). The same rule decides whether a form's added parameter is resolved (``form_wins``).
+    form_evidence
+        BIC units by which an effect's second (or later) form must beat the fits tried before
+        it
+        forms that the data cannot tell apart keep the first, the catalog's default.
+    form_min_reduction
+        relative residual drop a form with more parameters than the default needs as
+        well
+        with tens of thousands of residuals a few BIC units are bought by any extra freedom that
+        absorbs another effect's shape mismatch (a two-stage lag fitted as a lag with its own spin-down
+        constant, 0.2 % apart).
+    screen_steps
+        Levenberg-Marquardt steps of the screen that ranks the candidates of a selection step.
+    screen_start_steps
+        steps every start of a fit gets before only the best of each kind is converged,
+        when a fit has more than two starts.
+    screen_windows
+        windows a screen fits at most (evenly spread over the log, so over its flights): a
+        ranking needs far fewer samples than an estimate, and the converged fits use every window.
+    screened
+        candidates fitted to convergence per step, the best by the screen (the others cannot win: a
+        screen that starts from the current fit only falls short of the full fit's drop by a small part).
+    threads
+        fits run this many at a time, and so do a fit's starts within it and the held-out
+        evaluations beside selection (1: everything in turn; XLA runs without the GIL; the result does not
+        depend on it).
+    exhaustive_catalog
+        catalogs of at most this many candidates get the exhaustive check: every set of
+        effects up to the size selected is screened from a cold start, so no set, in no form, is missed
+        because the path did not pass it.
+    revisits
+        rounds of choosing every named effect's form again at most (each round that changes a form
+        searches again); and rounds of settling again after the evidence phase drops an effect.
+    whiteness_limit
+        lag-1 autocorrelation of the normalised residuals above which structure is left
+        unexplained (white noise gives about 0, a smooth unmodelled drift nearly 1).
+    residual_limit
+        residual power, in units of the noise power, above which the named effects leave
+        structure unexplained (a good model leaves about 1).
+    unconverged_retry
+        a selected fit that ran out of iterations is continued for up to this many times
+        ``MAX_ITERATIONS`` more, before its evidence and intervals are computed; if it still has not
+        converged, no effect is named from it.
     """
 
     bic_threshold: float = 10.0

@@ -21,6 +21,7 @@ def quantile95(clusters: int) -> float:
 def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     """The exact (Clopper-Pearson) two-sided interval at ``level`` of a rate observed as ``k`` of ``n``.
 
+    >>> from reachsafe.identification.statistics import clopper_pearson
     >>> lo, hi = clopper_pearson(0, 100)
     >>> lo, round(hi, 4)
     (0.0, 0.0362)

@@ -7,7 +7,7 @@ from pathlib import Path
 from reachsafe.errors import ReachsafeError, check_finite
 from reachsafe.grids import load_grid
 from reachsafe.levelset import SolverSettings
-from reachsafe.study import CaseEntry
+from reachsafe.plugins import CaseEntry
 
 from .model import (DT, ENV_CAR_BOX, VIABILITY_GRID, X0_BOX, Bicycle, HybridLQR, LaneScenarios, TrajectorySets,
                     check_box, lane_spec)

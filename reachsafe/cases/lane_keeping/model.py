@@ -25,9 +25,10 @@ from reachsafe.controllers import ControlScheme
 from reachsafe.errors import ReachsafeError, check_finite
 from reachsafe.grids import GridSpec
 from reachsafe.levelset import SolverSettings, area_fraction
-from reachsafe.resolve import ModelSafeSets
+from reachsafe.safe_sets import ModelSafeSets
 from reachsafe.sampling import Environment, EnvironmentDistribution
-from reachsafe.spec import Box, Spec
+from reachsafe.sets import Box
+from reachsafe.spec import Spec
 from reachsafe.systems import DiscretizedSystem, System, rk4, rollout
 
 DT = 0.03

@@ -44,13 +44,18 @@ class Trace:
 class LaneSimulator(Simulator):
     """The car in pybullet with perception in the loop (see the module's docstring).
 
-    Args:
-        perception: "baseline" (the paper's simple detector), "fixed" (the corrected one) or "ground-truth".
-        camera: the camera (resolution, field of view, pose, frame period in control steps).
-        physics_substeps: Bullet steps per control step (3: 100 Hz, the rate of pybullet's own racecar
-            environment; the lateral trajectory moves by at most 4.5 cm against 533 Hz, 2-3 cm at 133-267 Hz,
-            the contact solver's step-size sensitivity, far below the 0.5 m spec; ``experiments/benchmark.py``).
-        compass_noise: standard deviation of the compass (rad).
+    Parameters
+    ----------
+    perception
+        "baseline" (the paper's simple detector), "fixed" (the corrected one) or "ground-truth".
+    camera
+        the camera (resolution, field of view, pose, frame period in control steps).
+    physics_substeps
+        Bullet steps per control step (3: 100 Hz, the rate of pybullet's own racecar
+        environment; the lateral trajectory moves by at most 4.5 cm against 533 Hz, 2-3 cm at 133-267 Hz,
+        the contact solver's step-size sensitivity, far below the 0.5 m spec; ``experiments/benchmark.py``).
+    compass_noise
+        standard deviation of the compass (rad).
     """
 
     perception: str = "baseline"

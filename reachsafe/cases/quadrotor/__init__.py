@@ -5,8 +5,7 @@ from pathlib import Path
 
 from reachsafe.grids import load_grid
 from reachsafe.levelset import SolverSettings
-from reachsafe.identification import ModelEntry
-from reachsafe.study import CaseEntry
+from reachsafe.plugins import CaseEntry, ModelEntry
 
 from .dynamics import SAFE_Z, PythonQuadrotor, VerticalQuadrotor, closed_form_safe_mask
 from .extended_model import safe_set_gain

@@ -14,7 +14,7 @@ import numpy as np
 from reachsafe.grids import GridSpec
 from reachsafe.identification.dynamics import to_dynamics
 from reachsafe.levelset import area_fraction
-from reachsafe.resolve import ModelSafeSets, solve_concurrently
+from reachsafe.safe_sets import ModelSafeSets, solve_concurrently
 from reachsafe.systems import DiscretizedSystem
 
 from .dynamics import VerticalQuadrotor

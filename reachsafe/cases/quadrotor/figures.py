@@ -3,8 +3,8 @@
 import numpy as np
 from matplotlib.lines import Line2D
 
-from reachsafe.metric import replay
-from reachsafe.plotting import figure_grid
+from reachsafe.metrics import replay
+from reachsafe.plot import figure_grid
 
 from .dynamics import SAFE_Z
 

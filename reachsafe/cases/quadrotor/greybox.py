@@ -50,8 +50,10 @@ class VerticalFlight(GreyBoxModel):
     """z' = v_z, v_z' = (k thrust + thrust terms) x thrust factors + g + the other terms; thrust = u, or the lag
     state w.
 
-    Args:
-        k: the thrust gain the user's model assumes [m/s^2 at u = 1]; g: gravity [m/s^2].
+    Parameters
+    ----------
+    k
+        the thrust gain the user's model assumes [m/s^2 at u = 1]; g: gravity [m/s^2].
     """
 
     k: float = 12.0

@@ -32,19 +32,26 @@ class Protocol:
     """How flight logs are recorded: the experiment design and the logger, for logs on protocols that
     identification was not written on.
 
-    Attributes:
-        flights, duration: number of flights and seconds each.
-        rate: logger and controller rate [Hz]; ``jitter``: relative clock jitter (each step uniform within
-            +-jitter of 1 / rate, the step the vehicle is advanced by); ``drop``: probability that the logger
-            loses a sample (the vehicle flies on; the log has a gap).
-        excitation: amplitude of the random piecewise-constant command excitation, as a fraction of the hover
-            command, changed every ``excitation_period`` s.
-        kp, kd: PD gains of the altitude controller, u = hover (1 + kp (z_ref - z) - kd v_z) + excitation, on
-            the noisy measured state; the set point changes every ``setpoint_every`` s (a range) within
-            ``setpoints`` [m].
-        settled: True: the rotors start settled on the first command; False: at hover speed whatever the first
-            command (a log that starts mid-flight).
-        noise: std of the white noise on z [m] and v_z [m/s].
+    Attributes
+    ----------
+    flights, duration
+        number of flights and seconds each.
+    rate
+        logger and controller rate [Hz]; ``jitter``: relative clock jitter (each step uniform within
+        +-jitter of 1 / rate, the step the vehicle is advanced by); ``drop``: probability that the logger
+        loses a sample (the vehicle flies on; the log has a gap).
+    excitation
+        amplitude of the random piecewise-constant command excitation, as a fraction of the hover
+        command, changed every ``excitation_period`` s.
+    kp, kd
+        PD gains of the altitude controller, u = hover (1 + kp (z_ref - z) - kd v_z) + excitation, on
+        the noisy measured state; the set point changes every ``setpoint_every`` s (a range) within
+        ``setpoints`` [m].
+    settled
+        True: the rotors start settled on the first command; False: at hover speed whatever the first
+        command (a log that starts mid-flight).
+    noise
+        std of the white noise on z [m] and v_z [m/s].
     """
 
     flights: int = 12
@@ -209,17 +216,17 @@ class OnBattery:
 
 
 def judge(report: dict, truth: dict, protocol: Protocol, probes: dict | None = None) -> dict:
-    """An identification report against the ``truth`` it was recorded from ({name: (form or None, {parameter:
-    value})}): ``verdict`` "pass" when nothing false is named and, with excitation of at least
-    ``RESOLVED_EXCITATION``, exactly the true effects are, each true coefficient within ``TOLERANCE``;
-    "reported unresolved" when nothing false is named and every true effect missing is one the report says
-    these data cannot resolve (in a ``confounded`` group, or smaller than its ``detection_limits`` size, where
-    the truth is that one coefficient): an honest answer, but not the effect. An effect
-    whose form the report says the data cannot resolve counts in its true form when that is one of the tied
-    forms (its coefficient is then that form's). ``probes`` ({name: (coefficients, report) -> array}) compares
-    what an effect predicts instead of its coefficients, for effects whose parameters trade off against each
-    other (a ground effect's height scale and exponent), where the report's ``state_range`` says the log flew:
-    outside it the data say nothing. Returns the named effects (form, or the tied forms joined by
+    """An identification report (``report.json``'s content, ``IdentificationReport.to_json``) against the
+    ``truth`` it was recorded from ({name: (form or None, {parameter: value})}): ``verdict`` "pass" when nothing
+    false is named and, with excitation of at least ``RESOLVED_EXCITATION``, exactly the true effects are, each
+    true coefficient within ``TOLERANCE``; "reported unresolved" when nothing false is named and every true
+    effect missing is one the report says these data cannot resolve (in a ``confounded`` group, or smaller than
+    its ``detection_limits`` size, where the truth is that one coefficient): an honest answer, but not the
+    effect. An effect whose form the report says the data cannot resolve counts in its true form when that is
+    one of the tied forms (its coefficient is then that form's). ``probes`` ({name: (coefficients, report) ->
+    array}) compares what an effect predicts instead of its coefficients, for effects whose parameters trade off
+    against each other (a ground effect's height scale and exponent), where the report's ``state_range`` says
+    the log flew: outside it the data say nothing. Returns the named effects (form, or the tied forms joined by
     " ~ "), relative errors (the largest per effect) and the verdict."""
     return _Judge(report, truth, probes or {}).judged(protocol)
 

@@ -15,10 +15,11 @@ from reachsafe.controllers import FilteredNominal, OpenLoopUniform
 from reachsafe.errors import ReachsafeError
 from reachsafe.grids import GridSpec
 from reachsafe.levelset import SolverSettings, area_fraction
-from reachsafe.resolve import ModelSafeSets
+from reachsafe.safe_sets import ModelSafeSets
 from reachsafe.safety_filter import SafetyFilter
 from reachsafe.sampling import Problem, UniformInitialStates
-from reachsafe.spec import Box, Complement, Spec
+from reachsafe.sets import Box, Complement
+from reachsafe.spec import Spec
 from reachsafe.study import Stage, Study
 
 from .dynamics import SAFE_Z, VerticalQuadrotor, closed_form_safe_mask

@@ -6,7 +6,7 @@ from pathlib import Path
 from reachsafe.errors import ReachsafeError, check_positive_int
 from reachsafe.grids import load_grid
 from reachsafe.levelset import SolverSettings
-from reachsafe.study import CaseEntry
+from reachsafe.plugins import CaseEntry
 
 from .loop import DEFAULT_SEED, EMPIRICAL_STATES, FLIGHT_SECONDS, FLIGHTS, GRID, rotorpy_loop_study
 from .vehicle import PARAMETER_SETS, RotorPyVertical, VehicleConstants, quad_params, record_flights

@@ -5,7 +5,7 @@ import numpy as np
 from matplotlib.lines import Line2D
 
 from reachsafe.cases.quadrotor import SAFE_Z, X0_HI, X0_LO
-from reachsafe.plotting import figure_grid
+from reachsafe.plot import figure_grid
 
 COLOURS = ("tab:orange", "tab:blue")
 LABELS = ("base model", "extended model")

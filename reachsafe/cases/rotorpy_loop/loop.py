@@ -28,9 +28,9 @@ from flax import struct
 
 from reachsafe.grids import GridSpec
 from reachsafe.levelset import SolverSettings
-from reachsafe.falsify import boundary_points, search_size
-from reachsafe.metric import violations
-from reachsafe.resolve import ModelSafeSets, solve_concurrently
+from reachsafe.falsification import boundary_points, search_size
+from reachsafe.metrics import violations
+from reachsafe.safe_sets import ModelSafeSets, solve_concurrently
 from reachsafe.sampling import EnvironmentDistribution, Environment, Problem, UniformInitialStates
 from reachsafe.study import Stage, StageOutput, Study
 from reachsafe.systems import DiscretizedSystem
@@ -179,7 +179,7 @@ def loop_stages(params: str, flights: int, flight_seconds: float, empirical: int
         report, details = identify_log(log, VerticalFlight(k=constants.k, g=-GRAVITY), seed=context.seed)
         kept = ("effects", "rejected", "shape_only", "unexplained", "whiteness", "gain", "noise_std", "flights",
                 "seconds")
-        return StageOutput({k: report[k] for k in kept}, data=details)
+        return StageOutput({k: getattr(report, k) for k in kept}, data=details)
 
     def extended(context):
         identified = context.outputs["identification"]

@@ -1,6 +1,6 @@
 """The paper's running example (Sections 4 and 6): a linear system with an LQR control scheme."""
 
-from reachsafe.study import CaseEntry
+from reachsafe.plugins import CaseEntry
 
 from .study import (A, B_MODEL, B_SYSTEM, GAMMA, HORIZON, Q_RANGE, TARGET_RANGE, LQRScheme, TargetEnvironments,
                     TargetSets, running_example_problem, running_example_study, target_environment,

@@ -25,7 +25,8 @@ from flax import struct
 from reachsafe.controllers import ControlScheme
 from reachsafe.distances import SsmDistance
 from reachsafe.sampling import Environment, EnvironmentDistribution, Problem
-from reachsafe.spec import Ball, Spec
+from reachsafe.sets import Ball
+from reachsafe.spec import Spec
 from reachsafe.study import Stage, Study
 from reachsafe.systems import LinearSystem, rollout
 
@@ -187,7 +188,7 @@ def running_example_study(*, B_system=B_SYSTEM, n_targets: int = 801, n_q: int =
         return {"d_a": context.estimate("closed_loop_d_a", system, feedback, SsmDistance()).value,
                 "d_b": context.estimate("closed_loop_d_b", system, feedback).value}
 
-    from reachsafe.plotting import area_curve_figure
+    from reachsafe.plot import area_curve_figure
     return Study(name="running-example", problem=problem, system=system, metrics=("d_a", "d_b"),
                  model_sets=TargetSets(err_m), system_sets=TargetSets(err_s), safe_sets_at=("d_a", "d_b"),
                  guarantee_check=False, shift_exact=False,
