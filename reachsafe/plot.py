@@ -195,7 +195,7 @@ def convergence_figure(result):
     return fig
 
 
-def _curves(report: dict, control: str) -> list:
+def _curves(report, control: str) -> list:
     """The curves over ``control`` the report names: a named effect's (with its band, however wide), or two
     confounded effects' together where the data determine it."""
     named = [e["curve"] for e in report.effects if "curve" in e and e["curve"]["input"] == control]
@@ -203,7 +203,7 @@ def _curves(report: dict, control: str) -> list:
                     if "curve" in g and g["curve"]["input"] == control and g["curve"]["determined"]]
 
 
-def identification_figure(report: dict, details: dict):
+def identification_figure(report, details: dict):
     """What the model gets wrong and what fixes it (``reachsafe.identification.identify_log``): (left) the
     held-out window the base model predicts worst in the spec's output, measured against base and extended
     rollouts; (right) the base model's mean one-step error in the rate of its last state on the fit

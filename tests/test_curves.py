@@ -151,7 +151,7 @@ def test_a_named_curve_whose_band_is_wide_is_reported_and_drawn_with_why():
     text = _effect(SimpleNamespace(settings={"form_evidence": 10.0, "confounded_spread": 0.1}), effect)
     assert "6.5 [6.45, 6.55] at 0.4" in text and "wider than 0.1 of the most it adds" in text, text
     assert "the curve is known only to its band" in text
-    assert _curves({"effects": [effect], "confounded": []}, "u") == [curve]
+    assert _curves(SimpleNamespace(effects=[effect], confounded=[]), "u") == [curve]
 
 
 def test_a_law_through_its_physical_limit_is_not_resolved_and_its_size_still_is():

@@ -47,7 +47,7 @@ def test_glitch_rows_never_change_the_finding(thrust_loss_log):
         clean.effects[0]["coefficients"]["delta_k"], rel=0.02)
     assert sorted((g["trajectory"], g["channel"]) for g in report.glitches) == [(0.0, "z"), (7.0, "z"),
                                                                                    (13.0, "vz")]
-    assert all(np.isfinite(report[m]["multi_step_rmse"]) for m in ("baseline", "extended"))
+    assert all(np.isfinite(getattr(report, m)["multi_step_rmse"]) for m in ("baseline", "extended"))
     assert "3 glitch row(s) excluded" in summary(report)
     with pytest.raises(rs.ReachsafeError, match="3 glitch row"):
         identify_log(corrupted, MODEL, n_boot=2, refuse_glitches=True)

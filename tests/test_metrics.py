@@ -6,7 +6,7 @@ import pytest
 from conftest import problem
 
 import reachsafe as rs
-from reachsafe import metric
+from reachsafe import metrics
 from reachsafe.cases import quadrotor as q
 
 SYSTEM = q.VerticalQuadrotor(k=12.0)
@@ -146,7 +146,7 @@ def test_replay_reproduces_a_witness():
     p = problem(13.2)
     est = rs.estimate(p, SYSTEM, size=200, seed=0)
     w = est.witnesses[0]
-    y_model, y_system, accepted = metric.replay(p, SYSTEM, est, w.index)
+    y_model, y_system, accepted = metrics.replay(p, SYSTEM, est, w.index)
     assert accepted and np.min(y_system) <= 0.5 and np.min(y_model) - 0.5 == pytest.approx(w.distance)
 
 
@@ -168,7 +168,7 @@ def test_estimate_composes_a_distance_of_ones_own_checked_by_brute_force():
     assert est.metric == "terminal_spec" and est.n_samples == 40
     by_hand = []
     for i in range(40):
-        y_model, y_system, accepted = metric.replay(p, SYSTEM, est, i)
+        y_model, y_system, accepted = metrics.replay(p, SYSTEM, est, i)
         spec = p.environments.spec
         unsafe = not float(spec.margin(jnp.asarray(y_system[-1]), q.HORIZON)) >= 0
         by_hand.append(float(spec.margin(jnp.asarray(y_model[-1]), q.HORIZON)) if accepted and unsafe else 0.0)
