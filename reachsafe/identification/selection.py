@@ -192,12 +192,12 @@ class Search:
 
     def each_without(self, fit: Fit, names) -> dict:
         """``fit`` refitted without each of ``names`` (name -> fit; the fits not made yet run at once)."""
-        keys = {name: effect_set(fit, tuple(a for a in fit.active if a != name)) for name in names}
-        new = [name for name in dict.fromkeys(names) if keys[name] not in self._refits]
-        for name, refit in zip(new, at_once(lambda name: self.identifier.fit(
-                self.data, self.sigma, tuple(a for a in fit.active if a != name), warm=fit), new,
-                self.settings.threads)):
-            self._refits[keys[name]] = refit
+        others = {name: tuple(a for a in fit.active if a != name) for name in names}
+        keys = {name: effect_set(fit, active) for name, active in others.items()}
+        new = [name for name in others if keys[name] not in self._refits]
+        refits = at_once(lambda name: self.identifier.fit(self.data, self.sigma, others[name], warm=fit), new,
+                         self.settings.threads)
+        self._refits.update({keys[name]: refit for name, refit in zip(new, refits)})
         self.tried += len(new)
         return {name: self._refits[keys[name]] for name in names}
 
