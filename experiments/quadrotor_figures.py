@@ -16,7 +16,7 @@ from reachsafe.grids import load_grid
 from reachsafe.files import write_json
 from reachsafe.report import write_study
 from reachsafe.provenance import Run
-from reachsafe.study import run_study
+from reachsafe.study import RunSettings, run_study
 from reachsafe.runtime import configure
 
 PAPER = {"conservative": {"d_a": 0.30, "d_a2": 0.5, "d_b": 0.0},
@@ -35,7 +35,7 @@ def main(argv=None) -> int:
     rows = []
     for case in ("conservative", "optimistic"):
         study = quadrotor.quadrotor_study(case, grid)
-        result = run_study(study, args.samples, seed=quadrotor.DEFAULT_SEED)
+        result = run_study(study, args.samples, RunSettings(seed=quadrotor.DEFAULT_SEED))
         write_study(study, result, args.out / case, provenance=run.finish())
         rows.append((case, result))
     print(f"{'case':<13}{'metric':<8}{'paper':>7}{'ours':>8}")

@@ -17,7 +17,7 @@ from reachsafe import metrics, plot, sets
 from reachsafe.controllers import ControlScheme, FilteredNominal, OpenLoopUniform
 from reachsafe.errors import ReachsafeError, SystemFailure
 from reachsafe.executors import Workers
-from reachsafe.falsification import Falsification, falsify
+from reachsafe.falsification import falsify
 from reachsafe.grids import GridSpec, load_grid
 from reachsafe.levelset import SolverSettings
 from reachsafe.metrics import Estimate, estimate
@@ -28,12 +28,12 @@ from reachsafe.safety_filter import SafetyFilter
 from reachsafe.sampling import Problem, UniformInitialStates
 from reachsafe.scenario import Scenario
 from reachsafe.spec import Spec
-from reachsafe.study import Stage, Study, run_study
+from reachsafe.study import RunSettings, Stage, Study, run_study
 from reachsafe.systems import DiscretizedSystem, LinearSystem, System
 
 __all__ = [
-    "ControlScheme", "DiscretizedSystem", "Estimate", "Falsification", "FilteredNominal", "GridSpec", "LinearSystem",
-    "ModelSafeSets", "OpenLoopUniform", "Problem", "ReachsafeError", "SafetyFilter", "Scenario", "Simulator",
+    "ControlScheme", "DiscretizedSystem", "Estimate", "FilteredNominal", "GridSpec", "LinearSystem", "ModelSafeSets",
+    "OpenLoopUniform", "Problem", "ReachsafeError", "RunSettings", "SafetyFilter", "Scenario", "Simulator",
     "SolverSettings", "Spec", "Stage", "Study", "System", "SystemFailure", "UniformInitialStates", "Workers",
     "configure", "estimate", "falsify", "load_grid", "metrics", "plot", "run_study", "sets",
 ]

@@ -97,14 +97,14 @@ def _run_case(entry, args, study, out: Path) -> None:
 def _run_study(study, args, checkpoints: Path):
     """``run_study`` with the common options, its workers closed however it ends (Ctrl-C: the checkpoints kept)."""
     from reachsafe.executors import Workers
-    from reachsafe.study import run_study
+    from reachsafe.study import RunSettings, run_study
     workers = None
     try:
         workers = Workers.make(args.workers, args.scheduler)
         size = Scenario(args.eps, args.beta, n=args.samples, allow_large=args.allow_large_n)
-        return run_study(study, size, seed=args.seed, executor=workers, sample_timeout=args.sample_timeout,
-                         checkpoint_dir=checkpoints, progress=not args.quiet, falsify=args.falsify,
-                         falsify_method=args.falsify_method)
+        return run_study(study, size, RunSettings(seed=args.seed, executor=workers, sample_timeout=args.sample_timeout,
+                                                  checkpoint_dir=checkpoints, progress=not args.quiet,
+                                                  falsify=args.falsify, falsify_method=args.falsify_method))
     except KeyboardInterrupt:
         done = _done_in(checkpoints) if checkpoints.exists() else 0
         raise Interrupted(f"interrupted: {done} finished samples are kept in {str(checkpoints)!r}; "

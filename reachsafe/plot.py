@@ -160,7 +160,7 @@ def convergence_figure(result):
     Parameters
     ----------
     result : StudyResult
-        A run with a falsification (``run_study(..., falsify=budget)``).
+        A run with a falsification (``RunSettings(falsify=budget)``).
 
     Returns
     -------
@@ -168,11 +168,11 @@ def convergence_figure(result):
 
     Examples
     --------
-    >>> from reachsafe import run_study
+    >>> from reachsafe import RunSettings, run_study
     >>> from reachsafe.cases.examples import quadrotor_study
     >>> from reachsafe.plot import convergence_figure
     >>> study = quadrotor_study()
-    >>> figure = convergence_figure(run_study(study, 50, falsify=40))
+    >>> figure = convergence_figure(run_study(study, 50, RunSettings(falsify=40)))
     >>> len(figure.axes)
     1
     """

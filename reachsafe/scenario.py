@@ -133,7 +133,7 @@ class Scenario:
             object.__setattr__(self, name, value)
 
     @classmethod
-    def of(cls, size=None, allow_large: bool = False) -> "Scenario":
+    def of(cls, size=None) -> "Scenario":
         """``size`` as a Scenario: a Scenario as it is, a plain int N as ``Scenario(n=N)``, None as the default
         ``Scenario()``.
 
@@ -149,12 +149,12 @@ class Scenario:
         (200, 2964, 2964)
         """
         if size is None:
-            return cls(allow_large=allow_large)
+            return cls()
         if isinstance(size, Scenario):
             return size
         if isinstance(size, bool) or not isinstance(size, int):
             raise ReachsafeError(f"the size must be a Scenario or a number of samples, got {size!r}")
-        return cls(n=size, allow_large=allow_large)
+        return cls(n=size)
 
 
 def guarantee_warnings(n: int, eps: float, beta: float) -> list[str]:

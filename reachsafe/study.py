@@ -203,6 +203,68 @@ class Study:
 
 
 @dataclasses.dataclass(frozen=True)
+class RunSettings:
+    """How ``run_study`` runs a study: its seed, where a black box executes, its checkpoints, its progress bars
+    and its search for the worst pair. Checked when made.
+
+    Parameters
+    ----------
+    seed
+        Every sample i uses ``fold_in(PRNGKey(seed), i)``; the guarantee check uses seed + 1.
+    executor
+        Where a black-box system runs (``reachsafe.executors.Workers`` or any Executor).
+    sample_timeout
+        Seconds after which a black-box execution is a failure.
+    checkpoint_dir
+        Folder of per-metric checkpoints (black-box systems; the stages' executions too, through their
+        ``StudyContext``): a rerun resumes from them.
+    progress
+        Progress bars.
+    falsify
+        A budget of system executions for a search of the worst pair (``reachsafe.falsification``, started
+        from SPEC's largest witnesses and from the boundary of E_spec(d^b)): adds d_f, E_spec(max(d_b, d_f))
+        with its area and leak, and the search's witness and trace. d_f is a lower bound on the worst
+        case, not a sampled estimate.
+    falsify_method
+        "cma" or "cross_entropy".
+
+    Raises
+    ------
+    ReachsafeError
+        A bad seed, budget or method.
+
+    Examples
+    --------
+    >>> from reachsafe import RunSettings
+    >>> RunSettings(seed=3, falsify=40).falsify_method
+    'cma'
+    """
+
+    seed: int = 0
+    executor: object = None
+    sample_timeout: float | None = None
+    checkpoint_dir: Path | None = None
+    progress: bool = False
+    falsify: int | None = None
+    falsify_method: str = "cma"
+
+    def __post_init__(self):
+        object.__setattr__(self, "seed", check_seed(self.seed))
+        if self.falsify is not None:
+            check_positive_int("falsification budget", self.falsify)
+        if self.falsify_method not in falsification.METHODS:
+            raise ReachsafeError(f"unknown falsification method {self.falsify_method!r}; "
+                                 f"choose one of {list(falsification.METHODS)}")
+        if self.checkpoint_dir is not None:
+            object.__setattr__(self, "checkpoint_dir", Path(self.checkpoint_dir))
+
+    def oracle(self, system):
+        """``system`` as an oracle that runs on these workers, with this timeout and these progress bars."""
+        return as_oracle(system, executor=self.executor, sample_timeout=self.sample_timeout,
+                         progress=self.progress)
+
+
+@dataclasses.dataclass(frozen=True)
 class StudyContext:
     """What a study's stages are given: the run's study, scenario size, seed and problem, its estimates, the
     outputs of the stages run so far, and its workers and checkpoints, so that further estimates (another
@@ -210,41 +272,34 @@ class StudyContext:
 
     Attributes
     ----------
-    study, size, seed, problem
-        The run's.
+    study, size, settings, problem
+        The run's (its seed is ``settings.seed``, also ``seed``).
     estimates
         Metric name -> the study's own ``Estimate``.
     falsification
-        The run's search for the worst pair of its own problem (``run_study(falsify=...)``), or None.
+        The run's search for the worst pair of its own problem (``RunSettings(falsify=...)``), or None.
     outputs
         Stage name -> output, for the stages run before this one.
     files
         Files the study writes besides results.json: relative path -> a matplotlib Figure or an RGB image.
-    options
-        How the run executes a black box: executor, sample timeout, progress bars.
-    checkpoint_dir, falsify_method
-        The run's checkpoint folder (or None) and search method.
 
     Examples
     --------
-    >>> from reachsafe import Stage, run_study
+    >>> from reachsafe import RunSettings, Stage, run_study
     >>> from reachsafe.cases.examples import quadrotor_study
     >>> study = quadrotor_study()
     >>> import dataclasses
     >>> stage = Stage("counted", lambda context: {"n": context.n, "seed": context.seed})
-    >>> run_study(dataclasses.replace(study, stages=(stage,)), 50, seed=1).stages["counted"]
+    >>> run_study(dataclasses.replace(study, stages=(stage,)), 50, RunSettings(seed=1)).stages["counted"]
     {'n': 50, 'seed': 1}
     """
 
     study: Study
     size: Scenario
-    seed: int
+    settings: RunSettings
     problem: Problem
     estimates: dict
     falsification: Falsification | None
-    options: dict
-    checkpoint_dir: Path | None = None
-    falsify_method: str = "cma"
     outputs: dict = dataclasses.field(default_factory=dict)
     files: dict = dataclasses.field(default_factory=dict)
 
@@ -252,16 +307,21 @@ class StudyContext:
     def n(self) -> int:
         return self.size.n
 
+    @property
+    def seed(self) -> int:
+        return self.settings.seed
+
     def checkpoint(self, name: str, seed: int, oracle) -> Checkpoint | None:
         """The checkpoint of the run's execution ``name`` (keyed by the study's settings and name, ``name``, the
         seed and N), or None where the run keeps none or ``oracle`` is a JAX system (seconds, vectorised)."""
-        if self.checkpoint_dir is None or isinstance(oracle, JaxOracle):
+        folder = self.settings.checkpoint_dir
+        if folder is None or isinstance(oracle, JaxOracle):
             return None
-        return Checkpoint(self.checkpoint_dir / f"{name}.jsonl", {**self.study.settings, "study": self.study.name,
-                                                                 "estimate": name, "seed": seed, "n": self.n})
+        return Checkpoint(folder / f"{name}.jsonl", {**self.study.settings, "study": self.study.name,
+                                                    "estimate": name, "seed": seed, "n": self.n})
 
     def oracle(self, system):
-        return as_oracle(system, **self.options)
+        return self.settings.oracle(system)
 
     def estimate(self, name: str, system, problem: Problem | None = None, distance=SpecDistance()) -> Estimate:
         """``distance`` (d^b by default) of ``system`` for ``problem`` (this run's by default) with this run's size
@@ -278,18 +338,17 @@ class StudyContext:
             return None
         oracle = self.oracle(system)
         seed = self.seed if seed is None else seed
-        return falsification.falsify(problem, oracle, budget=self.falsification.budget, method=self.falsify_method,
-                                     seed=seed, d=d, starts=starts, checkpoint=self.checkpoint(name, seed, oracle))
+        return falsification.falsify(problem, oracle, budget=self.falsification.budget,
+                                     method=self.settings.falsify_method, seed=seed, d=d, starts=starts,
+                                     checkpoint=self.checkpoint(name, seed, oracle))
 
     def run(self, study: Study) -> "StudyResult":
         """``study`` run like this one (same size, seed, workers and falsification budget), its checkpoints in a
         folder of its own name; its files join this run's under that folder."""
-        result = run_study(study, size=self.size, seed=self.seed, executor=self.options["executor"],
-                           sample_timeout=self.options["sample_timeout"],
-                           checkpoint_dir=None if self.checkpoint_dir is None else self.checkpoint_dir / study.name,
-                           progress=self.options["progress"],
-                           falsify=None if self.falsification is None else self.falsification.budget,
-                           falsify_method=self.falsify_method)
+        folder = self.settings.checkpoint_dir
+        result = run_study(study, self.size, dataclasses.replace(
+            self.settings, checkpoint_dir=None if folder is None else folder / study.name,
+            falsify=None if self.falsification is None else self.falsification.budget))
         self.files.update({f"{study.name}/{path}": file for path, file in result.files.items()})
         return result
 
@@ -329,15 +388,15 @@ class StudyResult:
     files
         Relative path -> Figure or RGB image, written next to results.json (not in JSON).
     falsification
-        The search for the worst pair, where asked for (``run_study(falsify=...)``): its d_f is
+        The search for the worst pair, where asked for (``RunSettings(falsify=...)``): its d_f is
         in ``distances`` and E_spec(max(d_b, d_f)) is the set ``E_spec_d_f``.
 
     Examples
     --------
-    >>> from reachsafe import run_study
+    >>> from reachsafe import RunSettings, run_study
     >>> from reachsafe.cases.examples import quadrotor_study
     >>> study = quadrotor_study()
-    >>> result = run_study(study, 200, seed=0)
+    >>> result = run_study(study, 200, RunSettings(seed=0))
     >>> sorted(result.distances), sorted(result.areas), result.to_json()["n_samples"]
     (['d_a', 'd_b'], ['E_spec_0', 'E_spec_d_b'], 200)
     """
@@ -418,9 +477,7 @@ class StudyResult:
             "warnings": self.warnings(), "timings": self.timings})
 
 
-def run_study(study: Study, size=None, *, seed: int = 0, executor=None, sample_timeout=None, checkpoint_dir=None,
-              progress: bool = False, falsify: int | None = None, falsify_method: str = "cma",
-              allow_large: bool = False) -> StudyResult:
+def run_study(study: Study, size=None, settings: RunSettings = RunSettings()) -> StudyResult:
     """Run ``study``: its level sets, every metric (same seed for all), E_spec(d) at each estimate, leaks,
     containment, the guarantee check and the area curve, then the study's stages in order.
 
@@ -428,26 +485,8 @@ def run_study(study: Study, size=None, *, seed: int = 0, executor=None, sample_t
     ----------
     size
         The scenario size: a ``Scenario`` (eps, beta, with N = N(eps, beta) of eq. (13)) or N.
-    seed
-        Every sample i uses ``fold_in(PRNGKey(seed), i)``; the guarantee check uses seed + 1.
-    executor
-        Where a black-box system runs (``reachsafe.executors.Workers`` or any Executor).
-    sample_timeout
-        Seconds after which a black-box execution is a failure.
-    checkpoint_dir
-        Folder of per-metric checkpoints (black-box systems; the stages' executions too, through their
-        ``StudyContext``): a rerun resumes from them.
-    progress
-        Progress bars.
-    allow_large
-        Accept N above ``reachsafe.scenario.MAX_SAMPLES``.
-    falsify
-        A budget of system executions for a search of the worst pair (``reachsafe.falsify``, started
-        from SPEC's largest witnesses and from the boundary of E_spec(d^b)): adds d_f, E_spec(max(d_b, d_f))
-        with its area and leak, and the search's witness and trace. d_f is a lower bound on the worst
-        case, not a sampled estimate.
-    falsify_method
-        "cma" or "cross_entropy".
+    settings
+        Seed, workers, checkpoints, progress and falsification (``RunSettings``).
 
     Returns
     -------
@@ -456,31 +495,29 @@ def run_study(study: Study, size=None, *, seed: int = 0, executor=None, sample_t
     Raises
     ------
     ReachsafeError
-        A bad size or seed, falsification without d_b, a non-finite distance where a set is solved at it, any
-        error of the estimators or the stages.
+        A bad size, settings that are not ``RunSettings``, falsification without d_b, a non-finite distance
+        where a set is solved at it, any error of the estimators or the stages.
 
     Examples
     --------
-    >>> from reachsafe import run_study
+    >>> from reachsafe import RunSettings, run_study
     >>> from reachsafe.cases.examples import quadrotor_study
     >>> study = quadrotor_study()
-    >>> result = run_study(study, 200, seed=0)
+    >>> result = run_study(study, 200, RunSettings(seed=0))
     >>> result.areas["E_spec_d_b"] <= result.areas["E_spec_0"]    # a tightened spec only shrinks the set
     True
     """
-    size = Scenario.of(size, allow_large)
-    seed = check_seed(seed)
-    if falsify is not None:
-        check_positive_int("falsification budget", falsify)
-        if "d_b" not in study.metrics:
-            raise ReachsafeError(f"study {study.name!r}: falsification starts from SPEC's witnesses and needs d_b")
+    size = Scenario.of(size)
+    if not isinstance(settings, RunSettings):
+        raise ReachsafeError(f"run_study's settings must be RunSettings, got {settings!r}")
+    falsify = settings.falsify
+    if falsify is not None and "d_b" not in study.metrics:
+        raise ReachsafeError(f"study {study.name!r}: falsification starts from SPEC's witnesses and needs d_b")
     clock = Clock(tqdm.tqdm(total=len(study.metrics) + 3 + len(study.stages) + (falsify is not None),
-                            desc=study.name, disable=not progress, leave=False))
+                            desc=study.name, disable=not settings.progress, leave=False))
     problem = level_sets(study, falsify is not None)
     clock.lap("level_sets")
-    options = {"executor": executor, "sample_timeout": sample_timeout, "progress": progress}
-    context = StudyContext(study, size, seed, problem, {}, None, options,
-                           None if checkpoint_dir is None else Path(checkpoint_dir), falsify_method)
+    context = StudyContext(study, size, settings, problem, {}, None)
     oracle = context.oracle(study.system)
     estimates(context, oracle, clock)
     guarantee = guarantee_check(context, oracle)
@@ -497,7 +534,7 @@ def run_study(study: Study, size=None, *, seed: int = 0, executor=None, sample_t
         clock.lap(stage.name)
     clock.bar.close()
     return StudyResult(name=study.name, settings=study.settings, n_samples=size.n, eps=size.eps, beta=size.beta,
-                       seed=seed, estimates=context.estimates, distances=distances, areas=sets.areas,
+                       seed=settings.seed, estimates=context.estimates, distances=distances, areas=sets.areas,
                        leaks=sets.leaks, contained=sets.contained, guarantee=guarantee, area_curve=sets.curve,
                        shift_check=sets.shift_check, stages=dict(context.outputs), timings=clock.timings,
                        masks=sets.masks, files=context.files, falsification=context.falsification)
@@ -552,7 +589,7 @@ def worst_pair(context: StudyContext, oracle, budget: int) -> StudyContext:
     """The search for the worst pair, from SPEC's largest witnesses and the boundary of E_spec(d^b)."""
     study = context.study
     starts = starts_for(context.problem, context.estimates["d_b"], study.model_sets, FALSIFY_STARTS)
-    found = falsification.falsify(context.problem, oracle, budget=budget, method=context.falsify_method,
+    found = falsification.falsify(context.problem, oracle, budget=budget, method=context.settings.falsify_method,
                                   seed=context.seed, starts=starts,
                                   checkpoint=context.checkpoint("falsification", context.seed, oracle))
     return dataclasses.replace(context, falsification=found)

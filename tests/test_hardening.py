@@ -228,8 +228,24 @@ def test_no_stage_can_replace_a_number_of_results_json():
         rs.Stage("two words", lambda context: {})
     study = rs.Study("tiny", quadrotor, system, metrics=("d_b",), safe_sets_at=(), guarantee_check=False,
                      settings={"seed": "a setting"}, stages=(keep,))
-    r = rs.run_study(study, 20, seed=4).to_json()
+    r = rs.run_study(study, 20, rs.RunSettings(seed=4)).to_json()
     assert r["seed"] == 4 and r["settings"]["seed"] == "a setting" and r["keep"]["d_b"] == 2 * r["d_b"]
+
+
+def test_run_settings_refuse_a_bad_value_before_any_solve():
+    """A bad seed, budget or method is named when the settings are made; run_study takes RunSettings only, and
+    a study that cannot be falsified is refused before its level sets."""
+    for bad, match in (({"seed": -1}, "-1"), ({"seed": 1.5}, "1.5"), ({"falsify": 0}, "falsification budget"),
+                       ({"falsify_method": "grid"}, "'grid'")):
+        with pytest.raises(rs.ReachsafeError, match=match):
+            rs.RunSettings(**bad)
+    study = rs.Study("tiny", problem(13.2), q.VerticalQuadrotor(k=12.0), metrics=("d_a",), safe_sets_at=(),
+                     guarantee_check=False)
+    with pytest.raises(rs.ReachsafeError, match="must be RunSettings, got {'seed': 1}"):
+        rs.run_study(study, 20, {"seed": 1})
+    with pytest.raises(rs.ReachsafeError, match="needs d_b"):
+        rs.run_study(study, 20, rs.RunSettings(falsify=10))
+    assert rs.RunSettings(checkpoint_dir="here").checkpoint_dir.name == "here"
 
 
 def test_a_long_process_drops_its_compiled_programs_before_the_memory_map_limit():

@@ -18,7 +18,7 @@ from reachsafe.grids import GridSpec
 from reachsafe.identification import Fit, Identifier, TrajectoryData, identify_log
 from reachsafe.identification.dynamics import CONTROL_POINTS, to_dynamics
 from reachsafe.report import write_study
-from reachsafe.study import run_study
+from reachsafe.study import RunSettings, run_study
 
 TRUE_EFFECTS = {"actuator_lag": "rotor_speed", "linear_drag": "rotor_drag"}
 """What RotorPy's ``Multirotor.compute_body_wrench`` has in vertical flight beyond the double integrator:
@@ -145,7 +145,7 @@ def test_a_field_that_is_nan_at_some_command_is_never_taken_for_separable():
 def test_the_loop_runs_end_to_end_on_rotorpy(tmp_path):
     grid = GridSpec(lo=(0.0, -5.0), hi=(3.0, 6.0), shape=(31, 31), names=("z", "v_z"))
     study = rotorpy_loop_study("crazyflie", flights=8, flight_seconds=2.0, empirical=8, grid=grid)
-    result = run_study(study, 8, seed=3, checkpoint_dir=tmp_path, falsify=16)
+    result = run_study(study, 8, RunSettings(seed=3, checkpoint_dir=tmp_path, falsify=16))
     out = result.to_json()
     assert {e["name"] for e in out["identification"]["effects"]} == set(TRUE_EFFECTS)
     extended = out["extended"]  # the extended model's study, laid out as the base model's (the top level)

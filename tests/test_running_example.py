@@ -143,6 +143,6 @@ def test_the_paper_s_running_example_has_no_violating_pair_and_the_search_invent
     p = rex.running_example_problem()
     err_m, err_s = rex.terminal_errors(p, SYSTEM, np.linspace(-4, 4, 801), np.linspace(0.1, 100, 400))
     assert not np.any((err_s >= rex.GAMMA) & (err_m < rex.GAMMA))
-    result = rs.run_study(rex.running_example_study(n_targets=161, n_q=60), 200, falsify=300)
+    result = rs.run_study(rex.running_example_study(n_targets=161, n_q=60), 200, rs.RunSettings(falsify=300))
     assert result["d_f"] == 0.0 and result.falsification.executions == 300 and result.falsification.violations == 0
     assert result.areas["E_spec_d_f"] == result.areas["E_spec_d_b"]
