@@ -74,6 +74,7 @@ nav:
       - Your own system: tutorials/own-system.md
       - Identification from your own logs: tutorials/identification.md
       - Falsification: tutorials/falsification.md
+      - Safe sets in 3-D by decomposition: tutorials/decomposition.md
       - Long runs on Dask: tutorials/long-runs.md
   - Case studies:
       - Quadrotor (Section 7.1): cases/quadrotor.md

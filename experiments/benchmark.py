@@ -29,6 +29,11 @@ rendered from it). The size options (``--samples``, ``--flights``, ``--repeats``
 6. Lane keeping in pybullet (``--sections 6``): one scenario's cost by stage (physics, rendering, perception,
    controller) for each perception, the lateral trajectory's sensitivity to the physics step, and SPEC with
    N = 40 on a Dask LocalCluster of 1 and 2 workers (same d_i), extrapolated to N = 2964.
+7. Decomposed level sets: the 6-D near-hover quadrotor in a box room from its three 2-D solves
+   (``reachsafe.decomposition``), against the direct 4-D solve of two of its axes (x, z) on the product of the
+   same per-axis grids: time (first call and a re-solve at a new d), the memory of the value tubes (values and
+   gradients) and how many nodes of X0 the two kernels class differently. A direct 6-D solve is not run; its
+   tubes' size is the product grid's, counted.
 """
 
 import argparse
@@ -274,11 +279,12 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[101, 201, 401])
     parser.add_argument("--samples", type=int, default=2964, help="N of section 3")
-    parser.add_argument("--sections", type=int, nargs="+", default=[1, 2, 3, 4, 5, 6])
+    parser.add_argument("--sections", type=int, nargs="+", default=[1, 2, 3, 4, 5, 6, 7])
     parser.add_argument("--flights", type=int, default=100, help="flights of 300 samples in section 4")
     parser.add_argument("--repeats", type=int, default=3, help="fresh processes per mode in section 4")
     parser.add_argument("--executor-samples", type=int, default=64, help="N of section 5")
     parser.add_argument("--lane-samples", type=int, default=40, help="N of section 6's SPEC")
+    parser.add_argument("--axis-points", type=int, default=21, help="nodes per dimension of section 7's grids")
     parser.add_argument("--out", type=Path, default=Path("results") / "benchmark")
     args = parser.parse_args(argv)
     out = prepare_folder(args.out)
@@ -291,7 +297,52 @@ def main(argv=None):
         results["identification"] = identification(args.flights, args.repeats)
     if set(args.sections) & {1, 2, 3, 5}:
         results.update(level_sets_and_estimates(args))
+    if 7 in args.sections:
+        results["decomposition"] = decomposition(args.axis_points)
     write_json(out / "results.json", {**results, "provenance": run.finish()})
+
+
+def decomposition(points: int, horizon: int = 50) -> dict:
+    """Section 7: the 6-D near-hover quadrotor's safe sets from three 2-D solves against a direct 4-D solve of
+    its (x, z) axes on the product of the same grids."""
+    from reachsafe.cases.quadrotor.near_hover import ROOM, near_hover_quadrotor
+    from reachsafe.decomposition import DecomposedSafeSets, ProductSystem, direct_sets, keep_in
+    from reachsafe.levelset import area_fraction
+
+    def tube_bytes(tubes):
+        return int(sum(t.values.nbytes + t.gradients.nbytes for t in tubes))
+
+    axis = rs.GridSpec(lo=(-0.5, -5.0), hi=(4.5, 5.0), shape=(points, points))
+    region = ((0.6, -3.0) * 3, (3.4, 3.0) * 3)
+    quadrotor = near_hover_quadrotor()
+    print(f"\n7. decomposed level sets, {points} nodes per dimension, H = {horizon}")
+    six = DecomposedSafeSets(quadrotor, [axis] * 3, ROOM, horizon, region)
+    _, first = timed(lambda: six.area(0.0))
+    _, warm = timed(lambda: six.area(0.1))
+    x_and_z = ProductSystem((quadrotor.parts[0], quadrotor.parts[2]), (2, 2))
+    square = ((ROOM[0][0], ROOM[0][2]), (ROOM[1][0], ROOM[1][2]))
+    four = DecomposedSafeSets(x_and_z, [axis] * 2, square, horizon, (region[0][:2] + region[0][4:],
+                                                                     region[1][:2] + region[1][4:]))
+    direct = direct_sets(four, keep_in(*square, horizon))
+    _, direct_first = timed(lambda: direct.tube(0.0))
+    _, direct_warm = timed(lambda: direct.tube(0.1))
+    differs = area_fraction(four.safe_set(0.0) != direct.safe_set(0.0), four.region)
+    slices = horizon + 1
+    results = {
+        "points": points, "horizon": horizon, "area_6d": six.area(0.0),
+        "decomposed_6d": {"first": first, "warm": warm, "nodes": 3 * points ** 2,
+                          "bytes": tube_bytes(t for piece in six.tubes(0.0) for t in piece)},
+        "direct_4d": {"first": direct_first, "warm": direct_warm, "bytes": tube_bytes([direct.tube(0.0)]),
+                      "nodes": points ** 4},
+        "direct_6d_bytes": points ** 6 * slices * (1 + 6) * 8,
+        "membership_differs_4d": differs,
+    }
+    print(f"   decomposed 6-D: {first:.2f} s first call, {warm:.2f} s re-solve, "
+          f"{results['decomposed_6d']['bytes'] / 2 ** 20:.1f} MiB of tubes")
+    print(f"   direct 4-D (x, z): {direct_first:.2f} s first call, {direct_warm:.2f} s re-solve, "
+          f"{results['direct_4d']['bytes'] / 2 ** 20:.0f} MiB; membership differs on {differs:.2%} of X0")
+    print(f"   a direct 6-D tube would hold {results['direct_6d_bytes'] / 2 ** 30:.0f} GiB")
+    return results
 
 
 def level_sets_and_estimates(args) -> dict:

@@ -58,7 +58,8 @@ SIZES = {
     "experiments/running_example_search.py": Size({"--seeds": ["0"], "--grid": ["81", "40"],
                                                    "--budget-scale": ["0.02"]}),
     "experiments/benchmark.py": Size({"--sizes": ["31"], "--samples": ["16"], "--flights": ["4"], "--repeats": ["1"],
-                                      "--executor-samples": ["2"], "--lane-samples": ["2"]}),
+                                      "--executor-samples": ["2"], "--lane-samples": ["2"],
+                                      "--axis-points": ["17"]}),
     "experiments/report_screenshot.py": Size(before=("python", "-m", "reachsafe", "quadrotor", "--case",
                                                      "optimistic", *SMALL_STUDY, "--out", "{0}")),
 }
