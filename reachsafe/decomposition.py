@@ -107,22 +107,24 @@ class ProductSystem(System):
         return _product_dynamics(self)
 
 
-class _ProductDynamics(hj.ControlAndDisturbanceAffineDynamics):
-    """The parts' control-affine dynamics side by side: block-diagonal control and disturbance Jacobians."""
+class _ProductDynamics(hj.Dynamics):
+    """The parts' dynamics side by side. The Hamiltonian is the sum of the parts' (each part's optimal control
+    and disturbance depend on its own states and gradient only), so each part keeps its own optimum, affine in
+    its control or not."""
 
     def __init__(self, system: ProductSystem):
         self.system = system
         self.parts = tuple(part.dynamics for part in system.parts)
         self.control_sizes = system.control_sizes
         self.disturbance_sizes = tuple(int(p.disturbance_space.lo.shape[0]) for p in self.parts)
-        modes = {p.control_mode for p in self.parts}
+        modes = {(p.control_mode, p.disturbance_mode) for p in self.parts}
         if len(modes) != 1:
-            raise ReachsafeError(f"the parts' dynamics have different control modes {sorted(modes)}")
+            raise ReachsafeError(f"the parts' dynamics have different control and disturbance modes {sorted(modes)}")
         controls = hj.sets.Box(jnp.concatenate([p.control_space.lo for p in self.parts]),
                                jnp.concatenate([p.control_space.hi for p in self.parts]))
         disturbances = hj.sets.Box(jnp.concatenate([p.disturbance_space.lo for p in self.parts]),
                                    jnp.concatenate([p.disturbance_space.hi for p in self.parts]))
-        super().__init__(modes.pop(), "min", controls, disturbances)
+        super().__init__(*modes.pop(), controls, disturbances)
         nominal = [getattr(p, "nominal_disturbance", None) for p in self.parts]
         if any(n is not None for n in nominal):
             self.nominal_disturbance = np.concatenate([np.asarray(p.disturbance_space.lo) if n is None else
@@ -131,17 +133,24 @@ class _ProductDynamics(hj.ControlAndDisturbanceAffineDynamics):
     def cache_key(self):
         return ("product", tuple(id(p) for p in self.parts))
 
-    def open_loop_dynamics(self, state, time):
-        return jnp.concatenate([p.open_loop_dynamics(x, time) for p, x in zip(self.parts, self.system.split(state))])
+    def _split(self, state, control=None, disturbance=None):
+        split = self.system.split
+        return zip(self.parts, split(state), *(() if control is None else
+                                               (split(control, self.control_sizes),
+                                                split(disturbance, self.disturbance_sizes))))
 
-    def _block(self, blocks):
-        return jax.scipy.linalg.block_diag(*blocks)
+    def __call__(self, state, control, disturbance, time):
+        return jnp.concatenate([p(x, u, d, time) for p, x, u, d in self._split(state, control, disturbance)])
 
-    def control_jacobian(self, state, time):
-        return self._block([p.control_jacobian(x, time) for p, x in zip(self.parts, self.system.split(state))])
+    def optimal_control_and_disturbance(self, state, time, grad_value):
+        found = [p.optimal_control_and_disturbance(x, time, g)
+                 for (p, x), g in zip(self._split(state), self.system.split(grad_value))]
+        return jnp.concatenate([u for u, _ in found]), jnp.concatenate([d for _, d in found])
 
-    def disturbance_jacobian(self, state, time):
-        return self._block([p.disturbance_jacobian(x, time) for p, x in zip(self.parts, self.system.split(state))])
+    def partial_max_magnitudes(self, state, time, value, grad_value_box):
+        boxes = zip(self.system.split(grad_value_box.lo), self.system.split(grad_value_box.hi))
+        return jnp.concatenate([p.partial_max_magnitudes(x, time, value, hj.sets.Box(lo, hi))
+                                for (p, x), (lo, hi) in zip(self._split(state), boxes)])
 
 
 @functools.lru_cache(maxsize=64)

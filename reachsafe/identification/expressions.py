@@ -18,7 +18,7 @@ import numpy as np
 from reachsafe.errors import ReachsafeError, shown
 
 FUNCTIONS = {"abs": np.abs, "sqrt": np.sqrt, "exp": np.exp, "log": np.log, "sin": np.sin, "cos": np.cos,
-             "clip": np.clip, "minimum": np.minimum, "maximum": np.maximum}
+             "tan": np.tan, "clip": np.clip, "minimum": np.minimum, "maximum": np.maximum}
 _BINARY = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv,
            ast.Pow: operator.pow, ast.Mod: operator.mod}
 _COMPARE = {ast.Lt: operator.lt, ast.LtE: operator.le, ast.Gt: operator.gt, ast.GtE: operator.ge,

@@ -9,12 +9,15 @@ from reachsafe.plugins import CaseEntry, ModelEntry
 
 from .dynamics import SAFE_Z, PythonQuadrotor, VerticalQuadrotor, closed_form_safe_mask
 from .extended_model import safe_set_gain
-from .flightlogs import synthesize_flights
+from .flightlogs import synthesize_flights, synthesize_horizontal_flights
 from .greybox import CATALOG, VerticalFlight, register_effect, unregister_effect
+from . import horizontal
+from .horizontal import HorizontalFlight
 from .study import (MODEL_GAIN, DEFAULT_GRID, DEFAULT_GRID_FILE, DEFAULT_SEED, FILTER_MARGIN, HORIZON, K_SYSTEM, X0_HI,
                     X0_LO, quadrotor_problem, quadrotor_spec, quadrotor_study)
 
-__all__ = ["CATALOG", "VerticalFlight", "register_effect", "safe_set_gain", "synthesize_flights", "unregister_effect",
+__all__ = ["CATALOG", "HorizontalFlight", "VerticalFlight", "register_effect", "safe_set_gain", "synthesize_flights",
+           "synthesize_horizontal_flights", "unregister_effect",
            "MODEL_GAIN", "DEFAULT_GRID", "DEFAULT_GRID_FILE", "DEFAULT_SEED", "FILTER_MARGIN", "HORIZON", "K_SYSTEM",
            "PythonQuadrotor", "SAFE_Z", "VerticalQuadrotor", "X0_HI", "X0_LO", "closed_form_safe_mask",
            "quadrotor_problem", "quadrotor_spec", "quadrotor_study"]
@@ -66,3 +69,5 @@ CASE = CaseEntry(name="quadrotor", help="reproduce the quadrotor Figures 2-3 (pa
 """The case study, offered to the command line through the ``reachsafe.cases`` entry point."""
 MODEL = ModelEntry(name=VerticalFlight.name, make=VerticalFlight, safe_sets=safe_set_gain)
 """The grey-box model, offered to ``reachsafe identify`` through the ``reachsafe.models`` entry point."""
+HORIZONTAL_MODEL = ModelEntry(name=HorizontalFlight.name, make=HorizontalFlight, safe_sets=horizontal.safe_set_gain)
+"""One horizontal axis near hover (``reachsafe identify --model quadrotor-horizontal``)."""

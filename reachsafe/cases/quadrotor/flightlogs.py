@@ -1,4 +1,5 @@
-"""Realistic closed-loop flight logs of a vertical quadrotor with hidden effects, for tests and examples."""
+"""Realistic closed-loop flight logs of a quadrotor's vertical and horizontal axes with hidden effects, for tests and
+examples."""
 
 import numpy as np
 
@@ -67,3 +68,52 @@ def synthesize_flights(*, k: float = 12.0, g: float = -9.8, thrust_factor=None, 
     t = np.arange(steps) * dt
     return FlightLog(tuple(range(n)), tuple(t for _ in range(n)), tuple(log_x[:, i] for i in range(n)),
                      tuple(log_u[:, i, None] for i in range(n)), dt, ("z", "vz"), ("u",))
+
+
+def synthesize_horizontal_flights(*, g: float = 9.81, attitude_gain: float = 0.0, attitude_offset: float = 0.0,
+                                  linear_drag: float = 0.0, quadratic_drag: float = 0.0,
+                                  lag_tau: float | None = None, n_flights: int = 40, duration: float = 3.0,
+                                  dt: float = 0.01, noise=(0.003, 0.02), setpoints=(0.8, 3.2), seed: int = 0,
+                                  substeps: int = 10) -> FlightLog:
+    """Closed-loop logs of one horizontal axis near hover with hidden effects, for tests and examples.
+
+    True dynamics: p' = v, v' = g (1 + ``attitude_gain``) w_a + g ``attitude_offset`` - ``linear_drag`` v -
+    ``quadratic_drag`` v |v|, with w_a the commanded tilt tangent w lagged by ``lag_tau`` (settled on the first
+    command), integrated with RK4 at dt / substeps. Each flight tracks random positions drawn from
+    ``setpoints`` (a new one every 0.5 to 1.2 s) with a PD law on the *noisy measured* state plus a random
+    piecewise-constant excitation of +-0.08 every 0.1 s; the recorded control is the command w (clipped to
+    [-0.45, 0.45], about 24 degrees), p and v carry white noise of std ``noise``.
+    """
+    rng = np.random.default_rng(seed)
+    steps, n = int(round(duration / dt)), n_flights
+    p, v = rng.uniform(*setpoints, n), rng.uniform(-0.5, 0.5, n)
+    target, next_target = rng.uniform(*setpoints, n), rng.uniform(0.5, 1.2, n)
+    excitation, next_excitation = np.zeros(n), np.zeros(n)
+    log_x, log_u = np.empty((steps, n, 2)), np.empty((steps, n))
+
+    def f(state, w, time):
+        vv, wa = state[1], state[2]
+        tilt = wa if lag_tau else w
+        a = g * (1.0 + attitude_gain) * tilt + g * attitude_offset - linear_drag * vv - quadratic_drag * vv * np.abs(vv)
+        return np.stack([vv, a, (w - wa) / lag_tau if lag_tau else np.zeros_like(wa)])
+
+    for step in range(steps):
+        t = step * dt
+        new = t >= next_target
+        target = np.where(new, rng.uniform(*setpoints, n), target)
+        next_target = np.where(new, t + rng.uniform(0.5, 1.2, n), next_target)
+        new = t >= next_excitation - 1e-12
+        excitation = np.where(new, rng.uniform(-0.08, 0.08, n), excitation)
+        next_excitation = np.where(new, t + 0.1, next_excitation)
+        p_meas, v_meas = p + noise[0] * rng.standard_normal(n), v + noise[1] * rng.standard_normal(n)
+        w = np.clip(0.12 * (target - p_meas) - 0.15 * v_meas + excitation, -0.45, 0.45)
+        if step == 0:
+            wa = w.copy()
+        log_x[step], log_u[step] = np.stack([p_meas, v_meas], 1), w
+        h, s = dt / substeps, np.stack([p, v, wa])
+        for sub in range(substeps):
+            s = rk4(lambda state, time: f(state, w, time), s, t + sub * h, h)
+        p, v, wa = s
+    t = np.arange(steps) * dt
+    return FlightLog(tuple(range(n)), tuple(t for _ in range(n)), tuple(log_x[:, i] for i in range(n)),
+                     tuple(log_u[:, i, None] for i in range(n)), dt, ("p", "v"), ("w",))
