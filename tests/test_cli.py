@@ -171,4 +171,5 @@ def test_every_case_offered_through_the_entry_points_is_a_command():
     choices = next(a for a in parser._actions if a.dest == "command").choices
     cases = plugins.cases()
     assert {"quadrotor", "running-example", "lane-keeping", "rotorpy-loop"} <= set(cases) <= set(choices)
-    assert {"identify", "report"} <= set(choices) and set(plugins.models()) == {"quadrotor-vertical"}
+    assert {"identify", "report"} <= set(choices)
+    assert set(plugins.models()) == {"quadrotor-vertical", "quadrotor-horizontal"}

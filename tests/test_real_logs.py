@@ -137,7 +137,8 @@ def test_real_crazyflie_logs_are_read_raw_and_few_rows_are_glitches():
 
 def test_real_crazyflie_logs_name_the_thrust_map_error(tmp_path, capsys):
     """The source: upgraded motors and propellers under the firmware's standard thrust map, hover at 0.23 N
-    for a weight of 0.36 N. The model takes the command at face value (k = 0.6 N / 0.0368 kg)."""
+    for a weight of 0.36 N. The model takes the command at face value (k = 0.6 N / 0.0368 kg). Gravity rounded
+    to -9.8 instead of -9.81 names the same effects (one fit of each, in one test: each is a minute)."""
     out = tmp_path / "real"
     assert main(["identify", *map(str, sorted(REAL.glob("log*.csv"))), *REAL_COLUMNS, "--safe-sets", "off",
                  "--out", str(out)]) == 0
@@ -172,21 +173,15 @@ def test_real_crazyflie_logs_name_the_thrust_map_error(tmp_path, capsys):
     certificate = report["certificate"]  # whether the held-out flights respect the fitted flights' d
     assert certificate["verdict"] in ("respected", "exceeded", "undecided") and "certificate: d = " in out
     assert certificate["held_out_windows"] == report["extended"]["windows"] and certificate["fit_windows"] > 0
-
-
-def test_the_named_effects_do_not_depend_on_how_gravity_is_rounded():
-    """g = -9.8 or -9.81 is the same model to a user: the report names the same effects (and groups the same
-    confounded ones) on the real logs, and the fitted thrust at hover moves by the rounding only."""
+    # g = -9.8 or -9.81 is the same model to a user: the same effects named and the same ones grouped as
+    # confounded (the fit above is the -9.81 one)
+    model = VerticalFlight(16.304, -9.8)
     columns = {"t": "t_s", "z": "z_m", "vz": "vz_mps", "u": "thrust_cmd_N * R33 / 0.6"}
-    reports = []
-    for g in (-9.8, -9.81):
-        model = VerticalFlight(16.304, g)
-        log = read_logs(sorted(REAL.glob("log*.csv")), model, columns, keep="airborne == 1 and z_m > 0.047")
-        reports.append(identify_log(log, model)[0])
-    names = [sorted((e["name"], e.get("form")) for e in r.effects) for r in reports]
-    groups = [sorted(sorted(g["effects"]) for g in r.confounded) for r in reports]
-    assert names[0] == names[1] and groups[0] == groups[1]
-    assert names[0] or groups[0]  # something is found on these logs: the invariance is not vacuous
+    rounded = identify_log(read_logs(sorted(REAL.glob("log*.csv")), model, columns,
+                                     keep="airborne == 1 and z_m > 0.047"), model)[0]
+    assert sorted((e["name"], e.get("form")) for e in rounded.effects) == \
+        sorted((e["name"], e.get("form")) for e in report["effects"])
+    assert sorted(sorted(g["effects"]) for g in rounded.confounded) == sorted(sorted(g) for g in confounded)
 
 
 NANOBENCH = Path(__file__).parent / "data" / "nanobench"
