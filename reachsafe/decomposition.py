@@ -233,8 +233,15 @@ def pieces(room, obstacles=()) -> list:
     [((0.0, 0.0), (1.0, 4.0)), ((2.0, 0.0), (4.0, 4.0))]
     """
     room_lo, room_hi = (tuple(float(v) for v in corner) for corner in room)
+    if not (np.all(np.isfinite(room_lo + room_hi)) and np.all(np.array(room_lo) < np.array(room_hi))):
+        raise ReachsafeError(f"the room must have finite corners with lo < hi, got {room_lo} and {room_hi}")
     found = [(room_lo, room_hi)]
     for ob_lo, ob_hi in obstacles:
+        ob_lo, ob_hi = np.asarray(ob_lo, dtype=float), np.asarray(ob_hi, dtype=float)
+        if ob_lo.shape != (len(room_lo),) or ob_hi.shape != ob_lo.shape or np.any(np.isnan(ob_lo) | np.isnan(ob_hi)) \
+                or np.any(ob_lo >= ob_hi):
+            raise ReachsafeError(f"an obstacle needs {len(room_lo)} bounds per corner, none NaN, with lo < hi, got "
+                                 f"{ob_lo.tolist()} and {ob_hi.tolist()}")
         sides = []
         for i, (a, b) in enumerate(zip(ob_lo, ob_hi)):
             if np.isfinite(a):

@@ -70,6 +70,11 @@ def test_pieces_cover_the_room_outside_the_obstacle_box_and_nothing_else():
     for lo, hi in found:
         covered |= np.all((points >= lo) & (points <= hi), axis=1)
     assert np.array_equal(covered, outside)
+    for bad in [((np.nan, 1.0, 0.0), (2.0, 2.0, 1.0)), ((1.0, 1.0), (2.0, 2.0)), ((2.0, 1.0, 0.0), (1.0, 2.0, 1.0))]:
+        with pytest.raises(rs.ReachsafeError, match="an obstacle needs 3 bounds"):  # never dropped as free space
+            pieces(room, [bad])
+    with pytest.raises(rs.ReachsafeError, match="finite corners"):
+        pieces(((0.0, np.nan, 0.0), room[1]))
     with pytest.raises(rs.ReachsafeError, match="no part of the room free"):
         DecomposedSafeSets(ProductSystem((HorizontalAxis(),), (2,)), [AXIS], ((0.5,), (3.5,)), HORIZON,
                            ((0.6, -3.0), (3.4, 3.0)), obstacles=[((0.0,), (4.0,))])
