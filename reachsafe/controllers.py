@@ -158,6 +158,7 @@ class FilteredNominal(ControlScheme):
     Parameters
     ----------
     safety_filter : SafetyFilter
+        Or a ``reachsafe.decomposition.DecomposedFilter`` (a system of subsystems).
     nominal : OpenLoopUniform
 
     Raises
@@ -202,8 +203,7 @@ class FilteredNominal(ControlScheme):
     def largest_tightening(self) -> float:
         """The largest d with U_phi(e; d) non-empty somewhere on the grid (max of V_H): the range of
         tightenings ``reachsafe.falsify`` gives the filter."""
-        tube = self.safety_filter.tube
-        return float(jnp.max(jnp.where(jnp.isfinite(tube.values[tube.horizon]), tube.values[tube.horizon], 0.0)))
+        return self.safety_filter.largest_tightening()
 
     def search_size(self, knots: int | None = None) -> int:
         """The nominal signal's search space (``reachsafe.falsify``): every filtered signal is in U_phi(e)."""

@@ -22,7 +22,7 @@ import numpy as np
 from flax import struct
 
 from reachsafe.errors import ReachsafeError
-from reachsafe.grids import GridSpec
+from reachsafe.grids import MAX_NODES, GridSpec
 from reachsafe.levelset import SolverSettings, box_mask
 from reachsafe.safe_sets import ModelSafeSets
 from reachsafe.safety_filter import SafetyFilter
@@ -30,8 +30,8 @@ from reachsafe.sets import Box, Complement
 from reachsafe.spec import Spec
 from reachsafe.systems import System
 
-MAX_MASK_NODES = 20_000_000
-"""The largest product grid ``DecomposedSafeSets.safe_set`` writes out as one mask."""
+MAX_MASK_NODES = MAX_NODES
+"""The largest product grid ``DecomposedSafeSets.safe_set`` writes out as one mask (a ``GridSpec``'s limit)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -408,6 +408,15 @@ class DecomposedSafeSets:
         return product_grid(self.grids)
 
     @property
+    def writes_masks(self) -> bool:
+        """Whether the product grid is small enough for ``safe_set`` and ``region`` (``MAX_MASK_NODES``)."""
+        return int(np.prod([s for g in self.grids for s in g.shape], dtype=object)) <= MAX_MASK_NODES
+
+    def solves(self, d: float = 0.0) -> list:
+        """The parts' solves E_spec(d) needs, as ``(ModelSafeSets, d)`` pairs for ``solve_concurrently``."""
+        return [(sets, float(d)) for sets in {id(s): s for piece in self.piece_sets() for s in piece}.values()]
+
+    @property
     def region(self) -> np.ndarray:
         """X0's nodes on the product grid (up to ``MAX_MASK_NODES`` nodes)."""
         self._check_size()
@@ -426,8 +435,8 @@ class DecomposedSafeSets:
         return union
 
     def _check_size(self) -> None:
-        nodes = int(np.prod([s for g in self.grids for s in g.shape], dtype=object))
-        if nodes > MAX_MASK_NODES:
+        if not self.writes_masks:
+            nodes = int(np.prod([s for g in self.grids for s in g.shape], dtype=object))
             raise ReachsafeError(f"the product grid has {nodes} nodes, more than {MAX_MASK_NODES} for one mask: "
                                  "use value(states), area(d) or one part's sets")
 
@@ -487,6 +496,18 @@ class DecomposedFilter:
     def safe_at_start(self, x0, d=0.0):
         """True iff x0 lies in E_spec(d)."""
         return jnp.max(self.piece_values(x0, 0, d)) >= 0
+
+    @property
+    def model(self) -> ProductSystem:
+        return self.system
+
+    def off_domain(self, x):
+        """True where a part of ``x`` lies off that part's grid."""
+        return jnp.any(jnp.stack([f.off_domain(xi) for f, xi in zip(self.filters[0], self.system.split(x))]))
+
+    def largest_tightening(self) -> float:
+        """The largest d with U_phi(e; d) non-empty somewhere: max over pieces of min over parts of max V_i,H."""
+        return max(min(f.largest_tightening() for f in piece) for piece in self.filters)
 
 
 def direct_sets(sets: DecomposedSafeSets, spec: Spec, grid_spec: GridSpec | None = None) -> ModelSafeSets:

@@ -188,7 +188,7 @@ def starts_for(problem: Problem, estimate, sets=None, count: int = 5, knots: int
     ``ModelSafeSets``) has a grid of the initial states, as many nodes on the boundary of E_spec(d^b) with the largest
     witness's controller (paper, Figure 3: the witnesses sit there)."""
     starts = witness_points(problem, estimate, count, knots)
-    if sets is not None and hasattr(sets, "grid_spec") and len(starts):
+    if sets is not None and getattr(sets, "writes_masks", True) and hasattr(sets, "grid_spec") and len(starts):
         n_env = search_size(problem, knots)[0]
         edge = boundary_points(problem, sets, estimate.value, count, starts[0, n_env:])
         starts = starts if edge is None else np.concatenate([starts, edge])

@@ -67,7 +67,7 @@ class SafeSets(Protocol):
 
 def check_safe_sets(sets, what: str):
     """Return ``sets``, or raise naming the parts of the ``SafeSets`` protocol it lacks."""
-    missing = [part for part in PARTS if not hasattr(sets, part)]
+    missing = [part for part in PARTS if not hasattr(type(sets), part) and not hasattr(sets, part)]
     if missing:
         raise ReachsafeError(f"{what} ({type(sets).__name__}) lacks {', '.join(missing)}: safe sets need "
                              f"{', '.join(PARTS)} (reachsafe.safe_sets.SafeSets)")
@@ -165,12 +165,14 @@ class ModelSafeSets:
 
 
 def solve_concurrently(requests, workers: int = 2) -> None:
-    """Solve the sets of ``requests`` (pairs ``(sets, d)``, ``sets`` a ``ModelSafeSets`` or anything with a cached
-    ``safe_set(d)``) in a thread pool.
+    """Solve the sets of ``requests`` (pairs ``(sets, d)``, ``sets`` a ``ModelSafeSets``, anything with a cached
+    ``safe_set(d)``, or sets that name their own solves, ``solves(d)``: a ``DecomposedSafeSets``, its parts') in a
+    thread pool.
 
     One hj solve keeps about one and a half of two cores busy, so two at a time finish sooner; results are
     the same as solving one by one."""
-    pending = {(id(sets), float(d)): (sets, float(d)) for sets, d in requests}
+    expanded = [pair for sets, d in requests for pair in (sets.solves(d) if hasattr(sets, "solves") else [(sets, d)])]
+    pending = {(id(sets), float(d)): (sets, float(d)) for sets, d in expanded}
     with concurrent.futures.ThreadPoolExecutor(max(1, workers)) as pool:
         for future in [pool.submit(sets.safe_set, d) for sets, d in pending.values()]:
             future.result()

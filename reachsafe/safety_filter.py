@@ -64,19 +64,30 @@ class SafetyFilter:
         """True iff x0 lies in the model's safe set of phi(e; d), V_H(x0) - d >= 0."""
         return self.tube.value(self.tube.horizon, x0) - d >= 0
 
+    def off_domain(self, x):
+        """True where ``x`` lies off the tube's grid (its value is -inf there)."""
+        return ~self.tube._onto_domain(x)[1]
+
+    def largest_tightening(self) -> float:
+        """The largest d with U_phi(e; d) non-empty somewhere on the grid (max of V_H)."""
+        final = self.tube.values[self.tube.horizon]
+        return float(jnp.max(jnp.where(jnp.isfinite(final), final, 0.0)))
+
 
 @functools.partial(jax.jit, static_argnames=("horizon",))
 def overrides(safety_filter: SafetyFilter, horizon: int, x0s, nominal, controls):
     """Where the filter overrode the nominal control on the model's trajectories, and where it did so because
     the look-ahead state left the grid's domain (its value is -inf there: the edge acts as a wall, not the
-    spec). ``x0s`` (N, n_x), ``nominal`` and ``controls`` (N, H, n_u); returns two (N, H) bool arrays."""
-    model, tube = safety_filter.model, safety_filter.tube
+    spec). ``safety_filter``: a ``SafetyFilter`` or anything with its ``model`` and ``off_domain`` (a
+    ``reachsafe.decomposition.DecomposedFilter``). ``x0s`` (N, n_x), ``nominal`` and ``controls`` (N, H, n_u);
+    returns two (N, H) bool arrays."""
+    model = safety_filter.model
 
     def one(x0, u_nominal, u):
         xs, _ = rollout(model, lambda x, t: u[t], x0, horizon)
         steps = jnp.arange(horizon)
         x_next = jax.vmap(model.step)(xs[:-1], u_nominal, steps)
-        off_domain = ~jax.vmap(lambda x: tube._onto_domain(x)[1])(x_next)
+        off_domain = jax.vmap(safety_filter.off_domain)(x_next)
         overridden = jnp.any(u != u_nominal, axis=-1)
         return overridden, overridden & off_domain
 

@@ -616,9 +616,12 @@ def safe_sets(study: Study, distances: dict, falsified: bool) -> SafeSetsFound:
         return SafeSetsFound({}, {}, {}, {}, {}, {})
     at = _set_distances(study, distances, falsified)
     solve_concurrently([(sets, d) for d in at.values()])
-    masks = {key: sets.safe_set(d) for key, d in at.items()}
     ds = np.linspace(0.0, 1.25 * max([d for d in at.values()] + [1e-9]), CURVE_POINTS)
     shift_check = {m: sets.shift_error(distances[m]) for m in study.safe_sets_at} if study.shift_exact else {}
+    if not getattr(sets, "writes_masks", True):  # sets beyond one mask (a 6-D product): areas only
+        return SafeSetsFound({}, {key: sets.area(d) for key, d in at.items()}, {}, {},
+                             {"d": ds, "area": sets.area_curve(ds)}, shift_check)
+    masks = {key: sets.safe_set(d) for key, d in at.items()}
     if study.system_sets is not None:
         masks["E_S"] = study.system_sets.safe_set(0.0)
     areas = {key: area_fraction(mask, sets.region) for key, mask in masks.items()}
