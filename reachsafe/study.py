@@ -384,7 +384,9 @@ class StudyResult:
     timings
         Seconds per step: the study's own and one per stage.
     masks
-        Set name -> grid mask over X0 (not in JSON; for figures).
+        Set name -> grid mask over X0 (not in JSON; for figures; none where the sets exceed one mask).
+    model_sets
+        The study's model sets (not in JSON; for figures of sets beyond one mask).
     files
         Relative path -> Figure or RGB image, written next to results.json (not in JSON).
     falsification
@@ -418,6 +420,7 @@ class StudyResult:
     stages: dict
     timings: dict
     masks: dict = dataclasses.field(repr=False, default_factory=dict)
+    model_sets: object = dataclasses.field(repr=False, default=None)
     files: dict = dataclasses.field(repr=False, default_factory=dict)
     falsification: Falsification | None = None
 
@@ -537,7 +540,8 @@ def run_study(study: Study, size=None, settings: RunSettings = RunSettings()) ->
                        seed=settings.seed, estimates=context.estimates, distances=distances, areas=sets.areas,
                        leaks=sets.leaks, contained=sets.contained, guarantee=guarantee, area_curve=sets.curve,
                        shift_check=sets.shift_check, stages=dict(context.outputs), timings=clock.timings,
-                       masks=sets.masks, files=context.files, falsification=context.falsification)
+                       masks=sets.masks, model_sets=study.model_sets, files=context.files,
+                       falsification=context.falsification)
 
 
 @dataclasses.dataclass

@@ -170,6 +170,7 @@ def test_every_case_offered_through_the_entry_points_is_a_command():
     parser = cli.build_parser()
     choices = next(a for a in parser._actions if a.dest == "command").choices
     cases = plugins.cases()
-    assert {"quadrotor", "running-example", "lane-keeping", "rotorpy-loop"} <= set(cases) <= set(choices)
+    expected = {"quadrotor", "running-example", "lane-keeping", "rotorpy-loop", "quadrotor-3d"}
+    assert expected <= set(cases) <= set(choices)
     assert {"identify", "report"} <= set(choices)
     assert set(plugins.models()) == {"quadrotor-vertical", "quadrotor-horizontal"}

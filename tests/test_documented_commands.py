@@ -47,6 +47,8 @@ SIZES = {
                           "--witness-frames": ["1"]}, {"--falsify": ["2"]}),
     "rotorpy-loop": Size({"--samples": ["4"], "--flights": ["6"], "--empirical": ["4"], "--grid": [TINY_GRID]},
                          {"--falsify": ["4"]}),
+    "quadrotor-3d": Size({"--samples": ["4"], "--flights": ["4"], "--empirical": ["4"], "--axis-points": ["25"]},
+                         {"--falsify": ["4"]}),
     "identify": Size({"--grid-points": ["21"]}),  # enough nodes for the grid to cover X0 with margin
     "report": Size(before=("python", "-m", "reachsafe", "quadrotor", "--case", "optimistic", *SMALL_STUDY,
                            "--out", "{0}")),

@@ -25,6 +25,7 @@ CASE_ARGUMENTS = {
     "running-example": [],
     "lane-keeping": ["--grid", str(ROOT / "grids" / "lane_keeping_viability_coarse.toml")],
     "rotorpy-loop": ["--grid", str(COARSE_GRID)],
+    "quadrotor-3d": ["--axis-points", "25"],
 }
 
 
