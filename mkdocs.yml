@@ -83,6 +83,7 @@ nav:
       - Flight logs and real flights: cases/flight-logs.md
       - Recording protocols nobody tuned on: cases/protocols.md
       - The whole loop against RotorPy: cases/rotorpy-loop.md
+      - SPEC in 3-D, RotorPy in a room: cases/quadrotor-3d.md
       - A car of your own: cases/car-example.md
   - Identification: identification.md
   - Bad input: bad-input.md

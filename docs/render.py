@@ -192,6 +192,7 @@ CASE_ROWS = (
     ("running-example", "cases/running-example.md", "Running example, LQR (Sections 4, 6)"),
     ("lane-keeping", "cases/lane-keeping.md", "Lane keeping, camera in the loop (Section 7.2)"),
     ("rotorpy-loop", "cases/rotorpy-loop.md", "RotorPy: SPEC, identify, extend, SPEC"),
+    ("quadrotor-3d", "cases/quadrotor-3d.md", "RotorPy in a room, 6-D sets by decomposition"),
 )
 
 
