@@ -1,13 +1,14 @@
 """SPEC in three dimensions on RotorPy's full multirotor: the commands reach RotorPy as the near-hover model
 means them, the study gives zero distance when the system is the model, its 6-D sets are counted part by part,
 RotorPy's room logs name its attitude lag and rotor drag, a reversed axis solves as the mirrored one, the
-whole loop's small run writes every file, and bad options are refused."""
+documented whole loop's small run on two workers writes every file, and bad options are refused."""
 
 import dataclasses
 import json
 
 import numpy as np
 import pytest
+from documented import prepare, run_documented
 from scipy.spatial.transform import Rotation
 
 from reachsafe import cli
@@ -133,11 +134,9 @@ def test_the_sets_are_counted_part_by_part_and_sliced_consistently(small_study):
     assert not (value >= 0)[outside].any() and (value >= 0).any()
 
 
-def test_the_whole_loop_writes_both_models_and_the_gain(tmp_path, capsys):
-    out = tmp_path / "run"
-    assert cli.main(["quadrotor-3d", "--samples", "6", "--empirical", "4", "--axis-points", "25", "--flights", "4",
-                     "--falsify", "4", "--out", str(out)]) == 0
-    printed = capsys.readouterr().out
+def test_the_documented_loop_on_two_workers_writes_both_models_and_the_gain(tmp_path):
+    out, printed = run_documented("quadrotor-3d loop", prepare(tmp_path))
+    out = out or next((tmp_path / "results").iterdir())  # where the command writes without --out
     assert "three solves" in printed and "extended: d_a" in printed and "gain: d_b" in printed
     saved = json.loads((out / "results.json").read_text())
     assert saved["settings"]["tilt_max"] == TILT_MAX and saved["slices"]["axis_solves"] == 3

@@ -7,18 +7,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from documented import prepare, run_documented
 
 import reachsafe as rs
 from reachsafe.cases.quadrotor import VerticalFlight, synthesize_flights
-from reachsafe.cli import main
 from reachsafe.identification import from_columns, identify_log, read_logs
 from reachsafe.identification.quality import find_glitches
 
 MODEL = VerticalFlight(12.0)
 REAL = Path(__file__).parent / "data" / "crazyswarm2-tools"
-REAL_COLUMNS = ["--column", "t=t_s", "--column", "z=z_m", "--column", "vz=vz_mps",
-                "--control", "u = thrust_cmd_N * R33 / 0.6", "--keep", "airborne == 1 and z_m > 0.047",
-                "--param", "k=16.304", "--param", "g=-9.81"]
 
 
 def _columns(T=200, dt=0.01, jitter=0.0, seed=0):
@@ -135,14 +132,13 @@ def test_real_crazyflie_logs_are_read_raw_and_few_rows_are_glitches():
     assert len(glitches) < 0.005 * reading["rows_used"]
 
 
-def test_real_crazyflie_logs_name_the_thrust_map_error(tmp_path, capsys):
+def test_real_crazyflie_logs_name_the_thrust_map_error(tmp_path):
     """The source: upgraded motors and propellers under the firmware's standard thrust map, hover at 0.23 N
-    for a weight of 0.36 N. The model takes the command at face value (k = 0.6 N / 0.0368 kg). Gravity rounded
-    to -9.8 instead of -9.81 names the same effects (one fit of each, in one test: each is a minute)."""
-    out = tmp_path / "real"
-    assert main(["identify", *map(str, sorted(REAL.glob("log*.csv"))), *REAL_COLUMNS, "--safe-sets", "off",
-                 "--out", str(out)]) == 0
-    report = json.loads((out / "report.json").read_text())
+    for a weight of 0.36 N. The model takes the command at face value (k = 0.6 N / 0.0368 kg). The documented
+    command is the one checked; gravity rounded to -9.8 instead of its -9.81 names the same effects (one fit of
+    each, in one test: each is a minute)."""
+    folder, out = run_documented("crazyswarm2 logs", prepare(tmp_path))
+    report = json.loads((folder / "report.json").read_text())
     named = [e["name"] for e in report["effects"]]
     confounded = [set(g["effects"]) for g in report["confounded"]]
     assert "thrust_gain" in named or {"thrust_gain", "gravity_bias"} in confounded
@@ -155,7 +151,6 @@ def test_real_crazyflie_logs_name_the_thrust_map_error(tmp_path, capsys):
     assert abs(hover / 9.81 - 1) < 0.05  # the hover balance
     half = np.diff(np.array(curve["band"]), axis=1)[:, 0] / 2
     assert np.interp(0.386, curve["x"], half) < 0.02 * hover  # the band is narrow where the vehicle hovers
-    out = capsys.readouterr().out
     assert curve["determined"] or "the curve is known only to its band" in out  # or the report says why not
     for e in report["effects"]:  # no named effect has an interval through its null value
         effect = MODEL.catalog[e["name"]]

@@ -2,23 +2,23 @@
 forms, its logs name exactly the effects its source has, and the whole loop runs on it."""
 
 import dataclasses
+import json
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import check_report_in_browser
+from documented import SIZES, prepare, run_documented
 from hand_written_quadrotor import HandWrittenQuadrotorDynamics
 
 from reachsafe import cli
 from reachsafe.errors import ReachsafeError
 from reachsafe.cases.quadrotor import VerticalFlight
 from reachsafe.cases.quadrotor.greybox import thrust_curve
-from reachsafe.cases.rotorpy_loop import RotorPyVertical, record_flights, rotorpy_loop_study
+from reachsafe.cases.rotorpy_loop import RotorPyVertical, record_flights
 from reachsafe.grids import GridSpec
 from reachsafe.identification import Fit, Identifier, TrajectoryData, identify_log
 from reachsafe.identification.dynamics import CONTROL_POINTS, to_dynamics
-from reachsafe.report import write_study
-from reachsafe.study import RunSettings, run_study
 
 TRUE_EFFECTS = {"actuator_lag": "rotor_speed", "linear_drag": "rotor_drag"}
 """What RotorPy's ``Multirotor.compute_body_wrench`` has in vertical flight beyond the double integrator:
@@ -142,16 +142,16 @@ def test_a_field_that_is_nan_at_some_command_is_never_taken_for_separable():
     assert not Broken(identifier, fit).separable
 
 
-def test_the_loop_runs_end_to_end_on_rotorpy(tmp_path):
-    grid = GridSpec(lo=(0.0, -5.0), hi=(3.0, 6.0), shape=(31, 31), names=("z", "v_z"))
-    study = rotorpy_loop_study("crazyflie", flights=8, flight_seconds=2.0, empirical=8, grid=grid)
-    result = run_study(study, 8, RunSettings(seed=3, checkpoint_dir=tmp_path, falsify=16))
-    out = result.to_json()
-    assert {e["name"] for e in out["identification"]["effects"]} == set(TRUE_EFFECTS)
-    extended = out["extended"]  # the extended model's study, laid out as the base model's (the top level)
-    assert extended["study"] == "rotorpy-loop-extended" and extended["settings"]["grid"]["shape"] == [31, 31, 17]
-    assert extended["settings"]["effects"] == out["identification"]["effects"]  # its checkpoints' key
-    for side in (out, extended):
+def test_the_documented_loop_runs_end_to_end_on_rotorpy_on_two_workers(tmp_path):
+    out, _ = run_documented("rotorpy loop", prepare(tmp_path))
+    saved = json.loads((out / "results.json").read_text())
+    assert {e["name"] for e in saved["identification"]["effects"]} == set(TRUE_EFFECTS)
+    extended = saved["extended"]  # the extended model's study, laid out as the base model's (the top level)
+    shape = saved["settings"]["grid"]["shape"]
+    assert extended["study"] == "rotorpy-loop-extended" and extended["settings"]["grid"]["shape"] == [*shape, 17]
+    assert extended["settings"]["effects"] == saved["identification"]["effects"]  # its checkpoints' key
+    budget = SIZES["rotorpy-loop"].if_given["--falsify"][0]
+    for side in (saved, extended):
         assert 0.0 <= side["area"]["E_spec_d_b"] <= side["area"]["E_spec_0"] <= 1.0
         assert side["empirical_check"]["E_spec_d_b"]["executed"] > 0 and side["empirical_check"]["E_spec_0"]["states"]
         found = side["certification"]  # both models falsified, and both certified sets checked twice
@@ -160,18 +160,17 @@ def test_the_loop_runs_end_to_end_on_rotorpy(tmp_path):
         assert side["area"]["E_spec_d_f"] <= side["area"]["E_spec_d_b"]
         rounds = found["rounds"]  # each round that found a violation searched again at its distance
         assert rounds[0]["d"] == max(side["d_b"], side["d_f"]) and 1 <= len(rounds) <= 3
-        assert 0 < rounds[0]["executions"] <= 16 and side["falsification"]["executions"] <= 16
+        assert 0 < rounds[0]["executions"] <= int(budget) and side["falsification"]["executions"] <= int(budget)
         assert all(b["d"] == a["d_f"] > a["d"] and a["violations"] for a, b in zip(rounds, rounds[1:]))
         assert found["certified"] == (rounds[-1]["violations"] == 0)
         assert found["empirical_check"]["executed"] > 0
-    assert set(out["gain"]) == {"d_b", "area_E_spec_d_b", "empirical_failures", "empirical_failures_in_E_spec_0"}
-    assert {"identification", "extended", "empirical_check", "certification", "gain"} <= set(result.timings)
+    assert set(saved["gain"]) == {"d_b", "area_E_spec_d_b", "empirical_failures", "empirical_failures_in_E_spec_0"}
+    assert {"identification", "extended", "empirical_check", "certification", "gain"} <= set(saved["timings"])
     assert {"level_sets", "spec_d_b", "empirical_check"} <= set(extended["timings"])
-    assert (tmp_path / "rotorpy-loop-extended" / "d_b.jsonl").is_file()  # the extended study's own checkpoints
-    assert "rotorpy-loop.png" in result.files
-    folder = write_study(study, result, tmp_path / "out")  # report.html, checked as a person would see it
-    seen = check_report_in_browser(folder)
-    figures = [p for p in folder.glob("*.png") if p.name != "report-screenshot.png"]
+    assert (out / "checkpoint" / "rotorpy-loop-extended" / "d_b.jsonl").is_file()  # the extended study's own
+    assert (out / "rotorpy-loop.png").is_file()
+    seen = check_report_in_browser(out)  # report.html, checked as a person would see it
+    figures = [p for p in out.glob("*.png") if p.name != "report-screenshot.png"]
     assert len(seen["images"]) == len(figures) >= 2 and any("extended" in row for row in seen["rows"])
 
 
