@@ -10,7 +10,8 @@ rendered from it). The size options (``--samples``, ``--flights``, ``--repeats``
 2. A re-solve at a new d: its time, and that it compiles nothing.
 3. SPEC estimation (optimistic quadrotor, N = 2964, H = 100): vectorised (vmap + lax.scan) against a
    straightforward per-sample Python loop (one draw, one NumPy simulation calling the filter each step, one
-   distance per sample); both must give the same d^b.
+   distance per sample); both must give the same d^b. Beside them the floor: the model's and the system's
+   rollouts alone under the same drawn controllers, one jit(vmap(lax.scan)) call (``rollout_floor``).
 4. Identification from flight logs: 100 flights x 300 samples (closed loop, hidden quadratic drag and lag),
    selection + sandwich intervals + held-out evaluation, without the safe sets; and the identify command, with
    its default (coarse) safe-set stage, on 40 flights, on 10 flights x 60 s at 250 Hz (150,000 samples) and on
@@ -69,6 +70,28 @@ def spec_loop(problem, simulate, n, seed):
     return d_max
 
 
+def rollout_floor(problem, system, n: int, seed: int, repeats: int = 5) -> float:
+    """The least SPEC's N samples can cost: the model's and the system's closed loops under the controllers SPEC
+    draws for them (drawn before the clock starts), one ``jit(vmap(lax.scan))`` call, with no rejection, no
+    distance and no bookkeeping. The median of ``repeats`` warm calls, in seconds."""
+    from reachsafe.systems import rollout
+
+    draws = rs.sampling.draw(problem, seed, np.arange(n))
+    scheme, model, horizon = problem.candidates, problem.model, problem.horizon
+
+    @jax.jit
+    def both(params, x0s):
+        def one(p, x0):
+            policy = lambda x, t: scheme.control(p, x, t, 0.0)  # noqa: E731
+            return (jax.vmap(model.output)(rollout(model, policy, x0, horizon)[0]),
+                    jax.vmap(system.output)(rollout(system, policy, x0, horizon)[0]))
+        return jax.vmap(one)(params, x0s)
+
+    jax.block_until_ready(both(draws.params, draws.envs.x0))  # compiles
+    return float(np.median([timed(lambda: jax.block_until_ready(both(draws.params, draws.envs.x0)))[1]
+                            for _ in range(repeats)]))
+
+
 def jax_tree_first(tree):
     return jax.tree_util.tree_map(lambda leaf: leaf[0], tree)
 
@@ -98,7 +121,7 @@ synthesize_flights(n_flights=max(2, flights // 10), duration=60.0 * min(1.0, fli
 start = time.perf_counter()
 cli.main(["identify", str(folder / "long.csv"), "--saturated", "use", "--out", str(folder / "long"), "--quiet"])
 long = time.perf_counter() - start
-real = sorted(Path(sys.argv[1]).glob("log*.csv"))[:max(2, min(5, flights // 20))]  # all five at full size
+real = sorted(Path(sys.argv[1]).glob("log*.csv"))[:max(1, min(5, flights // 20))]  # all five at full size
 start = time.perf_counter()
 cli.main(["identify", *map(str, real), "--column", "t=t_s", "--column", "z=z_m", "--column", "vz=vz_mps",
           "--control", "u = thrust_cmd_N * R33 / 0.6", "--keep", "airborne == 1 and z_m > 0.047",
@@ -371,15 +394,20 @@ def level_sets_and_estimates(args) -> dict:
     n, seed = args.samples, q.DEFAULT_SEED
     if 3 in args.sections:
         _, cold = timed(lambda: rs.estimate(problem, system, size=n, seed=seed))
-        vectorised, warm = timed(lambda: rs.estimate(problem, system, size=n, seed=seed))
+        warm_runs = [timed(lambda: rs.estimate(problem, system, size=n, seed=seed)) for _ in range(5)]
+        vectorised, warm = warm_runs[0][0], float(np.median([seconds for _, seconds in warm_runs]))
         looped, loop_time = timed(lambda: spec_loop(problem, q.PythonQuadrotor(12.0), n, seed))
         assert looped == vectorised.value, (looped, vectorised.value)
+        floor = rollout_floor(problem, system, n, seed)
         results["spec"] = {"n": n, "grid": reference, "d_b": vectorised.value, "vectorised_warm": warm,
-                           "vectorised_first": cold, "python_loop": loop_time}
+                           "vectorised_first": cold, "python_loop": loop_time, "rollout_floor": floor,
+                           "vectorised_over_floor": warm / floor}
         print(f"\n3. SPEC, N = {n}, H = {q.HORIZON}, {reference}x{reference} tube: d_b = {vectorised.value:.4f} on "
               "both paths")
-        print(f"   vectorised: {warm:.3f} s warm ({cold:.2f} s first call, with compile)")
+        print(f"   vectorised: {warm:.3f} s warm, the median of 5 ({cold:.2f} s first call, with compile)")
         print(f"   per-sample Python loop: {loop_time:.1f} s  ->  {loop_time / warm:.0f}x faster vectorised")
+        print(f"   floor, the model's and the system's rollouts alone under the same controllers: {floor:.3f} s  ->  "
+              f"SPEC takes {warm / floor:.2f}x the floor")
     if 5 in args.sections:
         results["executors"] = executors(problem, seed, args.executor_samples)
     return results
