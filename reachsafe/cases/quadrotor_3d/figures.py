@@ -38,7 +38,8 @@ def slice_values(sets, d: float, horizontal: int, speed: float, points: int = PO
 def slices_figure(sides, params: str):
     """``sides``: for the base and the extended model, (sets, {set name: d} of ``E_spec_0`` and ``E_spec_d_b``,
     the empirical checks with their ``violating_x0``, the ``Falsification`` or None)."""
-    fig, axes = plt.subplots(len(SPEEDS), 2, figsize=(11.5, 5.2 * len(SPEEDS)), squeeze=False)
+    fig, axes = plt.subplots(len(SPEEDS), 2, figsize=(10.0, 4.6 * len(SPEEDS) + 1.6), squeeze=False,
+                             layout="constrained")
     lo, hi = ROOM
     for row, speed in enumerate(SPEEDS):
         for horizontal in range(2):
@@ -63,7 +64,7 @@ def slices_figure(sides, params: str):
                         ax.plot(x0[offsets[horizontal]], x0[offsets[2]], marker="*", ms=13, color=colour, mec="k",
                                 zorder=6)
             ax.set(xlabel=f"{name} [m]", ylabel="z [m]", aspect="equal",
-                   title=f"{name}-z slice, {'yx'[horizontal]} at the centre, "
+                   title=f"{name}-z slice, {'yx'[horizontal]} at the centre,\n"
                          + ("at rest" if speed == 0 else f"every velocity +{speed:g} m/s"))
     handles = []
     for (sets, at, checks, _), colour, label in zip(sides, COLOURS, LABELS):
@@ -75,7 +76,6 @@ def slices_figure(sides, params: str):
                               label=f"{label}: RotorPy failures from $E_{{spec}}(d^b)$, {c['violations']} of "
                                     f"{c['executed']} (projected)"))
     handles.append(Line2D([], [], color="0.5", ls="", marker="*", ms=10, mec="k", label="worst start found (d^f)"))
-    axes[0][1].legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
+    fig.legend(handles=handles, loc="outside lower center", ncols=2, fontsize=8)
     fig.suptitle(f"RotorPy {params} in a room: E_spec(d) through the 6-D sets")
-    fig.tight_layout()
     return fig

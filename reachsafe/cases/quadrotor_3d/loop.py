@@ -44,8 +44,9 @@ class RoomAxis(HorizontalFlight):
     control_bounds = ((-W_MAX, W_MAX),)
 
 
-class _ReversedDynamics(hj.Dynamics):
-    """``inner`` driven by the negative of the control: f(x, u) = inner(x, -u)."""
+class Reversed(hj.Dynamics):
+    """``inner`` driven by the negative of its control, f(x, u) = inner(x, -u): the y axis fitted in the tilt
+    towards +y, flown in tan(phi)."""
 
     def __init__(self, inner: hj.Dynamics):
         self.inner = inner
@@ -63,11 +64,6 @@ class _ReversedDynamics(hj.Dynamics):
 
     def partial_max_magnitudes(self, state, time, value, grad_value_box):
         return self.inner.partial_max_magnitudes(state, time, value, grad_value_box)
-
-
-def Reversed(dynamics: hj.Dynamics) -> hj.Dynamics:  # noqa: N802 (a wrapper read as a type)
-    """``dynamics`` whose control is negated: the y axis fitted in the tilt towards +y, flown in tan(phi)."""
-    return _ReversedDynamics(dynamics)
 
 
 def axis_models(constants) -> dict:
@@ -89,12 +85,10 @@ def extended_parts(found: dict, constants, grids) -> tuple:
     for axis, grid in zip("xyz", grids):
         details = found[axis][1]
         dynamics = to_dynamics(details["identifier"], details["fit"])
-        if axis == "y":
-            dynamics = Reversed(dynamics)
-        parts.append(DiscretizedSystem(dynamics, DT, output_dims=(0,), substeps=2))
-        hidden = dynamics.inner.n if axis == "y" else dynamics.n
-        measured = 2
-        if hidden > measured:
+        lagged = dynamics.n > 2  # a third state besides the position and the velocity
+        parts.append(DiscretizedSystem(Reversed(dynamics) if axis == "y" else dynamics, DT, output_dims=(0,),
+                                       substeps=2))
+        if lagged:
             centre, step, cells = (constants.hover, THRUST_STEP, THRUST_CELLS) if axis == "z" else \
                 (0.0, TILT_STEP, TILT_CELLS)
             part_grids.append(GridSpec(lo=(*grid.lo, centre - step * cells), hi=(*grid.hi, centre + step * cells),
@@ -123,7 +117,7 @@ def extended_study(found: dict, settings: dict, system: RotorPyRoom, grids, x0, 
                  metrics=("d_a", "d_b"), model_sets=sets, safe_sets_at=("d_b",), guarantee_check=False,
                  shift_exact=False, settings={**settings, "model": "extended",
                                               "grids": [dataclasses.asdict(g) for g in part_grids]},
-                 stages=stages(room, sets, (tuple(lo), tuple(hi))))
+                 stages=stages(room))
 
 
 def relative(before: float, after: float) -> float:

@@ -86,8 +86,8 @@ def empirical_check(context, system, d: float, n: int, name: str) -> dict:
 
 def side_stages(empirical: int):
     """The stages both models' studies run after their estimates: the empirical checks of E_spec(d^b) and
-    E_spec(0) (``fn(system, sets, x0) -> stages``, as the extended study asks)."""
-    def stages(system, sets=None, x0=None):
+    E_spec(0) on ``system`` (``fn(system) -> stages``, as the extended study asks)."""
+    def stages(system):
         def checks(context):
             d_b = context.estimates["d_b"].value
             return {"E_spec_d_b": empirical_check(context, system, d_b, empirical, "empirical"),
