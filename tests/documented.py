@@ -188,7 +188,8 @@ def run_documented(key: str, folder: Path, scheduler: str | None = None) -> tupl
     """The documented command ``key`` (a key of ``COMMANDS``, or a label of ``CHECKED_IN``) run in the fresh
     ``folder``, made small by its
     program's ``SIZES`` rule (a command it needs run first, a ``--scheduler`` address replaced by ``scheduler``).
-    Returns (the folder its ``--out`` names, or None without one; what it printed)."""
+    Returns (the folder it wrote: the one its ``--out`` names, or without one the one folder it made under
+    ``results/``, the command line's default, else None; what it printed)."""
     command, where = COMMANDS[checked_key(key) if key in CHECKED_IN else key]
     argv = normalised(command)
     size = SIZES.get(program(argv))
@@ -202,6 +203,9 @@ def run_documented(key: str, folder: Path, scheduler: str | None = None) -> tupl
         target = next(a for a in argv[start:] if not a.startswith("-"))
         run([a.format(target) for a in size.before], folder, where, command)
     printed = run(argv, folder, where, command).stdout
-    return (folder / argv[argv.index("--out") + 1] if "--out" in argv else None), printed
+    if "--out" in argv:
+        return folder / argv[argv.index("--out") + 1], printed
+    made = sorted((folder / "results").glob("*"))
+    return (made[0] if len(made) == 1 else None), printed
 
 

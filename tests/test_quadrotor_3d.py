@@ -136,7 +136,6 @@ def test_the_sets_are_counted_part_by_part_and_sliced_consistently(small_study):
 
 def test_the_documented_loop_on_two_workers_writes_both_models_and_the_gain(tmp_path):
     out, printed = run_documented("quadrotor-3d loop", prepare(tmp_path))
-    out = out or next((tmp_path / "results").iterdir())  # where the command writes without --out
     assert "three solves" in printed and "extended: d_a" in printed and "gain: d_b" in printed
     saved = json.loads((out / "results.json").read_text())
     assert saved["settings"]["tilt_max"] == TILT_MAX and saved["slices"]["axis_solves"] == 3
