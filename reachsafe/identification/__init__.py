@@ -6,9 +6,9 @@ Modules: ``logs`` (reading and validating logs), ``cfusd`` (Crazyflie micro-SD b
 ``greybox`` (models and their effect catalogs), ``identify`` (output-error fits), ``lsq`` (the least-squares
 solver), ``selector`` (``EffectSelector``: a log in, the report out), ``selection`` (the search over effects,
 bootstrap), ``settings`` (its rules), ``curves`` (an effect's curve over the range flown), ``statistics``
-(correlations, intervals), ``evaluation`` (held-out prediction, carry-over, the certificate, whiteness),
-``report`` (the report's schema and sentence) and ``dynamics`` (the extended model as level-set dynamics,
-``to_dynamics``). A package offers a grey-box model to
+(correlations, intervals), ``rotors`` (the lag from the command to logged rotor speeds), ``evaluation``
+(held-out prediction, carry-over, the certificate, whiteness), ``report`` (the report's schema and sentence)
+and ``dynamics`` (the extended model as level-set dynamics, ``to_dynamics``). A package offers a grey-box model to
 ``reachsafe identify --model NAME`` as a ``reachsafe.plugins.ModelEntry`` in the ``reachsafe.models``
 entry-point group.
 

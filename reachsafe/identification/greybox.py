@@ -228,6 +228,10 @@ class GreyBoxModel(abc.ABC):
         output: index in ``states`` of the spec's output (held-out SSM distance, whiteness test).
         n_hidden: number of hidden states appended to the state.
         horizon: the spec's horizon [s]: the length of the held-out prediction windows.
+        rotor_signal: for a multirotor whose first control is a thrust command normalised so that thrust ~
+            omega^2, the name of the logged signal that would measure its rotor speed (a fraction of full
+            speed); where a log names it, the report fits the lag from the command to it
+            (``reachsafe.identification.rotors``). None: the model has no such actuator.
     """
 
     name: str
@@ -237,6 +241,7 @@ class GreyBoxModel(abc.ABC):
     output: int = 0
     n_hidden: int = 0
     horizon: float = 1.0
+    rotor_signal: str | None = None
 
     @property
     @abc.abstractmethod

@@ -62,6 +62,11 @@ class IdentificationReport:
         Where the log names signals for effects to read (``FlightLog.signal_names``): per signal its reference
         (median), the range logged, the named effects that read it and how the extended model's safe sets take
         it (a disturbance over the range logged, or fixed at a value given).
+    rotors
+        Where the log names the model's rotor-speed signal (``GreyBoxModel.rotor_signal``): the lag from the
+        command to the logged rotor speed, fitted to it directly (``reachsafe.identification.rotors.rotor_lag``:
+        form, tau, the settled speed's scale, intervals, RMSE with and without the lag), which the sentence sets
+        beside the ``actuator_lag`` the fit of the states names.
     leads
         Where ``unexplained``: the logged signals (in a log without other columns, functions of the model's own
         states and time) the remaining residual follows most (``reachsafe.identification.evaluation.leads``).
@@ -111,6 +116,7 @@ class IdentificationReport:
     certificate: dict | None = None
     safe_set_area: dict | None = None
     signals: dict | None = None
+    rotors: dict | None = None
     leads: list | None = None
     seconds: float | None = None
 
@@ -153,14 +159,15 @@ class IdentificationReport:
             "held-out SSM distance gain": f"{self.gain['ssm_distance']:.1%}", "unexplained": self.unexplained})
 
 
-_OPTIONAL = ("fits_only", "certificate", "safe_set_area", "signals", "seconds")
+_OPTIONAL = ("fits_only", "certificate", "safe_set_area", "signals", "rotors", "seconds")
 
 
 def summary(report) -> str:
     """One human sentence: what is wrong, the cause, the gain (``report``: an ``IdentificationReport`` or its
     JSON)."""
     report = IdentificationReport.from_json(report)
-    parts = [_cause(report), _gain(report), *_not_named(report), *_reading(report), *_notes(report)]
+    parts = [_cause(report), _gain(report), *_not_named(report), *_rotors(report), *_reading(report),
+             *_notes(report)]
     return "; ".join(parts)
 
 
@@ -241,6 +248,34 @@ def _not_named(report: IdentificationReport) -> list:
         parts.append("the smallest sizes these data would name: " + ", ".join(
             f"{name} {v['param']} {v['smallest']:.3g} {v['unit']}" for name, v in report.detection_limits.items()))
     return parts
+
+
+def _rotors(report: IdentificationReport) -> list:
+    """What the logged rotor speeds say about the lag, beside the lag the fit of the states names (or not)."""
+    r = report.rotors
+    if not r:
+        return []
+    ms = {name: f"{1e3 * r[name]:.1f} ms [{1e3 * r['ci95'][name][0]:.1f}, {1e3 * r['ci95'][name][1]:.1f}]"
+          for name in ("tau", "tau_down") if name in r}
+    form = {"command": "on the thrust command", "rotor_speed": "on rotor speed",
+            "asymmetric": "on the thrust command, spinning down with its own time constant"}[r["form"]]
+    text = (f"the logged rotor speeds ({r['signal']}) follow the command through a lag {form}"
+            + ("" if r["form_resolved"] else " (form not resolved)") + f", tau = {ms['tau']}"
+            + (f", tau_down = {ms['tau_down']}" if "tau_down" in ms else "")
+            + f", settling at {r['scale']:.3f} [{r['ci95']['scale'][0]:.3f}, {r['ci95']['scale'][1]:.3f}] sqrt(u) "
+            f"of full speed (RMSE {r['rmse']:.3g} of full speed, {r['instant_rmse']:.3g} without a lag)")
+    named = [e for e in report.effects if e["name"] == "actuator_lag"]
+    if named:
+        e = named[0]
+        lo, hi = e["ci95"]["tau"]
+        overlap = lo <= r["ci95"]["tau"][1] and r["ci95"]["tau"][0] <= hi
+        text += (f"; the fit of the states names actuator_lag [{e.get('form', 'command')}] with tau = "
+                 f"{1e3 * e['coefficients']['tau']:.1f} ms [{1e3 * lo:.1f}, {1e3 * hi:.1f}]: "
+                 + ("the two agree" if overlap else "the two intervals do not overlap, so the lag the states show "
+                                                    "is not the rotors' alone"))
+    else:
+        text += "; the fit of the states names no lag"
+    return [text]
 
 
 def _unresolved_form(other: dict, settings: dict, named: dict) -> str:

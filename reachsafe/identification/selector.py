@@ -18,6 +18,7 @@ from reachsafe.identification.identify import Fit, Identifier, TrajectoryData, a
 from reachsafe.identification.logs import FlightLog
 from reachsafe.identification.quality import find_glitches, noise_levels, refuse
 from reachsafe.identification.report import IdentificationReport
+from reachsafe.identification.rotors import rotor_lag
 from reachsafe.identification.selection import bootstrap, correlations, detection_limits, select
 from reachsafe.identification.settings import SelectionSettings
 
@@ -220,7 +221,9 @@ class EffectSelector:
             roles = {"signals": read} if read else {}
             report = report.replace(safe_set_area=safe_sets(identifier, fit, baseline["ssm_distance"],
                                                             extended["ssm_distance"], grid_points, **roles))
-        report = report.replace(signals=signals)
+        report = report.replace(signals=signals, rotors=rotor_lag(
+            split.log, model.rotor_signal, form_evidence=self.settings.form_evidence)
+            if model.rotor_signal in log.signal_names else None)
         self.report_ = report.replace(seconds=round(time.perf_counter() - start, 2))
         self.fit_, self.identifier_ = fit, identifier
         self.effects_ = tuple(e["name"] for e in report.effects)

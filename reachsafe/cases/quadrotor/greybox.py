@@ -64,6 +64,7 @@ class VerticalFlight(GreyBoxModel):
     control_bounds = ((0.0, 1.0),)
     output = 0
     n_hidden = 1
+    rotor_signal = "omega"
 
     def __post_init__(self):
         check_finite("k", self.k)

@@ -152,13 +152,18 @@ def record_flights(params: str = "crazyflie", *, n_flights: int = 40, duration: 
 
 class Flying:
     """RotorPy's multirotor as a vehicle for ``protocols.record`` (and its wrappers, ``protocols.OnBattery``): the
-    command u becomes omega_max sqrt(u) on every rotor, RotorPy is advanced by each logged step."""
+    command u becomes omega_max sqrt(u) on every rotor, RotorPy is advanced by each logged step.
 
-    def __init__(self, params: str):
+    ``rotor_noise``: where given, each rotor's speed is logged too (``w1``, ``w2``, ... in rad/s, as an rpm deck
+    or an ESC's telemetry reports it), with white noise of that standard deviation as a fraction of full speed
+    (drawn from its own generator, seeded by ``seed``, so the flights are those of a log without them)."""
+
+    def __init__(self, params: str, rotor_noise: float | None = None, seed: int = 0):
         from rotorpy.vehicles.multirotor import Multirotor
         self.system = RotorPyVertical(params)
         self.vehicle = Multirotor(quad_params(params), control_abstraction="cmd_motor_speeds", aero=True)
         self.hover = self.system.constants.hover
+        self.rotor_noise, self.rng = rotor_noise, np.random.default_rng([seed, 1])
 
     def start(self, z, vz, thrust=None) -> dict:
         return self.system.start(self.vehicle, z, vz, thrust)
@@ -170,12 +175,19 @@ class Flying:
     def measured(state: dict):
         return state["x"][2], state["v"][2]
 
+    def logged(self, state: dict, u: float) -> dict:
+        if self.rotor_noise is None:
+            return {}
+        noise = self.rotor_noise * self.vehicle.rotor_speed_max * self.rng.standard_normal(len(state["rotor_speeds"]))
+        return {f"w{i + 1}": float(w) for i, w in enumerate(state["rotor_speeds"] + noise)}
 
-def record(params: str, protocol: Protocol, seed: int = 0) -> dict:
+
+def record(params: str, protocol: Protocol, seed: int = 0, rotor_noise: float | None = None) -> dict:
     """Long-format log columns (``trajectory``, ``t`` as logged, ``z``, ``vz``, ``u`` as commanded, clipped to
-    [0, 1]) of RotorPy's vehicle flown under ``protocol`` (``protocols.record``): read them with
-    ``reachsafe.identification.from_columns`` as any logger's output."""
-    return protocols.record(Flying(params), protocol, seed)
+    [0, 1]; with ``rotor_noise``, each rotor's speed ``w1``... in rad/s, see ``Flying``) of RotorPy's vehicle
+    flown under ``protocol`` (``protocols.record``): read them with ``reachsafe.identification.from_columns`` as
+    any logger's output."""
+    return protocols.record(Flying(params, rotor_noise, seed), protocol, seed)
 
 
 def true_effects(constants: VehicleConstants) -> dict:
