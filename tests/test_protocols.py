@@ -19,7 +19,7 @@ import pytest
 from reachsafe.cases.quadrotor import VerticalFlight
 from reachsafe.cases.quadrotor.protocols import CATALOG_TRUTHS, GreyBoxTruth, Protocol, draw_protocol, judge
 from reachsafe.cases.quadrotor.protocols import record as record_truth
-from reachsafe.cases.rotorpy_loop.vehicle import RotorPyVertical, record, true_effects
+from reachsafe.cases.rotorpy_loop.vehicle import RotorPyVertical, quad_params, record, true_effects
 from reachsafe.errors import ReachsafeError
 from reachsafe.identification import from_columns, identify_log, summary
 
@@ -32,13 +32,21 @@ VEHICLES = ("crazyflie", "crazyfliebrushless")
 
 @pytest.mark.parametrize("index", range(len(PROTOCOLS)))
 def test_a_protocol_nobody_tuned_on_names_exactly_what_rotorpy_has(index):
-    """Protocol i on vehicle i mod 2 (both vehicles under every protocol is the experiment's sweep)."""
+    """Protocol i on vehicle i mod 2 (both vehicles under every protocol is the experiment's sweep). The rotors'
+    speeds are logged too (a signal no effect reads: the fit of the states is that of a log without them), and the
+    lag they show directly is RotorPy's, beside the lag the states show where those name one."""
     protocol, vehicle = PROTOCOLS[index], VEHICLES[index % 2]
     constants = RotorPyVertical(vehicle).constants
     model = VerticalFlight(k=constants.k, g=-9.81)
-    report, _ = identify_log(from_columns(record(vehicle, protocol, seed=SEED + index), model), model)
+    columns = record(vehicle, protocol, seed=SEED + index, rotor_noise=0.01)
+    columns["omega"] = sum(columns[f"w{i}"] for i in range(1, 5)) / 4 / quad_params(vehicle)["rotor_speed_max"]
+    report, _ = identify_log(from_columns(columns, model, signals=("omega",)), model)
     verdict = judge(report.to_json(), true_effects(constants), protocol)
     assert verdict["verdict"] == "pass", (protocol, verdict)
+    rotors = report.rotors
+    assert rotors["form"] == "rotor_speed" and abs(rotors["tau"] / constants.tau - 1) < 0.05, rotors
+    named = "actuator_lag" in [e["name"] for e in report.effects]
+    assert ("the two agree" if named else "the fit of the states names no lag") in summary(report), summary(report)
 
 
 CATALOG = list(CATALOG_TRUTHS.items())

@@ -178,6 +178,7 @@ class Search:
         self.tried, self.visited, self.dropped = 1, {frozenset()}, set()
         self._intervals, self._refits, self._extended, self._swaps, self._exhaustive, self._forms = \
             {}, {}, {}, {}, {}, {}
+        self._cold = ({}, {})  # sets of effects screened, and converged, from the fit without effects
 
     # -- fits, each made once ------------------------------------------------------------------------
     def intervals(self, fit: Fit) -> dict:
@@ -335,11 +336,15 @@ class Search:
         if size not in self._exhaustive:
             moves = {names: (names, self.empty) for k in range(1, size + 1)
                      for names in itertools.combinations(self.identifier.candidates, k)}
+            known = self._cold  # the sets a smaller check screened and converged: the same fits
             first = self._extended.get(effect_set(self.empty))  # the first step's single effects: the same fits
-            known = tuple({(name,): f for name, f in fits.items()} for fits in (first[2], first[0])) if first else None
-            fits, made, _ = _screened(self.identifier, self.data, self.sigma, moves, known)
+            if first:
+                known = tuple({**{(name,): f for name, f in fits.items()}, **made} for fits, made in
+                              zip((first[2], first[0]), known))
+            fits, made, screened = _screened(self.identifier, self.data, self.sigma, moves, known)
             self.tried += made
             self._exhaustive[size] = fits
+            self._cold = ({**known[0], **screened}, {**known[1], **fits})
         best = self.better(self._exhaustive[size].values())
         return best if best is not None and best.bic < fit.bic else fit
 
@@ -439,7 +444,7 @@ class Search:
         found = null_intervals(self.identifier, self.data, self.sigma, current) if current.active else {}
         weakest = None
         for name in current.active:
-            reason = self.identifier.effects[self.identifier.index(name)].through_null(found[name])
+            reason = self.through_null(current, name, found[name])
             if reason is not None and (weakest is None or evidence[name]["bic_drop"] < weakest[1]):
                 weakest = (self.without(current, name), evidence[name]["bic_drop"])
                 unresolved[name] = {"reason": reason, "coefficients": self.identifier.coefficients(current, name)}
@@ -454,9 +459,27 @@ class Search:
         shapes = () if partner is None else self.identifier.shapes((partner,))
         if partner is None or (shapes and shapes[0] in shape_only[dropped]["shapes"]):
             return None  # the partner's own shape absorbed it: a shape mismatch of the partner, not a confound
-        resolved = self.identifier.effects[self.identifier.index(dropped)].through_null(
-            null_intervals(self.identifier, self.data, self.sigma, current)[dropped]) is None
+        resolved = self.through_null(current, dropped, null_intervals(self.identifier, self.data, self.sigma,
+                                                                      current)[dropped]) is None
         return partner if resolved else None
+
+    def through_null(self, fit: Fit, name: str, interval: dict) -> str | None:
+        """Why the size of ``name`` in ``fit`` is not resolved (its 95 % ``interval`` contains its null value,
+        ``Effect.through_null``), or None. An effect with a curve, in a form that fits a parameter with no null
+        value beside its size (a thrust curve's offset, quadratic term or rotor-speed share), is resolved as well
+        where what it adds is clear of its 95 % band at some point of the range flown: its size at 0 is not "no
+        effect" in that form (a propeller map with the model's full-thrust gain right has delta_k = 0)."""
+        effect = self.identifier.effects[self.identifier.index(name)]
+        reason = effect.through_null(interval)
+        nulls = effect.null or (None,) * len(effect.params)
+        if reason is None or effect.curve is None or all(nulls[i] is not None for i in effect.used(
+                fit.forms.get(name, 0))):
+            return reason
+        curve = curve_of(self.identifier, self.data, self.sigma, fit, name)
+        half = 0.5 * (np.array(curve.band)[:, 1] - np.array(curve.band)[:, 0])
+        if np.any(np.abs(curve.added) > half):
+            return None
+        return reason + f", and what it adds over {curve.input} is within its 95 % band everywhere flown"
 
     # -- what the data cannot tell apart, and what they ask for beyond the catalog ------------------------
     def confounding(self, found: Evidence) -> list:
@@ -469,18 +492,34 @@ class Search:
         return groups + self.interchangeable(current, groups)
 
     def stood_in(self, found: Evidence, groups: list) -> list:
-        """Effects dropped as shape-only while a correlated partner, still named, stands in for them."""
+        """Effects dropped as shape-only while a correlated partner, still named, stands in for them, where the
+        dropped effect could stand in for the partner too: the fit with it in the partner's place is within
+        ``confounded_bic`` BIC units (where it fits clearly worse, the data tell the two apart: the partner is
+        needed, the dropped effect only absorbed a part of it)."""
         current, out = found.fit, []
         for name, (partner, joint) in found.lost.items():
             taken = {n for g in groups + out for n in g["effects"]}
+            swap = self.replaced(current, partner, name) if partner in current.active else None
+            apart = swap is not None and (implausible(self.identifier, swap) is not None or
+                                          swap.bic - current.bic >= self.settings.confounded_bic)
             if partner in current.active and name not in current.active and partner not in taken and \
-                    name not in taken:
+                    name not in taken and not apart:
                 rho = _confounded_with(self.identifier, self.data, self.sigma, joint, name, value=True)
                 out.append(self.group((partner, name), f"fitted together their estimates are correlated "
                                       f"{rho:+.4f}, and {name} was dropped while {partner} stands in for it",
                                       {partner: self.identifier.coefficients(current, partner),
                                        name: self.identifier.coefficients(joint, name)}, (partner,)))
         return out
+
+    def replaced(self, fit: Fit, out: str, name: str) -> Fit:
+        """``fit`` with ``out`` replaced by ``name`` (the swap's fit where ``swaps`` made it, else fitted from the
+        refit without ``out``)."""
+        made = self._swaps.get(effect_set(fit), {}).get((out, name))
+        if made is not None:
+            return made
+        poorer = self.without(fit, out)
+        self.tried += 1
+        return self.identifier.fit(self.data, self.sigma, poorer.active + (name,), warm=poorer)
 
     def interchangeable(self, current: Fit, groups: list) -> list:
         """Named effects that a candidate not named replaces within ``confounded_bic`` BIC units."""

@@ -331,8 +331,14 @@ CATALOG_TRUTHS = {
     "ground_effect": CatalogTruth({"ground_effect": (None, {"a": 0.5, "h": 0.1, "p": 2.0})}, setpoints=(0.1, 0.8),
                                   probes={"ground_effect": lambda c, report: c["a"] * (
                                       1 + _flown_heights(report) / c["h"]) ** -c["p"]}),
+    # a propeller map k1 omega + k2 omega^2 (share = k1 / (k1 + k2) = 0.3) behind a lag on rotor speed, with rotor
+    # drag: the model's gain is right at full thrust, so delta_k = 0 and the curve is the finding
+    "propeller_map": CatalogTruth({"thrust_gain": ("rotor_speed", {"share": 0.3}),
+                                   "actuator_lag": ("rotor_speed", {"tau": 0.04}),
+                                   "linear_drag": ("rotor_drag", {"c": 0.5})}),
 }
-"""One synthetic truth per catalog effect (both non-default lag forms: the rotor-speed form is RotorPy's own)."""
+"""One synthetic truth per catalog effect (both non-default lag forms: the rotor-speed form is RotorPy's own), and
+a propeller map with the lag and drag that come with it."""
 
 
 def table(rows: list, subject: str = "truth") -> str:
