@@ -24,7 +24,7 @@ the fit of the states names, or does not.
 """
 
 import numpy as np
-from scipy import optimize
+from scipy import optimize, sparse
 
 from reachsafe.errors import ReachsafeError
 from reachsafe.identification.logs import FlightLog
@@ -122,12 +122,15 @@ class _Blocks:
     def residuals(self, form: str, tau: float, scale: float, tau_down: float, start: np.ndarray) -> np.ndarray:
         return (self.simulate(form, tau, scale, tau_down, start) - self.omega)[self.mask]
 
+    def map_scale(self) -> float:
+        """The least-squares c of omega = c sqrt(u) at once."""
+        root, measured = np.sqrt(self.u)[self.mask], self.omega[self.mask]
+        return float(root @ measured / max(root @ root, 1e-300))
+
     def instant_rmse(self) -> float:
         """The RMSE of omega = c sqrt(u) at once, c fitted: what the lag explains beyond a map."""
-        root = np.sqrt(self.u)[self.mask]
-        measured = self.omega[self.mask]
-        scale = float(root @ measured / max(root @ root, 1e-300))
-        return float(np.sqrt(np.mean((scale * root - measured) ** 2)))
+        root, measured = np.sqrt(self.u)[self.mask], self.omega[self.mask]
+        return float(np.sqrt(np.mean((self.map_scale() * root - measured) ** 2)))
 
     def cluster(self) -> np.ndarray:
         """The block of each compared sample."""
@@ -138,8 +141,7 @@ def _fit(blocks: _Blocks, form: str) -> dict:
     """One form fitted: log tau, c (and log tau_down) and each block's initial rotor speed, by least squares from
     tau = 30 ms, the map's c and the measured first speeds (each block's start moves only its own residuals: the
     Jacobian is sparse)."""
-    root, measured = np.sqrt(blocks.u)[blocks.mask], blocks.omega[blocks.mask]
-    scale0 = float(root @ measured / max(root @ root, 1e-300)) or 1.0
+    scale0 = blocks.map_scale() or 1.0
     names = ("tau", "scale", "tau_down") if form == "asymmetric" else ("tau", "scale")
     p = len(names)
 
@@ -152,17 +154,16 @@ def _fit(blocks: _Blocks, form: str) -> dict:
     start = np.concatenate([[np.log(0.03), scale0], [np.log(0.03)] * (p - 2), blocks.omega[:, 0]])
     lo = np.concatenate([[np.log(1e-4), 0.0], [np.log(1e-4)] * (p - 2), np.zeros(blocks.count)])
     hi = np.concatenate([[np.log(10.0), 10.0], [np.log(10.0)] * (p - 2), np.full(blocks.count, 10.0)])
-    cluster = blocks.cluster()
-    sparsity = np.zeros((blocks.n, p + blocks.count), bool)
-    sparsity[:, :p] = True
-    sparsity[np.arange(blocks.n), p + cluster] = True
+    cluster, rows = blocks.cluster(), np.arange(blocks.n)
+    sparsity = sparse.hstack([np.ones((blocks.n, p)), sparse.csr_matrix(
+        (np.ones(blocks.n), (rows, cluster)), shape=(blocks.n, blocks.count))]).tocsr()
     result = optimize.least_squares(residuals, np.clip(start, lo, hi), bounds=(lo, hi), jac_sparsity=sparsity,
                                     x_scale=1.0)
-    r, jac = result.fun, result.jac.toarray()
+    r, jac = result.fun, sparse.csr_matrix(result.jac)
     n, rss = len(r), float(r @ r)
-    bread = np.linalg.pinv(jac.T @ jac)
-    scores = np.zeros((blocks.count, jac.shape[1]))
-    np.add.at(scores, cluster, jac * r[:, None])
+    bread = np.linalg.pinv((jac.T @ jac).toarray())  # (p + blocks) square: the Jacobian itself stays sparse
+    member = sparse.csr_matrix((r, (cluster, rows)), shape=(blocks.count, blocks.n))
+    scores = (member @ jac).toarray()  # per block, its residuals times their Jacobian rows
     cov = (bread @ (scores.T @ scores) @ bread)[:p, :p] * blocks.count / max(blocks.count - 1, 1)
     half = quantile95(blocks.count) * np.sqrt(np.maximum(np.diag(cov), 0.0))
     values = dict(zip(names, (float(v) for v in unpack(result.x)[:p])))

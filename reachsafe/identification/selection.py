@@ -499,11 +499,8 @@ class Search:
         current, out = found.fit, []
         for name, (partner, joint) in found.lost.items():
             taken = {n for g in groups + out for n in g["effects"]}
-            swap = self.replaced(current, partner, name) if partner in current.active else None
-            apart = swap is not None and (implausible(self.identifier, swap) is not None or
-                                          swap.bic - current.bic >= self.settings.confounded_bic)
             if partner in current.active and name not in current.active and partner not in taken and \
-                    name not in taken and not apart:
+                    name not in taken and not self.apart(current, partner, name):
                 rho = _confounded_with(self.identifier, self.data, self.sigma, joint, name, value=True)
                 out.append(self.group((partner, name), f"fitted together their estimates are correlated "
                                       f"{rho:+.4f}, and {name} was dropped while {partner} stands in for it",
@@ -511,15 +508,16 @@ class Search:
                                        name: self.identifier.coefficients(joint, name)}, (partner,)))
         return out
 
-    def replaced(self, fit: Fit, out: str, name: str) -> Fit:
-        """``fit`` with ``out`` replaced by ``name`` (the swap's fit where ``swaps`` made it, else fitted from the
-        refit without ``out``)."""
-        made = self._swaps.get(effect_set(fit), {}).get((out, name))
-        if made is not None:
-            return made
-        poorer = self.without(fit, out)
-        self.tried += 1
-        return self.identifier.fit(self.data, self.sigma, poorer.active + (name,), warm=poorer)
+    def apart(self, fit: Fit, named: str, dropped: str) -> bool:
+        """Do the data tell ``dropped`` from ``named``: does ``fit`` with ``dropped`` in the place of ``named`` (the
+        swap's fit where ``swaps`` made it, else fitted from the refit without ``named``) fit worse by
+        ``confounded_bic`` or more, or ask for an implausible value?"""
+        swap = self._swaps.get(effect_set(fit), {}).get((named, dropped))
+        if swap is None:
+            poorer = self.without(fit, named)
+            self.tried += 1
+            swap = self.identifier.fit(self.data, self.sigma, poorer.active + (dropped,), warm=poorer)
+        return implausible(self.identifier, swap) is not None or swap.bic - fit.bic >= self.settings.confounded_bic
 
     def interchangeable(self, current: Fit, groups: list) -> list:
         """Named effects that a candidate not named replaces within ``confounded_bic`` BIC units."""
