@@ -4,7 +4,8 @@
 
 Every measurement goes into OUT/results.json with the run's provenance (the documentation's benchmark page is
 rendered from it). The size options (``--samples``, ``--flights``, ``--repeats``, ``--executor-samples``,
-``--lane-samples``) exist so that the test suite can run the script small; the reported run uses the defaults.
+``--lane-samples``, ``--axis-points``, and ``--candidates``: a smaller catalog for section 4's searches) exist so
+that the test suite can run the script small; the reported run uses the defaults.
 
 1. HJ solve time per grid size, compile time separated (first call minus a second, warm call).
 2. A re-solve at a new d: its time, and that it compiles nothing.
@@ -105,35 +106,37 @@ from reachsafe.cases.quadrotor import VerticalFlight, synthesize_flights
 from reachsafe.identification import identify_log
 configure()
 drag = lambda z, v, t: -0.1 * v * np.abs(v)
-flights = int(sys.argv[2])
+flights, candidates = int(sys.argv[2]), sys.argv[3:] or None
+named = ["--candidates", *candidates] if candidates else []
 log = synthesize_flights(n_flights=flights, duration=3.0, seed=0, lag_tau=0.05, extra_acceleration=drag)
 start = time.perf_counter()
-report, _ = identify_log(log, VerticalFlight(12.0))
+report, _ = identify_log(log, VerticalFlight(12.0), candidates=candidates)
 seconds = time.perf_counter() - start
 folder = Path(tempfile.mkdtemp())
 synthesize_flights(n_flights=max(2, flights * 2 // 5), seed=21, lag_tau=0.05,
                    extra_acceleration=drag).write_csv(folder / "flights.csv")
 start = time.perf_counter()
-cli.main(["identify", str(folder / "flights.csv"), "--saturated", "use", "--out", str(folder / "out"), "--quiet"])
+cli.main(["identify", str(folder / "flights.csv"), "--saturated", "use", "--out", str(folder / "out"), "--quiet",
+          *named])
 command = time.perf_counter() - start
 synthesize_flights(n_flights=max(2, flights // 10), duration=60.0 * min(1.0, flights / 100), dt=0.004, seed=22,
                    lag_tau=0.05, extra_acceleration=drag).write_csv(folder / "long.csv")
 start = time.perf_counter()
-cli.main(["identify", str(folder / "long.csv"), "--saturated", "use", "--out", str(folder / "long"), "--quiet"])
+cli.main(["identify", str(folder / "long.csv"), "--saturated", "use", "--out", str(folder / "long"), "--quiet", *named])
 long = time.perf_counter() - start
 real = sorted(Path(sys.argv[1]).glob("log*.csv"))[:max(1, min(5, flights // 20))]  # all five at full size
 start = time.perf_counter()
 cli.main(["identify", *map(str, real), "--column", "t=t_s", "--column", "z=z_m", "--column", "vz=vz_mps",
           "--control", "u = thrust_cmd_N * R33 / 0.6", "--keep", "airborne == 1 and z_m > 0.047",
-          "--param", "k=16.304", "--param", "g=-9.81", "--out", str(folder / "real"), "--quiet"])
+          "--param", "k=16.304", "--param", "g=-9.81", "--out", str(folder / "real"), "--quiet", *named])
 crazyflie = time.perf_counter() - start
 sys.path.insert(0, str(Path(sys.argv[1]).parents[2] / "experiments"))
 from logger_500hz import COLUMNS, write_log
 samples = write_log(folder / "fast.csv", max(2, flights // 10), 15.0 * min(1.0, flights / 100))
 start = time.perf_counter()
-cli.main(["identify", str(folder / "fast.csv"), *COLUMNS, "--out", str(folder / "fast"), "--quiet"])
+cli.main(["identify", str(folder / "fast.csv"), *COLUMNS, "--out", str(folder / "fast"), "--quiet", *named])
 jittered = time.perf_counter() - start
-print(seconds, report.fits_tried, ",".join(e["name"] for e in report.effects), command, long, crazyflie,
+print(seconds, report.fits_tried, ",".join(e["name"] for e in report.effects) or "-", command, long, crazyflie,
       jittered, samples)
 """
 
@@ -148,27 +151,30 @@ configure(store_programs=sys.argv[1] != "traced")
 drag = lambda z, v, t: -0.1 * v * np.abs(v)
 log = synthesize_flights(n_flights=int(sys.argv[2]), duration=3.0, seed=0, lag_tau=0.05, extra_acceleration=drag)
 start = time.perf_counter()
-report, _ = identify_log(log, VerticalFlight(12.0), **({"threads": 1} if sys.argv[1] == "one-thread" else {}))
-print(time.perf_counter() - start, ",".join(e["name"] for e in report.effects))
+report, _ = identify_log(log, VerticalFlight(12.0), candidates=sys.argv[3:] or None,
+                         **({"threads": 1} if sys.argv[1] == "one-thread" else {}))
+print(time.perf_counter() - start, ",".join(e["name"] for e in report.effects) or "-")
 """
 PER_OPERATION = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=0"
 """XLA:CPU's own default: every loop runs one kernel per operation and step (``reachsafe.runtime``)."""
 REAL_LOGS = Path(__file__).resolve().parent.parent / "tests" / "data" / "crazyswarm2-tools"
 
 
-def identification(flights: int, repeats: int) -> dict:
+def identification(flights: int, repeats: int, candidates=None) -> dict:
     """Each measurement in a fresh process, first with an empty compilation cache (a first run) and then with
-    the cache it left (every later run)."""
+    the cache it left (every later run); ``candidates``: the catalog effects each may name (default all)."""
     print("\n4. identification (hidden quadratic drag and a 50 ms lag, closed-loop logs):")
-    result = {"flights": flights, "samples_per_flight": 300, "repeats": repeats}
+    result = {"flights": flights, "samples_per_flight": 300, "repeats": repeats, "candidates": candidates}
+    named = list(candidates or ())
     with tempfile.TemporaryDirectory() as cache:
         for key, label in (("empty_cache", "empty compilation cache (first run)"),
                            ("warm_cache", "compilation cache warm (later runs)")):
-            out = subprocess.run([sys.executable, "-c", IDENTIFY, str(REAL_LOGS), str(flights)],
+            out = subprocess.run([sys.executable, "-c", IDENTIFY, str(REAL_LOGS), str(flights), *named],
                                  env={**os.environ, "REACHSAFE_JAX_CACHE": cache},
                                  capture_output=True, text=True, check=True).stdout.split()
             seconds, fits, names, command, long, real, fast = float(out[0]), out[1], out[2], *map(float, out[3:7])
-            result[key] = {"identify_log": seconds, "fits": int(fits), "named": names.split(","),
+            result[key] = {"identify_log": seconds, "fits": int(fits),
+                           "named": names.split(",") if names != "-" else [],
                            "command_40_flights": command, "command_150000_samples": long,
                            "command_real_logs": real, "command_500hz_jittered": fast}
             result["samples_500hz"] = int(out[7])
@@ -180,7 +186,7 @@ def identification(flights: int, repeats: int) -> dict:
         times, names = {mode: [] for mode in modes}, set()
         for repeat in range(repeats + 1):  # the first round of the other modes compiles what stored did not
             for mode in modes if repeat else ("traced", "per-operation"):  # one-thread loads what stored does
-                out = subprocess.run([sys.executable, "-c", TRACED_OR_STORED, mode, str(flights)],
+                out = subprocess.run([sys.executable, "-c", TRACED_OR_STORED, mode, str(flights), *named],
                                      env={**os.environ, "REACHSAFE_JAX_CACHE": cache, **modes[mode]},
                                      capture_output=True, text=True, check=True).stdout.split()
                 if repeat:
@@ -189,8 +195,8 @@ def identification(flights: int, repeats: int) -> dict:
         median = {mode: float(np.median(t)) for mode, t in times.items()}
         result["side_by_side"] = {"named": sorted(names), "times": times, "median": median}
         runs = {mode: ", ".join(f"{t:.1f}" for t in times[mode]) for mode in modes}
-        print(f"   compilation cache warm, identify_log on the 100 flights, median of 3 fresh processes each "
-              f"(named {' / '.join(sorted(names))}):\n"
+        print(f"   compilation cache warm, identify_log on the {flights} flights, median of {repeats} fresh processes "
+              f"each (named {' / '.join(sorted(names))}):\n"
               f"     traced programs loaded {median['stored']:.1f} s ({runs['stored']}), traced again "
               f"{median['traced']:.1f} s ({runs['traced']}): {median['stored'] / median['traced']:.2f}x\n"
               f"     small loops compiled whole {median['stored']:.1f} s, one kernel per operation "
@@ -305,6 +311,8 @@ def main(argv=None):
     parser.add_argument("--sections", type=int, nargs="+", default=[1, 2, 3, 4, 5, 6, 7])
     parser.add_argument("--flights", type=int, default=100, help="flights of 300 samples in section 4")
     parser.add_argument("--repeats", type=int, default=3, help="fresh processes per mode in section 4")
+    parser.add_argument("--candidates", nargs="+", metavar="EFFECT",
+                        help="the catalog effects section 4's identifications may name (default all)")
     parser.add_argument("--executor-samples", type=int, default=64, help="N of section 5")
     parser.add_argument("--lane-samples", type=int, default=40, help="N of section 6's SPEC")
     parser.add_argument("--axis-points", type=int, default=21, help="nodes per dimension of section 7's grids")
@@ -317,7 +325,7 @@ def main(argv=None):
     if 6 in args.sections:
         results["lane_keeping"] = lane_keeping(args.lane_samples)
     if 4 in args.sections:
-        results["identification"] = identification(args.flights, args.repeats)
+        results["identification"] = identification(args.flights, args.repeats, args.candidates)
     if set(args.sections) & {1, 2, 3, 5}:
         results.update(level_sets_and_estimates(args))
     if 7 in args.sections:

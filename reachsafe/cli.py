@@ -170,6 +170,10 @@ def _prepare_identify(args):
         model = entry.make(**params)
     except TypeError:
         raise ReachsafeError(f"model {args.model!r} has no parameter among {sorted(params)}") from None
+    unknown = sorted(set(args.candidates or ()) - set(model.catalog))
+    if unknown:
+        raise ReachsafeError(f"--candidates names {', '.join(map(repr, unknown))}, not an effect of model "
+                             f"{args.model!r} (its catalog: {', '.join(sorted(model.catalog))})")
     columns = _pairs(args.column, "--column", "vz=climb_rate")
     for text in args.control or []:
         name, expression = assignment(text, "--control")
@@ -206,7 +210,8 @@ def _identify_into(out: Path, args, entry, model, log, settings: dict, held: dic
         report, details = identify_log(log, model, n_boot=args.boot, seed=check_seed(args.seed),
                                        safe_sets=safe_sets, grid_points=points, refuse_glitches=args.refuse_glitches,
                                        source=", ".join(str(p) for p in args.data), window=args.window,
-                                       horizon=args.horizon, signals_at=held, **settings)
+                                       horizon=args.horizon, signals_at=held, candidates=args.candidates,
+                                       **settings)
         write_identification(report, (entry.figure or identification_figure)(report, details), out,
                              provenance=args.provenance.finish())
     if not args.quiet:
@@ -282,6 +287,9 @@ def _add_identify(i: argparse.ArgumentParser) -> None:
     i.add_argument("--horizon", type=float,
                    help="seconds of the held-out prediction windows (default: the model's spec horizon, 1 s for "
                    "quadrotor-vertical)")
+    i.add_argument("--candidates", nargs="+", metavar="EFFECT",
+                   help="the catalog effects that may be named (default: all of the model's catalog), e.g. "
+                   "--candidates thrust_gain linear_drag")
     i.add_argument("--setting", action="append", metavar="NAME=VALUE",
                    help="a selection hyperparameter (SelectionSettings), e.g. --setting bic_threshold=20 (repeatable; "
                    "recorded in report.json's settings)")

@@ -62,7 +62,7 @@ SIZES = {
                                                    "--budget-scale": ["0.02"]}),
     "experiments/benchmark.py": Size({"--sizes": ["31"], "--samples": ["16"], "--flights": ["4"], "--repeats": ["1"],
                                       "--executor-samples": ["2"], "--lane-samples": ["2"],
-                                      "--axis-points": ["17"]}),
+                                      "--axis-points": ["17"], "--candidates": ["actuator_lag", "quadratic_drag"]}),
     "experiments/report_screenshot.py": Size(before=("python", "-m", "reachsafe", "quadrotor", "--case",
                                                      "optimistic", *SMALL_STUDY, "--out", "{0}")),
 }

@@ -3,10 +3,12 @@ import re
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from conftest import ROOT, check_report_in_browser
 
 from reachsafe import cli
+from reachsafe.cases.quadrotor import synthesize_flights
 
 REQUIRED = {"settings", "references", "eps", "beta", "n_samples", "d_a", "d_a2", "d_b", "area",
             "contained", "witnesses", "timings", "leak", "guarantee", "d_b_informative"}
@@ -109,6 +111,20 @@ def test_identify_example_writes_a_report(tmp_path):
     assert report["safe_set_area"]["extended"]["E_spec_d"] > report["safe_set_area"]["base"]["E_spec_d"]
     assert "cause: " in result.stdout and (out / "figure.png").stat().st_size > 10_000
     check_report_in_browser(out)
+
+
+def test_identify_names_only_the_candidates_asked_for(tmp_path, capsys):
+    """``--candidates``: a log with a hidden quadratic drag, searched among the drags alone."""
+    synthesize_flights(n_flights=6, seed=21, extra_acceleration=lambda z, v, t: -0.1 * v * np.abs(v)) \
+        .write_csv(tmp_path / "f.csv")
+    out = tmp_path / "ident"
+    assert cli.main(["identify", str(tmp_path / "f.csv"), "--saturated", "use", "--no-safe-sets",
+                     "--candidates", "quadratic_drag", "linear_drag", "--out", str(out), "--quiet"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert [e["name"] for e in report["effects"]] == ["quadratic_drag"]
+    assert cli.main(["identify", str(tmp_path / "f.csv"), "--candidates", "drag", "--out", str(out)]) == 2
+    assert "--candidates names 'drag', not an effect of model 'quadrotor-vertical' (its catalog: actuator_lag" \
+        in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("content, message", [

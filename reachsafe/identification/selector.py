@@ -419,14 +419,14 @@ def gain(baseline: dict, extended: dict, states) -> dict:
                for key in ("multi_step_sup_error", "multi_step_rmse", "ssm_distance")}}
 
 
-def identify_log(log: FlightLog, model: GreyBoxModel, *, held_out: float = 0.25, n_boot: int = 0,
+def identify_log(log: FlightLog, model: GreyBoxModel, *, candidates=None, held_out: float = 0.25, n_boot: int = 0,
                  seed: int = 0, safe_sets: Callable | None = None, grid_points: int = 81,
                  refuse_glitches: bool = False, source: str = "the log", window: float = FIT_WINDOW,
                  horizon: float | None = None, optimiser=None, signals_at: dict | None = None,
                  **settings) -> tuple[IdentificationReport, dict]:
     """``EffectSelector(model, ...).fit(log, ...)`` as ``(report_, details_)``: the function form every case
     and the command line use (the arguments are those of ``EffectSelector`` and its ``fit``)."""
-    selector = EffectSelector(model, held_out=held_out, window=window, horizon=horizon, n_boot=n_boot, seed=seed,
-                              refuse_glitches=refuse_glitches, optimiser=optimiser, **settings)
+    selector = EffectSelector(model, candidates, held_out=held_out, window=window, horizon=horizon, n_boot=n_boot,
+                              seed=seed, refuse_glitches=refuse_glitches, optimiser=optimiser, **settings)
     selector.fit(log, safe_sets=safe_sets, grid_points=grid_points, source=source, signals_at=signals_at)
     return selector.report_, selector.details_
