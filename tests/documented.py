@@ -4,7 +4,8 @@ small.
 The commands are found in shell blocks and in inline code that starts like a command, on the pages as rendered
 (so the command lines that made the result files count too). Each runs in a subprocess in a fresh folder that
 has the repository's grids, tests and experiments, with its size made small by the rules below (``--samples``,
-``--falsify``, grids, flight counts) and every other flag kept: ``--workers 2`` starts worker processes,
+``--falsify``, grids, flight counts, and for an ``identify`` whose output no test checks, two candidates) and every
+other flag kept: ``--workers 2`` starts worker processes,
 ``--scheduler`` talks to a local Dask scheduler. ``test_documented_commands`` runs every one of them but those
 a case's own test runs and checks (``CHECKED_IN``).
 """
@@ -39,6 +40,8 @@ class Size:
     if_given: dict = dataclasses.field(default_factory=dict)
     flags: tuple = ()
     before: tuple = ()
+    unchecked: dict = dataclasses.field(default_factory=dict)
+    """Options also set where only the command's running is tested, not what it wrote (``CHECKED_IN``)."""
 
 
 SIZES = {
@@ -50,7 +53,8 @@ SIZES = {
                          {"--falsify": ["4"]}),
     "quadrotor-3d": Size({"--samples": ["4"], "--flights": ["4"], "--empirical": ["4"], "--axis-points": ["25"]},
                          {"--falsify": ["4"]}),
-    "identify": Size({"--grid-points": ["21"]}),  # enough nodes for the grid to cover X0 with margin
+    "identify": Size({"--grid-points": ["21"]},  # enough nodes for the grid to cover X0 with margin
+                     unchecked={"--candidates": ["linear_drag", "quadratic_drag"]}),  # in both models' catalogs
     "report": Size(before=("python", "-m", "reachsafe", "quadrotor", "--case", "optimistic", *SMALL_STUDY,
                            "--out", "{0}")),
     "experiments/quadrotor_figures.py": Size({"--samples": ["16"], "--grid": [QUADROTOR_GRID]}),
@@ -195,7 +199,7 @@ def run_documented(key: str, folder: Path, scheduler: str | None = None) -> tupl
     size = SIZES.get(program(argv))
     if size is None:
         pytest.fail(f"`{command}` ({where}) has no size rule in {Path(__file__).name}", pytrace=False)
-    argv = small(argv, size)
+    argv = small(argv, size if key in CHECKED_IN else dataclasses.replace(size, always=size.always | size.unchecked))
     if "--scheduler" in argv:
         argv[argv.index("--scheduler") + 1] = scheduler
     if size.before:  # the folder the command reads, made by a small run first
