@@ -23,9 +23,16 @@ def _provenance(path: Path) -> dict:
     return json.loads(path.read_text())["provenance"]
 
 
+def _of_the_project(name: str) -> bool:
+    """Whether a recorded dependency is the project's: an install's metadata (``*.egg-info``, which
+    ``importlib.metadata`` reads and every install writes anew) is not."""
+    return not any(part.endswith(".egg-info") for part in Path(name).parts)
+
+
 def test_no_result_file_is_older_than_a_file_it_was_made_from():
     old = {str(path.relative_to(ROOT)): (_provenance(path)["command"], changed) for path in RESULTS
-           if "depends_on" in _provenance(path) and (changed := stale(_provenance(path)))}
+           if "depends_on" in _provenance(path)
+           and (changed := [name for name in stale(_provenance(path)) if _of_the_project(name)])}
     assert not old, "regenerate each with its command; changed since: " + json.dumps(old, indent=1)
 
 
