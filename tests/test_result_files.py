@@ -15,8 +15,8 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = sorted(p for p in (ROOT / "docs" / "results").rglob("*.json") if p.name in ("results.json", "report.json"))
 UNRECORDED = {"lane-keeping", "protocols-rotorpy",
               "quadrotor-3d", "rotorpy-loop"}
-"""Result folders made before runs recorded what they read, each a long run still to be made again (their
-code versions say what they were made with); no other file may lack the record."""
+"""Result folders whose files lack the record, each a long run still to be made again (their code versions
+say what they were made with); no other file may lack it."""
 
 
 def _provenance(path: Path) -> dict:
