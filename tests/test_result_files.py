@@ -13,7 +13,7 @@ from reachsafe.provenance import Run, object_id, stale
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = sorted(p for p in (ROOT / "docs" / "results").rglob("*.json") if p.name in ("results.json", "report.json"))
-UNRECORDED = {"protocols-rotorpy", "rotorpy-loop"}
+UNRECORDED = {"rotorpy-loop"}
 """Result folders whose files lack the record, each a long run still to be made again (their code versions
 say what they were made with); no other file may lack it."""
 
